@@ -1,0 +1,263 @@
+#!/usr/bin/env python3
+"""Write vbpr's test fixtures with h5py and numpy: independent writers of the exact V-D4RL
+layouts (84px HDF5 shards, 64px npz episodes), bad inputs, and golden values for the numerics.
+
+Usage: make_fixtures.py OUT_DIR
+
+Writes OUT_DIR/manifest.json describing every fixture and the values the Rust readers must
+return. Deterministic: same numpy version -> same files.
+"""
+import json
+import os
+import shutil
+import sys
+
+import h5py
+import numpy as np
+
+GAMMA = 0.99
+
+
+def frame_checks(frames):
+    """Per-row sum and position-weighted sum of a (N, ...) uint8 array (catches permutations)."""
+    flat = frames.reshape(frames.shape[0], -1).astype(np.int64)
+    weights = (np.arange(flat.shape[1], dtype=np.int64) % 251) + 1
+    return flat.sum(axis=1).tolist(), (flat * weights).sum(axis=1).tolist()
+
+
+def episode_step_types(rows):
+    st = np.ones(rows, dtype=np.int64)
+    st[0], st[-1] = 0, 2
+    return st
+
+
+def random_episodes(rng, n_episodes, rows, size, action_dim):
+    frames, actions, rewards, discounts, step_types = [], [], [], [], []
+    for _ in range(n_episodes):
+        frames.append(rng.randint(0, 256, size=(rows, 3, size, size)).astype(np.uint8))
+        a = rng.uniform(-1, 1, size=(rows, action_dim)).astype(np.float32)
+        a[0] = 0.0  # the reset row carries no action
+        actions.append(a)
+        r = rng.uniform(0, 1, size=rows)
+        r[0] = 0.0
+        rewards.append(r)
+        discounts.append(np.ones(rows))
+        step_types.append(episode_step_types(rows))
+    return [np.concatenate(x) for x in (frames, actions, rewards, discounts, step_types)]
+
+
+def write_hdf5(path, observation, action, reward, discount, step_type, skip=(), overrides=None):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    data = dict(observation=observation, action=action, reward=reward, discount=discount, step_type=step_type)
+    data.update(overrides or {})
+    with h5py.File(path, "w") as f:
+        for key, value in data.items():
+            if key in skip:
+                continue
+            # V-D4RL's shards are gzip-compressed and chunked.
+            f.create_dataset(key, data=value, compression="gzip", compression_opts=4)
+
+
+def stripes_episodes(rng, n_episodes, rows, size, action_dim):
+    """Learnable data: frame t shows action_dim vertical stripes of random brightness; the
+    action at row t+1 is that brightness pattern mapped to [-1, 1]."""
+    frames, actions, rewards, discounts, step_types = [], [], [], [], []
+    cols = np.minimum(np.arange(size) * action_dim // size, action_dim - 1)
+    for _ in range(n_episodes):
+        hi = rng.randint(156, 256, size=(rows, action_dim))
+        lo = rng.randint(0, 100, size=(rows, action_dim))
+        levels = np.where(rng.rand(rows, action_dim) < 0.5, lo, hi)
+        img = levels[:, cols]  # (rows, size) brightness per column
+        f = np.broadcast_to(img[:, None, None, :], (rows, 3, size, size)).astype(np.uint8).copy()
+        a = np.zeros((rows, action_dim), dtype=np.float32)
+        a[1:] = levels[:-1] / 127.5 - 1.0
+        frames.append(f)
+        actions.append(a)
+        rewards.append(np.concatenate([[0.0], a[1:].mean(axis=1) + 1.0]))
+        discounts.append(np.ones(rows))
+        step_types.append(episode_step_types(rows))
+    return [np.concatenate(x) for x in (frames, actions, rewards, discounts, step_types)]
+
+
+def write_npz_episode(path, image, action, reward, discount, skip=(), extra=None):
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    t = image.shape[0]
+    data = dict(
+        image=image,
+        action=action,
+        reward=reward,
+        discount=discount,
+        is_first=np.arange(t) == 0,
+        is_last=np.arange(t) == t - 1,
+        is_terminal=np.zeros(t, dtype=bool),
+    )
+    data.update(extra or {})
+    for key in skip:
+        data.pop(key)
+    np.savez_compressed(path, **data)
+
+
+def golden(rng):
+    # BPR loss: mean over the batch of ||y/|y| - a/|a|||^2, zero vectors normalised to zero.
+    pred = rng.uniform(-1, 1, size=(8, 6)).astype(np.float32)
+    act = rng.uniform(-1, 1, size=(8, 6)).astype(np.float32)
+    act[3] = 0.0  # zero-norm action: its normalised vector is the zero vector
+
+    def normalize(x):
+        n = np.sqrt((x.astype(np.float64) ** 2).sum(axis=1, keepdims=True))
+        return x / np.maximum(n, 1e-12)
+
+    loss = float(((normalize(pred) - normalize(act)) ** 2).sum(axis=1).mean())
+
+    # Effective dimension (srank, Kumar et al.): min k with sum_{i<=k} s_i >= (1-eps) sum s_i.
+    basis = rng.randn(5, 16)
+    z = (rng.randn(64, 5) @ basis + 0.01 * rng.randn(64, 16)).astype(np.float32)
+    s = np.linalg.svd(z.astype(np.float64), compute_uv=False)
+
+    def srank(eps):
+        c = np.cumsum(s)
+        return int(np.searchsorted(c, (1 - eps) * c[-1] - 1e-12) + 1)
+
+    # Random shift: replicate-pad 4, crop at (dy, dx).
+    img = rng.randint(0, 256, size=(2, 12, 12)).astype(np.uint8)
+    shifts = [[0, 0], [8, 8], [3, 5], [4, 4], [8, 0]]
+    padded = np.pad(img, ((0, 0), (4, 4), (4, 4)), mode="edge")
+    shifted = [padded[:, dy:dy + 12, dx:dx + 12].reshape(-1).tolist() for dx, dy in shifts]
+    return dict(
+        bpr=dict(pred=pred.tolist(), action=act.tolist(), loss=loss),
+        zeta=dict(z=z.tolist(), singular_values=s.tolist(), srank_001=srank(0.01), srank_01=srank(0.1)),
+        shift=dict(image=img.reshape(-1).tolist(), size=12, channels=2, pad=4, shifts_dx_dy=shifts, expected=shifted),
+    )
+
+
+def main(out):
+    if os.path.exists(out):
+        shutil.rmtree(out)
+    rng = np.random.RandomState(1234)
+    manifest = dict(gamma=GAMMA, shards={}, bad=[], datasets={})
+
+    # 84px HDF5, two shards with the dtype variants V-D4RL's writers produce.
+    d84 = os.path.join(out, "data", "main", "cheetah_run", "medium", "84px")
+    for k, (n_eps, rows) in enumerate([(2, 11), (1, 9)]):
+        obs, act, rew, dis, st = random_episodes(rng, n_eps, rows, 84, 6)
+        path = os.path.join(d84, f"{k}_cheetah_run_medium.hdf5")
+        if k == 0:
+            write_hdf5(path, obs, act, rew, dis, st)  # float64 reward/discount, int64 step_type
+        else:
+            write_hdf5(path, obs, act, rew.astype(np.float32), dis.astype(np.float32), st.astype(np.float64))
+        sums, wsums = frame_checks(obs)
+        manifest["shards"][path] = dict(
+            rows=int(obs.shape[0]), episodes=[[i * rows, rows] for i in range(n_eps)],
+            action=act.tolist(), reward=rew.astype(np.float32).tolist(), frame_sum=sums, frame_wsum=wsums)
+    manifest["datasets"]["hdf5"] = dict(name="cheetah_run_medium", dir=d84, transitions_nstep3=2 * (11 - 3) + (9 - 3))
+
+    # 64px npz episodes (with an extra proprio key, as some V-D4RL folders have).
+    d64 = os.path.join(out, "data", "main", "walker_walk", "medium", "64px")
+    for k in range(2):
+        rows = 10 + k
+        image = rng.randint(0, 256, size=(rows, 64, 64, 3)).astype(np.uint8)
+        act = rng.uniform(-1, 1, size=(rows, 6)).astype(np.float32)
+        act[0] = 0
+        rew = rng.uniform(0, 1, size=rows).astype(np.float32)
+        path = os.path.join(d64, f"20220101T00000{k}-ep{k}-{rows}.npz")
+        write_npz_episode(path, image, act, rew, np.ones(rows, dtype=np.float32), extra=dict(height=rng.rand(rows)))
+        chw = image.transpose(0, 3, 1, 2)
+        sums, wsums = frame_checks(chw)
+        manifest["shards"][path] = dict(rows=rows, episodes=[[0, rows]], action=act.tolist(),
+                                        reward=rew.tolist(), frame_sum=sums, frame_wsum=wsums)
+    manifest["datasets"]["npz"] = dict(name="walker_walk_medium_64px", dir=d64)
+
+    # Learnable dataset for the pretraining tests.
+    dl = os.path.join(out, "data", "main", "cheetah_run", "medium_expert", "84px")
+    for k in range(2):
+        obs, act, rew, dis, st = stripes_episodes(rng, 3, 41, 84, 6)
+        write_hdf5(os.path.join(dl, f"{k}_cheetah_run_medium_expert.hdf5"), obs, act, rew, dis, st)
+    manifest["datasets"]["learnable"] = dict(name="cheetah_run_medium_expert", dir=dl)
+
+    # Bad inputs, one directory each, with the words the error must contain.
+    def bad(case, expect, writer):
+        d = os.path.join(out, "bad", case)
+        os.makedirs(d, exist_ok=True)
+        path = writer(d)
+        manifest["bad"].append(dict(case=case, dir=d, file=path, expect=expect))
+
+    def good_arrays():
+        return random_episodes(np.random.RandomState(7), 2, 8, 84, 6)
+
+    def h5(skip=(), **overrides):
+        def w(d):
+            obs, act, rew, dis, st = good_arrays()
+            p = os.path.join(d, "0.hdf5")
+            write_hdf5(p, obs, act, rew, dis, st, skip=skip, overrides=overrides)
+            return p
+        return w
+
+    obs, act, rew, dis, st = good_arrays()
+    bad("missing_key", "missing dataset 'reward'", h5(skip=("reward",)))
+    bad("wrong_shape", "'observation' has shape", h5(observation=obs.transpose(0, 2, 3, 1).copy()))
+    bad("wrong_dtype", "'observation' has dtype", h5(observation=obs.astype(np.float32)))
+    bad("mismatched_lengths", "'action' has shape", h5(action=act[:-1]))
+    rew_nan = rew.copy(); rew_nan[5] = np.nan
+    bad("nan_reward", "non-finite", h5(reward=rew_nan))
+    act_inf = act.copy(); act_inf[3, 2] = np.inf
+    bad("inf_action", "non-finite", h5(action=act_inf))
+    st_nolast = st.copy(); st_nolast[-1] = 1
+    bad("no_last_row", "has no last row", h5(step_type=st_nolast))
+    st_bad = st.copy(); st_bad[4] = 7
+    bad("bad_step_type", "step_type 7", h5(step_type=st_bad))
+
+    def truncated(d):
+        p = os.path.join(d, "0.hdf5")
+        h5()(d)
+        size = os.path.getsize(p)
+        with open(p, "r+b") as f:
+            f.truncate(size // 2)
+        return p
+    bad("truncated", "0.hdf5", truncated)
+
+    def garbage(d):
+        p = os.path.join(d, "0.hdf5")
+        with open(p, "wb") as f:
+            f.write(np.random.RandomState(3).bytes(4096))
+        return p
+    bad("not_hdf5", "not a readable HDF5 file", garbage)
+
+    def empty(d):
+        with open(os.path.join(d, "README.txt"), "w") as f:
+            f.write("no shards here\n")
+        return d
+    bad("no_shards", "no shard files", empty)
+
+    def npz_missing(d):
+        p = os.path.join(d, "ep-10.npz")
+        write_npz_episode(p, np.zeros((10, 64, 64, 3), np.uint8), np.zeros((10, 6), np.float32),
+                          np.zeros(10, np.float32), np.ones(10, np.float32), skip=("is_last",))
+        return p
+    bad("npz_missing_key", "missing array 'is_last'", npz_missing)
+
+    def npz_truncated(d):
+        p = os.path.join(d, "ep-10.npz")
+        write_npz_episode(p, np.random.RandomState(5).randint(0, 256, (10, 64, 64, 3)).astype(np.uint8),
+                          np.ones((10, 6), np.float32), np.zeros(10, np.float32), np.ones(10, np.float32))
+        size = os.path.getsize(p)
+        with open(p, "r+b") as f:
+            f.truncate(size // 2)
+        return p
+    bad("npz_truncated", "ep-10.npz", npz_truncated)
+
+    def zero_actions(d):
+        obs, act, rew, dis, st = good_arrays()
+        p = os.path.join(d, "0.hdf5")
+        write_hdf5(p, obs, np.zeros_like(act), rew, dis, st)
+        return p
+    manifest["zero_actions"] = None
+    bad("zero_norm_actions", "zero norm", zero_actions)
+
+    manifest["golden"] = golden(rng)
+    with open(os.path.join(out, "manifest.json"), "w") as f:
+        json.dump(manifest, f)
+    print(f"fixtures written to {out}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])

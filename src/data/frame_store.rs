@@ -1,0 +1,411 @@
+//! The frame store: every frame of a dataset once, as uint8, in one contiguous block, plus the
+//! per-row actions, rewards and discounts. Samples are built on demand with V-D4RL's indexing:
+//! a sample at row `i` has obs = frames `i−3..i−1` (stacked to 9 channels, the episode start
+//! padded with its first frame), action = `action[i]`, reward = Σ_k γ^k r[i+k] over n steps,
+//! next obs = frames `i+n−3..i+n−1`, discount = γ^n (times the rows' own discounts). A sample
+//! never crosses an episode end, and the reset row (no action) is never a sample row.
+
+use super::augment::{random_shift_cpu, Shift};
+use super::names::ShardFormat;
+use super::shard::ShardRows;
+use super::{hdf5_shard, npz_episode};
+use anyhow::{bail, Result};
+use rand::Rng;
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// How samples are formed.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StoreOptions {
+    pub frame_stack: usize,
+    pub nstep: usize,
+    pub gamma: f32,
+}
+
+impl Default for StoreOptions {
+    fn default() -> Self {
+        StoreOptions {
+            frame_stack: 3,
+            nstep: 3,
+            gamma: 0.99,
+        }
+    }
+}
+
+/// One episode's rows in the store.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Episode {
+    pub start: usize,
+    pub len: usize,
+    pub shard: usize,
+}
+
+/// A batch of samples as raw bytes and floats, ready to become tensors.
+#[derive(Clone, Debug, Default)]
+pub struct Batch {
+    pub size: usize,
+    /// (B, 3·frame_stack, H, W) uint8.
+    pub obs: Vec<u8>,
+    pub next_obs: Vec<u8>,
+    /// (B, A).
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub discount: Vec<f32>,
+    /// Store rows the samples were taken at.
+    pub rows: Vec<usize>,
+}
+
+/// What loading did, for the user.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LoadReport {
+    pub shards: usize,
+    pub episodes: usize,
+    pub rows: usize,
+    pub transitions: usize,
+    pub frame_bytes: usize,
+    pub total_bytes: usize,
+    pub seconds: f64,
+}
+
+impl std::fmt::Display for LoadReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "loaded {} transitions ({} episodes, {} rows) from {} shard(s) in {:.2} s; memory {} (frames {})",
+            self.transitions,
+            self.episodes,
+            self.rows,
+            self.shards,
+            self.seconds,
+            human_bytes(self.total_bytes),
+            human_bytes(self.frame_bytes)
+        )
+    }
+}
+
+pub fn human_bytes(n: usize) -> String {
+    let n = n as f64;
+    if n >= 1e9 {
+        format!("{:.2} GB", n / 1e9)
+    } else if n >= 1e6 {
+        format!("{:.1} MB", n / 1e6)
+    } else {
+        format!("{:.1} kB", n / 1e3)
+    }
+}
+
+pub struct FrameStore {
+    frames: Vec<u8>,
+    frame_shape: [usize; 3],
+    action_dim: usize,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    discounts: Vec<f32>,
+    episodes: Vec<Episode>,
+    /// (row, episode index) of every row a sample may start at.
+    samples: Vec<(usize, usize)>,
+    shards: Vec<PathBuf>,
+    /// First store row of each shard.
+    shard_starts: Vec<usize>,
+    options: StoreOptions,
+}
+
+impl FrameStore {
+    /// Load shards in parallel, straight into one frame block.
+    pub fn load(
+        files: &[PathBuf],
+        format: ShardFormat,
+        options: StoreOptions,
+    ) -> Result<(Self, LoadReport)> {
+        let t0 = Instant::now();
+        if options.frame_stack == 0 || options.nstep == 0 {
+            bail!("frame_stack and nstep must be at least 1");
+        }
+        let inspect = |p: &PathBuf| match format {
+            ShardFormat::Hdf5 => hdf5_shard::inspect(p),
+            ShardFormat::Npz => npz_episode::inspect(p),
+        };
+        let shards: Vec<ShardRows> = files.par_iter().map(inspect).collect::<Result<_>>()?;
+        let Some(first) = shards.first() else {
+            bail!("no shard files to load")
+        };
+        for s in &shards {
+            if s.frame_shape != first.frame_shape || s.action_dim != first.action_dim {
+                bail!(
+                    "{}: frames {:?} and action dim {} differ from {} (frames {:?}, action dim {})",
+                    s.path.display(),
+                    s.frame_shape,
+                    s.action_dim,
+                    first.path.display(),
+                    first.frame_shape,
+                    first.action_dim
+                );
+            }
+        }
+        let frame_bytes = first.frame_bytes();
+        let total_rows: usize = shards.iter().map(|s| s.rows).sum();
+        let mut frames = vec![0u8; total_rows * frame_bytes];
+        {
+            let mut slices = Vec::with_capacity(shards.len());
+            let mut rest = frames.as_mut_slice();
+            for s in &shards {
+                let (head, tail) = rest.split_at_mut(s.rows * frame_bytes);
+                slices.push(head);
+                rest = tail;
+            }
+            shards.par_iter().zip(slices.into_par_iter()).try_for_each(
+                |(s, out)| match format {
+                    ShardFormat::Hdf5 => hdf5_shard::read_frames(s, out),
+                    ShardFormat::Npz => npz_episode::read_frames(s, out),
+                },
+            )?;
+        }
+        let store = Self::from_shards(shards, frames, options)?;
+        let report = store.report(t0.elapsed().as_secs_f64());
+        Ok((store, report))
+    }
+
+    /// Assemble a store from inspected shards and their frames (in shard order).
+    pub fn from_shards(
+        shards: Vec<ShardRows>,
+        frames: Vec<u8>,
+        options: StoreOptions,
+    ) -> Result<Self> {
+        let Some(first) = shards.first() else {
+            bail!("no shards")
+        };
+        let frame_shape = first.frame_shape;
+        let action_dim = first.action_dim;
+        let mut store = FrameStore {
+            frames,
+            frame_shape,
+            action_dim,
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            discounts: Vec::new(),
+            episodes: Vec::new(),
+            samples: Vec::new(),
+            shards: Vec::new(),
+            shard_starts: Vec::new(),
+            options,
+        };
+        let mut base = 0;
+        for (k, s) in shards.into_iter().enumerate() {
+            store.shard_starts.push(base);
+            store.shards.push(s.path);
+            store.actions.extend_from_slice(&s.actions);
+            store.rewards.extend_from_slice(&s.rewards);
+            store.discounts.extend_from_slice(&s.discounts);
+            for (start, len) in s.episodes {
+                store.episodes.push(Episode {
+                    start: base + start,
+                    len,
+                    shard: k,
+                });
+            }
+            base += s.rows;
+        }
+        if store.frames.len() != base * store.frame_bytes() {
+            bail!(
+                "frame block holds {} bytes, expected {}",
+                store.frames.len(),
+                base * store.frame_bytes()
+            );
+        }
+        let n = options.nstep;
+        for (e, ep) in store.episodes.iter().enumerate() {
+            // Rows 1..=len−n of the episode: each has an action and n following rewards inside it.
+            for off in 1..(ep.len + 1).saturating_sub(n) {
+                store.samples.push((ep.start + off, e));
+            }
+        }
+        if store.samples.is_empty() {
+            bail!(
+                "{}: no episode is long enough for a {n}-step sample",
+                store.shards[0].display()
+            );
+        }
+        Ok(store)
+    }
+
+    fn report(&self, seconds: f64) -> LoadReport {
+        LoadReport {
+            shards: self.shards.len(),
+            episodes: self.episodes.len(),
+            rows: self.rows(),
+            transitions: self.len(),
+            frame_bytes: self.frames.len(),
+            total_bytes: self.memory_bytes(),
+            seconds,
+        }
+    }
+
+    /// Number of valid samples.
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+    pub fn rows(&self) -> usize {
+        self.rewards.len()
+    }
+    pub fn episodes(&self) -> &[Episode] {
+        &self.episodes
+    }
+    pub fn options(&self) -> StoreOptions {
+        self.options
+    }
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+    /// (3, H, W) of one stored frame.
+    pub fn frame_shape(&self) -> [usize; 3] {
+        self.frame_shape
+    }
+    pub fn image_size(&self) -> usize {
+        self.frame_shape[1]
+    }
+    /// Channels of a stacked observation.
+    pub fn obs_channels(&self) -> usize {
+        self.frame_shape[0] * self.options.frame_stack
+    }
+    pub fn frame_bytes(&self) -> usize {
+        self.frame_shape.iter().product()
+    }
+    /// The contiguous frame block (rows × 3 × H × W), e.g. for a one-time device upload.
+    pub fn frames(&self) -> &[u8] {
+        &self.frames
+    }
+    pub fn frame(&self, row: usize) -> &[u8] {
+        &self.frames[row * self.frame_bytes()..][..self.frame_bytes()]
+    }
+    pub fn action(&self, row: usize) -> &[f32] {
+        &self.actions[row * self.action_dim..][..self.action_dim]
+    }
+    pub fn memory_bytes(&self) -> usize {
+        self.frames.len()
+            + 4 * (self.actions.len() + self.rewards.len() + self.discounts.len())
+            + std::mem::size_of::<(usize, usize)>() * self.samples.len()
+    }
+    /// The store row of sample `k` (0 ≤ k < len).
+    pub fn sample_row(&self, k: usize) -> usize {
+        self.samples[k].0
+    }
+
+    /// Shard file and row inside it, for messages.
+    pub fn locate(&self, row: usize) -> (&Path, usize) {
+        let k = self.shard_starts.partition_point(|&s| s <= row) - 1;
+        (&self.shards[k], row - self.shard_starts[k])
+    }
+
+    /// Rows whose frames form the stack ending just before `end` (exclusive), padded with the
+    /// episode's first frame.
+    fn stack_rows(&self, end: usize, ep: &Episode) -> Vec<usize> {
+        let fs = self.options.frame_stack;
+        (0..fs)
+            .map(|k| (end + k).saturating_sub(fs).max(ep.start))
+            .collect()
+    }
+
+    /// Frame rows of (obs, next obs) for sample `k`, oldest first.
+    pub fn sample_frame_rows(&self, k: usize) -> (Vec<usize>, Vec<usize>) {
+        let (row, e) = self.samples[k];
+        let ep = &self.episodes[e];
+        let obs = self.stack_rows(row, ep);
+        let next = self.stack_rows(row + self.options.nstep, ep);
+        (obs, next)
+    }
+
+    /// n-step reward and bootstrap discount of sample `k`.
+    pub fn sample_return(&self, k: usize) -> (f32, f32) {
+        let row = self.samples[k].0;
+        let g = self.options.gamma;
+        let (mut reward, mut discount) = (0.0f32, 1.0f32);
+        for i in row..row + self.options.nstep {
+            reward += discount * self.rewards[i];
+            discount *= g * self.discounts[i];
+        }
+        (reward, discount)
+    }
+
+    /// Draw `batch` samples uniformly with replacement.
+    pub fn sample_ids(&self, rng: &mut impl Rng, batch: usize) -> Vec<usize> {
+        (0..batch)
+            .map(|_| rng.random_range(0..self.samples.len()))
+            .collect()
+    }
+
+    fn write_stack(&self, rows: &[usize], shift: Shift, pad: usize, out: &mut [u8]) {
+        let fb = self.frame_bytes();
+        for (r, dst) in rows.iter().zip(out.chunks_exact_mut(fb)) {
+            random_shift_cpu(self.frame(*r), dst, self.image_size(), shift, pad);
+        }
+    }
+
+    /// Build the batch of samples `ids`, shifting obs and next obs by their own shifts (or not
+    /// at all with `None`). `with_next = false` skips the next observations (BPR needs none).
+    pub fn batch(
+        &self,
+        ids: &[usize],
+        shifts: Option<(&[Shift], &[Shift])>,
+        pad: usize,
+        with_next: bool,
+    ) -> Batch {
+        let b = ids.len();
+        let obs_bytes = self.frame_bytes() * self.options.frame_stack;
+        let mut batch = Batch {
+            size: b,
+            obs: vec![0; b * obs_bytes],
+            next_obs: if with_next {
+                vec![0; b * obs_bytes]
+            } else {
+                Vec::new()
+            },
+            action: Vec::with_capacity(b * self.action_dim),
+            reward: Vec::with_capacity(b),
+            discount: Vec::with_capacity(b),
+            rows: Vec::with_capacity(b),
+        };
+        let none = Shift::identity(pad);
+        let shift_of = |j: usize| shifts.map_or((none, none), |(a, b)| (a[j], b[j]));
+        batch
+            .obs
+            .par_chunks_mut(obs_bytes)
+            .enumerate()
+            .for_each(|(j, out)| {
+                let (rows, _) = self.sample_frame_rows(ids[j]);
+                self.write_stack(&rows, shift_of(j).0, pad, out);
+            });
+        if with_next {
+            batch
+                .next_obs
+                .par_chunks_mut(obs_bytes)
+                .enumerate()
+                .for_each(|(j, out)| {
+                    let (_, rows) = self.sample_frame_rows(ids[j]);
+                    self.write_stack(&rows, shift_of(j).1, pad, out);
+                });
+        }
+        for &k in ids {
+            let row = self.samples[k].0;
+            batch.action.extend_from_slice(self.action(row));
+            let (r, d) = self.sample_return(k);
+            batch.reward.push(r);
+            batch.discount.push(d);
+            batch.rows.push(row);
+        }
+        batch
+    }
+
+    /// Sample rows whose action vector has (near) zero norm: the BPR target `a/‖a‖` is
+    /// undefined there.
+    pub fn zero_norm_action_rows(&self) -> Vec<usize> {
+        self.samples
+            .iter()
+            .map(|&(row, _)| row)
+            .filter(|&row| self.action(row).iter().map(|a| a * a).sum::<f32>() < 1e-12)
+            .collect()
+    }
+}

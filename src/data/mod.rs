@@ -1,0 +1,13 @@
+//! Data layer: dataset names → shard files → a validated, contiguous `FrameStore` → batches.
+
+pub mod augment;
+pub mod frame_store;
+pub mod hdf5_shard;
+pub mod names;
+pub mod npz_episode;
+pub mod shard;
+pub mod writer;
+
+pub use augment::{random_shift_cpu, random_shift_tensor, sample_shifts, Shift};
+pub use frame_store::{Batch, FrameStore, StoreOptions};
+pub use names::{resolve_dataset, DatasetSpec, ShardFormat};

@@ -1,0 +1,189 @@
+//! Dataset names → directories of shard files, following V-D4RL's layout (see datasets.md).
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+
+/// Tasks V-D4RL ships, by their dm_control `domain_task` name.
+pub const TASKS: [&str; 3] = ["cheetah_run", "walker_walk", "humanoid_walk"];
+/// Behaviour levels of the main datasets (`medium_replay` is called "mixed" in the paper).
+pub const LEVELS: [&str; 5] = [
+    "random",
+    "medium_replay",
+    "medium",
+    "medium_expert",
+    "expert",
+];
+/// Distraction levels of the distracting datasets.
+pub const DISTRACTION_LEVELS: [&str; 3] = ["easy", "medium", "hard"];
+
+/// On-disk format of a dataset's shards.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub enum ShardFormat {
+    /// 84px: HDF5 files, each a concatenation of 501-row episodes (DrQ+BC's format).
+    Hdf5,
+    /// 64px: one `.npz` per episode (Offline DV2's format).
+    Npz,
+}
+
+impl ShardFormat {
+    pub fn extensions(self) -> &'static [&'static str] {
+        match self {
+            ShardFormat::Hdf5 => &["hdf5", "h5"],
+            ShardFormat::Npz => &["npz"],
+        }
+    }
+}
+
+/// A resolved dataset: where its shards are and what task it was recorded on.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct DatasetSpec {
+    /// The name the user gave (or the directory, for a direct path).
+    pub name: String,
+    pub dir: PathBuf,
+    pub format: ShardFormat,
+    /// dm_control task, e.g. `cheetah_run`, when the name or path says it.
+    pub task: Option<String>,
+    /// Sorted shard files.
+    pub files: Vec<PathBuf>,
+}
+
+/// The data root: `--data-dir`, else `$VBPR_DATA_DIR`, else `./vd4rl_data`.
+pub fn data_root(flag: Option<&Path>) -> PathBuf {
+    if let Some(dir) = flag {
+        return dir.to_path_buf();
+    }
+    match std::env::var_os("VBPR_DATA_DIR") {
+        Some(dir) if !dir.is_empty() => PathBuf::from(dir),
+        _ => PathBuf::from("vd4rl_data"),
+    }
+}
+
+/// The relative directory and task a dataset name stands for.
+///
+/// - `cheetah_run_medium_expert` → `main/cheetah_run/medium_expert/84px` (HDF5)
+/// - `cheetah_run_medium_expert_64px` → `main/cheetah_run/medium_expert/64px` (npz)
+/// - `distracting_cheetah_medium_expert_easy` → `distracting/cheetah_medium_expert/84px/easy`
+/// - `distracting_walker_walk_random_hard_64px` → `distracting/walker_walk_random/64px/hard`
+pub fn name_to_relative(name: &str) -> Result<(PathBuf, ShardFormat, String)> {
+    let (stem, format, px) = match name.strip_suffix("_64px") {
+        Some(stem) => (stem, ShardFormat::Npz, "64px"),
+        None => (
+            name.strip_suffix("_84px").unwrap_or(name),
+            ShardFormat::Hdf5,
+            "84px",
+        ),
+    };
+    if let Some(rest) = stem.strip_prefix("distracting_") {
+        let Some((set, level)) = rest.rsplit_once('_') else {
+            bail!("dataset '{name}': expected distracting_<set>_<easy|medium|hard>");
+        };
+        if !DISTRACTION_LEVELS.contains(&level) {
+            bail!("dataset '{name}': distraction level '{level}' is not one of easy, medium, hard");
+        }
+        let task = task_of_prefix(set)
+            .with_context(|| format!("dataset '{name}': no task matches set '{set}'"))?;
+        let rel = Path::new("distracting").join(set).join(px).join(level);
+        return Ok((rel, format, task.to_string()));
+    }
+    for task in TASKS {
+        if let Some(level) = stem.strip_prefix(task).and_then(|r| r.strip_prefix('_')) {
+            if LEVELS.contains(&level) {
+                let rel = Path::new("main").join(task).join(level).join(px);
+                return Ok((rel, format, task.to_string()));
+            }
+            bail!(
+                "dataset '{name}': level '{level}' is not one of {}",
+                LEVELS.join(", ")
+            );
+        }
+    }
+    bail!(
+        "unknown dataset '{name}': expected <task>_<level>[_64px] with task one of {} \
+         and level one of {}, distracting_<set>_<level>, or a directory path",
+        TASKS.join(", "),
+        LEVELS.join(", ")
+    )
+}
+
+fn task_of_prefix(set: &str) -> Option<&'static str> {
+    TASKS
+        .iter()
+        .copied()
+        .find(|t| set.starts_with(t) || set.starts_with(t.split('_').next().unwrap_or(t)))
+}
+
+/// Resolve a dataset name (or a directory given directly) to its sorted shard files.
+pub fn resolve_dataset(name: &str, data_dir: Option<&Path>) -> Result<DatasetSpec> {
+    let direct = Path::new(name);
+    let looks_like_path = name.contains('/') || name.starts_with('.') || direct.is_dir();
+    let (dir, format, task) = if looks_like_path {
+        if !direct.is_dir() {
+            bail!("{}: dataset directory does not exist", direct.display());
+        }
+        let format = detect_format(direct)?;
+        let task = direct
+            .components()
+            .filter_map(|c| c.as_os_str().to_str())
+            .find_map(task_of_prefix)
+            .map(str::to_string);
+        (direct.to_path_buf(), format, task)
+    } else {
+        let (rel, format, task) = name_to_relative(name)?;
+        let root = data_root(data_dir);
+        let dir = root.join(rel);
+        if !dir.is_dir() {
+            bail!(
+                "{}: dataset directory for '{name}' does not exist (data root {}; set --data-dir or \
+                 $VBPR_DATA_DIR, see datasets.md)",
+                dir.display(),
+                root.display()
+            );
+        }
+        (dir, format, Some(task))
+    };
+    let files = list_shards(&dir, format)?;
+    if files.is_empty() {
+        bail!(
+            "{}: no shard files (*.{}) in the dataset directory",
+            dir.display(),
+            format.extensions().join(", *.")
+        );
+    }
+    Ok(DatasetSpec {
+        name: name.to_string(),
+        dir,
+        format,
+        task,
+        files,
+    })
+}
+
+fn detect_format(dir: &Path) -> Result<ShardFormat> {
+    for format in [ShardFormat::Hdf5, ShardFormat::Npz] {
+        if !list_shards(dir, format)?.is_empty() {
+            return Ok(format);
+        }
+    }
+    bail!(
+        "{}: no shard files (*.hdf5, *.h5 or *.npz) in the dataset directory",
+        dir.display()
+    )
+}
+
+/// Shards of `format` directly inside `dir`, sorted by file name (as V-D4RL's loader does).
+pub fn list_shards(dir: &Path, format: ShardFormat) -> Result<Vec<PathBuf>> {
+    let entries =
+        std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?;
+    let mut files = Vec::new();
+    for entry in entries {
+        let path = entry
+            .with_context(|| format!("{}: cannot list", dir.display()))?
+            .path();
+        let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+        if path.is_file() && format.extensions().contains(&ext) {
+            files.push(path);
+        }
+    }
+    files.sort();
+    Ok(files)
+}

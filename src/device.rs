@@ -1,0 +1,118 @@
+//! The single place where vbpr chooses a compute backend. burn 0.22 picks the backend at run
+//! time through `Device`, so the rest of the code is backend-agnostic.
+
+use anyhow::{bail, Result};
+use burn::tensor::{Device, DeviceKind};
+use std::str::FromStr;
+
+/// What the user asked for with `--device`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeviceChoice {
+    /// A hardware GPU adapter through wgpu when there is one, else the flex CPU backend.
+    Auto,
+    /// The flex CPU backend.
+    Cpu,
+    /// wgpu, whatever adapter it finds (on a CPU-only machine: Mesa lavapipe).
+    Gpu,
+}
+
+impl FromStr for DeviceChoice {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "cpu" => Ok(Self::Cpu),
+            "gpu" => Ok(Self::Gpu),
+            other => bail!("unknown device '{other}': expected auto, cpu or gpu"),
+        }
+    }
+}
+
+/// A chosen device and a human-readable description of it.
+#[derive(Clone, Debug)]
+pub struct ComputeDevice {
+    pub device: Device,
+    pub description: String,
+    pub is_gpu: bool,
+}
+
+/// Resolve `--device` to a burn device. Also sets `BURN_DEVICE`, which burn consults inside some
+/// loaders (e.g. optimizer records), so that nothing silently lands on another backend.
+pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
+    let use_gpu = match choice {
+        DeviceChoice::Cpu => false,
+        DeviceChoice::Gpu => true,
+        DeviceChoice::Auto => hardware_gpu_adapter().is_some(),
+    };
+    let chosen = if use_gpu {
+        let name = hardware_gpu_adapter()
+            .or_else(any_wgpu_adapter)
+            .unwrap_or_else(|| "no adapter found".to_string());
+        if name == "no adapter found" {
+            bail!("--device gpu: wgpu found no adapter (install mesa-vulkan-drivers for a CPU fallback)");
+        }
+        set_env("BURN_DEVICE", "wgpu");
+        ComputeDevice {
+            device: Device::wgpu(DeviceKind::DefaultDevice),
+            description: format!("wgpu ({name})"),
+            is_gpu: true,
+        }
+    } else {
+        set_env("BURN_DEVICE", "flex");
+        ComputeDevice {
+            device: Device::flex(),
+            description: "cpu (burn flex)".to_string(),
+            is_gpu: false,
+        }
+    };
+    Ok(chosen)
+}
+
+fn set_env(key: &str, value: &str) {
+    // Single-threaded at this point of start-up; the value only steers burn's own defaults.
+    std::env::set_var(key, value);
+}
+
+fn adapters() -> Vec<burn::tensor::wgpu::wgpu::AdapterInfo> {
+    use burn::tensor::wgpu::wgpu;
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        .into_iter()
+        .map(|a| a.get_info())
+        .collect()
+}
+
+/// The name of a hardware (non-CPU) GPU adapter, if wgpu sees one.
+pub fn hardware_gpu_adapter() -> Option<String> {
+    use burn::tensor::wgpu::wgpu::DeviceType;
+    adapters()
+        .into_iter()
+        .find(|info| {
+            matches!(
+                info.device_type,
+                DeviceType::DiscreteGpu | DeviceType::IntegratedGpu | DeviceType::VirtualGpu
+            )
+        })
+        .map(|info| format!("{} [{:?}]", info.name, info.backend))
+}
+
+fn any_wgpu_adapter() -> Option<String> {
+    adapters()
+        .into_iter()
+        .next()
+        .map(|info| format!("{} [{:?}, {:?}]", info.name, info.backend, info.device_type))
+}
+
+/// wgpu's native adapter enumeration is a future that is ready at once; poll it to completion.
+fn block_on<F: std::future::Future>(future: F) -> F::Output {
+    let mut future = std::pin::pin!(future);
+    let mut cx = std::task::Context::from_waker(std::task::Waker::noop());
+    loop {
+        if let std::task::Poll::Ready(v) = future.as_mut().poll(&mut cx) {
+            return v;
+        }
+        std::thread::yield_now();
+    }
+}

@@ -1,0 +1,180 @@
+//! `vbpr collect`: roll out a behaviour policy in dm_control and write V-D4RL 84px HDF5
+//! shards (501 rows per full episode, reset row first) that `vbpr pretrain` reads, plus a
+//! dataset card. Shards are written as soon as their episodes are done.
+
+use super::distraction::{Distraction, DistractionMode};
+use super::eval::mean_std;
+use super::policy::PolicySpec;
+use super::rollout::{episode_seed, run_pool, FULL_EPISODE_STEPS};
+use super::server::EnvSpec;
+use crate::data::writer::{write_hdf5_shard, EpisodeRows};
+use anyhow::{bail, Result};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug)]
+pub struct CollectArgs {
+    pub task: String,
+    pub policy: PolicySpec,
+    pub episodes: usize,
+    pub distraction: Distraction,
+    pub seed: u64,
+    pub out: PathBuf,
+    /// With a level, shards go to V-D4RL's layout under `out` (see `dataset_dir`).
+    pub level: Option<String>,
+    pub shard_episodes: usize,
+    pub workers: usize,
+    pub max_steps: usize,
+    pub backgrounds: Option<PathBuf>,
+    pub quiet: bool,
+}
+
+impl CollectArgs {
+    pub fn new(task: &str, policy: PolicySpec, episodes: usize, out: PathBuf) -> Self {
+        CollectArgs {
+            task: task.to_string(),
+            policy,
+            episodes,
+            distraction: Distraction::none(),
+            seed: 0,
+            out,
+            level: None,
+            shard_episodes: 250,
+            workers: 1,
+            max_steps: FULL_EPISODE_STEPS,
+            backgrounds: None,
+            quiet: false,
+        }
+    }
+}
+
+/// Where shards go: `out` itself, or with a level `out/main/<task>/<level>/84px`, or for a
+/// `train:<d>` distraction `out/distracting/<domain>_<level>/84px/<d>` (V-D4RL's layout).
+pub fn dataset_dir(
+    out: &Path,
+    task: &str,
+    level: Option<&str>,
+    distraction: &Distraction,
+) -> Result<PathBuf> {
+    let Some(level) = level else {
+        return Ok(out.to_path_buf());
+    };
+    Ok(match distraction.mode {
+        DistractionMode::None => out.join("main").join(task).join(level).join("84px"),
+        DistractionMode::Train(d) => {
+            let (domain, _) = super::split_task(task)?;
+            out.join("distracting")
+                .join(format!("{domain}_{level}"))
+                .join("84px")
+                .join(d.name())
+        }
+        DistractionMode::Test(_) => bail!(
+            "datasets are recorded with a fixed distraction: use train:<level>, not test:<level>"
+        ),
+    })
+}
+
+#[derive(Debug, serde::Serialize)]
+pub struct DatasetCard {
+    pub task: String,
+    pub level: Option<String>,
+    pub policy: String,
+    pub noise: Option<f64>,
+    pub distraction: String,
+    pub episodes: usize,
+    pub transitions: usize,
+    pub return_mean: f64,
+    pub return_std: f64,
+    pub seed: u64,
+    pub max_steps: usize,
+    pub shards: Vec<String>,
+    pub vbpr_version: String,
+}
+
+pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
+    if args.episodes == 0 || args.shard_episodes == 0 {
+        bail!("--episodes and --shard-episodes must be at least 1");
+    }
+    args.distraction.server_json(args.backgrounds.as_ref())?;
+    let dir = dataset_dir(
+        &args.out,
+        &args.task,
+        args.level.as_deref(),
+        &args.distraction,
+    )?;
+    std::fs::create_dir_all(&dir)?;
+    let jobs: Vec<u64> = (0..args.episodes as u64).collect();
+    let bar = (!args.quiet).then(|| crate::progress::bar(jobs.len() as u64, "episodes"));
+    let mut pending: BTreeMap<usize, EpisodeRows> = BTreeMap::new();
+    let mut returns = vec![f64::NAN; args.episodes];
+    let mut shards = Vec::new();
+    let (mut transitions, mut next_shard) = (0usize, 0usize);
+    let n_shards = args.episodes.div_ceil(args.shard_episodes);
+    let outcome = run_pool(
+        &jobs,
+        args.workers,
+        &args.policy,
+        args.seed,
+        |&e| {
+            EnvSpec::vd4rl(
+                &args.task,
+                episode_seed(args.seed, e),
+                args.distraction.clone(),
+                args.backgrounds.clone(),
+            )
+        },
+        |&e| e,
+        args.max_steps,
+        true,
+        |i, rollout| {
+            returns[i] = rollout.episode_return;
+            transitions += rollout.length;
+            pending.insert(i, rollout.rows.expect("recorded"));
+            // Write every shard whose episodes are all in.
+            while next_shard < n_shards {
+                let lo = next_shard * args.shard_episodes;
+                let hi = (lo + args.shard_episodes).min(args.episodes);
+                if !(lo..hi).all(|e| pending.contains_key(&e)) {
+                    break;
+                }
+                let eps: Vec<EpisodeRows> = (lo..hi).map(|e| pending.remove(&e).unwrap()).collect();
+                let name = format!("{next_shard:03}_{}_{}.hdf5", args.task, args.policy.slug());
+                write_hdf5_shard(
+                    &dir.join(&name),
+                    [3, 84, 84],
+                    eps[0].actions.len() / eps[0].rows(),
+                    &eps,
+                )?;
+                shards.push(name);
+                next_shard += 1;
+            }
+            if let Some(b) = &bar {
+                b.inc(1);
+                b.set_message(format!("return {:.1}", rollout.episode_return));
+            }
+            Ok(())
+        },
+    );
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    outcome?;
+    let (return_mean, return_std) = mean_std(&returns);
+    let card = DatasetCard {
+        task: args.task.clone(),
+        level: args.level.clone(),
+        policy: args.policy.name(),
+        noise: None,
+        distraction: args.distraction.label(),
+        episodes: args.episodes,
+        transitions,
+        return_mean,
+        return_std,
+        seed: args.seed,
+        max_steps: args.max_steps,
+        shards,
+        vbpr_version: crate::version().to_string(),
+    };
+    crate::config::write_json(&dir.join("dataset_card.json"), &card)?;
+    Ok(card)
+}

@@ -1,0 +1,35 @@
+//! The real environment: DeepMind Control Suite through a Python subprocess (the env server),
+//! V-D4RL's distraction settings, and the two jobs built on it — collecting datasets and
+//! evaluating policies.
+
+pub mod collect;
+pub mod distraction;
+pub mod eval;
+pub mod policy;
+pub mod rollout;
+pub mod server;
+
+pub use distraction::{Distraction, DistractionKind, DistractionLevel, DistractionMode};
+pub use server::{EnvServer, EnvSpec, Observation, StepResult};
+
+/// dm_control `(domain, task)` of a task name such as `cheetah_run` or `ball_in_cup_catch`.
+pub fn split_task(name: &str) -> anyhow::Result<(String, String)> {
+    for domain in ["ball_in_cup", "point_mass", "manipulator"] {
+        if let Some(task) = name.strip_prefix(domain).and_then(|r| r.strip_prefix('_')) {
+            return Ok((domain.to_string(), task.to_string()));
+        }
+    }
+    match name.split_once('_') {
+        Some((d, t)) if !d.is_empty() && !t.is_empty() => Ok((d.to_string(), t.to_string())),
+        _ => anyhow::bail!("task '{name}' is not of the form <domain>_<task> (e.g. cheetah_run)"),
+    }
+}
+
+/// V-D4RL renders camera 0, except quadruped (camera 2).
+pub fn default_camera(domain: &str) -> i64 {
+    if domain == "quadruped" {
+        2
+    } else {
+        0
+    }
+}

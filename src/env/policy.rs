@@ -1,0 +1,136 @@
+//! Policies that act in the env server: baselines (uniform random, zero) and, from `vbpr
+//! train`, trained agents loaded from a run directory.
+
+use anyhow::{bail, Result};
+use rand::Rng;
+use std::collections::VecDeque;
+use std::path::PathBuf;
+
+/// The last `stack` frames (3 × H × W each), oldest first, as the agents see them. At an
+/// episode start the first frame fills the whole stack, as in V-D4RL's FrameStackWrapper.
+#[derive(Clone, Debug)]
+pub struct FrameStack {
+    frames: VecDeque<Vec<u8>>,
+    stack: usize,
+}
+
+impl FrameStack {
+    pub fn new(stack: usize) -> Self {
+        FrameStack {
+            frames: VecDeque::with_capacity(stack),
+            stack,
+        }
+    }
+    pub fn reset(&mut self, first: &[u8]) {
+        self.frames.clear();
+        for _ in 0..self.stack {
+            self.frames.push_back(first.to_vec());
+        }
+    }
+    pub fn push(&mut self, frame: &[u8]) {
+        if self.frames.len() == self.stack {
+            self.frames.pop_front();
+        }
+        self.frames.push_back(frame.to_vec());
+    }
+    /// (3·stack, H, W) bytes.
+    pub fn stacked(&self) -> Vec<u8> {
+        self.frames.iter().flatten().copied().collect()
+    }
+}
+
+/// What a policy sees at each step.
+pub struct PolicyInput<'a> {
+    pub frames: &'a FrameStack,
+    pub state: &'a [f32],
+}
+
+pub trait Policy: Send {
+    /// Called before each episode with its index, so that stochastic policies are reproducible
+    /// whatever worker runs the episode.
+    fn begin_episode(&mut self, seed: u64, episode: u64);
+    fn act(&mut self, input: &PolicyInput) -> Result<Vec<f32>>;
+}
+
+/// Which policy to run, as given on the command line.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PolicySpec {
+    Random,
+    Zero,
+    /// A `vbpr train` run directory.
+    Run(PathBuf),
+}
+
+impl PolicySpec {
+    pub fn parse(s: &str) -> Self {
+        match s {
+            "random" => Self::Random,
+            "zero" => Self::Zero,
+            dir => Self::Run(PathBuf::from(dir)),
+        }
+    }
+    pub fn name(&self) -> String {
+        match self {
+            Self::Random => "random".into(),
+            Self::Zero => "zero".into(),
+            Self::Run(dir) => dir.display().to_string(),
+        }
+    }
+    /// Short name for file names.
+    pub fn slug(&self) -> String {
+        match self {
+            Self::Run(dir) => dir
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_else(|| "policy".into()),
+            other => other.name(),
+        }
+    }
+    pub fn build(&self, action_dim: usize) -> Result<Box<dyn Policy>> {
+        Ok(match self {
+            Self::Random => Box::new(RandomPolicy {
+                action_dim,
+                rng: crate::rng::rng_for(0, 0, 0),
+            }),
+            Self::Zero => Box::new(ZeroPolicy { action_dim }),
+            Self::Run(dir) => {
+                if !dir.is_dir() {
+                    bail!(
+                        "{}: policy is not random, zero or a run directory",
+                        dir.display()
+                    );
+                }
+                bail!("{}: no trained policy in this directory (policies are written by `vbpr train`)", dir.display())
+            }
+        })
+    }
+}
+
+/// Uniform actions in [−1, 1] (V-D4RL's "random" behaviour).
+pub struct RandomPolicy {
+    action_dim: usize,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl Policy for RandomPolicy {
+    fn begin_episode(&mut self, seed: u64, episode: u64) {
+        self.rng = crate::rng::rng_for(seed, crate::rng::stream::POLICY, episode);
+    }
+    fn act(&mut self, _: &PolicyInput) -> Result<Vec<f32>> {
+        Ok((0..self.action_dim)
+            .map(|_| self.rng.random_range(-1.0f32..=1.0))
+            .collect())
+    }
+}
+
+/// All-zero actions: a do-nothing baseline.
+pub struct ZeroPolicy {
+    action_dim: usize,
+}
+
+impl Policy for ZeroPolicy {
+    fn begin_episode(&mut self, _: u64, _: u64) {}
+    fn act(&mut self, _: &PolicyInput) -> Result<Vec<f32>> {
+        Ok(vec![0.0; self.action_dim])
+    }
+}

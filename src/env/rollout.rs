@@ -1,0 +1,158 @@
+//! Episodes in the env server, and a pool of servers that runs many of them in parallel.
+//! Each episode gets its own environment seed, so results do not depend on how many workers
+//! ran them or in which order.
+
+use super::policy::{FrameStack, Policy, PolicyInput, PolicySpec};
+use super::server::{EnvServer, EnvSpec};
+use crate::data::writer::EpisodeRows;
+use anyhow::{anyhow, Result};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc;
+
+/// Agent steps in a full DMC episode: 1000 physics steps at action repeat 2.
+pub const FULL_EPISODE_STEPS: usize = 500;
+
+/// The environment seed of episode `episode` of a run with seed `seed`.
+pub fn episode_seed(seed: u64, episode: u64) -> u64 {
+    seed * 10_000 + episode
+}
+
+#[derive(Clone, Debug)]
+pub struct Rollout {
+    pub episode_return: f64,
+    /// Agent steps taken.
+    pub length: usize,
+    /// The episode as V-D4RL rows (reset row first), when recording.
+    pub rows: Option<EpisodeRows>,
+}
+
+/// Run one episode from reset until the environment ends it or `max_steps` agent steps.
+pub fn run_episode(
+    server: &mut EnvServer,
+    policy: &mut dyn Policy,
+    max_steps: usize,
+    record: bool,
+) -> Result<Rollout> {
+    let a = server.info.action_dim;
+    let mut obs = server.reset()?;
+    let mut stack = FrameStack::new(3);
+    let mut rows = record.then(EpisodeRows::default);
+    let first = obs.frame.clone().unwrap_or_default();
+    stack.reset(&first);
+    if let Some(r) = rows.as_mut() {
+        r.frames.extend_from_slice(&first);
+        r.actions.extend(std::iter::repeat_n(0.0, a));
+        r.rewards.push(0.0);
+        r.discounts.push(1.0);
+    }
+    let (mut ret, mut length) = (0.0, 0);
+    while length < max_steps {
+        let action = policy.act(&PolicyInput {
+            frames: &stack,
+            state: &obs.state,
+        })?;
+        let step = server.step(&action)?;
+        length += 1;
+        ret += step.reward;
+        if let Some(frame) = &step.obs.frame {
+            stack.push(frame);
+        }
+        if let Some(r) = rows.as_mut() {
+            r.frames
+                .extend_from_slice(step.obs.frame.as_deref().unwrap_or_default());
+            r.actions.extend_from_slice(&action);
+            r.rewards.push(step.reward as f32);
+            r.discounts.push(step.discount as f32);
+        }
+        obs = step.obs;
+        if step.last {
+            break;
+        }
+    }
+    Ok(Rollout {
+        episode_return: ret,
+        length,
+        rows,
+    })
+}
+
+/// Run `jobs` episodes on `workers` env servers. `spec_of(job)` says which environment a job
+/// needs (a server is re-initialised between jobs); `done(job, rollout)` is called on this
+/// thread as each job finishes, so results reach disk as they come. The first error stops the
+/// pool (running episodes finish or fail) and is returned after `done` has seen every result
+/// that came before it.
+#[allow(clippy::too_many_arguments)]
+pub fn run_pool<J: Sync>(
+    jobs: &[J],
+    workers: usize,
+    policy: &PolicySpec,
+    policy_seed: u64,
+    spec_of: impl Fn(&J) -> EnvSpec + Sync,
+    episode_of: impl Fn(&J) -> u64 + Sync,
+    max_steps: usize,
+    record: bool,
+    mut done: impl FnMut(usize, Rollout) -> Result<()>,
+) -> Result<()> {
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let (tx, rx) = mpsc::channel::<(usize, Result<Rollout>)>();
+    std::thread::scope(|scope| -> Result<()> {
+        for _ in 0..workers.max(1).min(jobs.len().max(1)) {
+            let tx = tx.clone();
+            let (next, stop, spec_of, episode_of) = (&next, &stop, &spec_of, &episode_of);
+            scope.spawn(move || {
+                let mut server: Option<EnvServer> = None;
+                let mut pol: Option<Box<dyn Policy>> = None;
+                loop {
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    if i >= jobs.len() {
+                        break;
+                    }
+                    let result = (|| -> Result<Rollout> {
+                        let spec = spec_of(&jobs[i]);
+                        match server.as_mut() {
+                            Some(s) => s.reinit(&spec)?,
+                            None => server = Some(EnvServer::spawn(&spec)?),
+                        }
+                        let s = server.as_mut().unwrap();
+                        if pol.is_none() {
+                            pol = Some(policy.build(s.info.action_dim)?);
+                        }
+                        let p = pol.as_mut().unwrap();
+                        p.begin_episode(policy_seed, episode_of(&jobs[i]));
+                        run_episode(s, p.as_mut(), max_steps, record)
+                    })();
+                    let failed = result.is_err();
+                    if tx.send((i, result)).is_err() || failed {
+                        break;
+                    }
+                }
+                if let Some(s) = server {
+                    let _ = s.close();
+                }
+            });
+        }
+        drop(tx);
+        let mut first_error = None;
+        for (i, result) in rx {
+            match result {
+                Ok(rollout) if first_error.is_none() => {
+                    if let Err(e) = done(i, rollout) {
+                        stop.store(true, Ordering::Relaxed);
+                        first_error = Some(e);
+                    }
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    first_error.get_or_insert(e);
+                }
+            }
+        }
+        first_error.map_or(Ok(()), Err)
+    })
+    .map_err(|e| anyhow!("{e:#}"))
+}

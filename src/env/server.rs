@@ -1,0 +1,367 @@
+//! The env server client. vbpr ships `python/vbpr_env_server.py` inside the binary, writes it
+//! to its cache directory, and runs it with the dm_control venv's Python, talking a small
+//! binary protocol over stdin/stdout (see the script's docstring). One server = one process =
+//! one environment; run several for parallel rollouts.
+
+use super::distraction::Distraction;
+use anyhow::{anyhow, bail, Context, Result};
+use std::collections::VecDeque;
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::PathBuf;
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::sync::{Arc, Mutex};
+
+const SERVER_SOURCE: &str = include_str!("../../python/vbpr_env_server.py");
+
+const OP_INIT: u8 = 0x01;
+const OP_RESET: u8 = 0x02;
+const OP_STEP: u8 = 0x03;
+const OP_CLOSE: u8 = 0x04;
+const OP_PING: u8 = 0x05;
+
+/// What environment to run.
+#[derive(Clone, Debug)]
+pub struct EnvSpec {
+    /// dm_control task, e.g. `cheetah_run`.
+    pub task: String,
+    pub seed: u64,
+    pub image_size: usize,
+    pub action_repeat: usize,
+    /// Render frames (off for state-only work).
+    pub render: bool,
+    pub distraction: Distraction,
+    pub backgrounds: Option<PathBuf>,
+}
+
+impl EnvSpec {
+    /// V-D4RL's evaluation settings: 84×84 from camera 0, action repeat 2.
+    pub fn vd4rl(
+        task: &str,
+        seed: u64,
+        distraction: Distraction,
+        backgrounds: Option<PathBuf>,
+    ) -> Self {
+        EnvSpec {
+            task: task.to_string(),
+            seed,
+            image_size: 84,
+            action_repeat: 2,
+            render: true,
+            distraction,
+            backgrounds,
+        }
+    }
+
+    fn init_json(&self) -> Result<String> {
+        let (domain, task) = super::split_task(&self.task)?;
+        let camera = super::default_camera(&domain);
+        let json = serde_json::json!({
+            "domain": domain,
+            "task": task,
+            "seed": self.seed,
+            "height": self.image_size,
+            "width": self.image_size,
+            "camera": camera,
+            "action_repeat": self.action_repeat,
+            "render": self.render,
+            "distraction": self.distraction.server_json(self.backgrounds.as_ref())?,
+        });
+        Ok(json.to_string())
+    }
+}
+
+/// An observation: the frame (3 × H × W, channel-first) when rendering, and the
+/// proprioceptive state.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Observation {
+    pub frame: Option<Vec<u8>>,
+    pub state: Vec<f32>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    /// Reward summed over the repeated physics steps.
+    pub reward: f64,
+    pub discount: f64,
+    /// The episode ended (time limit in DMC).
+    pub last: bool,
+    pub obs: Observation,
+}
+
+#[derive(Clone, Debug, serde::Deserialize)]
+pub struct EnvInfo {
+    pub action_dim: usize,
+    pub state_dim: usize,
+    pub frame_shape: Option<[usize; 3]>,
+}
+
+pub struct EnvServer {
+    child: Child,
+    stdin: BufWriter<ChildStdin>,
+    stdout: BufReader<ChildStdout>,
+    stderr_tail: Arc<Mutex<VecDeque<String>>>,
+    label: String,
+    pub info: EnvInfo,
+}
+
+/// The Python with dm_control: `$VBPR_PYTHON`, else the venv scripts/setup.sh creates.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("VBPR_PYTHON").filter(|p| !p.is_empty()) {
+        return PathBuf::from(p);
+    }
+    cache_dir().join("venv/bin/python")
+}
+
+/// `$VBPR_CACHE`, else `$XDG_CACHE_HOME/vbpr`, else `~/.cache/vbpr`.
+pub fn cache_dir() -> PathBuf {
+    if let Some(p) = std::env::var_os("VBPR_CACHE").filter(|p| !p.is_empty()) {
+        return PathBuf::from(p);
+    }
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache")
+        });
+    base.join("vbpr")
+}
+
+/// Write the embedded server script (once per content) and return its path.
+fn server_script() -> Result<PathBuf> {
+    let hash = SERVER_SOURCE.bytes().fold(0xcbf29ce484222325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x100000001b3)
+    });
+    let dir = cache_dir();
+    let path = dir.join(format!("vbpr_env_server-{hash:016x}.py"));
+    if !path.is_file() {
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("{}: cannot create cache dir", dir.display()))?;
+        crate::metrics::write_atomic(&path, SERVER_SOURCE.as_bytes())?;
+    }
+    Ok(path)
+}
+
+impl EnvServer {
+    /// Start a server and load the environment.
+    pub fn spawn(spec: &EnvSpec) -> Result<Self> {
+        let label = format!("{} seed {}", spec.task, spec.seed);
+        let init = spec.init_json()?;
+        let py = python();
+        if !py.exists() {
+            bail!(
+                "{label}: the dm_control Python env is missing ({} not found): run `bash scripts/setup.sh` \
+                 or point $VBPR_PYTHON at a Python with mujoco==4.0.1 and dm-control==1.0.52",
+                py.display()
+            );
+        }
+        let script = server_script()?;
+        let mut cmd = Command::new(&py);
+        cmd.arg("-u")
+            .arg(&script)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        if std::env::var_os("MUJOCO_GL").is_none() {
+            cmd.env("MUJOCO_GL", "egl");
+        }
+        let mut child = cmd
+            .spawn()
+            .with_context(|| format!("{label}: cannot start {}", py.display()))?;
+        let stdin = BufWriter::new(child.stdin.take().expect("piped stdin"));
+        let stdout = BufReader::new(child.stdout.take().expect("piped stdout"));
+        let stderr = child.stderr.take().expect("piped stderr");
+        let stderr_tail = Arc::new(Mutex::new(VecDeque::new()));
+        let tail = stderr_tail.clone();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stderr)
+                .lines()
+                .map_while(Result::ok)
+            {
+                let mut t = tail.lock().unwrap();
+                if t.len() == 20 {
+                    t.pop_front();
+                }
+                t.push_back(line);
+            }
+        });
+        let mut server = EnvServer {
+            child,
+            stdin,
+            stdout,
+            stderr_tail,
+            label,
+            info: EnvInfo {
+                action_dim: 0,
+                state_dim: 0,
+                frame_shape: None,
+            },
+        };
+        server.info = server.init(&init)?;
+        Ok(server)
+    }
+
+    pub fn label(&self) -> &str {
+        &self.label
+    }
+
+    /// Replace the environment (e.g. a new seed for the next episode) in the same process.
+    pub fn reinit(&mut self, spec: &EnvSpec) -> Result<()> {
+        self.label = format!("{} seed {}", spec.task, spec.seed);
+        let init = spec.init_json()?;
+        self.info = self.init(&init)?;
+        Ok(())
+    }
+
+    fn init(&mut self, json: &str) -> Result<EnvInfo> {
+        let mut msg = vec![OP_INIT];
+        msg.extend((json.len() as u32).to_le_bytes());
+        msg.extend(json.as_bytes());
+        self.request(&msg)?;
+        let text = self.read_blob()?;
+        serde_json::from_slice(&text).map_err(|e| anyhow!("{}: bad INIT reply ({e})", self.label))
+    }
+
+    pub fn reset(&mut self) -> Result<Observation> {
+        self.request(&[OP_RESET])?;
+        self.read_observation()
+    }
+
+    pub fn step(&mut self, action: &[f32]) -> Result<StepResult> {
+        if action.len() != self.info.action_dim {
+            bail!(
+                "{}: action has {} values, the task takes {}",
+                self.label,
+                action.len(),
+                self.info.action_dim
+            );
+        }
+        let mut msg = Vec::with_capacity(5 + 4 * action.len());
+        msg.push(OP_STEP);
+        msg.extend((action.len() as u32).to_le_bytes());
+        for a in action {
+            msg.extend(a.to_le_bytes());
+        }
+        self.request(&msg)?;
+        let mut head = [0u8; 17];
+        self.read_exact(&mut head)?;
+        let reward = f64::from_le_bytes(head[0..8].try_into().unwrap());
+        let discount = f64::from_le_bytes(head[8..16].try_into().unwrap());
+        let last = head[16] != 0;
+        let obs = self.read_observation()?;
+        Ok(StepResult {
+            reward,
+            discount,
+            last,
+            obs,
+        })
+    }
+
+    /// A protocol round trip with no work (measures the pipe overhead).
+    pub fn ping(&mut self) -> Result<()> {
+        self.request(&[OP_PING])
+    }
+
+    pub fn close(mut self) -> Result<()> {
+        let _ = self.request(&[OP_CLOSE]);
+        let _ = self.child.wait();
+        Ok(())
+    }
+
+    /// Send a request and read the status byte; an error status becomes the server's message.
+    fn request(&mut self, msg: &[u8]) -> Result<()> {
+        if let Err(e) = self.stdin.write_all(msg).and_then(|_| self.stdin.flush()) {
+            return Err(self.died(&e.to_string()));
+        }
+        let mut status = [0u8; 1];
+        self.read_exact(&mut status)?;
+        match status[0] {
+            0 => Ok(()),
+            _ => {
+                let text = self.read_blob()?;
+                bail!("{}: {}", self.label, String::from_utf8_lossy(&text))
+            }
+        }
+    }
+
+    fn read_exact(&mut self, buf: &mut [u8]) -> Result<()> {
+        self.stdout
+            .read_exact(buf)
+            .map_err(|e| self.died(&e.to_string()))
+    }
+
+    fn read_blob(&mut self) -> Result<Vec<u8>> {
+        let mut len = [0u8; 4];
+        self.read_exact(&mut len)?;
+        let mut buf = vec![0u8; u32::from_le_bytes(len) as usize];
+        self.read_exact(&mut buf)?;
+        Ok(buf)
+    }
+
+    fn read_observation(&mut self) -> Result<Observation> {
+        let mut has = [0u8; 1];
+        self.read_exact(&mut has)?;
+        let frame = if has[0] != 0 {
+            let [c, h, w] = self
+                .info
+                .frame_shape
+                .ok_or_else(|| anyhow!("{}: frame without a shape", self.label))?;
+            let mut f = vec![0u8; c * h * w];
+            self.read_exact(&mut f)?;
+            Some(f)
+        } else {
+            None
+        };
+        let mut n = [0u8; 4];
+        self.read_exact(&mut n)?;
+        let mut raw = vec![0u8; 4 * u32::from_le_bytes(n) as usize];
+        self.read_exact(&mut raw)?;
+        let state = raw
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        Ok(Observation { frame, state })
+    }
+
+    /// The error for a server that stopped answering: its exit status and last stderr line.
+    fn died(&mut self, io_error: &str) -> anyhow::Error {
+        // Give the stderr reader a moment to collect the dying words.
+        let status = (0..50)
+            .find_map(|_| match self.child.try_wait() {
+                Ok(Some(s)) => Some(s.to_string()),
+                _ => {
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                    None
+                }
+            })
+            .unwrap_or_else(|| "still running".into());
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let last = self
+            .stderr_tail
+            .lock()
+            .unwrap()
+            .iter()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .cloned()
+            .unwrap_or_default();
+        let last = if last.is_empty() {
+            String::new()
+        } else {
+            format!(": {last}")
+        };
+        anyhow!(
+            "env server for {} died ({status}; {io_error}){last}",
+            self.label
+        )
+    }
+}
+
+impl Drop for EnvServer {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}

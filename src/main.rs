@@ -1,0 +1,377 @@
+//! The `vbpr` command line: a thin layer that parses flags into the library's argument structs.
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use vbpr::config::{load_json, BprConfig};
+use vbpr::device::DeviceChoice;
+
+#[derive(Parser)]
+#[command(
+    name = "vbpr",
+    version,
+    about = "Offline RL from pixels on V-D4RL: BPR pretraining and evaluation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Pretrain a BPR encoder on a dataset.
+    Pretrain {
+        /// Dataset name (e.g. cheetah_run_medium_expert; see datasets.md) or a shard directory.
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// JSON config (defaults: configs/bpr.json's values).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        steps: Option<u64>,
+        #[arg(long)]
+        batch_size: Option<usize>,
+        #[arg(long)]
+        lr: Option<f64>,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long, default_value = "auto")]
+        device: DeviceChoice,
+        /// Output directory (default runs/<dataset>/bpr-<seed>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Continue from the last checkpoint in --out.
+        #[arg(long)]
+        resume: bool,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Load a dataset and print what it holds.
+    Inspect {
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+    },
+    /// Write the built-in synthetic dataset (V-D4RL 84px layout) to a directory.
+    Synth {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 2)]
+        shards: usize,
+        #[arg(long, default_value_t = 4)]
+        episodes_per_shard: usize,
+        #[arg(long, default_value_t = 101)]
+        rows_per_episode: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// End-to-end run on the built-in dataset: generate it, pretrain BPR briefly, report.
+    Demo {
+        #[arg(long, default_value = "runs/demo")]
+        out: PathBuf,
+        #[arg(long, default_value_t = 150)]
+        steps: u64,
+        #[arg(long, default_value = "auto")]
+        device: DeviceChoice,
+    },
+    /// Roll out a policy in dm_control and write V-D4RL 84px HDF5 shards.
+    Collect {
+        /// dm_control task, e.g. cheetah_run.
+        #[arg(long)]
+        task: String,
+        /// random, zero, or a `vbpr train` run directory.
+        #[arg(long)]
+        policy: String,
+        #[arg(long)]
+        episodes: usize,
+        /// none, train:<level>[:kinds] (kinds joined by +: color+camera+background).
+        #[arg(long, default_value = "none")]
+        distraction: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// Write into V-D4RL's layout under --out (main/<task>/<level>/84px).
+        #[arg(long)]
+        level: Option<String>,
+        #[arg(long, default_value_t = 250)]
+        shard_episodes: usize,
+        #[arg(long, default_value_t = 1)]
+        workers: usize,
+        /// Agent steps per episode (a full DMC episode is 500).
+        #[arg(long, default_value_t = 500)]
+        max_steps: usize,
+        /// Folder of background videos (DAVIS layout); else $VBPR_BACKGROUNDS.
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Evaluate a policy in dm_control, clean and under distractions.
+    Eval {
+        #[arg(long)]
+        task: String,
+        /// random, zero, or a `vbpr train` run directory.
+        #[arg(long)]
+        policy: String,
+        #[arg(long, default_value_t = 10)]
+        episodes: usize,
+        /// Comma-separated: none, train:<level>, test:<level> (optionally :color+camera+background).
+        #[arg(long, default_value = "none")]
+        distraction: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value_t = 1)]
+        workers: usize,
+        /// JSONL output, one line per episode.
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 500)]
+        max_steps: usize,
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Speed figures: BPR updates/s per device and batch size, dataset load speed.
+    Bench {
+        /// Comma-separated: cpu, gpu.
+        #[arg(long, default_value = "cpu", value_delimiter = ',')]
+        devices: Vec<DeviceChoice>,
+        #[arg(long, default_value = "32,256", value_delimiter = ',')]
+        batch_sizes: Vec<usize>,
+        #[arg(long, default_value_t = 2)]
+        warmup: u64,
+        #[arg(long, default_value_t = 5)]
+        steps: u64,
+        #[arg(long, default_value_t = 4)]
+        load_shards: usize,
+    },
+}
+
+fn main() {
+    if let Err(e) = run(Cli::parse()) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Pretrain {
+            dataset,
+            data_dir,
+            config,
+            steps,
+            batch_size,
+            lr,
+            seed,
+            device,
+            out,
+            resume,
+            quiet,
+        } => {
+            let mut cfg: BprConfig = match &config {
+                Some(path) => load_json(path)?,
+                None => BprConfig::default(),
+            };
+            if let Some(v) = steps {
+                cfg.steps = v;
+            }
+            if let Some(v) = batch_size {
+                cfg.batch_size = v;
+            }
+            if let Some(v) = lr {
+                cfg.lr = v;
+            }
+            if let Some(v) = seed {
+                cfg.seed = v;
+            }
+            let summary = vbpr::train::pretrain(vbpr::train::PretrainArgs {
+                dataset,
+                data_dir,
+                config: cfg,
+                device,
+                out,
+                resume,
+                quiet,
+            })?;
+            print_summary(&summary);
+        }
+        Command::Inspect { dataset, data_dir } => {
+            let spec = vbpr::data::resolve_dataset(&dataset, data_dir.as_deref())?;
+            let (store, report) =
+                vbpr::data::FrameStore::load(&spec.files, spec.format, Default::default())?;
+            println!(
+                "{}: {} shard(s), format {:?}, task {}",
+                spec.dir.display(),
+                spec.files.len(),
+                spec.format,
+                spec.task.as_deref().unwrap_or("?")
+            );
+            println!("{report}");
+            println!(
+                "frame {:?}, action dim {}",
+                store.frame_shape(),
+                store.action_dim()
+            );
+        }
+        Command::Synth {
+            out,
+            shards,
+            episodes_per_shard,
+            rows_per_episode,
+            seed,
+        } => {
+            let spec = vbpr::synthetic::SyntheticSpec {
+                shards,
+                episodes_per_shard,
+                rows_per_episode,
+                seed,
+                ..Default::default()
+            };
+            let files = vbpr::synthetic::write_synthetic_dataset(&out, &spec)?;
+            println!("wrote {} shard(s) to {}", files.len(), out.display());
+        }
+        Command::Demo { out, steps, device } => demo(out, steps, device)?,
+        Command::Collect {
+            task,
+            policy,
+            episodes,
+            distraction,
+            seed,
+            out,
+            level,
+            shard_episodes,
+            workers,
+            max_steps,
+            backgrounds,
+            quiet,
+        } => {
+            use vbpr::env::{
+                collect, distraction::backgrounds_dir, policy::PolicySpec, Distraction,
+            };
+            let args = collect::CollectArgs {
+                distraction: Distraction::parse(&distraction)?,
+                seed,
+                level,
+                shard_episodes,
+                workers,
+                max_steps,
+                backgrounds: backgrounds_dir(backgrounds),
+                quiet,
+                ..collect::CollectArgs::new(&task, PolicySpec::parse(&policy), episodes, out)
+            };
+            let card = collect::run_collect(&args)?;
+            println!(
+                "collected {} episodes ({} transitions) of {} with {}: return {:.1} ± {:.1}",
+                card.episodes,
+                card.transitions,
+                card.task,
+                card.policy,
+                card.return_mean,
+                card.return_std
+            );
+            println!(
+                "shards in {}",
+                collect::dataset_dir(&args.out, &task, args.level.as_deref(), &args.distraction)?
+                    .display()
+            );
+        }
+        Command::Eval {
+            task,
+            policy,
+            episodes,
+            distraction,
+            seed,
+            workers,
+            out,
+            max_steps,
+            backgrounds,
+            quiet,
+        } => {
+            use vbpr::env::{distraction::backgrounds_dir, eval, policy::PolicySpec, Distraction};
+            let args = eval::EvalArgs {
+                episodes,
+                distractions: Distraction::parse_list(&distraction)?,
+                seed,
+                workers,
+                max_steps,
+                backgrounds: backgrounds_dir(backgrounds),
+                quiet,
+                ..eval::EvalArgs::new(&task, PolicySpec::parse(&policy), out.clone())
+            };
+            let results = eval::run_eval(&args)?;
+            print!("{}", eval::summary_table(&results));
+            println!("episodes in {}", out.display());
+        }
+        Command::Bench {
+            devices,
+            batch_sizes,
+            warmup,
+            steps,
+            load_shards,
+        } => {
+            vbpr::bench::run(&vbpr::bench::BenchArgs {
+                devices,
+                batch_sizes,
+                warmup,
+                steps,
+                load_shards,
+            })?;
+        }
+    }
+    Ok(())
+}
+
+fn print_summary(s: &vbpr::train::PretrainSummary) {
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+    println!("BPR pretraining: {} updates on {}", s.steps, s.device);
+    println!(
+        "  loss {} -> {}   effective dim {}   {:.2} updates/s",
+        fmt(s.first_loss),
+        fmt(s.final_loss),
+        s.final_zeta.map_or("-".into(), |z| z.to_string()),
+        s.updates_per_s
+    );
+    println!("  results in {}", s.out_dir.display());
+}
+
+fn demo(out: PathBuf, steps: u64, device: DeviceChoice) -> Result<()> {
+    let data = out.join("data");
+    if data.exists() {
+        std::fs::remove_dir_all(&data)?;
+    }
+    let spec = vbpr::synthetic::SyntheticSpec::default();
+    vbpr::synthetic::write_synthetic_dataset(&data, &spec)?;
+    eprintln!(
+        "demo: wrote the built-in synthetic dataset to {}",
+        data.display()
+    );
+    let run_dir = out.join("bpr-0");
+    if run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir)?;
+    }
+    let cfg = BprConfig {
+        steps,
+        batch_size: 32,
+        log_every: 10,
+        zeta_every: 50,
+        checkpoint_every: 50,
+        ..BprConfig::default()
+    };
+    let summary = vbpr::train::pretrain(vbpr::train::PretrainArgs {
+        dataset: data.display().to_string(),
+        data_dir: None,
+        config: cfg,
+        device,
+        out: Some(run_dir),
+        resume: false,
+        quiet: false,
+    })?;
+    print_summary(&summary);
+    Ok(())
+}

@@ -1,0 +1,155 @@
+//! The BPR encoder and predictor.
+//!
+//! Encoder (DrQ-v2's conv stack plus BPR's 256-d head): obs/255 − 0.5 → Conv 3×3 (9→32,
+//! stride 2) → three Conv 3×3 (32→32) with ReLU → flatten (32·35·35 at 84 px) → Linear →
+//! LayerNorm → tanh. Predictor: Linear-ReLU-Linear-ReLU-Linear-tanh to the action dimension.
+
+use super::init::{orthogonal_conv, orthogonal_linear, zeros};
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::tensor::activation::{relu, tanh};
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+/// Shapes of the encoder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct EncoderConfig {
+    /// Side of the square input image (84 for V-D4RL's 84px data).
+    pub image_size: usize,
+    /// Stacked channels: 3 × frame stack.
+    pub in_channels: usize,
+    pub conv_channels: usize,
+    pub feature_dim: usize,
+}
+
+impl EncoderConfig {
+    /// Side of the last conv map: stride-2 conv, then three valid 3×3 convs.
+    pub fn conv_out_size(&self) -> usize {
+        (self.image_size - 3) / 2 + 1 - 6
+    }
+    /// Length of the flattened conv features (39200 at 84 px).
+    pub fn repr_dim(&self) -> usize {
+        self.conv_channels * self.conv_out_size().pow(2)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Encoder {
+    pub convs: Vec<Conv2d>,
+    pub trunk: Linear,
+    pub norm: LayerNorm,
+}
+
+fn conv(c_in: usize, c_out: usize, stride: usize, rng: &mut impl Rng, device: &Device) -> Conv2d {
+    let mut conv = Conv2dConfig::new([c_in, c_out], [3, 3])
+        .with_stride([stride, stride])
+        .with_initializer(Initializer::Zeros)
+        .init(device);
+    conv.weight = orthogonal_conv(rng, c_out, c_in, 3, std::f64::consts::SQRT_2, device);
+    conv.bias = Some(zeros(c_out, device));
+    conv
+}
+
+/// A Linear layer with DrQ-v2's orthogonal weight and zero bias.
+pub fn linear(d_in: usize, d_out: usize, rng: &mut impl Rng, device: &Device) -> Linear {
+    let mut layer = LinearConfig::new(d_in, d_out)
+        .with_initializer(Initializer::Zeros)
+        .init(device);
+    layer.weight = orthogonal_linear(rng, d_in, d_out, device);
+    layer
+}
+
+impl Encoder {
+    pub fn new(cfg: &EncoderConfig, rng: &mut impl Rng, device: &Device) -> Self {
+        let c = cfg.conv_channels;
+        let convs = vec![
+            conv(cfg.in_channels, c, 2, rng, device),
+            conv(c, c, 1, rng, device),
+            conv(c, c, 1, rng, device),
+            conv(c, c, 1, rng, device),
+        ];
+        Encoder {
+            convs,
+            trunk: linear(cfg.repr_dim(), cfg.feature_dim, rng, device),
+            norm: LayerNormConfig::new(cfg.feature_dim).init(device),
+        }
+    }
+
+    /// Flattened conv features of raw pixel values (0..255), shape (B, repr_dim).
+    pub fn conv_features(&self, pixels: Tensor<4>) -> Tensor<2> {
+        let mut x = pixels.div_scalar(255.0).sub_scalar(0.5);
+        for conv in &self.convs {
+            x = relu(conv.forward(x));
+        }
+        x.flatten(1, 3)
+    }
+
+    /// The 256-d state features of raw pixel values.
+    pub fn forward(&self, pixels: Tensor<4>) -> Tensor<2> {
+        tanh(
+            self.norm
+                .forward(self.trunk.forward(self.conv_features(pixels))),
+        )
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Predictor {
+    pub layers: Vec<Linear>,
+}
+
+impl Predictor {
+    pub fn new(
+        feature_dim: usize,
+        hidden: usize,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        Predictor {
+            layers: vec![
+                linear(feature_dim, hidden, rng, device),
+                linear(hidden, hidden, rng, device),
+                linear(hidden, action_dim, rng, device),
+            ],
+        }
+    }
+
+    pub fn forward(&self, features: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        let mut x = features;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = layer.forward(x);
+            x = if i < last { relu(x) } else { tanh(x) };
+        }
+        x
+    }
+}
+
+/// Encoder and predictor, trained together by one optimizer during BPR pretraining.
+#[derive(Module, Debug)]
+pub struct BprModel {
+    pub encoder: Encoder,
+    pub predictor: Predictor,
+}
+
+impl BprModel {
+    pub fn new(
+        cfg: &EncoderConfig,
+        hidden: usize,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        BprModel {
+            encoder: Encoder::new(cfg, rng, device),
+            predictor: Predictor::new(cfg.feature_dim, hidden, action_dim, rng, device),
+        }
+    }
+
+    /// Predicted action (before normalisation) for raw pixel observations.
+    pub fn forward(&self, pixels: Tensor<4>) -> Tensor<2> {
+        self.predictor.forward(self.encoder.forward(pixels))
+    }
+}

@@ -1,0 +1,6 @@
+//! Networks: the pixel encoder, the BPR action predictor, and DrQ-v2's initialisation.
+
+pub mod encoder;
+pub mod init;
+
+pub use encoder::{BprModel, Encoder, EncoderConfig, Predictor};

@@ -1,0 +1,7 @@
+//! Training objectives and representation diagnostics.
+
+pub mod bpr;
+pub mod effective_dim;
+
+pub use bpr::bpr_loss;
+pub use effective_dim::{effective_dimension, singular_values};

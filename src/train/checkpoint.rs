@@ -1,0 +1,47 @@
+//! Atomic checkpoint directories. A checkpoint is written whole into `checkpoint.tmp/`, then
+//! swapped in by renames, so at any instant `checkpoint/` (or, in the instant of the swap,
+//! `checkpoint.old/`) holds a complete one.
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+
+pub const STATE_FILE: &str = "state.json";
+
+pub fn dir(out: &Path) -> PathBuf {
+    out.join("checkpoint")
+}
+
+/// Write a checkpoint with `fill(tmp_dir)`, then swap it in.
+pub fn save(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let tmp = out.join("checkpoint.tmp");
+    let old = out.join("checkpoint.old");
+    let cur = dir(out);
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)
+            .with_context(|| format!("{}: cannot remove", tmp.display()))?;
+    }
+    std::fs::create_dir_all(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
+    fill(&tmp)?;
+    if !tmp.join(STATE_FILE).exists() {
+        bail!("{}: checkpoint has no {STATE_FILE}", tmp.display());
+    }
+    if cur.exists() {
+        if old.exists() {
+            std::fs::remove_dir_all(&old).ok();
+        }
+        std::fs::rename(&cur, &old).with_context(|| format!("{}: cannot rotate", cur.display()))?;
+    }
+    std::fs::rename(&tmp, &cur)
+        .with_context(|| format!("{}: cannot move into place", cur.display()))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).ok();
+    }
+    Ok(())
+}
+
+/// The directory of the newest complete checkpoint, if any.
+pub fn latest(out: &Path) -> Option<PathBuf> {
+    [dir(out), out.join("checkpoint.old")]
+        .into_iter()
+        .find(|d| d.join(STATE_FILE).is_file())
+}

@@ -1,0 +1,97 @@
+//! Shared test helpers: fixtures written by h5py/numpy (scripts/make_fixtures.py), generated
+//! once per test binary into a temporary directory.
+#![allow(dead_code)]
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+
+pub struct Fixtures {
+    pub root: PathBuf,
+    pub manifest: Value,
+}
+
+/// The Python of vbpr's venv (scripts/setup.sh), or `$VBPR_PYTHON`.
+pub fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("VBPR_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let home = std::env::var_os("HOME")
+        .map(PathBuf::from)
+        .unwrap_or_default();
+    home.join(".cache/vbpr/venv/bin/python")
+}
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn fixtures() -> &'static Fixtures {
+    static FIXTURES: OnceLock<Fixtures> = OnceLock::new();
+    FIXTURES.get_or_init(|| {
+        let exe = std::env::current_exe().unwrap();
+        let tag = exe.file_stem().unwrap().to_string_lossy().to_string();
+        let root = std::env::temp_dir().join(format!("vbpr-fixtures-{tag}-{}", std::process::id()));
+        let py = python();
+        assert!(
+            py.exists(),
+            "{} not found: run `bash scripts/setup.sh` first",
+            py.display()
+        );
+        let status = Command::new(&py)
+            .arg(repo().join("scripts/make_fixtures.py"))
+            .arg(&root)
+            .status()
+            .expect("run make_fixtures.py");
+        assert!(status.success(), "make_fixtures.py failed");
+        let manifest =
+            serde_json::from_str(&std::fs::read_to_string(root.join("manifest.json")).unwrap())
+                .unwrap();
+        Fixtures { root, manifest }
+    })
+}
+
+impl Fixtures {
+    pub fn data_dir(&self) -> PathBuf {
+        self.root.join("data")
+    }
+    pub fn dataset(&self, key: &str) -> &Value {
+        &self.manifest["datasets"][key]
+    }
+    pub fn golden(&self) -> &Value {
+        &self.manifest["golden"]
+    }
+}
+
+pub fn f32s(v: &Value) -> Vec<f32> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .flat_map(|x| match x.as_array() {
+            Some(row) => row
+                .iter()
+                .map(|y| y.as_f64().unwrap() as f32)
+                .collect::<Vec<_>>(),
+            None => vec![x.as_f64().unwrap() as f32],
+        })
+        .collect()
+}
+
+/// The `vbpr` binary built for these tests.
+pub fn vbpr() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_vbpr"))
+}
+
+pub fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("vbpr-test-{name}-{}", std::process::id()));
+    if d.exists() {
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+pub fn read_text(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}

@@ -1,0 +1,190 @@
+//! Numerics against independent references: golden values computed by numpy
+//! (scripts/make_fixtures.py), and the CPU/tensor augmentation paths against each other.
+
+mod common;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use common::*;
+use vbpr::data::{random_shift_cpu, random_shift_tensor, sample_shifts, Shift};
+use vbpr::model::init::orthogonal;
+use vbpr::objective::{bpr_loss, effective_dimension, singular_values};
+
+fn cpu() -> Device {
+    Device::flex()
+}
+
+#[test]
+fn bpr_loss_matches_numpy() {
+    let g = &fixtures().golden()["bpr"];
+    let pred = f32s(&g["pred"]);
+    let action = f32s(&g["action"]);
+    let d = cpu();
+    let loss = bpr_loss(
+        Tensor::from_data(TensorData::new(pred, [8, 6]), &d),
+        Tensor::from_data(TensorData::new(action, [8, 6]), &d),
+    )
+    .into_scalar::<f32>() as f64;
+    let expected = g["loss"].as_f64().unwrap();
+    assert!(
+        (loss - expected).abs() < 1e-5,
+        "loss {loss} vs numpy {expected}"
+    );
+}
+
+#[test]
+fn bpr_loss_is_zero_for_parallel_and_four_for_opposite() {
+    let d = cpu();
+    let a = Tensor::<2>::from_data(
+        TensorData::new(vec![1.0f32, 2.0, -3.0, 0.5, 0.5, 0.5], [2, 3]),
+        &d,
+    );
+    let same = bpr_loss(a.clone().mul_scalar(0.1), a.clone()).into_scalar::<f32>();
+    let opposite = bpr_loss(a.clone().mul_scalar(-2.0), a).into_scalar::<f32>();
+    assert!(same.abs() < 1e-6, "{same}");
+    assert!((opposite - 4.0).abs() < 1e-5, "{opposite}");
+}
+
+#[test]
+fn bpr_loss_gradient_is_finite_at_zero_action() {
+    let d = cpu().autodiff();
+    let pred =
+        Tensor::<2>::from_data(TensorData::new(vec![0.3f32, -0.2, 0.1], [1, 3]), &d).require_grad();
+    let action = Tensor::<2>::zeros([1, 3], &d);
+    let loss = bpr_loss(pred.clone(), action);
+    let grads = loss.backward();
+    let g = pred
+        .grad(&grads)
+        .unwrap()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+}
+
+#[test]
+fn effective_dimension_matches_numpy_svd() {
+    let g = &fixtures().golden()["zeta"];
+    let z = f32s(&g["z"]);
+    let s = singular_values(&z, 64, 16);
+    let expected: Vec<f64> = g["singular_values"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for (a, b) in s.iter().zip(&expected) {
+        assert!((a - b).abs() < 1e-4 * b.max(1.0), "{s:?} vs {expected:?}");
+    }
+    assert_eq!(
+        effective_dimension(&z, 64, 16, 0.01) as u64,
+        g["srank_001"].as_u64().unwrap()
+    );
+    assert_eq!(
+        effective_dimension(&z, 64, 16, 0.1) as u64,
+        g["srank_01"].as_u64().unwrap()
+    );
+    // A rank-5 signal plus small noise: ζ at ε = 0.1 sees the 5 directions.
+    assert!(effective_dimension(&z, 64, 16, 0.1) <= 6);
+    assert_eq!(effective_dimension(&vec![0.0; 32], 4, 8, 0.01), 0);
+}
+
+#[test]
+fn random_shift_matches_numpy_pad_and_crop() {
+    let g = &fixtures().golden()["shift"];
+    let image: Vec<u8> = g["image"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as u8)
+        .collect();
+    let (size, pad) = (12, 4);
+    for (k, s) in g["shifts_dx_dy"].as_array().unwrap().iter().enumerate() {
+        let shift = Shift {
+            dx: s[0].as_u64().unwrap() as usize,
+            dy: s[1].as_u64().unwrap() as usize,
+        };
+        let mut out = vec![0u8; image.len()];
+        random_shift_cpu(&image, &mut out, size, shift, pad);
+        let expected: Vec<u8> = g["expected"][k]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as u8)
+            .collect();
+        assert_eq!(out, expected, "shift {shift:?}");
+    }
+}
+
+#[test]
+fn random_shift_cpu_and_tensor_agree_exactly() {
+    let (b, c, size, pad) = (6, 9, 20, 4);
+    let mut rng = vbpr::rng::rng_for(3, 7, 0);
+    use rand::Rng;
+    let bytes: Vec<u8> = (0..b * c * size * size).map(|_| rng.random()).collect();
+    let shifts = sample_shifts(&mut rng, b, pad);
+    assert!(shifts.iter().all(|s| s.dx <= 2 * pad && s.dy <= 2 * pad));
+    let mut cpu_out = vec![0u8; bytes.len()];
+    let plane = c * size * size;
+    for j in 0..b {
+        random_shift_cpu(
+            &bytes[j * plane..][..plane],
+            &mut cpu_out[j * plane..][..plane],
+            size,
+            shifts[j],
+            pad,
+        );
+    }
+    let d = cpu();
+    let x = Tensor::<4>::from_data(
+        TensorData::new(
+            bytes.iter().map(|&v| v as f32).collect::<Vec<_>>(),
+            [b, c, size, size],
+        ),
+        &d,
+    );
+    let t = random_shift_tensor(x, &shifts, pad)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    let t: Vec<u8> = t.into_iter().map(|v| v as u8).collect();
+    assert_eq!(t, cpu_out);
+    // Identity shift leaves the image unchanged; shifts draw every offset 0..=8.
+    let mut same = vec![0u8; plane];
+    random_shift_cpu(&bytes[..plane], &mut same, size, Shift::identity(pad), pad);
+    assert_eq!(same, bytes[..plane]);
+    let many = sample_shifts(&mut rng, 2000, pad);
+    for v in 0..=8 {
+        assert!(
+            many.iter().any(|s| s.dx == v) && many.iter().any(|s| s.dy == v),
+            "offset {v} never drawn"
+        );
+    }
+}
+
+#[test]
+fn orthogonal_init_is_orthogonal_with_gain() {
+    let mut rng = vbpr::rng::rng_for(0, 1, 0);
+    for (rows, cols, gain) in [(32usize, 81usize, std::f64::consts::SQRT_2), (300, 40, 1.0)] {
+        let w = orthogonal(&mut rng, rows, cols, gain);
+        let k = rows.min(cols);
+        // Gram of the short side must be gain² · I.
+        for i in 0..k {
+            for j in 0..k {
+                let dot: f64 = if rows <= cols {
+                    (0..cols)
+                        .map(|c| w[i * cols + c] as f64 * w[j * cols + c] as f64)
+                        .sum()
+                } else {
+                    (0..rows)
+                        .map(|r| w[r * cols + i] as f64 * w[r * cols + j] as f64)
+                        .sum()
+                };
+                let expected = if i == j { gain * gain } else { 0.0 };
+                assert!(
+                    (dot - expected).abs() < 1e-4,
+                    "({rows}x{cols}) [{i},{j}] = {dot}"
+                );
+            }
+        }
+    }
+}

@@ -1,0 +1,186 @@
+//! `vbpr pretrain` end to end on h5py-written fixtures: learning, determinism, resume, outputs.
+
+mod common;
+
+use common::*;
+use std::path::{Path, PathBuf};
+use vbpr::config::BprConfig;
+use vbpr::device::DeviceChoice;
+use vbpr::metrics::read_jsonl;
+use vbpr::train::{pretrain, PretrainArgs};
+
+fn args(out: &Path, cfg: BprConfig, resume: bool) -> PretrainArgs {
+    let fx = fixtures();
+    PretrainArgs {
+        dataset: fx.dataset("learnable")["name"]
+            .as_str()
+            .unwrap()
+            .to_string(),
+        data_dir: Some(fx.data_dir()),
+        config: cfg,
+        device: DeviceChoice::Cpu,
+        out: Some(out.to_path_buf()),
+        resume,
+        quiet: true,
+    }
+}
+
+fn losses(out: &Path) -> Vec<f64> {
+    read_jsonl(&out.join("metrics.jsonl"))
+        .unwrap()
+        .iter()
+        .map(|v| v["loss_last"].as_f64().unwrap())
+        .collect()
+}
+
+fn small(steps: u64) -> BprConfig {
+    BprConfig {
+        steps,
+        batch_size: 8,
+        log_every: 1,
+        zeta_every: 2,
+        zeta_batch: 16,
+        checkpoint_every: 3,
+        seed: 5,
+        ..BprConfig::default()
+    }
+}
+
+#[test]
+fn pretraining_lowers_the_loss_on_a_learnable_dataset() {
+    let out = temp_dir("learn");
+    let cfg = BprConfig {
+        steps: 60,
+        batch_size: 16,
+        lr: 1e-3,
+        log_every: 1,
+        zeta_every: 20,
+        zeta_batch: 32,
+        checkpoint_every: 60,
+        ..BprConfig::default()
+    };
+    let summary = pretrain(args(&out, cfg, false)).unwrap();
+    let l = losses(&out);
+    assert_eq!(l.len(), 60);
+    let first: f64 = l[..10].iter().sum::<f64>() / 10.0;
+    let last: f64 = l[50..].iter().sum::<f64>() / 10.0;
+    assert!(
+        last < 0.6 * first,
+        "loss did not fall enough: first {first:.4}, last {last:.4}"
+    );
+    assert!(summary.final_zeta.unwrap() >= 1);
+}
+
+#[test]
+fn same_seed_gives_identical_losses_and_resume_continues_them() {
+    let a = temp_dir("det-a");
+    pretrain(args(&a, small(6), false)).unwrap();
+    let full = losses(&a);
+    assert_eq!(full.len(), 6);
+
+    // An interrupted run: 3 updates, then resumed to 6.
+    let b = temp_dir("det-b");
+    pretrain(args(&b, small(3), false)).unwrap();
+    assert_eq!(losses(&b), full[..3].to_vec(), "same seed, same losses");
+    pretrain(args(&b, small(6), true)).unwrap();
+    assert_eq!(
+        losses(&b),
+        full,
+        "resumed run continues the same loss sequence"
+    );
+
+    // A different seed gives different losses.
+    let c = temp_dir("det-c");
+    pretrain(args(
+        &c,
+        BprConfig {
+            seed: 6,
+            ..small(3)
+        },
+        false,
+    ))
+    .unwrap();
+    assert_ne!(losses(&c), full[..3].to_vec());
+}
+
+#[test]
+fn run_directory_holds_config_metrics_checkpoint_and_encoder() {
+    let out = temp_dir("outputs");
+    pretrain(args(&out, small(4), false)).unwrap();
+    for f in [
+        "config.json",
+        "metrics.jsonl",
+        "encoder.bpk",
+        "encoder.json",
+        "summary.json",
+        "checkpoint/state.json",
+        "checkpoint/model.bpk",
+        "checkpoint/optim.bpk",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let cfg: serde_json::Value =
+        serde_json::from_str(&read_text(&out.join("config.json"))).unwrap();
+    assert_eq!(cfg["bpr"]["batch_size"], 8);
+    assert_eq!(cfg["encoder"]["feature_dim"], 256);
+    assert_eq!(cfg["action_dim"], 6);
+    let lines = read_jsonl(&out.join("metrics.jsonl")).unwrap();
+    for v in &lines {
+        for key in ["step", "loss", "updates_per_s", "elapsed_s"] {
+            assert!(v.get(key).is_some(), "{key} missing in {v}");
+        }
+    }
+    assert!(
+        lines[1]["zeta"].as_u64().unwrap() >= 1,
+        "ζ logged at step 2"
+    );
+    // The saved encoder reproduces a 256-d tanh feature.
+    let device = burn::tensor::Device::flex();
+    let (encoder, ecfg) = vbpr::train::pretrain::load_encoder(&out, &device).unwrap();
+    assert_eq!(ecfg.repr_dim(), 32 * 35 * 35);
+    let x = burn::tensor::Tensor::<4>::zeros([2, 9, 84, 84], &device);
+    let f = encoder.forward(x).into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(f.len(), 512);
+    assert!(f.iter().all(|v| v.abs() <= 1.0));
+    // A second run into the same directory must not overwrite it.
+    let err = pretrain(args(&out, small(4), false)).unwrap_err();
+    assert!(format!("{err:#}").contains("--resume"), "{err:#}");
+}
+
+#[test]
+fn cli_pretrain_writes_to_the_default_directory() {
+    let fx = fixtures();
+    let cwd = temp_dir("cli");
+    let out = vbpr()
+        .current_dir(&cwd)
+        .args([
+            "pretrain",
+            "--dataset",
+            "cheetah_run_medium_expert",
+            "--steps",
+            "2",
+            "--batch-size",
+            "4",
+            "--seed",
+            "3",
+            "--device",
+            "cpu",
+            "--quiet",
+            "--data-dir",
+        ])
+        .arg(fx.data_dir())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run: PathBuf = cwd.join("runs/cheetah_run_medium_expert/bpr-3");
+    assert_eq!(losses(&run).len(), 2);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("transitions"),
+        "load report printed: {stderr}"
+    );
+}
