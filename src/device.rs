@@ -40,6 +40,13 @@ pub struct ComputeDevice {
 /// Resolve `--device` to a burn device. Also sets `BURN_DEVICE`, which burn consults inside some
 /// loaders (e.g. optimizer records), so that nothing silently lands on another backend.
 pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
+    if choice != DeviceChoice::Cpu && std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        // Adapter probing below goes through Mesa too (see the wgpu branch).
+        set_env(
+            "XDG_RUNTIME_DIR",
+            &std::env::temp_dir().display().to_string(),
+        );
+    }
     let use_gpu = match choice {
         DeviceChoice::Cpu => false,
         DeviceChoice::Gpu => true,
@@ -53,6 +60,14 @@ pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
             bail!("--device gpu: wgpu found no adapter (install mesa-vulkan-drivers for a CPU fallback)");
         }
         set_env("BURN_DEVICE", "wgpu");
+        // Mesa's window-system probing prints "XDG_RUNTIME_DIR is invalid" on headless machines;
+        // any existing directory silences it and changes nothing for offscreen compute.
+        if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+            set_env(
+                "XDG_RUNTIME_DIR",
+                &std::env::temp_dir().display().to_string(),
+            );
+        }
         ComputeDevice {
             device: Device::wgpu(DeviceKind::DefaultDevice),
             description: format!("wgpu ({name})"),
@@ -78,7 +93,7 @@ fn adapters() -> Vec<burn::tensor::wgpu::wgpu::AdapterInfo> {
     use burn::tensor::wgpu::wgpu;
     let instance =
         wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-    block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+    block_on(instance.enumerate_adapters(wgpu::Backends::PRIMARY))
         .into_iter()
         .map(|a| a.get_info())
         .collect()

@@ -307,7 +307,7 @@ fn a_dying_server_is_a_clear_error_and_results_so_far_stay() {
     std::fs::write(
         &fake,
         format!(
-            "#!/bin/bash\nhead -c 1400 | \"{}\" \"$@\"\n",
+            "#!/bin/bash\ndd bs=1 count=1400 status=none | \"{}\" \"$@\"\n",
             python().display()
         ),
     )

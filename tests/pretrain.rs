@@ -177,7 +177,10 @@ fn cli_pretrain_writes_to_the_default_directory() {
         String::from_utf8_lossy(&out.stderr)
     );
     let run: PathBuf = cwd.join("runs/cheetah_run_medium_expert/bpr-3");
-    assert_eq!(losses(&run).len(), 2);
+    // Default log_every (100) > steps: the final update is still logged.
+    let lines = read_jsonl(&run.join("metrics.jsonl")).unwrap();
+    assert_eq!(lines.last().unwrap()["step"], 2);
+    assert!(run.join("encoder.bpk").is_file());
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
         stderr.contains("transitions"),
