@@ -5,6 +5,7 @@
 //! pretraining loop, checkpoints) → `report`-style output through `metrics`. `device` is the one
 //! place where a backend is chosen; everything else takes a `burn::tensor::Device`.
 
+pub mod agent;
 pub mod bench;
 pub mod config;
 pub mod data;

@@ -45,6 +45,64 @@ enum Command {
         /// Continue from the last checkpoint in --out.
         #[arg(long)]
         resume: bool,
+        /// A budget preset from configs/budgets.json (bpr-release, vd4rl): sets --steps.
+        #[arg(long)]
+        budget: Option<String>,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Train an offline agent (DrQ+BC, DrQ+CQL, BC) on a frozen BPR encoder or from scratch.
+    Train {
+        #[arg(long)]
+        algo: vbpr::agent::Algo,
+        #[arg(long)]
+        dataset: String,
+        #[arg(long)]
+        data_dir: Option<PathBuf>,
+        /// A `vbpr pretrain` run directory, or `scratch`.
+        #[arg(long, default_value = "scratch")]
+        encoder: String,
+        /// With a pretrained encoder: freeze all of it, or only its convolutions.
+        #[arg(long, default_value = "all")]
+        freeze: String,
+        /// JSON config overriding configs/<algo>.json's values.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        steps: Option<u64>,
+        #[arg(long)]
+        batch_size: Option<usize>,
+        #[arg(long)]
+        eval_every: Option<u64>,
+        #[arg(long)]
+        eval_episodes: Option<usize>,
+        /// Comma-separated distraction modes to evaluate (none, train:<level>, test:<level>).
+        #[arg(long)]
+        eval_distraction: Option<String>,
+        /// Agent steps per evaluation episode (500 = a full episode).
+        #[arg(long)]
+        eval_max_steps: Option<usize>,
+        #[arg(long, default_value_t = 1)]
+        eval_workers: usize,
+        /// A budget preset from configs/budgets.json (bpr-release, vd4rl): sets --steps.
+        #[arg(long)]
+        budget: Option<String>,
+        /// Turn augmentation off (the frozen encoder's features are then cached).
+        #[arg(long)]
+        no_augment: bool,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long, default_value = "auto")]
+        device: DeviceChoice,
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long)]
+        resume: bool,
+        /// dm_control task for evaluation, when the dataset name does not say it.
+        #[arg(long)]
+        task: Option<String>,
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
         #[arg(long)]
         quiet: bool,
     },
@@ -172,12 +230,16 @@ fn run(cli: Cli) -> Result<()> {
             device,
             out,
             resume,
+            budget,
             quiet,
         } => {
             let mut cfg: BprConfig = match &config {
                 Some(path) => load_json(path)?,
                 None => BprConfig::default(),
             };
+            if let Some(name) = budget {
+                cfg.steps = vbpr::train::agent_loop::budget(&name)?.0;
+            }
             if let Some(v) = steps {
                 cfg.steps = v;
             }
@@ -200,6 +262,89 @@ fn run(cli: Cli) -> Result<()> {
                 quiet,
             })?;
             print_summary(&summary);
+        }
+        Command::Train {
+            algo,
+            dataset,
+            data_dir,
+            encoder,
+            freeze,
+            config,
+            steps,
+            batch_size,
+            eval_every,
+            eval_episodes,
+            eval_distraction,
+            eval_max_steps,
+            eval_workers,
+            budget,
+            no_augment,
+            seed,
+            device,
+            out,
+            resume,
+            task,
+            backgrounds,
+            quiet,
+        } => {
+            use vbpr::train::agent_loop::{
+                budget as budget_of, train, AgentConfig, EncoderChoice, TrainArgs,
+            };
+            let mut cfg = match &config {
+                Some(path) => AgentConfig::from_file(algo, path)?,
+                None => AgentConfig::defaults(algo),
+            };
+            if let Some(name) = budget {
+                cfg.steps = budget_of(&name)?.1;
+            }
+            if let Some(v) = steps {
+                cfg.steps = v;
+            }
+            if let Some(v) = batch_size {
+                cfg.batch_size = v;
+            }
+            if let Some(v) = eval_every {
+                cfg.eval_every = v;
+            }
+            if let Some(v) = eval_episodes {
+                cfg.eval_episodes = v;
+            }
+            if let Some(v) = eval_distraction {
+                cfg.eval_distractions = v.split(',').map(str::to_string).collect();
+            }
+            if let Some(v) = eval_max_steps {
+                cfg.eval_max_steps = v;
+            }
+            if let Some(v) = seed {
+                cfg.seed = v;
+            }
+            if no_augment {
+                cfg.augment = false;
+            }
+            let freeze_all = match freeze.as_str() {
+                "all" => true,
+                "conv" => false,
+                other => anyhow::bail!("--freeze {other}: expected all or conv"),
+            };
+            let encoder = match encoder.as_str() {
+                "scratch" => EncoderChoice::Scratch,
+                dir => EncoderChoice::Pretrained(PathBuf::from(dir)),
+            };
+            let summary = train(TrainArgs {
+                dataset,
+                data_dir,
+                encoder,
+                freeze_all,
+                config: cfg,
+                device,
+                out,
+                resume,
+                quiet,
+                task,
+                backgrounds: vbpr::env::distraction::backgrounds_dir(backgrounds),
+                eval_workers,
+            })?;
+            print_train_summary(&summary);
         }
         Command::Inspect { dataset, data_dir } => {
             let spec = vbpr::data::resolve_dataset(&dataset, data_dir.as_deref())?;
@@ -337,6 +482,23 @@ fn print_summary(s: &vbpr::train::PretrainSummary) {
         s.final_zeta.map_or("-".into(), |z| z.to_string()),
         s.updates_per_s
     );
+    println!("  results in {}", s.out_dir.display());
+}
+
+fn print_train_summary(s: &vbpr::train::agent_loop::TrainSummary) {
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+    println!(
+        "agent training: {} updates on {} ({:.2} updates/s)",
+        s.updates, s.device, s.updates_per_s
+    );
+    println!(
+        "  final actor loss {}   critic loss {}",
+        fmt(s.final_actor_loss),
+        fmt(s.final_critic_loss)
+    );
+    for (label, m, sd) in &s.last_eval {
+        println!("  eval {label:<24} return {m:.1} ± {sd:.1}");
+    }
     println!("  results in {}", s.out_dir.display());
 }
 

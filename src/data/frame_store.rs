@@ -309,6 +309,19 @@ impl FrameStore {
             .collect()
     }
 
+    /// Store row and episode index of sample `k`.
+    pub fn sample(&self, k: usize) -> (usize, usize) {
+        self.samples[k]
+    }
+
+    /// Write the stack of frames ending just before `end` (exclusive) in episode `episode`,
+    /// unshifted, into `out` (3·frame_stack × H × W bytes). `end` may be one past the episode's
+    /// last row: the stack of the final observation.
+    pub fn write_stack_before(&self, end: usize, episode: usize, out: &mut [u8]) {
+        let rows = self.stack_rows(end, &self.episodes[episode]);
+        self.write_stack(&rows, Shift::identity(0), 0, out);
+    }
+
     /// Frame rows of (obs, next obs) for sample `k`, oldest first.
     pub fn sample_frame_rows(&self, k: usize) -> (Vec<usize>, Vec<usize>) {
         let (row, e) = self.samples[k];

@@ -22,6 +22,8 @@ pub struct EvalArgs {
     pub backgrounds: Option<PathBuf>,
     pub max_steps: usize,
     pub quiet: bool,
+    /// The training update a policy snapshot was taken at (for `vbpr train`'s eval.jsonl).
+    pub update: Option<u64>,
 }
 
 impl EvalArgs {
@@ -37,6 +39,7 @@ impl EvalArgs {
             backgrounds: None,
             max_steps: FULL_EPISODE_STEPS,
             quiet: false,
+            update: None,
         }
     }
 }
@@ -44,6 +47,8 @@ impl EvalArgs {
 /// One evaluated episode (one line of the output JSONL).
 #[derive(Clone, Debug, Serialize, serde::Deserialize, PartialEq)]
 pub struct EpisodeResult {
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub update: Option<u64>,
     pub task: String,
     /// `none`, `train` or `test`.
     pub mode: String,
@@ -103,6 +108,7 @@ pub fn run_eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
             let (d, e) = jobs[i];
             let dist = &args.distractions[d];
             let r = EpisodeResult {
+                update: args.update,
                 task: args.task.clone(),
                 mode: dist.mode_name().to_string(),
                 level: dist.level().map(|l| l.name().to_string()),

@@ -100,7 +100,23 @@ impl PolicySpec {
                         dir.display()
                     );
                 }
-                bail!("{}: no trained policy in this directory (policies are written by `vbpr train`)", dir.display())
+                // Evaluation runs on the CPU, one observation at a time, beside the env server.
+                let device = burn::tensor::Device::flex();
+                let (card, encoder, actor) = crate::train::agent_loop::load_policy(dir, &device)?;
+                if card.heads.action_dim != action_dim {
+                    bail!(
+                        "{}: policy acts in {} dimensions, the task takes {action_dim}",
+                        dir.display(),
+                        card.heads.action_dim
+                    );
+                }
+                Box::new(TrainedPolicy {
+                    kind: card.kind,
+                    image_size: card.encoder.image_size,
+                    encoder,
+                    actor,
+                    device,
+                })
             }
         })
     }
@@ -120,6 +136,27 @@ impl Policy for RandomPolicy {
         Ok((0..self.action_dim)
             .map(|_| self.rng.random_range(-1.0f32..=1.0))
             .collect())
+    }
+}
+
+/// A `vbpr train` policy: encoder → actor, deterministic action tanh(μ) (V-D4RL's evaluation).
+pub struct TrainedPolicy {
+    kind: crate::train::agent_loop::ReprKind,
+    image_size: usize,
+    encoder: crate::model::Encoder,
+    actor: crate::agent::Actor,
+    device: burn::tensor::Device,
+}
+
+impl Policy for TrainedPolicy {
+    fn begin_episode(&mut self, _: u64, _: u64) {}
+    fn act(&mut self, input: &PolicyInput) -> Result<Vec<f32>> {
+        let bytes = input.frames.stacked();
+        let size = self.image_size;
+        let channels = bytes.len() / (size * size);
+        let pixels = crate::train::tensors::pixels(&bytes, [1, channels, size, size], &self.device);
+        let features = crate::train::agent_loop::features(&self.encoder, self.kind, pixels);
+        Ok(crate::train::tensors::to_vec(self.actor.mean(features)))
     }
 }
 

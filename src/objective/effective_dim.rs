@@ -5,28 +5,32 @@
 //! with a cyclic Jacobi eigensolver in f64 — the Gram matrix is symmetric PSD, so this is exact
 //! to rounding and needs no linear-algebra dependency.
 
-/// Singular values of a row-major (rows × cols) matrix, descending.
+/// Singular values of a row-major (rows × cols) matrix, descending. The Gram matrix is formed
+/// on the shorter side (ZᵀZ or ZZᵀ have the same non-zero eigenvalues), so a 256 × 1024 batch
+/// of critic features costs a 256 × 256 eigenproblem.
 pub fn singular_values(z: &[f32], rows: usize, cols: usize) -> Vec<f64> {
     assert_eq!(z.len(), rows * cols);
-    let mut g = vec![0f64; cols * cols];
-    for r in 0..rows {
-        let row = &z[r * cols..][..cols];
-        for i in 0..cols {
-            let zi = row[i] as f64;
-            if zi == 0.0 {
-                continue;
-            }
-            for j in i..cols {
-                g[i * cols + j] += zi * row[j] as f64;
-            }
+    // Vectors whose pairwise dot products form the Gram matrix: columns of Z, or rows of Z.
+    let (n, len) = (rows.min(cols), rows.max(cols));
+    let vectors: Vec<Vec<f64>> = if cols <= rows {
+        (0..cols)
+            .map(|j| (0..rows).map(|r| z[r * cols + j] as f64).collect())
+            .collect()
+    } else {
+        (0..rows)
+            .map(|r| z[r * cols..][..cols].iter().map(|&v| v as f64).collect())
+            .collect()
+    };
+    debug_assert!(vectors.iter().all(|v| v.len() == len));
+    let mut g = vec![0f64; n * n];
+    for i in 0..n {
+        for j in i..n {
+            let d: f64 = vectors[i].iter().zip(&vectors[j]).map(|(a, b)| a * b).sum();
+            g[i * n + j] = d;
+            g[j * n + i] = d;
         }
     }
-    for i in 0..cols {
-        for j in 0..i {
-            g[i * cols + j] = g[j * cols + i];
-        }
-    }
-    let mut eig = jacobi_eigenvalues(g, cols);
+    let mut eig = jacobi_eigenvalues(g, n);
     eig.sort_by(|a, b| b.partial_cmp(a).unwrap_or(std::cmp::Ordering::Equal));
     eig.into_iter().map(|l| l.max(0.0).sqrt()).collect()
 }

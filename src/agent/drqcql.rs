@@ -1,0 +1,128 @@
+//! DrQ+CQL — V-D4RL's CQL(H) without the Lagrange multiplier, on DrQ features.
+//!
+//! Critic loss per head = the TD loss of DrQ+BC (n = 1 by default) plus
+//! w·(T·logsumexp([Q(h, a_rand) ×10, Q(h, a_data), Q(h, π(h')) ×10, Q(h, π(h)) ×10] / T) − Q(h, a_data)),
+//! averaged over the batch, with w = min_q_weight (10) and T = 1; random actions are uniform in
+//! [−1, 1], policy actions are truncated-normal samples without gradient, and every action is
+//! scored at the current features h. Actor: −mean(min(Q1, Q2)(h, â)), no BC term.
+
+use super::drqbc::{critic_loss as td_loss, CriticLoss, FeatureBatch};
+use super::networks::{sample_action, Actor, Critic};
+use burn::tensor::Tensor;
+
+/// The CQL settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct CqlSettings {
+    pub min_q_weight: f64,
+    pub temperature: f64,
+    pub num_samples: usize,
+}
+
+/// Noise for the sampled actions: uniform random actions and the normal draws of the policy
+/// samples at h and h', each (B·num_samples, A).
+pub struct CqlNoise {
+    pub random_actions: Tensor<2>,
+    pub current: Tensor<2>,
+    pub next: Tensor<2>,
+}
+
+/// Row-wise log Σ exp, stabilised by the row maximum.
+pub fn logsumexp(x: Tensor<2>) -> Tensor<2> {
+    let m = x.clone().max_dim(1).detach();
+    (x - m.clone()).exp().sum_dim(1).log() + m
+}
+
+/// Repeat each row `k` times: (B, F) → (B·k, F), rows of one sample adjacent.
+fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
+    let [b, f] = x.dims();
+    x.unsqueeze_dim::<3>(1).repeat_dim(1, k).reshape([b * k, f])
+}
+
+/// The two heads' CQL penalties (each a scalar), given the data Q values.
+pub fn cql_penalty(
+    critic: &Critic,
+    actor: &Actor,
+    batch: &FeatureBatch,
+    q_data: (Tensor<2>, Tensor<2>),
+    sigma: f64,
+    clip: f64,
+    s: &CqlSettings,
+    noise: CqlNoise,
+) -> (Tensor<1>, Tensor<1>) {
+    let [b, _] = batch.features.dims();
+    let k = s.num_samples;
+    let h = batch.features.clone();
+    let h_rep = repeat_rows(h.clone(), k);
+    let next_rep = repeat_rows(batch.next_features.clone().detach(), k);
+    let a_curr = sample_action(
+        actor.mean(h_rep.clone().detach()),
+        sigma,
+        clip,
+        noise.current,
+    )
+    .detach();
+    let a_next = sample_action(actor.mean(next_rep), sigma, clip, noise.next).detach();
+    let (r1, r2) = critic.forward(h_rep.clone(), noise.random_actions);
+    let (n1, n2) = critic.forward(h_rep.clone(), a_next);
+    let (c1, c2) = critic.forward(h_rep, a_curr);
+    let term = |rand: Tensor<2>, data: Tensor<2>, next: Tensor<2>, curr: Tensor<2>| {
+        let cat = Tensor::cat(
+            vec![
+                rand.reshape([b, k]),
+                data.clone(),
+                next.reshape([b, k]),
+                curr.reshape([b, k]),
+            ],
+            1,
+        );
+        let lse = logsumexp(cat.div_scalar(s.temperature)).mul_scalar(s.temperature);
+        (lse.mean() - data.mean()).mul_scalar(s.min_q_weight)
+    };
+    let (d1, d2) = q_data;
+    (term(r1, d1, n1, c1), term(r2, d2, n2, c2))
+}
+
+/// TD loss plus both CQL penalties.
+#[allow(clippy::too_many_arguments)]
+pub fn critic_loss(
+    critic: &Critic,
+    target: &Critic,
+    actor: &Actor,
+    batch: &FeatureBatch,
+    sigma: f64,
+    clip: f64,
+    s: &CqlSettings,
+    noise_next: Tensor<2>,
+    noise: CqlNoise,
+) -> CriticLoss {
+    let td = td_loss(critic, target, actor, batch, sigma, clip, noise_next);
+    let (p1, p2) = cql_penalty(
+        critic,
+        actor,
+        batch,
+        (td.q1.clone(), td.q2.clone()),
+        sigma,
+        clip,
+        s,
+        noise,
+    );
+    CriticLoss {
+        loss: td.loss + p1 + p2,
+        q1: td.q1,
+        q2: td.q2,
+    }
+}
+
+pub fn actor_loss(
+    actor: &Actor,
+    critic: &Critic,
+    features: Tensor<2>,
+    sigma: f64,
+    clip: f64,
+    noise: Tensor<2>,
+) -> Tensor<1> {
+    let features = features.detach();
+    let sampled = sample_action(actor.mean(features.clone()), sigma, clip, noise);
+    let (q1, q2) = critic.forward(features, sampled);
+    -q1.min_pair(q2).mean()
+}

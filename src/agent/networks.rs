@@ -1,0 +1,246 @@
+//! Actor and twin critic (DrQ-v2's layout), the truncated-normal action sampling, the σ
+//! schedule and Polyak averaging.
+//!
+//! Each head optionally starts with its own trunk, Linear → LayerNorm → tanh (DrQ-v2's
+//! 50-d trunk): used when the heads sit on raw conv features (`--freeze conv`, `scratch`), and
+//! absent when they sit on BPR's frozen 256-d features (`--freeze all`).
+
+use crate::model::encoder::linear;
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::nn::{LayerNorm, LayerNormConfig, Linear};
+use burn::tensor::activation::{relu, tanh};
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+/// Shapes of the heads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct HeadsConfig {
+    /// Width of the features the heads receive.
+    pub input_dim: usize,
+    /// Trunk output width, or `None` for no trunk.
+    pub trunk_dim: Option<usize>,
+    pub hidden_dim: usize,
+    pub action_dim: usize,
+}
+
+impl HeadsConfig {
+    fn head_input(&self) -> usize {
+        self.trunk_dim.unwrap_or(self.input_dim)
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Trunk {
+    pub linear: Linear,
+    pub norm: LayerNorm,
+}
+
+impl Trunk {
+    fn new(d_in: usize, d_out: usize, rng: &mut impl Rng, device: &Device) -> Self {
+        Trunk {
+            linear: linear(d_in, d_out, rng, device),
+            norm: LayerNormConfig::new(d_out).init(device),
+        }
+    }
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        tanh(self.norm.forward(self.linear.forward(x)))
+    }
+}
+
+/// Linear layers with ReLU between them (none after the last).
+#[derive(Module, Debug)]
+pub struct Mlp {
+    pub layers: Vec<Linear>,
+}
+
+impl Mlp {
+    fn new(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+        Mlp {
+            layers: dims
+                .windows(2)
+                .map(|w| linear(w[0], w[1], rng, device))
+                .collect(),
+        }
+    }
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        self.layers.iter().enumerate().fold(x, |x, (i, l)| {
+            if i < last {
+                relu(l.forward(x))
+            } else {
+                l.forward(x)
+            }
+        })
+    }
+    /// Output of the last hidden layer (after its ReLU).
+    pub fn penultimate(&self, x: Tensor<2>) -> Tensor<2> {
+        let last = self.layers.len() - 1;
+        self.layers[..last]
+            .iter()
+            .fold(x, |x, l| relu(l.forward(x)))
+    }
+}
+
+fn apply_trunk(trunk: &Option<Trunk>, x: Tensor<2>) -> Tensor<2> {
+    match trunk {
+        Some(t) => t.forward(x),
+        None => x,
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Actor {
+    pub trunk: Option<Trunk>,
+    pub policy: Mlp,
+}
+
+impl Actor {
+    pub fn new(cfg: &HeadsConfig, rng: &mut impl Rng, device: &Device) -> Self {
+        Actor {
+            trunk: cfg
+                .trunk_dim
+                .map(|t| Trunk::new(cfg.input_dim, t, rng, device)),
+            policy: Mlp::new(
+                &[
+                    cfg.head_input(),
+                    cfg.hidden_dim,
+                    cfg.hidden_dim,
+                    cfg.action_dim,
+                ],
+                rng,
+                device,
+            ),
+        }
+    }
+    /// The deterministic action tanh(μ) (what evaluation uses).
+    pub fn mean(&self, features: Tensor<2>) -> Tensor<2> {
+        tanh(self.policy.forward(apply_trunk(&self.trunk, features)))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Critic {
+    pub trunk: Option<Trunk>,
+    pub q1: Mlp,
+    pub q2: Mlp,
+}
+
+impl Critic {
+    pub fn new(cfg: &HeadsConfig, rng: &mut impl Rng, device: &Device) -> Self {
+        let dims = [
+            cfg.head_input() + cfg.action_dim,
+            cfg.hidden_dim,
+            cfg.hidden_dim,
+            1,
+        ];
+        Critic {
+            trunk: cfg
+                .trunk_dim
+                .map(|t| Trunk::new(cfg.input_dim, t, rng, device)),
+            q1: Mlp::new(&dims, rng, device),
+            q2: Mlp::new(&dims, rng, device),
+        }
+    }
+    fn input(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        Tensor::cat(vec![apply_trunk(&self.trunk, features), action], 1)
+    }
+    /// (Q1, Q2), each (B, 1).
+    pub fn forward(&self, features: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let x = self.input(features, action);
+        (self.q1.forward(x.clone()), self.q2.forward(x))
+    }
+    /// Q1's penultimate layer, for the effective dimension of the critic's representation.
+    pub fn penultimate(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        self.q1.penultimate(self.input(features, action))
+    }
+}
+
+/// DrQ-v2's truncated-normal sample: μ + clip(σ·ε, ±clip), clamped to ±(1 − 1e-6) with a
+/// straight-through gradient (the clamp passes gradients as if it were the identity).
+/// `noise` is ε ~ N(0, 1), drawn by the caller so that runs are reproducible on any backend.
+pub fn sample_action(mean: Tensor<2>, sigma: f64, clip: f64, noise: Tensor<2>) -> Tensor<2> {
+    let eps = noise.mul_scalar(sigma).clamp(-clip, clip);
+    let x = mean + eps;
+    let bound = 1.0 - 1e-6;
+    let clamped = x.clone().clamp(-bound, bound);
+    x.clone() - x.detach() + clamped.detach()
+}
+
+/// V-D4RL's exploration schedule `linear(from, to, duration)`, in updates.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct SigmaSchedule {
+    pub from: f64,
+    pub to: f64,
+    pub updates: u64,
+}
+
+impl SigmaSchedule {
+    pub fn at(&self, update: u64) -> f64 {
+        let mix = (update as f64 / self.updates.max(1) as f64).clamp(0.0, 1.0);
+        (1.0 - mix) * self.from + mix * self.to
+    }
+}
+
+/// Polyak averaging: `target ← τ·online + (1 − τ)·target`, parameter by parameter.
+pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
+    struct Collect(Vec<Tensor<1>>);
+    impl ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let t = param.val().detach();
+            let n = t.shape().num_elements();
+            self.0.push(t.reshape([n]));
+        }
+    }
+    struct Mix {
+        online: std::vec::IntoIter<Tensor<1>>,
+        tau: f64,
+    }
+    impl ModuleMapper for Mix {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let src = self
+                .online
+                .next()
+                .expect("target and online modules have the same parameters");
+            let tau = self.tau;
+            param.map(|t| {
+                let dims = t.dims();
+                (t.mul_scalar(1.0 - tau) + src.reshape(dims).mul_scalar(tau)).detach()
+            })
+        }
+    }
+    let mut collect = Collect(Vec::new());
+    online.visit(&mut collect);
+    target
+        .map(&mut Mix {
+            online: collect.0.into_iter(),
+            tau,
+        })
+        .no_grad()
+}
+
+/// Standard normal noise of a given shape from the run's generator.
+pub fn normal_noise(rng: &mut impl Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
+    use rand_distr::{Distribution, StandardNormal};
+    let v: Vec<f32> = (0..rows * cols)
+        .map(|_| StandardNormal.sample(rng))
+        .collect();
+    crate::train::tensors::matrix(&v, rows, cols, device)
+}
+
+/// Uniform noise in [lo, hi) of a given shape.
+pub fn uniform_noise(
+    rng: &mut impl Rng,
+    rows: usize,
+    cols: usize,
+    lo: f32,
+    hi: f32,
+    device: &Device,
+) -> Tensor<2> {
+    let v: Vec<f32> = (0..rows * cols).map(|_| rng.random_range(lo..hi)).collect();
+    crate::train::tensors::matrix(&v, rows, cols, device)
+}
+
+/// Mean squared error over all elements.
+pub fn mse(a: Tensor<2>, b: Tensor<2>) -> Tensor<1> {
+    (a - b).square().mean()
+}

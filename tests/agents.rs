@@ -1,0 +1,536 @@
+//! The agents: every loss against numpy golden values (scripts/agent_golden.py), the σ schedule,
+//! Polyak averaging, the frozen encoder, the cached-feature path, resume, and evaluation of a
+//! trained run through `vbpr eval`.
+
+mod common;
+
+use burn::module::{Module, Param};
+use burn::nn::{LayerNormConfig, Linear};
+use burn::tensor::{Device, Tensor, TensorData};
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+use std::sync::OnceLock;
+use vbpr::agent::drqbc::FeatureBatch;
+use vbpr::agent::drqcql::{CqlNoise, CqlSettings};
+use vbpr::agent::networks::{polyak, Mlp, SigmaSchedule, Trunk};
+use vbpr::agent::{bc, drqbc, drqcql, Actor, Algo, Critic, HeadsConfig};
+use vbpr::train::agent_loop::{self, AgentConfig, EncoderChoice, ReprKind, TrainArgs};
+
+fn golden() -> &'static Vec<Value> {
+    static G: OnceLock<Vec<Value>> = OnceLock::new();
+    G.get_or_init(|| {
+        let out = temp_dir("agent-golden").join("golden.json");
+        let st = std::process::Command::new(python())
+            .arg(repo().join("scripts/agent_golden.py"))
+            .arg(&out)
+            .status()
+            .unwrap();
+        assert!(st.success());
+        serde_json::from_str(&read_text(&out)).unwrap()
+    })
+}
+
+fn matrix(v: &Value, d: &Device) -> Tensor<2> {
+    let rows = v.as_array().unwrap();
+    let cols = rows[0].as_array().unwrap().len();
+    Tensor::from_data(TensorData::new(f32s(v), [rows.len(), cols]), d)
+}
+
+fn linear(v: &Value, d: &Device) -> Linear {
+    let w = matrix(&v["w"], d);
+    let b = f32s(&v["b"]);
+    let n = b.len();
+    Linear {
+        weight: Param::from_tensor(w),
+        bias: Some(Param::from_data(TensorData::new(b, [n]), d)),
+    }
+}
+
+fn mlp(v: &Value, d: &Device) -> Mlp {
+    Mlp {
+        layers: v.as_array().unwrap().iter().map(|l| linear(l, d)).collect(),
+    }
+}
+
+fn trunk(v: &Value, d: &Device) -> Option<Trunk> {
+    (!v.is_null()).then(|| {
+        let l = linear(v, d);
+        let n = l.weight.dims()[1];
+        Trunk {
+            linear: l,
+            norm: LayerNormConfig::new(n).init(d),
+        }
+    })
+}
+
+fn actor(v: &Value, d: &Device) -> Actor {
+    Actor {
+        trunk: trunk(&v["trunk"], d),
+        policy: mlp(&v["policy"], d),
+    }
+}
+
+fn critic(v: &Value, d: &Device) -> Critic {
+    Critic {
+        trunk: trunk(&v["trunk"], d),
+        q1: mlp(&v["q1"], d),
+        q2: mlp(&v["q2"], d),
+    }
+}
+
+fn batch(v: &Value, d: &Device) -> FeatureBatch {
+    FeatureBatch {
+        features: matrix(&v["features"], d),
+        next_features: matrix(&v["next_features"], d),
+        action: matrix(&v["action"], d),
+        reward: matrix(&v["reward"], d),
+        discount: matrix(&v["discount"], d),
+    }
+}
+
+fn close(got: Tensor<1>, expected: &Value, what: &str) {
+    let got = got.into_scalar::<f32>() as f64;
+    let e = expected.as_f64().unwrap();
+    assert!(
+        (got - e).abs() <= 1e-4 * e.abs().max(1.0),
+        "{what}: {got} vs numpy {e}"
+    );
+}
+
+#[test]
+fn losses_match_numpy_golden_values() {
+    let d = Device::flex();
+    for case in golden() {
+        let (a, c, t) = (
+            actor(&case["actor"], &d),
+            critic(&case["critic"], &d),
+            critic(&case["target"], &d),
+        );
+        let b = batch(&case["batch"], &d);
+        let s = &case["settings"];
+        let (sigma, clip, alpha) = (
+            s["sigma"].as_f64().unwrap(),
+            s["clip"].as_f64().unwrap(),
+            s["alpha"].as_f64().unwrap(),
+        );
+        let n = &case["noise"];
+        let e = &case["expected"];
+        let td = drqbc::critic_loss(&c, &t, &a, &b, sigma, clip, matrix(&n["next"], &d));
+        close(td.loss, &e["drqbc_critic"], "DrQ+BC critic");
+        close(td.q1.mean(), &e["q1_mean"], "Q1 mean");
+        let (loss, lambda) = drqbc::actor_loss(
+            &a,
+            &c,
+            b.features.clone(),
+            b.action.clone(),
+            sigma,
+            clip,
+            alpha,
+            matrix(&n["actor"], &d),
+        );
+        close(loss, &e["drqbc_actor"], "DrQ+BC actor");
+        close(lambda, &e["drqbc_lambda"], "λ");
+        let settings = CqlSettings {
+            min_q_weight: s["min_q_weight"].as_f64().unwrap(),
+            temperature: s["temperature"].as_f64().unwrap(),
+            num_samples: case["dims"]["samples"].as_u64().unwrap() as usize,
+        };
+        let noise = CqlNoise {
+            random_actions: matrix(&n["random_actions"], &d),
+            current: matrix(&n["current"], &d),
+            next: matrix(&n["next_cql"], &d),
+        };
+        let cql = drqcql::critic_loss(
+            &c,
+            &t,
+            &a,
+            &b,
+            sigma,
+            clip,
+            &settings,
+            matrix(&n["next"], &d),
+            noise,
+        );
+        close(cql.loss, &e["drqcql_critic"], "DrQ+CQL critic");
+        close(
+            drqcql::actor_loss(
+                &a,
+                &c,
+                b.features.clone(),
+                sigma,
+                clip,
+                matrix(&n["actor"], &d),
+            ),
+            &e["drqcql_actor"],
+            "DrQ+CQL actor",
+        );
+        close(
+            bc::actor_loss(
+                &a,
+                b.features.clone(),
+                b.action.clone(),
+                sigma,
+                clip,
+                matrix(&n["actor"], &d),
+            ),
+            &e["bc_actor"],
+            "BC actor",
+        );
+    }
+}
+
+#[test]
+fn logsumexp_is_stable_and_exact() {
+    let d = Device::flex();
+    let x = Tensor::<2>::from_data(
+        TensorData::new(vec![1000.0f32, 1000.0, 0.0, 1.0, 2.0, 3.0], [2, 3]),
+        &d,
+    );
+    let v = drqcql::logsumexp(x)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    // log(e^1000 + e^1000 + e^0) = 1000 + log 2 (+ e^-1000), with no overflow.
+    assert!((v[0] - (1000.0 + 2f32.ln())).abs() < 1e-3, "{v:?}");
+    assert!(
+        (v[1] - (1f32.exp() + 2f32.exp() + 3f32.exp()).ln()).abs() < 1e-5,
+        "{v:?}"
+    );
+}
+
+#[test]
+fn sigma_schedule_is_linear_then_flat() {
+    let s = AgentConfig::defaults(Algo::Drqbc).sigma;
+    assert_eq!(
+        s,
+        SigmaSchedule {
+            from: 1.0,
+            to: 0.1,
+            updates: 125_000
+        }
+    );
+    assert!((s.at(0) - 1.0).abs() < 1e-12);
+    assert!((s.at(62_500) - 0.55).abs() < 1e-12);
+    assert!((s.at(125_000) - 0.1).abs() < 1e-12);
+    assert!((s.at(1_000_000) - 0.1).abs() < 1e-12);
+}
+
+fn params(m: &impl Module) -> Vec<Vec<f32>> {
+    struct V(Vec<Vec<f32>>);
+    impl burn::module::ModuleVisitor for V {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            self.0.push(
+                p.val()
+                    .into_data()
+                    .convert::<f32>()
+                    .try_to_vec::<f32>()
+                    .unwrap(),
+            );
+        }
+    }
+    let mut v = V(Vec::new());
+    m.visit(&mut v);
+    v.0
+}
+
+#[test]
+fn polyak_mixes_every_parameter() {
+    let d = Device::flex();
+    let cfg = HeadsConfig {
+        input_dim: 5,
+        trunk_dim: Some(4),
+        hidden_dim: 8,
+        action_dim: 2,
+    };
+    let online = Critic::new(&cfg, &mut vbpr::rng::rng_for(1, 1, 0), &d);
+    let target = Critic::new(&cfg, &mut vbpr::rng::rng_for(2, 1, 0), &d);
+    let (po, pt) = (params(&online), params(&target));
+    let mixed = params(&polyak(target, &online, 0.01));
+    assert_eq!(mixed.len(), po.len());
+    for ((m, o), t) in mixed.iter().zip(&po).zip(&pt) {
+        for ((m, o), t) in m.iter().zip(o).zip(t) {
+            assert!((m - (0.01 * o + 0.99 * t)).abs() < 1e-6);
+        }
+    }
+}
+
+/// A BPR encoder pretrained for two updates on the learnable fixture, shared by the tests.
+fn pretrained() -> &'static Path {
+    static DIR: OnceLock<std::path::PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let out = temp_dir("agents-bpr");
+        let fx = fixtures();
+        let cfg = vbpr::config::BprConfig {
+            steps: 2,
+            batch_size: 4,
+            zeta_batch: 8,
+            ..Default::default()
+        };
+        vbpr::train::pretrain(vbpr::train::PretrainArgs {
+            dataset: fx.dataset("learnable")["name"]
+                .as_str()
+                .unwrap()
+                .to_string(),
+            data_dir: Some(fx.data_dir()),
+            config: cfg,
+            device: vbpr::device::DeviceChoice::Cpu,
+            out: Some(out.clone()),
+            resume: false,
+            quiet: true,
+        })
+        .unwrap();
+        out
+    })
+}
+
+fn small(algo: Algo, steps: u64) -> AgentConfig {
+    AgentConfig {
+        steps,
+        batch_size: 8,
+        hidden_dim: 32,
+        log_every: 1,
+        zeta_every: 2,
+        zeta_batch: 16,
+        checkpoint_every: 2,
+        eval_every: 0,
+        seed: 4,
+        ..AgentConfig::defaults(algo)
+    }
+}
+
+fn train_args(out: &Path, encoder: EncoderChoice, cfg: AgentConfig, resume: bool) -> TrainArgs {
+    let fx = fixtures();
+    TrainArgs {
+        dataset: fx.dataset("learnable")["name"]
+            .as_str()
+            .unwrap()
+            .to_string(),
+        data_dir: Some(fx.data_dir()),
+        encoder,
+        freeze_all: true,
+        config: cfg,
+        device: vbpr::device::DeviceChoice::Cpu,
+        out: Some(out.to_path_buf()),
+        resume,
+        quiet: true,
+        task: None,
+        backgrounds: None,
+        eval_workers: 1,
+    }
+}
+
+fn metric(out: &Path, key: &str) -> Vec<f64> {
+    vbpr::metrics::read_jsonl(&out.join("metrics.jsonl"))
+        .unwrap()
+        .iter()
+        .map(|v| v[key].as_f64().unwrap())
+        .collect()
+}
+
+#[test]
+fn frozen_encoder_is_bit_identical_and_gets_no_gradient() {
+    let d = Device::flex();
+    let (before, _) = vbpr::train::pretrain::load_encoder(pretrained(), &d).unwrap();
+    for freeze_all in [true, false] {
+        let out = temp_dir(&format!("frozen-{freeze_all}"));
+        agent_loop::train(TrainArgs {
+            freeze_all,
+            ..train_args(
+                &out,
+                EncoderChoice::Pretrained(pretrained().to_path_buf()),
+                small(Algo::Drqbc, 2),
+                false,
+            )
+        })
+        .unwrap();
+        let (_, after, _) = agent_loop::load_policy(&out, &d).unwrap();
+        assert_eq!(
+            params(&before),
+            params(&after),
+            "encoder changed (freeze_all {freeze_all})"
+        );
+    }
+    // No gradient reaches a frozen encoder.
+    let ad = d.clone().autodiff();
+    let (enc, ecfg) = vbpr::train::pretrain::load_encoder(pretrained(), &ad).unwrap();
+    let enc = enc.no_grad();
+    let heads = ReprKind::Frozen.heads(&ecfg, &small(Algo::Drqbc, 1), 6);
+    let c = Critic::new(&heads, &mut vbpr::rng::rng_for(0, 1, 0), &ad);
+    let pixels = Tensor::<4>::ones([2, 9, 84, 84], &ad).mul_scalar(100.0);
+    let f = agent_loop::features(&enc, ReprKind::Frozen, pixels);
+    let (q1, _) = c.forward(f, Tensor::zeros([2, 6], &ad));
+    let grads = q1.mean().backward();
+    assert!(enc.convs[0].weight.val().grad(&grads).is_none());
+    assert!(enc.trunk.weight.val().grad(&grads).is_none());
+    assert!(c.q1.layers[0].weight.val().grad(&grads).is_some());
+}
+
+#[test]
+fn cached_and_on_the_fly_features_give_the_same_loss() {
+    let fx = fixtures();
+    let spec = vbpr::data::resolve_dataset(
+        fx.dataset("learnable")["name"].as_str().unwrap(),
+        Some(&fx.data_dir()),
+    )
+    .unwrap();
+    let (store, _) =
+        vbpr::data::FrameStore::load(&spec.files, spec.format, Default::default()).unwrap();
+    let d = Device::flex().autodiff();
+    let (enc, ecfg) = vbpr::train::pretrain::load_encoder(pretrained(), &d).unwrap();
+    let enc = enc.no_grad();
+    let cache = agent_loop::FeatureCache::build(&store, &enc, &d, true);
+    let ids: Vec<usize> = (0..store.len()).step_by(7).take(12).collect();
+    let cached = agent_loop::feature_batch(
+        &store,
+        &ids,
+        None,
+        4,
+        &enc,
+        ReprKind::Frozen,
+        Some(&cache),
+        &d,
+    );
+    let fly = agent_loop::feature_batch(&store, &ids, None, 4, &enc, ReprKind::Frozen, None, &d);
+    let cfg = small(Algo::Drqbc, 1);
+    let heads = ReprKind::Frozen.heads(&ecfg, &cfg, 6);
+    let agent = agent_loop::Agent::new(ReprKind::Frozen, Algo::Drqbc, enc, &heads, 0, &d);
+    let noise =
+        || agent_loop::UpdateNoise::draw(&mut vbpr::rng::rng_for(0, 9, 0), ids.len(), 6, None, &d);
+    let a = agent.losses(&cached, 0.5, &cfg, noise());
+    let b = agent.losses(&fly, 0.5, &cfg, noise());
+    let (ca, cb) = (
+        a.critic_loss.unwrap().into_scalar::<f32>(),
+        b.critic_loss.unwrap().into_scalar::<f32>(),
+    );
+    let (aa, ab) = (
+        a.actor_loss.into_scalar::<f32>(),
+        b.actor_loss.into_scalar::<f32>(),
+    );
+    assert!(
+        (ca - cb).abs() < 1e-4 * ca.abs().max(1.0),
+        "critic {ca} vs {cb}"
+    );
+    assert!(
+        (aa - ab).abs() < 1e-4 * aa.abs().max(1.0),
+        "actor {aa} vs {ab}"
+    );
+}
+
+#[test]
+fn resume_continues_the_same_loss_sequence() {
+    for (algo, encoder) in [
+        (
+            Algo::Drqbc,
+            EncoderChoice::Pretrained(pretrained().to_path_buf()),
+        ),
+        (
+            Algo::Drqcql,
+            EncoderChoice::Pretrained(pretrained().to_path_buf()),
+        ),
+        (Algo::Bc, EncoderChoice::Scratch),
+    ] {
+        let a = temp_dir(&format!("resume-a-{}", algo.name()));
+        agent_loop::train(train_args(&a, encoder.clone(), small(algo, 4), false)).unwrap();
+        let b = temp_dir(&format!("resume-b-{}", algo.name()));
+        agent_loop::train(train_args(&b, encoder.clone(), small(algo, 2), false)).unwrap();
+        agent_loop::train(train_args(&b, encoder.clone(), small(algo, 4), true)).unwrap();
+        assert_eq!(
+            metric(&a, "actor_loss"),
+            metric(&b, "actor_loss"),
+            "{}",
+            algo.name()
+        );
+        assert_eq!(metric(&a, "actor_loss").len(), 4);
+        if algo != Algo::Bc {
+            assert_eq!(
+                metric(&a, "critic_loss"),
+                metric(&b, "critic_loss"),
+                "{}",
+                algo.name()
+            );
+        }
+    }
+}
+
+#[test]
+fn scratch_drqbc_trains_its_encoder_and_evaluates_through_vbpr_eval() {
+    let out = temp_dir("scratch-eval");
+    let cfg = AgentConfig {
+        eval_every: 2,
+        eval_episodes: 1,
+        eval_max_steps: 3,
+        ..small(Algo::Drqbc, 2)
+    };
+    let summary = agent_loop::train(train_args(&out, EncoderChoice::Scratch, cfg, false)).unwrap();
+    assert_eq!(summary.updates, 2);
+    let evals = vbpr::metrics::read_jsonl(&out.join("eval.jsonl")).unwrap();
+    let updates: Vec<u64> = evals
+        .iter()
+        .map(|v| v["update"].as_u64().unwrap())
+        .collect();
+    assert_eq!(updates, vec![0, 2]);
+    for key in [
+        "critic_loss",
+        "actor_loss",
+        "q_mean",
+        "lambda",
+        "sigma",
+        "updates_per_s",
+    ] {
+        assert!(!metric(&out, key).is_empty(), "{key}");
+    }
+    assert!(
+        vbpr::metrics::read_jsonl(&out.join("metrics.jsonl")).unwrap()[1]["zeta"]
+            .as_u64()
+            .unwrap()
+            >= 1
+    );
+    // The trained policy plugs into `vbpr eval`.
+    let jsonl = out.join("eval-cli.jsonl");
+    let r = vbpr()
+        .args([
+            "eval",
+            "--task",
+            "cheetah_run",
+            "--episodes",
+            "1",
+            "--max-steps",
+            "3",
+            "--quiet",
+            "--policy",
+        ])
+        .arg(&out)
+        .arg("--out")
+        .arg(&jsonl)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let lines = vbpr::metrics::read_jsonl(&jsonl).unwrap();
+    assert_eq!(lines.len(), 1);
+    assert_eq!(lines[0]["length"], 3);
+    assert_eq!(lines[0]["policy"], out.display().to_string());
+}
+
+#[test]
+fn shipped_configs_parse_and_match_v_d4rl() {
+    let bc = AgentConfig::defaults(Algo::Drqbc);
+    assert_eq!(
+        (bc.nstep, bc.batch_size, bc.tau, bc.alpha, bc.steps),
+        (3, 256, 0.01, 2.5, 550_000)
+    );
+    let cql = AgentConfig::defaults(Algo::Drqcql);
+    assert_eq!(
+        (cql.nstep, cql.cql.min_q_weight, cql.cql.num_samples),
+        (1, 10.0, 10)
+    );
+    assert_eq!(agent_loop::budget("bpr-release").unwrap(), (50_000, 55_000));
+    assert_eq!(agent_loop::budget("vd4rl").unwrap().1, 550_000);
+    let bpr: vbpr::config::BprConfig =
+        vbpr::config::load_json(&repo().join("configs/bpr.json")).unwrap();
+    assert_eq!(
+        bpr,
+        vbpr::config::BprConfig::default(),
+        "configs/bpr.json is the default"
+    );
+}
