@@ -9,6 +9,7 @@ pub mod agent;
 pub mod bench;
 pub mod config;
 pub mod data;
+pub mod demo;
 pub mod device;
 pub mod env;
 pub mod metrics;

@@ -130,10 +130,23 @@ enum Command {
     Demo {
         #[arg(long, default_value = "runs/demo")]
         out: PathBuf,
-        #[arg(long, default_value_t = 150)]
-        steps: u64,
         #[arg(long, default_value = "auto")]
         device: DeviceChoice,
+        /// Random-policy episodes to collect, and agent steps per episode.
+        #[arg(long, default_value_t = 6)]
+        episodes: usize,
+        #[arg(long, default_value_t = 100)]
+        episode_steps: usize,
+        #[arg(long, default_value_t = 100)]
+        bpr_steps: u64,
+        #[arg(long, default_value_t = 200)]
+        agent_steps: u64,
+        #[arg(long, default_value_t = 3)]
+        eval_episodes: usize,
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+        #[arg(long)]
+        backgrounds: Option<PathBuf>,
     },
     /// Roll out a policy in dm_control and write V-D4RL 84px HDF5 shards.
     Collect {
@@ -381,7 +394,30 @@ fn run(cli: Cli) -> Result<()> {
             let files = vbpr::synthetic::write_synthetic_dataset(&out, &spec)?;
             println!("wrote {} shard(s) to {}", files.len(), out.display());
         }
-        Command::Demo { out, steps, device } => demo(out, steps, device)?,
+        Command::Demo {
+            out,
+            device,
+            episodes,
+            episode_steps,
+            bpr_steps,
+            agent_steps,
+            eval_episodes,
+            workers,
+            backgrounds,
+        } => {
+            let args = vbpr::demo::DemoArgs {
+                out,
+                device,
+                episodes,
+                episode_steps,
+                bpr_steps,
+                agent_steps,
+                eval_episodes,
+                workers,
+                backgrounds: vbpr::env::distraction::backgrounds_dir(backgrounds),
+            };
+            print!("{}", vbpr::demo::run(&args)?);
+        }
         Command::Collect {
             task,
             policy,
@@ -500,40 +536,4 @@ fn print_train_summary(s: &vbpr::train::agent_loop::TrainSummary) {
         println!("  eval {label:<24} return {m:.1} ± {sd:.1}");
     }
     println!("  results in {}", s.out_dir.display());
-}
-
-fn demo(out: PathBuf, steps: u64, device: DeviceChoice) -> Result<()> {
-    let data = out.join("data");
-    if data.exists() {
-        std::fs::remove_dir_all(&data)?;
-    }
-    let spec = vbpr::synthetic::SyntheticSpec::default();
-    vbpr::synthetic::write_synthetic_dataset(&data, &spec)?;
-    eprintln!(
-        "demo: wrote the built-in synthetic dataset to {}",
-        data.display()
-    );
-    let run_dir = out.join("bpr-0");
-    if run_dir.exists() {
-        std::fs::remove_dir_all(&run_dir)?;
-    }
-    let cfg = BprConfig {
-        steps,
-        batch_size: 32,
-        log_every: 10,
-        zeta_every: 50,
-        checkpoint_every: 50,
-        ..BprConfig::default()
-    };
-    let summary = vbpr::train::pretrain(vbpr::train::PretrainArgs {
-        dataset: data.display().to_string(),
-        data_dir: None,
-        config: cfg,
-        device,
-        out: Some(run_dir),
-        resume: false,
-        quiet: false,
-    })?;
-    print_summary(&summary);
-    Ok(())
 }
