@@ -21,6 +21,38 @@ pub struct BenchArgs {
     pub steps: u64,
     /// Synthetic shards for the load benchmark (each 2 episodes of 501 rows).
     pub load_shards: usize,
+    /// dm_control tasks for the env-server benchmark (empty: skip it).
+    pub env_tasks: Vec<String>,
+    /// Rendered agent steps timed per task and distraction.
+    pub env_steps: usize,
+    /// Skip the BPR update benchmark.
+    pub skip_bpr: bool,
+}
+
+/// Agent steps/s of the env server (rendered 84×84, action repeat 2) for `task` under
+/// `distraction`, and the protocol's round-trip time in µs.
+pub fn env_steps_per_s(task: &str, distraction: &str, steps: usize) -> Result<(f64, f64)> {
+    use crate::env::{Distraction, EnvServer, EnvSpec};
+    let spec = EnvSpec::vd4rl(task, 0, Distraction::parse(distraction)?, None);
+    let mut server = EnvServer::spawn(&spec)?;
+    let t = Instant::now();
+    for _ in 0..2000 {
+        server.ping()?;
+    }
+    let ping_us = t.elapsed().as_secs_f64() / 2000.0 * 1e6;
+    server.reset()?;
+    let zero = vec![0.0f32; server.info.action_dim];
+    let t = Instant::now();
+    let mut done = 0;
+    while done < steps {
+        if server.step(&zero)?.last {
+            server.reset()?;
+        }
+        done += 1;
+    }
+    let rate = steps as f64 / t.elapsed().as_secs_f64();
+    server.close()?;
+    Ok((rate, ping_us))
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -110,7 +142,38 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
         },
     ];
     eprintln!("{report}");
-    for &device in &args.devices {
+    for task in &args.env_tasks {
+        // Humanoid has no camera distraction in V-D4RL; time its colour distraction instead.
+        let distracted = if task.starts_with("humanoid") {
+            "train:easy:color"
+        } else {
+            "train:easy:color+camera"
+        };
+        for d in ["none", distracted] {
+            let (rate, ping) = env_steps_per_s(task, d, args.env_steps)?;
+            eprintln!("env {task:<16} {d:<26}: {rate:.1} steps/s (ping {ping:.1} µs)");
+            results.push(BenchResult {
+                bench: format!("env_step {task}"),
+                device: d.to_string(),
+                batch_size: 0,
+                value: rate,
+                unit: "agent steps/s (rendered)".into(),
+            });
+            results.push(BenchResult {
+                bench: format!("env_ping {task}"),
+                device: d.to_string(),
+                batch_size: 0,
+                value: ping,
+                unit: "µs round trip".into(),
+            });
+        }
+    }
+    let devices = if args.skip_bpr {
+        Vec::new()
+    } else {
+        args.devices.clone()
+    };
+    for &device in &devices {
         for &b in &args.batch_sizes {
             let r = bpr_updates_per_s(&store, device, b, args.warmup, args.steps)?;
             eprintln!(

@@ -6,6 +6,7 @@
 //! place where a backend is chosen; everything else takes a `burn::tensor::Device`.
 
 pub mod agent;
+pub mod behaviour;
 pub mod bench;
 pub mod config;
 pub mod data;

@@ -18,6 +18,34 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
+enum BehaviourCommand {
+    /// Train a behaviour policy (ARS) on state through the env server; no rendering.
+    Train {
+        #[arg(long)]
+        task: String,
+        /// ars (SAC is planned, not built yet).
+        #[arg(long, default_value = "ars")]
+        algo: String,
+        /// ARS iterations.
+        #[arg(long)]
+        budget: Option<u64>,
+        /// JSON config of ARS settings.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        workers: Option<usize>,
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        resume: bool,
+        #[arg(long)]
+        quiet: bool,
+    },
+}
+
+#[derive(Subcommand)]
 enum Command {
     /// Pretrain a BPR encoder on a dataset.
     Pretrain {
@@ -178,8 +206,16 @@ enum Command {
         /// Folder of background videos (DAVIS layout); else $VBPR_BACKGROUNDS.
         #[arg(long)]
         backgrounds: Option<PathBuf>,
+        /// Gaussian action noise for a behaviour policy.
+        #[arg(long, default_value_t = 0.0)]
+        noise: f64,
         #[arg(long)]
         quiet: bool,
+    },
+    /// Behaviour policies on proprioceptive state, for generating datasets.
+    Behaviour {
+        #[command(subcommand)]
+        command: BehaviourCommand,
     },
     /// Evaluate a policy in dm_control, clean and under distractions.
     Eval {
@@ -220,6 +256,14 @@ enum Command {
         steps: u64,
         #[arg(long, default_value_t = 4)]
         load_shards: usize,
+        /// Comma-separated dm_control tasks to time the env server on (e.g. cheetah_run,walker_walk).
+        #[arg(long, value_delimiter = ',')]
+        env_tasks: Vec<String>,
+        #[arg(long, default_value_t = 100)]
+        env_steps: usize,
+        /// Only the load and env benchmarks.
+        #[arg(long)]
+        skip_bpr: bool,
     },
 }
 
@@ -430,11 +474,15 @@ fn run(cli: Cli) -> Result<()> {
             workers,
             max_steps,
             backgrounds,
+            noise,
             quiet,
         } => {
             use vbpr::env::{
                 collect, distraction::backgrounds_dir, policy::PolicySpec, Distraction,
             };
+            let behaviour_run = std::path::Path::new(&policy)
+                .join(vbpr::behaviour::ars::POLICY_FILE)
+                .is_file();
             let args = collect::CollectArgs {
                 distraction: Distraction::parse(&distraction)?,
                 seed,
@@ -444,9 +492,24 @@ fn run(cli: Cli) -> Result<()> {
                 max_steps,
                 backgrounds: backgrounds_dir(backgrounds),
                 quiet,
-                ..collect::CollectArgs::new(&task, PolicySpec::parse(&policy), episodes, out)
+                ..collect::CollectArgs::new(
+                    &task,
+                    PolicySpec::parse_with_noise(&policy, noise),
+                    episodes,
+                    out,
+                )
             };
-            let card = collect::run_collect(&args)?;
+            // A behaviour run with a level picks its checkpoints (expert, medium, medium_expert).
+            let by_level = behaviour_run
+                && matches!(
+                    args.level.as_deref(),
+                    Some("medium" | "expert" | "medium_expert" | "medium_replay")
+                );
+            let card = if by_level {
+                collect::run_collect_from_behaviour(&args, std::path::Path::new(&policy), noise)?
+            } else {
+                collect::run_collect(&args)?
+            };
             println!(
                 "collected {} episodes ({} transitions) of {} with {}: return {:.1} ± {:.1}",
                 card.episodes,
@@ -461,6 +524,55 @@ fn run(cli: Cli) -> Result<()> {
                 collect::dataset_dir(&args.out, &task, args.level.as_deref(), &args.distraction)?
                     .display()
             );
+        }
+        Command::Behaviour {
+            command:
+                BehaviourCommand::Train {
+                    task,
+                    algo,
+                    budget,
+                    config,
+                    workers,
+                    seed,
+                    out,
+                    resume,
+                    quiet,
+                },
+        } => {
+            use vbpr::behaviour::ars;
+            if algo != "ars" {
+                anyhow::bail!("--algo {algo}: only ars is built so far (SAC on state is planned)");
+            }
+            let mut cfg: ars::ArsConfig = match &config {
+                Some(p) => load_json(p)?,
+                None => ars::ArsConfig::default(),
+            };
+            if let Some(v) = budget {
+                cfg.iterations = v;
+            }
+            if let Some(v) = workers {
+                cfg.workers = v;
+            }
+            if let Some(v) = seed {
+                cfg.seed = v;
+            }
+            let lines = ars::train(&ars::ArsArgs {
+                task: task.clone(),
+                config: cfg,
+                out: out.clone(),
+                resume,
+                quiet,
+            })?;
+            if let Some(last) = lines.iter().rev().find(|l| l.eval_return.is_some()) {
+                println!(
+                    "ARS on {task}: iteration {} eval return {:.1} after {} agent steps, {:.0} s",
+                    last.iteration,
+                    last.eval_return.unwrap(),
+                    last.agent_steps,
+                    last.wall_s
+                );
+            }
+            println!("policy in {}", out.join(ars::POLICY_FILE).display());
         }
         Command::Eval {
             task,
@@ -495,6 +607,9 @@ fn run(cli: Cli) -> Result<()> {
             warmup,
             steps,
             load_shards,
+            env_tasks,
+            env_steps,
+            skip_bpr,
         } => {
             vbpr::bench::run(&vbpr::bench::BenchArgs {
                 devices,
@@ -502,6 +617,9 @@ fn run(cli: Cli) -> Result<()> {
                 warmup,
                 steps,
                 load_shards,
+                env_tasks,
+                env_steps,
+                skip_bpr,
             })?;
         }
     }

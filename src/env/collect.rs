@@ -164,7 +164,7 @@ pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
         task: args.task.clone(),
         level: args.level.clone(),
         policy: args.policy.name(),
-        noise: None,
+        noise: args.policy.noise(),
         distraction: args.distraction.label(),
         episodes: args.episodes,
         transitions,
@@ -175,6 +175,82 @@ pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
         shards,
         vbpr_version: crate::version().to_string(),
     };
+    crate::config::write_json(&dir.join("dataset_card.json"), &card)?;
+    Ok(card)
+}
+
+/// Collect a V-D4RL level from a behaviour run (`vbpr behaviour train`): `expert` = its final
+/// policy, `medium` = the checkpoint whose return is closest to half of expert's,
+/// `medium_expert` = half the episodes from each (shards of both in one directory, as V-D4RL).
+pub fn run_collect_from_behaviour(
+    args: &CollectArgs,
+    run: &Path,
+    noise: f64,
+) -> Result<DatasetCard> {
+    let Some(level) = args.level.as_deref() else {
+        bail!(
+            "{}: collecting from a behaviour run needs --level (medium, expert or medium_expert)",
+            run.display()
+        );
+    };
+    let parts: Vec<(&str, usize)> = match level {
+        "medium" | "expert" => vec![(level, args.episodes)],
+        "medium_expert" => vec![("medium", args.episodes / 2), ("expert", args.episodes - args.episodes / 2)],
+        "medium_replay" => bail!("{}: medium_replay (the behaviour training's own early rollouts) is not supported yet", run.display()),
+        other => bail!("level '{other}' cannot be collected from a behaviour run (medium, expert, medium_expert)"),
+    };
+    let mut cards = Vec::new();
+    for (part, episodes) in parts.into_iter().filter(|p| p.1 > 0) {
+        let path = crate::behaviour::ars::level_checkpoint(run, part)?;
+        let part_args = CollectArgs {
+            policy: PolicySpec::Linear { path, noise },
+            episodes,
+            // Distinct environment seeds for the two halves.
+            seed: if part == "expert" && level == "medium_expert" {
+                args.seed + 1
+            } else {
+                args.seed
+            },
+            ..args.clone()
+        };
+        cards.push(run_collect(&part_args)?);
+    }
+    let n: usize = cards.iter().map(|c| c.episodes).sum();
+    let mean = cards
+        .iter()
+        .map(|c| c.episodes as f64 * c.return_mean)
+        .sum::<f64>()
+        / n as f64;
+    let second = cards
+        .iter()
+        .map(|c| c.episodes as f64 * (c.return_std.powi(2) + c.return_mean.powi(2)))
+        .sum::<f64>()
+        / n as f64;
+    let card = DatasetCard {
+        task: args.task.clone(),
+        level: args.level.clone(),
+        policy: cards
+            .iter()
+            .map(|c| c.policy.clone())
+            .collect::<Vec<_>>()
+            .join(" + "),
+        noise: Some(noise),
+        distraction: args.distraction.label(),
+        episodes: n,
+        transitions: cards.iter().map(|c| c.transitions).sum(),
+        return_mean: mean,
+        return_std: (second - mean * mean).max(0.0).sqrt(),
+        seed: args.seed,
+        max_steps: args.max_steps,
+        shards: cards.iter().flat_map(|c| c.shards.clone()).collect(),
+        vbpr_version: crate::version().to_string(),
+    };
+    let dir = dataset_dir(
+        &args.out,
+        &args.task,
+        args.level.as_deref(),
+        &args.distraction,
+    )?;
     crate::config::write_json(&dir.join("dataset_card.json"), &card)?;
     Ok(card)
 }

@@ -59,14 +59,44 @@ pub enum PolicySpec {
     Zero,
     /// A `vbpr train` run directory.
     Run(PathBuf),
+    /// A linear state policy file from `vbpr behaviour train` (ARS), with Gaussian action noise.
+    Linear {
+        path: PathBuf,
+        noise: f64,
+    },
 }
 
 impl PolicySpec {
     pub fn parse(s: &str) -> Self {
+        Self::parse_with_noise(s, 0.0)
+    }
+
+    /// `random`, `zero`, a `vbpr train` run, or a behaviour run `DIR[:checkpoint]` (its
+    /// `ars_policy.json`, or `checkpoints/<checkpoint>.json`), or a policy `.json` file.
+    pub fn parse_with_noise(s: &str, noise: f64) -> Self {
         match s {
-            "random" => Self::Random,
-            "zero" => Self::Zero,
-            dir => Self::Run(PathBuf::from(dir)),
+            "random" => return Self::Random,
+            "zero" => return Self::Zero,
+            _ => {}
+        }
+        let (dir, checkpoint) = match s.rsplit_once(':') {
+            Some((d, c)) if PathBuf::from(d).is_dir() => (PathBuf::from(d), Some(c)),
+            _ => (PathBuf::from(s), None),
+        };
+        if dir.extension().is_some_and(|e| e == "json") {
+            return Self::Linear { path: dir, noise };
+        }
+        let ars = dir.join(crate::behaviour::ars::POLICY_FILE).is_file();
+        match checkpoint {
+            Some(c) => Self::Linear {
+                path: dir.join("checkpoints").join(format!("{c}.json")),
+                noise,
+            },
+            None if ars => Self::Linear {
+                path: dir.join(crate::behaviour::ars::POLICY_FILE),
+                noise,
+            },
+            None => Self::Run(dir),
         }
     }
     pub fn name(&self) -> String {
@@ -74,13 +104,24 @@ impl PolicySpec {
             Self::Random => "random".into(),
             Self::Zero => "zero".into(),
             Self::Run(dir) => dir.display().to_string(),
+            Self::Linear { path, noise } if *noise > 0.0 => {
+                format!("{} (noise {noise})", path.display())
+            }
+            Self::Linear { path, .. } => path.display().to_string(),
+        }
+    }
+    /// The exploration noise, for dataset cards.
+    pub fn noise(&self) -> Option<f64> {
+        match self {
+            Self::Linear { noise, .. } => Some(*noise),
+            _ => None,
         }
     }
     /// Short name for file names.
     pub fn slug(&self) -> String {
         match self {
-            Self::Run(dir) => dir
-                .file_name()
+            Self::Run(dir) | Self::Linear { path: dir, .. } => dir
+                .file_stem()
                 .map(|n| n.to_string_lossy().to_string())
                 .unwrap_or_else(|| "policy".into()),
             other => other.name(),
@@ -93,6 +134,17 @@ impl PolicySpec {
                 rng: crate::rng::rng_for(0, 0, 0),
             }),
             Self::Zero => Box::new(ZeroPolicy { action_dim }),
+            Self::Linear { path, noise } => {
+                let p = crate::behaviour::LinearPolicy::load(path, *noise)?;
+                if p.file.action_dim != action_dim {
+                    bail!(
+                        "{}: policy acts in {} dimensions, the task takes {action_dim}",
+                        path.display(),
+                        p.file.action_dim
+                    );
+                }
+                Box::new(p)
+            }
             Self::Run(dir) => {
                 if !dir.is_dir() {
                     bail!(

@@ -76,33 +76,30 @@ pub fn run_episode(
     })
 }
 
-/// Run `jobs` episodes on `workers` env servers. `spec_of(job)` says which environment a job
-/// needs (a server is re-initialised between jobs); `done(job, rollout)` is called on this
-/// thread as each job finishes, so results reach disk as they come. The first error stops the
-/// pool (running episodes finish or fail) and is returned after `done` has seen every result
-/// that came before it.
-#[allow(clippy::too_many_arguments)]
-pub fn run_pool<J: Sync>(
+/// Run `jobs` on `workers` env servers, each worker keeping its own state `S` (e.g. a
+/// policy) across jobs. `spec_of(job)` says which environment a job needs (a server is
+/// re-initialised between jobs); `done(index, result)` is called on this thread as each job
+/// finishes, so results reach disk as they come. The first error stops the pool (running jobs
+/// finish or fail) and is returned after `done` has seen every result that came before it.
+pub fn run_jobs<J: Sync, S, T: Send>(
     jobs: &[J],
     workers: usize,
-    policy: &PolicySpec,
-    policy_seed: u64,
     spec_of: impl Fn(&J) -> EnvSpec + Sync,
-    episode_of: impl Fn(&J) -> u64 + Sync,
-    max_steps: usize,
-    record: bool,
-    mut done: impl FnMut(usize, Rollout) -> Result<()>,
+    worker_state: impl Fn() -> S + Sync,
+    work: impl Fn(&mut S, &mut EnvServer, &J) -> Result<T> + Sync,
+    mut done: impl FnMut(usize, T) -> Result<()>,
 ) -> Result<()> {
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
-    let (tx, rx) = mpsc::channel::<(usize, Result<Rollout>)>();
+    let (tx, rx) = mpsc::channel::<(usize, Result<T>)>();
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..workers.max(1).min(jobs.len().max(1)) {
             let tx = tx.clone();
-            let (next, stop, spec_of, episode_of) = (&next, &stop, &spec_of, &episode_of);
+            let (next, stop, spec_of, worker_state, work) =
+                (&next, &stop, &spec_of, &worker_state, &work);
             scope.spawn(move || {
                 let mut server: Option<EnvServer> = None;
-                let mut pol: Option<Box<dyn Policy>> = None;
+                let mut state = worker_state();
                 loop {
                     if stop.load(Ordering::Relaxed) {
                         break;
@@ -111,19 +108,13 @@ pub fn run_pool<J: Sync>(
                     if i >= jobs.len() {
                         break;
                     }
-                    let result = (|| -> Result<Rollout> {
+                    let result = (|| -> Result<T> {
                         let spec = spec_of(&jobs[i]);
                         match server.as_mut() {
                             Some(s) => s.reinit(&spec)?,
                             None => server = Some(EnvServer::spawn(&spec)?),
                         }
-                        let s = server.as_mut().unwrap();
-                        if pol.is_none() {
-                            pol = Some(policy.build(s.info.action_dim)?);
-                        }
-                        let p = pol.as_mut().unwrap();
-                        p.begin_episode(policy_seed, episode_of(&jobs[i]));
-                        run_episode(s, p.as_mut(), max_steps, record)
+                        work(&mut state, server.as_mut().unwrap(), &jobs[i])
                     })();
                     let failed = result.is_err();
                     if tx.send((i, result)).is_err() || failed {
@@ -139,8 +130,8 @@ pub fn run_pool<J: Sync>(
         let mut first_error = None;
         for (i, result) in rx {
             match result {
-                Ok(rollout) if first_error.is_none() => {
-                    if let Err(e) = done(i, rollout) {
+                Ok(value) if first_error.is_none() => {
+                    if let Err(e) = done(i, value) {
                         stop.store(true, Ordering::Relaxed);
                         first_error = Some(e);
                     }
@@ -155,4 +146,34 @@ pub fn run_pool<J: Sync>(
         first_error.map_or(Ok(()), Err)
     })
     .map_err(|e| anyhow!("{e:#}"))
+}
+
+/// Run one episode per job with `policy` (built once per worker): `run_jobs` for rollouts.
+#[allow(clippy::too_many_arguments)]
+pub fn run_pool<J: Sync>(
+    jobs: &[J],
+    workers: usize,
+    policy: &PolicySpec,
+    policy_seed: u64,
+    spec_of: impl Fn(&J) -> EnvSpec + Sync,
+    episode_of: impl Fn(&J) -> u64 + Sync,
+    max_steps: usize,
+    record: bool,
+    done: impl FnMut(usize, Rollout) -> Result<()>,
+) -> Result<()> {
+    run_jobs(
+        jobs,
+        workers,
+        spec_of,
+        || None::<Box<dyn Policy>>,
+        |pol, server, job| {
+            if pol.is_none() {
+                *pol = Some(policy.build(server.info.action_dim)?);
+            }
+            let p = pol.as_mut().unwrap();
+            p.begin_episode(policy_seed, episode_of(job));
+            run_episode(server, p.as_mut(), max_steps, record)
+        },
+        done,
+    )
 }
