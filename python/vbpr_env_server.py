@@ -678,7 +678,9 @@ class Env:
       try:
         self.physics.contexts  # create the GL + MuJoCo render contexts now
       except Exception as e:  # pylint: disable=broad-except
-        raise RequestError('cannot create a render context (MUJOCO_GL=%s): %s'
+        raise RequestError('cannot create a render context (MUJOCO_GL=%s): %s; '
+                           'run scripts/setup.sh (egl needs libegl1 libegl-mesa0 '
+                           'libgl1-mesa-dri libopengl0; osmesa needs libosmesa6)'
                            % (os.environ.get('MUJOCO_GL'), e))
 
     self.mode = mode
@@ -907,9 +909,17 @@ def main():
     import numpy  # pylint: disable=import-outside-toplevel,unused-import
     import mujoco  # pylint: disable=import-outside-toplevel
     from dm_control import suite  # pylint: disable=import-outside-toplevel
-  except Exception as e:  # pylint: disable=broad-except
+  except ImportError as e:
     sys.stderr.write('dm_control is not installed in this Python: run '
                      'scripts/setup.sh (%s: %s)\n' % (type(e).__name__, e))
+    sys.stderr.flush()
+    os._exit(3)
+  except Exception as e:  # pylint: disable=broad-except
+    # dm_control imports fail this way when MUJOCO_GL names a missing GL.
+    sys.stderr.write('cannot load dm_control with MUJOCO_GL=%s: run scripts/setup.sh '
+                     '(egl needs libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0; '
+                     'osmesa needs libosmesa6) (%s: %s)\n'
+                     % (os.environ.get('MUJOCO_GL'), type(e).__name__, e))
     sys.stderr.flush()
     os._exit(3)
   _np()

@@ -374,3 +374,32 @@ fn missing_python_env_says_what_to_run() {
         "{stderr}"
     );
 }
+
+#[test]
+fn a_missing_gl_says_what_to_run() {
+    // An unusable MUJOCO_GL stands in for missing GL libraries: dm_control cannot load.
+    let r = vbpr()
+        .args([
+            "eval",
+            "--task",
+            "cheetah_run",
+            "--policy",
+            "zero",
+            "--episodes",
+            "1",
+            "--quiet",
+            "--out",
+        ])
+        .arg(temp_dir("gl").join("e.jsonl"))
+        .env("MUJOCO_GL", "bogus")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(
+        errors[0].contains("MUJOCO_GL=bogus") && errors[0].contains("scripts/setup.sh"),
+        "{stderr}"
+    );
+}

@@ -150,17 +150,7 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
         bail!("ARS needs 1 <= top <= directions and eval_every >= 1");
     }
     let out = &args.out;
-    let resume_from = if args.resume {
-        checkpoint::latest(out)
-    } else {
-        None
-    };
-    if resume_from.is_none() && out.join("returns.jsonl").exists() {
-        bail!(
-            "{}: already holds a run; pass --resume to continue it or --out for a new one",
-            out.display()
-        );
-    }
+    let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
     std::fs::create_dir_all(out.join("checkpoints"))
         .with_context(|| format!("{}: cannot create", out.display()))?;
     let probe = EnvServer::spawn(&state_only(&args.task, cfg.seed))?;

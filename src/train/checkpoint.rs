@@ -45,3 +45,24 @@ pub fn latest(out: &Path) -> Option<PathBuf> {
         .into_iter()
         .find(|d| d.join(STATE_FILE).is_file())
 }
+
+/// Prepare a run's output directory: with `resume`, the newest checkpoint to continue from (a
+/// run with none starts afresh); without, refuse a directory that already holds a run (a
+/// checkpoint or its `log` file), so results are never overwritten by accident.
+pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<Option<PathBuf>> {
+    let resume_from = if resume { latest(out) } else { None };
+    if resume && resume_from.is_none() {
+        eprintln!(
+            "{}: no checkpoint to resume from; starting a new run",
+            out.display()
+        );
+    }
+    if resume_from.is_none() && (latest(out).is_some() || out.join(log).exists()) {
+        bail!(
+            "{}: already holds a run; pass --resume to continue it or --out for a new one",
+            out.display()
+        );
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
+    Ok(resume_from)
+}

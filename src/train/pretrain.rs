@@ -147,26 +147,7 @@ pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
         .out
         .clone()
         .unwrap_or_else(|| default_out(&args.dataset, cfg.seed));
-    let resume_from = if args.resume {
-        checkpoint::latest(&out)
-    } else {
-        None
-    };
-    if args.resume && resume_from.is_none() {
-        eprintln!(
-            "{}: no checkpoint to resume from; starting a new run",
-            out.display()
-        );
-    }
-    if resume_from.is_none()
-        && (checkpoint::latest(&out).is_some() || out.join("metrics.jsonl").exists())
-    {
-        bail!(
-            "{}: already holds a run; pass --resume to continue it or --out for a new one",
-            out.display()
-        );
-    }
-    std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let resume_from = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
 
     let compute = select_device(args.device)?;
     let base: Device = compute.device.clone();
