@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod model;
 pub mod objective;
 pub mod progress;
+pub mod report;
 pub mod rng;
 pub mod synthetic;
 pub mod train;

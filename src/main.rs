@@ -134,6 +134,31 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Run a grid of datasets × methods × seeds (configs/sweep-distractions.json), resumable.
+    Sweep {
+        #[arg(long)]
+        config: PathBuf,
+        /// Runs at once.
+        #[arg(long, default_value_t = 1)]
+        jobs: usize,
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// `slurm`: write sbatch array scripts with the same commands instead of running.
+        #[arg(long)]
+        emit: Option<String>,
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Tables, aggregate statistics and learning curves of a sweep directory.
+    Report {
+        sweep_dir: PathBuf,
+        /// md, csv or json (printed, and written as report.<ext> in the sweep directory).
+        #[arg(long, default_value = "md")]
+        format: String,
+        /// Write learning-curve PNGs here.
+        #[arg(long)]
+        plots: Option<PathBuf>,
+    },
     /// Load a dataset and print what it holds.
     Inspect {
         #[arg(long)]
@@ -573,6 +598,57 @@ fn run(cli: Cli) -> Result<()> {
                 );
             }
             println!("policy in {}", out.join(ars::POLICY_FILE).display());
+        }
+        Command::Sweep {
+            config,
+            jobs,
+            out,
+            emit,
+            quiet,
+        } => {
+            use vbpr::report::sweep;
+            let cfg: sweep::SweepConfig = load_json(&config)?;
+            let out = out.unwrap_or_else(|| PathBuf::from("runs/sweeps").join(&cfg.name));
+            let runs = sweep::expand(&cfg, &out)?;
+            std::fs::create_dir_all(&out)?;
+            vbpr::config::write_json(&out.join("sweep.json"), &runs)?;
+            vbpr::config::write_json(&out.join("sweep-config.json"), &cfg)?;
+            match emit.as_deref() {
+                Some("slurm") => {
+                    let files = sweep::emit_slurm(&runs, &out.join("slurm"), "vbpr")?;
+                    println!(
+                        "{} runs; submit with: bash {}",
+                        runs.len(),
+                        files.last().unwrap().display()
+                    );
+                }
+                Some(other) => anyhow::bail!("--emit {other}: only slurm is supported"),
+                None => {
+                    let exe = std::env::current_exe()?;
+                    let (done, skipped) = sweep::run_local(&runs, jobs, &exe, quiet)?;
+                    println!("sweep {}: {done} runs done now, {skipped} already finished; report with: vbpr report {}", cfg.name, out.display());
+                }
+            }
+        }
+        Command::Report {
+            sweep_dir,
+            format,
+            plots,
+        } => {
+            use vbpr::report::table;
+            let report = table::collect(&sweep_dir)?;
+            let (text, ext) = match format.as_str() {
+                "md" => (table::markdown(&report), "md"),
+                "csv" => (table::csv(&report), "csv"),
+                "json" => (serde_json::to_string_pretty(&report)? + "\n", "json"),
+                other => anyhow::bail!("--format {other}: expected md, csv or json"),
+            };
+            print!("{text}");
+            vbpr::metrics::write_atomic(&sweep_dir.join(format!("report.{ext}")), text.as_bytes())?;
+            if let Some(dir) = plots {
+                let files = table::plots(&report, &dir)?;
+                eprintln!("{} plot(s) in {}", files.len(), dir.display());
+            }
         }
         Command::Eval {
             task,

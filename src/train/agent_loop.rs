@@ -284,6 +284,9 @@ pub struct TrainSummary {
     pub last_eval: Vec<(String, f64, f64)>,
     pub updates_per_s: f64,
     pub device: String,
+    /// Seconds spent in gradient updates and in evaluation (this invocation).
+    pub train_s: f64,
+    pub eval_s: f64,
 }
 
 /// The trainable parts of an agent and their optimizers.
@@ -702,6 +705,17 @@ pub fn feature_batch(
     }
 }
 
+/// Runs its closure when dropped (timing that survives early returns).
+struct Defer<F: FnOnce()>(Option<F>);
+
+impl<F: FnOnce()> Drop for Defer<F> {
+    fn drop(&mut self) {
+        if let Some(f) = self.0.take() {
+            f();
+        }
+    }
+}
+
 fn scalar(t: &Option<Tensor<1>>) -> Option<f64> {
     t.as_ref().map(|t| t.clone().into_scalar::<f32>() as f64)
 }
@@ -839,11 +853,16 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         update,
     };
     let mut last_eval = Vec::new();
+    let eval_s = std::cell::Cell::new(0.0f64);
     let evaluate =
         |agent: &Agent, update: u64, last_eval: &mut Vec<(String, f64, f64)>| -> Result<()> {
             if cfg.eval_every == 0 || cfg.eval_episodes == 0 {
                 return Ok(());
             }
+            let t = Instant::now();
+            let _timer = Defer(Some(|| {
+                eval_s.set(eval_s.get() + t.elapsed().as_secs_f64())
+            }));
             save_policy(&out, &policy_card(update), &agent.encoder, &agent.actor)?;
             let eval = EvalArgs {
                 episodes: cfg.eval_episodes,
@@ -995,8 +1014,11 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         final_actor_loss: last_actor,
         final_critic_loss: last_critic,
         last_eval,
-        updates_per_s: (state.update - start) as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+        updates_per_s: (state.update - start) as f64
+            / (t0.elapsed().as_secs_f64() - eval_s.get()).max(1e-9),
         device: compute.description,
+        train_s: t0.elapsed().as_secs_f64() - eval_s.get(),
+        eval_s: eval_s.get(),
     };
     write_json(&out.join("summary.json"), &summary)?;
     Ok(summary)

@@ -47,6 +47,8 @@ pub struct PretrainSummary {
     pub final_zeta: Option<usize>,
     pub updates_per_s: f64,
     pub device: String,
+    /// Wall-clock seconds of this invocation's updates.
+    pub seconds: f64,
 }
 
 /// What a checkpoint's `state.json` records.
@@ -304,6 +306,7 @@ pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
         final_zeta: last_zeta,
         updates_per_s: trained as f64 / t0.elapsed().as_secs_f64().max(1e-9),
         device: compute.description.clone(),
+        seconds: t0.elapsed().as_secs_f64(),
     };
     write_json(&out.join("summary.json"), &summary)?;
     Ok(summary)

@@ -1,0 +1,7 @@
+//! Paper-style reporting: aggregate statistics with bootstrap confidence intervals, the
+//! distraction table, learning-curve plots, and the sweep that produces the runs.
+
+pub mod plot;
+pub mod stats;
+pub mod sweep;
+pub mod table;

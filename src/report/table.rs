@@ -1,0 +1,365 @@
+//! `vbpr report`: read a sweep directory and write the BPR paper's Table-2-style table
+//! (baseline → BPR per distraction level and eval mode, mean ± std over seeds), aggregate
+//! statistics per method (IQM, median, mean of the normalised score with 95% bootstrap CIs),
+//! learning curves as PNG, and wall-clock per phase. Partial sweeps report what exists and list
+//! what is missing.
+
+use super::stats::{bootstrap, Estimate, Statistic};
+use super::sweep::{dataset_level, SweepRun};
+use crate::env::eval::mean_std;
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// V-D4RL's normalised score: return / 10 (returns are in [0, 1000]).
+pub fn normalised(ret: f64) -> f64 {
+    ret / 10.0
+}
+
+/// What one finished (or partly finished) agent run produced.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunResult {
+    pub dataset: String,
+    pub method: String,
+    pub seed: u64,
+    /// Mean return per eval mode at the last evaluated update.
+    pub final_returns: BTreeMap<String, f64>,
+    /// Per eval mode: (update, mean return) in update order.
+    pub curves: BTreeMap<String, Vec<(u64, f64)>>,
+    pub train_s: Option<f64>,
+    pub eval_s: Option<f64>,
+    pub pretrain_s: Option<f64>,
+}
+
+fn read_run(run: &SweepRun, pretrain: Option<&SweepRun>) -> Result<Option<RunResult>> {
+    let path = run.out.join("eval.jsonl");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let lines = crate::metrics::read_jsonl(&path)?;
+    let mut by: BTreeMap<String, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
+    for l in &lines {
+        let (Some(mode), Some(update), Some(ret)) = (
+            l["distraction"].as_str(),
+            l["update"].as_u64(),
+            l["return"].as_f64(),
+        ) else {
+            bail!(
+                "{}: a line lacks distraction, update or return",
+                path.display()
+            );
+        };
+        by.entry(mode.to_string())
+            .or_default()
+            .entry(update)
+            .or_default()
+            .push(ret);
+    }
+    if by.is_empty() {
+        return Ok(None);
+    }
+    let curves: BTreeMap<String, Vec<(u64, f64)>> = by
+        .iter()
+        .map(|(m, ups)| {
+            (
+                m.clone(),
+                ups.iter()
+                    .map(|(u, r)| (*u, r.iter().sum::<f64>() / r.len() as f64))
+                    .collect(),
+            )
+        })
+        .collect();
+    let final_returns = curves
+        .iter()
+        .map(|(m, c)| (m.clone(), c.last().unwrap().1))
+        .collect();
+    let summary = |dir: &Path| -> Option<serde_json::Value> {
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).ok()?).ok()
+    };
+    let s = summary(&run.out);
+    Ok(Some(RunResult {
+        dataset: run.dataset.clone(),
+        method: run.method.clone(),
+        seed: run.seed,
+        final_returns,
+        curves,
+        train_s: s.as_ref().and_then(|s| s["train_s"].as_f64()),
+        eval_s: s.as_ref().and_then(|s| s["eval_s"].as_f64()),
+        pretrain_s: pretrain
+            .and_then(|p| summary(&p.out))
+            .and_then(|s| s["seconds"].as_f64()),
+    }))
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Aggregate {
+    pub method: String,
+    pub runs: usize,
+    pub iqm: Estimate,
+    pub median: Estimate,
+    pub mean: Estimate,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub sweep: PathBuf,
+    pub results: Vec<RunResult>,
+    pub missing: Vec<String>,
+    pub aggregates: Vec<Aggregate>,
+}
+
+/// Read every run of the sweep at `dir` (its `sweep.json`).
+pub fn collect(dir: &Path) -> Result<Report> {
+    let listing = dir.join("sweep.json");
+    let text = std::fs::read_to_string(&listing).with_context(|| {
+        format!(
+            "{}: not a sweep directory (no sweep.json; run `vbpr sweep` first)",
+            dir.display()
+        )
+    })?;
+    let runs: Vec<SweepRun> = serde_json::from_str(&text)
+        .with_context(|| format!("{}: corrupt sweep.json", dir.display()))?;
+    let mut results = Vec::new();
+    let mut missing = Vec::new();
+    for run in runs.iter().filter(|r| r.kind == "train") {
+        match read_run(run, run.needs.map(|k| &runs[k]))? {
+            Some(r) => results.push(r),
+            None => missing.push(format!("{} {} seed {}", run.dataset, run.method, run.seed)),
+        }
+    }
+    let mut methods: Vec<String> = Vec::new();
+    for r in &results {
+        if !methods.contains(&r.method) {
+            methods.push(r.method.clone());
+        }
+    }
+    let aggregates = methods
+        .iter()
+        .map(|m| {
+            let scores: Vec<f64> = results
+                .iter()
+                .filter(|r| &r.method == m)
+                .flat_map(|r| r.final_returns.values().map(|&v| normalised(v)))
+                .collect();
+            Aggregate {
+                method: m.clone(),
+                runs: scores.len(),
+                iqm: bootstrap(&scores, Statistic::Iqm, 5000, 0),
+                median: bootstrap(&scores, Statistic::Median, 5000, 0),
+                mean: bootstrap(&scores, Statistic::Mean, 5000, 0),
+            }
+        })
+        .collect();
+    Ok(Report {
+        sweep: dir.to_path_buf(),
+        results,
+        missing,
+        aggregates,
+    })
+}
+
+/// Column of an eval mode in Table 2.
+fn column(mode: &str) -> Option<usize> {
+    match mode.split(':').next()? {
+        "none" => Some(0),
+        "train" => Some(1),
+        "test" => Some(2),
+        _ => None,
+    }
+}
+
+const COLUMNS: [&str; 3] = ["Original", "Dis. Train", "Dis. Test"];
+
+/// (mean, std, n) of final returns per (row label, method, column).
+fn cells(report: &Report) -> BTreeMap<(String, String, usize), (f64, f64, usize)> {
+    let mut acc: BTreeMap<(String, String, usize), Vec<f64>> = BTreeMap::new();
+    for r in &report.results {
+        let row = dataset_level(&r.dataset)
+            .map(str::to_string)
+            .unwrap_or_else(|| r.dataset.clone());
+        for (mode, &ret) in &r.final_returns {
+            if let Some(c) = column(mode) {
+                acc.entry((row.clone(), r.method.clone(), c))
+                    .or_default()
+                    .push(ret);
+            }
+        }
+    }
+    acc.into_iter()
+        .map(|(k, v)| {
+            let (m, s) = mean_std(&v);
+            (k, (m, s, v.len()))
+        })
+        .collect()
+}
+
+/// (baseline, BPR) method pairs present: `X` and `bpr+X`.
+fn pairs(report: &Report) -> Vec<(String, String)> {
+    let methods: Vec<&str> = report
+        .aggregates
+        .iter()
+        .map(|a| a.method.as_str())
+        .collect();
+    methods
+        .iter()
+        .filter_map(|m| {
+            methods
+                .contains(&format!("bpr+{m}").as_str())
+                .then(|| (m.to_string(), format!("bpr+{m}")))
+        })
+        .collect()
+}
+
+pub fn markdown(report: &Report) -> String {
+    let mut out = format!("# Sweep report: {}\n\n", report.sweep.display());
+    let cells = cells(report);
+    let mut rows: Vec<String> = cells.keys().map(|(r, _, _)| r.clone()).collect();
+    rows.dedup();
+    for (base, bpr) in pairs(report) {
+        out.push_str(&format!("## {base} → {bpr} (return, mean ± std over seeds; better in bold)\n\n| level | {} |\n|---|---|---|---|\n", COLUMNS.join(" | ")));
+        for row in &rows {
+            let mut line = format!("| {row} |");
+            for c in 0..3 {
+                let (b, p) = (
+                    cells.get(&(row.clone(), base.clone(), c)),
+                    cells.get(&(row.clone(), bpr.clone(), c)),
+                );
+                let fmt = |x: Option<&(f64, f64, usize)>, bold: bool| match x {
+                    Some((m, s, _)) if bold => format!("**{m:.1} (± {s:.1})**"),
+                    Some((m, s, _)) => format!("{m:.1} (± {s:.1})"),
+                    None => "–".into(),
+                };
+                let (bb, pb) = match (b, p) {
+                    (Some(b), Some(p)) => (b.0 > p.0, p.0 > b.0),
+                    _ => (false, false),
+                };
+                line.push_str(&format!(" {} → {} |", fmt(b, bb), fmt(p, pb)));
+            }
+            out.push_str(&line);
+            out.push('\n');
+        }
+        out.push('\n');
+    }
+    out.push_str("## Normalised score (return / 10) per method, 95% percentile-bootstrap CIs (5000 resamples)\n\n| method | scores | IQM | median | mean |\n|---|---|---|---|---|\n");
+    for a in &report.aggregates {
+        let e = |e: &Estimate| format!("{:.1} [{:.1}, {:.1}]", e.value, e.lo, e.hi);
+        out.push_str(&format!(
+            "| {} | {} | {} | {} | {} |\n",
+            a.method,
+            a.runs,
+            e(&a.iqm),
+            e(&a.median),
+            e(&a.mean)
+        ));
+    }
+    out.push_str("\n## Wall-clock per phase (mean over runs, seconds)\n\n| method | pretraining | agent training | evaluation |\n|---|---|---|---|\n");
+    for a in &report.aggregates {
+        let rs: Vec<&RunResult> = report
+            .results
+            .iter()
+            .filter(|r| r.method == a.method)
+            .collect();
+        let avg = |f: &dyn Fn(&RunResult) -> Option<f64>| {
+            let v: Vec<f64> = rs.iter().filter_map(|r| f(r)).collect();
+            if v.is_empty() {
+                "–".to_string()
+            } else {
+                format!("{:.0}", v.iter().sum::<f64>() / v.len() as f64)
+            }
+        };
+        out.push_str(&format!(
+            "| {} | {} | {} | {} |\n",
+            a.method,
+            avg(&|r| r.pretrain_s),
+            avg(&|r| r.train_s),
+            avg(&|r| r.eval_s)
+        ));
+    }
+    if !report.missing.is_empty() {
+        out.push_str(&format!(
+            "\n## Missing ({} runs without results yet)\n\n",
+            report.missing.len()
+        ));
+        for m in &report.missing {
+            out.push_str(&format!("- {m}\n"));
+        }
+    }
+    out
+}
+
+pub fn csv(report: &Report) -> String {
+    let mut out = String::from("dataset,method,seed,mode,final_return,normalised_score\n");
+    for r in &report.results {
+        for (mode, ret) in &r.final_returns {
+            out.push_str(&format!(
+                "{},{},{},{},{:.4},{:.4}\n",
+                r.dataset,
+                r.method,
+                r.seed,
+                mode,
+                ret,
+                normalised(*ret)
+            ));
+        }
+    }
+    out
+}
+
+/// One PNG per dataset and method: mean ± std over seeds of the score per eval mode.
+pub fn plots(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir)?;
+    let mut groups: BTreeMap<(String, String), Vec<&RunResult>> = BTreeMap::new();
+    for r in &report.results {
+        groups
+            .entry((r.dataset.clone(), r.method.clone()))
+            .or_default()
+            .push(r);
+    }
+    let mut written = Vec::new();
+    for ((dataset, method), runs) in groups {
+        let mut modes: Vec<&String> = runs.iter().flat_map(|r| r.curves.keys()).collect();
+        modes.sort();
+        modes.dedup();
+        let series: Vec<super::plot::Series> = modes
+            .iter()
+            .enumerate()
+            .map(|(k, mode)| {
+                let mut at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+                for r in &runs {
+                    for &(u, ret) in r.curves.get(*mode).into_iter().flatten() {
+                        at.entry(u).or_default().push(normalised(ret));
+                    }
+                }
+                let points = at
+                    .into_iter()
+                    .map(|(u, v)| {
+                        let (m, s) = mean_std(&v);
+                        (u as f64, m, s)
+                    })
+                    .collect();
+                super::plot::Series {
+                    points,
+                    color: super::plot::PALETTE[k % super::plot::PALETTE.len()],
+                }
+            })
+            .collect();
+        let path = dir.join(format!("{dataset}__{}.png", method.replace('+', "-")));
+        std::fs::write(&path, super::plot::render(&series, 640, 400))?;
+        let legend: Vec<String> = modes
+            .iter()
+            .enumerate()
+            .map(|(k, m)| format!("{m} = colour {k}"))
+            .collect();
+        std::fs::write(
+            path.with_extension("txt"),
+            format!(
+                "{dataset} {method}: normalised score vs updates, mean ± std over {} seeds; {}\n",
+                runs.len(),
+                legend.join(", ")
+            ),
+        )?;
+        written.push(path);
+    }
+    Ok(written)
+}

@@ -1,0 +1,242 @@
+//! Sweeps and reports: statistics against numpy golden values (scripts/stats_golden.py), grid
+//! expansion, resume by skipping finished runs, SLURM scripts, and a report on a synthetic sweep.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use vbpr::report::stats::{bootstrap, bootstrap_from, iqm, mean, median, Statistic};
+use vbpr::report::sweep::{self, SweepConfig};
+use vbpr::report::table;
+
+#[test]
+fn statistics_match_numpy() {
+    let out = temp_dir("stats-golden").join("g.json");
+    let st = std::process::Command::new(python())
+        .arg(repo().join("scripts/stats_golden.py"))
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let cases: Vec<serde_json::Value> = serde_json::from_str(&read_text(&out)).unwrap();
+    for case in &cases {
+        let x: Vec<f64> = case["x"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        let idx: Vec<Vec<usize>> = case["indices"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                r.as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|i| i.as_u64().unwrap() as usize)
+                    .collect()
+            })
+            .collect();
+        for (name, stat) in [
+            ("iqm", Statistic::Iqm),
+            ("median", Statistic::Median),
+            ("mean", Statistic::Mean),
+        ] {
+            let e = bootstrap_from(&x, stat, &idx);
+            let g = &case[name];
+            for (got, key) in [(e.value, "value"), (e.lo, "lo"), (e.hi, "hi")] {
+                let want = g[key].as_f64().unwrap();
+                assert!(
+                    (got - want).abs() < 1e-9 * want.abs().max(1.0),
+                    "{name} {key} n={}: {got} vs {want}",
+                    x.len()
+                );
+            }
+        }
+    }
+    assert_eq!(median(&[3.0, 1.0, 2.0, 10.0]), 2.5);
+    assert_eq!(iqm(&[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 100.0]), 3.5);
+    assert_eq!(mean(&[1.0, 2.0]), 1.5);
+}
+
+#[test]
+fn bootstrap_is_seeded_and_brackets_the_estimate() {
+    let x: Vec<f64> = (0..20)
+        .map(|i| (i as f64 * 1.7).sin() * 10.0 + 50.0)
+        .collect();
+    let a = bootstrap(&x, Statistic::Iqm, 5000, 0);
+    assert_eq!(a, bootstrap(&x, Statistic::Iqm, 5000, 0));
+    assert_ne!(a, bootstrap(&x, Statistic::Iqm, 5000, 1));
+    assert!(a.lo <= a.value && a.value <= a.hi && a.lo < a.hi, "{a:?}");
+}
+
+fn config() -> SweepConfig {
+    SweepConfig {
+        name: "t".into(),
+        datasets: vec![
+            "distracting_cheetah_medium_expert_easy".into(),
+            "distracting_cheetah_medium_expert_hard".into(),
+        ],
+        data_dir: None,
+        methods: vec!["drqbc".into(), "bpr+drqbc".into()],
+        seeds: vec![0, 1],
+        eval_modes: vec!["none".into(), "train:{level}".into(), "test:{level}".into()],
+        pretrain_args: vec!["--steps".into(), "3".into()],
+        train_args: vec!["--steps".into(), "4".into()],
+    }
+}
+
+#[test]
+fn grid_expands_with_shared_pretraining() {
+    let out = Path::new("/sweeps/t");
+    let runs = sweep::expand(&config(), out).unwrap();
+    assert_eq!(runs.iter().filter(|r| r.kind == "pretrain").count(), 4);
+    assert_eq!(runs.iter().filter(|r| r.kind == "train").count(), 8);
+    let bpr = runs
+        .iter()
+        .find(|r| r.method == "bpr+drqbc" && r.seed == 1 && r.dataset.ends_with("hard"))
+        .unwrap();
+    let pre = &runs[bpr.needs.unwrap()];
+    assert_eq!(
+        (pre.kind.as_str(), pre.seed, pre.dataset.as_str()),
+        ("pretrain", 1, bpr.dataset.as_str())
+    );
+    let line = sweep::command_line("vbpr", bpr);
+    assert!(
+        line.contains(&format!("--encoder {}", pre.out.display())),
+        "{line}"
+    );
+    assert!(
+        line.contains("--eval-distraction none,train:hard,test:hard"),
+        "{line}"
+    );
+    assert!(
+        line.contains("--steps 4") && line.contains("--resume"),
+        "{line}"
+    );
+    let scratch = runs.iter().find(|r| r.method == "drqbc").unwrap();
+    assert!(sweep::command_line("vbpr", scratch).contains("--encoder scratch"));
+    assert!(sweep::expand(
+        &SweepConfig {
+            methods: vec!["ppo".into()],
+            ..config()
+        },
+        out
+    )
+    .is_err());
+}
+
+#[test]
+fn interrupted_sweep_resumes_by_skipping_finished_runs() {
+    let dir = temp_dir("sweep-resume");
+    let log = dir.join("calls.log");
+    let fake = dir.join("fake-vbpr");
+    std::fs::write(
+        &fake,
+        format!("#!/bin/bash\necho \"$*\" >> {}\nwhile [ $# -gt 0 ]; do if [ \"$1\" = --out ]; then mkdir -p \"$2\"; echo '{{}}' > \"$2/summary.json\"; fi; shift; done\n", log.display()),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let runs = sweep::expand(&config(), &dir.join("sweep")).unwrap();
+    assert_eq!(sweep::run_local(&runs, 2, &fake, true).unwrap(), (12, 0));
+    assert_eq!(read_text(&log).lines().count(), 12);
+    // Interrupt: one run has no summary yet; the rerun does only that one.
+    let victim = runs
+        .iter()
+        .find(|r| r.kind == "train" && r.seed == 1)
+        .unwrap();
+    std::fs::remove_file(victim.out.join("summary.json")).unwrap();
+    assert_eq!(sweep::run_local(&runs, 2, &fake, true).unwrap(), (1, 11));
+    let calls = read_text(&log);
+    assert_eq!(calls.lines().count(), 13);
+    assert!(calls
+        .lines()
+        .last()
+        .unwrap()
+        .contains(&victim.out.display().to_string()));
+}
+
+#[test]
+fn slurm_scripts_hold_the_same_commands() {
+    let dir = temp_dir("slurm");
+    let runs = sweep::expand(&config(), &dir.join("sweep")).unwrap();
+    sweep::emit_slurm(&runs, &dir, "vbpr").unwrap();
+    let pre = read_text(&dir.join("pretrain.sbatch"));
+    assert!(pre.contains("#SBATCH --array=0-3"), "{pre}");
+    assert!(read_text(&dir.join("train.sbatch")).contains("#SBATCH --array=0-7"));
+    let lines: Vec<String> = read_text(&dir.join("train.txt"))
+        .lines()
+        .map(str::to_string)
+        .collect();
+    let expected: Vec<String> = runs
+        .iter()
+        .filter(|r| r.kind == "train")
+        .map(|r| sweep::command_line("vbpr", r))
+        .collect();
+    assert_eq!(lines, expected);
+    assert!(read_text(&dir.join("submit.sh")).contains("--dependency=afterok:$pre"));
+}
+
+#[test]
+fn report_on_a_synthetic_sweep() {
+    let dir = temp_dir("report");
+    let mut cfg = config();
+    cfg.datasets.truncate(1);
+    let runs = sweep::expand(&cfg, &dir).unwrap();
+    vbpr::config::write_json(&dir.join("sweep.json"), &runs).unwrap();
+    // Baseline returns 100 + seed, BPR 200 + seed, at update 10 (and half of that at update 0);
+    // seed 1 of BPR has not finished (no eval.jsonl).
+    for r in runs.iter().filter(|r| r.kind == "train") {
+        if r.method == "bpr+drqbc" && r.seed == 1 {
+            continue;
+        }
+        std::fs::create_dir_all(&r.out).unwrap();
+        let base = if r.method == "drqbc" { 100.0 } else { 200.0 } + r.seed as f64;
+        let mut text = String::new();
+        for (update, scale) in [(0, 0.5), (10, 1.0)] {
+            for (mode, shift) in [("none", 0.0), ("train:easy", -10.0), ("test:easy", -20.0)] {
+                for ep in 0..2 {
+                    text.push_str(&format!("{{\"update\":{update},\"distraction\":\"{mode}\",\"episode\":{ep},\"return\":{}}}\n", (base + shift) * scale));
+                }
+            }
+        }
+        std::fs::write(r.out.join("eval.jsonl"), text).unwrap();
+        std::fs::write(
+            r.out.join("summary.json"),
+            "{\"train_s\": 12.0, \"eval_s\": 3.0}",
+        )
+        .unwrap();
+    }
+    let report = table::collect(&dir).unwrap();
+    let md = table::markdown(&report);
+    assert!(md.contains("| easy | 100.5 (± 0.5) → **200.0 (± 0.0)** | 90.5 (± 0.5) → **190.0 (± 0.0)** | 80.5 (± 0.5) → **180.0 (± 0.0)** |"), "{md}");
+    assert!(md.contains("Missing (1 runs"), "{md}");
+    let bpr = report
+        .aggregates
+        .iter()
+        .find(|a| a.method == "bpr+drqbc")
+        .unwrap();
+    assert_eq!(bpr.runs, 3);
+    assert!((bpr.mean.value - 19.0).abs() < 1e-9, "{:?}", bpr.mean);
+    let csv = table::csv(&report);
+    assert_eq!(csv.lines().count(), 1 + 3 * 3);
+    let plots = table::plots(&report, &dir.join("plots")).unwrap();
+    assert_eq!(plots.len(), 2);
+    // The PNG encoder's output opens in Pillow with the right size.
+    let out = std::process::Command::new(python())
+        .args(["-c", "import sys; from PIL import Image; im = Image.open(sys.argv[1]); im.load(); print(im.size, im.mode)"])
+        .arg(&plots[0])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        String::from_utf8_lossy(&out.stdout).trim(),
+        "(640, 400) RGB"
+    );
+}
