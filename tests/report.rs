@@ -240,3 +240,18 @@ fn report_on_a_synthetic_sweep() {
         "(640, 400) RGB"
     );
 }
+
+#[test]
+fn shipped_sweep_configs_expand() {
+    for (file, runs) in [
+        ("configs/sweep-distractions.json", 3 * 6 + 3 * 2 * 6),
+        ("configs/sweep-small.json", 2 + 2 * 2),
+    ] {
+        let cfg: SweepConfig = vbpr::config::load_json(&repo().join(file)).unwrap();
+        assert_eq!(
+            sweep::expand(&cfg, Path::new("/x")).unwrap().len(),
+            runs,
+            "{file}"
+        );
+    }
+}

@@ -243,7 +243,7 @@ pub fn markdown(report: &Report) -> String {
     }
     out.push_str("## Normalised score (return / 10) per method, 95% percentile-bootstrap CIs (5000 resamples)\n\n| method | scores | IQM | median | mean |\n|---|---|---|---|---|\n");
     for a in &report.aggregates {
-        let e = |e: &Estimate| format!("{:.1} [{:.1}, {:.1}]", e.value, e.lo, e.hi);
+        let e = |e: &Estimate| format!("{:.2} [{:.2}, {:.2}]", e.value, e.lo, e.hi);
         out.push_str(&format!(
             "| {} | {} | {} | {} | {} |\n",
             a.method,

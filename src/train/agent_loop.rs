@@ -893,6 +893,8 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
             eprintln!("eval at update {update}: {}", line.join(", "));
             Ok(())
         };
+    // Wall-clock of this invocation; evaluation time is counted apart from it.
+    let t_all = Instant::now();
     if state.update == 0 {
         evaluate(&agent, 0, &mut last_eval)?;
     }
@@ -1015,9 +1017,9 @@ pub fn train(args: TrainArgs) -> Result<TrainSummary> {
         final_critic_loss: last_critic,
         last_eval,
         updates_per_s: (state.update - start) as f64
-            / (t0.elapsed().as_secs_f64() - eval_s.get()).max(1e-9),
+            / (t_all.elapsed().as_secs_f64() - eval_s.get()).max(1e-9),
         device: compute.description,
-        train_s: t0.elapsed().as_secs_f64() - eval_s.get(),
+        train_s: t_all.elapsed().as_secs_f64() - eval_s.get(),
         eval_s: eval_s.get(),
     };
     write_json(&out.join("summary.json"), &summary)?;
