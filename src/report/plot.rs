@@ -92,13 +92,17 @@ impl Canvas {
     }
 }
 
-fn tick_label(v: f64) -> String {
-    if v.abs() >= 1000.0 {
-        format!("{}k", (v / 1000.0).round())
-    } else if v.fract().abs() < 1e-9 {
-        format!("{v:.0}")
+/// A tick value with as many decimals as the tick spacing `step` needs.
+fn tick_label(v: f64, step: f64) -> String {
+    if v.abs() >= 1000.0 && step >= 100.0 {
+        format!("{}k", (v / 1000.0 * 10.0).round() / 10.0)
     } else {
-        format!("{v:.1}")
+        let decimals = match step {
+            s if s >= 1.0 && s.fract() == 0.0 => 0,
+            s if s >= 1.0 => 1,
+            s => (-s.log10()).ceil() as usize,
+        };
+        format!("{v:.decimals$}")
     }
 }
 
@@ -161,10 +165,15 @@ pub fn render(series: &[Series], width: usize, height: usize) -> Vec<u8> {
         let (yv, xv) = (y0 + f * (y1 - y0), x0 + f * (x1 - x0));
         let (_, py) = map(x0, yv);
         c.line((left - 5.0, py), (left, py), axis);
-        c.text(&tick_label(yv), 4, py as i64 - 5, 2);
+        c.text(&tick_label(yv, (y1 - y0) / 4.0), 4, py as i64 - 5, 2);
         let (px, _) = map(xv, y0);
         c.line((px, top + ph), (px, top + ph + 5.0), axis);
-        c.text(&tick_label(xv), px as i64 - 10, (top + ph + 10.0) as i64, 2);
+        c.text(
+            &tick_label(xv, (x1 - x0) / 4.0),
+            px as i64 - 10,
+            (top + ph + 10.0) as i64,
+            2,
+        );
     }
     encode_png(width, height, &c.px)
 }
