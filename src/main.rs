@@ -292,6 +292,13 @@ enum Command {
     },
 }
 
+/// A flag, when given, overrides the config's value.
+fn set<T>(field: &mut T, flag: Option<T>) {
+    if let Some(v) = flag {
+        *field = v;
+    }
+}
+
 fn main() {
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
@@ -322,18 +329,10 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(name) = budget {
                 cfg.steps = vbpr::train::agent_loop::budget(&name)?.0;
             }
-            if let Some(v) = steps {
-                cfg.steps = v;
-            }
-            if let Some(v) = batch_size {
-                cfg.batch_size = v;
-            }
-            if let Some(v) = lr {
-                cfg.lr = v;
-            }
-            if let Some(v) = seed {
-                cfg.seed = v;
-            }
+            set(&mut cfg.steps, steps);
+            set(&mut cfg.batch_size, batch_size);
+            set(&mut cfg.lr, lr);
+            set(&mut cfg.seed, seed);
             let summary = vbpr::train::pretrain(vbpr::train::PretrainArgs {
                 dataset,
                 data_dir,
@@ -379,27 +378,15 @@ fn run(cli: Cli) -> Result<()> {
             if let Some(name) = budget {
                 cfg.steps = budget_of(&name)?.1;
             }
-            if let Some(v) = steps {
-                cfg.steps = v;
-            }
-            if let Some(v) = batch_size {
-                cfg.batch_size = v;
-            }
-            if let Some(v) = eval_every {
-                cfg.eval_every = v;
-            }
-            if let Some(v) = eval_episodes {
-                cfg.eval_episodes = v;
-            }
+            set(&mut cfg.steps, steps);
+            set(&mut cfg.batch_size, batch_size);
+            set(&mut cfg.eval_every, eval_every);
+            set(&mut cfg.eval_episodes, eval_episodes);
             if let Some(v) = eval_distraction {
                 cfg.eval_distractions = v.split(',').map(str::to_string).collect();
             }
-            if let Some(v) = eval_max_steps {
-                cfg.eval_max_steps = v;
-            }
-            if let Some(v) = seed {
-                cfg.seed = v;
-            }
+            set(&mut cfg.eval_max_steps, eval_max_steps);
+            set(&mut cfg.seed, seed);
             if no_augment {
                 cfg.augment = false;
             }
@@ -572,15 +559,9 @@ fn run(cli: Cli) -> Result<()> {
                 Some(p) => load_json(p)?,
                 None => ars::ArsConfig::default(),
             };
-            if let Some(v) = budget {
-                cfg.iterations = v;
-            }
-            if let Some(v) = workers {
-                cfg.workers = v;
-            }
-            if let Some(v) = seed {
-                cfg.seed = v;
-            }
+            set(&mut cfg.iterations, budget);
+            set(&mut cfg.workers, workers);
+            set(&mut cfg.seed, seed);
             let lines = ars::train(&ars::ArsArgs {
                 task: task.clone(),
                 config: cfg,
