@@ -19,19 +19,22 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum BehaviourCommand {
-    /// Train a behaviour policy (ARS) on state through the env server; no rendering.
+    /// Train a behaviour policy (ARS or SAC) on state through the env server; no rendering.
     Train {
         #[arg(long)]
         task: String,
-        /// ars (SAC is planned, not built yet).
+        /// ars (linear policy, fits a 2-core CPU) or sac (V-D4RL's agent; GPU or long runs).
         #[arg(long, default_value = "ars")]
         algo: String,
-        /// ARS iterations.
+        /// ARS iterations, or SAC agent steps.
         #[arg(long)]
         budget: Option<u64>,
-        /// JSON config of ARS settings.
+        /// JSON config of ARS or SAC settings (fields of ArsConfig / SacConfig).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// SAC's compute device (its MLPs are small: cpu is often fastest).
+        #[arg(long, default_value = "cpu")]
+        device: vbpr::device::DeviceChoice,
         #[arg(long)]
         workers: Option<usize>,
         #[arg(long)]
@@ -492,9 +495,8 @@ fn run(cli: Cli) -> Result<()> {
             use vbpr::env::{
                 collect, distraction::backgrounds_dir, policy::PolicySpec, Distraction,
             };
-            let behaviour_run = std::path::Path::new(&policy)
-                .join(vbpr::behaviour::ars::POLICY_FILE)
-                .is_file();
+            let behaviour_run =
+                vbpr::behaviour::final_policy_file(std::path::Path::new(&policy)).is_some();
             let args = collect::CollectArgs {
                 distraction: Distraction::parse(&distraction)?,
                 seed,
@@ -511,7 +513,7 @@ fn run(cli: Cli) -> Result<()> {
                     out,
                 )
             };
-            // A behaviour run with a level picks its checkpoints (expert, medium, medium_expert).
+            // A behaviour run with a level picks its checkpoints (see run_collect_from_behaviour).
             let by_level = behaviour_run
                 && matches!(
                     args.level.as_deref(),
@@ -544,6 +546,7 @@ fn run(cli: Cli) -> Result<()> {
                     algo,
                     budget,
                     config,
+                    device,
                     workers,
                     seed,
                     out,
@@ -551,34 +554,55 @@ fn run(cli: Cli) -> Result<()> {
                     quiet,
                 },
         } => {
-            use vbpr::behaviour::ars;
-            if algo != "ars" {
-                anyhow::bail!("--algo {algo}: only ars is built so far (SAC on state is planned)");
-            }
-            let mut cfg: ars::ArsConfig = match &config {
-                Some(p) => load_json(p)?,
-                None => ars::ArsConfig::default(),
+            use vbpr::behaviour::{ars, sac};
+            let lines = match algo.as_str() {
+                "ars" => {
+                    let mut cfg: ars::ArsConfig = match &config {
+                        Some(p) => load_json(p)?,
+                        None => ars::ArsConfig::default(),
+                    };
+                    set(&mut cfg.iterations, budget);
+                    set(&mut cfg.workers, workers);
+                    set(&mut cfg.seed, seed);
+                    ars::train(&ars::ArsArgs {
+                        task: task.clone(),
+                        config: cfg,
+                        out: out.clone(),
+                        resume,
+                        quiet,
+                    })?
+                }
+                "sac" => {
+                    let mut cfg: sac::SacConfig = match &config {
+                        Some(p) => load_json(p)?,
+                        None => sac::SacConfig::default(),
+                    };
+                    set(&mut cfg.steps, budget);
+                    set(&mut cfg.workers, workers);
+                    set(&mut cfg.seed, seed);
+                    sac::train(&sac::SacArgs {
+                        task: task.clone(),
+                        config: cfg,
+                        device,
+                        out: out.clone(),
+                        resume,
+                        quiet,
+                    })?
+                }
+                other => anyhow::bail!("--algo {other}: expected ars or sac"),
             };
-            set(&mut cfg.iterations, budget);
-            set(&mut cfg.workers, workers);
-            set(&mut cfg.seed, seed);
-            let lines = ars::train(&ars::ArsArgs {
-                task: task.clone(),
-                config: cfg,
-                out: out.clone(),
-                resume,
-                quiet,
-            })?;
             if let Some(last) = lines.iter().rev().find(|l| l.eval_return.is_some()) {
                 println!(
-                    "ARS on {task}: iteration {} eval return {:.1} after {} agent steps, {:.0} s",
+                    "{algo} on {task}: iteration {} eval return {:.1} after {} agent steps, {:.0} s",
                     last.iteration,
                     last.eval_return.unwrap(),
                     last.agent_steps,
                     last.wall_s
                 );
             }
-            println!("policy in {}", out.join(ars::POLICY_FILE).display());
+            if let Some(p) = vbpr::behaviour::final_policy_file(&out) {
+                println!("policy in {}", p.display());
+            }
         }
         Command::Sweep {
             config,

@@ -1,9 +1,12 @@
 //! Behaviour policies: the linear policy and its normaliser, ARS's determinism and resume, the
-//! choice of medium/expert checkpoints, and collecting a medium_expert dataset from a run.
+//! choice of medium/expert/medium_replay checkpoints, collecting a medium_expert dataset from a
+//! run; SAC's squashed-Gaussian log-probability, its MLP policy file, determinism, resume and
+//! datasets.
 
 mod common;
 
 use common::*;
+use vbpr::behaviour;
 use vbpr::behaviour::ars::{self, ArsArgs, ArsConfig};
 use vbpr::behaviour::linear::{LinearPolicy, StateNormalizer};
 
@@ -54,6 +57,28 @@ fn linear_policy_is_clipped_matrix_times_normalised_state() {
         (b[0] - 0.14).abs() < 1e-6 && (b[1] - (-0.2)).abs() < 1e-6,
         "{b:?}"
     );
+}
+
+/// `vbpr collect` of 2 cheetah_run episodes of `level` from a behaviour run into `data`.
+fn collect(run: &std::path::Path, level: &str, extra: &[&str], data: &std::path::Path) {
+    let r = vbpr()
+        .args([
+            "collect",
+            "--task",
+            "cheetah_run",
+            "--episodes",
+            "2",
+            "--quiet",
+        ])
+        .args(["--level", level])
+        .args(extra)
+        .arg("--policy")
+        .arg(run)
+        .arg("--out")
+        .arg(data)
+        .output()
+        .unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
 }
 
 fn tiny(iterations: u64) -> ArsConfig {
@@ -115,7 +140,7 @@ fn ars_is_deterministic_resumes_and_feeds_collect() {
             .any(|w| w.as_f64().unwrap() != 0.0),
         "ARS moved the weights"
     );
-    let cps = ars::checkpoints(&a).unwrap();
+    let cps = behaviour::checkpoints(&a).unwrap();
     assert_eq!(
         cps.iter().map(|c| c.0.as_str()).collect::<Vec<_>>(),
         vec!["iter-0002", "iter-0004"]
@@ -123,28 +148,12 @@ fn ars_is_deterministic_resumes_and_feeds_collect() {
 
     // A medium_expert dataset from the run: shards from both checkpoints in one directory.
     let data = temp_dir("ars-collect");
-    let r = vbpr()
-        .args([
-            "collect",
-            "--task",
-            "cheetah_run",
-            "--episodes",
-            "2",
-            "--max-steps",
-            "4",
-            "--level",
-            "medium_expert",
-            "--noise",
-            "0.1",
-            "--quiet",
-            "--policy",
-        ])
-        .arg(&a)
-        .arg("--out")
-        .arg(&data)
-        .output()
-        .unwrap();
-    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    collect(
+        &a,
+        "medium_expert",
+        &["--max-steps", "4", "--noise", "0.1"],
+        &data,
+    );
     let dir = data.join("main/cheetah_run/medium_expert/84px");
     let card: serde_json::Value =
         serde_json::from_str(&read_text(&dir.join("dataset_card.json"))).unwrap();
@@ -165,13 +174,183 @@ fn medium_is_the_checkpoint_closest_to_half_of_expert() {
         .map(|(i, r)| format!("{{\"iteration\":{i},\"eval_return\":{r},\"train_return_mean\":0,\"train_return_max\":0,\"agent_steps\":0,\"wall_s\":0,\"checkpoint\":\"iter-{i:04}\"}}\n"))
         .collect();
     std::fs::write(run.join("returns.jsonl"), text).unwrap();
-    assert!(ars::level_checkpoint(&run, "expert")
+    assert!(behaviour::level_checkpoint(&run, "expert")
         .unwrap()
         .ends_with("checkpoints/iter-0020.json"));
     assert!(
-        ars::level_checkpoint(&run, "medium")
+        behaviour::level_checkpoint(&run, "medium")
             .unwrap()
             .ends_with("checkpoints/iter-0015.json"),
         "330 is closest to 300"
     );
+    let replay: Vec<String> = behaviour::replay_checkpoints(&run)
+        .unwrap()
+        .iter()
+        .map(|p| p.file_name().unwrap().to_string_lossy().to_string())
+        .collect();
+    assert_eq!(
+        replay,
+        ["iter-0005.json", "iter-0010.json", "iter-0015.json"],
+        "medium_replay = the checkpoints up to and including medium's"
+    );
+}
+
+#[test]
+fn squashed_log_prob_matches_the_direct_formula() {
+    use burn::tensor::{Device, Tensor, TensorData};
+    // Direct: log N(u; μ, σ) − log(1 − tanh²(u)), in f64, against the stable form in burn.
+    let mean = [0.3f64, -1.2, 2.5, 0.0, -0.4, 1.7];
+    let log_std = [-0.5f64, 0.2, -1.0, 0.0, 0.9, -2.0];
+    let eps = [1.1f64, -0.3, 0.7, -2.0, 0.05, 1.5];
+    let device = Device::flex();
+    let t = |v: &[f64]| {
+        Tensor::<2>::from_data(
+            TensorData::new(v.iter().map(|&x| x as f32).collect::<Vec<_>>(), [2, 3]),
+            &device,
+        )
+    };
+    let u: Vec<f64> = (0..6)
+        .map(|i| mean[i] + log_std[i].exp() * eps[i])
+        .collect();
+    let got = vbpr::train::tensors::to_vec(behaviour::sac::squashed_log_prob(
+        t(&u),
+        t(&eps),
+        t(&log_std),
+    ));
+    for row in 0..2 {
+        let want: f64 = (row * 3..row * 3 + 3)
+            .map(|i| {
+                let sd = log_std[i].exp();
+                let z = (u[i] - mean[i]) / sd;
+                -0.5 * z * z
+                    - sd.ln()
+                    - 0.5 * (2.0 * std::f64::consts::PI).ln()
+                    - (1.0 - u[i].tanh().powi(2)).ln()
+            })
+            .sum();
+        assert!(
+            (got[row] as f64 - want).abs() < 1e-4,
+            "row {row}: {} vs {want}",
+            got[row]
+        );
+    }
+}
+
+#[test]
+fn mlp_policy_is_tanh_of_the_first_outputs() {
+    use behaviour::mlp::{DenseLayer, MlpPolicyFile};
+    // x = [1, −2]; h = relu(x·W1 + b1), W1 = [[1, 0, 2], [0.5, 1, 0]] (2×3), b1 = [0, 1, 0]
+    //   → [0, −1, 2] → relu → [0, 0, 2]; y = h·W2 + b2, W2 (3×3), b2 = [0.1, 0, 0].
+    let file = MlpPolicyFile {
+        task: "t".into(),
+        step: 0,
+        eval_return: 0.0,
+        action_dim: 2,
+        state_dim: 2,
+        layers: vec![
+            DenseLayer {
+                d_in: 2,
+                d_out: 3,
+                weight: vec![1.0, 0.0, 2.0, 0.5, 1.0, 0.0],
+                bias: vec![0.0, 1.0, 0.0],
+            },
+            DenseLayer {
+                d_in: 3,
+                d_out: 3,
+                weight: vec![9.0, 9.0, 9.0, 9.0, 9.0, 9.0, 0.25, -0.5, 7.0],
+                bias: vec![0.1, 0.0, 0.0],
+            },
+        ],
+    };
+    let a = file.act(&[1.0, -2.0]);
+    assert_eq!(a.len(), 2, "only the mean half is an action");
+    assert!((a[0] - 0.6f32.tanh()).abs() < 1e-6, "{a:?}");
+    assert!((a[1] - (-1.0f32).tanh()).abs() < 1e-6, "{a:?}");
+}
+
+fn tiny_sac(steps: u64) -> behaviour::sac::SacConfig {
+    behaviour::sac::SacConfig {
+        steps,
+        seed_steps: 40,
+        batch_size: 16,
+        hidden_dim: 16,
+        hidden_layers: 2,
+        episode_steps: 30,
+        eval_every: 60,
+        eval_episodes: 1,
+        workers: 1,
+        seed: 5,
+        ..Default::default()
+    }
+}
+
+fn train_sac(out: &std::path::Path, steps: u64, resume: bool) {
+    behaviour::sac::train(&behaviour::sac::SacArgs {
+        task: "cheetah_run".into(),
+        config: tiny_sac(steps),
+        device: vbpr::device::DeviceChoice::Cpu,
+        out: out.to_path_buf(),
+        resume,
+        quiet: true,
+    })
+    .unwrap();
+}
+
+#[test]
+fn sac_learns_deterministically_resumes_and_feeds_collect() {
+    let a = temp_dir("sac-a");
+    train_sac(&a, 120, false);
+    let b = temp_dir("sac-b");
+    train_sac(&b, 60, false);
+    train_sac(&b, 120, true);
+    let pa: serde_json::Value =
+        serde_json::from_str(&read_text(&a.join(behaviour::sac::POLICY_FILE))).unwrap();
+    let pb: serde_json::Value =
+        serde_json::from_str(&read_text(&b.join(behaviour::sac::POLICY_FILE))).unwrap();
+    assert_eq!(pa["step"], 120);
+    assert_eq!(
+        pa["layers"], pb["layers"],
+        "resumed SAC equals uninterrupted SAC"
+    );
+    assert_eq!(read_text(&a.join("returns.jsonl")).lines().count(), 2);
+    assert_eq!(
+        read_text(&a.join("metrics.jsonl")),
+        read_text(&b.join("metrics.jsonl")),
+        "same losses, resumed or not"
+    );
+    let last: serde_json::Value =
+        serde_json::from_str(read_text(&a.join("metrics.jsonl")).lines().last().unwrap()).unwrap();
+    assert_eq!(
+        last["updates"], 60,
+        "one update per step after the seed steps"
+    );
+    for key in [
+        "critic_loss",
+        "actor_loss",
+        "temperature",
+        "entropy",
+        "q_mean",
+    ] {
+        assert!(last[key].as_f64().unwrap().is_finite(), "{key}: {last}");
+    }
+    let t = last["temperature"].as_f64().unwrap();
+    assert!(t > 0.0 && t != 0.1, "the temperature is learned: {t}");
+    assert_eq!(
+        behaviour::checkpoints(&a)
+            .unwrap()
+            .iter()
+            .map(|c| c.0.as_str())
+            .collect::<Vec<_>>(),
+        vec!["step-0000060", "step-0000120"]
+    );
+
+    // The SAC run feeds `vbpr collect` like an ARS run.
+    let data = temp_dir("sac-collect");
+    collect(&a, "medium_replay", &["--max-steps", "3"], &data);
+    let card: serde_json::Value = serde_json::from_str(&read_text(
+        &data.join("main/cheetah_run/medium_replay/84px/dataset_card.json"),
+    ))
+    .unwrap();
+    assert_eq!(card["episodes"], 2);
+    assert_eq!(card["transitions"], 6);
 }

@@ -45,6 +45,10 @@ fn protocol_round_trip_and_determinism() {
     let mut b = EnvServer::spawn(&spec(3, "none")).unwrap();
     let (oa, ob) = (a.reset().unwrap(), b.reset().unwrap());
     assert_eq!(oa, ob, "same seed, same first observation");
+    // Seeds past dm_control's 2^32 limit (run-derived ones can be) wrap instead of failing.
+    let mut c = EnvServer::spawn(&spec((1 << 32) + 3, "none")).unwrap();
+    assert_eq!(c.reset().unwrap(), oa, "seed 2^32 + 3 acts as seed 3");
+    c.close().unwrap();
     assert_eq!(oa.frame.as_ref().unwrap().len(), 3 * 84 * 84);
     for k in 0..5 {
         let action: Vec<f32> = (0..6).map(|i| ((i + k) as f32 * 0.37).sin()).collect();

@@ -54,7 +54,7 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    fn new(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+    pub fn new(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
         Mlp {
             layers: dims
                 .windows(2)

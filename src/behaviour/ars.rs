@@ -10,14 +10,15 @@
 //! comes from the generator `(seed, ARS, iteration)`, so a resumed run equals an uninterrupted one.
 
 use super::linear::{LinearPolicy, LinearPolicyFile, StateNormalizer};
+use super::{evaluate, state_only, ReturnsLine};
 use crate::env::rollout::{run_jobs, FULL_EPISODE_STEPS};
-use crate::env::{Distraction, EnvServer, EnvSpec};
+use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
 use crate::train::checkpoint;
 use anyhow::{bail, Context, Result};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Instant;
 
 const ARS_STREAM: u64 = 11;
@@ -77,27 +78,7 @@ struct ArsState {
     wall_s: f64,
 }
 
-/// One line of `returns.jsonl`.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct ReturnsLine {
-    pub iteration: u64,
-    pub eval_return: Option<f64>,
-    pub train_return_mean: f64,
-    pub train_return_max: f64,
-    pub agent_steps: u64,
-    pub wall_s: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub checkpoint: Option<String>,
-}
-
 pub const POLICY_FILE: &str = "ars_policy.json";
-
-fn state_only(task: &str, seed: u64) -> EnvSpec {
-    EnvSpec {
-        render: false,
-        ..EnvSpec::vd4rl(task, seed, Distraction::none(), None)
-    }
-}
 
 /// One state-only episode with weights `w`: (return, state statistics, steps).
 fn rollout(
@@ -246,7 +227,7 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
             state.agent_steps += r.2;
         }
         state.iteration += 1;
-        let evaluate = state.iteration % cfg.eval_every == 0 || state.iteration == cfg.iterations;
+        let eval_now = state.iteration % cfg.eval_every == 0 || state.iteration == cfg.iterations;
         let mut line = ReturnsLine {
             iteration: state.iteration,
             eval_return: None,
@@ -256,26 +237,14 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
             wall_s: wall0 + t0.elapsed().as_secs_f64(),
             checkpoint: None,
         };
-        if evaluate {
+        if eval_now {
             let (mean, std) = (state.normalizer.mean.clone(), state.normalizer.std());
-            let eval_jobs: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64).collect();
-            let mut eval_returns = vec![0.0; eval_jobs.len()];
-            run_jobs(
-                &eval_jobs,
-                cfg.workers,
-                |&e| {
-                    state_only(
-                        &args.task,
-                        2_000_000_000 + cfg.seed * 100_000 + state.iteration * 100 + e,
-                    )
-                },
-                || (),
-                |_, server, _| rollout(server, &state.weights, &mean, &std, cfg.episode_steps),
-                |i, r| {
-                    eval_returns[i] = r.0;
-                    Ok(())
-                },
-            )?;
+            let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
+                .map(|e| 2_000_000_000 + cfg.seed * 100_000 + state.iteration * 100 + e)
+                .collect();
+            let eval_returns = evaluate(&args.task, &seeds, cfg.workers, cfg.episode_steps, |s| {
+                LinearPolicy::act_with(&state.weights, &mean, &std, s, a)
+            })?;
             let eval_return = eval_returns.iter().sum::<f64>() / eval_returns.len() as f64;
             line.eval_return = Some(eval_return);
             let name = format!("iter-{:04}", state.iteration);
@@ -308,43 +277,4 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
         b.finish();
     }
     Ok(lines)
-}
-
-/// The evaluated checkpoints of an ARS run: (name, eval return), in iteration order.
-pub fn checkpoints(run: &Path) -> Result<Vec<(String, f64)>> {
-    let lines = crate::metrics::read_jsonl(&run.join("returns.jsonl"))?;
-    Ok(lines
-        .iter()
-        .filter_map(|l| {
-            Some((
-                l.get("checkpoint")?.as_str()?.to_string(),
-                l.get("eval_return")?.as_f64()?,
-            ))
-        })
-        .collect())
-}
-
-/// V-D4RL's levels from an ARS run: `expert` = the final policy; `medium` = the checkpoint
-/// whose return is closest to half of expert's.
-pub fn level_checkpoint(run: &Path, level: &str) -> Result<PathBuf> {
-    let cps = checkpoints(run)?;
-    let Some((last, expert)) = cps.last().cloned() else {
-        bail!("{}: no evaluated checkpoints", run.display())
-    };
-    let name = match level {
-        "expert" => last,
-        "medium" => cps
-            .iter()
-            .min_by(|x, y| {
-                (x.1 - expert / 2.0)
-                    .abs()
-                    .partial_cmp(&(y.1 - expert / 2.0).abs())
-                    .unwrap()
-            })
-            .unwrap()
-            .0
-            .clone(),
-        other => bail!("level '{other}' has no single checkpoint (use expert or medium)"),
-    };
-    Ok(run.join("checkpoints").join(format!("{name}.json")))
 }

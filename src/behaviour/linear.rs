@@ -4,7 +4,6 @@
 use crate::env::policy::{Policy, PolicyInput};
 use anyhow::{bail, Result};
 use rand::SeedableRng;
-use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -156,12 +155,7 @@ impl Policy for LinearPolicy {
             input.state,
             f.action_dim,
         );
-        if self.noise > 0.0 {
-            for x in a.iter_mut() {
-                let e: f64 = StandardNormal.sample(&mut self.rng);
-                *x = (*x as f64 + self.noise * e).clamp(-1.0, 1.0) as f32;
-            }
-        }
+        super::add_action_noise(&mut a, self.noise, &mut self.rng);
         Ok(a)
     }
 }

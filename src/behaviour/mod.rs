@@ -1,7 +1,166 @@
 //! Behaviour policies trained on proprioceptive state (no rendering), to generate V-D4RL-style
-//! datasets: Augmented Random Search (the default; practical on 2 CPU cores).
+//! datasets: Augmented Random Search (the default; practical on 2 CPU cores) and SAC (V-D4RL's
+//! own choice; for a GPU or long runs). Both write the same run layout: `returns.jsonl` (one
+//! line per iteration, evaluated ones naming a checkpoint), `checkpoints/<name>.json` policy
+//! files and the final policy file, which `vbpr collect` turns into datasets.
 
 pub mod ars;
 pub mod linear;
+pub mod mlp;
+pub mod sac;
 
 pub use linear::LinearPolicy;
+pub use mlp::MlpPolicy;
+
+use crate::env::rollout::run_jobs;
+use crate::env::{Distraction, EnvSpec};
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// One line of `returns.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct ReturnsLine {
+    pub iteration: u64,
+    pub eval_return: Option<f64>,
+    pub train_return_mean: f64,
+    pub train_return_max: f64,
+    pub agent_steps: u64,
+    pub wall_s: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint: Option<String>,
+}
+
+/// A dm_control task without rendering (behaviour training runs on proprioceptive state).
+pub(crate) fn state_only(task: &str, seed: u64) -> EnvSpec {
+    EnvSpec {
+        render: false,
+        ..EnvSpec::vd4rl(task, seed, Distraction::none(), None)
+    }
+}
+
+/// Returns of state-only episodes of the deterministic policy `act`, one per environment seed.
+pub(crate) fn evaluate(
+    task: &str,
+    seeds: &[u64],
+    workers: usize,
+    steps: usize,
+    act: impl Fn(&[f32]) -> Vec<f32> + Sync,
+) -> Result<Vec<f64>> {
+    let mut returns = vec![0.0; seeds.len()];
+    run_jobs(
+        seeds,
+        workers,
+        |&seed| state_only(task, seed),
+        || (),
+        |_, server, _| {
+            let mut obs = server.reset()?;
+            let mut ret = 0.0;
+            for _ in 0..steps {
+                let step = server.step(&act(&obs.state))?;
+                ret += step.reward;
+                obs = step.obs;
+                if step.last {
+                    break;
+                }
+            }
+            Ok(ret)
+        },
+        |i, r| {
+            returns[i] = r;
+            Ok(())
+        },
+    )?;
+    Ok(returns)
+}
+
+/// Gaussian exploration noise on an action (`vbpr collect --noise`), kept inside [−1, 1].
+pub fn add_action_noise(action: &mut [f32], noise: f64, rng: &mut impl rand::Rng) {
+    use rand_distr::{Distribution, StandardNormal};
+    if noise > 0.0 {
+        for x in action.iter_mut() {
+            let e: f64 = StandardNormal.sample(rng);
+            *x = (*x as f64 + noise * e).clamp(-1.0, 1.0) as f32;
+        }
+    }
+}
+
+/// Load a behaviour policy file, linear (ARS) or MLP (SAC), with its action dimension.
+pub fn load_state_policy(
+    path: &Path,
+    noise: f64,
+) -> Result<(Box<dyn crate::env::policy::Policy>, usize)> {
+    let value: serde_json::Value = crate::config::load_json(path)?;
+    Ok(if value.get("layers").is_some() {
+        let p = MlpPolicy::load(path, noise)?;
+        let dim = p.file.action_dim;
+        (Box::new(p), dim)
+    } else {
+        let p = LinearPolicy::load(path, noise)?;
+        let dim = p.file.action_dim;
+        (Box::new(p), dim)
+    })
+}
+
+/// The final policy file of a behaviour run (ARS's or SAC's), if `dir` is one.
+pub fn final_policy_file(dir: &Path) -> Option<PathBuf> {
+    [ars::POLICY_FILE, sac::POLICY_FILE]
+        .into_iter()
+        .map(|f| dir.join(f))
+        .find(|p| p.is_file())
+}
+
+/// The evaluated checkpoints of a behaviour run: (name, eval return), in iteration order.
+pub fn checkpoints(run: &Path) -> Result<Vec<(String, f64)>> {
+    let lines = crate::metrics::read_jsonl(&run.join("returns.jsonl"))?;
+    Ok(lines
+        .iter()
+        .filter_map(|l| {
+            Some((
+                l.get("checkpoint")?.as_str()?.to_string(),
+                l.get("eval_return")?.as_f64()?,
+            ))
+        })
+        .collect())
+}
+
+/// V-D4RL's levels from a behaviour run: `expert` = the final policy; `medium` = the checkpoint
+/// whose return is closest to half of expert's.
+pub fn level_checkpoint(run: &Path, level: &str) -> Result<PathBuf> {
+    let cps = checkpoints(run)?;
+    let Some((last, expert)) = cps.last().cloned() else {
+        bail!("{}: no evaluated checkpoints", run.display())
+    };
+    let name = match level {
+        "expert" => last,
+        "medium" => cps
+            .iter()
+            .min_by(|x, y| {
+                (x.1 - expert / 2.0)
+                    .abs()
+                    .partial_cmp(&(y.1 - expert / 2.0).abs())
+                    .unwrap()
+            })
+            .unwrap()
+            .0
+            .clone(),
+        other => bail!("level '{other}' has no single checkpoint (use expert or medium)"),
+    };
+    Ok(run.join("checkpoints").join(format!("{name}.json")))
+}
+
+/// The checkpoints a run passed through up to and including its `medium` one, in order
+/// (for `medium_replay`).
+pub fn replay_checkpoints(run: &Path) -> Result<Vec<PathBuf>> {
+    let medium = level_checkpoint(run, "medium")?;
+    let mut out = Vec::new();
+    for (name, _) in checkpoints(run)? {
+        let path = run.join("checkpoints").join(format!("{name}.json"));
+        let done = path == medium;
+        out.push(path);
+        if done {
+            break;
+        }
+    }
+    Ok(out)
+}

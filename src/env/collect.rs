@@ -181,36 +181,40 @@ pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
 
 /// Collect a V-D4RL level from a behaviour run (`vbpr behaviour train`): `expert` = its final
 /// policy, `medium` = the checkpoint whose return is closest to half of expert's,
-/// `medium_expert` = half the episodes from each (shards of both in one directory, as V-D4RL).
+/// `medium_expert` = half the episodes from each (shards of both in one directory, as V-D4RL),
+/// `medium_replay` = the policies the training passed through on its way to `medium`, episodes
+/// spread evenly over those checkpoints (V-D4RL's is the SAC replay buffer up to medium return;
+/// ARS has no pixel replay buffer, so its visited policies are re-rendered instead).
 pub fn run_collect_from_behaviour(
     args: &CollectArgs,
     run: &Path,
     noise: f64,
 ) -> Result<DatasetCard> {
+    use crate::behaviour::{level_checkpoint, replay_checkpoints};
     let Some(level) = args.level.as_deref() else {
         bail!(
-            "{}: collecting from a behaviour run needs --level (medium, expert or medium_expert)",
+            "{}: collecting from a behaviour run needs --level (medium, expert, medium_expert or medium_replay)",
             run.display()
         );
     };
-    let parts: Vec<(&str, usize)> = match level {
-        "medium" | "expert" => vec![(level, args.episodes)],
-        "medium_expert" => vec![("medium", args.episodes / 2), ("expert", args.episodes - args.episodes / 2)],
-        "medium_replay" => bail!("{}: medium_replay (the behaviour training's own early rollouts) is not supported yet", run.display()),
-        other => bail!("level '{other}' cannot be collected from a behaviour run (medium, expert, medium_expert)"),
+    let parts: Vec<(PathBuf, usize)> = match level {
+        "medium" | "expert" => vec![(level_checkpoint(run, level)?, args.episodes)],
+        "medium_expert" => vec![
+            (level_checkpoint(run, "medium")?, args.episodes / 2),
+            (level_checkpoint(run, "expert")?, args.episodes - args.episodes / 2),
+        ],
+        "medium_replay" => spread_episodes(replay_checkpoints(run)?, args.episodes),
+        other => bail!(
+            "level '{other}' cannot be collected from a behaviour run (medium, expert, medium_expert, medium_replay)"
+        ),
     };
     let mut cards = Vec::new();
-    for (part, episodes) in parts.into_iter().filter(|p| p.1 > 0) {
-        let path = crate::behaviour::ars::level_checkpoint(run, part)?;
+    for (k, (path, episodes)) in parts.into_iter().enumerate().filter(|p| p.1 .1 > 0) {
         let part_args = CollectArgs {
-            policy: PolicySpec::Linear { path, noise },
+            policy: PolicySpec::StateFile { path, noise },
             episodes,
-            // Distinct environment seeds for the two halves.
-            seed: if part == "expert" && level == "medium_expert" {
-                args.seed + 1
-            } else {
-                args.seed
-            },
+            // Distinct environment seeds for each part.
+            seed: args.seed + k as u64,
             ..args.clone()
         };
         cards.push(run_collect(&part_args)?);
@@ -253,4 +257,33 @@ pub fn run_collect_from_behaviour(
     )?;
     crate::config::write_json(&dir.join("dataset_card.json"), &card)?;
     Ok(card)
+}
+
+/// `episodes` spread as evenly as possible over `items`, in order (with fewer episodes than
+/// items, evenly spaced items get one each).
+pub fn spread_episodes<T: Clone>(items: Vec<T>, episodes: usize) -> Vec<(T, usize)> {
+    let n = items.len();
+    let mut counts = vec![0usize; n];
+    for e in 0..episodes {
+        counts[e * n / episodes] += 1;
+    }
+    items
+        .into_iter()
+        .zip(counts)
+        .filter(|(_, c)| *c > 0)
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::spread_episodes;
+
+    #[test]
+    fn spread_covers_every_episode_evenly() {
+        let s = spread_episodes(vec!['a', 'b', 'c', 'd'], 10);
+        assert_eq!(s, vec![('a', 3), ('b', 2), ('c', 3), ('d', 2)]);
+        let few = spread_episodes(vec![1, 2, 3, 4, 5, 6], 3);
+        assert_eq!(few, vec![(1, 1), (3, 1), (5, 1)]);
+        assert_eq!(spread_episodes(vec![7], 4), vec![(7, 4)]);
+    }
 }

@@ -1,5 +1,6 @@
-//! Policies that act in the env server: baselines (uniform random, zero) and, from `vbpr
-//! train`, trained agents loaded from a run directory.
+//! Policies that act in the env server: baselines (uniform random, zero), behaviour policies on
+//! state (`vbpr behaviour train`) and, from `vbpr train`, trained agents loaded from a run
+//! directory.
 
 use anyhow::{bail, Result};
 use rand::Rng;
@@ -59,8 +60,9 @@ pub enum PolicySpec {
     Zero,
     /// A `vbpr train` run directory.
     Run(PathBuf),
-    /// A linear state policy file from `vbpr behaviour train` (ARS), with Gaussian action noise.
-    Linear {
+    /// A state policy file from `vbpr behaviour train` (ARS's linear or SAC's MLP), with
+    /// Gaussian action noise.
+    StateFile {
         path: PathBuf,
         noise: f64,
     },
@@ -84,16 +86,16 @@ impl PolicySpec {
             _ => (PathBuf::from(s), None),
         };
         if dir.extension().is_some_and(|e| e == "json") {
-            return Self::Linear { path: dir, noise };
+            return Self::StateFile { path: dir, noise };
         }
-        let ars = dir.join(crate::behaviour::ars::POLICY_FILE).is_file();
+        let final_policy = crate::behaviour::final_policy_file(&dir);
         match checkpoint {
-            Some(c) => Self::Linear {
+            Some(c) => Self::StateFile {
                 path: dir.join("checkpoints").join(format!("{c}.json")),
                 noise,
             },
-            None if ars => Self::Linear {
-                path: dir.join(crate::behaviour::ars::POLICY_FILE),
+            None if final_policy.is_some() => Self::StateFile {
+                path: final_policy.unwrap(),
                 noise,
             },
             None => Self::Run(dir),
@@ -104,23 +106,23 @@ impl PolicySpec {
             Self::Random => "random".into(),
             Self::Zero => "zero".into(),
             Self::Run(dir) => dir.display().to_string(),
-            Self::Linear { path, noise } if *noise > 0.0 => {
+            Self::StateFile { path, noise } if *noise > 0.0 => {
                 format!("{} (noise {noise})", path.display())
             }
-            Self::Linear { path, .. } => path.display().to_string(),
+            Self::StateFile { path, .. } => path.display().to_string(),
         }
     }
     /// The exploration noise, for dataset cards.
     pub fn noise(&self) -> Option<f64> {
         match self {
-            Self::Linear { noise, .. } => Some(*noise),
+            Self::StateFile { noise, .. } => Some(*noise),
             _ => None,
         }
     }
     /// Short name for file names.
     pub fn slug(&self) -> String {
         match self {
-            Self::Run(dir) | Self::Linear { path: dir, .. } => dir
+            Self::Run(dir) | Self::StateFile { path: dir, .. } => dir
                 .file_stem()
                 .map(|n| n.to_string_lossy().to_string())
                 .unwrap_or_else(|| "policy".into()),
@@ -134,16 +136,15 @@ impl PolicySpec {
                 rng: crate::rng::rng_for(0, 0, 0),
             }),
             Self::Zero => Box::new(ZeroPolicy { action_dim }),
-            Self::Linear { path, noise } => {
-                let p = crate::behaviour::LinearPolicy::load(path, *noise)?;
-                if p.file.action_dim != action_dim {
+            Self::StateFile { path, noise } => {
+                let (policy, dim) = crate::behaviour::load_state_policy(path, *noise)?;
+                if dim != action_dim {
                     bail!(
-                        "{}: policy acts in {} dimensions, the task takes {action_dim}",
-                        path.display(),
-                        p.file.action_dim
+                        "{}: policy acts in {dim} dimensions, the task takes {action_dim}",
+                        path.display()
                     );
                 }
-                Box::new(p)
+                policy
             }
             Self::Run(dir) => {
                 if !dir.is_dir() {

@@ -58,7 +58,9 @@ impl EnvSpec {
         let json = serde_json::json!({
             "domain": domain,
             "task": task,
-            "seed": self.seed,
+            // dm_control takes seeds in [0, 2^32); vbpr's run-derived seeds can be larger
+            // (e.g. seed · 10^9 + episode), so they wrap — unchanged where they already fit.
+            "seed": self.seed % (1 << 32),
             "height": self.image_size,
             "width": self.image_size,
             "camera": camera,

@@ -193,14 +193,8 @@ pub fn save_policy(out: &Path, card: &PolicyCard, encoder: &Encoder, actor: &Act
         std::fs::remove_dir_all(&tmp)?;
     }
     std::fs::create_dir_all(&tmp)?;
-    encoder
-        .clone()
-        .save_file(tmp.join("encoder.bpk"))
-        .map_err(|e| anyhow::anyhow!("cannot save encoder ({e:?})"))?;
-    actor
-        .clone()
-        .save_file(tmp.join("actor.bpk"))
-        .map_err(|e| anyhow::anyhow!("cannot save actor ({e:?})"))?;
+    checkpoint::save_module(encoder, &tmp, "encoder")?;
+    checkpoint::save_module(actor, &tmp, "actor")?;
     write_json(&tmp.join("policy.json"), card)?;
     if dir.exists() {
         std::fs::remove_dir_all(&dir)?;
@@ -222,12 +216,12 @@ pub fn load_policy(dir: &Path, device: &Device) -> Result<(PolicyCard, Encoder, 
     }
     let card: PolicyCard = crate::config::load_json(&card_path)?;
     let mut rng = rng_for(0, stream::INIT, 0);
-    let encoder = Encoder::new(&card.encoder, &mut rng, device)
-        .try_load_file(dir.join("encoder.bpk"))
-        .map_err(|e| anyhow::anyhow!("{}: cannot load encoder ({e:?})", dir.display()))?;
-    let actor = Actor::new(&card.heads, &mut rng, device)
-        .try_load_file(dir.join("actor.bpk"))
-        .map_err(|e| anyhow::anyhow!("{}: cannot load actor ({e:?})", dir.display()))?;
+    let encoder = checkpoint::load_module(
+        Encoder::new(&card.encoder, &mut rng, device),
+        &dir,
+        "encoder",
+    )?;
+    let actor = checkpoint::load_module(Actor::new(&card.heads, &mut rng, device), &dir, "actor")?;
     Ok((card, encoder, actor))
 }
 
@@ -532,75 +526,29 @@ impl Agent {
     }
 
     fn save(&self, dir: &Path) -> Result<()> {
-        let err = |what: &'static str| {
-            move |e: burn::store::RecordError| anyhow::anyhow!("cannot save {what} ({e:?})")
-        };
-        self.actor
-            .clone()
-            .save_file(dir.join("actor.bpk"))
-            .map_err(err("actor"))?;
-        self.critic
-            .clone()
-            .save_file(dir.join("critic.bpk"))
-            .map_err(err("critic"))?;
-        self.target
-            .clone()
-            .save_file(dir.join("target.bpk"))
-            .map_err(err("target critic"))?;
-        self.actor_opt
-            .save(dir.join("actor_optim.bpk"))
-            .map_err(err("actor optimizer"))?;
-        self.critic_opt
-            .save(dir.join("critic_optim.bpk"))
-            .map_err(err("critic optimizer"))?;
+        use checkpoint::{save_module, save_optim};
+        save_module(&self.actor, dir, "actor")?;
+        save_module(&self.critic, dir, "critic")?;
+        save_module(&self.target, dir, "target")?;
+        save_optim(&self.actor_opt, dir, "actor")?;
+        save_optim(&self.critic_opt, dir, "critic")?;
         if !self.kind.frozen() {
-            self.encoder
-                .clone()
-                .save_file(dir.join("encoder.bpk"))
-                .map_err(err("encoder"))?;
-            self.encoder_opt
-                .save(dir.join("encoder_optim.bpk"))
-                .map_err(err("encoder optimizer"))?;
+            save_module(&self.encoder, dir, "encoder")?;
+            save_optim(&self.encoder_opt, dir, "encoder")?;
         }
         Ok(())
     }
 
     fn load(mut self, dir: &Path) -> Result<Self> {
-        let err = |what: &'static str| {
-            move |e: burn::store::RecordError| {
-                anyhow::anyhow!("{}: cannot load {what} ({e:?})", dir.display())
-            }
-        };
-        self.actor = self
-            .actor
-            .try_load_file(dir.join("actor.bpk"))
-            .map_err(err("actor"))?;
-        self.critic = self
-            .critic
-            .try_load_file(dir.join("critic.bpk"))
-            .map_err(err("critic"))?;
-        self.target = self
-            .target
-            .try_load_file(dir.join("target.bpk"))
-            .map_err(err("target critic"))?
-            .no_grad();
-        self.actor_opt = self
-            .actor_opt
-            .load(dir.join("actor_optim.bpk"))
-            .map_err(err("actor optimizer"))?;
-        self.critic_opt = self
-            .critic_opt
-            .load(dir.join("critic_optim.bpk"))
-            .map_err(err("critic optimizer"))?;
+        use checkpoint::{load_module, load_optim};
+        self.actor = load_module(self.actor, dir, "actor")?;
+        self.critic = load_module(self.critic, dir, "critic")?;
+        self.target = load_module(self.target, dir, "target")?.no_grad();
+        self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
+        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
         if !self.kind.frozen() {
-            self.encoder = self
-                .encoder
-                .try_load_file(dir.join("encoder.bpk"))
-                .map_err(err("encoder"))?;
-            self.encoder_opt = self
-                .encoder_opt
-                .load(dir.join("encoder_optim.bpk"))
-                .map_err(err("encoder optimizer"))?;
+            self.encoder = load_module(self.encoder, dir, "encoder")?;
+            self.encoder_opt = load_optim(self.encoder_opt, dir, "encoder")?;
         }
         Ok(self)
     }

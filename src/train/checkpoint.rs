@@ -66,3 +66,40 @@ pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<Option<Pat
     std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
     Ok(resume_from)
 }
+
+/// Save a module's parameters as `<dir>/<name>.bpk`.
+pub fn save_module<M: burn::module::Module>(module: &M, dir: &Path, name: &str) -> Result<()> {
+    let path = dir.join(format!("{name}.bpk"));
+    module
+        .clone()
+        .save_file(&path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot save {name} ({e:?})", path.display()))
+}
+
+/// Load `<dir>/<name>.bpk` into a module of the same shape.
+pub fn load_module<M: burn::module::Module>(module: M, dir: &Path, name: &str) -> Result<M> {
+    let path = dir.join(format!("{name}.bpk"));
+    module
+        .try_load_file(&path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot load {name} ({e:?})", path.display()))
+}
+
+/// Save an optimizer's state as `<dir>/<name>_optim.bpk`.
+pub fn save_optim(optim: &burn::optim::ModuleOptimizer, dir: &Path, name: &str) -> Result<()> {
+    let path = dir.join(format!("{name}_optim.bpk"));
+    optim
+        .save(&path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot save {name}'s optimizer ({e:?})", path.display()))
+}
+
+/// Load `<dir>/<name>_optim.bpk` into an optimizer.
+pub fn load_optim(
+    optim: burn::optim::ModuleOptimizer,
+    dir: &Path,
+    name: &str,
+) -> Result<burn::optim::ModuleOptimizer> {
+    let path = dir.join(format!("{name}_optim.bpk"));
+    optim
+        .load(&path)
+        .map_err(|e| anyhow::anyhow!("{}: cannot load {name}'s optimizer ({e:?})", path.display()))
+}

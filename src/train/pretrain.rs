@@ -16,13 +16,13 @@ use crate::model::{BprModel, EncoderConfig};
 use crate::objective::{bpr_loss, effective_dimension};
 use crate::rng::{rng_for, stream};
 use anyhow::{bail, Context, Result};
-use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+pub const ENCODER_NAME: &str = "encoder";
 pub const ENCODER_FILE: &str = "encoder.bpk";
 pub const ENCODER_CONFIG_FILE: &str = "encoder.json";
 
@@ -179,9 +179,7 @@ pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
             .with_context(|| format!("{}: cannot read checkpoint state", dir.display()))?;
         state = serde_json::from_str(&text)
             .with_context(|| format!("{}: corrupt checkpoint state", dir.display()))?;
-        model = model
-            .try_load_file(dir.join("model.bpk"))
-            .map_err(|e| anyhow::anyhow!("{}: cannot load model weights ({e:?})", dir.display()))?;
+        model = checkpoint::load_module(model, dir, "model")?;
         optim = optim.load(dir.join("optim.bpk")).map_err(|e| {
             anyhow::anyhow!("{}: cannot load optimizer state ({e:?})", dir.display())
         })?;
@@ -226,10 +224,7 @@ pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
     let mut last_zeta = None;
     let save = |model: &BprModel, optim: &ModuleOptimizer, state: &TrainState| -> Result<()> {
         checkpoint::save(&out, |tmp| {
-            model
-                .clone()
-                .save_file(tmp.join("model.bpk"))
-                .map_err(|e| anyhow::anyhow!("cannot save model ({e:?})"))?;
+            checkpoint::save_module(model, tmp, "model")?;
             optim
                 .save(tmp.join("optim.bpk"))
                 .map_err(|e| anyhow::anyhow!("cannot save optimizer ({e:?})"))?;
@@ -292,11 +287,7 @@ pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
     if let Some(bar) = &bar {
         bar.finish();
     }
-    model
-        .encoder
-        .clone()
-        .save_file(out.join(ENCODER_FILE))
-        .map_err(|e| anyhow::anyhow!("{}: cannot save encoder ({e:?})", out.display()))?;
+    checkpoint::save_module(&model.encoder, &out, ENCODER_NAME)?;
     let trained = state.step - start_step;
     let summary = PretrainSummary {
         out_dir: out.clone(),
@@ -319,10 +310,10 @@ pub fn load_encoder(
 ) -> Result<(crate::model::Encoder, EncoderConfig)> {
     let cfg: EncoderConfig = crate::config::load_json(&run_dir.join(ENCODER_CONFIG_FILE))?;
     let mut rng = rng_for(0, stream::INIT, 0);
-    let encoder = crate::model::Encoder::new(&cfg, &mut rng, device)
-        .try_load_file(run_dir.join(ENCODER_FILE))
-        .map_err(|e| {
-            anyhow::anyhow!("{}: cannot load encoder weights ({e:?})", run_dir.display())
-        })?;
+    let encoder = checkpoint::load_module(
+        crate::model::Encoder::new(&cfg, &mut rng, device),
+        run_dir,
+        ENCODER_NAME,
+    )?;
     Ok((encoder, cfg))
 }

@@ -1,0 +1,128 @@
+//! An MLP state policy as SAC saves it (`sac_policy.json`, `checkpoints/step-NNNNNNN.json`):
+//! plain numbers, evaluated in pure Rust so that rollout workers need no tensor backend. The
+//! action is tanh of the first `action_dim` outputs (the squashed Gaussian's mean), as SAC
+//! evaluates.
+
+use crate::env::policy::{Policy, PolicyInput};
+use anyhow::{bail, Result};
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// One affine layer: `y = x·W + b`, `W` row-major (d_in × d_out), as burn stores it.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct DenseLayer {
+    pub d_in: usize,
+    pub d_out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct MlpPolicyFile {
+    pub task: String,
+    /// Agent steps of training when this policy was saved.
+    pub step: u64,
+    pub eval_return: f64,
+    pub action_dim: usize,
+    pub state_dim: usize,
+    /// ReLU between layers, none after the last.
+    pub layers: Vec<DenseLayer>,
+}
+
+impl MlpPolicyFile {
+    /// The deterministic action tanh(μ(s)).
+    pub fn act(&self, state: &[f32]) -> Vec<f32> {
+        let mut x: Vec<f32> = state.to_vec();
+        let last = self.layers.len() - 1;
+        for (i, l) in self.layers.iter().enumerate() {
+            let mut y = l.bias.clone();
+            for (r, &xi) in x.iter().enumerate() {
+                let row = &l.weight[r * l.d_out..][..l.d_out];
+                for (yj, &w) in y.iter_mut().zip(row) {
+                    *yj += xi * w;
+                }
+            }
+            if i < last {
+                y.iter_mut().for_each(|v| *v = v.max(0.0));
+            }
+            x = y;
+        }
+        x[..self.action_dim].iter().map(|v| v.tanh()).collect()
+    }
+
+    fn check(&self, path: &Path) -> Result<()> {
+        let Some(first) = self.layers.first() else {
+            bail!("{}: policy has no layers", path.display())
+        };
+        if first.d_in != self.state_dim {
+            bail!(
+                "{}: first layer takes {} inputs, state has {}",
+                path.display(),
+                first.d_in,
+                self.state_dim
+            );
+        }
+        for (i, l) in self.layers.iter().enumerate() {
+            if l.weight.len() != l.d_in * l.d_out || l.bias.len() != l.d_out {
+                bail!(
+                    "{}: layer {i} has {} weights and {} biases for {}×{}",
+                    path.display(),
+                    l.weight.len(),
+                    l.bias.len(),
+                    l.d_in,
+                    l.d_out
+                );
+            }
+            if i > 0 && self.layers[i - 1].d_out != l.d_in {
+                bail!("{}: layer {i} does not fit the one before", path.display());
+            }
+        }
+        if self.layers.last().unwrap().d_out < self.action_dim {
+            bail!(
+                "{}: last layer has fewer outputs than the {} actions",
+                path.display(),
+                self.action_dim
+            );
+        }
+        Ok(())
+    }
+}
+
+pub struct MlpPolicy {
+    pub file: MlpPolicyFile,
+    /// Gaussian exploration noise added to the action (`--noise`).
+    pub noise: f64,
+    rng: rand_chacha::ChaCha8Rng,
+}
+
+impl MlpPolicy {
+    pub fn load(path: &Path, noise: f64) -> Result<Self> {
+        let file: MlpPolicyFile = crate::config::load_json(path)?;
+        file.check(path)?;
+        Ok(MlpPolicy {
+            file,
+            noise,
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        })
+    }
+}
+
+impl Policy for MlpPolicy {
+    fn begin_episode(&mut self, seed: u64, episode: u64) {
+        self.rng = crate::rng::rng_for(seed, crate::rng::stream::POLICY, episode);
+    }
+    fn act(&mut self, input: &PolicyInput) -> Result<Vec<f32>> {
+        if input.state.len() != self.file.state_dim {
+            bail!(
+                "MLP policy for {} expects {} state values, got {}",
+                self.file.task,
+                self.file.state_dim,
+                input.state.len()
+            );
+        }
+        let mut a = self.file.act(input.state);
+        super::add_action_noise(&mut a, self.noise, &mut self.rng);
+        Ok(a)
+    }
+}

@@ -1,0 +1,652 @@
+//! Soft Actor-Critic on proprioceptive state (Haarnoja et al. 2018) — V-D4RL's behaviour agent,
+//! for a GPU or long CPU runs (`vbpr behaviour train --algo sac`).
+//!
+//! Actor: MLP (3 × 256, ReLU) → (μ, log σ), log σ squashed into [log σ_min, log σ_max];
+//! a = tanh(μ + σ·ε), log π(a) = Σ [log N(ε) − log σ − log(1 − tanh²(u))].
+//! Critic: twin MLPs Q(s, a) with a Polyak target (τ = 5e-3);
+//! y = r + γ·d·(min Q̄(s', a') − α·log π(a'|s')), loss = MSE(Q1, y) + MSE(Q2, y).
+//! Actor loss = mean(α·log π(a|s) − min Q(s, a)); temperature loss = −mean(log α·(log π + H̄)),
+//! H̄ = −|A| (automatic entropy tuning). One update per environment step after `seed_steps`
+//! uniform-random steps.
+//!
+//! Everything random is drawn from `(seed, stream, step)` and each episode's environment seed
+//! from its index; checkpoints are taken at episode ends with the replay buffer, so a resumed run
+//! equals an uninterrupted one.
+
+use super::mlp::{DenseLayer, MlpPolicyFile};
+use super::{evaluate, state_only, ReturnsLine};
+use crate::agent::networks::{mse, normal_noise, polyak, Mlp};
+use crate::device::{select_device, DeviceChoice};
+use crate::env::rollout::FULL_EPISODE_STEPS;
+use crate::env::EnvServer;
+use crate::metrics::JsonlWriter;
+use crate::train::checkpoint;
+use crate::train::tensors::{matrix, to_vec};
+use anyhow::{bail, Context, Result};
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::{softplus, tanh};
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+pub const POLICY_FILE: &str = "sac_policy.json";
+const ACT_STREAM: u64 = 21;
+const UPDATE_STREAM: u64 = 22;
+const INIT_STREAM: u64 = 23;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    /// Agent steps (environment steps at action repeat 2).
+    pub steps: u64,
+    /// Uniform-random steps before learning starts.
+    pub seed_steps: u64,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub hidden_dim: usize,
+    pub hidden_layers: usize,
+    pub gamma: f64,
+    pub tau: f64,
+    pub init_temperature: f64,
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+    /// Agent steps per episode (500 = a full DMC episode at action repeat 2).
+    pub episode_steps: usize,
+    /// Evaluate, save a policy checkpoint and checkpoint the run at the first episode end after
+    /// every `eval_every` steps.
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    pub seed: u64,
+    /// Parallel evaluation episodes.
+    pub workers: usize,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig {
+            steps: 500_000,
+            seed_steps: 5_000,
+            batch_size: 256,
+            lr: 3e-4,
+            hidden_dim: 256,
+            hidden_layers: 3,
+            gamma: 0.99,
+            tau: 5e-3,
+            init_temperature: 0.1,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+            episode_steps: FULL_EPISODE_STEPS,
+            eval_every: 10_000,
+            eval_episodes: 5,
+            seed: 0,
+            workers: 2,
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct SacArgs {
+    pub task: String,
+    pub config: SacConfig,
+    pub device: DeviceChoice,
+    pub out: PathBuf,
+    pub resume: bool,
+    pub quiet: bool,
+}
+
+#[derive(Module, Debug)]
+pub struct SacActor {
+    pub net: Mlp,
+}
+
+#[derive(Module, Debug)]
+pub struct SacCritic {
+    pub q1: Mlp,
+    pub q2: Mlp,
+}
+
+#[derive(Module, Debug)]
+pub struct Temperature {
+    pub log_alpha: Param<Tensor<1>>,
+}
+
+fn hidden_dims(first: usize, last: usize, cfg: &SacConfig) -> Vec<usize> {
+    let mut dims = vec![first];
+    dims.extend(std::iter::repeat_n(cfg.hidden_dim, cfg.hidden_layers));
+    dims.push(last);
+    dims
+}
+
+impl SacActor {
+    /// (μ, log σ), each (B, A).
+    fn distribution(&self, state: Tensor<2>, cfg: &SacConfig) -> (Tensor<2>, Tensor<2>) {
+        let out = self.net.forward(state);
+        let a = out.dims()[1] / 2;
+        let mean = out.clone().narrow(1, 0, a);
+        let raw = tanh(out.narrow(1, a, a));
+        let (lo, hi) = (cfg.log_std_min, cfg.log_std_max);
+        (
+            mean,
+            raw.add_scalar(1.0)
+                .mul_scalar(0.5 * (hi - lo))
+                .add_scalar(lo),
+        )
+    }
+
+    /// A reparameterised sample a = tanh(μ + σ·ε) and its log-probability (B, 1).
+    pub fn sample(
+        &self,
+        state: Tensor<2>,
+        eps: Tensor<2>,
+        cfg: &SacConfig,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let (mean, log_std) = self.distribution(state, cfg);
+        let u = mean + log_std.clone().exp() * eps.clone();
+        (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
+    }
+
+    /// The deterministic action tanh(μ).
+    pub fn mean_action(&self, state: Tensor<2>, cfg: &SacConfig) -> Tensor<2> {
+        tanh(self.distribution(state, cfg).0)
+    }
+}
+
+/// log π of a tanh-squashed Gaussian sample u = μ + σ·ε, summed over actions: the Gaussian term
+/// minus log(1 − tanh²(u)), the latter in the stable form 2·(log 2 − u − softplus(−2u)).
+pub fn squashed_log_prob(u: Tensor<2>, eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
+    let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+    let gaussian = eps.square().mul_scalar(-0.5) - log_std - half_log_2pi;
+    let log_det = (u.clone().neg() - softplus(u.mul_scalar(-2.0), 1.0))
+        .add_scalar(std::f64::consts::LN_2)
+        .mul_scalar(2.0);
+    (gaussian - log_det).sum_dim(1)
+}
+
+impl SacCritic {
+    fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let x = Tensor::cat(vec![state, action], 1);
+        (self.q1.forward(x.clone()), self.q2.forward(x))
+    }
+}
+
+impl Temperature {
+    fn alpha(&self) -> Tensor<1> {
+        self.log_alpha.val().exp()
+    }
+}
+
+/// The learner: networks, target, temperature and their optimizers.
+struct Sac {
+    actor: SacActor,
+    critic: SacCritic,
+    target: SacCritic,
+    temperature: Temperature,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    temperature_opt: ModuleOptimizer,
+    target_entropy: f64,
+    device: Device,
+}
+
+/// Averages of one evaluation interval's updates, for `metrics.jsonl`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct UpdateTotals {
+    updates: u64,
+    critic_loss: f64,
+    actor_loss: f64,
+    temperature: f64,
+    entropy: f64,
+    q_mean: f64,
+}
+
+impl Sac {
+    fn new(s: usize, a: usize, cfg: &SacConfig, device: &Device) -> Self {
+        let mut rng = crate::rng::rng_for(cfg.seed, INIT_STREAM, 0);
+        let actor = SacActor {
+            net: Mlp::new(&hidden_dims(s, 2 * a, cfg), &mut rng, device),
+        };
+        let critic = SacCritic {
+            q1: Mlp::new(&hidden_dims(s + a, 1, cfg), &mut rng, device),
+            q2: Mlp::new(&hidden_dims(s + a, 1, cfg), &mut rng, device),
+        };
+        let target = critic.clone().no_grad();
+        let log_alpha: Tensor<1> = Tensor::from_data(
+            TensorData::new(vec![cfg.init_temperature.ln() as f32], [1]),
+            device,
+        );
+        Sac {
+            actor,
+            critic,
+            target,
+            temperature: Temperature {
+                log_alpha: Param::from_tensor(log_alpha),
+            },
+            actor_opt: AdamConfig::new().init(),
+            critic_opt: AdamConfig::new().init(),
+            temperature_opt: AdamConfig::new().init(),
+            target_entropy: -(a as f64),
+            device: device.clone(),
+        }
+    }
+
+    fn update(
+        &mut self,
+        batch: &StateBatch,
+        rng: &mut impl Rng,
+        cfg: &SacConfig,
+        totals: &mut UpdateTotals,
+    ) {
+        let (b, a) = (batch.size, batch.action_dim);
+        let d = &self.device;
+        let state = matrix(&batch.state, b, batch.state_dim, d);
+        let next = matrix(&batch.next_state, b, batch.state_dim, d);
+        let action = matrix(&batch.action, b, a, d);
+        let reward = matrix(&batch.reward, b, 1, d);
+        let discount = matrix(&batch.discount, b, 1, d);
+        let scalar = |t: Tensor<1>| {
+            to_vec(t.unsqueeze::<2>())
+                .first()
+                .copied()
+                .unwrap_or(f32::NAN) as f64
+        };
+        let alpha = scalar(self.temperature.alpha().detach());
+
+        let eps_next = normal_noise(rng, b, a, d);
+        let (next_action, next_log_prob) = self.actor.sample(next.clone(), eps_next, cfg);
+        let (t1, t2) = self.target.forward(next, next_action.detach());
+        let soft = t1.min_pair(t2) - next_log_prob.detach().mul_scalar(alpha);
+        let y = (reward + discount.mul_scalar(cfg.gamma) * soft).detach();
+        let (q1, q2) = self.critic.forward(state.clone(), action);
+        let critic_loss = mse(q1.clone(), y.clone()) + mse(q2, y);
+        let mut grads = critic_loss.backward();
+        let grads = GradientsParams::from_module(&mut grads, &self.critic);
+        self.critic = self.critic_opt.step(cfg.lr, self.critic.clone(), grads);
+
+        let eps = normal_noise(rng, b, a, d);
+        let (sampled, log_prob) = self.actor.sample(state.clone(), eps, cfg);
+        let (p1, p2) = self.critic.forward(state, sampled);
+        let actor_loss = (log_prob.clone().mul_scalar(alpha) - p1.min_pair(p2)).mean();
+        let mut grads = actor_loss.backward();
+        let grads = GradientsParams::from_module(&mut grads, &self.actor);
+        self.actor = self.actor_opt.step(cfg.lr, self.actor.clone(), grads);
+
+        // −mean(log α · (log π + H̄)) = −log α · mean(log π + H̄).
+        let log_prob = log_prob.detach();
+        let temperature_loss = -(self.temperature.log_alpha.val()
+            * log_prob.clone().add_scalar(self.target_entropy).mean());
+        let mut grads = temperature_loss.backward();
+        let grads = GradientsParams::from_module(&mut grads, &self.temperature);
+        self.temperature = self
+            .temperature_opt
+            .step(cfg.lr, self.temperature.clone(), grads);
+        self.target = polyak(self.target.clone(), &self.critic, cfg.tau);
+
+        totals.updates += 1;
+        totals.critic_loss += scalar(critic_loss.detach());
+        totals.actor_loss += scalar(actor_loss.detach());
+        totals.temperature += alpha;
+        totals.entropy -= scalar(log_prob.mean());
+        totals.q_mean += scalar(q1.detach().mean());
+    }
+
+    /// The actor as plain numbers (for `vbpr collect` and evaluation without a backend).
+    fn policy_file(
+        &self,
+        task: &str,
+        step: u64,
+        eval_return: f64,
+        s: usize,
+        a: usize,
+    ) -> MlpPolicyFile {
+        MlpPolicyFile {
+            task: task.to_string(),
+            step,
+            eval_return,
+            action_dim: a,
+            state_dim: s,
+            layers: self.actor.net.layers.iter().map(dense_layer).collect(),
+        }
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        use checkpoint::{save_module, save_optim};
+        save_module(&self.actor, dir, "actor")?;
+        save_module(&self.critic, dir, "critic")?;
+        save_module(&self.target, dir, "target")?;
+        save_module(&self.temperature, dir, "temperature")?;
+        save_optim(&self.actor_opt, dir, "actor")?;
+        save_optim(&self.critic_opt, dir, "critic")?;
+        save_optim(&self.temperature_opt, dir, "temperature")
+    }
+
+    fn load(mut self, dir: &Path) -> Result<Self> {
+        use checkpoint::{load_module, load_optim};
+        self.actor = load_module(self.actor, dir, "actor")?;
+        self.critic = load_module(self.critic, dir, "critic")?;
+        self.target = load_module(self.target, dir, "target")?.no_grad();
+        self.temperature = load_module(self.temperature, dir, "temperature")?;
+        self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
+        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
+        self.temperature_opt = load_optim(self.temperature_opt, dir, "temperature")?;
+        Ok(self)
+    }
+}
+
+fn dense_layer(l: &Linear) -> DenseLayer {
+    let [d_in, d_out] = l.weight.val().dims();
+    let bias = match &l.bias {
+        Some(b) => to_vec(b.val().unsqueeze::<2>()),
+        None => vec![0.0; d_out],
+    };
+    DenseLayer {
+        d_in,
+        d_out,
+        weight: to_vec(l.weight.val()),
+        bias,
+    }
+}
+
+/// Transitions on state, appended in order; written whole into checkpoints.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StateReplay {
+    pub state_dim: usize,
+    pub action_dim: usize,
+    pub state: Vec<f32>,
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    pub discount: Vec<f32>,
+    pub next_state: Vec<f32>,
+}
+
+struct StateBatch {
+    size: usize,
+    state_dim: usize,
+    action_dim: usize,
+    state: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    discount: Vec<f32>,
+    next_state: Vec<f32>,
+}
+
+impl StateReplay {
+    fn new(state_dim: usize, action_dim: usize) -> Self {
+        StateReplay {
+            state_dim,
+            action_dim,
+            ..Default::default()
+        }
+    }
+    pub fn len(&self) -> usize {
+        self.reward.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.reward.is_empty()
+    }
+    fn push(&mut self, s: &[f32], a: &[f32], r: f64, d: f64, s2: &[f32]) {
+        self.state.extend_from_slice(s);
+        self.action.extend_from_slice(a);
+        self.reward.push(r as f32);
+        self.discount.push(d as f32);
+        self.next_state.extend_from_slice(s2);
+    }
+    fn sample(&self, size: usize, rng: &mut impl Rng) -> StateBatch {
+        let (s, a) = (self.state_dim, self.action_dim);
+        let mut b = StateBatch {
+            size,
+            state_dim: s,
+            action_dim: a,
+            state: Vec::with_capacity(size * s),
+            action: Vec::with_capacity(size * a),
+            reward: Vec::with_capacity(size),
+            discount: Vec::with_capacity(size),
+            next_state: Vec::with_capacity(size * s),
+        };
+        for _ in 0..size {
+            let i = rng.random_range(0..self.len());
+            b.state.extend_from_slice(&self.state[i * s..][..s]);
+            b.action.extend_from_slice(&self.action[i * a..][..a]);
+            b.reward.push(self.reward[i]);
+            b.discount.push(self.discount[i]);
+            b.next_state
+                .extend_from_slice(&self.next_state[i * s..][..s]);
+        }
+        b
+    }
+    /// Little-endian f32 arrays after a header of counts (JSON would be 5x larger and slower).
+    fn write(&self, path: &Path) -> Result<()> {
+        let mut bytes = Vec::new();
+        for n in [self.state_dim, self.action_dim, self.len()] {
+            bytes.extend_from_slice(&(n as u64).to_le_bytes());
+        }
+        for part in [
+            &self.state,
+            &self.action,
+            &self.reward,
+            &self.discount,
+            &self.next_state,
+        ] {
+            for v in part.iter() {
+                bytes.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        crate::metrics::write_atomic(path, &bytes)
+    }
+    fn read(path: &Path) -> Result<Self> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let header = |k: usize| -> Result<usize> {
+            let b = bytes
+                .get(k * 8..k * 8 + 8)
+                .with_context(|| format!("{}: truncated replay header", path.display()))?;
+            Ok(u64::from_le_bytes(b.try_into().unwrap()) as usize)
+        };
+        let (s, a, n) = (header(0)?, header(1)?, header(2)?);
+        let sizes = [n * s, n * a, n, n, n * s];
+        if bytes.len() != 24 + 4 * sizes.iter().sum::<usize>() {
+            bail!("{}: replay file is truncated or corrupt", path.display());
+        }
+        let mut at = 24;
+        let mut take = |len: usize| -> Vec<f32> {
+            let v = bytes[at..at + 4 * len]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect();
+            at += 4 * len;
+            v
+        };
+        Ok(StateReplay {
+            state_dim: s,
+            action_dim: a,
+            state: take(sizes[0]),
+            action: take(sizes[1]),
+            reward: take(sizes[2]),
+            discount: take(sizes[3]),
+            next_state: take(sizes[4]),
+        })
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct SacState {
+    step: u64,
+    episode: u64,
+    next_eval: u64,
+    /// Returns of the episodes finished since the last evaluation.
+    recent_returns: Vec<f64>,
+    totals: UpdateTotals,
+    wall_s: f64,
+}
+
+const REPLAY_FILE: &str = "replay.bin";
+
+pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
+    let cfg = &args.config;
+    if cfg.batch_size == 0
+        || cfg.eval_every == 0
+        || cfg.hidden_layers == 0
+        || cfg.episode_steps == 0
+    {
+        bail!("SAC needs batch_size, eval_every, hidden_layers and episode_steps >= 1");
+    }
+    if !(cfg.init_temperature > 0.0) || cfg.log_std_min >= cfg.log_std_max {
+        bail!("SAC needs init_temperature > 0 and log_std_min < log_std_max");
+    }
+    let out = &args.out;
+    let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
+    std::fs::create_dir_all(out.join("checkpoints"))
+        .with_context(|| format!("{}: cannot create", out.display()))?;
+    let compute = select_device(args.device)?;
+    let device = compute.device.clone().autodiff();
+    device.seed(cfg.seed);
+    let episode_seed = |e: u64| cfg.seed * 1_000_000_000 + e;
+    let mut server = EnvServer::spawn(&state_only(&args.task, episode_seed(0)))?;
+    let (s, a) = (server.info.state_dim, server.info.action_dim);
+    let mut sac = Sac::new(s, a, cfg, &device);
+    let (mut state, mut replay) = match &resume_from {
+        Some(dir) => {
+            sac = sac.load(dir)?;
+            let state: SacState = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))?;
+            let replay = StateReplay::read(&dir.join(REPLAY_FILE))?;
+            if replay.state_dim != s || replay.action_dim != a || replay.len() as u64 != state.step
+            {
+                bail!(
+                    "{}: checkpoint's replay buffer does not fit this run",
+                    dir.display()
+                );
+            }
+            (state, replay)
+        }
+        None => (
+            SacState {
+                step: 0,
+                episode: 0,
+                next_eval: cfg.eval_every,
+                recent_returns: Vec::new(),
+                totals: UpdateTotals::default(),
+                wall_s: 0.0,
+            },
+            StateReplay::new(s, a),
+        ),
+    };
+    crate::config::write_json(
+        &out.join("config.json"),
+        &serde_json::json!({ "task": args.task, "algo": "sac", "sac": cfg,
+            "device": compute.description, "vbpr_version": crate::version() }),
+    )?;
+    let mut log = JsonlWriter::open(&out.join("returns.jsonl"), Some(("iteration", state.step)))?;
+    let mut metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
+    let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "steps"));
+    if let Some(b) = &bar {
+        b.set_position(state.step);
+    }
+    let (t0, wall0) = (Instant::now(), state.wall_s);
+    let mut lines = Vec::new();
+    while state.step < cfg.steps {
+        server.reinit(&state_only(&args.task, episode_seed(state.episode)))?;
+        let mut obs = server.reset()?;
+        let mut episode_return = 0.0;
+        for _ in 0..cfg.episode_steps {
+            let mut rng = crate::rng::rng_for(cfg.seed, ACT_STREAM, state.step);
+            let action: Vec<f32> = if state.step < cfg.seed_steps {
+                (0..a).map(|_| rng.random_range(-1.0f32..=1.0)).collect()
+            } else {
+                let st = matrix(&obs.state, 1, s, &device);
+                let eps = normal_noise(&mut rng, 1, a, &device);
+                to_vec(sac.actor.sample(st, eps, cfg).0.detach())
+            };
+            let step = server.step(&action)?;
+            if !step.reward.is_finite() || step.obs.state.iter().any(|v| !v.is_finite()) {
+                bail!(
+                    "{}: env returned a non-finite reward or state at step {}",
+                    args.task,
+                    state.step
+                );
+            }
+            replay.push(
+                &obs.state,
+                &action,
+                step.reward,
+                step.discount,
+                &step.obs.state,
+            );
+            episode_return += step.reward;
+            obs = step.obs;
+            state.step += 1;
+            if state.step > cfg.seed_steps {
+                let mut rng = crate::rng::rng_for(cfg.seed, UPDATE_STREAM, state.step);
+                let batch = replay.sample(cfg.batch_size, &mut rng);
+                sac.update(&batch, &mut rng, cfg, &mut state.totals);
+            }
+            if let Some(b) = &bar {
+                b.set_position(state.step);
+            }
+            if step.last || state.step >= cfg.steps {
+                break;
+            }
+        }
+        state.episode += 1;
+        state.recent_returns.push(episode_return);
+        if state.step >= state.next_eval || state.step >= cfg.steps {
+            let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
+                .map(|e| 2_000_000_000 + cfg.seed * 100_000_000 + state.step * 10 + e)
+                .collect();
+            let policy = sac.policy_file(&args.task, state.step, f64::NAN, s, a);
+            let returns = evaluate(&args.task, &seeds, cfg.workers, cfg.episode_steps, |x| {
+                policy.act(x)
+            })?;
+            let eval_return = returns.iter().sum::<f64>() / returns.len() as f64;
+            let recent = std::mem::take(&mut state.recent_returns);
+            let name = format!("step-{:07}", state.step);
+            let line = ReturnsLine {
+                iteration: state.step,
+                eval_return: Some(eval_return),
+                train_return_mean: recent.iter().sum::<f64>() / recent.len().max(1) as f64,
+                train_return_max: recent.iter().cloned().fold(f64::MIN, f64::max),
+                agent_steps: state.step,
+                wall_s: wall0 + t0.elapsed().as_secs_f64(),
+                checkpoint: Some(name.clone()),
+            };
+            let file = MlpPolicyFile {
+                eval_return,
+                ..policy
+            };
+            crate::config::write_json(
+                &out.join("checkpoints").join(format!("{name}.json")),
+                &file,
+            )?;
+            crate::config::write_json(&out.join(POLICY_FILE), &file)?;
+            let t = std::mem::take(&mut state.totals);
+            let n = t.updates.max(1) as f64;
+            metrics.write(&serde_json::json!({
+                "step": state.step, "updates": t.updates, "critic_loss": t.critic_loss / n,
+                "actor_loss": t.actor_loss / n, "temperature": t.temperature / n,
+                "entropy": t.entropy / n, "q_mean": t.q_mean / n,
+            }))?;
+            while state.next_eval <= state.step {
+                state.next_eval += cfg.eval_every;
+            }
+            state.wall_s = line.wall_s;
+            // The log first: a resume from an older checkpoint drops lines past it.
+            log.write(&line)?;
+            checkpoint::save(out, |tmp| {
+                sac.save(tmp)?;
+                replay.write(&tmp.join(REPLAY_FILE))?;
+                crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &state)
+            })?;
+            if let Some(b) = &bar {
+                b.set_message(format!("SAC {} eval {eval_return:.1}", args.task));
+            }
+            lines.push(line);
+        }
+    }
+    if let Some(b) = bar {
+        b.finish();
+    }
+    server.close()?;
+    Ok(lines)
+}
