@@ -621,11 +621,13 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
             )?;
             crate::config::write_json(&out.join(POLICY_FILE), &file)?;
             let t = std::mem::take(&mut state.totals);
-            let n = t.updates.max(1) as f64;
+            // Means over the interval's updates; null where there were none (seed steps).
+            let n = t.updates as f64;
+            let avg = |x: f64| (t.updates > 0).then_some(x / n);
             metrics.write(&serde_json::json!({
-                "step": state.step, "updates": t.updates, "critic_loss": t.critic_loss / n,
-                "actor_loss": t.actor_loss / n, "temperature": t.temperature / n,
-                "entropy": t.entropy / n, "q_mean": t.q_mean / n,
+                "step": state.step, "updates": t.updates, "critic_loss": avg(t.critic_loss),
+                "actor_loss": avg(t.actor_loss), "temperature": avg(t.temperature),
+                "entropy": avg(t.entropy), "q_mean": avg(t.q_mean),
             }))?;
             while state.next_eval <= state.step {
                 state.next_eval += cfg.eval_every;
