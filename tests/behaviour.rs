@@ -354,3 +354,26 @@ fn sac_learns_deterministically_resumes_and_feeds_collect() {
     assert_eq!(card["episodes"], 2);
     assert_eq!(card["transitions"], 6);
 }
+
+#[test]
+fn squashed_log_prob_gradient_matches_the_analytic_one() {
+    use burn::module::Param;
+    use burn::tensor::{Device, Tensor, TensorData};
+    // d/du log π = −d/du log(1 − tanh²u) = 2·tanh(u) (ε and log σ held fixed): the actor's push
+    // away from saturated actions.
+    let device = Device::flex().autodiff();
+    let u_vals = [-3.0f32, -0.7, 0.0, 0.4, 1.5, 6.0];
+    let u = Param::from_tensor(Tensor::<2>::from_data(
+        TensorData::new(u_vals.to_vec(), [1, 6]),
+        &device,
+    ));
+    let zeros = Tensor::<2>::from_data(TensorData::new(vec![0.0f32; 6], [1, 6]), &device);
+    let lp = behaviour::sac::squashed_log_prob(u.val(), zeros.clone(), zeros);
+    let grads = lp.sum().backward();
+    let g = u.val().grad(&grads).expect("gradient w.r.t. u");
+    let g: Vec<f32> = g.into_data().convert::<f32>().to_vec().unwrap();
+    for (i, &x) in u_vals.iter().enumerate() {
+        let want = 2.0 * x.tanh();
+        assert!((g[i] - want).abs() < 1e-4, "u = {x}: {} vs {want}", g[i]);
+    }
+}
