@@ -534,3 +534,27 @@ fn shipped_configs_parse_and_match_v_d4rl() {
         "configs/bpr.json is the default"
     );
 }
+
+#[test]
+fn min_pair_sends_the_gradient_to_the_smaller_q() {
+    // Clipped double Q relies on it: the actor must climb min(Q1, Q2), not the larger one.
+    use burn::module::Param;
+    use burn::tensor::{Device, Tensor, TensorData};
+    let device = Device::flex().autodiff();
+    let q = |v: Vec<f32>| {
+        Param::from_tensor(Tensor::<2>::from_data(TensorData::new(v, [3, 1]), &device))
+    };
+    let (q1, q2) = (q(vec![1.0, 5.0, -2.0]), q(vec![3.0, 4.0, -1.0]));
+    let grads = q1.val().min_pair(q2.val()).sum().backward();
+    let g = |p: &Param<Tensor<2>>| -> Vec<f32> {
+        p.val()
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .convert::<f32>()
+            .to_vec()
+            .unwrap()
+    };
+    assert_eq!(g(&q1), vec![1.0, 0.0, 1.0]);
+    assert_eq!(g(&q2), vec![0.0, 1.0, 0.0]);
+}
