@@ -148,11 +148,6 @@ impl SacActor {
         let u = mean + log_std.clone().exp() * eps.clone();
         (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
     }
-
-    /// The deterministic action tanh(μ).
-    pub fn mean_action(&self, state: Tensor<2>, cfg: &SacConfig) -> Tensor<2> {
-        tanh(self.distribution(state, cfg).0)
-    }
 }
 
 /// log π of a tanh-squashed Gaussian sample u = μ + σ·ε, summed over actions: the Gaussian term
@@ -192,15 +187,35 @@ struct Sac {
     device: Device,
 }
 
-/// Averages of one evaluation interval's updates, for `metrics.jsonl`.
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+/// Sums over one evaluation interval's updates, kept on the device so that the per-update
+/// loop never waits for a read-back; read once per interval for `metrics.jsonl`.
+#[derive(Default)]
 struct UpdateTotals {
     updates: u64,
-    critic_loss: f64,
-    actor_loss: f64,
-    temperature: f64,
-    entropy: f64,
-    q_mean: f64,
+    /// critic loss, actor loss, temperature, −log π, Q1 on the batch: each (1,).
+    sums: Option<[Tensor<1>; 5]>,
+}
+
+impl UpdateTotals {
+    fn add(&mut self, values: [Tensor<1>; 5]) {
+        self.updates += 1;
+        self.sums = Some(match self.sums.take() {
+            Some(sums) => {
+                let mut it = values.into_iter();
+                sums.map(|s| s + it.next().unwrap())
+            }
+            None => values,
+        });
+    }
+
+    /// Interval means, in the order of `sums`; `None` where there were no updates.
+    fn means(self) -> [Option<f64>; 5] {
+        let n = self.updates as f64;
+        match self.sums {
+            Some(sums) => sums.map(|t| Some(to_vec(t.unsqueeze::<2>())[0] as f64 / n)),
+            None => [None; 5],
+        }
+    }
 }
 
 impl Sac {
@@ -247,18 +262,13 @@ impl Sac {
         let action = matrix(&batch.action, b, a, d);
         let reward = matrix(&batch.reward, b, 1, d);
         let discount = matrix(&batch.discount, b, 1, d);
-        let scalar = |t: Tensor<1>| {
-            to_vec(t.unsqueeze::<2>())
-                .first()
-                .copied()
-                .unwrap_or(f32::NAN) as f64
-        };
-        let alpha = scalar(self.temperature.alpha().detach());
+        // (1, 1): broadcasts over the batch without a read-back.
+        let alpha = self.temperature.alpha().detach().unsqueeze::<2>();
 
         let eps_next = normal_noise(rng, b, a, d);
         let (next_action, next_log_prob) = self.actor.sample(next.clone(), eps_next, cfg);
         let (t1, t2) = self.target.forward(next, next_action.detach());
-        let soft = t1.min_pair(t2) - next_log_prob.detach().mul_scalar(alpha);
+        let soft = t1.min_pair(t2) - next_log_prob.detach() * alpha.clone();
         let y = (reward + discount.mul_scalar(cfg.gamma) * soft).detach();
         let (q1, q2) = self.critic.forward(state.clone(), action);
         let critic_loss = mse(q1.clone(), y.clone()) + mse(q2, y);
@@ -269,7 +279,7 @@ impl Sac {
         let eps = normal_noise(rng, b, a, d);
         let (sampled, log_prob) = self.actor.sample(state.clone(), eps, cfg);
         let (p1, p2) = self.critic.forward(state, sampled);
-        let actor_loss = (log_prob.clone().mul_scalar(alpha) - p1.min_pair(p2)).mean();
+        let actor_loss = (log_prob.clone() * alpha.clone() - p1.min_pair(p2)).mean();
         let mut grads = actor_loss.backward();
         let grads = GradientsParams::from_module(&mut grads, &self.actor);
         self.actor = self.actor_opt.step(cfg.lr, self.actor.clone(), grads);
@@ -285,12 +295,13 @@ impl Sac {
             .step(cfg.lr, self.temperature.clone(), grads);
         self.target = polyak(self.target.clone(), &self.critic, cfg.tau);
 
-        totals.updates += 1;
-        totals.critic_loss += scalar(critic_loss.detach());
-        totals.actor_loss += scalar(actor_loss.detach());
-        totals.temperature += alpha;
-        totals.entropy -= scalar(log_prob.mean());
-        totals.q_mean += scalar(q1.detach().mean());
+        totals.add([
+            critic_loss.detach(),
+            actor_loss.detach(),
+            alpha.reshape([1]),
+            log_prob.mean().neg(),
+            q1.detach().mean(),
+        ]);
     }
 
     /// The actor as plain numbers (for `vbpr collect` and evaluation without a backend).
@@ -381,11 +392,8 @@ impl StateReplay {
             ..Default::default()
         }
     }
-    pub fn len(&self) -> usize {
+    fn len(&self) -> usize {
         self.reward.len()
-    }
-    pub fn is_empty(&self) -> bool {
-        self.reward.is_empty()
     }
     fn push(&mut self, s: &[f32], a: &[f32], r: f64, d: f64, s2: &[f32]) {
         self.state.extend_from_slice(s);
@@ -478,7 +486,6 @@ struct SacState {
     next_eval: u64,
     /// Returns of the episodes finished since the last evaluation.
     recent_returns: Vec<f64>,
-    totals: UpdateTotals,
     wall_s: f64,
 }
 
@@ -527,7 +534,6 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
                 episode: 0,
                 next_eval: cfg.eval_every,
                 recent_returns: Vec::new(),
-                totals: UpdateTotals::default(),
                 wall_s: 0.0,
             },
             StateReplay::new(s, a),
@@ -545,6 +551,7 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
         b.set_position(state.step);
     }
     let (t0, wall0) = (Instant::now(), state.wall_s);
+    let mut totals = UpdateTotals::default();
     let mut lines = Vec::new();
     while state.step < cfg.steps {
         server.reinit(&state_only(&args.task, episode_seed(state.episode)))?;
@@ -580,7 +587,7 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
             if state.step > cfg.seed_steps {
                 let mut rng = crate::rng::rng_for(cfg.seed, UPDATE_STREAM, state.step);
                 let batch = replay.sample(cfg.batch_size, &mut rng);
-                sac.update(&batch, &mut rng, cfg, &mut state.totals);
+                sac.update(&batch, &mut rng, cfg, &mut totals);
             }
             if let Some(b) = &bar {
                 b.set_position(state.step);
@@ -620,14 +627,15 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
                 &file,
             )?;
             crate::config::write_json(&out.join(POLICY_FILE), &file)?;
-            let t = std::mem::take(&mut state.totals);
-            // Means over the interval's updates; null where there were none (seed steps).
-            let n = t.updates as f64;
-            let avg = |x: f64| (t.updates > 0).then_some(x / n);
+            // Means over the interval's updates; null where there were none (seed steps). An
+            // interval always ends here, before a checkpoint, so the sums need no saving.
+            let t = std::mem::take(&mut totals);
+            let updates = t.updates;
+            let [critic_loss, actor_loss, temperature, entropy, q_mean] = t.means();
             metrics.write(&serde_json::json!({
-                "step": state.step, "updates": t.updates, "critic_loss": avg(t.critic_loss),
-                "actor_loss": avg(t.actor_loss), "temperature": avg(t.temperature),
-                "entropy": avg(t.entropy), "q_mean": avg(t.q_mean),
+                "step": state.step, "updates": updates, "critic_loss": critic_loss,
+                "actor_loss": actor_loss, "temperature": temperature,
+                "entropy": entropy, "q_mean": q_mean,
             }))?;
             while state.next_eval <= state.step {
                 state.next_eval += cfg.eval_every;
