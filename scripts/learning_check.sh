@@ -21,7 +21,7 @@ DATASET=${TASK}_medium_expert
   $VBPR collect --task "$TASK" --policy "$RUN" --level medium_expert --noise 0.1 \
     --episodes "$EPISODES" --workers 2 --out "$OUT/data" --quiet
 $VBPR pretrain --dataset "$DATASET" --data-dir "$OUT/data" \
-    --steps "$BPR_STEPS" --batch-size "$BATCH" --device "$DEVICE" --out "$OUT/bpr-0" --quiet --resume
+  --steps "$BPR_STEPS" --batch-size "$BATCH" --device "$DEVICE" --out "$OUT/bpr-0" --quiet --resume
 $VBPR train --algo drqbc --dataset "$DATASET" --data-dir "$OUT/data" \
   --encoder "$OUT/bpr-0" --no-augment --steps "$AGENT_STEPS" --batch-size "$BATCH" \
   --eval-every "$AGENT_STEPS" --eval-episodes 10 --eval-workers 2 --device "$DEVICE" \

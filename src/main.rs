@@ -302,6 +302,15 @@ fn set<T>(field: &mut T, flag: Option<T>) {
     }
 }
 
+/// A `--config` JSON file's settings, or the defaults without one.
+fn config_or_default<T: serde::de::DeserializeOwned + Default>(
+    config: &Option<PathBuf>,
+) -> anyhow::Result<T> {
+    config
+        .as_deref()
+        .map_or_else(|| Ok(T::default()), load_json)
+}
+
 fn main() {
     if let Err(e) = run(Cli::parse()) {
         eprintln!("error: {e:#}");
@@ -557,10 +566,7 @@ fn run(cli: Cli) -> Result<()> {
             use vbpr::behaviour::{ars, sac};
             let lines = match algo.as_str() {
                 "ars" => {
-                    let mut cfg: ars::ArsConfig = match &config {
-                        Some(p) => load_json(p)?,
-                        None => ars::ArsConfig::default(),
-                    };
+                    let mut cfg: ars::ArsConfig = config_or_default(&config)?;
                     set(&mut cfg.iterations, budget);
                     set(&mut cfg.workers, workers);
                     set(&mut cfg.seed, seed);
@@ -573,10 +579,7 @@ fn run(cli: Cli) -> Result<()> {
                     })?
                 }
                 "sac" => {
-                    let mut cfg: sac::SacConfig = match &config {
-                        Some(p) => load_json(p)?,
-                        None => sac::SacConfig::default(),
-                    };
+                    let mut cfg: sac::SacConfig = config_or_default(&config)?;
                     set(&mut cfg.steps, budget);
                     set(&mut cfg.workers, workers);
                     set(&mut cfg.seed, seed);

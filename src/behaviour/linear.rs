@@ -95,8 +95,8 @@ impl LinearPolicy {
         }
     }
 
-    pub fn load(path: &Path, noise: f64) -> Result<Self> {
-        let file: LinearPolicyFile = crate::config::load_json(path)?;
+    /// A parsed policy file, checked for consistent shapes (`path` names it in errors).
+    pub fn checked(file: LinearPolicyFile, path: &Path, noise: f64) -> Result<Self> {
         if file.weights.len() != file.action_dim * file.state_dim {
             bail!(
                 "{}: weights have {} values, expected {}×{}",

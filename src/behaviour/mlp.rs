@@ -97,8 +97,8 @@ pub struct MlpPolicy {
 }
 
 impl MlpPolicy {
-    pub fn load(path: &Path, noise: f64) -> Result<Self> {
-        let file: MlpPolicyFile = crate::config::load_json(path)?;
+    /// A parsed policy file, checked for consistent shapes (`path` names it in errors).
+    pub fn checked(file: MlpPolicyFile, path: &Path, noise: f64) -> Result<Self> {
         file.check(path)?;
         Ok(MlpPolicy {
             file,

@@ -90,13 +90,17 @@ pub fn load_state_policy(
     path: &Path,
     noise: f64,
 ) -> Result<(Box<dyn crate::env::policy::Policy>, usize)> {
+    // Parsed once: SAC's files are megabytes of JSON.
     let value: serde_json::Value = crate::config::load_json(path)?;
+    let invalid =
+        |e: serde_json::Error| anyhow::anyhow!("{}: invalid policy file ({e})", path.display());
     Ok(if value.get("layers").is_some() {
-        let p = MlpPolicy::load(path, noise)?;
+        let p = MlpPolicy::checked(serde_json::from_value(value).map_err(invalid)?, path, noise)?;
         let dim = p.file.action_dim;
         (Box::new(p), dim)
     } else {
-        let p = LinearPolicy::load(path, noise)?;
+        let p =
+            LinearPolicy::checked(serde_json::from_value(value).map_err(invalid)?, path, noise)?;
         let dim = p.file.action_dim;
         (Box::new(p), dim)
     })

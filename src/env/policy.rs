@@ -88,18 +88,14 @@ impl PolicySpec {
         if dir.extension().is_some_and(|e| e == "json") {
             return Self::StateFile { path: dir, noise };
         }
-        let final_policy = crate::behaviour::final_policy_file(&dir);
-        match checkpoint {
-            Some(c) => Self::StateFile {
-                path: dir.join("checkpoints").join(format!("{c}.json")),
-                noise,
+        let path = match checkpoint {
+            Some(c) => dir.join("checkpoints").join(format!("{c}.json")),
+            None => match crate::behaviour::final_policy_file(&dir) {
+                Some(p) => p,
+                None => return Self::Run(dir),
             },
-            None if final_policy.is_some() => Self::StateFile {
-                path: final_policy.unwrap(),
-                noise,
-            },
-            None => Self::Run(dir),
-        }
+        };
+        Self::StateFile { path, noise }
     }
     pub fn name(&self) -> String {
         match self {
