@@ -9,26 +9,12 @@ import sys
 
 import numpy as np
 
+from golden_nets import linear, mlp, mlp_params
+
 B, F, H, A, K = 5, 6, 8, 3, 4   # batch, feature dim, hidden, action dim, CQL samples
 SIGMA, CLIP, ALPHA = 0.4, 0.3, 2.5
 MIN_Q_WEIGHT, TEMP = 10.0, 1.0
 BOUND = 1 - 1e-6
-
-
-def linear(rng, d_in, d_out):
-    return dict(w=rng.uniform(-0.5, 0.5, (d_in, d_out)), b=rng.uniform(-0.1, 0.1, d_out))
-
-
-def mlp_params(rng, dims):
-    return [linear(rng, a, b) for a, b in zip(dims[:-1], dims[1:])]
-
-
-def mlp(layers, x):
-    for i, l in enumerate(layers):
-        x = x @ l["w"] + l["b"]
-        if i < len(layers) - 1:
-            x = np.maximum(x, 0)
-    return x
 
 
 def trunk(p, x):

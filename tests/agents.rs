@@ -5,7 +5,7 @@
 mod common;
 
 use burn::module::{Module, Param};
-use burn::nn::{LayerNormConfig, Linear};
+use burn::nn::LayerNormConfig;
 use burn::tensor::{Device, Tensor, TensorData};
 use common::*;
 use serde_json::Value;
@@ -13,44 +13,13 @@ use std::path::Path;
 use std::sync::OnceLock;
 use vbpr::agent::drqbc::FeatureBatch;
 use vbpr::agent::drqcql::{CqlNoise, CqlSettings};
-use vbpr::agent::networks::{polyak, Mlp, SigmaSchedule, Trunk};
+use vbpr::agent::networks::{polyak, SigmaSchedule, Trunk};
 use vbpr::agent::{bc, drqbc, drqcql, Actor, Algo, Critic, HeadsConfig};
 use vbpr::train::agent_loop::{self, AgentConfig, EncoderChoice, ReprKind, TrainArgs};
 
 fn golden() -> &'static Vec<Value> {
     static G: OnceLock<Vec<Value>> = OnceLock::new();
-    G.get_or_init(|| {
-        let out = temp_dir("agent-golden").join("golden.json");
-        let st = std::process::Command::new(python())
-            .arg(repo().join("scripts/agent_golden.py"))
-            .arg(&out)
-            .status()
-            .unwrap();
-        assert!(st.success());
-        serde_json::from_str(&read_text(&out)).unwrap()
-    })
-}
-
-fn matrix(v: &Value, d: &Device) -> Tensor<2> {
-    let rows = v.as_array().unwrap();
-    let cols = rows[0].as_array().unwrap().len();
-    Tensor::from_data(TensorData::new(f32s(v), [rows.len(), cols]), d)
-}
-
-fn linear(v: &Value, d: &Device) -> Linear {
-    let w = matrix(&v["w"], d);
-    let b = f32s(&v["b"]);
-    let n = b.len();
-    Linear {
-        weight: Param::from_tensor(w),
-        bias: Some(Param::from_data(TensorData::new(b, [n]), d)),
-    }
-}
-
-fn mlp(v: &Value, d: &Device) -> Mlp {
-    Mlp {
-        layers: v.as_array().unwrap().iter().map(|l| linear(l, d)).collect(),
-    }
+    G.get_or_init(|| golden_cases("agent_golden.py"))
 }
 
 fn trunk(v: &Value, d: &Device) -> Option<Trunk> {
@@ -552,7 +521,7 @@ fn min_pair_sends_the_gradient_to_the_smaller_q() {
             .unwrap()
             .into_data()
             .convert::<f32>()
-            .to_vec()
+            .try_to_vec()
             .unwrap()
     };
     assert_eq!(g(&q1), vec![1.0, 0.0, 1.0]);

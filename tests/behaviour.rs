@@ -6,6 +6,7 @@
 mod common;
 
 use common::*;
+use serde_json::Value;
 use vbpr::behaviour;
 use vbpr::behaviour::ars::{self, ArsArgs, ArsConfig};
 use vbpr::behaviour::linear::{LinearPolicy, StateNormalizer};
@@ -334,7 +335,8 @@ fn sac_learns_deterministically_resumes_and_feeds_collect() {
         assert!(last[key].as_f64().unwrap().is_finite(), "{key}: {last}");
     }
     let t = last["temperature"].as_f64().unwrap();
-    assert!(t > 0.0 && t != 0.1, "the temperature is learned: {t}");
+    let t0 = behaviour::sac::SacConfig::default().init_temperature;
+    assert!(t > 0.0 && t != t0, "the temperature is learned: {t}");
     assert_eq!(
         behaviour::checkpoints(&a)
             .unwrap()
@@ -371,9 +373,179 @@ fn squashed_log_prob_gradient_matches_the_analytic_one() {
     let lp = behaviour::sac::squashed_log_prob(u.val(), zeros.clone(), zeros);
     let grads = lp.sum().backward();
     let g = u.val().grad(&grads).expect("gradient w.r.t. u");
-    let g: Vec<f32> = g.into_data().convert::<f32>().to_vec().unwrap();
+    let g: Vec<f32> = g.into_data().convert::<f32>().try_to_vec().unwrap();
     for (i, &x) in u_vals.iter().enumerate() {
         let want = 2.0 * x.tanh();
         assert!((g[i] - want).abs() < 1e-4, "u = {x}: {} vs {want}", g[i]);
     }
+}
+
+/// Every entry of a gradient against the float64 finite differences of scripts/sac_golden.py.
+fn assert_grad(
+    layer: &burn::nn::Linear,
+    grads: &burn::tensor::Gradients,
+    want: &Value,
+    what: &str,
+) {
+    let close = |got: Vec<f32>, want: Vec<f32>, part: &str| {
+        assert_eq!(got.len(), want.len(), "{what} {part}");
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!(
+                (g - w).abs() <= 2e-4 + 1e-3 * w.abs(),
+                "{what} {part}[{i}]: {g} vs finite differences {w}"
+            );
+        }
+    };
+    close(grad_of(layer.weight.val(), grads), f32s(&want["w"]), "w");
+    let bias = layer.bias.as_ref().unwrap().val();
+    close(grad_of(bias, grads), f32s(&want["b"]), "b");
+}
+
+fn grad_of<const D: usize>(
+    t: burn::tensor::Tensor<D>,
+    grads: &burn::tensor::Gradients,
+) -> Vec<f32> {
+    t.grad(grads)
+        .expect("a gradient")
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec()
+        .unwrap()
+}
+
+#[test]
+fn sac_losses_and_gradients_match_numpy_finite_differences() {
+    use behaviour::sac::{self, SacActor, SacBatch, SacConfig, SacCritic, Temperature};
+    use burn::module::Param;
+    use burn::tensor::{Device, Tensor, TensorData};
+    let d = Device::flex().autodiff();
+    for case in golden_cases("sac_golden.py") {
+        let st = &case["settings"];
+        let cfg = SacConfig {
+            log_std_min: st["log_std_min"].as_f64().unwrap(),
+            log_std_max: st["log_std_max"].as_f64().unwrap(),
+            gamma: st["gamma"].as_f64().unwrap(),
+            ..SacConfig::default()
+        };
+        let critic_of = |v: &Value| SacCritic {
+            q1: mlp(&v["q1"], &d),
+            q2: mlp(&v["q2"], &d),
+        };
+        let (actor, critic) = (
+            SacActor {
+                net: mlp(&case["actor"], &d),
+            },
+            critic_of(&case["critic"]),
+        );
+        let target = critic_of(&case["target"]);
+        let b = &case["batch"];
+        let batch = SacBatch {
+            state: matrix(&b["state"], &d),
+            action: matrix(&b["action"], &d),
+            reward: matrix(&b["reward"], &d),
+            discount: matrix(&b["discount"], &d),
+            next_state: matrix(&b["next_state"], &d),
+        };
+        let log_alpha = st["log_alpha"].as_f64().unwrap() as f32;
+        let temperature = Temperature {
+            log_alpha: Param::from_tensor(Tensor::from_data(
+                TensorData::new(vec![log_alpha], [1]),
+                &d,
+            )),
+        };
+        let alpha = temperature.alpha().detach().unsqueeze::<2>();
+        let e = &case["expected"];
+        let scalar = |t: Tensor<1>| t.into_scalar::<f32>() as f64;
+        let close = |got: f64, want: &Value, what: &str| {
+            let w = want.as_f64().unwrap();
+            assert!(
+                (got - w).abs() <= 1e-4 * w.abs().max(1.0),
+                "{what}: {got} vs numpy {w}"
+            );
+        };
+
+        let (loss, q1) = sac::critic_loss(
+            &critic,
+            &target,
+            &actor,
+            &batch,
+            alpha.clone(),
+            matrix(&case["noise"]["next"], &d),
+            &cfg,
+        );
+        for (g, w) in vbpr::train::tensors::to_vec(q1.detach())
+            .iter()
+            .zip(f32s(&e["q1"]))
+        {
+            assert!((g - w).abs() < 1e-4, "Q1 {g} vs {w}");
+        }
+        close(scalar(loss.clone()), &e["critic_loss"], "critic loss");
+        let grads = loss.backward();
+        for q in ["q1", "q2"] {
+            let net = if q == "q1" { &critic.q1 } else { &critic.q2 };
+            for (i, layer) in net.layers.iter().enumerate() {
+                assert_grad(
+                    layer,
+                    &grads,
+                    &e["critic_grad"][q][i],
+                    &format!("critic {q} layer {i}"),
+                );
+            }
+        }
+
+        let (loss, log_prob) = sac::actor_loss(
+            &actor,
+            &critic,
+            batch.state.clone(),
+            alpha,
+            matrix(&case["noise"]["actor"], &d),
+            &cfg,
+        );
+        close(scalar(loss.clone()), &e["actor_loss"], "actor loss");
+        let grads = loss.backward();
+        for (i, layer) in actor.net.layers.iter().enumerate() {
+            assert_grad(
+                layer,
+                &grads,
+                &e["actor_grad"][i],
+                &format!("actor layer {i}"),
+            );
+        }
+
+        let target_entropy = st["target_entropy"].as_f64().unwrap();
+        let loss = sac::temperature_loss(&temperature, log_prob, target_entropy);
+        close(
+            scalar(loss.clone()),
+            &e["temperature_loss"],
+            "temperature loss",
+        );
+        let grads = loss.backward();
+        let g = grad_of(temperature.log_alpha.val(), &grads)[0] as f64;
+        close(g, &e["temperature_grad"], "d temperature loss / d log α");
+    }
+}
+
+#[test]
+fn fan_in_uniform_init_matches_pytorch_default_linear() {
+    use burn::tensor::Device;
+    // nn.Linear's default: weight and bias ~ U(−1/√fan_in, 1/√fan_in), so std = bound/√3.
+    let (d_in, d_out) = (64, 256);
+    let mut rng = vbpr::rng::rng_for(3, 0, 0);
+    let l = vbpr::model::init::fan_in_uniform_linear(d_in, d_out, &mut rng, &Device::flex());
+    assert_eq!(l.weight.val().dims(), [d_in, d_out]);
+    let w = vbpr::train::tensors::to_vec(l.weight.val());
+    let b = vbpr::train::tensors::to_vec(l.bias.unwrap().val().unsqueeze::<2>());
+    let bound = 1.0 / (d_in as f32).sqrt();
+    assert!(w.iter().chain(&b).all(|x| x.abs() <= bound));
+    let mean = w.iter().sum::<f32>() / w.len() as f32;
+    let std = (w.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / w.len() as f32).sqrt();
+    assert!(mean.abs() < 0.01 * bound, "mean {mean}");
+    assert!(
+        (std / (bound / 3f32.sqrt()) - 1.0).abs() < 0.02,
+        "std {std}"
+    );
+    assert!(
+        b.iter().any(|&x| x != 0.0),
+        "biases are drawn too, not zero"
+    );
 }

@@ -1,13 +1,19 @@
 //! Soft Actor-Critic on proprioceptive state (Haarnoja et al. 2018) — V-D4RL's behaviour agent,
 //! for a GPU or long CPU runs (`vbpr behaviour train --algo sac`).
 //!
-//! Actor: MLP (3 × 256, ReLU) → (μ, log σ), log σ squashed into [log σ_min, log σ_max];
+//! Actor: MLP (3 × 256, ReLU) → (μ, log σ), log σ clamped to [log σ_min, log σ_max];
 //! a = tanh(μ + σ·ε), log π(a) = Σ [log N(ε) − log σ − log(1 − tanh²(u))].
 //! Critic: twin MLPs Q(s, a) with a Polyak target (τ = 5e-3);
 //! y = r + γ·d·(min Q̄(s', a') − α·log π(a'|s')), loss = MSE(Q1, y) + MSE(Q2, y).
-//! Actor loss = mean(α·log π(a|s) − min Q(s, a)); temperature loss = −mean(log α·(log π + H̄)),
+//! Actor loss = mean(α·log π(a|s) − min Q(s, a)); temperature loss = −α·mean(log π + H̄),
 //! H̄ = −|A| (automatic entropy tuning). One update per environment step after `seed_steps`
 //! uniform-random steps.
+//!
+//! Defaults are those of the generator V-D4RL's README links (philipjball/SAC_PyTorch,
+//! `dmc_branch`): lr 1e-4, α₀ = 1, log σ ∈ [−20, 2], 10,000 random environment steps, PyTorch's
+//! default layer initialisation. With DrQ-v2's orthogonal initialisation (which starts the actor
+//! deep in tanh's saturation on raw states), α₀ = 0.1 and lr 3e-4 instead, the critic
+//! overestimated without bound on cheetah_run (curves/README.md).
 //!
 //! Everything random is drawn from `(seed, stream, step)` and each episode's environment seed
 //! from its index; checkpoints are taken at episode ends with the replay buffer, so a resumed run
@@ -20,6 +26,7 @@ use crate::device::{select_device, DeviceChoice};
 use crate::env::rollout::FULL_EPISODE_STEPS;
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
+use crate::model::init::fan_in_uniform_linear;
 use crate::train::checkpoint;
 use crate::train::tensors::{matrix, to_vec};
 use anyhow::{bail, Context, Result};
@@ -43,7 +50,7 @@ const INIT_STREAM: u64 = 23;
 pub struct SacConfig {
     /// Agent steps (environment steps at action repeat 2).
     pub steps: u64,
-    /// Uniform-random steps before learning starts.
+    /// Uniform-random agent steps before learning starts.
     pub seed_steps: u64,
     pub batch_size: usize,
     pub lr: f64,
@@ -71,13 +78,13 @@ impl Default for SacConfig {
             steps: 500_000,
             seed_steps: 5_000,
             batch_size: 256,
-            lr: 3e-4,
+            lr: 1e-4,
             hidden_dim: 256,
             hidden_layers: 3,
             gamma: 0.99,
             tau: 5e-3,
-            init_temperature: 0.1,
-            log_std_min: -5.0,
+            init_temperature: 1.0,
+            log_std_min: -20.0,
             log_std_max: 2.0,
             episode_steps: FULL_EPISODE_STEPS,
             eval_every: 10_000,
@@ -114,27 +121,27 @@ pub struct Temperature {
     pub log_alpha: Param<Tensor<1>>,
 }
 
-fn hidden_dims(first: usize, last: usize, cfg: &SacConfig) -> Vec<usize> {
+/// `hidden_layers` ReLU layers of `hidden_dim`, PyTorch's default initialisation.
+fn mlp(first: usize, last: usize, cfg: &SacConfig, rng: &mut impl Rng, device: &Device) -> Mlp {
     let mut dims = vec![first];
     dims.extend(std::iter::repeat_n(cfg.hidden_dim, cfg.hidden_layers));
     dims.push(last);
-    dims
+    Mlp {
+        layers: dims
+            .windows(2)
+            .map(|w| fan_in_uniform_linear(w[0], w[1], rng, device))
+            .collect(),
+    }
 }
 
 impl SacActor {
     /// (μ, log σ), each (B, A).
-    fn distribution(&self, state: Tensor<2>, cfg: &SacConfig) -> (Tensor<2>, Tensor<2>) {
+    pub fn distribution(&self, state: Tensor<2>, cfg: &SacConfig) -> (Tensor<2>, Tensor<2>) {
         let out = self.net.forward(state);
         let a = out.dims()[1] / 2;
         let mean = out.clone().narrow(1, 0, a);
-        let raw = tanh(out.narrow(1, a, a));
-        let (lo, hi) = (cfg.log_std_min, cfg.log_std_max);
-        (
-            mean,
-            raw.add_scalar(1.0)
-                .mul_scalar(0.5 * (hi - lo))
-                .add_scalar(lo),
-        )
+        let log_std = out.narrow(1, a, a).clamp(cfg.log_std_min, cfg.log_std_max);
+        (mean, log_std)
     }
 
     /// A reparameterised sample a = tanh(μ + σ·ε) and its log-probability (B, 1).
@@ -162,16 +169,73 @@ pub fn squashed_log_prob(u: Tensor<2>, eps: Tensor<2>, log_std: Tensor<2>) -> Te
 }
 
 impl SacCritic {
-    fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    pub fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let x = Tensor::cat(vec![state, action], 1);
         (self.q1.forward(x.clone()), self.q2.forward(x))
     }
 }
 
 impl Temperature {
-    fn alpha(&self) -> Tensor<1> {
+    pub fn alpha(&self) -> Tensor<1> {
         self.log_alpha.val().exp()
     }
+}
+
+/// One batch of transitions as tensors: state and next state (B, S), action (B, A), reward and
+/// discount (B, 1).
+pub struct SacBatch {
+    pub state: Tensor<2>,
+    pub action: Tensor<2>,
+    pub reward: Tensor<2>,
+    pub discount: Tensor<2>,
+    pub next_state: Tensor<2>,
+}
+
+/// Soft TD loss MSE(Q1, y) + MSE(Q2, y), y = r + γ·d·(min Q̄(s', a') − α·log π(a'|s')) with
+/// a' = the actor's sample at s' under noise `eps_next`; returns the loss and Q1 (B, 1).
+pub fn critic_loss(
+    critic: &SacCritic,
+    target: &SacCritic,
+    actor: &SacActor,
+    batch: &SacBatch,
+    alpha: Tensor<2>,
+    eps_next: Tensor<2>,
+    cfg: &SacConfig,
+) -> (Tensor<1>, Tensor<2>) {
+    let (next_action, next_log_prob) = actor.sample(batch.next_state.clone(), eps_next, cfg);
+    let (t1, t2) = target.forward(batch.next_state.clone(), next_action.detach());
+    let soft = t1.min_pair(t2) - next_log_prob.detach() * alpha;
+    let y = (batch.reward.clone() + batch.discount.clone().mul_scalar(cfg.gamma) * soft).detach();
+    let (q1, q2) = critic.forward(batch.state.clone(), batch.action.clone());
+    (mse(q1.clone(), y.clone()) + mse(q2, y), q1)
+}
+
+/// mean(α·log π(a|s) − min Q(s, a)) for the reparameterised sample a under noise `eps`; returns
+/// the loss and log π (B, 1).
+pub fn actor_loss(
+    actor: &SacActor,
+    critic: &SacCritic,
+    state: Tensor<2>,
+    alpha: Tensor<2>,
+    eps: Tensor<2>,
+    cfg: &SacConfig,
+) -> (Tensor<1>, Tensor<2>) {
+    let (sampled, log_prob) = actor.sample(state.clone(), eps, cfg);
+    let (p1, p2) = critic.forward(state, sampled);
+    (
+        (log_prob.clone() * alpha - p1.min_pair(p2)).mean(),
+        log_prob,
+    )
+}
+
+/// −α · mean(log π + H̄), α = exp(log α), as V-D4RL's SAC: raises α while the policy's entropy
+/// is below the target H̄.
+pub fn temperature_loss(
+    temperature: &Temperature,
+    log_prob: Tensor<2>,
+    target_entropy: f64,
+) -> Tensor<1> {
+    -(temperature.alpha() * log_prob.detach().add_scalar(target_entropy).mean())
 }
 
 /// The learner: networks, target, temperature and their optimizers.
@@ -222,11 +286,11 @@ impl Sac {
     fn new(s: usize, a: usize, cfg: &SacConfig, device: &Device) -> Self {
         let mut rng = crate::rng::rng_for(cfg.seed, INIT_STREAM, 0);
         let actor = SacActor {
-            net: Mlp::new(&hidden_dims(s, 2 * a, cfg), &mut rng, device),
+            net: mlp(s, 2 * a, cfg, &mut rng, device),
         };
         let critic = SacCritic {
-            q1: Mlp::new(&hidden_dims(s + a, 1, cfg), &mut rng, device),
-            q2: Mlp::new(&hidden_dims(s + a, 1, cfg), &mut rng, device),
+            q1: mlp(s + a, 1, cfg, &mut rng, device),
+            q2: mlp(s + a, 1, cfg, &mut rng, device),
         };
         let target = critic.clone().no_grad();
         let log_alpha: Tensor<1> = Tensor::from_data(
@@ -257,37 +321,46 @@ impl Sac {
     ) {
         let (b, a) = (batch.size, batch.action_dim);
         let d = &self.device;
-        let state = matrix(&batch.state, b, batch.state_dim, d);
-        let next = matrix(&batch.next_state, b, batch.state_dim, d);
-        let action = matrix(&batch.action, b, a, d);
-        let reward = matrix(&batch.reward, b, 1, d);
-        let discount = matrix(&batch.discount, b, 1, d);
+        let batch = SacBatch {
+            state: matrix(&batch.state, b, batch.state_dim, d),
+            action: matrix(&batch.action, b, a, d),
+            reward: matrix(&batch.reward, b, 1, d),
+            discount: matrix(&batch.discount, b, 1, d),
+            next_state: matrix(&batch.next_state, b, batch.state_dim, d),
+        };
         // (1, 1): broadcasts over the batch without a read-back.
         let alpha = self.temperature.alpha().detach().unsqueeze::<2>();
 
         let eps_next = normal_noise(rng, b, a, d);
-        let (next_action, next_log_prob) = self.actor.sample(next.clone(), eps_next, cfg);
-        let (t1, t2) = self.target.forward(next, next_action.detach());
-        let soft = t1.min_pair(t2) - next_log_prob.detach() * alpha.clone();
-        let y = (reward + discount.mul_scalar(cfg.gamma) * soft).detach();
-        let (q1, q2) = self.critic.forward(state.clone(), action);
-        let critic_loss = mse(q1.clone(), y.clone()) + mse(q2, y);
+        let (critic_loss, q1) = critic_loss(
+            &self.critic,
+            &self.target,
+            &self.actor,
+            &batch,
+            alpha.clone(),
+            eps_next,
+            cfg,
+        );
         let mut grads = critic_loss.backward();
         let grads = GradientsParams::from_module(&mut grads, &self.critic);
         self.critic = self.critic_opt.step(cfg.lr, self.critic.clone(), grads);
 
         let eps = normal_noise(rng, b, a, d);
-        let (sampled, log_prob) = self.actor.sample(state.clone(), eps, cfg);
-        let (p1, p2) = self.critic.forward(state, sampled);
-        let actor_loss = (log_prob.clone() * alpha.clone() - p1.min_pair(p2)).mean();
+        let (actor_loss, log_prob) = actor_loss(
+            &self.actor,
+            &self.critic,
+            batch.state,
+            alpha.clone(),
+            eps,
+            cfg,
+        );
         let mut grads = actor_loss.backward();
         let grads = GradientsParams::from_module(&mut grads, &self.actor);
         self.actor = self.actor_opt.step(cfg.lr, self.actor.clone(), grads);
 
-        // −mean(log α · (log π + H̄)) = −log α · mean(log π + H̄).
         let log_prob = log_prob.detach();
-        let temperature_loss = -(self.temperature.log_alpha.val()
-            * log_prob.clone().add_scalar(self.target_entropy).mean());
+        let temperature_loss =
+            temperature_loss(&self.temperature, log_prob.clone(), self.target_entropy);
         let mut grads = temperature_loss.backward();
         let grads = GradientsParams::from_module(&mut grads, &self.temperature);
         self.temperature = self

@@ -101,3 +101,29 @@ pub fn orthogonal_conv(
 pub fn zeros(n: usize, device: &Device) -> Param<Tensor<1>> {
     Param::from_data(TensorData::new(vec![0f32; n], [n]), device)
 }
+
+/// A Linear layer with PyTorch's default `nn.Linear` initialisation: weight and bias uniform in
+/// ±1/√fan_in. V-D4RL's behaviour SAC uses it on raw states, where orthogonal weights would
+/// start the actor far into tanh's saturation (cheetah's velocities reach ±30).
+pub fn fan_in_uniform_linear(
+    d_in: usize,
+    d_out: usize,
+    rng: &mut impl Rng,
+    device: &Device,
+) -> burn::nn::Linear {
+    let bound = 1.0 / (d_in as f32).sqrt();
+    let mut draw =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| rng.random_range(-bound..bound)).collect() };
+    let weight = draw(d_in * d_out);
+    let bias = draw(d_out);
+    burn::nn::Linear {
+        weight: Param::from_tensor(Tensor::from_data(
+            TensorData::new(weight, [d_in, d_out]),
+            device,
+        )),
+        bias: Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(bias, [d_out]),
+            device,
+        ))),
+    }
+}

@@ -2,10 +2,14 @@
 //! once per test binary into a temporary directory.
 #![allow(dead_code)]
 
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::tensor::{Device, Tensor, TensorData};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
+use vbpr::agent::networks::Mlp;
 
 pub struct Fixtures {
     pub root: PathBuf,
@@ -94,4 +98,40 @@ pub fn temp_dir(name: &str) -> PathBuf {
 
 pub fn read_text(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
+}
+
+/// The cases a golden-value script in scripts/ writes (run once per call).
+pub fn golden_cases(script: &str) -> Vec<Value> {
+    let out = temp_dir(script.trim_end_matches(".py")).join("golden.json");
+    let st = Command::new(python())
+        .arg(repo().join("scripts").join(script))
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(st.success(), "{script} failed");
+    serde_json::from_str(&read_text(&out)).unwrap()
+}
+
+/// A JSON list of rows as a (rows, cols) tensor.
+pub fn matrix(v: &Value, d: &Device) -> Tensor<2> {
+    let rows = v.as_array().unwrap();
+    let cols = rows[0].as_array().unwrap().len();
+    Tensor::from_data(TensorData::new(f32s(v), [rows.len(), cols]), d)
+}
+
+/// A Linear layer from `{"w": (d_in, d_out), "b": (d_out,)}`.
+pub fn linear(v: &Value, d: &Device) -> Linear {
+    let w = matrix(&v["w"], d);
+    let b = f32s(&v["b"]);
+    let n = b.len();
+    Linear {
+        weight: Param::from_tensor(w),
+        bias: Some(Param::from_data(TensorData::new(b, [n]), d)),
+    }
+}
+
+pub fn mlp(v: &Value, d: &Device) -> Mlp {
+    Mlp {
+        layers: v.as_array().unwrap().iter().map(|l| linear(l, d)).collect(),
+    }
 }
