@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Does the pipeline learn? On a cheetah_run medium_expert dataset generated from a behaviour run
-# (`vbpr behaviour train`): BPR pretraining then DrQ+BC on the frozen encoder, and DrQ+BC from
-# scratch under the same budget (updates × batch), each evaluated for 10 full episodes, beside
-# the behaviour policy's and a random policy's returns. Prints a Markdown table at the end.
+# Does the pipeline learn? On a medium_expert dataset of TASK (default cheetah_run) generated
+# from a behaviour run (`vbpr behaviour train`): BPR pretraining then DrQ+BC on the frozen
+# encoder, and DrQ+BC from scratch under the same budget (updates × batch), each evaluated for
+# 10 full episodes, beside the behaviour policy's and a random policy's returns. Prints a
+# Markdown table at the end.
 # The defaults fit a 2-core CPU (about an hour); scale them up on a GPU machine.
 # Usage: scripts/learning_check.sh BEHAVIOUR_RUN OUT_DIR
 set -euo pipefail

@@ -549,3 +549,33 @@ fn fan_in_uniform_init_matches_pytorch_default_linear() {
         "biases are drawn too, not zero"
     );
 }
+
+#[test]
+fn sac_defaults_are_v_d4rl_generators_and_shipped_configs_parse() {
+    use behaviour::sac::SacConfig;
+    // philipjball/SAC_PyTorch dmc_branch (train_agent.py, sac.py): the code V-D4RL's README
+    // links for its data; 10,000 random env steps = 5,000 agent steps at action repeat 2.
+    let d = SacConfig::default();
+    assert_eq!(
+        (
+            d.lr,
+            d.init_temperature,
+            d.log_std_min,
+            d.log_std_max,
+            d.seed_steps
+        ),
+        (1e-4, 1.0, -20.0, 2.0, 5_000)
+    );
+    assert_eq!(
+        (d.hidden_dim, d.hidden_layers, d.batch_size, d.tau, d.gamma),
+        (256, 3, 256, 5e-3, 0.99)
+    );
+    for name in ["sac-cheetah_run.json", "sac-cartpole_swingup.json"] {
+        let c: SacConfig = vbpr::config::load_json(&repo().join("configs").join(name)).unwrap();
+        assert_eq!(
+            (c.lr, c.batch_size),
+            (d.lr, d.batch_size),
+            "{name} keeps the defaults"
+        );
+    }
+}

@@ -11,9 +11,9 @@
 //!
 //! Defaults are those of the generator V-D4RL's README links (philipjball/SAC_PyTorch,
 //! `dmc_branch`): lr 1e-4, α₀ = 1, log σ ∈ [−20, 2], 10,000 random environment steps, PyTorch's
-//! default layer initialisation. With DrQ-v2's orthogonal initialisation (which starts the actor
-//! deep in tanh's saturation on raw states), α₀ = 0.1 and lr 3e-4 instead, the critic
-//! overestimated without bound on cheetah_run (curves/README.md).
+//! default layer initialisation. An earlier version (DrQ-v2's orthogonal initialisation, log σ
+//! squashed by tanh into [−5, 2], α₀ = 0.1, lr 3e-4) overestimated without bound on cheetah_run;
+//! curves/README.md has both runs and the ablation.
 //!
 //! Everything random is drawn from `(seed, stream, step)` and each episode's environment seed
 //! from its index; checkpoints are taken at episode ends with the replay buffer, so a resumed run

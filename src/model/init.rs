@@ -103,8 +103,8 @@ pub fn zeros(n: usize, device: &Device) -> Param<Tensor<1>> {
 }
 
 /// A Linear layer with PyTorch's default `nn.Linear` initialisation: weight and bias uniform in
-/// ±1/√fan_in. V-D4RL's behaviour SAC uses it on raw states, where orthogonal weights would
-/// start the actor far into tanh's saturation (cheetah's velocities reach ±30).
+/// ±1/√fan_in, as V-D4RL's behaviour SAC has it (its hidden layers start ≈ 1.7× smaller than
+/// orthogonal ones).
 pub fn fan_in_uniform_linear(
     d_in: usize,
     d_out: usize,
