@@ -136,7 +136,7 @@ fn mlp(first: usize, last: usize, cfg: &SacConfig, rng: &mut impl Rng, device: &
 
 impl SacActor {
     /// (μ, log σ), each (B, A).
-    pub fn distribution(&self, state: Tensor<2>, cfg: &SacConfig) -> (Tensor<2>, Tensor<2>) {
+    fn distribution(&self, state: Tensor<2>, cfg: &SacConfig) -> (Tensor<2>, Tensor<2>) {
         let out = self.net.forward(state);
         let a = out.dims()[1] / 2;
         let mean = out.clone().narrow(1, 0, a);
