@@ -579,8 +579,7 @@ fn sac_defaults_are_v_d4rl_generators_and_shipped_configs_parse() {
         );
     }
     // The faster CPU variant (curves/README.md) changes only the start: α₀ and lr.
-    let fast: SacConfig =
-        vbpr::config::load_json(&repo().join("configs/sac-fast.json")).unwrap();
+    let fast: SacConfig = vbpr::config::load_json(&repo().join("configs/sac-fast.json")).unwrap();
     assert_eq!((fast.init_temperature, fast.lr), (0.1, 3e-4));
     assert_eq!(
         (fast.log_std_min, fast.batch_size, fast.tau),
