@@ -54,12 +54,14 @@ pub struct Mlp {
 }
 
 impl Mlp {
-    pub fn new(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+    /// DrQ-v2's initialisation (orthogonal weights, zero biases).
+    fn new(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+        Self::from_dims(dims, |d_in, d_out| linear(d_in, d_out, rng, device))
+    }
+    /// Layers `dims[0] → dims[1] → …`, each made by `layer(d_in, d_out)`.
+    pub fn from_dims(dims: &[usize], mut layer: impl FnMut(usize, usize) -> Linear) -> Self {
         Mlp {
-            layers: dims
-                .windows(2)
-                .map(|w| linear(w[0], w[1], rng, device))
-                .collect(),
+            layers: dims.windows(2).map(|w| layer(w[0], w[1])).collect(),
         }
     }
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {

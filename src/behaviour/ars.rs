@@ -249,10 +249,7 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
             line.eval_return = Some(eval_return);
             let name = format!("iter-{:04}", state.iteration);
             let file = policy_file(&args.task, &state, a, s, eval_return);
-            crate::config::write_json(
-                &out.join("checkpoints").join(format!("{name}.json")),
-                &file,
-            )?;
+            crate::config::write_json(&super::checkpoint_file(out, &name), &file)?;
             crate::config::write_json(&out.join(POLICY_FILE), &file)?;
             line.checkpoint = Some(name);
             state.wall_s = line.wall_s;

@@ -114,6 +114,11 @@ pub fn final_policy_file(dir: &Path) -> Option<PathBuf> {
         .find(|p| p.is_file())
 }
 
+/// The policy file of checkpoint `name` of a behaviour run.
+pub fn checkpoint_file(run: &Path, name: &str) -> PathBuf {
+    run.join("checkpoints").join(format!("{name}.json"))
+}
+
 /// The evaluated checkpoints of a behaviour run: (name, eval return), in iteration order.
 pub fn checkpoints(run: &Path) -> Result<Vec<(String, f64)>> {
     let lines = crate::metrics::read_jsonl(&run.join("returns.jsonl"))?;
@@ -150,7 +155,7 @@ pub fn level_checkpoint(run: &Path, level: &str) -> Result<PathBuf> {
             .clone(),
         other => bail!("level '{other}' has no single checkpoint (use expert or medium)"),
     };
-    Ok(run.join("checkpoints").join(format!("{name}.json")))
+    Ok(checkpoint_file(run, &name))
 }
 
 /// The checkpoints a run passed through up to and including its `medium` one, in order
@@ -159,7 +164,7 @@ pub fn replay_checkpoints(run: &Path) -> Result<Vec<PathBuf>> {
     let medium = level_checkpoint(run, "medium")?;
     let mut out = Vec::new();
     for (name, _) in checkpoints(run)? {
-        let path = run.join("checkpoints").join(format!("{name}.json"));
+        let path = checkpoint_file(run, &name);
         let done = path == medium;
         out.push(path);
         if done {

@@ -126,12 +126,9 @@ fn mlp(first: usize, last: usize, cfg: &SacConfig, rng: &mut impl Rng, device: &
     let mut dims = vec![first];
     dims.extend(std::iter::repeat_n(cfg.hidden_dim, cfg.hidden_layers));
     dims.push(last);
-    Mlp {
-        layers: dims
-            .windows(2)
-            .map(|w| fan_in_uniform_linear(w[0], w[1], rng, device))
-            .collect(),
-    }
+    Mlp::from_dims(&dims, |d_in, d_out| {
+        fan_in_uniform_linear(d_in, d_out, rng, device)
+    })
 }
 
 impl SacActor {
@@ -695,10 +692,7 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
                 eval_return,
                 ..policy
             };
-            crate::config::write_json(
-                &out.join("checkpoints").join(format!("{name}.json")),
-                &file,
-            )?;
+            crate::config::write_json(&super::checkpoint_file(out, &name), &file)?;
             crate::config::write_json(&out.join(POLICY_FILE), &file)?;
             // Means over the interval's updates; null where there were none (seed steps). An
             // interval always ends here, before a checkpoint, so the sums need no saving.

@@ -89,7 +89,7 @@ impl PolicySpec {
             return Self::StateFile { path: dir, noise };
         }
         let path = match checkpoint {
-            Some(c) => dir.join("checkpoints").join(format!("{c}.json")),
+            Some(c) => crate::behaviour::checkpoint_file(&dir, c),
             None => match crate::behaviour::final_policy_file(&dir) {
                 Some(p) => p,
                 None => return Self::Run(dir),
