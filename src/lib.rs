@@ -26,3 +26,9 @@ pub mod train;
 pub fn version() -> &'static str {
     env!("CARGO_PKG_VERSION")
 }
+
+/// mimalloc instead of glibc's malloc: the training loops allocate and free tensors of tens of
+/// megabytes on every update, which glibc serves with fresh `mmap`s (page faults and zeroing on
+/// every op; measured ~20% of a BPR update).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;

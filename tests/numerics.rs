@@ -188,3 +188,85 @@ fn orthogonal_init_is_orthogonal_with_gain() {
         }
     }
 }
+
+/// The encoder's conv stack on flex runs hand-written kernels (`model::cpu_conv`) behind a burn
+/// extension with its own backward; burn's `conv2d` + `relu` differentiated by burn is the
+/// reference. Same weights, same pixels, 84 px: features and every weight/bias gradient agree.
+#[test]
+fn flex_conv_stack_matches_burn_conv2d_forward_and_gradients() {
+    use burn::module::Module;
+    use vbpr::model::conv_stack::{conv_features, conv_features_reference, pixels_tensor};
+    use vbpr::model::{Encoder, EncoderConfig};
+    let device = cpu().autodiff();
+    let cfg = EncoderConfig {
+        image_size: 84,
+        in_channels: 9,
+        conv_channels: 32,
+        feature_dim: 8,
+    };
+    let mut rng = vbpr::rng::rng_for(5, vbpr::rng::stream::INIT, 0);
+    let enc = Encoder::new(&cfg, &mut rng, &device);
+    // Non-zero biases, so their gradients and the ReLU masks are exercised.
+    let enc = enc.map(&mut BiasShift);
+    let batch = 5;
+    let bytes: Vec<u8> = (0..batch * 9 * 84 * 84)
+        .map(|i| ((i * 7919 + i / 97) % 256) as u8)
+        .collect();
+    let px = pixels_tensor(&bytes, [batch, 9, 84, 84], &device);
+    let weights: Vec<f32> = (0..batch * cfg.repr_dim())
+        .map(|i| ((i % 13) as f32 - 6.0) / 7.0)
+        .collect();
+    let r = Tensor::<2>::from_data(TensorData::new(weights, [batch, cfg.repr_dim()]), &device);
+    // One graph at a time: burn consumes a graph's tape (shared parameters too) on backward.
+    let fast = conv_features(&enc.convs, px.clone());
+    let fv = to_vec(fast.clone());
+    let gf = (fast * r.clone()).sum().backward();
+    let slow = conv_features_reference(&enc.convs, px);
+    let sv = to_vec(slow.clone());
+    let gs = (slow * r).sum().backward();
+    assert_close(&fv, &sv, 1e-4, "features");
+    assert!(fv.iter().filter(|v| **v == 0.0).count() > fv.len() / 20, "some ReLUs are off");
+    for (l, conv) in enc.convs.iter().enumerate() {
+        let w = |g: &burn::tensor::Gradients| to_vec_n(conv.weight.grad(g).unwrap());
+        let b = |g: &burn::tensor::Gradients| {
+            to_vec_n(conv.bias.as_ref().unwrap().grad(g).unwrap())
+        };
+        assert_close(&w(&gf), &w(&gs), 1e-3, &format!("conv {l} weight gradient"));
+        assert_close(&b(&gf), &b(&gs), 1e-3, &format!("conv {l} bias gradient"));
+    }
+}
+
+struct BiasShift;
+impl burn::module::ModuleMapper for BiasShift {
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        if D == 1 {
+            param.map(|t| t.add_scalar(0.01).detach().require_grad())
+        } else {
+            param
+        }
+    }
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().unwrap()
+}
+
+fn to_vec_n<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    to_vec(t)
+}
+
+/// Elementwise |a − b| ≤ tol · (1 + max|b|), with the worst element in the message.
+fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    let scale = 1.0 + b.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let (i, d) = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .enumerate()
+        .fold((0, 0f32), |m, (i, d)| if d > m.1 { (i, d) } else { m });
+    assert!(d <= tol * scale, "{what}: element {i}: {} vs {} (scale {scale})", a[i], b[i]);
+}

@@ -78,11 +78,7 @@ impl Encoder {
 
     /// Flattened conv features of raw pixel values (0..255), shape (B, repr_dim).
     pub fn conv_features(&self, pixels: Tensor<4>) -> Tensor<2> {
-        let mut x = pixels.div_scalar(255.0).sub_scalar(0.5);
-        for conv in &self.convs {
-            x = relu(conv.forward(x));
-        }
-        x.flatten(1, 3)
+        super::conv_stack::conv_features(&self.convs, pixels)
     }
 
     /// The 256-d state features of raw pixel values.

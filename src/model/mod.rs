@@ -1,5 +1,7 @@
 //! Networks: the pixel encoder, the BPR action predictor, and DrQ-v2's initialisation.
 
+pub mod conv_stack;
+pub mod cpu_conv;
 pub mod encoder;
 pub mod init;
 

@@ -1,0 +1,254 @@
+//! The encoder's four convolutions as one differentiable burn operation on the CPU backend.
+//!
+//! `conv_features` below is what the encoder calls. On flex it runs the slice kernels of
+//! `cpu_conv` through a backend extension with a hand-written backward (weights and biases get
+//! gradients; the pixels are data and get none). On any other backend it is the same stack
+//! written with burn's `conv2d` and `relu`, differentiated by burn — the reference the flex path
+//! is tested against.
+
+use super::cpu_conv::{self, StackForward, StackShape};
+use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::Autodiff;
+use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Dispatch, DispatchDevice, ExtensionType, Flex};
+use burn::nn::conv::Conv2d;
+use burn::tensor::activation::relu;
+use burn::tensor::{DType, Shape, Tensor, TensorData};
+use std::sync::Arc;
+
+/// The stack's inputs: raw pixels (B, C, S, S) and each layer's weight and bias.
+#[derive(ExtensionType)]
+pub struct StackInputs<B: burn::backend::Backend> {
+    pub pixels: FloatTensor<B>,
+    pub w0: FloatTensor<B>,
+    pub b0: FloatTensor<B>,
+    pub w1: FloatTensor<B>,
+    pub b1: FloatTensor<B>,
+    pub w2: FloatTensor<B>,
+    pub b2: FloatTensor<B>,
+    pub w3: FloatTensor<B>,
+    pub b3: FloatTensor<B>,
+}
+
+#[backend_extension(Flex, Autodiff)]
+pub trait ConvStackOps: burn::backend::Backend {
+    /// DrQ-v2's conv stack on raw pixel values: `x/255 − 0.5`, Conv 3×3 stride 2, three Conv 3×3
+    /// stride 1, ReLU after each, flattened (B, C·S'·S').
+    fn drq_conv_stack(#[extension_type] inputs: StackInputs<Self>) -> FloatTensor<Self>;
+}
+
+const STRIDES: [usize; 4] = [2, 1, 1, 1];
+
+fn contiguous_f32(t: &FlexTensor) -> FlexTensor {
+    let t = t.to_contiguous();
+    assert!(t.as_slice::<f32>().is_some(), "the conv stack takes float32 tensors");
+    t
+}
+
+fn slice(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>().expect("contiguous float32")
+}
+
+fn flex_tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+    FlexTensor::new(
+        burn::tensor::Bytes::from_elems(values),
+        Layout::contiguous(Shape::from(shape)),
+        DType::F32,
+    )
+}
+
+/// Everything the backward pass needs, shared (not copied) with the graph.
+#[derive(Clone)]
+struct Saved(Arc<(StackShape, FlexTensor, Vec<FlexTensor>, StackForward)>);
+
+impl std::fmt::Debug for Saved {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "conv stack state {:?}", self.0 .0)
+    }
+}
+
+struct Prepared {
+    shape: StackShape,
+    batch: usize,
+    pixels: FlexTensor,
+    params: Vec<FlexTensor>,
+}
+
+fn prepare(pixels: &FlexTensor, params: [&FlexTensor; 8]) -> Prepared {
+    let pixels = contiguous_f32(pixels);
+    let dims = pixels.layout().shape().to_vec();
+    let [batch, c, h, w] = dims[..] else {
+        panic!("conv stack input must be (B, C, S, S), got {dims:?}")
+    };
+    assert_eq!(h, w, "the conv stack takes square images");
+    let params: Vec<FlexTensor> = params.into_iter().map(contiguous_f32).collect();
+    let channels = params[0].layout().shape().to_vec()[0];
+    Prepared {
+        shape: StackShape {
+            in_channels: c,
+            image_size: h,
+            channels,
+            strides: STRIDES.to_vec(),
+        },
+        batch,
+        pixels,
+        params,
+    }
+}
+
+fn run_forward(p: &Prepared) -> StackForward {
+    let weights: Vec<&[f32]> = p.params.iter().step_by(2).map(slice).collect();
+    let biases: Vec<&[f32]> = p.params.iter().skip(1).step_by(2).map(slice).collect();
+    cpu_conv::forward(&p.shape, slice(&p.pixels), &weights, &biases)
+}
+
+fn features_tensor(p: &Prepared, fwd: &StackForward) -> FlexTensor {
+    flex_tensor(
+        fwd.features.clone(),
+        vec![p.batch, p.shape.feature_len()],
+    )
+}
+
+impl ConvStackOps for Flex {
+    fn drq_conv_stack(i: StackInputs<Self>) -> FloatTensor<Self> {
+        let p = prepare(&i.pixels, [&i.w0, &i.b0, &i.w1, &i.b1, &i.w2, &i.b2, &i.w3, &i.b3]);
+        let fwd = run_forward(&p);
+        flex_tensor(fwd.features, vec![p.batch, p.shape.feature_len()])
+    }
+}
+
+#[derive(Debug)]
+struct StackBackward;
+
+impl Backward<Flex, 9> for StackBackward {
+    type State = Saved;
+
+    fn backward(self, ops: Ops<Self::State, 9>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let grad = contiguous_f32(&grads.consume::<Flex>(&ops.node));
+        let (shape, pixels, params, fwd) = &*ops.state.0;
+        let weights: Vec<&[f32]> = params.iter().step_by(2).map(slice).collect();
+        let (dw, db) = cpu_conv::backward(shape, slice(pixels), &weights, fwd, slice(&grad));
+        // Parents: [pixels, w0, b0, w1, b1, w2, b2, w3, b3]; the pixels get no gradient.
+        for (l, (w, b)) in dw.into_iter().zip(db).enumerate() {
+            if let Some(node) = &ops.parents[1 + 2 * l] {
+                let dims = params[2 * l].layout().shape().to_vec();
+                grads.register::<Flex>(node.id, flex_tensor(w, dims));
+            }
+            if let Some(node) = &ops.parents[2 + 2 * l] {
+                let n = b.len();
+                grads.register::<Flex>(node.id, flex_tensor(b, vec![n]));
+            }
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> ConvStackOps for Autodiff<Flex, C> {
+    fn drq_conv_stack(i: StackInputs<Self>) -> FloatTensor<Self> {
+        let nodes = [
+            i.pixels.node(),
+            i.w0.node(),
+            i.b0.node(),
+            i.w1.node(),
+            i.b1.node(),
+            i.w2.node(),
+            i.b2.node(),
+            i.w3.node(),
+            i.b3.node(),
+        ];
+        let p = prepare(
+            i.pixels.primitive(),
+            [
+                i.w0.primitive(),
+                i.b0.primitive(),
+                i.w1.primitive(),
+                i.b1.primitive(),
+                i.w2.primitive(),
+                i.b2.primitive(),
+                i.w3.primitive(),
+                i.b3.primitive(),
+            ],
+        );
+        match StackBackward.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(prep) => {
+                let fwd = run_forward(&p);
+                let out = features_tensor(&p, &fwd);
+                let Prepared {
+                    shape,
+                    pixels,
+                    params,
+                    ..
+                } = p;
+                prep.finish(Saved(Arc::new((shape, pixels, params, fwd))), out)
+            }
+            OpsKind::UnTracked(prep) => {
+                let fwd = run_forward(&p);
+                prep.finish(flex_tensor(fwd.features, vec![p.batch, p.shape.feature_len()]))
+            }
+        }
+    }
+}
+
+/// True when `device` (autodiff or not) is the flex CPU backend.
+pub fn is_flex(device: &burn::tensor::Device) -> bool {
+    matches!(
+        device.clone().without_autodiff().as_dispatch(),
+        DispatchDevice::Flex(_)
+    )
+}
+
+/// The stack with burn's own ops (every backend; the reference for the flex kernels).
+pub fn conv_features_reference(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
+    let mut x = pixels.div_scalar(255.0).sub_scalar(0.5);
+    for conv in convs {
+        x = relu(conv.forward(x));
+    }
+    x.flatten(1, 3)
+}
+
+/// Flattened conv features of raw pixels (0..255): the flex kernels on the CPU backend, burn's
+/// ops elsewhere.
+pub fn conv_features(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
+    let standard = convs.len() == STRIDES.len()
+        && convs.iter().zip(STRIDES).all(|(c, s)| {
+            c.stride == [s, s]
+                && c.kernel_size == [3, 3]
+                && c.dilation == [1, 1]
+                && c.groups == 1
+                && c.bias.is_some()
+                && matches!(c.padding, burn::nn::PaddingConfig2d::Valid)
+        });
+    if !(standard && is_flex(&pixels.device())) {
+        return conv_features_reference(convs, pixels);
+    }
+    let param = |c: &Conv2d| {
+        (
+            c.weight.val().into_dispatch(),
+            c.bias.as_ref().expect("checked above").val().into_dispatch(),
+        )
+    };
+    let (w0, b0) = param(&convs[0]);
+    let (w1, b1) = param(&convs[1]);
+    let (w2, b2) = param(&convs[2]);
+    let (w3, b3) = param(&convs[3]);
+    let out = <Dispatch as ConvStackOps>::drq_conv_stack(StackInputs {
+        pixels: pixels.into_dispatch(),
+        w0,
+        b0,
+        w1,
+        b1,
+        w2,
+        b2,
+        w3,
+        b3,
+    });
+    Tensor::from_dispatch(out)
+}
+
+/// A tensor of raw pixel bytes, for tests of this module.
+pub fn pixels_tensor(bytes: &[u8], shape: [usize; 4], device: &burn::tensor::Device) -> Tensor<4> {
+    let values: Vec<f32> = bytes.iter().map(|&b| b as f32).collect();
+    Tensor::from_data(TensorData::new(values, shape), device)
+}
