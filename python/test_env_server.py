@@ -1,11 +1,20 @@
 #!/usr/bin/env python3
 """End-to-end check of vbpr_env_server.py through a subprocess.
 
-Run with the project's venv Python (no pytest needed):
+Run with the project's venv Python (no pytest needed), either as a script
 
     MUJOCO_GL=egl ~/.cache/vbpr/venv/bin/python python/test_env_server.py
 
-Exits non-zero if any check fails.  Prints "N passed, M failed" at the end.
+(exits non-zero if any check fails; prints "N passed, M failed" at the end)
+or through unittest, one test per group of checks:
+
+    MUJOCO_GL=egl ~/.cache/vbpr/venv/bin/python -m unittest python/test_env_server.py -v
+
+The distraction checks compare the server's reset frames with golden frames
+rendered by V-D4RL's own Distracting Control Suite code
+(tests/fixtures/distraction_golden/frames.npz, made by
+scripts/vd4rl_golden_frames.py) on synthetic DAVIS-layout backgrounds that
+scripts/make_backgrounds.py writes into a temporary folder.
 """
 
 import json
@@ -17,13 +26,19 @@ import sys
 import tempfile
 import time
 import traceback
+import unittest
 import zlib
 
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
 SERVER = os.path.join(HERE, 'vbpr_env_server.py')
+SCRIPTS = os.path.join(ROOT, 'scripts')
+GOLDEN = os.path.join(ROOT, 'tests', 'fixtures', 'distraction_golden',
+                      'frames.npz')
 sys.path.insert(0, HERE)
+sys.path.insert(0, SCRIPTS)
 import vbpr_env_server as srv  # noqa: E402  (PNG helpers, constants)
 
 os.environ.setdefault('MUJOCO_GL', 'egl')
@@ -122,13 +137,21 @@ class Client:
     self._send(b'\x04')
     self._status()
     rc = self.proc.wait(timeout=30)
-    self._log.close()
+    self._close_pipes()
     return rc
 
   def kill(self):
     if self.proc.poll() is None:
       self.proc.kill()
       self.proc.wait()
+    self._close_pipes()
+
+  def _close_pipes(self):
+    for pipe in (self.proc.stdin, self.proc.stdout):
+      try:
+        pipe.close()
+      except OSError:
+        pass
     self._log.close()
 
 
@@ -518,19 +541,407 @@ def test_distractions(acts, none_frames, none_rewards, bg_root):
     b.kill()
 
 
+# --------------------------------------------------------------------------
+# V-D4RL parity of the distractions
+# --------------------------------------------------------------------------
+
+# A case passes when the mean absolute difference (over all pixels and
+# channels) is below this and at least GOLDEN_MIN_FRACTION of the pixels
+# are within GOLDEN_WITHIN levels in every channel.
+GOLDEN_MAX_MEAN_DIFF = 2.0
+GOLDEN_WITHIN = 8
+GOLDEN_MIN_FRACTION = 0.95
+ALL_KINDS = ['color', 'camera', 'background']
+
+
+def make_davis_backgrounds(root):
+  """The synthetic DAVIS-layout videos the golden frames were made with."""
+  import make_backgrounds  # pylint: disable=import-outside-toplevel
+  make_backgrounds.write_backgrounds(root, frames=2)
+  return root
+
+
+def golden_case_cfg(key, davis, size):
+  """INIT config of a golden key: '<domain>_<task>/none' or
+  '<domain>_<task>/<level>/<color|camera|background|all>'."""
+  parts = key.split('/')
+  domain, task = parts[0].split('_', 1)
+  if parts[1] == 'none':
+    return cfg(domain, task, size=size)
+  level, kind = parts[1], parts[2]
+  kinds = ALL_KINDS if kind == 'all' else [kind]
+  return cfg(domain, task, mode='train', level=level, kinds=kinds, bg=davis,
+             size=size)
+
+
+def frame_agreement(frame, golden):
+  """(mean abs diff, fraction of pixels within GOLDEN_WITHIN) of two HWC
+  uint8 frames."""
+  d = np.abs(frame.astype(np.int32) - golden.astype(np.int32))
+  return float(d.mean()), float((d.max(axis=2) <= GOLDEN_WITHIN).mean())
+
+
+def golden_frame_keys(data):
+  return sorted(k for k in data.files
+                if k != 'manifest' and not k.startswith('params/'))
+
+
+def same_backgrounds(davis, manifest):
+  """Whether `davis` holds byte-identical first frames to the fixture's."""
+  try:
+    import vd4rl_golden_frames  # pylint: disable=import-outside-toplevel
+    return (vd4rl_golden_frames.backgrounds_digest(davis) ==
+            manifest.get('backgrounds_sha256'))
+  except Exception as e:  # pylint: disable=broad-except
+    print('note: cannot compare background digests: %s' % e)
+    return False
+
+
+def test_background_video_list(davis):
+  """V-D4RL's candidate videos per level, and no silent substitutes."""
+  for level, n in (('easy', 4), ('medium', 8), ('hard', 60)):
+    vids = srv.find_background_videos(davis, level)
+    check('backgrounds %s: the first %d DAVIS-2017 training videos, frame '
+          '00000' % (level, n),
+          [v for v, _ in vids] == srv.DAVIS17_TRAINING_VIDEOS[:n] and
+          all(p.endswith(os.path.join(v, '00000.jpg')) for v, p in vids))
+  part = tempfile.mkdtemp(prefix='vbpr_part_')
+  try:
+    base = os.path.join(davis, 'JPEGImages', '480p')
+    for v in srv.DAVIS17_TRAINING_VIDEOS[:3]:
+      shutil.copytree(os.path.join(base, v), os.path.join(part, v))
+    try:
+      srv.find_background_videos(part, 'easy')
+      check('backgrounds: 3 of the 4 easy DAVIS videos -> error', False,
+            'no error')
+    except srv.RequestError as e:
+      check('backgrounds: 3 of the 4 easy DAVIS videos -> error',
+            'missing' in str(e) and 'boxing-fisheye' in str(e), str(e))
+  finally:
+    shutil.rmtree(part, ignore_errors=True)
+
+
+def test_vd4rl_golden_params(davis):
+  """The state each kind sets at the reset, against what V-D4RL's wrappers
+  set (fixture keys params/<case>): exact up to float round-off, no
+  rendering involved."""
+  data = np.load(GOLDEN)
+  manifest = json.loads(str(data['manifest']))
+  exact_bg = same_backgrounds(davis, manifest)
+  for pkey in sorted(k for k in data.files if k.startswith('params/')):
+    key = pkey[len('params/'):]
+    want = data[pkey]
+    (domain_task, level, kind) = key.split('/')
+    domain, task = domain_task.split('_', 1)
+    if kind == 'background' and not exact_bg:
+      print('  skip %s: backgrounds not byte-identical to the fixture\'s' % key)
+      continue
+    env = None
+    try:
+      env = _inprocess_env(domain=domain, task=task, mode='train',
+                           level=level, kinds=[kind], bg=davis)
+      env.reset()
+      m, d = env.physics.model, env.physics.data
+      if kind == 'color':
+        got = np.array(m.mat_rgba[:, :3], np.float64)
+        err = float(np.abs(got - want).max())
+        check('V-D4RL colour draw %s' % key, err <= 1e-12,
+              'max abs diff %.3g' % err)
+      elif kind == 'camera':
+        got = np.concatenate([d.cam_xpos[0] - d.subtree_com[1],
+                              d.cam_xmat[0]])
+        err = float(np.abs(got - want).max())
+        check('V-D4RL camera pose %s' % key, err <= 1e-9,
+              'max abs diff %.3g' % err)
+      else:
+        w, adr = int(m.tex_width[0]), int(m.tex_adr[0])
+        crc = zlib.crc32(np.ascontiguousarray(
+            m.tex_data[adr:adr + w * w * 3]).tobytes())
+        check('V-D4RL sky texture %s' % key,
+              int(m.tex_height[0]) == int(want[0]) and crc == int(want[1]),
+              'tex_height %d (want %d), crc %d (want %d)'
+              % (int(m.tex_height[0]), int(want[0]), crc, int(want[1])))
+    except Exception:  # pylint: disable=broad-except
+      traceback.print_exc()
+      check('V-D4RL state %s (exception)' % key, False)
+    finally:
+      if env is not None:
+        env.close()
+
+
+def test_vd4rl_golden(davis):
+  """train:<level> reset frames against V-D4RL's own code, case by case."""
+  data = np.load(GOLDEN)
+  manifest = json.loads(str(data['manifest']))
+  if not same_backgrounds(davis, manifest):
+    print('note: the synthetic backgrounds differ from the ones the golden '
+          'frames were made with (Pillow %s there); small JPEG differences '
+          'are within the tolerance' % manifest.get('pillow'))
+  size = int(manifest.get('size', 84))
+  c = Client()
+  try:
+    for key in golden_frame_keys(data):
+      golden = data[key]
+      try:
+        c.init(golden_case_cfg(key, davis, size))
+        f, _ = c.reset()
+      except ServerError as e:
+        check('V-D4RL golden %s' % key, False, 'server error: %s' % e)
+        continue
+      mad, within = frame_agreement(f.transpose(1, 2, 0), golden)
+      print('  %-30s mean abs diff %6.3f, %5.1f%% of pixels within %d'
+            % (key, mad, 100 * within, GOLDEN_WITHIN))
+      check('V-D4RL golden %s' % key,
+            mad < GOLDEN_MAX_MEAN_DIFF and within >= GOLDEN_MIN_FRACTION,
+            'mean abs diff %.2f (limit %.1f), %.1f%% of pixels within %d '
+            'levels (need %.0f%%)' % (mad, GOLDEN_MAX_MEAN_DIFF, 100 * within,
+                                      GOLDEN_WITHIN, 100 * GOLDEN_MIN_FRACTION))
+    c.close()
+  except Exception:
+    traceback.print_exc()
+    check('V-D4RL golden frames (exception)', False)
+    c.kill()
+
+
+def _inprocess_env(**kw):
+  """The server's Env in this process, to read its model / data directly."""
+  from dm_control import suite  # pylint: disable=import-outside-toplevel
+  import mujoco  # pylint: disable=import-outside-toplevel
+  return srv.Env(cfg(**kw), suite, mujoco)
+
+
+def _step(env, action):
+  env.step(np.asarray(action, '<f4').tobytes())
+
+
+def _distraction_state(env):
+  """What a distraction changes: material colours, the sky texture and the
+  camera's pose relative to the agent's centre of mass."""
+  m, d = env.physics.model, env.physics.data
+  return {
+      'rgb': np.array(m.mat_rgba[:, :3]),
+      'sky': (tuple(int(h) for h in m.tex_height),
+              zlib.crc32(np.ascontiguousarray(m.tex_data).tobytes())),
+      'cam_offset': np.array(d.cam_xpos[0] - d.subtree_com[1]),
+      'cam_xmat': np.array(d.cam_xmat[0]),
+  }
+
+
+def _same_state(a, b):
+  return (np.array_equal(a['rgb'], b['rgb']) and a['sky'] == b['sky'] and
+          np.allclose(a['cam_offset'], b['cam_offset'], rtol=0, atol=1e-9) and
+          np.allclose(a['cam_xmat'], b['cam_xmat'], rtol=0, atol=1e-9))
+
+
+def _kinds_differ(a, b):
+  return {
+      'color': not np.array_equal(a['rgb'], b['rgb']),
+      'background': a['sky'] != b['sky'],
+      'camera': (np.abs(a['cam_offset'] - b['cam_offset']).max() > 1e-3 and
+                 np.abs(a['cam_xmat'] - b['cam_xmat']).max() > 1e-3),
+  }
+
+
+def _all_differ(a, b):
+  return all(_kinds_differ(a, b).values())
+
+
+def test_distraction_static_and_streams(davis, acts):
+  """Static within an episode, fixed in train mode, new per test episode,
+  and one independent stream per kind."""
+  envs = []
+  try:
+    for level in ('medium', 'hard'):
+      for domain, task in (('cheetah', 'run'), ('walker', 'walk')):
+        name = '%s_%s %s' % (domain, task, level)
+        dim = 6
+        # --- train: static over steps and identical after a new reset ----
+        env = _inprocess_env(domain=domain, task=task, mode='train',
+                             level=level, bg=davis)
+        envs.append(env)
+        env.reset()
+        s0 = _distraction_state(env)
+        clean = _inprocess_env(domain=domain, task=task)
+        envs.append(clean)
+        clean.reset()
+        c0 = _distraction_state(clean)
+        check('train %s: every kind changes the scene' % name,
+              _all_differ(s0, c0))
+        ok = True
+        for a in acts[:8]:
+          _step(env, a[:dim])
+          ok &= _same_state(s0, _distraction_state(env))
+        check('train %s: distraction static over 8 steps' % name, ok)
+        env.reset()
+        check('train %s: same distraction after the next reset' % name,
+              _same_state(s0, _distraction_state(env)))
+        # --- test: static within an episode, new at every reset ----------
+        env = _inprocess_env(domain=domain, task=task, mode='test',
+                             level=level, bg=davis)
+        envs.append(env)
+        episodes = []
+        ok = True
+        for _ in range(3):
+          env.reset()
+          e0 = _distraction_state(env)
+          for a in acts[:4]:
+            _step(env, a[:dim])
+            ok &= _same_state(e0, _distraction_state(env))
+          episodes.append(e0)
+        check('test %s: distraction static within each episode' % name, ok)
+        pairs = [_kinds_differ(episodes[i], episodes[j])
+                 for i, j in ((0, 1), (1, 2), (0, 2))]
+        # Colour and camera are continuous draws: new every episode.  The
+        # video is one of 8 / 60, so two episodes may share one by chance.
+        check('test %s: colour and camera change every episode, the '
+              'background at least once in 3' % name,
+              all(p['color'] and p['camera'] for p in pairs) and
+              any(p['background'] for p in pairs), str(pairs))
+        for e in envs:
+          e.close()
+        envs = []
+
+    # --- kinds draw from independent streams -----------------------------
+    for mode in ('train', 'test'):
+      full = _inprocess_env(mode=mode, level='hard', bg=davis)
+      envs.append(full)
+      singles = {k: _inprocess_env(mode=mode, level='hard', kinds=[k],
+                                   bg=davis) for k in ALL_KINDS}
+      envs.extend(singles.values())
+      ok = {k: True for k in ALL_KINDS}
+      for _ in range(2):
+        full.reset()
+        f = _distraction_state(full)
+        for k, e in singles.items():
+          e.reset()
+          s = _distraction_state(e)
+          if k == 'color':
+            ok[k] &= np.array_equal(s['rgb'], f['rgb'])
+          elif k == 'camera':
+            ok[k] &= (np.array_equal(s['cam_offset'], f['cam_offset']) and
+                      np.array_equal(s['cam_xmat'], f['cam_xmat']))
+          else:
+            ok[k] &= s['sky'] == f['sky']
+      for k in ALL_KINDS:
+        check('%s:hard %s alone draws what it draws with all kinds' % (mode, k),
+              ok[k])
+      for e in envs:
+        e.close()
+      envs = []
+  except Exception:
+    traceback.print_exc()
+    check('distraction state checks (exception)', False)
+  finally:
+    for e in envs:
+      e.close()
+
+  # Through the server: the sky rows of a cheetah frame (camera orientation
+  # + background only) stay the same over the steps of an episode.
+  c = Client()
+  try:
+    for mode in ('train', 'test'):
+      for level in ('medium', 'hard'):
+        c.init(cfg(mode=mode, level=level, bg=davis))
+        f0, _ = c.reset()
+        same = True
+        for a in acts[:6]:
+          f = c.step(a)[3]
+          same &= np.array_equal(f[:, SKY_ROWS], f0[:, SKY_ROWS])
+        f1, _ = c.reset()
+        check('%s:%s sky rows unchanged over the steps of an episode'
+              % (mode, level), same)
+        changed = not np.array_equal(f1[:, SKY_ROWS], f0[:, SKY_ROWS])
+        check('%s:%s sky rows %s at the next reset'
+              % (mode, level, 'change' if mode == 'test' else 'stay'),
+              changed == (mode == 'test'))
+    c.close()
+  except Exception:
+    traceback.print_exc()
+    check('static distraction frames (exception)', False)
+    c.kill()
+
+
 def test_eof():
   c = Client()
   c.proc.stdin.close()
   rc = c.proc.wait(timeout=30)
-  c._log.close()
+  c._close_pipes()
   check('clean EOF exits 0', rc == 0, 'rc=%s' % rc)
+
+
+def _run_group(fn, *args):
+  """Runs one group of checks; returns (its result, names of failed checks)."""
+  start = len(RESULTS)
+  out = fn(*args)
+  return out, [name for name, ok in RESULTS[start:] if not ok]
+
+
+class EnvServerTest(unittest.TestCase):
+  """unittest entry point: one test per group of checks, in file order."""
+
+  @classmethod
+  def setUpClass(cls):
+    cls.tmp = tempfile.mkdtemp(prefix='vbpr_test_')
+    cls.bg_root = make_backgrounds(os.path.join(cls.tmp, 'png'), n=5)
+    cls.davis = make_davis_backgrounds(os.path.join(cls.tmp, 'davis'))
+    cls.acts = actions(10, 6)
+    cls.basic, cls.basic_failed = _run_group(test_basic, cls.acts)
+
+  @classmethod
+  def tearDownClass(cls):
+    shutil.rmtree(cls.tmp, ignore_errors=True)
+
+  def _group(self, fn, *args):
+    _, failed = _run_group(fn, *args)
+    self.assertEqual(failed, [], 'failed checks: %s' % failed)
+
+  def _need_basic(self):
+    if self.basic is None:
+      self.skipTest('the basic protocol run failed')
+    return self.basic
+
+  def test_1_png_decoder(self):
+    self._group(test_png_decoder)
+
+  def test_2_protocol(self):
+    self.assertEqual(self.basic_failed, [],
+                     'failed checks: %s' % self.basic_failed)
+
+  def test_3_direct_dm_control(self):
+    frames, rewards, states = self._need_basic()
+    self._group(test_direct_dm_control, self.acts, frames, rewards, states)
+
+  def test_4_state_only(self):
+    _, rewards, states = self._need_basic()
+    self._group(test_state_only, self.acts, rewards, states)
+
+  def test_5_distractions(self):
+    frames, rewards, _ = self._need_basic()
+    self._group(test_distractions, self.acts, frames, rewards, self.bg_root)
+
+  def test_6_vd4rl_golden(self):
+    self._group(test_vd4rl_golden, self.davis)
+
+  def test_6a_background_video_list(self):
+    self._group(test_background_video_list, self.davis)
+
+  def test_6b_vd4rl_golden_params(self):
+    self._group(test_vd4rl_golden_params, self.davis)
+
+  def test_7_distraction_static_and_streams(self):
+    self._group(test_distraction_static_and_streams, self.davis, self.acts)
+
+  def test_8_eof(self):
+    self._group(test_eof)
 
 
 def main():
   t_start = time.time()
   bg_root = tempfile.mkdtemp(prefix='vbpr_bg_')
+  davis = tempfile.mkdtemp(prefix='vbpr_davis_')
   try:
     make_backgrounds(bg_root, n=5)
+    make_davis_backgrounds(davis)
     acts = actions(10, 6)
     test_png_decoder()
     res = test_basic(acts)
@@ -539,9 +950,14 @@ def main():
       test_direct_dm_control(acts, frames, rewards, states)
       test_state_only(acts, rewards, states)
       test_distractions(acts, frames, rewards, bg_root)
+    test_background_video_list(davis)
+    test_vd4rl_golden(davis)
+    test_vd4rl_golden_params(davis)
+    test_distraction_static_and_streams(davis, acts)
     test_eof()
   finally:
     shutil.rmtree(bg_root, ignore_errors=True)
+    shutil.rmtree(davis, ignore_errors=True)
   for k, v in TIMINGS.items():
     print('TIMING %s: %.2f ms' % (k, v * 1e3))
   passed = sum(1 for _, ok in RESULTS if ok)

@@ -36,9 +36,13 @@ flattened in the dict's order).
 Exit codes: 0 clean EOF / CLOSE, 1 EOF in the middle of a request, 2 a
 request that cannot be framed (absurd length), 3 dm_control not importable.
 
-Distractions (V-D4RL / Distracting Control Suite semantics, static only)
------------------------------------------------------------------------
-See `Distractor` below for the details of each kind.
+Distractions (V-D4RL's Distracting Control Suite, static only)
+---------------------------------------------------------------
+Draw for draw V-D4RL's vendored envs/distracting_control with dynamic=False:
+'train' is its fixed_<level> mode (drawn at the first reset, then kept),
+'test' a new draw at every reset.  See `Distractor` for each kind; the frames
+are checked against V-D4RL's own code by python/test_env_server.py
+(tests/fixtures/distraction_golden, scripts/vd4rl_golden_frames.py).
 """
 
 import json
@@ -59,7 +63,8 @@ LEVEL_NUM_VIDEOS = {'easy': 4, 'medium': 8, 'hard': None}
 DISTRACTION_KINDS = ('color', 'camera', 'background')
 CAMERA_DOMAINS = ('cheetah', 'walker', 'cartpole', 'finger', 'reacher',
                   'ball_in_cup')
-# Ground-plane alpha when a background is shown (Distracting Control Suite).
+# Ground-plane alpha when a background is shown (Distracting Control Suite):
+# 1.0 for these, 0.0 for reacher, 0.3 for the others.
 OPAQUE_FLOOR_DOMAINS = ('walker', 'cheetah')
 TEST_SEED_OFFSET = 1_000_003
 MAX_JSON_BYTES = 16 << 20
@@ -244,53 +249,109 @@ def load_image(path):
 
 
 def resize_bilinear(img, out_h, out_w):
-  """Bilinear resize (half-pixel centres, like tf.image.resize) with numpy."""
+  """Bilinear resize as TensorFlow 2's default tf.image.resize + uint8 cast.
+
+  That is TF's ResizeBilinear kernel with half-pixel centres (no antialias,
+  no corner alignment), evaluated in float32 in the kernel's order: for each
+  output index i the source coordinate is (i + 0.5) * (n_in / n_out) - 0.5,
+  the two neighbours are max(floor, 0) and min(ceil, n_in - 1) and the weight
+  is the coordinate minus its floor; rows are interpolated horizontally, then
+  the two rows vertically.  The float result is truncated to uint8 (what
+  tf.cast does), not rounded.  V-D4RL's background distraction resizes the
+  video frame this way; the result is bit-identical to TF 2.22's CPU kernel.
+  """
   np_ = _np()
   in_h, in_w = img.shape[:2]
   if (in_h, in_w) == (out_h, out_w):
-    return img
+    return img   # V-D4RL skips the resize too (TF would return the same)
+  f32 = np_.float32
 
-  def axis(n_in, n_out):
-    x = (np_.arange(n_out, dtype=np_.float64) + 0.5) * (n_in / n_out) - 0.5
-    x = np_.clip(x, 0.0, n_in - 1)
-    i0 = np_.floor(x).astype(np_.int64)
-    i1 = np_.minimum(i0 + 1, n_in - 1)
-    return i0, i1, (x - i0).astype(np_.float32)
+  def taps(n_in, n_out):
+    scale = f32(n_in) / f32(n_out)
+    pos = (np_.arange(n_out, dtype=f32) + f32(0.5)) * scale - f32(0.5)
+    low = np_.floor(pos)
+    i0 = np_.maximum(low.astype(np_.int64), 0)
+    i1 = np_.minimum(np_.ceil(pos).astype(np_.int64), n_in - 1)
+    return i0, i1, (pos - low).astype(f32)
 
-  y0, y1, wy = axis(in_h, out_h)
-  x0, x1, wx = axis(in_w, out_w)
-  # Horizontal pass on the (small) source rows, then the vertical pass.
-  src = img.astype(np_.float32)
+  y0, y1, wy = taps(in_h, out_h)
+  x0, x1, wx = taps(in_w, out_w)
+  # Horizontal pass on the source rows that are used, then the vertical one;
+  # each step is one float32 operation, as in the kernel (no fused ops).
+  rows_used = np_.unique(np_.concatenate([y0, y1]))
+  src = img[rows_used].astype(f32)
   left = np_.take(src, x0, axis=1)
-  rows = np_.take(src, x1, axis=1)
-  rows -= left
-  rows *= wx[None, :, None]
-  rows += left
-  rows += 0.5                       # round to nearest on the final cast
-  top = np_.take(rows, y0, axis=0)
-  res = np_.take(rows, y1, axis=0)
-  res -= top
-  res *= wy[:, None, None]
-  res += top
-  np_.clip(res, 0, 255, out=res)
-  return res.astype(np_.uint8)
+  right = np_.take(src, x1, axis=1)
+  rows = left + (right - left) * wx[None, :, None]
+  where = np_.searchsorted(rows_used, np_.arange(in_h))
+  top = rows[where[y0]]
+  bottom = rows[where[y1]]
+  out = top + (bottom - top) * wy[:, None, None]
+  return out.astype(np_.uint8)   # values lie in [0, 255]: a truncating cast
 
 
 # --------------------------------------------------------------------------
 # Small rotation helpers
 # --------------------------------------------------------------------------
 
-def _rotation(axis, angle):
-  """Rotation matrix about a unit `axis` by `angle` (Rodrigues)."""
+def _axis_rotation(axis, cos_t, sin_t):
+  """Rodrigues' matrix for `axis` (used as given, not renormalised)."""
   np_ = _np()
   x, y, z = axis
-  c, s = math.cos(angle), math.sin(angle)
-  t = 1.0 - c
+  t = 1.0 - cos_t
   return np_.array([
-      [c + x * x * t, x * y * t - z * s, x * z * t + y * s],
-      [y * x * t + z * s, c + y * y * t, y * z * t - x * s],
-      [z * x * t - y * s, z * y * t + x * s, c + z * z * t],
+      [cos_t + x * x * t, x * y * t - z * sin_t, x * z * t + y * sin_t],
+      [y * x * t + z * sin_t, cos_t + y * y * t, y * z * t - x * sin_t],
+      [z * x * t - y * sin_t, z * y * t + x * sin_t, cos_t + z * z * t],
   ])
+
+
+def _rotation(axis, angle):
+  """Rotation matrix about a unit `axis` by `angle`."""
+  return _axis_rotation(axis, math.cos(angle), math.sin(angle))
+
+
+def _to_spherical(v):
+  """(radius, azimuth from +x, polar angle from +z) of a 3-vector."""
+  x, y, z = float(v[0]), float(v[1]), float(v[2])
+  return (math.sqrt(x * x + y * y + z * z), math.atan2(y, x),
+          math.atan2(math.sqrt(x * x + y * y), z))
+
+
+def _from_spherical(r, azimuth, polar):
+  np_ = _np()
+  return np_.array([r * math.sin(polar) * math.cos(azimuth),
+                    r * math.sin(polar) * math.sin(azimuth),
+                    r * math.cos(polar)])
+
+
+def _look_at_level(target, eye):
+  """Camera frame at `eye` whose optical axis (-z) points at `target`, with
+  its x axis horizontal (no roll): a pitch about x, then a yaw about world z.
+  Like the Distracting Control Suite, the yaw is measured with atan2(dx, dy),
+  so the frame flips when the camera passes over the target's vertical."""
+  np_ = _np()
+  d = np_.asarray(target, np_.float64) - eye
+  d = d / math.sqrt(float(d @ d))
+  yaw = math.atan2(d[0], d[1])
+  pitch = math.atan2(d[2], math.sqrt(d[0] * d[0] + d[1] * d[1])) + math.pi / 2
+  return _rotation((0.0, 0.0, 1.0), -yaw) @ _rotation((1.0, 0.0, 0.0), pitch)
+
+
+def _look_at_shortest(target, eye):
+  """Camera frame at `eye` looking at `target` by the shortest rotation of
+  the default view direction (0, 0, -1) (rolls freely; used for reacher's
+  overhead camera).  As in the Distracting Control Suite, the rotation axis
+  is divided by (|axis| + 1e-4), so the matrix is very slightly non-unitary."""
+  np_ = _np()
+  d = np_.asarray(target, np_.float64) - eye
+  d = d / math.sqrt(float(d @ d))
+  down = np_.array([0.0, 0.0, -1.0])
+  axis = np_.cross(down, d)
+  sin_t = math.sqrt(float(axis @ axis))
+  cos_t = float(d @ down)
+  axis = axis / (sin_t + 1e-4)
+  return _axis_rotation(axis, cos_t, sin_t)
 
 
 # --------------------------------------------------------------------------
@@ -298,51 +359,72 @@ def _rotation(axis, angle):
 # --------------------------------------------------------------------------
 
 class Distractor:
-  """Static visual distractions applied to a dm_control physics model.
+  """Static visual distractions, draw for draw those of V-D4RL's vendored
+  Distracting Control Suite (envs/distracting_control with `dynamic=False`).
 
-  Every draw consumes the same number of random numbers in the same order
-  (colour: nmat*3 uniforms, camera: 4 uniforms, background: 1 uniform) no
-  matter which kinds are enabled, so enabling one kind never changes what
-  another kind draws.
+  Random numbers.  Each kind has its own numpy RandomState, and all of them
+  start from the same seed (train: V-D4RL's level seed, int.from_bytes(
+  b'<level>_0', 'little') % 2**31, or the INIT's distraction seed; test: see
+  Env).  A kind that is switched off therefore changes nothing the others
+  draw.  `draw()` runs right after the environment's reset: once in train
+  mode (the first reset; V-D4RL's `fixed=True`) and at every reset in test
+  mode.  Each call takes from each stream exactly what V-D4RL's wrapper takes
+  when it (re)starts that kind, in the same order; the kinds' order does not
+  matter, their streams being separate.  So the first draw of a seed is
+  V-D4RL's draw for that seed.  (V-D4RL's static wrappers also advance the
+  colour and camera streams at every step, and the camera's at every reset,
+  with a zero-variance random walk; vbpr skips those no-op draws, so a
+  test-mode episode's distraction does not depend on how long the earlier
+  episodes ran.  V-D4RL's own non-fixed modes are unseeded.)
 
-  * colour: every material's RGB (model.mat_rgba[:, :3]) is drawn uniformly
-    within +-scale of the original value (stored at load time) and clipped to
-    [0, 1]; alpha unchanged.  Render-time only (read by mjv_updateScene).
+  * colour (stream 1): the original RGB of every material c (model.mat_rgba,
+    read before the first draw) gives a box [max(c - s, 0), min(c + s, 1)]
+    (computed in the model's float32); one uniform u in [0, 1) per material
+    and channel (nmat x 3 values, row by row) sets lo + u * (hi - lo), so
+    the colour is uniform inside the box, not a clipped symmetric draw.
+    Alpha is kept.  A model field: it persists until the next draw.
 
-  * camera: the look-at target T of the chosen camera is, as in the
-    Distracting Control Suite's `get_lookat_point`, the point at distance
-    d = |camera position - subtree COM of body 1 (the agent's root body)|
-    along the camera's optical axis (-z of cam_xmat), all evaluated at qpos0
-    on a scratch MjData (the env's own data is never touched).  The camera's
-    offset o = p - T is rotated rigidly about T: first about the horizontal
-    axis z x o by the vertical offset (polar angle clamped to [0, pi/2]: the
-    camera stays on or above T's height plane; for a camera straight above T
-    the camera's own x axis is used and no clamp is needed), then about the
-    world z axis by the horizontal offset; the radius is scaled by
-    U[1 - 0.5 s, 1 + 1.5 s].  The orientation gets the same rotation (so the
-    camera keeps looking at T and a level camera stays level), then a roll
-    about its optical axis.  Angles are U[-(pi/2) s, (pi/2) s].
-    The new world pose is written into the model in every form MuJoCo uses
-    (exactly what mj_setConst would compute at qpos0): cam_pos / cam_quat
-    (relative to the parent body; used by mode 'fixed' and for the position
-    of 'targetbody*' cameras), cam_pos0 / cam_mat0 (mode 'track') and
-    cam_poscom0 / cam_mat0 (mode 'trackcom', the cheetah / walker cameras, so
-    the camera keeps following the agent's COM with the shifted offset).
-    Model fields persist across physics steps and resets; cam_xpos/xmat are
-    recomputed by the next mj_forward / step (the change is applied before
-    env.reset(), whose reset_context ends with mj_forward).
+  * camera (stream 2), for the rendered camera: at the draw, the camera's
+    current world position, relative to the subtree centre of mass of body 1
+    (the agent) unless the camera's mode is 'fixed' (then relative to the
+    world origin), is written in spherical form (radius r0, azimuth h0 from
+    +x, polar angle v0 from +z).  Draws, in order: azimuth U[h0 - d, h0 + d],
+    polar U[v0 - d, v0 + d], radius U[r0 (1 - s/2), r0 (1 + 3s/2)] and roll
+    U[-d, d], with d = (pi/2) s; for every domain but reacher the angle
+    boxes are first cut to polar in [0, pi/2] and azimuth in [-pi, 0] (the
+    sample is uniform in the cut box).  Then three normals and two more
+    uniforms that V-D4RL draws for its (static: zero) velocities.  The pose
+    goes once through Cartesian coordinates and back and is clipped to the
+    boxes (as V-D4RL's first update does; this only matters when a sampled
+    polar angle is negative, e.g. reacher).  The camera is then placed at
+    that offset from the agent's current centre of mass (from the origin for
+    'fixed' cameras) and turned to look at the camera's undistorted look-at
+    point: along its undistorted optical axis, at its undistorted distance
+    from the agent (for 'fixed' cameras that point is frozen at the draw).
+    The frame has no roll (pitch, then yaw; reacher: shortest rotation),
+    then the roll is applied about the optical axis.  `apply_camera()` writes
+    this pose into data.cam_xpos / cam_xmat after every reset and every
+    step, i.e. after MuJoCo computed the undistorted pose and before the
+    frame is rendered, which is how V-D4RL applies it.
 
-  * background: the model's skybox texture (tex_type == mjTEXTURE_SKYBOX) is
-    overwritten in model.tex_data at tex_adr with the first sorted frame of
-    a video folder, resized (bilinear) to tex_height x tex_width (the whole
-    cube-map strip, like the Distracting Control Suite), then re-uploaded to
-    the GPU with mjr_uploadTexture inside the render context.  The ground
-    plane material ('grid', else the material of geom 'floor') gets alpha
-    1.0 for walker/cheetah and 0.3 for the other domains.
+  * background (stream 3): one integer in [0, n) picks the video from the
+    level's candidates (`find_background_videos`: the first 4 / 8 / all 60
+    DAVIS-2017 training videos), then two more (the start frame among the
+    one static frame, which takes no random numbers, and a playback direction)
+    as V-D4RL draws them.  The video's first frame (sorted file names) is
+    resized to one square cube face (tex_width x tex_width = 800 x 800 for
+    dm_control) with TensorFlow's bilinear semantics (`resize_bilinear`).
+    The skybox texture's height is set to its width, so MuJoCo shows that
+    one face on all six sides of the cube; the frame is written at the start
+    of model.tex_data and uploaded with mjr_uploadTexture.  The ground plane
+    (material 'grid', else the material of geom 'floor') gets alpha 1.0 for
+    walker and cheetah, 0.0 for reacher and 0.3 for the other domains.
+    (V-D4RL uses texture 0 and height 800; vbpr takes the model's skybox
+    texture and its width, which are the same in every dm_control domain.)
   """
 
   def __init__(self, physics, domain, camera_id, scale, kinds, videos,
-               background_loader, can_upload):
+               background_loader, can_upload, seed):
     np_ = _np()
     self._physics = physics
     self._model = physics.model
@@ -352,88 +434,119 @@ class Distractor:
     self._load_background = background_loader
     self._can_upload = can_upload
     self._texture_cache = {}
-    model = self._model
-    self._orig_rgb = np_.array(model.mat_rgba[:, :3], dtype=np_.float64)
     self._camera_id = camera_id
-    if 'camera' in self._kinds:
-      self._setup_camera()
+    self._cam = None
+    self.drawn = False
+    seed = None if seed is None else seed % 2**32
+    self._streams = {k: np_.random.RandomState(seed) for k in self._kinds}
+    # Kept in the model's precision (float32), as V-D4RL computes the box.
+    self._orig_rgb = np_.array(self._model.mat_rgba[:, :3])
+    # Cut the camera's angle box to the upper quadrant (all but reacher).
+    self._upper_quadrant = domain != 'reacher'
     if 'background' in self._kinds:
       self._setup_background(domain)
 
+  # ---- draws -------------------------------------------------------------
+
+  def draw(self):
+    """Draws a new distraction (call right after the environment's reset)."""
+    if 'background' in self._kinds:
+      self._draw_background()
+    if 'camera' in self._kinds:
+      self._draw_camera()
+    if 'color' in self._kinds:
+      self._draw_color()
+    self.drawn = True
+
+  def _draw_color(self):
+    np_ = _np()
+    s = self._scale
+    lo = np_.clip(self._orig_rgb - s, 0.0, 1.0)
+    hi = np_.clip(self._orig_rgb + s, 0.0, 1.0)
+    u = self._streams['color'].uniform(size=lo.shape)
+    rgb = lo + u * (hi - lo)
+    self._model.mat_rgba[:, :3] = rgb
+
   # ---- camera ------------------------------------------------------------
 
-  def _setup_camera(self):
-    import mujoco  # pylint: disable=import-outside-toplevel
+  def _look_point(self):
+    """Where the undistorted camera looks: along its optical axis, at its
+    distance from the agent's centre of mass (current data)."""
     np_ = _np()
-    m = self._model
+    d = self._physics.data
     c = self._camera_id
-    raw_model = m.ptr
-    scratch = mujoco.MjData(raw_model)
-    mujoco.mj_forward(raw_model, scratch)
-    pos = np_.array(scratch.cam_xpos[c], dtype=np_.float64)
-    mat = np_.array(scratch.cam_xmat[c], dtype=np_.float64).reshape(3, 3)
-    agent = np_.array(scratch.subtree_com[1 if m.nbody > 1 else 0])
-    dist = float(np_.linalg.norm(pos - agent))
-    if dist < 1e-6:
-      dist = 1.0
-    self._cam_target = pos + mat @ np_.array([0.0, 0.0, -dist])
-    self._cam_pos_w = pos
-    self._cam_mat_w = mat
-    body = int(m.cam_bodyid[c])
-    self._cam_body_pos = np_.array(scratch.xpos[body], dtype=np_.float64)
-    self._cam_body_mat = np_.array(scratch.xmat[body],
-                                   dtype=np_.float64).reshape(3, 3)
-    self._cam_body_com = np_.array(scratch.subtree_com[body],
-                                   dtype=np_.float64)
-    del scratch
+    pos = np_.array(d.cam_xpos[c], dtype=np_.float64)
+    mat = np_.array(d.cam_xmat[c], dtype=np_.float64).reshape(3, 3)
+    dist = float(np_.linalg.norm(pos - d.subtree_com[self._agent_body()]))
+    return mat @ np_.array([0.0, 0.0, -dist]) + pos
 
-  def _camera_pose(self, dv, dh, radius_factor, roll):
-    """New world pose (position, 3x3 orientation) of the camera at qpos0."""
+  def _agent_body(self):
+    return 1 if self._model.nbody > 1 else 0
+
+  def _draw_camera(self):
     np_ = _np()
-    target = self._cam_target
-    offset = self._cam_pos_w - target
-    r0 = float(np_.linalg.norm(offset))
-    z = np_.array([0.0, 0.0, 1.0])
-    horiz = float(math.hypot(offset[0], offset[1]))
-    if horiz > 1e-9 * max(r0, 1e-9):
-      polar0 = math.atan2(horiz, offset[2])
-      polar1 = min(max(polar0 + dv, 0.0), max(math.pi / 2.0, polar0))
-      dv_eff = polar1 - polar0
-      tilt_axis = np_.cross(z, offset)
-      tilt_axis /= np_.linalg.norm(tilt_axis)
+    import mujoco  # pylint: disable=import-outside-toplevel
+    d = self._physics.data
+    c = self._camera_id
+    s = self._scale
+    follow = int(self._model.cam_mode[c]) != int(
+        mujoco.mjtCamLight.mjCAMLIGHT_FIXED)
+    start = np_.array(d.cam_xpos[c], dtype=np_.float64)
+    if follow:
+      start = start - d.subtree_com[self._agent_body()]
+    r0, h0, v0 = _to_spherical(start)
+    delta = math.pi / 2 * s
+    h_lo, h_hi = h0 - delta, h0 + delta
+    v_lo, v_hi = v0 - delta, v0 + delta
+    if self._upper_quadrant:
+      v_lo, v_hi = max(v_lo, 0.0), min(v_hi, math.pi / 2.0)
+      h_lo, h_hi = max(h_lo, -math.pi), min(h_hi, 0.0)
+    zoom_in, zoom_out = 0.5 * s, 1.5 * s
+    r_lo, r_hi = max(r0 - r0 * zoom_in, 0.0), r0 + r0 * zoom_out
+    rng = self._streams['camera']
+    h = rng.uniform(h_lo, h_hi)
+    v = rng.uniform(v_lo, v_hi)
+    r = rng.uniform(r_lo, r_hi)
+    roll = rng.uniform(-delta, delta)
+    # V-D4RL's start velocities: a direction and two speeds, zero when static.
+    rng.randn(3)
+    rng.uniform(0.0, 0.0)
+    rng.uniform(-0.0, 0.0)
+    r2, h2, v2 = _to_spherical(_from_spherical(r, h, v))
+    r2 = min(max(r2, r_lo), r_hi)
+    h2 = min(max(h2, h_lo), h_hi)
+    v2 = min(max(v2, v_lo), v_hi)
+    self._cam = {
+        'follow': follow,
+        'offset': _from_spherical(r2, h2, v2),
+        'roll': _rotation((0.0, 0.0, 1.0), roll),
+        'look': None if follow else self._look_point(),
+        'look_at': _look_at_level if self._upper_quadrant else
+                   _look_at_shortest,
+    }
+
+  def apply_camera(self):
+    """Writes the distracted camera pose into the current data (call after
+    every reset and step, before rendering)."""
+    cam = self._cam
+    if cam is None:
+      return
+    d = self._physics.data
+    c = self._camera_id
+    if cam['follow']:
+      look = self._look_point()
+      pos = cam['offset'] + d.subtree_com[self._agent_body()]
     else:
-      # Camera straight above (or below) the target: tilt about its own x
-      # axis; either sign keeps it above the target's height plane.
-      dv_eff = dv
-      tilt_axis = self._cam_mat_w[:, 0] / np_.linalg.norm(
-          self._cam_mat_w[:, 0])
-    rot = _rotation(z, dh) @ _rotation(tilt_axis, dv_eff)
-    new_pos = target + (rot @ offset) * radius_factor
-    roll_mat = _rotation((0.0, 0.0, 1.0), roll)   # about the optical axis
-    new_mat = rot @ self._cam_mat_w @ roll_mat
-    return new_pos, new_mat
-
-  def _apply_camera(self, dv, dh, radius_factor, roll):
-    import mujoco  # pylint: disable=import-outside-toplevel
-    np_ = _np()
-    m = self._model
-    c = self._camera_id
-    pos_w, mat_w = self._camera_pose(dv, dh, radius_factor, roll)
-    rb = self._cam_body_mat
-    rel_mat = rb.T @ mat_w
-    quat = np_.zeros(4)
-    mujoco.mju_mat2Quat(quat, np_.ascontiguousarray(rel_mat).reshape(-1))
-    m.cam_pos[c] = rb.T @ (pos_w - self._cam_body_pos)
-    m.cam_quat[c] = quat
-    m.cam_pos0[c] = pos_w - self._cam_body_pos
-    m.cam_poscom0[c] = pos_w - self._cam_body_com
-    m.cam_mat0[c] = mat_w.reshape(-1)
+      look = cam['look']
+      pos = cam['offset'].copy()
+    mat = cam['look_at'](look, pos) @ cam['roll']
+    d.cam_xpos[c] = pos
+    d.cam_xmat[c] = mat.reshape(-1)
 
   # ---- background --------------------------------------------------------
 
   def _setup_background(self, domain):
     import mujoco  # pylint: disable=import-outside-toplevel
-    np_ = _np()
     m = self._model
     sky = [i for i in range(m.ntex)
            if int(m.tex_type[i]) == int(mujoco.mjtTexture.mjTEXTURE_SKYBOX)]
@@ -441,12 +554,19 @@ class Distractor:
       raise RequestError('background distraction: the %s model has no skybox '
                          'texture' % domain)
     self._sky = sky[0]
-    self._sky_h = int(m.tex_height[self._sky])
-    self._sky_w = int(m.tex_width[self._sky])
+    face = int(m.tex_width[self._sky])
+    # One square image: MuJoCo then repeats it on all six cube faces.
+    m.tex_height[self._sky] = face
+    self._sky_face = face
     self._sky_c = int(m.tex_nchannel[self._sky])
     self._sky_adr = int(m.tex_adr[self._sky])
-    self._sky_size = self._sky_h * self._sky_w * self._sky_c
-    alpha = 1.0 if domain in OPAQUE_FLOOR_DOMAINS else 0.3
+    self._sky_size = face * face * self._sky_c
+    if domain == 'reacher':
+      alpha = 0.0
+    elif domain in OPAQUE_FLOOR_DOMAINS:
+      alpha = 1.0
+    else:
+      alpha = 0.3
     mat_id = -1
     try:
       mat_id = m.name2id('grid', 'material')
@@ -466,7 +586,7 @@ class Distractor:
     tex = self._texture_cache.get(index)
     if tex is None:
       img = self._load_background(index)
-      img = resize_bilinear(img, self._sky_h, self._sky_w)
+      img = resize_bilinear(img, self._sky_face, self._sky_face)
       if self._sky_c == 4:
         img = np_.concatenate(
             [img, np_.full(img.shape[:2] + (1,), 255, np_.uint8)], axis=2)
@@ -477,6 +597,13 @@ class Distractor:
         self._texture_cache.pop(next(iter(self._texture_cache)))
       self._texture_cache[index] = tex
     return tex
+
+  def _draw_background(self):
+    rng = self._streams['background']
+    index = int(rng.choice(len(self._videos)))
+    rng.choice(1)   # start frame among the single static frame (no draw)
+    rng.choice(2)   # playback direction (unused when static)
+    self._apply_background(index)
 
   def _apply_background(self, index):
     import mujoco  # pylint: disable=import-outside-toplevel
@@ -490,30 +617,19 @@ class Distractor:
         ctx.call(mujoco.mjr_uploadTexture, m.ptr, contexts.mujoco.ptr,
                  self._sky)
 
-  # ---- draw --------------------------------------------------------------
-
-  def draw_and_apply(self, rng):
-    np_ = _np()
-    s = self._scale
-    nmat = self._orig_rgb.shape[0]
-    delta = rng.uniform(-s, s, size=(nmat, 3))
-    cam = rng.uniform(-1.0, 1.0, size=4)
-    u_bg = rng.uniform()
-    if 'color' in self._kinds and nmat:
-      self._model.mat_rgba[:, :3] = np_.clip(self._orig_rgb + delta, 0.0, 1.0)
-    if 'camera' in self._kinds:
-      half = math.pi / 2.0 * s
-      dv, dh, roll = cam[0] * half, cam[1] * half, cam[3] * half
-      # radius factor uniform in [1 - 0.5 s, 1 + 1.5 s]
-      radius = (1.0 - 0.5 * s) + (cam[2] + 1.0) / 2.0 * (2.0 * s)
-      self._apply_camera(dv, dh, radius, roll)
-    if 'background' in self._kinds:
-      n = len(self._videos)
-      self._apply_background(min(int(u_bg * n), n - 1))
-
 
 def find_background_videos(root, level):
-  """Returns [(video name, first frame path)] candidates for a level."""
+  """Returns [(video name, first frame path)], the candidates of a level.
+
+  `root` is a DAVIS 2017 folder (root/JPEGImages/480p/<video>/*.jpg) or the
+  480p folder itself.  As in V-D4RL, the candidates are the first 4 (easy),
+  8 (medium) or all 60 (hard) DAVIS-2017 training videos in V-D4RL's order,
+  and a video's static frame is the first image in sorted file-name order.
+  A folder holding none of those names (your own images) is used instead
+  with its sub-folders in sorted order, cut to the same counts; one holding
+  only some of the level's DAVIS videos is an error, since silently swapping
+  in other videos would break V-D4RL parity.
+  """
   base = os.path.join(root, 'JPEGImages', '480p')
   if not os.path.isdir(base):
     base = root
@@ -533,8 +649,15 @@ def find_background_videos(root, level):
                        % base)
   n = LEVEL_NUM_VIDEOS[level]
   davis = DAVIS17_TRAINING_VIDEOS[:n] if n else DAVIS17_TRAINING_VIDEOS
-  if all(v in frames for v in davis):
+  missing = [v for v in davis if v not in frames]
+  if not missing:
     names = davis
+  elif len(missing) < len(davis):
+    raise RequestError(
+        'backgrounds folder %s has %d of the %d DAVIS-2017 training videos '
+        'that %s needs; missing (or without images): %s'
+        % (base, len(davis) - len(missing), len(davis), level,
+           ', '.join(missing[:8]) + (' ...' if len(missing) > 8 else '')))
   else:
     names = sorted(frames)
     names = names[:n] if n else names
@@ -685,7 +808,6 @@ class Env:
 
     self.mode = mode
     self.distractor = None
-    self.rng = None
     if kinds:
       bg_images = {}
 
@@ -706,18 +828,18 @@ class Env:
         # Decode every candidate now so a bad folder fails INIT, not RESET.
         for i in range(len(videos)):
           loader(i)
+      # train: one distraction from the level's fixed seed (or the INIT's
+      # distraction seed), drawn at the first reset and kept.  test: a new
+      # one at every reset; the streams start from the distraction seed, else
+      # from the env seed + TEST_SEED_OFFSET (a null env seed: OS entropy).
+      if mode == 'train':
+        dist_seed = train_seed(level) if dseed is None else dseed
+      else:
+        dist_seed = dseed if dseed is not None else (
+            None if seed is None else seed + TEST_SEED_OFFSET)
       self.distractor = Distractor(
           self.physics, domain, camera, LEVEL_SCALE[level], kinds, videos,
-          loader, self.render)
-      if mode == 'train':
-        rng = np_.random.RandomState(
-            train_seed(level) if dseed is None else dseed % 2**32)
-        self.distractor.draw_and_apply(rng)
-      else:
-        base = dseed if dseed is not None else (
-            None if seed is None else seed + TEST_SEED_OFFSET)
-        self.rng = np_.random.RandomState(
-            None if base is None else base % 2**32)
+          loader, self.render, dist_seed)
     self.started = False
     self.ended = False
     self.info = json.dumps({
@@ -757,9 +879,14 @@ class Env:
     return parts
 
   def reset(self):
-    if self.distractor is not None and self.mode == 'test':
-      self.distractor.draw_and_apply(self.rng)
     ts = self.env.reset()
+    dis = self.distractor
+    if dis is not None:
+      # After the reset, like V-D4RL's wrappers: the camera draw reads the
+      # reset state's camera pose.
+      if self.mode == 'test' or not dis.drawn:
+        dis.draw()
+      dis.apply_camera()
     self.started = True
     self.ended = False
     return b''.join([_OK] + self._obs_block(ts.observation))
@@ -791,6 +918,8 @@ class Env:
         discount *= float(ts.discount)
       if ts.last():
         break
+    if self.distractor is not None:
+      self.distractor.apply_camera()
     last = ts.last()
     self.ended = last
     head = _STEP_HEAD.pack(0, reward, discount, 1 if last else 0)
