@@ -705,8 +705,8 @@ class Env:
     seed = cfg.get('seed', 0)
     if seed is not None:
       seed = _get(cfg, 'seed', 0, int)
-    if seed is not None and not 0 <= seed < 2**32:
-      raise RequestError('INIT: "seed" must be in [0, 2^32), got %d' % seed)
+    if seed is not None and not 0 <= seed < 2**64:
+      raise RequestError('INIT: "seed" must be in [0, 2^64), got %d' % seed)
     self.height = _get(cfg, 'height', 84, int)
     self.width = _get(cfg, 'width', 84, int)
     if not (1 <= self.height <= 8192 and 1 <= self.width <= 8192):
@@ -759,8 +759,13 @@ class Env:
                            'or $VBPR_BACKGROUNDS (a folder of image folders)')
       videos = find_background_videos(bg_dir, level)
 
+    # Seeds below 2^32 seed dm_control exactly as V-D4RL does (RandomState(seed));
+    # vbpr's larger, purpose-tagged seeds (src/rng.rs) seed it with both 32-bit words.
+    random = seed
+    if seed is not None and seed >= 2**32:
+      random = _np().random.RandomState([seed & 0xFFFFFFFF, seed >> 32])
     try:
-      env = suite.load(domain, task, task_kwargs={'random': seed},
+      env = suite.load(domain, task, task_kwargs={'random': random},
                        visualize_reward=False)
     except Exception as e:  # pylint: disable=broad-except
       raise RequestError('loading %s_%s failed: %s' % (domain, task, e))
@@ -836,7 +841,7 @@ class Env:
         dist_seed = train_seed(level) if dseed is None else dseed
       else:
         dist_seed = dseed if dseed is not None else (
-            None if seed is None else seed + TEST_SEED_OFFSET)
+            None if seed is None else (seed + TEST_SEED_OFFSET) % 2**32)
       self.distractor = Distractor(
           self.physics, domain, camera, LEVEL_SCALE[level], kinds, videos,
           loader, self.render, dist_seed)

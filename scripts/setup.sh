@@ -21,7 +21,7 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 PY_PACKAGES=(mujoco==4.0.1 dm-control==1.0.52 h5py numpy pillow==13.0.0)
-if ! "$VENV/bin/python" -c "import dm_control, mujoco, h5py, numpy, PIL; assert mujoco.__version__ == '4.0.1'" 2>/dev/null; then
+if ! "$VENV/bin/python" -c "import dm_control, mujoco, h5py, numpy, PIL; assert mujoco.__version__ == '4.0.1' and PIL.__version__ == '13.0.0'" 2>/dev/null; then
   echo "setup: creating Python env at $VENV"
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip

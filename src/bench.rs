@@ -1,13 +1,13 @@
 //! `vbpr bench`: the speed figures that matter for BPR pretraining — updates/s at a given batch
 //! size on each device, and how fast a dataset loads — printed as a table and as JSON lines.
 
-use crate::data::{names::ShardFormat, sample_shifts, FrameStore, StoreOptions};
+use crate::data::tensors;
+use crate::data::{names::ShardFormat, sample_shifts, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
 use crate::model::{BprModel, EncoderConfig};
 use crate::objective::bpr_loss;
 use crate::rng::{rng_for, stream};
 use crate::synthetic::{write_synthetic_dataset, SyntheticSpec};
-use crate::train::tensors;
 use anyhow::Result;
 use burn::optim::{AdamConfig, GradientsParams};
 use serde::Serialize;
@@ -97,7 +97,7 @@ pub fn bpr_updates_per_s(
         let mut rng = rng_for(0, stream::TRAIN_STEP, step);
         let ids = store.sample_ids(&mut rng, batch);
         let shifts = sample_shifts(&mut rng, batch, 4);
-        let b = store.batch(&ids, Some((&shifts, &shifts)), 4, false);
+        let b = store.batch(&ids, Some((&shifts, &shifts)), 4, Frames::Obs);
         let obs = tensors::obs(&b, store.obs_channels(), store.image_size(), &dev);
         let action = tensors::matrix(&b.action, batch, store.action_dim(), &dev);
         let loss = bpr_loss(model.forward(obs), action);

@@ -1,73 +1,126 @@
-//! Run settings as JSON (`configs/*.json`), overridable by command-line flags. The resolved
-//! config is written next to a run's results, so every number can be traced to its settings.
+//! Run settings, one mechanism for all of them: the shipped `configs/<name>.json` is the default
+//! (compiled into the binary), a `--config` file overrides some of its keys (nested objects key
+//! by key), a key the default does not have is an error naming the key and the file, and the
+//! resolved config is written next to the run's results so every number traces to its settings.
+//! Command-line flags are applied on top by the CLI.
 
-use anyhow::{Context, Result};
-use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use anyhow::{bail, Context, Result};
+use serde::{de::DeserializeOwned, Serialize};
+use serde_json::Value;
 use std::path::Path;
 
-/// BPR pretraining settings (defaults = `configs/bpr.json`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BprConfig {
-    /// Gradient updates.
-    pub steps: u64,
-    pub batch_size: usize,
-    pub lr: f64,
-    pub seed: u64,
-    /// Encoder output (the representation the agents use).
-    pub feature_dim: usize,
-    pub conv_channels: usize,
-    pub predictor_hidden: usize,
-    pub frame_stack: usize,
-    pub nstep: usize,
-    pub gamma: f32,
-    /// Random-shift augmentation (DrQ); `pad` pixels of replicate padding.
-    pub augment: bool,
-    pub pad: usize,
-    /// Metrics line every `log_every` updates (mean loss over the window).
-    pub log_every: u64,
-    /// Effective dimension of the features on the held batch every `zeta_every` updates.
-    pub zeta_every: u64,
-    pub zeta_batch: usize,
-    pub zeta_epsilon: f64,
-    /// Atomic checkpoint every `checkpoint_every` updates.
-    pub checkpoint_every: u64,
+/// The shipped defaults, by name.
+pub fn shipped(name: &str) -> Result<&'static str> {
+    Ok(match name {
+        "pretrain" => include_str!("../configs/pretrain.json"),
+        "drqbc" => include_str!("../configs/drqbc.json"),
+        "drqcql" => include_str!("../configs/drqcql.json"),
+        "bc" => include_str!("../configs/bc.json"),
+        "ars" => include_str!("../configs/ars.json"),
+        "sac" => include_str!("../configs/sac.json"),
+        "budgets" => include_str!("../configs/budgets.json"),
+        other => bail!("no shipped config named '{other}'"),
+    })
 }
 
-impl Default for BprConfig {
-    fn default() -> Self {
-        BprConfig {
-            steps: 100_000,
-            batch_size: 256,
-            lr: 3e-4,
-            seed: 0,
-            feature_dim: 256,
-            conv_channels: 32,
-            predictor_hidden: 256,
-            frame_stack: 3,
-            nstep: 3,
-            gamma: 0.99,
-            augment: true,
-            pad: 4,
-            log_every: 100,
-            zeta_every: 1000,
-            zeta_batch: 256,
-            zeta_epsilon: 0.01,
-            checkpoint_every: 5000,
+/// The shipped default `name` as a typed value.
+pub fn defaults<T: DeserializeOwned>(name: &str) -> T {
+    let text = shipped(name).expect("a shipped config name");
+    serde_json::from_str(text)
+        .unwrap_or_else(|e| panic!("configs/{name}.json does not parse as its type: {e}"))
+}
+
+/// The shipped default `name`, overridden by the keys of `file` when given.
+pub fn load<T: DeserializeOwned>(name: &str, file: Option<&Path>) -> Result<T> {
+    let mut value: Value = serde_json::from_str(shipped(name)?)?;
+    if let Some(path) = file {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read config", path.display()))?;
+        let over: Value = serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: invalid JSON ({e})", path.display()))?;
+        if !over.is_object() {
+            bail!("{}: a config is a JSON object", path.display());
+        }
+        merge(&mut value, &over, "", path)?;
+    }
+    let source = file.map_or(format!("configs/{name}.json"), |p| p.display().to_string());
+    serde_json::from_value(value).map_err(|e| anyhow::anyhow!("{source}: invalid config ({e})"))
+}
+
+/// Overlay `over` onto `base`, key by key into nested objects; a key `base` lacks is an error.
+fn merge(base: &mut Value, over: &Value, prefix: &str, file: &Path) -> Result<()> {
+    let (Some(base), Some(over)) = (base.as_object_mut(), over.as_object()) else {
+        unreachable!("merge is called on objects");
+    };
+    for (key, v) in over {
+        let path = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        let Some(slot) = base.get_mut(key) else {
+            let known: Vec<&str> = base.keys().map(String::as_str).collect();
+            bail!(
+                "{}: unknown key '{path}' (known here: {})",
+                file.display(),
+                known.join(", ")
+            );
+        };
+        if slot.is_object() && v.is_object() {
+            merge(slot, v, &path, file)?;
+        } else {
+            *slot = v.clone();
         }
     }
+    Ok(())
 }
 
-/// Read a JSON config; missing keys take their defaults, unknown keys are an error.
+/// Read a JSON file written by vbpr (run state, cards, policy files) as a typed value.
 pub fn load_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     let text = std::fs::read_to_string(path)
-        .with_context(|| format!("{}: cannot read config", path.display()))?;
+        .with_context(|| format!("{}: cannot read", path.display()))?;
     serde_json::from_str(&text)
-        .map_err(|e| anyhow::anyhow!("{}: invalid config ({e})", path.display()))
+        .map_err(|e| anyhow::anyhow!("{}: invalid or corrupt ({e})", path.display()))
 }
 
 /// Write JSON atomically (temporary file + rename).
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
     crate::metrics::write_atomic(path, format!("{text}\n").as_bytes())
+}
+
+/// A named pretraining + agent budget from `configs/budgets.json`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Budget {
+    pub about: String,
+    pub bpr_steps: u64,
+    pub agent_steps: u64,
+}
+
+/// The budgets `configs/budgets.json` ships (the BPR paper does not say which it used).
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum BudgetName {
+    /// The BPR release code: 50k pretraining updates, 55k agent updates.
+    BprRelease,
+    /// V-D4RL's 550k agent updates.
+    Vd4rl,
+}
+
+impl BudgetName {
+    pub fn key(self) -> &'static str {
+        match self {
+            Self::BprRelease => "bpr-release",
+            Self::Vd4rl => "vd4rl",
+        }
+    }
+    pub fn budget(self) -> Budget {
+        let all: std::collections::BTreeMap<String, Budget> = defaults("budgets");
+        all.get(self.key())
+            .cloned()
+            .unwrap_or_else(|| panic!("configs/budgets.json has no '{}'", self.key()))
+    }
 }

@@ -3,12 +3,12 @@
 //! the frozen encoder, evaluate clean and under `train:easy`, and print a table. Sized for a
 //! 2-core CPU (a few minutes); every stage writes the same files as its own command.
 
-use crate::config::BprConfig;
+use crate::agent::AgentConfig;
+use crate::data::names::Level;
 use crate::device::DeviceChoice;
-use crate::env::collect::{run_collect, CollectArgs};
-use crate::env::policy::PolicySpec;
-use crate::train::agent_loop::{train, AgentConfig, EncoderChoice, TrainArgs};
-use crate::train::{pretrain, PretrainArgs};
+use crate::eval::collect::{run_collect, CollectArgs};
+use crate::eval::PolicySpec;
+use crate::train::{pretrain, train, EncoderChoice, PretrainArgs, PretrainConfig, TrainArgs};
 use anyhow::Result;
 use std::path::PathBuf;
 
@@ -70,7 +70,7 @@ pub fn run(args: &DemoArgs) -> Result<String> {
         args.episodes, args.episode_steps
     );
     let collect = CollectArgs {
-        level: Some("random".into()),
+        level: Some(Level::Random),
         shard_episodes: 3,
         workers: args.workers,
         max_steps: args.episode_steps,
@@ -82,14 +82,14 @@ pub fn run(args: &DemoArgs) -> Result<String> {
     let bpr = pretrain(PretrainArgs {
         dataset: format!("{task}_random"),
         data_dir: Some(data.clone()),
-        config: BprConfig {
+        config: PretrainConfig {
             steps: args.bpr_steps,
             batch_size: 32,
             log_every: 10,
             zeta_every: 50,
             zeta_batch: 64,
             checkpoint_every: 50,
-            ..BprConfig::default()
+            ..PretrainConfig::default()
         },
         device: args.device,
         out: Some(bpr_dir.clone()),

@@ -3,10 +3,11 @@
 
 use anyhow::{bail, Result};
 use burn::tensor::{Device, DeviceKind};
-use std::str::FromStr;
 
 /// What the user asked for with `--device`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum DeviceChoice {
     /// A hardware GPU adapter through wgpu when there is one, else the flex CPU backend.
@@ -17,31 +18,26 @@ pub enum DeviceChoice {
     Gpu,
 }
 
-impl FromStr for DeviceChoice {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s {
-            "auto" => Ok(Self::Auto),
-            "cpu" => Ok(Self::Cpu),
-            "gpu" => Ok(Self::Gpu),
-            other => bail!("unknown device '{other}': expected auto, cpu or gpu"),
-        }
-    }
-}
-
 /// A chosen device and a human-readable description of it.
 #[derive(Clone, Debug)]
 pub struct ComputeDevice {
     pub device: Device,
     pub description: String,
-    pub is_gpu: bool,
+}
+
+/// The device policies run on while they act in the env server: the CPU backend, one
+/// observation at a time (a GPU round trip per step would cost more than the small forward).
+pub fn inference_device() -> Device {
+    Device::flex()
 }
 
 /// Resolve `--device` to a burn device. Also sets `BURN_DEVICE`, which burn consults inside some
 /// loaders (e.g. optimizer records), so that nothing silently lands on another backend.
 pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
     if choice != DeviceChoice::Cpu && std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-        // Adapter probing below goes through Mesa too (see the wgpu branch).
+        // Mesa's window-system probing (adapter enumeration below, then wgpu itself) prints
+        // "XDG_RUNTIME_DIR is invalid" on headless machines; any existing directory silences it
+        // and changes nothing for offscreen compute.
         set_env(
             "XDG_RUNTIME_DIR",
             &std::env::temp_dir().display().to_string(),
@@ -60,25 +56,15 @@ pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
             bail!("--device gpu: wgpu found no adapter (install mesa-vulkan-drivers for a CPU fallback)");
         }
         set_env("BURN_DEVICE", "wgpu");
-        // Mesa's window-system probing prints "XDG_RUNTIME_DIR is invalid" on headless machines;
-        // any existing directory silences it and changes nothing for offscreen compute.
-        if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-            set_env(
-                "XDG_RUNTIME_DIR",
-                &std::env::temp_dir().display().to_string(),
-            );
-        }
         ComputeDevice {
             device: Device::wgpu(DeviceKind::DefaultDevice),
             description: format!("wgpu ({name})"),
-            is_gpu: true,
         }
     } else {
         set_env("BURN_DEVICE", "flex");
         ComputeDevice {
             device: Device::flex(),
             description: "cpu (burn flex)".to_string(),
-            is_gpu: false,
         }
     };
     Ok(chosen)

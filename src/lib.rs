@@ -1,24 +1,31 @@
 //! vbpr: offline reinforcement learning from pixels on V-D4RL.
 //!
-//! The modules follow the pipeline: `data` (datasets → frame store → batches) → `model`
-//! (encoder, predictor) → `objective` (BPR loss, effective dimension) → `train` (the
-//! pretraining loop, checkpoints) → `report`-style output through `metrics`. `device` is the one
-//! place where a backend is chosen; everything else takes a `burn::tensor::Device`.
+//! The modules follow the pipeline, each using only those below it: `device`, `rng`, `metrics`,
+//! `progress`, `schedule`, `checkpoint`, `model` (encoder, conv kernels), `objective` (BPR loss, ζ) at the
+//! bottom; then `data` (dataset names → frame store → batches → tensors), `config`, `report`
+//! (statistics, tables, figures); `env` (the dm_control server, distractions, episodes);
+//! `agent` (DrQ+BC, DrQ+CQL, BC and the trained policy); `behaviour` (ARS, SAC on state);
+//! `eval` (policy kinds, evaluation, dataset collection); `train` (pretraining and agent
+//! loops); `demo`, `bench`; and `cli` on top. `device` is the one place a backend is chosen.
 
 pub mod agent;
 pub mod behaviour;
 pub mod bench;
+pub mod checkpoint;
+pub mod cli;
 pub mod config;
 pub mod data;
 pub mod demo;
 pub mod device;
 pub mod env;
+pub mod eval;
 pub mod metrics;
 pub mod model;
 pub mod objective;
 pub mod progress;
 pub mod report;
 pub mod rng;
+pub mod schedule;
 pub mod synthetic;
 pub mod train;
 

@@ -14,8 +14,11 @@ use std::sync::OnceLock;
 use vbpr::agent::drqbc::FeatureBatch;
 use vbpr::agent::drqcql::{CqlNoise, CqlSettings};
 use vbpr::agent::networks::{polyak, SigmaSchedule, Trunk};
+use vbpr::agent::policy::load_policy;
 use vbpr::agent::{bc, drqbc, drqcql, Actor, Algo, Critic, HeadsConfig};
-use vbpr::train::agent_loop::{self, AgentConfig, EncoderChoice, ReprKind, TrainArgs};
+use vbpr::agent::{features, Agent, AgentConfig, ReprKind};
+use vbpr::train::features::{feature_batch, FeatureCache, FeatureSource};
+use vbpr::train::{self as agent_loop, EncoderChoice, TrainArgs};
 
 fn golden() -> &'static Vec<Value> {
     static G: OnceLock<Vec<Value>> = OnceLock::new();
@@ -230,7 +233,7 @@ fn pretrained() -> &'static Path {
     DIR.get_or_init(|| {
         let out = temp_dir("agents-bpr");
         let fx = fixtures();
-        let cfg = vbpr::config::BprConfig {
+        let cfg = vbpr::train::PretrainConfig {
             steps: 2,
             batch_size: 4,
             zeta_batch: 8,
@@ -313,7 +316,7 @@ fn frozen_encoder_is_bit_identical_and_gets_no_gradient() {
             )
         })
         .unwrap();
-        let (_, after, _) = agent_loop::load_policy(&out, &d).unwrap();
+        let (_, after, _) = load_policy(&out, &d).unwrap();
         assert_eq!(
             params(&before),
             params(&after),
@@ -327,7 +330,7 @@ fn frozen_encoder_is_bit_identical_and_gets_no_gradient() {
     let heads = ReprKind::Frozen.heads(&ecfg, &small(Algo::Drqbc, 1), 6);
     let c = Critic::new(&heads, &mut vbpr::rng::rng_for(0, 1, 0), &ad);
     let pixels = Tensor::<4>::ones([2, 9, 84, 84], &ad).mul_scalar(100.0);
-    let f = agent_loop::features(&enc, ReprKind::Frozen, pixels);
+    let f = features(&enc, ReprKind::Frozen, pixels);
     let (q1, _) = c.forward(f, Tensor::zeros([2, 6], &ad));
     let grads = q1.mean().backward();
     assert!(enc.convs[0].weight.val().grad(&grads).is_none());
@@ -348,26 +351,22 @@ fn cached_and_on_the_fly_features_give_the_same_loss() {
     let d = Device::flex().autodiff();
     let (enc, ecfg) = vbpr::train::pretrain::load_encoder(pretrained(), &d).unwrap();
     let enc = enc.no_grad();
-    let cache = agent_loop::FeatureCache::build(&store, &enc, &d, true);
+    let cache = FeatureCache::build(&store, &enc, &d, true);
     let ids: Vec<usize> = (0..store.len()).step_by(7).take(12).collect();
-    let cached = agent_loop::feature_batch(
-        &store,
-        &ids,
-        None,
-        4,
-        &enc,
-        ReprKind::Frozen,
-        Some(&cache),
-        &d,
-    );
-    let fly = agent_loop::feature_batch(&store, &ids, None, 4, &enc, ReprKind::Frozen, None, &d);
+    let source = |cache| FeatureSource {
+        encoder: &enc,
+        kind: ReprKind::Frozen,
+        cache,
+        next: true,
+    };
+    let cached = feature_batch(&store, &ids, None, 4, &source(Some(&cache)), &d);
+    let fly = feature_batch(&store, &ids, None, 4, &source(None), &d);
     let cfg = small(Algo::Drqbc, 1);
     let heads = ReprKind::Frozen.heads(&ecfg, &cfg, 6);
-    let agent = agent_loop::Agent::new(ReprKind::Frozen, Algo::Drqbc, enc, &heads, 0, &d);
-    let noise =
-        || agent_loop::UpdateNoise::draw(&mut vbpr::rng::rng_for(0, 9, 0), ids.len(), 6, None, &d);
-    let a = agent.losses(&cached, 0.5, &cfg, noise());
-    let b = agent.losses(&fly, 0.5, &cfg, noise());
+    let agent = Agent::new(ReprKind::Frozen, enc.clone(), &heads, &cfg, &d);
+    let noise = || agent.draw_noise(&mut vbpr::rng::rng_for(0, 9, 0), ids.len());
+    let a = agent.losses(&cached, 60_000, noise());
+    let b = agent.losses(&fly, 60_000, noise());
     let (ca, cb) = (
         a.critic_loss.unwrap().into_scalar::<f32>(),
         b.critic_loss.unwrap().into_scalar::<f32>(),
@@ -493,14 +492,16 @@ fn shipped_configs_parse_and_match_v_d4rl() {
         (cql.nstep, cql.cql.min_q_weight, cql.cql.num_samples),
         (1, 10.0, 10)
     );
-    assert_eq!(agent_loop::budget("bpr-release").unwrap(), (50_000, 55_000));
-    assert_eq!(agent_loop::budget("vd4rl").unwrap().1, 550_000);
-    let bpr: vbpr::config::BprConfig =
-        vbpr::config::load_json(&repo().join("configs/bpr.json")).unwrap();
+    use vbpr::config::BudgetName;
+    let release = BudgetName::BprRelease.budget();
+    assert_eq!((release.bpr_steps, release.agent_steps), (50_000, 55_000));
+    assert_eq!(BudgetName::Vd4rl.budget().agent_steps, 550_000);
+    let pretrain: vbpr::train::PretrainConfig =
+        vbpr::config::load_json(&repo().join("configs/pretrain.json")).unwrap();
     assert_eq!(
-        bpr,
-        vbpr::config::BprConfig::default(),
-        "configs/bpr.json is the default"
+        pretrain,
+        vbpr::train::PretrainConfig::default(),
+        "configs/pretrain.json is the default"
     );
 }
 

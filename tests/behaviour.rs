@@ -141,7 +141,7 @@ fn ars_is_deterministic_resumes_and_feeds_collect() {
             .any(|w| w.as_f64().unwrap() != 0.0),
         "ARS moved the weights"
     );
-    let cps = behaviour::checkpoints(&a).unwrap();
+    let cps = behaviour::levels::checkpoints(&a).unwrap();
     assert_eq!(
         cps.iter().map(|c| c.0.as_str()).collect::<Vec<_>>(),
         vec!["iter-0002", "iter-0004"]
@@ -175,16 +175,18 @@ fn medium_is_the_checkpoint_closest_to_half_of_expert() {
         .map(|(i, r)| format!("{{\"iteration\":{i},\"eval_return\":{r},\"train_return_mean\":0,\"train_return_max\":0,\"agent_steps\":0,\"wall_s\":0,\"checkpoint\":\"iter-{i:04}\"}}\n"))
         .collect();
     std::fs::write(run.join("returns.jsonl"), text).unwrap();
-    assert!(behaviour::level_checkpoint(&run, "expert")
-        .unwrap()
-        .ends_with("checkpoints/iter-0020.json"));
     assert!(
-        behaviour::level_checkpoint(&run, "medium")
+        behaviour::levels::level_checkpoint(&run, vbpr::data::names::Level::Expert)
+            .unwrap()
+            .ends_with("checkpoints/iter-0020.json")
+    );
+    assert!(
+        behaviour::levels::level_checkpoint(&run, vbpr::data::names::Level::Medium)
             .unwrap()
             .ends_with("checkpoints/iter-0015.json"),
         "330 is closest to 300"
     );
-    let replay: Vec<String> = behaviour::replay_checkpoints(&run)
+    let replay: Vec<String> = behaviour::levels::replay_checkpoints(&run)
         .unwrap()
         .iter()
         .map(|p| p.file_name().unwrap().to_string_lossy().to_string())
@@ -213,12 +215,13 @@ fn squashed_log_prob_matches_the_direct_formula() {
     let u: Vec<f64> = (0..6)
         .map(|i| mean[i] + log_std[i].exp() * eps[i])
         .collect();
-    let got = vbpr::train::tensors::to_vec(behaviour::sac::squashed_log_prob(
+    let got = vbpr::data::tensors::to_vec(behaviour::sac::squashed_log_prob(
         t(&u),
         t(&eps),
         t(&log_std),
     ));
-    for row in 0..2 {
+    assert_eq!(got.len(), 2);
+    for (row, &g) in got.iter().enumerate() {
         let want: f64 = (row * 3..row * 3 + 3)
             .map(|i| {
                 let sd = log_std[i].exp();
@@ -229,11 +232,7 @@ fn squashed_log_prob_matches_the_direct_formula() {
                     - (1.0 - u[i].tanh().powi(2)).ln()
             })
             .sum();
-        assert!(
-            (got[row] as f64 - want).abs() < 1e-4,
-            "row {row}: {} vs {want}",
-            got[row]
-        );
+        assert!((g as f64 - want).abs() < 1e-4, "row {row}: {g} vs {want}");
     }
 }
 
@@ -338,7 +337,7 @@ fn sac_learns_deterministically_resumes_and_feeds_collect() {
     let t0 = behaviour::sac::SacConfig::default().init_temperature;
     assert!(t > 0.0 && t != t0, "the temperature is learned: {t}");
     assert_eq!(
-        behaviour::checkpoints(&a)
+        behaviour::levels::checkpoints(&a)
             .unwrap()
             .iter()
             .map(|c| c.0.as_str())
@@ -473,7 +472,7 @@ fn sac_losses_and_gradients_match_numpy_finite_differences() {
             matrix(&case["noise"]["next"], &d),
             &cfg,
         );
-        for (g, w) in vbpr::train::tensors::to_vec(q1.detach())
+        for (g, w) in vbpr::data::tensors::to_vec(q1.detach())
             .iter()
             .zip(f32s(&e["q1"]))
         {
@@ -533,8 +532,8 @@ fn fan_in_uniform_init_matches_pytorch_default_linear() {
     let mut rng = vbpr::rng::rng_for(3, 0, 0);
     let l = vbpr::model::init::fan_in_uniform_linear(d_in, d_out, &mut rng, &Device::flex());
     assert_eq!(l.weight.val().dims(), [d_in, d_out]);
-    let w = vbpr::train::tensors::to_vec(l.weight.val());
-    let b = vbpr::train::tensors::to_vec(l.bias.unwrap().val().unsqueeze::<2>());
+    let w = vbpr::data::tensors::to_vec(l.weight.val());
+    let b = vbpr::data::tensors::to_vec(l.bias.unwrap().val().unsqueeze::<2>());
     let bound = 1.0 / (d_in as f32).sqrt();
     assert!(w.iter().chain(&b).all(|x| x.abs() <= bound));
     let mean = w.iter().sum::<f32>() / w.len() as f32;
@@ -571,7 +570,7 @@ fn sac_defaults_are_v_d4rl_generators_and_shipped_configs_parse() {
         (256, 3, 256, 5e-3, 0.99)
     );
     for name in ["sac-cheetah_run.json", "sac-cartpole_swingup.json"] {
-        let c: SacConfig = vbpr::config::load_json(&repo().join("configs").join(name)).unwrap();
+        let c = SacConfig::load(Some(&repo().join("configs").join(name))).unwrap();
         assert_eq!(
             (c.lr, c.batch_size),
             (d.lr, d.batch_size),
@@ -579,7 +578,7 @@ fn sac_defaults_are_v_d4rl_generators_and_shipped_configs_parse() {
         );
     }
     // The faster CPU variant (curves/README.md) changes only the start: α₀ and lr.
-    let fast: SacConfig = vbpr::config::load_json(&repo().join("configs/sac-fast.json")).unwrap();
+    let fast = SacConfig::load(Some(&repo().join("configs/sac-fast.json"))).unwrap();
     assert_eq!((fast.init_temperature, fast.lr), (0.1, 3e-4));
     assert_eq!(
         (fast.log_std_min, fast.batch_size, fast.tau),

@@ -244,7 +244,7 @@ fn frame_stack_nstep_and_boundaries_hand_computed() {
     assert_eq!(store.sample_return(3), (4.0 + 0.5 * 5.0, 0.25));
     assert_eq!(store.sample_return(4), (7.0 + 0.5 * 8.0, 0.25));
     // The batch carries the same: bytes of the stacked frames, action[i].
-    let batch = store.batch(&[3, 4], None, 4, true);
+    let batch = store.batch(&[3, 4], None, 4, vbpr::data::Frames::ObsAndNext);
     let plane = 3 * 16 * 16;
     let firsts: Vec<u8> = batch.obs.chunks(plane).map(|c| c[0]).collect();
     assert_eq!(firsts, vec![1, 2, 3, 6, 6, 6]);

@@ -6,10 +6,10 @@ mod common;
 
 use common::*;
 use vbpr::data::{names::ShardFormat, FrameStore, StoreOptions};
-use vbpr::env::collect::{run_collect, CollectArgs};
-use vbpr::env::eval::{run_eval, EvalArgs};
-use vbpr::env::policy::PolicySpec;
 use vbpr::env::{Distraction, EnvServer, EnvSpec};
+use vbpr::eval::collect::{run_collect, CollectArgs};
+use vbpr::eval::eval::{run_eval, EvalArgs};
+use vbpr::eval::PolicySpec;
 
 fn spec(seed: u64, distraction: &str) -> EnvSpec {
     EnvSpec::vd4rl(
@@ -181,7 +181,7 @@ fn collect_writes_shards_that_load_and_h5py_reads() {
     args.max_steps = 7;
     args.shard_episodes = 2;
     args.workers = 2;
-    args.level = Some("random".into());
+    args.level = Some(vbpr::data::names::Level::Random);
     args.quiet = true;
     let card = run_collect(&args).unwrap();
     assert_eq!(card.transitions, 21);

@@ -85,7 +85,7 @@ fn effective_dimension_matches_numpy_svd() {
     );
     // A rank-5 signal plus small noise: ζ at ε = 0.1 sees the 5 directions.
     assert!(effective_dimension(&z, 64, 16, 0.1) <= 6);
-    assert_eq!(effective_dimension(&vec![0.0; 32], 4, 8, 0.01), 0);
+    assert_eq!(effective_dimension(&[0.0; 32], 4, 8, 0.01), 0);
 }
 
 #[test]
@@ -225,12 +225,14 @@ fn flex_conv_stack_matches_burn_conv2d_forward_and_gradients() {
     let sv = to_vec(slow.clone());
     let gs = (slow * r).sum().backward();
     assert_close(&fv, &sv, 1e-4, "features");
-    assert!(fv.iter().filter(|v| **v == 0.0).count() > fv.len() / 20, "some ReLUs are off");
+    assert!(
+        fv.iter().filter(|v| **v == 0.0).count() > fv.len() / 20,
+        "some ReLUs are off"
+    );
     for (l, conv) in enc.convs.iter().enumerate() {
         let w = |g: &burn::tensor::Gradients| to_vec_n(conv.weight.grad(g).unwrap());
-        let b = |g: &burn::tensor::Gradients| {
-            to_vec_n(conv.bias.as_ref().unwrap().grad(g).unwrap())
-        };
+        let b =
+            |g: &burn::tensor::Gradients| to_vec_n(conv.bias.as_ref().unwrap().grad(g).unwrap());
         assert_close(&w(&gf), &w(&gs), 1e-3, &format!("conv {l} weight gradient"));
         assert_close(&b(&gf), &b(&gs), 1e-3, &format!("conv {l} bias gradient"));
     }
@@ -268,5 +270,10 @@ fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
         .map(|(x, y)| (x - y).abs())
         .enumerate()
         .fold((0, 0f32), |m, (i, d)| if d > m.1 { (i, d) } else { m });
-    assert!(d <= tol * scale, "{what}: element {i}: {} vs {} (scale {scale})", a[i], b[i]);
+    assert!(
+        d <= tol * scale,
+        "{what}: element {i}: {} vs {} (scale {scale})",
+        a[i],
+        b[i]
+    );
 }

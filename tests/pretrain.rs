@@ -4,9 +4,9 @@ mod common;
 
 use common::*;
 use std::path::{Path, PathBuf};
-use vbpr::config::BprConfig;
 use vbpr::device::DeviceChoice;
 use vbpr::metrics::read_jsonl;
+use vbpr::train::PretrainConfig as BprConfig;
 use vbpr::train::{pretrain, PretrainArgs};
 
 fn args(out: &Path, cfg: BprConfig, resume: bool) -> PretrainArgs {
@@ -115,13 +115,13 @@ fn run_directory_holds_config_metrics_checkpoint_and_encoder() {
         "summary.json",
         "checkpoint/state.json",
         "checkpoint/model.bpk",
-        "checkpoint/optim.bpk",
+        "checkpoint/model_optim.bpk",
     ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let cfg: serde_json::Value =
         serde_json::from_str(&read_text(&out.join("config.json"))).unwrap();
-    assert_eq!(cfg["bpr"]["batch_size"], 8);
+    assert_eq!(cfg["pretrain"]["batch_size"], 8);
     assert_eq!(cfg["encoder"]["feature_dim"], 256);
     assert_eq!(cfg["action_dim"], 6);
     let lines = read_jsonl(&out.join("metrics.jsonl")).unwrap();

@@ -4,9 +4,9 @@
 mod common;
 
 use common::*;
-use std::path::Path;
+use vbpr::cli::sweep::{self, SweepConfig};
 use vbpr::report::stats::{bootstrap, bootstrap_from, iqm, mean, median, Statistic};
-use vbpr::report::sweep::{self, SweepConfig};
+use vbpr::report::sweep::RunKind;
 use vbpr::report::table;
 
 #[test]
@@ -79,28 +79,36 @@ fn config() -> SweepConfig {
             "distracting_cheetah_medium_expert_hard".into(),
         ],
         data_dir: None,
-        methods: vec!["drqbc".into(), "bpr+drqbc".into()],
+        methods: vec!["drqbc".parse().unwrap(), "bpr+drqbc".parse().unwrap()],
         seeds: vec![0, 1],
         eval_modes: vec!["none".into(), "train:{level}".into(), "test:{level}".into()],
-        pretrain_args: vec!["--steps".into(), "3".into()],
-        train_args: vec!["--steps".into(), "4".into()],
+        budget: None,
+        device: None,
+        pretrain: serde_json::json!({"steps": 3}).as_object().unwrap().clone(),
+        train: serde_json::json!({"steps": 4}).as_object().unwrap().clone(),
+        eval_workers: None,
+        backgrounds: None,
     }
 }
 
 #[test]
 fn grid_expands_with_shared_pretraining() {
-    let out = Path::new("/sweeps/t");
+    let dir = temp_dir("sweep-grid");
+    let out = dir.as_path();
     let runs = sweep::expand(&config(), out).unwrap();
-    assert_eq!(runs.iter().filter(|r| r.kind == "pretrain").count(), 4);
-    assert_eq!(runs.iter().filter(|r| r.kind == "train").count(), 8);
+    assert_eq!(
+        runs.iter().filter(|r| r.kind == RunKind::Pretrain).count(),
+        4
+    );
+    assert_eq!(runs.iter().filter(|r| r.kind == RunKind::Train).count(), 8);
     let bpr = runs
         .iter()
         .find(|r| r.method == "bpr+drqbc" && r.seed == 1 && r.dataset.ends_with("hard"))
         .unwrap();
     let pre = &runs[bpr.needs.unwrap()];
     assert_eq!(
-        (pre.kind.as_str(), pre.seed, pre.dataset.as_str()),
-        ("pretrain", 1, bpr.dataset.as_str())
+        (pre.kind, pre.seed, pre.dataset.as_str()),
+        (RunKind::Pretrain, 1, bpr.dataset.as_str())
     );
     let line = sweep::command_line("vbpr", bpr);
     assert!(
@@ -111,20 +119,57 @@ fn grid_expands_with_shared_pretraining() {
         line.contains("--eval-distraction none,train:hard,test:hard"),
         "{line}"
     );
+    // The overrides travel as a config file, checked against configs/drqbc.json.
+    let drqbc = out.join("configs/drqbc.json");
     assert!(
-        line.contains("--steps 4") && line.contains("--resume"),
+        line.contains(&format!("--config {}", drqbc.display())) && line.contains("--resume"),
         "{line}"
+    );
+    assert_eq!(
+        vbpr::agent::AgentConfig::load(vbpr::agent::Algo::Drqbc, Some(&drqbc))
+            .unwrap()
+            .steps,
+        4
     );
     let scratch = runs.iter().find(|r| r.method == "drqbc").unwrap();
     assert!(sweep::command_line("vbpr", scratch).contains("--encoder scratch"));
-    assert!(sweep::expand(
-        &SweepConfig {
-            methods: vec!["ppo".into()],
-            ..config()
-        },
-        out
-    )
-    .is_err());
+    assert!("ppo".parse::<sweep::Method>().is_err());
+    let bad = SweepConfig {
+        train: serde_json::json!({"stpes": 4}).as_object().unwrap().clone(),
+        ..config()
+    };
+    let err = format!("{:#}", sweep::expand(&bad, out).unwrap_err());
+    assert!(err.contains("unknown key 'stpes'"), "{err}");
+}
+
+/// Every command a sweep runs is a typed CLI command rendered by the command itself: it parses
+/// back (so a renamed flag fails here, not in the middle of a study) and renders the same again.
+#[test]
+fn sweep_commands_parse_back_through_the_real_cli() {
+    use clap::Parser;
+    use vbpr::cli::{Cli, Command};
+    let dir = temp_dir("sweep-argv");
+    for run in sweep::expand(&config(), &dir).unwrap() {
+        let argv = std::iter::once("vbpr".to_string()).chain(run.args.iter().cloned());
+        let cli = Cli::try_parse_from(argv).unwrap_or_else(|e| panic!("{:?}: {e}", run.args));
+        let again = match &cli.command {
+            Command::Pretrain(c) => {
+                assert_eq!(run.kind, RunKind::Pretrain);
+                assert_eq!(c.run.out.as_ref(), Some(&run.out));
+                c.argv()
+            }
+            Command::Train(c) => {
+                assert_eq!(run.kind, RunKind::Train);
+                assert_eq!(c.run.seed, Some(run.seed));
+                assert_eq!(c.algo, vbpr::agent::Algo::Drqbc);
+                let modes: Vec<String> = c.config().unwrap().eval_distractions;
+                assert_eq!(modes.len(), 3, "{modes:?}");
+                c.argv()
+            }
+            other => panic!("unexpected command {other:?}"),
+        };
+        assert_eq!(again, run.args);
+    }
 }
 
 #[test]
@@ -145,7 +190,7 @@ fn interrupted_sweep_resumes_by_skipping_finished_runs() {
     // Interrupt: one run has no summary yet; the rerun does only that one.
     let victim = runs
         .iter()
-        .find(|r| r.kind == "train" && r.seed == 1)
+        .find(|r| r.kind == RunKind::Train && r.seed == 1)
         .unwrap();
     std::fs::remove_file(victim.out.join("summary.json")).unwrap();
     assert_eq!(sweep::run_local(&runs, 2, &fake, true).unwrap(), (1, 11));
@@ -172,7 +217,7 @@ fn slurm_scripts_hold_the_same_commands() {
         .collect();
     let expected: Vec<String> = runs
         .iter()
-        .filter(|r| r.kind == "train")
+        .filter(|r| r.kind == RunKind::Train)
         .map(|r| sweep::command_line("vbpr", r))
         .collect();
     assert_eq!(lines, expected);
@@ -188,7 +233,7 @@ fn report_on_a_synthetic_sweep() {
     vbpr::config::write_json(&dir.join("sweep.json"), &runs).unwrap();
     // Baseline returns 100 + seed, BPR 200 + seed, at update 10 (and half of that at update 0);
     // seed 1 of BPR has not finished (no eval.jsonl).
-    for r in runs.iter().filter(|r| r.kind == "train") {
+    for r in runs.iter().filter(|r| r.kind == RunKind::Train) {
         if r.method == "bpr+drqbc" && r.seed == 1 {
             continue;
         }
@@ -248,10 +293,7 @@ fn shipped_sweep_configs_expand() {
         ("configs/sweep-small.json", 2 + 2 * 2),
     ] {
         let cfg: SweepConfig = vbpr::config::load_json(&repo().join(file)).unwrap();
-        assert_eq!(
-            sweep::expand(&cfg, Path::new("/x")).unwrap().len(),
-            runs,
-            "{file}"
-        );
+        let dir = temp_dir("shipped-sweep");
+        assert_eq!(sweep::expand(&cfg, &dir).unwrap().len(), runs, "{file}");
     }
 }

@@ -6,10 +6,10 @@ mod common;
 use burn::module::Module;
 use burn::tensor::{Device, DeviceKind, Tensor, TensorData};
 use common::*;
-use vbpr::config::BprConfig;
 use vbpr::device::DeviceChoice;
 use vbpr::model::{Encoder, EncoderConfig};
 use vbpr::synthetic::{write_synthetic_dataset, SyntheticSpec};
+use vbpr::train::PretrainConfig as BprConfig;
 use vbpr::train::{pretrain, PretrainArgs};
 
 #[test]

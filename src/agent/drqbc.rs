@@ -58,6 +58,7 @@ pub fn critic_loss(
 }
 
 /// The actor's loss and the λ it used.
+#[allow(clippy::too_many_arguments)]
 pub fn actor_loss(
     actor: &Actor,
     critic: &Critic,

@@ -39,6 +39,7 @@ fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
 }
 
 /// The two heads' CQL penalties (each a scalar), given the data Q values.
+#[allow(clippy::too_many_arguments)]
 pub fn cql_penalty(
     critic: &Critic,
     actor: &Actor,

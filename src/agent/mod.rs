@@ -1,33 +1,31 @@
 //! Offline RL agents on encoder features: DrQ+BC (TD3+BC with DrQ augmentation), DrQ+CQL and
 //! BC, as V-D4RL runs them. `networks` holds the actor and critic they share; each algorithm's
-//! losses are in its own file; the training loop is `crate::train::agent_loop`.
+//! losses are in its own file; `agent` binds networks, optimizers and settings into one update;
+//! `policy` is a trained agent acting in the environment.
 
+// `agent/agent.rs` is the agent itself (drqv2.py's role), beside its losses.
+#[allow(clippy::module_inception)]
+pub mod agent;
 pub mod bc;
+pub mod config;
 pub mod drqbc;
 pub mod drqcql;
 pub mod networks;
+pub mod policy;
 
+pub use agent::{features, Agent, ReprKind, UpdateNoise, UpdateStats};
+pub use config::AgentConfig;
 pub use networks::{Actor, Critic, HeadsConfig};
 
 /// Which agent to train.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "lowercase")]
 pub enum Algo {
     Drqbc,
     Drqcql,
     Bc,
-}
-
-impl std::str::FromStr for Algo {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        Ok(match s {
-            "drqbc" => Self::Drqbc,
-            "drqcql" => Self::Drqcql,
-            "bc" => Self::Bc,
-            other => anyhow::bail!("unknown algo '{other}': expected drqbc, drqcql or bc"),
-        })
-    }
 }
 
 impl Algo {

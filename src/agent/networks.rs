@@ -83,7 +83,7 @@ impl Mlp {
     }
 }
 
-fn apply_trunk(trunk: &Option<Trunk>, x: Tensor<2>) -> Tensor<2> {
+pub fn apply_trunk(trunk: &Option<Trunk>, x: Tensor<2>) -> Tensor<2> {
     match trunk {
         Some(t) => t.forward(x),
         None => x,
@@ -226,7 +226,7 @@ pub fn normal_noise(rng: &mut impl Rng, rows: usize, cols: usize, device: &Devic
     let v: Vec<f32> = (0..rows * cols)
         .map(|_| StandardNormal.sample(rng))
         .collect();
-    crate::train::tensors::matrix(&v, rows, cols, device)
+    crate::data::tensors::matrix(&v, rows, cols, device)
 }
 
 /// Uniform noise in [lo, hi) of a given shape.
@@ -239,7 +239,7 @@ pub fn uniform_noise(
     device: &Device,
 ) -> Tensor<2> {
     let v: Vec<f32> = (0..rows * cols).map(|_| rng.random_range(lo..hi)).collect();
-    crate::train::tensors::matrix(&v, rows, cols, device)
+    crate::data::tensors::matrix(&v, rows, cols, device)
 }
 
 /// Mean squared error over all elements.

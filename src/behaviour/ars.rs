@@ -11,20 +11,20 @@
 
 use super::linear::{LinearPolicy, LinearPolicyFile, StateNormalizer};
 use super::{evaluate, state_only, ReturnsLine};
-use crate::env::rollout::{run_jobs, FULL_EPISODE_STEPS};
+use crate::checkpoint;
+use crate::env::rollout::run_jobs;
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
-use crate::train::checkpoint;
+use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Instant;
 
-const ARS_STREAM: u64 = 11;
-
+/// ARS settings (defaults: `configs/ars.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct ArsConfig {
     pub iterations: u64,
     /// N: random directions per iteration.
@@ -44,19 +44,15 @@ pub struct ArsConfig {
 }
 
 impl Default for ArsConfig {
+    /// `configs/ars.json`.
     fn default() -> Self {
-        ArsConfig {
-            iterations: 100,
-            directions: 16,
-            top: 8,
-            step_size: 0.02,
-            noise: 0.03,
-            episode_steps: FULL_EPISODE_STEPS,
-            eval_every: 5,
-            eval_episodes: 2,
-            seed: 0,
-            workers: 2,
-        }
+        crate::config::defaults("ars")
+    }
+}
+
+impl ArsConfig {
+    pub fn load(file: Option<&std::path::Path>) -> Result<Self> {
+        crate::config::load("ars", file)
     }
 }
 
@@ -125,64 +121,111 @@ fn policy_file(
     }
 }
 
+/// Train a linear policy with ARS: set up, iterate, evaluate every `eval_every` iterations.
 pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
-    let cfg = &args.config;
-    if cfg.directions == 0 || cfg.top == 0 || cfg.top > cfg.directions || cfg.eval_every == 0 {
-        bail!("ARS needs 1 <= top <= directions and eval_every >= 1");
-    }
-    let out = &args.out;
-    let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
-    std::fs::create_dir_all(out.join("checkpoints"))
-        .with_context(|| format!("{}: cannot create", out.display()))?;
-    let probe = EnvServer::spawn(&state_only(&args.task, cfg.seed))?;
-    let (a, s) = (probe.info.action_dim, probe.info.state_dim);
-    probe.close()?;
-    let dim = a * s;
-    let mut state = match &resume_from {
-        Some(dir) => crate::config::load_json::<ArsState>(&dir.join(checkpoint::STATE_FILE))?,
-        None => ArsState {
-            iteration: 0,
-            weights: vec![0.0; dim],
-            normalizer: StateNormalizer::new(s),
-            agent_steps: 0,
-            wall_s: 0.0,
-        },
-    };
-    crate::config::write_json(
-        &out.join("config.json"),
-        &serde_json::json!({ "task": args.task, "algo": "ars", "ars": cfg, "vbpr_version": crate::version() }),
-    )?;
-    let mut log = JsonlWriter::open(
-        &out.join("returns.jsonl"),
-        Some(("iteration", state.iteration)),
-    )?;
-    let bar = (!args.quiet).then(|| crate::progress::bar(cfg.iterations, "iterations"));
-    if let Some(b) = &bar {
-        b.set_position(state.iteration);
-    }
-    let t0 = Instant::now();
-    let wall0 = state.wall_s;
+    let mut ws = Workspace::new(args)?;
     let mut lines = Vec::new();
-    while state.iteration < cfg.iterations {
-        let it = state.iteration;
-        let mut rng = crate::rng::rng_for(cfg.seed, ARS_STREAM, it);
+    while ws.state.iteration < ws.cfg.iterations {
+        lines.push(ws.iteration()?);
+    }
+    if let Some(b) = &ws.bar {
+        b.finish();
+    }
+    Ok(lines)
+}
+
+/// A running ARS training.
+struct Workspace<'a> {
+    args: &'a ArsArgs,
+    cfg: &'a ArsConfig,
+    state: ArsState,
+    action_dim: usize,
+    state_dim: usize,
+    log: JsonlWriter,
+    bar: Option<indicatif::ProgressBar>,
+    started: Instant,
+    wall0: f64,
+}
+
+impl<'a> Workspace<'a> {
+    fn new(args: &'a ArsArgs) -> Result<Self> {
+        let cfg = &args.config;
+        if cfg.directions == 0 || cfg.top == 0 || cfg.top > cfg.directions || cfg.eval_every == 0 {
+            bail!("ARS needs 1 <= top <= directions and eval_every >= 1");
+        }
+        let out = &args.out;
+        let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
+        std::fs::create_dir_all(out.join("checkpoints"))
+            .with_context(|| format!("{}: cannot create", out.display()))?;
+        let probe = EnvServer::spawn(&state_only(
+            &args.task,
+            env_seed(EnvPurpose::ArsRollout, cfg.seed, 0, 0)?,
+        ))?;
+        let (a, s) = (probe.info.action_dim, probe.info.state_dim);
+        probe.close()?;
+        let state = match &resume_from {
+            Some(dir) => crate::config::load_json::<ArsState>(&dir.join(checkpoint::STATE_FILE))?,
+            None => ArsState {
+                iteration: 0,
+                weights: vec![0.0; a * s],
+                normalizer: StateNormalizer::new(s),
+                agent_steps: 0,
+                wall_s: 0.0,
+            },
+        };
+        crate::config::write_json(
+            &out.join("config.json"),
+            &serde_json::json!({ "task": args.task, "algo": "ars", "ars": cfg, "vbpr_version": crate::version() }),
+        )?;
+        let log = JsonlWriter::open(
+            &out.join("returns.jsonl"),
+            Some(("iteration", state.iteration)),
+        )?;
+        let bar = (!args.quiet).then(|| crate::progress::bar(cfg.iterations, "iterations"));
+        if let Some(b) = &bar {
+            b.set_position(state.iteration);
+        }
+        Ok(Workspace {
+            wall0: state.wall_s,
+            args,
+            cfg,
+            state,
+            action_dim: a,
+            state_dim: s,
+            log,
+            bar,
+            started: Instant::now(),
+        })
+    }
+
+    /// One ARS iteration: 2N rollouts, the update, and — when due — evaluation and checkpoint.
+    fn iteration(&mut self) -> Result<ReturnsLine> {
+        let (cfg, it) = (self.cfg, self.state.iteration);
+        let dim = self.weights_len();
+        let mut rng = rng_for(cfg.seed, stream::ARS, it);
         let deltas: Vec<Vec<f32>> = (0..cfg.directions)
             .map(|_| (0..dim).map(|_| StandardNormal.sample(&mut rng)).collect())
             .collect();
-        let (mean, std) = (state.normalizer.mean.clone(), state.normalizer.std());
+        let (mean, std) = (
+            self.state.normalizer.mean.clone(),
+            self.state.normalizer.std(),
+        );
         let jobs: Vec<(usize, f32)> = (0..cfg.directions)
             .flat_map(|k| [(k, 1.0f32), (k, -1.0)])
             .collect();
+        // Both signs of a direction play the same environment.
+        let seeds: Vec<u64> = (0..cfg.directions)
+            .map(|k| env_seed(EnvPurpose::ArsRollout, cfg.seed, it, k as u64))
+            .collect::<Result<_>>()?;
         let mut results: Vec<Option<(f64, StateNormalizer, u64)>> = vec![None; jobs.len()];
-        let seed_of = |k: usize| cfg.seed * 1_000_000_000 + it * 1000 + k as u64;
+        let weights = &self.state.weights;
         run_jobs(
             &jobs,
             cfg.workers,
-            |&(k, _)| state_only(&args.task, seed_of(k)),
+            |&(k, _)| state_only(&self.args.task, seeds[k]),
             || (),
             |_, server, &(k, sign)| {
-                let w: Vec<f32> = state
-                    .weights
+                let w: Vec<f32> = weights
                     .iter()
                     .zip(&deltas[k])
                     .map(|(w, d)| w + sign * cfg.noise as f32 * d)
@@ -199,6 +242,45 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
             .map(|r| r.expect("every job finished"))
             .collect();
         let returns: Vec<f64> = results.iter().map(|r| r.0).collect();
+        self.step_weights(&returns, &deltas);
+        for r in &results {
+            self.state.normalizer.merge(&r.1);
+            self.state.agent_steps += r.2;
+        }
+        self.state.iteration += 1;
+        let mut line = ReturnsLine {
+            iteration: self.state.iteration,
+            eval_return: None,
+            train_return_mean: returns.iter().sum::<f64>() / returns.len() as f64,
+            train_return_max: returns.iter().cloned().fold(f64::MIN, f64::max),
+            agent_steps: self.state.agent_steps,
+            wall_s: self.wall0 + self.started.elapsed().as_secs_f64(),
+            checkpoint: None,
+        };
+        if crate::schedule::due(self.state.iteration, cfg.eval_every, cfg.iterations) {
+            self.evaluate(&mut line)?;
+        }
+        self.log.write(&line)?;
+        if let Some(b) = &self.bar {
+            b.set_position(self.state.iteration);
+            b.set_message(format!(
+                "ARS {} train {:.1}{}",
+                self.args.task,
+                line.train_return_mean,
+                line.eval_return
+                    .map_or(String::new(), |e| format!(" eval {e:.1}"))
+            ));
+        }
+        Ok(line)
+    }
+
+    fn weights_len(&self) -> usize {
+        self.action_dim * self.state_dim
+    }
+
+    /// w ← w + α / (b·σ_R) · Σ_top (r+ − r−)·δ_k over the b best directions.
+    fn step_weights(&mut self, returns: &[f64], deltas: &[Vec<f32>]) {
+        let cfg = self.cfg;
         let mut order: Vec<usize> = (0..cfg.directions).collect();
         order.sort_by(|&x, &y| {
             let (mx, my) = (
@@ -212,66 +294,47 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
             .iter()
             .flat_map(|&k| [returns[2 * k], returns[2 * k + 1]])
             .collect();
-        let (_, sigma_r) = crate::env::eval::mean_std(&used);
+        let (_, sigma_r) = crate::report::stats::mean_std(&used);
         if sigma_r > 1e-12 {
             let scale = cfg.step_size / (cfg.top as f64 * sigma_r);
             for &k in top {
                 let diff = (returns[2 * k] - returns[2 * k + 1]) * scale;
-                for (w, d) in state.weights.iter_mut().zip(&deltas[k]) {
+                for (w, d) in self.state.weights.iter_mut().zip(&deltas[k]) {
                     *w += (diff * *d as f64) as f32;
                 }
             }
         }
-        for r in &results {
-            state.normalizer.merge(&r.1);
-            state.agent_steps += r.2;
-        }
-        state.iteration += 1;
-        let eval_now = state.iteration % cfg.eval_every == 0 || state.iteration == cfg.iterations;
-        let mut line = ReturnsLine {
-            iteration: state.iteration,
-            eval_return: None,
-            train_return_mean: returns.iter().sum::<f64>() / returns.len() as f64,
-            train_return_max: returns.iter().cloned().fold(f64::MIN, f64::max),
-            agent_steps: state.agent_steps,
-            wall_s: wall0 + t0.elapsed().as_secs_f64(),
-            checkpoint: None,
-        };
-        if eval_now {
-            let (mean, std) = (state.normalizer.mean.clone(), state.normalizer.std());
-            let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
-                .map(|e| 2_000_000_000 + cfg.seed * 100_000 + state.iteration * 100 + e)
-                .collect();
-            let eval_returns = evaluate(&args.task, &seeds, cfg.workers, cfg.episode_steps, |s| {
-                LinearPolicy::act_with(&state.weights, &mean, &std, s, a)
-            })?;
-            let eval_return = eval_returns.iter().sum::<f64>() / eval_returns.len() as f64;
-            line.eval_return = Some(eval_return);
-            let name = format!("iter-{:04}", state.iteration);
-            let file = policy_file(&args.task, &state, a, s, eval_return);
-            crate::config::write_json(&super::checkpoint_file(out, &name), &file)?;
-            crate::config::write_json(&out.join(POLICY_FILE), &file)?;
-            line.checkpoint = Some(name);
-            state.wall_s = line.wall_s;
-            checkpoint::save(out, |tmp| {
-                crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &state)
-            })?;
-        }
-        log.write(&line)?;
-        if let Some(b) = &bar {
-            b.set_position(state.iteration);
-            b.set_message(format!(
-                "ARS {} train {:.1}{}",
-                args.task,
-                line.train_return_mean,
-                line.eval_return
-                    .map_or(String::new(), |e| format!(" eval {e:.1}"))
-            ));
-        }
-        lines.push(line);
     }
-    if let Some(b) = bar {
-        b.finish();
+
+    /// Evaluate the current policy, save it as a checkpoint policy file and checkpoint the run.
+    fn evaluate(&mut self, line: &mut ReturnsLine) -> Result<()> {
+        let (cfg, out) = (self.cfg, &self.args.out);
+        let (a, s) = (self.action_dim, self.state_dim);
+        let (mean, std) = (
+            self.state.normalizer.mean.clone(),
+            self.state.normalizer.std(),
+        );
+        let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
+            .map(|e| env_seed(EnvPurpose::ArsEval, cfg.seed, self.state.iteration, e))
+            .collect::<Result<_>>()?;
+        let weights = &self.state.weights;
+        let eval_returns = evaluate(
+            &self.args.task,
+            &seeds,
+            cfg.workers,
+            cfg.episode_steps,
+            |x| LinearPolicy::act_with(weights, &mean, &std, x, a),
+        )?;
+        let eval_return = eval_returns.iter().sum::<f64>() / eval_returns.len() as f64;
+        line.eval_return = Some(eval_return);
+        let name = format!("iter-{:04}", self.state.iteration);
+        let file = policy_file(&self.args.task, &self.state, a, s, eval_return);
+        crate::config::write_json(&super::checkpoint_file(out, &name), &file)?;
+        crate::config::write_json(&out.join(POLICY_FILE), &file)?;
+        line.checkpoint = Some(name);
+        self.state.wall_s = line.wall_s;
+        checkpoint::save(out, |tmp| {
+            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
+        })
     }
-    Ok(lines)
 }

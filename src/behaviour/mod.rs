@@ -5,6 +5,7 @@
 //! files and the final policy file, which `vbpr collect` turns into datasets.
 
 pub mod ars;
+pub mod levels;
 pub mod linear;
 pub mod mlp;
 pub mod sac;
@@ -14,7 +15,7 @@ pub use mlp::MlpPolicy;
 
 use crate::env::rollout::run_jobs;
 use crate::env::{Distraction, EnvSpec};
-use anyhow::{bail, Result};
+use anyhow::Result;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -31,7 +32,8 @@ pub struct ReturnsLine {
     pub checkpoint: Option<String>,
 }
 
-/// A dm_control task without rendering (behaviour training runs on proprioceptive state).
+/// A dm_control task without rendering (behaviour training runs on proprioceptive state),
+/// with an environment seed from `crate::rng::env_seed`.
 pub(crate) fn state_only(task: &str, seed: u64) -> EnvSpec {
     EnvSpec {
         render: false,
@@ -117,59 +119,4 @@ pub fn final_policy_file(dir: &Path) -> Option<PathBuf> {
 /// The policy file of checkpoint `name` of a behaviour run.
 pub fn checkpoint_file(run: &Path, name: &str) -> PathBuf {
     run.join("checkpoints").join(format!("{name}.json"))
-}
-
-/// The evaluated checkpoints of a behaviour run: (name, eval return), in iteration order.
-pub fn checkpoints(run: &Path) -> Result<Vec<(String, f64)>> {
-    let lines = crate::metrics::read_jsonl(&run.join("returns.jsonl"))?;
-    Ok(lines
-        .iter()
-        .filter_map(|l| {
-            Some((
-                l.get("checkpoint")?.as_str()?.to_string(),
-                l.get("eval_return")?.as_f64()?,
-            ))
-        })
-        .collect())
-}
-
-/// V-D4RL's levels from a behaviour run: `expert` = the final policy; `medium` = the checkpoint
-/// whose return is closest to half of expert's.
-pub fn level_checkpoint(run: &Path, level: &str) -> Result<PathBuf> {
-    let cps = checkpoints(run)?;
-    let Some((last, expert)) = cps.last().cloned() else {
-        bail!("{}: no evaluated checkpoints", run.display())
-    };
-    let name = match level {
-        "expert" => last,
-        "medium" => cps
-            .iter()
-            .min_by(|x, y| {
-                (x.1 - expert / 2.0)
-                    .abs()
-                    .partial_cmp(&(y.1 - expert / 2.0).abs())
-                    .unwrap()
-            })
-            .unwrap()
-            .0
-            .clone(),
-        other => bail!("level '{other}' has no single checkpoint (use expert or medium)"),
-    };
-    Ok(checkpoint_file(run, &name))
-}
-
-/// The checkpoints a run passed through up to and including its `medium` one, in order
-/// (for `medium_replay`).
-pub fn replay_checkpoints(run: &Path) -> Result<Vec<PathBuf>> {
-    let medium = level_checkpoint(run, "medium")?;
-    let mut out = Vec::new();
-    for (name, _) in checkpoints(run)? {
-        let path = checkpoint_file(run, &name);
-        let done = path == medium;
-        out.push(path);
-        if done {
-            break;
-        }
-    }
-    Ok(out)
 }

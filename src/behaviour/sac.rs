@@ -22,13 +22,13 @@
 use super::mlp::{DenseLayer, MlpPolicyFile};
 use super::{evaluate, state_only, ReturnsLine};
 use crate::agent::networks::{mse, normal_noise, polyak, Mlp};
+use crate::checkpoint;
+use crate::data::tensors::{matrix, to_vec};
 use crate::device::{select_device, DeviceChoice};
-use crate::env::rollout::FULL_EPISODE_STEPS;
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
 use crate::model::init::fan_in_uniform_linear;
-use crate::train::checkpoint;
-use crate::train::tensors::{matrix, to_vec};
+use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
@@ -41,12 +41,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 pub const POLICY_FILE: &str = "sac_policy.json";
-const ACT_STREAM: u64 = 21;
-const UPDATE_STREAM: u64 = 22;
-const INIT_STREAM: u64 = 23;
 
+/// SAC settings (defaults: `configs/sac.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SacConfig {
     /// Agent steps (environment steps at action repeat 2).
     pub steps: u64,
@@ -73,25 +71,15 @@ pub struct SacConfig {
 }
 
 impl Default for SacConfig {
+    /// `configs/sac.json`.
     fn default() -> Self {
-        SacConfig {
-            steps: 500_000,
-            seed_steps: 5_000,
-            batch_size: 256,
-            lr: 1e-4,
-            hidden_dim: 256,
-            hidden_layers: 3,
-            gamma: 0.99,
-            tau: 5e-3,
-            init_temperature: 1.0,
-            log_std_min: -20.0,
-            log_std_max: 2.0,
-            episode_steps: FULL_EPISODE_STEPS,
-            eval_every: 10_000,
-            eval_episodes: 5,
-            seed: 0,
-            workers: 2,
-        }
+        crate::config::defaults("sac")
+    }
+}
+
+impl SacConfig {
+    pub fn load(file: Option<&Path>) -> Result<Self> {
+        crate::config::load("sac", file)
     }
 }
 
@@ -281,7 +269,7 @@ impl UpdateTotals {
 
 impl Sac {
     fn new(s: usize, a: usize, cfg: &SacConfig, device: &Device) -> Self {
-        let mut rng = crate::rng::rng_for(cfg.seed, INIT_STREAM, 0);
+        let mut rng = rng_for(cfg.seed, stream::SAC_INIT, 0);
         let actor = SacActor {
             net: mlp(s, 2 * a, cfg, &mut rng, device),
         };
@@ -561,90 +549,155 @@ struct SacState {
 
 const REPLAY_FILE: &str = "replay.bin";
 
+/// Train SAC on state: set up, play episodes (one update per agent step after the seed steps),
+/// evaluate and checkpoint at the first episode end after every `eval_every` steps.
 pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
-    let cfg = &args.config;
-    if cfg.batch_size == 0
-        || cfg.eval_every == 0
-        || cfg.hidden_layers == 0
-        || cfg.episode_steps == 0
-    {
-        bail!("SAC needs batch_size, eval_every, hidden_layers and episode_steps >= 1");
-    }
-    if !(cfg.init_temperature > 0.0) || cfg.log_std_min >= cfg.log_std_max {
-        bail!("SAC needs init_temperature > 0 and log_std_min < log_std_max");
-    }
-    let out = &args.out;
-    let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
-    std::fs::create_dir_all(out.join("checkpoints"))
-        .with_context(|| format!("{}: cannot create", out.display()))?;
-    let compute = select_device(args.device)?;
-    let device = compute.device.clone().autodiff();
-    device.seed(cfg.seed);
-    let episode_seed = |e: u64| cfg.seed * 1_000_000_000 + e;
-    let mut server = EnvServer::spawn(&state_only(&args.task, episode_seed(0)))?;
-    let (s, a) = (server.info.state_dim, server.info.action_dim);
-    let mut sac = Sac::new(s, a, cfg, &device);
-    let (mut state, mut replay) = match &resume_from {
-        Some(dir) => {
-            sac = sac.load(dir)?;
-            let state: SacState = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))?;
-            let replay = StateReplay::read(&dir.join(REPLAY_FILE))?;
-            if replay.state_dim != s || replay.action_dim != a || replay.len() as u64 != state.step
-            {
-                bail!(
-                    "{}: checkpoint's replay buffer does not fit this run",
-                    dir.display()
-                );
-            }
-            (state, replay)
-        }
-        None => (
-            SacState {
-                step: 0,
-                episode: 0,
-                next_eval: cfg.eval_every,
-                recent_returns: Vec::new(),
-                wall_s: 0.0,
-            },
-            StateReplay::new(s, a),
-        ),
-    };
-    crate::config::write_json(
-        &out.join("config.json"),
-        &serde_json::json!({ "task": args.task, "algo": "sac", "sac": cfg,
-            "device": compute.description, "vbpr_version": crate::version() }),
-    )?;
-    let mut log = JsonlWriter::open(&out.join("returns.jsonl"), Some(("iteration", state.step)))?;
-    let mut metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
-    let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "steps"));
-    if let Some(b) = &bar {
-        b.set_position(state.step);
-    }
-    let (t0, wall0) = (Instant::now(), state.wall_s);
-    let mut totals = UpdateTotals::default();
+    let mut ws = Workspace::new(args)?;
     let mut lines = Vec::new();
-    while state.step < cfg.steps {
-        server.reinit(&state_only(&args.task, episode_seed(state.episode)))?;
-        let mut obs = server.reset()?;
+    while ws.state.step < ws.cfg.steps {
+        ws.episode()?;
+        if ws.state.step >= ws.state.next_eval || ws.state.step >= ws.cfg.steps {
+            lines.push(ws.evaluate()?);
+        }
+    }
+    if let Some(b) = &ws.bar {
+        b.finish();
+    }
+    ws.server.close()?;
+    Ok(lines)
+}
+
+/// A running SAC training.
+struct Workspace<'a> {
+    args: &'a SacArgs,
+    cfg: &'a SacConfig,
+    device: Device,
+    server: EnvServer,
+    state_dim: usize,
+    action_dim: usize,
+    sac: Sac,
+    state: SacState,
+    replay: StateReplay,
+    log: JsonlWriter,
+    metrics: JsonlWriter,
+    totals: UpdateTotals,
+    bar: Option<indicatif::ProgressBar>,
+    started: Instant,
+    wall0: f64,
+}
+
+impl<'a> Workspace<'a> {
+    fn new(args: &'a SacArgs) -> Result<Self> {
+        let cfg = &args.config;
+        if cfg.batch_size == 0
+            || cfg.eval_every == 0
+            || cfg.hidden_layers == 0
+            || cfg.episode_steps == 0
+        {
+            bail!("SAC needs batch_size, eval_every, hidden_layers and episode_steps >= 1");
+        }
+        if cfg.init_temperature.is_nan()
+            || cfg.init_temperature <= 0.0
+            || cfg.log_std_min >= cfg.log_std_max
+        {
+            bail!("SAC needs init_temperature > 0 and log_std_min < log_std_max");
+        }
+        let out = &args.out;
+        let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
+        std::fs::create_dir_all(out.join("checkpoints"))
+            .with_context(|| format!("{}: cannot create", out.display()))?;
+        let compute = select_device(args.device)?;
+        let device = compute.device.clone().autodiff();
+        device.seed(cfg.seed);
+        let server = EnvServer::spawn(&state_only(
+            &args.task,
+            env_seed(EnvPurpose::SacEpisode, cfg.seed, 0, 0)?,
+        ))?;
+        let (s, a) = (server.info.state_dim, server.info.action_dim);
+        let mut sac = Sac::new(s, a, cfg, &device);
+        let (state, replay) = match &resume_from {
+            Some(dir) => {
+                sac = sac.load(dir)?;
+                let state: SacState = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))?;
+                let replay = StateReplay::read(&dir.join(REPLAY_FILE))?;
+                if replay.state_dim != s
+                    || replay.action_dim != a
+                    || replay.len() as u64 != state.step
+                {
+                    bail!(
+                        "{}: checkpoint's replay buffer does not fit this run",
+                        dir.display()
+                    );
+                }
+                (state, replay)
+            }
+            None => (
+                SacState {
+                    step: 0,
+                    episode: 0,
+                    next_eval: cfg.eval_every,
+                    recent_returns: Vec::new(),
+                    wall_s: 0.0,
+                },
+                StateReplay::new(s, a),
+            ),
+        };
+        crate::config::write_json(
+            &out.join("config.json"),
+            &serde_json::json!({ "task": args.task, "algo": "sac", "sac": cfg,
+                "device": compute.description, "vbpr_version": crate::version() }),
+        )?;
+        let log = JsonlWriter::open(&out.join("returns.jsonl"), Some(("iteration", state.step)))?;
+        let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
+        let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "steps"));
+        if let Some(b) = &bar {
+            b.set_position(state.step);
+        }
+        Ok(Workspace {
+            wall0: state.wall_s,
+            args,
+            cfg,
+            device,
+            server,
+            state_dim: s,
+            action_dim: a,
+            sac,
+            state,
+            replay,
+            log,
+            metrics,
+            totals: UpdateTotals::default(),
+            bar,
+            started: Instant::now(),
+        })
+    }
+
+    /// One training episode: act (uniformly at random during the seed steps), store the
+    /// transition, update once per step.
+    fn episode(&mut self) -> Result<()> {
+        let (cfg, s, a) = (self.cfg, self.state_dim, self.action_dim);
+        let seed = env_seed(EnvPurpose::SacEpisode, cfg.seed, 0, self.state.episode);
+        self.server.reinit(&state_only(&self.args.task, seed?))?;
+        let mut obs = self.server.reset()?;
         let mut episode_return = 0.0;
         for _ in 0..cfg.episode_steps {
-            let mut rng = crate::rng::rng_for(cfg.seed, ACT_STREAM, state.step);
-            let action: Vec<f32> = if state.step < cfg.seed_steps {
+            let mut rng = rng_for(cfg.seed, stream::SAC_ACT, self.state.step);
+            let action: Vec<f32> = if self.state.step < cfg.seed_steps {
                 (0..a).map(|_| rng.random_range(-1.0f32..=1.0)).collect()
             } else {
-                let st = matrix(&obs.state, 1, s, &device);
-                let eps = normal_noise(&mut rng, 1, a, &device);
-                to_vec(sac.actor.sample(st, eps, cfg).0.detach())
+                let st = matrix(&obs.state, 1, s, &self.device);
+                let eps = normal_noise(&mut rng, 1, a, &self.device);
+                to_vec(self.sac.actor.sample(st, eps, cfg).0.detach())
             };
-            let step = server.step(&action)?;
+            let step = self.server.step(&action)?;
             if !step.reward.is_finite() || step.obs.state.iter().any(|v| !v.is_finite()) {
                 bail!(
                     "{}: env returned a non-finite reward or state at step {}",
-                    args.task,
-                    state.step
+                    self.args.task,
+                    self.state.step
                 );
             }
-            replay.push(
+            self.replay.push(
                 &obs.state,
                 &action,
                 step.reward,
@@ -653,77 +706,83 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
             );
             episode_return += step.reward;
             obs = step.obs;
-            state.step += 1;
-            if state.step > cfg.seed_steps {
-                let mut rng = crate::rng::rng_for(cfg.seed, UPDATE_STREAM, state.step);
-                let batch = replay.sample(cfg.batch_size, &mut rng);
-                sac.update(&batch, &mut rng, cfg, &mut totals);
+            self.state.step += 1;
+            if self.state.step > cfg.seed_steps {
+                let mut rng = rng_for(cfg.seed, stream::SAC_UPDATE, self.state.step);
+                let batch = self.replay.sample(cfg.batch_size, &mut rng);
+                self.sac.update(&batch, &mut rng, cfg, &mut self.totals);
             }
-            if let Some(b) = &bar {
-                b.set_position(state.step);
+            if let Some(b) = &self.bar {
+                b.set_position(self.state.step);
             }
-            if step.last || state.step >= cfg.steps {
+            if step.last || self.state.step >= cfg.steps {
                 break;
             }
         }
-        state.episode += 1;
-        state.recent_returns.push(episode_return);
-        if state.step >= state.next_eval || state.step >= cfg.steps {
-            let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
-                .map(|e| 2_000_000_000 + cfg.seed * 100_000_000 + state.step * 10 + e)
-                .collect();
-            let policy = sac.policy_file(&args.task, state.step, f64::NAN, s, a);
-            let returns = evaluate(&args.task, &seeds, cfg.workers, cfg.episode_steps, |x| {
-                policy.act(x)
-            })?;
-            let eval_return = returns.iter().sum::<f64>() / returns.len() as f64;
-            let recent = std::mem::take(&mut state.recent_returns);
-            let name = format!("step-{:07}", state.step);
-            let line = ReturnsLine {
-                iteration: state.step,
-                eval_return: Some(eval_return),
-                train_return_mean: recent.iter().sum::<f64>() / recent.len().max(1) as f64,
-                train_return_max: recent.iter().cloned().fold(f64::MIN, f64::max),
-                agent_steps: state.step,
-                wall_s: wall0 + t0.elapsed().as_secs_f64(),
-                checkpoint: Some(name.clone()),
-            };
-            let file = MlpPolicyFile {
-                eval_return,
-                ..policy
-            };
-            crate::config::write_json(&super::checkpoint_file(out, &name), &file)?;
-            crate::config::write_json(&out.join(POLICY_FILE), &file)?;
-            // Means over the interval's updates; null where there were none (seed steps). An
-            // interval always ends here, before a checkpoint, so the sums need no saving.
-            let t = std::mem::take(&mut totals);
-            let updates = t.updates;
-            let [critic_loss, actor_loss, temperature, entropy, q_mean] = t.means();
-            metrics.write(&serde_json::json!({
-                "step": state.step, "updates": updates, "critic_loss": critic_loss,
-                "actor_loss": actor_loss, "temperature": temperature,
-                "entropy": entropy, "q_mean": q_mean,
-            }))?;
-            while state.next_eval <= state.step {
-                state.next_eval += cfg.eval_every;
-            }
-            state.wall_s = line.wall_s;
-            // The log first: a resume from an older checkpoint drops lines past it.
-            log.write(&line)?;
-            checkpoint::save(out, |tmp| {
-                sac.save(tmp)?;
-                replay.write(&tmp.join(REPLAY_FILE))?;
-                crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &state)
-            })?;
-            if let Some(b) = &bar {
-                b.set_message(format!("SAC {} eval {eval_return:.1}", args.task));
-            }
-            lines.push(line);
+        self.state.episode += 1;
+        self.state.recent_returns.push(episode_return);
+        Ok(())
+    }
+
+    /// Evaluate the current actor, write its policy file, the interval's metrics and a
+    /// checkpoint (with the replay buffer).
+    fn evaluate(&mut self) -> Result<ReturnsLine> {
+        let (cfg, out) = (self.cfg, &self.args.out);
+        let (s, a) = (self.state_dim, self.action_dim);
+        let step = self.state.step;
+        let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
+            .map(|e| env_seed(EnvPurpose::SacEval, cfg.seed, step, e))
+            .collect::<Result<_>>()?;
+        let policy = self.sac.policy_file(&self.args.task, step, f64::NAN, s, a);
+        let returns = evaluate(
+            &self.args.task,
+            &seeds,
+            cfg.workers,
+            cfg.episode_steps,
+            |x| policy.act(x),
+        )?;
+        let eval_return = returns.iter().sum::<f64>() / returns.len() as f64;
+        let recent = std::mem::take(&mut self.state.recent_returns);
+        let name = format!("step-{step:07}");
+        let line = ReturnsLine {
+            iteration: step,
+            eval_return: Some(eval_return),
+            train_return_mean: recent.iter().sum::<f64>() / recent.len().max(1) as f64,
+            train_return_max: recent.iter().cloned().fold(f64::MIN, f64::max),
+            agent_steps: step,
+            wall_s: self.wall0 + self.started.elapsed().as_secs_f64(),
+            checkpoint: Some(name.clone()),
+        };
+        let file = MlpPolicyFile {
+            eval_return,
+            ..policy
+        };
+        crate::config::write_json(&super::checkpoint_file(out, &name), &file)?;
+        crate::config::write_json(&out.join(POLICY_FILE), &file)?;
+        // Means over the interval's updates; null where there were none (seed steps). An
+        // interval always ends here, before a checkpoint, so the sums need no saving.
+        let t = std::mem::take(&mut self.totals);
+        let updates = t.updates;
+        let [critic_loss, actor_loss, temperature, entropy, q_mean] = t.means();
+        self.metrics.write(&serde_json::json!({
+            "step": step, "updates": updates, "critic_loss": critic_loss,
+            "actor_loss": actor_loss, "temperature": temperature,
+            "entropy": entropy, "q_mean": q_mean,
+        }))?;
+        while self.state.next_eval <= step {
+            self.state.next_eval += cfg.eval_every;
         }
+        self.state.wall_s = line.wall_s;
+        // The log first: a resume from an older checkpoint drops lines past it.
+        self.log.write(&line)?;
+        checkpoint::save(out, |tmp| {
+            self.sac.save(tmp)?;
+            self.replay.write(&tmp.join(REPLAY_FILE))?;
+            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
+        })?;
+        if let Some(b) = &self.bar {
+            b.set_message(format!("SAC {} eval {eval_return:.1}", self.args.task));
+        }
+        Ok(line)
     }
-    if let Some(b) = bar {
-        b.finish();
-    }
-    server.close()?;
-    Ok(lines)
 }

@@ -33,6 +33,15 @@ impl Default for StoreOptions {
     }
 }
 
+/// Which frames a batch carries: none (cached features), the observations (BPR, BC) or both
+/// observations and next observations (the critic's TD target).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Frames {
+    None,
+    Obs,
+    ObsAndNext,
+}
+
 /// One episode's rows in the store.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Episode {
@@ -309,11 +318,6 @@ impl FrameStore {
             .collect()
     }
 
-    /// Store row and episode index of sample `k`.
-    pub fn sample(&self, k: usize) -> (usize, usize) {
-        self.samples[k]
-    }
-
     /// Write the stack of frames ending just before `end` (exclusive) in episode `episode`,
     /// unshifted, into `out` (3·frame_stack × H × W bytes). `end` may be one past the episode's
     /// last row: the stack of the final observation.
@@ -357,20 +361,29 @@ impl FrameStore {
         }
     }
 
-    /// Build the batch of samples `ids`, shifting obs and next obs by their own shifts (or not
-    /// at all with `None`). `with_next = false` skips the next observations (BPR needs none).
+    /// Build the batch of samples `ids` with the frames `frames` asks for, obs and next obs
+    /// shifted by their own shifts (or not at all with `None`).
     pub fn batch(
         &self,
         ids: &[usize],
         shifts: Option<(&[Shift], &[Shift])>,
         pad: usize,
-        with_next: bool,
+        frames: Frames,
     ) -> Batch {
         let b = ids.len();
         let obs_bytes = self.frame_bytes() * self.options.frame_stack;
+        let (with_obs, with_next) = match frames {
+            Frames::None => (false, false),
+            Frames::Obs => (true, false),
+            Frames::ObsAndNext => (true, true),
+        };
         let mut batch = Batch {
             size: b,
-            obs: vec![0; b * obs_bytes],
+            obs: if with_obs {
+                vec![0; b * obs_bytes]
+            } else {
+                Vec::new()
+            },
             next_obs: if with_next {
                 vec![0; b * obs_bytes]
             } else {
@@ -383,14 +396,16 @@ impl FrameStore {
         };
         let none = Shift::identity(pad);
         let shift_of = |j: usize| shifts.map_or((none, none), |(a, b)| (a[j], b[j]));
-        batch
-            .obs
-            .par_chunks_mut(obs_bytes)
-            .enumerate()
-            .for_each(|(j, out)| {
-                let (rows, _) = self.sample_frame_rows(ids[j]);
-                self.write_stack(&rows, shift_of(j).0, pad, out);
-            });
+        if with_obs {
+            batch
+                .obs
+                .par_chunks_mut(obs_bytes)
+                .enumerate()
+                .for_each(|(j, out)| {
+                    let (rows, _) = self.sample_frame_rows(ids[j]);
+                    self.write_stack(&rows, shift_of(j).0, pad, out);
+                });
+        }
         if with_next {
             batch
                 .next_obs

@@ -6,8 +6,9 @@ pub mod hdf5_shard;
 pub mod names;
 pub mod npz_episode;
 pub mod shard;
+pub mod tensors;
 pub mod writer;
 
 pub use augment::{random_shift_cpu, random_shift_tensor, sample_shifts, Shift};
-pub use frame_store::{Batch, FrameStore, StoreOptions};
+pub use frame_store::{Batch, FrameStore, Frames, StoreOptions};
 pub use names::{resolve_dataset, DatasetSpec, ShardFormat};

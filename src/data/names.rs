@@ -13,6 +13,39 @@ pub const LEVELS: [&str; 5] = [
     "medium_expert",
     "expert",
 ];
+/// A V-D4RL behaviour level, as `vbpr collect --level` takes it.
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "snake_case")]
+#[value(rename_all = "snake_case")]
+pub enum Level {
+    Random,
+    MediumReplay,
+    Medium,
+    MediumExpert,
+    Expert,
+}
+
+impl Level {
+    /// The name in dataset names and directories (`medium_expert`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Random => "random",
+            Self::MediumReplay => "medium_replay",
+            Self::Medium => "medium",
+            Self::MediumExpert => "medium_expert",
+            Self::Expert => "expert",
+        }
+    }
+}
+
+impl std::fmt::Display for Level {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 /// Distraction levels of the distracting datasets.
 pub const DISTRACTION_LEVELS: [&str; 3] = ["easy", "medium", "hard"];
 

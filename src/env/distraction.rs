@@ -204,6 +204,19 @@ impl Distraction {
     }
 }
 
+impl std::str::FromStr for Distraction {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::parse(s)
+    }
+}
+
+impl std::fmt::Display for Distraction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.label())
+    }
+}
+
 /// `--backgrounds`, else `$VBPR_BACKGROUNDS`.
 pub fn backgrounds_dir(flag: Option<PathBuf>) -> Option<PathBuf> {
     flag.or_else(|| {

@@ -1,10 +1,9 @@
 //! The real environment: DeepMind Control Suite through a Python subprocess (the env server),
-//! V-D4RL's distraction settings, and the two jobs built on it — collecting datasets and
-//! evaluating policies.
+//! V-D4RL's distraction settings, episodes and a pool of servers, and the `Policy` trait that
+//! acts in them. Evaluation and collection, which need to know every kind of policy, are in
+//! `crate::eval`.
 
-pub mod collect;
 pub mod distraction;
-pub mod eval;
 pub mod policy;
 pub mod rollout;
 pub mod server;

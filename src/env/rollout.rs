@@ -1,8 +1,8 @@
-//! Episodes in the env server, and a pool of servers that runs many of them in parallel.
-//! Each episode gets its own environment seed, so results do not depend on how many workers
-//! ran them or in which order.
+//! Episodes in the env server, and a pool of servers that runs many jobs in parallel. Each
+//! episode gets its own environment seed (`crate::rng::env_seed`), so results do not depend on
+//! how many workers ran them or in which order.
 
-use super::policy::{FrameStack, Policy, PolicyInput, PolicySpec};
+use super::policy::{FrameStack, Policy, PolicyInput};
 use super::server::{EnvServer, EnvSpec};
 use crate::data::writer::EpisodeRows;
 use anyhow::{anyhow, Result};
@@ -11,11 +11,6 @@ use std::sync::mpsc;
 
 /// Agent steps in a full DMC episode: 1000 physics steps at action repeat 2.
 pub const FULL_EPISODE_STEPS: usize = 500;
-
-/// The environment seed of episode `episode` of a run with seed `seed`.
-pub fn episode_seed(seed: u64, episode: u64) -> u64 {
-    seed * 10_000 + episode
-}
 
 #[derive(Clone, Debug)]
 pub struct Rollout {
@@ -146,34 +141,4 @@ pub fn run_jobs<J: Sync, S, T: Send>(
         first_error.map_or(Ok(()), Err)
     })
     .map_err(|e| anyhow!("{e:#}"))
-}
-
-/// Run one episode per job with `policy` (built once per worker): `run_jobs` for rollouts.
-#[allow(clippy::too_many_arguments)]
-pub fn run_pool<J: Sync>(
-    jobs: &[J],
-    workers: usize,
-    policy: &PolicySpec,
-    policy_seed: u64,
-    spec_of: impl Fn(&J) -> EnvSpec + Sync,
-    episode_of: impl Fn(&J) -> u64 + Sync,
-    max_steps: usize,
-    record: bool,
-    done: impl FnMut(usize, Rollout) -> Result<()>,
-) -> Result<()> {
-    run_jobs(
-        jobs,
-        workers,
-        spec_of,
-        || None::<Box<dyn Policy>>,
-        |pol, server, job| {
-            if pol.is_none() {
-                *pol = Some(policy.build(server.info.action_dim)?);
-            }
-            let p = pol.as_mut().unwrap();
-            p.begin_episode(policy_seed, episode_of(job));
-            run_episode(server, p.as_mut(), max_steps, record)
-        },
-        done,
-    )
 }

@@ -44,7 +44,10 @@ const STRIDES: [usize; 4] = [2, 1, 1, 1];
 
 fn contiguous_f32(t: &FlexTensor) -> FlexTensor {
     let t = t.to_contiguous();
-    assert!(t.as_slice::<f32>().is_some(), "the conv stack takes float32 tensors");
+    assert!(
+        t.as_slice::<f32>().is_some(),
+        "the conv stack takes float32 tensors"
+    );
     t
 }
 
@@ -106,15 +109,15 @@ fn run_forward(p: &Prepared) -> StackForward {
 }
 
 fn features_tensor(p: &Prepared, fwd: &StackForward) -> FlexTensor {
-    flex_tensor(
-        fwd.features.clone(),
-        vec![p.batch, p.shape.feature_len()],
-    )
+    flex_tensor(fwd.features.clone(), vec![p.batch, p.shape.feature_len()])
 }
 
 impl ConvStackOps for Flex {
     fn drq_conv_stack(i: StackInputs<Self>) -> FloatTensor<Self> {
-        let p = prepare(&i.pixels, [&i.w0, &i.b0, &i.w1, &i.b1, &i.w2, &i.b2, &i.w3, &i.b3]);
+        let p = prepare(
+            &i.pixels,
+            [&i.w0, &i.b0, &i.w1, &i.b1, &i.w2, &i.b2, &i.w3, &i.b3],
+        );
         let fwd = run_forward(&p);
         flex_tensor(fwd.features, vec![p.batch, p.shape.feature_len()])
     }
@@ -185,7 +188,10 @@ impl<C: CheckpointStrategy> ConvStackOps for Autodiff<Flex, C> {
             }
             OpsKind::UnTracked(prep) => {
                 let fwd = run_forward(&p);
-                prep.finish(flex_tensor(fwd.features, vec![p.batch, p.shape.feature_len()]))
+                prep.finish(flex_tensor(
+                    fwd.features,
+                    vec![p.batch, p.shape.feature_len()],
+                ))
             }
         }
     }
@@ -226,7 +232,11 @@ pub fn conv_features(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
     let param = |c: &Conv2d| {
         (
             c.weight.val().into_dispatch(),
-            c.bias.as_ref().expect("checked above").val().into_dispatch(),
+            c.bias
+                .as_ref()
+                .expect("checked above")
+                .val()
+                .into_dispatch(),
         )
     };
     let (w0, b0) = param(&convs[0]);

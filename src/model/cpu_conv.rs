@@ -59,6 +59,9 @@ impl StackShape {
     }
 }
 
+/// Per-layer weight and bias gradients (burn's layouts).
+pub type StackGrads = (Vec<Vec<f32>>, Vec<Vec<f32>>);
+
 /// The forward pass's outputs: features (B, feature_len) in NCHW-flatten order, and every
 /// layer's post-ReLU activations (NHWC, all samples), kept for the backward pass.
 pub struct StackForward {
@@ -121,7 +124,14 @@ fn im2col(x: &[f32], side_in: usize, cin: usize, stride: usize, side_out: usize,
 }
 
 /// The adjoint of `im2col`: scatter-add the columns' gradient back onto the input.
-fn col2im(dcol: &[f32], side_in: usize, cin: usize, stride: usize, side_out: usize, dx: &mut [f32]) {
+fn col2im(
+    dcol: &[f32],
+    side_in: usize,
+    cin: usize,
+    stride: usize,
+    side_out: usize,
+    dx: &mut [f32],
+) {
     let k = 9 * cin;
     let run = 3 * cin;
     dx.fill(0.0);
@@ -241,38 +251,52 @@ pub fn forward(
                 chunks[c].push(slice);
             }
         }
-        chunks
-            .into_par_iter()
-            .enumerate()
-            .for_each_init(
-                || Scratch::new(shape),
-                |scratch, (c, mut acts)| {
-                    let first = c * CHUNK;
-                    let n = (batch - first).min(CHUNK);
-                    for j in 0..n {
-                        let px = &pixels[(first + j) * sample_in..][..sample_in];
-                        normalized_nhwc(px, c0, s0, &mut scratch.a);
-                        for l in 0..shape.layers() {
-                            let (side_in, side_out) = (shape.side(l), shape.side(l + 1));
-                            let cin = shape.cin(l);
-                            let m = side_out * side_out;
-                            let k = 9 * cin;
-                            let input: &[f32] = if l == 0 {
-                                &scratch.a
-                            } else {
-                                &acts[l - 1][j * lens[l - 1]..][..lens[l - 1]]
-                            };
-                            im2col(input, side_in, cin, shape.strides[l], side_out, &mut scratch.col);
-                            let out = &mut acts[l][j * lens[l]..][..lens[l]];
-                            for row in out.chunks_exact_mut(cout) {
-                                row.copy_from_slice(biases[l]);
-                            }
-                            matmul(out, true, m, cout, k, &scratch.col, (k, 1), &wm[l], (cout, 1));
-                            out.iter_mut().for_each(|v| *v = v.max(0.0));
+        chunks.into_par_iter().enumerate().for_each_init(
+            || Scratch::new(shape),
+            |scratch, (c, mut acts)| {
+                let first = c * CHUNK;
+                let n = (batch - first).min(CHUNK);
+                for j in 0..n {
+                    let px = &pixels[(first + j) * sample_in..][..sample_in];
+                    normalized_nhwc(px, c0, s0, &mut scratch.a);
+                    for l in 0..shape.layers() {
+                        let (side_in, side_out) = (shape.side(l), shape.side(l + 1));
+                        let cin = shape.cin(l);
+                        let m = side_out * side_out;
+                        let k = 9 * cin;
+                        let input: &[f32] = if l == 0 {
+                            &scratch.a
+                        } else {
+                            &acts[l - 1][j * lens[l - 1]..][..lens[l - 1]]
+                        };
+                        im2col(
+                            input,
+                            side_in,
+                            cin,
+                            shape.strides[l],
+                            side_out,
+                            &mut scratch.col,
+                        );
+                        let out = &mut acts[l][j * lens[l]..][..lens[l]];
+                        for row in out.chunks_exact_mut(cout) {
+                            row.copy_from_slice(biases[l]);
                         }
+                        matmul(
+                            out,
+                            true,
+                            m,
+                            cout,
+                            k,
+                            &scratch.col,
+                            (k, 1),
+                            &wm[l],
+                            (cout, 1),
+                        );
+                        out.iter_mut().for_each(|v| *v = v.max(0.0));
                     }
-                },
-            );
+                }
+            },
+        );
     }
     // Features in NCHW-flatten order, as `flatten(1, 3)` of an NCHW map gives them.
     let last = activations.last().expect("at least one layer");
@@ -305,7 +329,7 @@ pub fn backward(
     weights: &[&[f32]],
     fwd: &StackForward,
     grad_features: &[f32],
-) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
+) -> StackGrads {
     let (c0, s0) = (shape.in_channels, shape.image_size);
     let sample_in = c0 * s0 * s0;
     let batch = pixels.len() / sample_in;
@@ -320,13 +344,14 @@ pub fn backward(
     let side_last = shape.side(layers);
     let plane_last = side_last * side_last;
     // One partial (dW as GEMM matrices, db) per chunk, summed in chunk order afterwards.
-    let partials: Vec<(Vec<Vec<f32>>, Vec<Vec<f32>>)> = (0..batch.div_ceil(CHUNK))
+    let partials: Vec<StackGrads> = (0..batch.div_ceil(CHUNK))
         .into_par_iter()
         .map_init(
             || Scratch::new(shape),
             |scratch, c| {
-                let mut dw: Vec<Vec<f32>> =
-                    (0..layers).map(|l| vec![0f32; shape.weight_len(l)]).collect();
+                let mut dw: Vec<Vec<f32>> = (0..layers)
+                    .map(|l| vec![0f32; shape.weight_len(l)])
+                    .collect();
                 let mut db: Vec<Vec<f32>> = (0..layers).map(|_| vec![0f32; cout]).collect();
                 let first = c * CHUNK;
                 let n = (batch - first).min(CHUNK);
@@ -365,13 +390,47 @@ pub fn backward(
                         } else {
                             &fwd.activations[l - 1][s * lens[l - 1]..][..lens[l - 1]]
                         };
-                        im2col(input, side_in, cin, shape.strides[l], side_out, &mut scratch.col);
+                        im2col(
+                            input,
+                            side_in,
+                            cin,
+                            shape.strides[l],
+                            side_out,
+                            &mut scratch.col,
+                        );
                         // dW += colᵀ · g   (K × M) · (M × C_out)
-                        matmul(&mut dw[l], true, k, cout, m, &scratch.col, (1, k), gl, (cout, 1));
+                        matmul(
+                            &mut dw[l],
+                            true,
+                            k,
+                            cout,
+                            m,
+                            &scratch.col,
+                            (1, k),
+                            gl,
+                            (cout, 1),
+                        );
                         if l > 0 {
                             // dcol = g · Wᵀ   (M × C_out) · (C_out × K), then back onto the input.
-                            matmul(&mut scratch.col, false, m, k, cout, gl, (cout, 1), &wm[l], (1, cout));
-                            col2im(&scratch.col, side_in, cin, shape.strides[l], side_out, &mut scratch.b);
+                            matmul(
+                                &mut scratch.col,
+                                false,
+                                m,
+                                k,
+                                cout,
+                                gl,
+                                (cout, 1),
+                                &wm[l],
+                                (1, cout),
+                            );
+                            col2im(
+                                &scratch.col,
+                                side_in,
+                                cin,
+                                shape.strides[l],
+                                side_out,
+                                &mut scratch.b,
+                            );
                             g[..lens[l - 1]].copy_from_slice(&scratch.b[..lens[l - 1]]);
                         }
                     }
@@ -380,7 +439,9 @@ pub fn backward(
             },
         )
         .collect();
-    let mut dw: Vec<Vec<f32>> = (0..layers).map(|l| vec![0f32; shape.weight_len(l)]).collect();
+    let mut dw: Vec<Vec<f32>> = (0..layers)
+        .map(|l| vec![0f32; shape.weight_len(l)])
+        .collect();
     let mut db: Vec<Vec<f32>> = (0..layers).map(|_| vec![0f32; cout]).collect();
     for (pw, pb) in &partials {
         for l in 0..layers {
@@ -447,10 +508,14 @@ mod tests {
     }
 
     fn f64s(v: &[Vec<f32>]) -> Vec<Vec<f64>> {
-        v.iter().map(|x| x.iter().map(|&y| y as f64).collect()).collect()
+        v.iter()
+            .map(|x| x.iter().map(|&y| y as f64).collect())
+            .collect()
     }
 
-    fn setup(batch: usize) -> (StackShape, Vec<f32>, Vec<Vec<f32>>, Vec<Vec<f32>>) {
+    type Setup = (StackShape, Vec<f32>, Vec<Vec<f32>>, Vec<Vec<f32>>);
+
+    fn setup(batch: usize) -> Setup {
         let shape = StackShape {
             in_channels: 3,
             image_size: 13,
@@ -516,7 +581,10 @@ mod tests {
                 wm[l][idx] -= h;
                 let fd = (loss(&wp, &b) - loss(&wm, &b)) / (2.0 * h);
                 let got = dw[l][idx] as f64;
-                assert!((got - fd).abs() < 1e-3 * (1.0 + fd.abs()), "dW{l}[{idx}]: {got} vs {fd}");
+                assert!(
+                    (got - fd).abs() < 1e-3 * (1.0 + fd.abs()),
+                    "dW{l}[{idx}]: {got} vs {fd}"
+                );
             }
             for idx in 0..4 {
                 let (mut bp, mut bm) = (b.clone(), b.clone());
@@ -524,7 +592,10 @@ mod tests {
                 bm[l][idx] -= h;
                 let fd = (loss(&w, &bp) - loss(&w, &bm)) / (2.0 * h);
                 let got = db[l][idx] as f64;
-                assert!((got - fd).abs() < 1e-3 * (1.0 + fd.abs()), "db{l}[{idx}]: {got} vs {fd}");
+                assert!(
+                    (got - fd).abs() < 1e-3 * (1.0 + fd.abs()),
+                    "db{l}[{idx}]: {got} vs {fd}"
+                );
             }
         }
     }

@@ -36,9 +36,8 @@ impl Canvas {
             return;
         }
         let i = (y as usize * self.w + x as usize) * 3;
-        for k in 0..3 {
-            self.px[i + k] =
-                (self.px[i + k] as f64 * (1.0 - alpha) + c[k] as f64 * alpha).round() as u8;
+        for (p, &ck) in self.px[i..i + 3].iter_mut().zip(c.iter()) {
+            *p = (*p as f64 * (1.0 - alpha) + ck as f64 * alpha).round() as u8;
         }
     }
     fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3]) {

@@ -4,6 +4,17 @@
 
 use rand::Rng;
 
+/// Mean and (population) standard deviation.
+pub fn mean_std(xs: &[f64]) -> (f64, f64) {
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = xs.len() as f64;
+    let mean = xs.iter().sum::<f64>() / n;
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+    (mean, var.sqrt())
+}
+
 pub fn mean(x: &[f64]) -> f64 {
     x.iter().sum::<f64>() / x.len() as f64
 }
@@ -86,7 +97,7 @@ pub fn bootstrap_from(x: &[f64], stat: Statistic, resamples: &[Vec<usize>]) -> E
 
 /// Resample indices drawn uniformly with replacement from the seeded generator.
 pub fn resample_indices(n: usize, count: usize, seed: u64) -> Vec<Vec<usize>> {
-    let mut rng = crate::rng::rng_for(seed, 12, 0);
+    let mut rng = crate::rng::rng_for(seed, crate::rng::stream::BOOTSTRAP, 0);
     (0..count)
         .map(|_| (0..n).map(|_| rng.random_range(0..n)).collect())
         .collect()

@@ -4,9 +4,8 @@
 //! learning curves as PNG, and wall-clock per phase. Partial sweeps report what exists and list
 //! what is missing.
 
-use super::stats::{bootstrap, Estimate, Statistic};
-use super::sweep::{dataset_level, SweepRun};
-use crate::env::eval::mean_std;
+use super::stats::{bootstrap, mean_std, Estimate, Statistic};
+use super::sweep::{dataset_level, RunKind, SweepRun};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -122,7 +121,7 @@ pub fn collect(dir: &Path) -> Result<Report> {
         .with_context(|| format!("{}: corrupt sweep.json", dir.display()))?;
     let mut results = Vec::new();
     let mut missing = Vec::new();
-    for run in runs.iter().filter(|r| r.kind == "train") {
+    for run in runs.iter().filter(|r| r.kind == RunKind::Train) {
         match read_run(run, run.needs.map(|k| &runs[k]))? {
             Some(r) => results.push(r),
             None => missing.push(format!("{} {} seed {}", run.dataset, run.method, run.seed)),
@@ -203,11 +202,8 @@ fn pairs(report: &Report) -> Vec<(String, String)> {
         .collect();
     methods
         .iter()
-        .filter_map(|m| {
-            methods
-                .contains(&format!("bpr+{m}").as_str())
-                .then(|| (m.to_string(), format!("bpr+{m}")))
-        })
+        .filter(|m| methods.contains(&format!("bpr+{m}").as_str()))
+        .map(|m| (m.to_string(), format!("bpr+{m}")))
         .collect()
 }
 

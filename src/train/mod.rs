@@ -1,9 +1,10 @@
-//! Training loops. `pretrain` is BPR's first stage; the agents (DrQ+BC, DrQ+CQL) build on the
-//! same checkpoint and batch helpers.
+//! Training loops, each a workspace (set up, loop, finish): `pretrain` (the representation
+//! objective) and `agent_loop` (an offline agent on the encoder), with the heads' feature batches
+//! in `features` the shared bookkeeping is `crate::schedule`.
 
 pub mod agent_loop;
-pub mod checkpoint;
+pub mod features;
 pub mod pretrain;
-pub mod tensors;
 
-pub use pretrain::{pretrain, PretrainArgs, PretrainSummary};
+pub use agent_loop::{train, EncoderChoice, TrainArgs, TrainSummary};
+pub use pretrain::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};

@@ -1,11 +1,14 @@
 //! `vbpr eval`: run a policy for N episodes in dm_control under each requested distraction,
 //! one JSONL line per episode as it finishes, then a summary table (mean ± std per mode).
 
-use super::distraction::Distraction;
-use super::policy::PolicySpec;
-use super::rollout::{episode_seed, run_pool, FULL_EPISODE_STEPS};
-use super::server::EnvSpec;
+use super::policy_spec::PolicySpec;
+use super::pool::{run_pool, Play};
+use crate::env::distraction::Distraction;
+use crate::env::rollout::FULL_EPISODE_STEPS;
+use crate::env::server::EnvSpec;
 use crate::metrics::JsonlWriter;
+use crate::report::stats::mean_std;
+use crate::rng::{check_episodes, episode_seed};
 use anyhow::Result;
 use serde::Serialize;
 use std::path::PathBuf;
@@ -64,18 +67,8 @@ pub struct EpisodeResult {
     pub policy: String,
 }
 
-/// Mean and (population) standard deviation.
-pub fn mean_std(xs: &[f64]) -> (f64, f64) {
-    if xs.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-    (mean, var.sqrt())
-}
-
 pub fn run_eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
+    check_episodes(args.seed, args.episodes)?;
     for d in &args.distractions {
         d.server_json(args.backgrounds.as_ref())?;
     }
@@ -88,11 +81,16 @@ pub fn run_eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
         .collect();
     let bar = (!args.quiet).then(|| crate::progress::bar(jobs.len() as u64, "episodes"));
     let mut results = Vec::new();
+    let play = Play {
+        workers: args.workers,
+        policy: &args.policy,
+        policy_seed: args.seed,
+        max_steps: args.max_steps,
+        record: false,
+    };
     let outcome = run_pool(
         &jobs,
-        args.workers,
-        &args.policy,
-        args.seed,
+        &play,
         |&(d, e)| {
             EnvSpec::vd4rl(
                 &args.task,
@@ -102,8 +100,6 @@ pub fn run_eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
             )
         },
         |&(_, e)| e,
-        args.max_steps,
-        false,
         |i, rollout| {
             let (d, e) = jobs[i];
             let dist = &args.distractions[d];

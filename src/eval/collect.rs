@@ -2,12 +2,15 @@
 //! shards (501 rows per full episode, reset row first) that `vbpr pretrain` reads, plus a
 //! dataset card. Shards are written as soon as their episodes are done.
 
-use super::distraction::{Distraction, DistractionMode};
-use super::eval::mean_std;
-use super::policy::PolicySpec;
-use super::rollout::{episode_seed, run_pool, FULL_EPISODE_STEPS};
-use super::server::EnvSpec;
+use super::policy_spec::PolicySpec;
+use super::pool::{run_pool, Play};
+use crate::data::names::Level;
 use crate::data::writer::{write_hdf5_shard, EpisodeRows};
+use crate::env::distraction::{Distraction, DistractionMode};
+use crate::env::rollout::FULL_EPISODE_STEPS;
+use crate::env::server::EnvSpec;
+use crate::report::stats::mean_std;
+use crate::rng::{check_episodes, episode_seed};
 use anyhow::{bail, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -21,7 +24,7 @@ pub struct CollectArgs {
     pub seed: u64,
     pub out: PathBuf,
     /// With a level, shards go to V-D4RL's layout under `out` (see `dataset_dir`).
-    pub level: Option<String>,
+    pub level: Option<Level>,
     pub shard_episodes: usize,
     pub workers: usize,
     pub max_steps: usize,
@@ -53,16 +56,16 @@ impl CollectArgs {
 pub fn dataset_dir(
     out: &Path,
     task: &str,
-    level: Option<&str>,
+    level: Option<Level>,
     distraction: &Distraction,
 ) -> Result<PathBuf> {
-    let Some(level) = level else {
+    let Some(level) = level.map(Level::name) else {
         return Ok(out.to_path_buf());
     };
     Ok(match distraction.mode {
         DistractionMode::None => out.join("main").join(task).join(level).join("84px"),
         DistractionMode::Train(d) => {
-            let (domain, _) = super::split_task(task)?;
+            let (domain, _) = crate::env::split_task(task)?;
             out.join("distracting")
                 .join(format!("{domain}_{level}"))
                 .join("84px")
@@ -77,7 +80,7 @@ pub fn dataset_dir(
 #[derive(Debug, serde::Serialize)]
 pub struct DatasetCard {
     pub task: String,
-    pub level: Option<String>,
+    pub level: Option<Level>,
     pub policy: String,
     pub noise: Option<f64>,
     pub distraction: String,
@@ -95,13 +98,9 @@ pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
     if args.episodes == 0 || args.shard_episodes == 0 {
         bail!("--episodes and --shard-episodes must be at least 1");
     }
+    check_episodes(args.seed, args.episodes)?;
     args.distraction.server_json(args.backgrounds.as_ref())?;
-    let dir = dataset_dir(
-        &args.out,
-        &args.task,
-        args.level.as_deref(),
-        &args.distraction,
-    )?;
+    let dir = dataset_dir(&args.out, &args.task, args.level, &args.distraction)?;
     std::fs::create_dir_all(&dir)?;
     let jobs: Vec<u64> = (0..args.episodes as u64).collect();
     let bar = (!args.quiet).then(|| crate::progress::bar(jobs.len() as u64, "episodes"));
@@ -110,11 +109,16 @@ pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
     let mut shards = Vec::new();
     let (mut transitions, mut next_shard) = (0usize, 0usize);
     let n_shards = args.episodes.div_ceil(args.shard_episodes);
+    let play = Play {
+        workers: args.workers,
+        policy: &args.policy,
+        policy_seed: args.seed,
+        max_steps: args.max_steps,
+        record: true,
+    };
     let outcome = run_pool(
         &jobs,
-        args.workers,
-        &args.policy,
-        args.seed,
+        &play,
         |&e| {
             EnvSpec::vd4rl(
                 &args.task,
@@ -124,8 +128,6 @@ pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
             )
         },
         |&e| e,
-        args.max_steps,
-        true,
         |i, rollout| {
             returns[i] = rollout.episode_return;
             transitions += rollout.length;
@@ -162,7 +164,7 @@ pub fn run_collect(args: &CollectArgs) -> Result<DatasetCard> {
     let (return_mean, return_std) = mean_std(&returns);
     let card = DatasetCard {
         task: args.task.clone(),
-        level: args.level.clone(),
+        level: args.level,
         policy: args.policy.name(),
         noise: args.policy.noise(),
         distraction: args.distraction.label(),
@@ -190,22 +192,26 @@ pub fn run_collect_from_behaviour(
     run: &Path,
     noise: f64,
 ) -> Result<DatasetCard> {
-    use crate::behaviour::{level_checkpoint, replay_checkpoints};
-    let Some(level) = args.level.as_deref() else {
+    use crate::behaviour::levels::{level_checkpoint, replay_checkpoints};
+    let Some(level) = args.level else {
         bail!(
             "{}: collecting from a behaviour run needs --level (medium, expert, medium_expert or medium_replay)",
             run.display()
         );
     };
     let parts: Vec<(PathBuf, usize)> = match level {
-        "medium" | "expert" => vec![(level_checkpoint(run, level)?, args.episodes)],
-        "medium_expert" => vec![
-            (level_checkpoint(run, "medium")?, args.episodes / 2),
-            (level_checkpoint(run, "expert")?, args.episodes - args.episodes / 2),
+        Level::Medium | Level::Expert => vec![(level_checkpoint(run, level)?, args.episodes)],
+        Level::MediumExpert => vec![
+            (level_checkpoint(run, Level::Medium)?, args.episodes / 2),
+            (
+                level_checkpoint(run, Level::Expert)?,
+                args.episodes - args.episodes / 2,
+            ),
         ],
-        "medium_replay" => spread_episodes(replay_checkpoints(run)?, args.episodes),
-        other => bail!(
-            "level '{other}' cannot be collected from a behaviour run (medium, expert, medium_expert, medium_replay)"
+        Level::MediumReplay => spread_episodes(replay_checkpoints(run)?, args.episodes),
+        Level::Random => bail!(
+            "{}: level random is collected with --policy random, not from a behaviour run",
+            run.display()
         ),
     };
     let mut cards = Vec::new();
@@ -232,7 +238,7 @@ pub fn run_collect_from_behaviour(
         / n as f64;
     let card = DatasetCard {
         task: args.task.clone(),
-        level: args.level.clone(),
+        level: args.level,
         policy: cards
             .iter()
             .map(|c| c.policy.clone())
@@ -249,12 +255,7 @@ pub fn run_collect_from_behaviour(
         shards: cards.iter().flat_map(|c| c.shards.clone()).collect(),
         vbpr_version: crate::version().to_string(),
     };
-    let dir = dataset_dir(
-        &args.out,
-        &args.task,
-        args.level.as_deref(),
-        &args.distraction,
-    )?;
+    let dir = dataset_dir(&args.out, &args.task, args.level, &args.distraction)?;
     crate::config::write_json(&dir.join("dataset_card.json"), &card)?;
     Ok(card)
 }

@@ -1,0 +1,367 @@
+//! The agent: its networks, optimizers and hyperparameters, bound when it is built, and one
+//! update in V-D4RL's order — critic (and, from scratch, the encoder through the critic loss),
+//! then the actor on the updated critic, then the target critic's Polyak step.
+//!
+//! `update(batch, step, rng)` is all a training loop calls; the σ of the exploration schedule
+//! comes from the step, the action noise from the update's own generator, so the same seed gives
+//! the same update on any backend.
+
+use super::config::AgentConfig;
+use super::drqbc::{self, CriticLoss, FeatureBatch};
+use super::drqcql::{self, CqlNoise, CqlSettings};
+use super::networks::{normal_noise, polyak, uniform_noise, SigmaSchedule};
+use super::{bc, Actor, Algo, Critic, HeadsConfig};
+use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
+use crate::model::{Encoder, EncoderConfig};
+use crate::rng::{rng_for, stream};
+use anyhow::Result;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Where the heads' features come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReprKind {
+    /// The pretrained 256-d encoder, frozen.
+    Frozen,
+    /// The pretrained convolutions, frozen; each head trains its own trunk.
+    FrozenConv,
+    /// A fresh encoder trained by the critic loss (V-D4RL's DrQ+BC).
+    Scratch,
+}
+
+impl ReprKind {
+    pub fn heads(self, enc: &EncoderConfig, cfg: &AgentConfig, action_dim: usize) -> HeadsConfig {
+        let (input_dim, trunk_dim) = match self {
+            ReprKind::Frozen => (enc.feature_dim, None),
+            _ => (enc.repr_dim(), Some(cfg.trunk_dim)),
+        };
+        HeadsConfig {
+            input_dim,
+            trunk_dim,
+            hidden_dim: cfg.hidden_dim,
+            action_dim,
+        }
+    }
+    pub fn frozen(self) -> bool {
+        self != ReprKind::Scratch
+    }
+}
+
+/// Features of raw pixels for the heads; frozen encoders give detached features.
+pub fn features(encoder: &Encoder, kind: ReprKind, pixels: Tensor<4>) -> Tensor<2> {
+    match kind {
+        ReprKind::Frozen => encoder.forward(pixels).detach(),
+        ReprKind::FrozenConv => encoder.conv_features(pixels).detach(),
+        ReprKind::Scratch => encoder.conv_features(pixels),
+    }
+}
+
+/// Per-update statistics as tensors (read back only when logged).
+pub struct UpdateStats {
+    pub critic_loss: Option<Tensor<1>>,
+    pub actor_loss: Tensor<1>,
+    pub q_mean: Option<Tensor<1>>,
+    pub lambda: Option<Tensor<1>>,
+    pub sigma: f64,
+}
+
+/// The action noise of one update, drawn on the CPU from the update's generator.
+pub struct UpdateNoise {
+    pub next: Tensor<2>,
+    pub actor: Tensor<2>,
+    pub cql: Option<CqlNoise>,
+}
+
+impl UpdateNoise {
+    pub fn draw(
+        rng: &mut impl rand::Rng,
+        b: usize,
+        a: usize,
+        cql_samples: Option<usize>,
+        device: &Device,
+    ) -> Self {
+        let next = normal_noise(rng, b, a, device);
+        let actor = normal_noise(rng, b, a, device);
+        let cql = cql_samples.map(|k| CqlNoise {
+            random_actions: uniform_noise(rng, b * k, a, -1.0, 1.0, device),
+            current: normal_noise(rng, b * k, a, device),
+            next: normal_noise(rng, b * k, a, device),
+        });
+        UpdateNoise { next, actor, cql }
+    }
+}
+
+/// The agent's hyperparameters, bound at construction.
+#[derive(Clone, Debug)]
+struct Settings {
+    lr: f64,
+    tau: f64,
+    alpha: f64,
+    sigma: SigmaSchedule,
+    sigma_clip: f64,
+    cql: Option<CqlSettings>,
+}
+
+/// The trainable parts of an agent, their optimizers and settings.
+pub struct Agent {
+    pub kind: ReprKind,
+    pub algo: Algo,
+    pub encoder: Encoder,
+    pub actor: Actor,
+    pub critic: Critic,
+    pub target: Critic,
+    action_dim: usize,
+    settings: Settings,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    encoder_opt: ModuleOptimizer,
+    device: Device,
+}
+
+impl Agent {
+    /// Heads initialised from the run seed; a frozen encoder is taken out of the graph.
+    pub fn new(
+        kind: ReprKind,
+        encoder: Encoder,
+        heads: &HeadsConfig,
+        cfg: &AgentConfig,
+        device: &Device,
+    ) -> Self {
+        let mut rng = rng_for(cfg.seed, stream::INIT, 1);
+        let actor = Actor::new(heads, &mut rng, device);
+        let critic = Critic::new(heads, &mut rng, device);
+        let target = critic.clone().no_grad();
+        let encoder = if kind.frozen() {
+            encoder.no_grad()
+        } else {
+            encoder
+        };
+        let adam = || AdamConfig::new().init();
+        Agent {
+            kind,
+            algo: cfg.algo,
+            encoder,
+            actor,
+            critic,
+            target,
+            action_dim: heads.action_dim,
+            settings: Settings {
+                lr: cfg.lr,
+                tau: cfg.tau,
+                alpha: cfg.alpha,
+                sigma: cfg.sigma,
+                sigma_clip: cfg.sigma_clip,
+                cql: (cfg.algo == Algo::Drqcql).then_some(cfg.cql),
+            },
+            actor_opt: adam(),
+            critic_opt: adam(),
+            encoder_opt: adam(),
+            device: device.clone(),
+        }
+    }
+
+    /// The noise one update of a batch of `b` samples draws.
+    pub fn draw_noise(&self, rng: &mut impl rand::Rng, b: usize) -> UpdateNoise {
+        let cql_samples = self.settings.cql.map(|c| c.num_samples);
+        UpdateNoise::draw(rng, b, self.action_dim, cql_samples, &self.device)
+    }
+
+    /// The losses of one update at `step` (no parameter change): what the golden tests check.
+    pub fn losses(&self, batch: &FeatureBatch, step: u64, noise: UpdateNoise) -> UpdateStats {
+        let sigma = self.settings.sigma.at(step);
+        match self.algo {
+            Algo::Bc => UpdateStats {
+                critic_loss: None,
+                actor_loss: self.bc_loss(batch, sigma, noise.actor),
+                q_mean: None,
+                lambda: None,
+                sigma,
+            },
+            Algo::Drqbc | Algo::Drqcql => {
+                let c = self.critic_loss(batch, sigma, noise.next, noise.cql);
+                let (actor_loss, lambda) = self.actor_loss(batch, sigma, noise.actor);
+                UpdateStats {
+                    critic_loss: Some(c.loss),
+                    actor_loss,
+                    q_mean: Some(c.q1.mean()),
+                    lambda,
+                    sigma,
+                }
+            }
+        }
+    }
+
+    fn bc_loss(&self, batch: &FeatureBatch, sigma: f64, noise: Tensor<2>) -> Tensor<1> {
+        bc::actor_loss(
+            &self.actor,
+            batch.features.clone(),
+            batch.action.clone(),
+            sigma,
+            self.settings.sigma_clip,
+            noise,
+        )
+    }
+
+    fn critic_loss(
+        &self,
+        batch: &FeatureBatch,
+        sigma: f64,
+        next: Tensor<2>,
+        cql: Option<CqlNoise>,
+    ) -> CriticLoss {
+        let clip = self.settings.sigma_clip;
+        match (&self.settings.cql, cql) {
+            (Some(settings), Some(noise)) => drqcql::critic_loss(
+                &self.critic,
+                &self.target,
+                &self.actor,
+                batch,
+                sigma,
+                clip,
+                settings,
+                next,
+                noise,
+            ),
+            _ => drqbc::critic_loss(
+                &self.critic,
+                &self.target,
+                &self.actor,
+                batch,
+                sigma,
+                clip,
+                next,
+            ),
+        }
+    }
+
+    fn actor_loss(
+        &self,
+        batch: &FeatureBatch,
+        sigma: f64,
+        noise: Tensor<2>,
+    ) -> (Tensor<1>, Option<Tensor<1>>) {
+        let clip = self.settings.sigma_clip;
+        match self.algo {
+            Algo::Drqcql => (
+                drqcql::actor_loss(
+                    &self.actor,
+                    &self.critic,
+                    batch.features.clone(),
+                    sigma,
+                    clip,
+                    noise,
+                ),
+                None,
+            ),
+            _ => {
+                let (loss, lambda) = drqbc::actor_loss(
+                    &self.actor,
+                    &self.critic,
+                    batch.features.clone(),
+                    batch.action.clone(),
+                    sigma,
+                    clip,
+                    self.settings.alpha,
+                    noise,
+                );
+                (loss, Some(lambda))
+            }
+        }
+    }
+
+    /// One gradient update of every trainable part at `step`, its noise drawn from `rng`.
+    pub fn update(
+        &mut self,
+        batch: &FeatureBatch,
+        step: u64,
+        rng: &mut impl rand::Rng,
+    ) -> UpdateStats {
+        let noise = self.draw_noise(rng, batch.action.dims()[0]);
+        let sigma = self.settings.sigma.at(step);
+        let lr = self.settings.lr;
+        let train_encoder = !self.kind.frozen();
+        match self.algo {
+            Algo::Bc => {
+                let loss = self.bc_loss(batch, sigma, noise.actor);
+                let mut grads = loss.backward();
+                let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
+                self.actor = self.actor_opt.step(lr, self.actor.clone(), actor_grads);
+                if train_encoder {
+                    let g = GradientsParams::from_module(&mut grads, &self.encoder);
+                    self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
+                }
+                UpdateStats {
+                    critic_loss: None,
+                    actor_loss: loss,
+                    q_mean: None,
+                    lambda: None,
+                    sigma,
+                }
+            }
+            Algo::Drqbc | Algo::Drqcql => {
+                let c = self.critic_loss(batch, sigma, noise.next, noise.cql);
+                let mut grads = c.loss.backward();
+                let critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
+                self.critic = self.critic_opt.step(lr, self.critic.clone(), critic_grads);
+                if train_encoder {
+                    let g = GradientsParams::from_module(&mut grads, &self.encoder);
+                    self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
+                }
+                let (actor_loss, lambda) = self.actor_loss(batch, sigma, noise.actor);
+                let mut grads = actor_loss.backward();
+                let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
+                self.actor = self.actor_opt.step(lr, self.actor.clone(), actor_grads);
+                self.target = polyak(self.target.clone(), &self.critic, self.settings.tau);
+                UpdateStats {
+                    critic_loss: Some(c.loss.detach()),
+                    actor_loss: actor_loss.detach(),
+                    q_mean: Some(c.q1.mean().detach()),
+                    lambda,
+                    sigma,
+                }
+            }
+        }
+    }
+
+    /// Features of `features` at the representation's penultimate layer that ζ is measured on:
+    /// the critic's (Q1's last hidden layer on state-action pairs), or the actor's for BC.
+    pub fn penultimate(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        match self.algo {
+            Algo::Bc => self
+                .actor
+                .policy
+                .penultimate(super::networks::apply_trunk(&self.actor.trunk, features)),
+            _ => self.critic.penultimate(features, action),
+        }
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        save_module(&self.actor, dir, "actor")?;
+        save_module(&self.critic, dir, "critic")?;
+        save_module(&self.target, dir, "target")?;
+        save_optim(&self.actor_opt, dir, "actor")?;
+        save_optim(&self.critic_opt, dir, "critic")?;
+        if !self.kind.frozen() {
+            save_module(&self.encoder, dir, "encoder")?;
+            save_optim(&self.encoder_opt, dir, "encoder")?;
+        }
+        Ok(())
+    }
+
+    pub fn load(mut self, dir: &Path) -> Result<Self> {
+        self.actor = load_module(self.actor, dir, "actor")?;
+        self.critic = load_module(self.critic, dir, "critic")?;
+        self.target = load_module(self.target, dir, "target")?.no_grad();
+        self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
+        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
+        if !self.kind.frozen() {
+            self.encoder = load_module(self.encoder, dir, "encoder")?;
+            self.encoder_opt = load_optim(self.encoder_opt, dir, "encoder")?;
+        }
+        Ok(self)
+    }
+}

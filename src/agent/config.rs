@@ -1,0 +1,81 @@
+//! Agent settings: `configs/<algo>.json` are the defaults (V-D4RL's settings; see
+//! `tests/agents.rs::shipped_configs_parse_and_match_v_d4rl`), a `--config` file overrides keys.
+
+use super::drqcql::CqlSettings;
+use super::networks::SigmaSchedule;
+use super::Algo;
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentConfig {
+    pub algo: Algo,
+    /// Gradient updates (V-D4RL counts loop steps: 1.1M steps = 550k updates).
+    pub steps: u64,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub seed: u64,
+    pub nstep: usize,
+    pub gamma: f32,
+    /// Polyak rate of the target critic.
+    pub tau: f64,
+    /// TD3+BC's α: λ = α / mean|Q|.
+    pub alpha: f64,
+    pub sigma: SigmaSchedule,
+    pub sigma_clip: f64,
+    pub hidden_dim: usize,
+    /// Trunk width when the heads sit on conv features.
+    pub trunk_dim: usize,
+    pub augment: bool,
+    pub pad: usize,
+    pub cql: CqlSettings,
+    /// Evaluate every K updates (0 = never); also at update 0 and at the end.
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    pub eval_distractions: Vec<String>,
+    pub eval_max_steps: usize,
+    pub log_every: u64,
+    pub zeta_every: u64,
+    pub zeta_batch: usize,
+    pub zeta_epsilon: f64,
+    pub checkpoint_every: u64,
+    /// Cache frozen 256-d features when there is no augmentation.
+    pub cache_features: bool,
+}
+
+impl AgentConfig {
+    /// The shipped defaults of an algorithm.
+    pub fn defaults(algo: Algo) -> Self {
+        crate::config::defaults(algo.name())
+    }
+
+    /// The shipped defaults of `algo`, overridden by the keys of `file`.
+    pub fn load(algo: Algo, file: Option<&Path>) -> Result<Self> {
+        let cfg: Self = crate::config::load(algo.name(), file)?;
+        if cfg.algo != algo {
+            bail!(
+                "{}: config is for algo {}, not {}",
+                file.map_or("config".into(), |p| p.display().to_string()),
+                cfg.algo.name(),
+                algo.name()
+            );
+        }
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.batch_size == 0
+            || self.log_every == 0
+            || self.checkpoint_every == 0
+            || self.zeta_every == 0
+        {
+            bail!("batch_size, log_every, checkpoint_every and zeta_every must be at least 1");
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            bail!("lr must be a positive number, got {}", self.lr);
+        }
+        Ok(())
+    }
+}

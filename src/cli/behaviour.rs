@@ -1,0 +1,110 @@
+//! `vbpr behaviour train`.
+
+use super::args::set;
+use crate::behaviour::{ars, sac};
+use crate::device::DeviceChoice;
+use anyhow::Result;
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Subcommand, Clone, Debug, PartialEq)]
+pub enum BehaviourCommand {
+    /// Train a behaviour policy (ARS or SAC) on state through the env server; no rendering.
+    Train(BehaviourTrainCmd),
+}
+
+/// Which behaviour learner.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BehaviourAlgo {
+    /// Augmented Random Search: a linear policy, fits a 2-core CPU.
+    Ars,
+    /// SAC, V-D4RL's generator: MLP policy; a GPU or long runs.
+    Sac,
+}
+
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct BehaviourTrainCmd {
+    #[arg(long)]
+    pub task: String,
+    #[arg(long, value_enum, default_value_t = BehaviourAlgo::Ars)]
+    pub algo: BehaviourAlgo,
+    /// ARS iterations, or SAC agent steps.
+    #[arg(long)]
+    pub budget: Option<u64>,
+    /// JSON config overriding configs/ars.json or configs/sac.json.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// SAC's compute device (its MLPs are small: cpu is often fastest).
+    #[arg(long, value_enum, default_value_t = DeviceChoice::Cpu)]
+    pub device: DeviceChoice,
+    #[arg(long)]
+    pub workers: Option<usize>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub resume: bool,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl BehaviourCommand {
+    pub fn run(&self) -> Result<()> {
+        match self {
+            Self::Train(cmd) => cmd.run(),
+        }
+    }
+}
+
+impl BehaviourTrainCmd {
+    pub fn run(&self) -> Result<()> {
+        let lines = match self.algo {
+            BehaviourAlgo::Ars => {
+                let mut cfg = ars::ArsConfig::load(self.config.as_deref())?;
+                set(&mut cfg.iterations, self.budget);
+                set(&mut cfg.workers, self.workers);
+                set(&mut cfg.seed, self.seed);
+                ars::train(&ars::ArsArgs {
+                    task: self.task.clone(),
+                    config: cfg,
+                    out: self.out.clone(),
+                    resume: self.resume,
+                    quiet: self.quiet,
+                })?
+            }
+            BehaviourAlgo::Sac => {
+                let mut cfg = sac::SacConfig::load(self.config.as_deref())?;
+                set(&mut cfg.steps, self.budget);
+                set(&mut cfg.workers, self.workers);
+                set(&mut cfg.seed, self.seed);
+                sac::train(&sac::SacArgs {
+                    task: self.task.clone(),
+                    config: cfg,
+                    device: self.device,
+                    out: self.out.clone(),
+                    resume: self.resume,
+                    quiet: self.quiet,
+                })?
+            }
+        };
+        if let Some(last) = lines.iter().rev().find(|l| l.eval_return.is_some()) {
+            println!(
+                "{} on {}: iteration {} eval return {:.1} after {} agent steps, {:.0} s",
+                match self.algo {
+                    BehaviourAlgo::Ars => "ars",
+                    BehaviourAlgo::Sac => "sac",
+                },
+                self.task,
+                last.iteration,
+                last.eval_return.unwrap_or(f64::NAN),
+                last.agent_steps,
+                last.wall_s
+            );
+        }
+        if let Some(p) = crate::behaviour::final_policy_file(&self.out) {
+            println!("policy in {}", p.display());
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,45 @@
+//! `vbpr bench`.
+
+use crate::device::DeviceChoice;
+use anyhow::Result;
+use clap::Args;
+
+/// Speed figures: BPR updates/s per device and batch size, dataset load speed, env server.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct BenchCmd {
+    /// Comma-separated: cpu, gpu.
+    #[arg(long, value_enum, value_delimiter = ',', default_value = "cpu")]
+    pub devices: Vec<DeviceChoice>,
+    #[arg(long, value_delimiter = ',', default_value = "32,256")]
+    pub batch_sizes: Vec<usize>,
+    #[arg(long, default_value_t = 2)]
+    pub warmup: u64,
+    #[arg(long, default_value_t = 5)]
+    pub steps: u64,
+    #[arg(long, default_value_t = 4)]
+    pub load_shards: usize,
+    /// Comma-separated dm_control tasks to time the env server on (e.g. cheetah_run,walker_walk).
+    #[arg(long, value_delimiter = ',')]
+    pub env_tasks: Vec<String>,
+    #[arg(long, default_value_t = 100)]
+    pub env_steps: usize,
+    /// Only the load and env benchmarks.
+    #[arg(long)]
+    pub skip_bpr: bool,
+}
+
+impl BenchCmd {
+    pub fn run(&self) -> Result<()> {
+        crate::bench::run(&crate::bench::BenchArgs {
+            devices: self.devices.clone(),
+            batch_sizes: self.batch_sizes.clone(),
+            warmup: self.warmup,
+            steps: self.steps,
+            load_shards: self.load_shards,
+            env_tasks: self.env_tasks.clone(),
+            env_steps: self.env_steps,
+            skip_bpr: self.skip_bpr,
+        })?;
+        Ok(())
+    }
+}

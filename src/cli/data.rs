@@ -1,0 +1,151 @@
+//! Data commands: `vbpr inspect`, `vbpr synth`, `vbpr collect`.
+
+use super::args::DataArgs;
+use crate::data::names::Level;
+use crate::env::distraction::backgrounds_dir;
+use crate::env::Distraction;
+use crate::eval::collect::{self, CollectArgs};
+use crate::eval::PolicySpec;
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+/// Load a dataset and print what it holds.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct InspectCmd {
+    #[command(flatten)]
+    pub data: DataArgs,
+}
+
+impl InspectCmd {
+    pub fn run(&self) -> Result<()> {
+        let spec = crate::data::resolve_dataset(&self.data.dataset, self.data.data_dir.as_deref())?;
+        let (store, report) =
+            crate::data::FrameStore::load(&spec.files, spec.format, Default::default())?;
+        println!(
+            "{}: {} shard(s), format {:?}, task {}",
+            spec.dir.display(),
+            spec.files.len(),
+            spec.format,
+            spec.task.as_deref().unwrap_or("?")
+        );
+        println!("{report}");
+        println!(
+            "frame {:?}, action dim {}",
+            store.frame_shape(),
+            store.action_dim()
+        );
+        Ok(())
+    }
+}
+
+/// Write the built-in synthetic dataset (V-D4RL 84px layout) to a directory.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct SynthCmd {
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 2)]
+    pub shards: usize,
+    #[arg(long, default_value_t = 4)]
+    pub episodes_per_shard: usize,
+    #[arg(long, default_value_t = 101)]
+    pub rows_per_episode: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl SynthCmd {
+    pub fn run(&self) -> Result<()> {
+        let spec = crate::synthetic::SyntheticSpec {
+            shards: self.shards,
+            episodes_per_shard: self.episodes_per_shard,
+            rows_per_episode: self.rows_per_episode,
+            seed: self.seed,
+            ..Default::default()
+        };
+        let files = crate::synthetic::write_synthetic_dataset(&self.out, &spec)?;
+        println!("wrote {} shard(s) to {}", files.len(), self.out.display());
+        Ok(())
+    }
+}
+
+/// Roll out a policy in dm_control and write V-D4RL 84px HDF5 shards plus a dataset card.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct CollectCmd {
+    /// dm_control task, e.g. cheetah_run.
+    #[arg(long)]
+    pub task: String,
+    /// random, zero, a `vbpr train` run directory, or a behaviour run DIR[:checkpoint].
+    #[arg(long)]
+    pub policy: String,
+    #[arg(long)]
+    pub episodes: usize,
+    /// none, or train:<level>[:kinds] (kinds joined by +: color+camera+background).
+    #[arg(long, default_value = "none")]
+    pub distraction: Distraction,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Write into V-D4RL's layout under --out (main/<task>/<level>/84px); from a behaviour run,
+    /// also picks its checkpoints (expert = final, medium = closest to half of expert, …).
+    #[arg(long, value_enum)]
+    pub level: Option<Level>,
+    #[arg(long, default_value_t = 250)]
+    pub shard_episodes: usize,
+    #[arg(long, default_value_t = 1)]
+    pub workers: usize,
+    /// Agent steps per episode (a full DMC episode is 500).
+    #[arg(long, default_value_t = 500)]
+    pub max_steps: usize,
+    /// Folder of background images (DAVIS layout); else $VBPR_BACKGROUNDS.
+    #[arg(long)]
+    pub backgrounds: Option<PathBuf>,
+    /// Gaussian action noise for a behaviour policy.
+    #[arg(long, default_value_t = 0.0)]
+    pub noise: f64,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl CollectCmd {
+    pub fn run(&self) -> Result<()> {
+        let policy = PolicySpec::parse_with_noise(&self.policy, self.noise);
+        let args = CollectArgs {
+            distraction: self.distraction.clone(),
+            seed: self.seed,
+            level: self.level,
+            shard_episodes: self.shard_episodes,
+            workers: self.workers,
+            max_steps: self.max_steps,
+            backgrounds: backgrounds_dir(self.backgrounds.clone()),
+            quiet: self.quiet,
+            ..CollectArgs::new(&self.task, policy, self.episodes, self.out.clone())
+        };
+        let run = PathBuf::from(&self.policy);
+        let behaviour_run = crate::behaviour::final_policy_file(&run).is_some();
+        // A behaviour run with a level picks its checkpoints (see run_collect_from_behaviour).
+        let by_level = behaviour_run
+            && matches!(
+                self.level,
+                Some(Level::Medium | Level::Expert | Level::MediumExpert | Level::MediumReplay)
+            );
+        let card = if by_level {
+            collect::run_collect_from_behaviour(&args, &run, self.noise)?
+        } else {
+            collect::run_collect(&args)?
+        };
+        println!(
+            "collected {} episodes ({} transitions) of {} with {}: return {:.1} ± {:.1}",
+            card.episodes,
+            card.transitions,
+            card.task,
+            card.policy,
+            card.return_mean,
+            card.return_std
+        );
+        let dir = collect::dataset_dir(&args.out, &self.task, args.level, &args.distraction)?;
+        println!("shards in {}", dir.display());
+        Ok(())
+    }
+}

@@ -1,0 +1,94 @@
+//! `vbpr pretrain`.
+
+use super::args::{set, DataArgs, RunArgs};
+use crate::config::BudgetName;
+use crate::train::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+/// Pretrain an encoder on a dataset with a representation objective (BPR by default).
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct PretrainCmd {
+    #[command(flatten)]
+    pub data: DataArgs,
+    /// JSON config overriding configs/pretrain.json's keys.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// A budget preset from configs/budgets.json: sets --steps.
+    #[arg(long, value_enum)]
+    pub budget: Option<BudgetName>,
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    #[arg(long)]
+    pub lr: Option<f64>,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+impl PretrainCmd {
+    /// The resolved settings: shipped defaults, then the config file, the budget and the flags.
+    pub fn config(&self) -> Result<PretrainConfig> {
+        let mut cfg = PretrainConfig::load(self.config.as_deref())?;
+        if let Some(b) = self.budget {
+            cfg.steps = b.budget().bpr_steps;
+        }
+        set(&mut cfg.steps, self.steps);
+        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.lr, self.lr);
+        set(&mut cfg.seed, self.run.seed);
+        Ok(cfg)
+    }
+
+    pub fn run(&self) -> Result<()> {
+        let summary = pretrain(PretrainArgs {
+            dataset: self.data.dataset.clone(),
+            data_dir: self.data.data_dir.clone(),
+            config: self.config()?,
+            device: self.run.device,
+            out: self.run.out.clone(),
+            resume: self.run.resume,
+            quiet: self.run.quiet,
+        })?;
+        print_summary(&summary);
+        Ok(())
+    }
+
+    /// The arguments after `vbpr` that parse back into this command (used by `vbpr sweep`).
+    pub fn argv(&self) -> Vec<String> {
+        let mut v = vec!["pretrain".to_string()];
+        v.extend(self.data.argv());
+        if let Some(c) = &self.config {
+            v.extend(["--config".into(), c.display().to_string()]);
+        }
+        if let Some(b) = self.budget {
+            v.extend(["--budget".into(), b.key().into()]);
+        }
+        for (flag, value) in [
+            ("--steps", self.steps.map(|x| x.to_string())),
+            ("--batch-size", self.batch_size.map(|x| x.to_string())),
+            ("--lr", self.lr.map(|x| x.to_string())),
+        ] {
+            if let Some(x) = value {
+                v.extend([flag.to_string(), x]);
+            }
+        }
+        v.extend(self.run.argv());
+        v
+    }
+}
+
+fn print_summary(s: &PretrainSummary) {
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+    println!("pretraining: {} updates on {}", s.steps, s.device);
+    println!(
+        "  loss {} -> {}   effective dim {}   {:.2} updates/s",
+        fmt(s.first_loss),
+        fmt(s.final_loss),
+        s.final_zeta.map_or("-".into(), |z| z.to_string()),
+        s.updates_per_s
+    );
+    println!("  results in {}", s.out_dir.display());
+}

@@ -1,0 +1,453 @@
+//! `vbpr sweep`: a grid of datasets × methods × seeds (each run evaluated on its eval modes),
+//! run as separate `vbpr` processes, `--jobs` at once. Pretraining is shared by every method on
+//! the same dataset and seed that uses the same objective. A run whose `summary.json` exists is
+//! finished and skipped, so an interrupted sweep resumes where it stopped (unfinished runs resume
+//! from their own checkpoints). `--emit slurm` writes the same commands as sbatch arrays.
+//!
+//! Runs are built as typed commands (`PretrainCmd`, `TrainCmd`) and rendered to arguments by
+//! those commands themselves, which parse back into the same values (tested), so a renamed flag
+//! cannot silently break a sweep; config overrides are validated against the shipped configs
+//! when the grid is expanded.
+
+use super::args::{DataArgs, EvalOpts, RunArgs};
+use super::pretrain::PretrainCmd;
+use super::train::{Freeze, TrainCmd};
+use crate::agent::{AgentConfig, Algo};
+use crate::config::{write_json, BudgetName};
+use crate::device::DeviceChoice;
+use crate::env::Distraction;
+use crate::report::sweep::{dataset_level, is_done, RunKind, SweepRun};
+use crate::train::{EncoderChoice, PretrainConfig};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// What `--emit` writes instead of running.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Emit {
+    /// sbatch arrays with the same commands.
+    Slurm,
+}
+
+/// Run a grid of datasets × methods × seeds (e.g. configs/sweep-distractions.json), resumable.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct SweepCmd {
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Runs at once.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// Output directory (default runs/sweeps/<name>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long, value_enum)]
+    pub emit: Option<Emit>,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// A method of the grid: an agent, from scratch (`drqbc`) or on a pretrained encoder
+/// (`bpr+drqbc`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Method {
+    /// `None`: the encoder is trained from scratch by the agent.
+    pub pretrained: bool,
+    pub algo: Algo,
+}
+
+impl std::str::FromStr for Method {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let (pretrained, algo) = match s.strip_prefix("bpr+") {
+            Some(a) => (true, a),
+            None => (false, s),
+        };
+        let algo = match algo {
+            "drqbc" => Algo::Drqbc,
+            "drqcql" => Algo::Drqcql,
+            "bc" => Algo::Bc,
+            _ => bail!(
+                "sweep method '{s}': expected drqbc, drqcql or bc, optionally with a bpr+ prefix"
+            ),
+        };
+        Ok(Method { pretrained, algo })
+    }
+}
+
+impl TryFrom<String> for Method {
+    type Error = anyhow::Error;
+    fn try_from(s: String) -> Result<Self> {
+        s.parse()
+    }
+}
+
+impl From<Method> for String {
+    fn from(m: Method) -> String {
+        m.name()
+    }
+}
+
+impl Method {
+    pub fn name(&self) -> String {
+        if self.pretrained {
+            format!("bpr+{}", self.algo.name())
+        } else {
+            self.algo.name().to_string()
+        }
+    }
+}
+
+/// A sweep file (`configs/sweep-*.json`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SweepConfig {
+    pub name: String,
+    pub datasets: Vec<String>,
+    #[serde(default)]
+    pub data_dir: Option<PathBuf>,
+    pub methods: Vec<Method>,
+    pub seeds: Vec<u64>,
+    /// Eval modes; `{level}` is replaced by the dataset's distraction level.
+    pub eval_modes: Vec<String>,
+    /// A budget preset for every run (pretraining and agent steps).
+    #[serde(default)]
+    pub budget: Option<BudgetName>,
+    #[serde(default)]
+    pub device: Option<DeviceChoice>,
+    /// Keys of `configs/pretrain.json` to override in every pretraining run.
+    #[serde(default)]
+    pub pretrain: Map<String, Value>,
+    /// Keys of `configs/<algo>.json` to override in every agent run.
+    #[serde(default)]
+    pub train: Map<String, Value>,
+    #[serde(default)]
+    pub eval_workers: Option<usize>,
+    #[serde(default)]
+    pub backgrounds: Option<PathBuf>,
+}
+
+/// Write an override file for `name`'s config and check it loads.
+fn override_file(
+    dir: &Path,
+    name: &str,
+    keys: &Map<String, Value>,
+    check: impl Fn(&Path) -> Result<()>,
+) -> Result<Option<PathBuf>> {
+    if keys.is_empty() {
+        return Ok(None);
+    }
+    std::fs::create_dir_all(dir)?;
+    let path = dir.join(format!("{name}.json"));
+    write_json(&path, keys)?;
+    check(&path)?;
+    Ok(Some(path))
+}
+
+/// Expand the grid into runs: pretraining runs first, then agent runs.
+pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
+    if cfg.datasets.is_empty() || cfg.methods.is_empty() || cfg.seeds.is_empty() {
+        bail!(
+            "sweep '{}': datasets, methods and seeds must not be empty",
+            cfg.name
+        );
+    }
+    let configs = out.join("configs");
+    let pretrain_config = override_file(&configs, "pretrain", &cfg.pretrain, |p| {
+        PretrainConfig::load(Some(p)).map(|_| ())
+    })?;
+    let mut train_configs = std::collections::HashMap::new();
+    for m in &cfg.methods {
+        let algo = m.algo;
+        let file = override_file(&configs, algo.name(), &cfg.train, |p| {
+            AgentConfig::load(algo, Some(p)).map(|_| ())
+        })?;
+        train_configs.insert(algo, file);
+    }
+    let run_args = |seed: u64, dir: &Path| RunArgs {
+        seed: Some(seed),
+        device: cfg.device.unwrap_or(DeviceChoice::Auto),
+        out: Some(dir.to_path_buf()),
+        resume: true,
+        quiet: true,
+    };
+    let data = |dataset: &str| DataArgs {
+        dataset: dataset.to_string(),
+        data_dir: cfg.data_dir.clone(),
+    };
+    let mut runs = Vec::new();
+    let mut pretrain_index = std::collections::HashMap::new();
+    if cfg.methods.iter().any(|m| m.pretrained) {
+        for dataset in &cfg.datasets {
+            for &seed in &cfg.seeds {
+                let dir = out.join(dataset).join(format!("bpr-{seed}"));
+                let cmd = PretrainCmd {
+                    data: data(dataset),
+                    config: pretrain_config.clone(),
+                    budget: cfg.budget,
+                    steps: None,
+                    batch_size: None,
+                    lr: None,
+                    run: run_args(seed, &dir),
+                };
+                pretrain_index.insert((dataset.clone(), seed), runs.len());
+                runs.push(SweepRun {
+                    kind: RunKind::Pretrain,
+                    dataset: dataset.clone(),
+                    method: "bpr".into(),
+                    seed,
+                    out: dir,
+                    args: cmd.argv(),
+                    needs: None,
+                });
+            }
+        }
+    }
+    for dataset in &cfg.datasets {
+        let level = dataset_level(dataset);
+        let modes: Vec<Distraction> = cfg
+            .eval_modes
+            .iter()
+            .filter_map(|m| match (m.contains("{level}"), level) {
+                (true, Some(l)) => Some(m.replace("{level}", l)),
+                (true, None) => None,
+                (false, _) => Some(m.clone()),
+            })
+            .map(|m| {
+                m.parse()
+                    .with_context(|| format!("sweep '{}': eval mode '{m}'", cfg.name))
+            })
+            .collect::<Result<_>>()?;
+        for method in &cfg.methods {
+            for &seed in &cfg.seeds {
+                let dir = out
+                    .join(dataset)
+                    .join(format!("{}-{seed}", method.name().replace('+', "-")));
+                let needs = method
+                    .pretrained
+                    .then(|| pretrain_index[&(dataset.clone(), seed)]);
+                let encoder = match needs {
+                    Some(k) => EncoderChoice::Pretrained(runs[k].out.clone()),
+                    None => EncoderChoice::Scratch,
+                };
+                let cmd = TrainCmd {
+                    algo: method.algo,
+                    data: data(dataset),
+                    encoder,
+                    freeze: Freeze::All,
+                    config: train_configs[&method.algo].clone(),
+                    budget: cfg.budget,
+                    steps: None,
+                    batch_size: None,
+                    no_augment: false,
+                    task: None,
+                    eval: EvalOpts {
+                        eval_every: None,
+                        eval_episodes: None,
+                        eval_distraction: (!modes.is_empty()).then(|| modes.clone()),
+                        eval_max_steps: None,
+                        eval_workers: cfg.eval_workers.unwrap_or(1),
+                        backgrounds: cfg.backgrounds.clone(),
+                    },
+                    run: run_args(seed, &dir),
+                };
+                runs.push(SweepRun {
+                    kind: RunKind::Train,
+                    dataset: dataset.clone(),
+                    method: method.name(),
+                    seed,
+                    out: dir,
+                    args: cmd.argv(),
+                    needs,
+                });
+            }
+        }
+    }
+    Ok(runs)
+}
+
+fn shell_quote(s: &str) -> String {
+    if s.chars()
+        .all(|c| c.is_ascii_alphanumeric() || "-_./:,+=".contains(c))
+    {
+        s.to_string()
+    } else {
+        format!("'{}'", s.replace('\'', "'\\''"))
+    }
+}
+
+/// The shell command of a run, with `vbpr` the given program.
+pub fn command_line(program: &str, run: &SweepRun) -> String {
+    std::iter::once(program.to_string())
+        .chain(run.args.iter().map(|a| shell_quote(a)))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Write sbatch arrays: `pretrain.txt`/`train.txt` (one command per line), `pretrain.sbatch`,
+/// `train.sbatch` (one array task per line) and `submit.sh`, which submits the training array
+/// to start after the pretraining array succeeded.
+pub fn emit_slurm(runs: &[SweepRun], out: &Path, program: &str) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out)?;
+    let mut written = Vec::new();
+    for (kind, name) in [(RunKind::Pretrain, "pretrain"), (RunKind::Train, "train")] {
+        let lines: Vec<String> = runs
+            .iter()
+            .filter(|r| r.kind == kind)
+            .map(|r| command_line(program, r))
+            .collect();
+        if lines.is_empty() {
+            continue;
+        }
+        let list = out.join(format!("{name}.txt"));
+        std::fs::write(&list, lines.join("\n") + "\n")?;
+        let script = format!(
+            "#!/bin/bash\n#SBATCH --job-name=vbpr-{name}\n#SBATCH --array=0-{}\n#SBATCH --output={}/slurm-{name}-%a.out\n# One vbpr run per array task; the same command `vbpr sweep` runs locally.\nset -euo pipefail\ncmd=$(sed -n \"$((SLURM_ARRAY_TASK_ID + 1))p\" {})\necho \"$cmd\"\neval \"$cmd\"\n",
+            lines.len() - 1,
+            out.display(),
+            list.display()
+        );
+        let path = out.join(format!("{name}.sbatch"));
+        std::fs::write(&path, script)?;
+        written.push(list);
+        written.push(path);
+    }
+    let has_pretrain = runs.iter().any(|r| r.kind == RunKind::Pretrain);
+    let submit = if has_pretrain {
+        format!("#!/bin/bash\nset -euo pipefail\npre=$(sbatch --parsable {0}/pretrain.sbatch)\nsbatch --dependency=afterok:$pre {0}/train.sbatch\n", out.display())
+    } else {
+        format!(
+            "#!/bin/bash\nset -euo pipefail\nsbatch {}/train.sbatch\n",
+            out.display()
+        )
+    };
+    let path = out.join("submit.sh");
+    std::fs::write(&path, submit)?;
+    written.push(path);
+    Ok(written)
+}
+
+/// Run the sweep locally: `jobs` runs at once, pretraining before the runs that need it.
+/// Returns (runs done now, runs skipped as finished).
+pub fn run_local(
+    runs: &[SweepRun],
+    jobs: usize,
+    program: &Path,
+    quiet: bool,
+) -> Result<(usize, usize)> {
+    let skipped = runs.iter().filter(|r| is_done(r)).count();
+    let bar = (!quiet).then(|| crate::progress::bar(runs.len() as u64, "runs"));
+    if let Some(b) = &bar {
+        b.set_position(skipped as u64);
+        b.set_message(format!("sweep ({skipped} already finished)"));
+    }
+    let failures = Mutex::new(Vec::new());
+    let mut done_now = 0;
+    for kind in [RunKind::Pretrain, RunKind::Train] {
+        let todo: Vec<&SweepRun> = runs
+            .iter()
+            .filter(|r| r.kind == kind && !is_done(r))
+            .collect();
+        let next = AtomicUsize::new(0);
+        let finished = AtomicUsize::new(0);
+        std::thread::scope(|scope| {
+            for _ in 0..jobs.max(1).min(todo.len().max(1)) {
+                scope.spawn(|| loop {
+                    let i = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(run) = todo.get(i) else { break };
+                    if run.needs.is_some_and(|k| !is_done(&runs[k])) {
+                        failures.lock().unwrap().push(format!(
+                            "{}: skipped, its pretraining did not finish",
+                            run.out.display()
+                        ));
+                        continue;
+                    }
+                    let result = run_one(run, program);
+                    if let Err(e) = result {
+                        failures.lock().unwrap().push(format!("{e:#}"));
+                    } else {
+                        finished.fetch_add(1, Ordering::Relaxed);
+                    }
+                    if let Some(b) = &bar {
+                        b.inc(1);
+                        b.set_message(format!("{} {}-{}", run.dataset, run.method, run.seed));
+                    }
+                });
+            }
+        });
+        done_now += finished.load(Ordering::Relaxed);
+    }
+    if let Some(b) = bar {
+        b.finish();
+    }
+    let failures = failures.into_inner().unwrap();
+    if !failures.is_empty() {
+        bail!(
+            "{} sweep run(s) failed (finished runs are kept; rerun to resume): {}",
+            failures.len(),
+            failures.join("; ")
+        );
+    }
+    Ok((done_now, skipped))
+}
+
+fn run_one(run: &SweepRun, program: &Path) -> Result<()> {
+    std::fs::create_dir_all(&run.out)?;
+    let log_path = run.out.join("log.txt");
+    let log = std::fs::File::create(&log_path)
+        .with_context(|| format!("{}: cannot create", log_path.display()))?;
+    let status = std::process::Command::new(program)
+        .args(&run.args)
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .status()
+        .with_context(|| format!("cannot start {}", program.display()))?;
+    if !status.success() {
+        let text = std::fs::read_to_string(&log_path).unwrap_or_default();
+        let last = text
+            .lines()
+            .rev()
+            .find(|l| l.starts_with("error:"))
+            .unwrap_or("see log.txt");
+        bail!("{}: {status}: {last}", run.out.display());
+    }
+    Ok(())
+}
+
+impl SweepCmd {
+    pub fn run(&self) -> Result<()> {
+        let cfg: SweepConfig = crate::config::load_json(&self.config)?;
+        let out = self
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("runs/sweeps").join(&cfg.name));
+        std::fs::create_dir_all(&out)?;
+        let runs = expand(&cfg, &out)?;
+        write_json(&out.join("sweep.json"), &runs)?;
+        write_json(&out.join("sweep-config.json"), &cfg)?;
+        match self.emit {
+            Some(Emit::Slurm) => {
+                let files = emit_slurm(&runs, &out.join("slurm"), "vbpr")?;
+                println!(
+                    "{} runs; submit with: bash {}",
+                    runs.len(),
+                    files.last().expect("submit.sh").display()
+                );
+            }
+            None => {
+                let exe = std::env::current_exe()?;
+                let (done, skipped) = run_local(&runs, self.jobs, &exe, self.quiet)?;
+                println!(
+                    "sweep {}: {done} runs done now, {skipped} already finished; report with: vbpr report {}",
+                    cfg.name,
+                    out.display()
+                );
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,154 @@
+//! `vbpr train`.
+
+use super::args::{set, DataArgs, EvalOpts, RunArgs};
+use crate::agent::{AgentConfig, Algo};
+use crate::config::BudgetName;
+use crate::train::{train, EncoderChoice, TrainArgs, TrainSummary};
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+
+/// How much of a pretrained encoder stays fixed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Freeze {
+    /// The whole encoder: the heads sit on its 256-d features.
+    All,
+    /// Its convolutions: each head trains its own Linear-LayerNorm-tanh trunk.
+    Conv,
+}
+
+/// Train an offline agent (DrQ+BC, DrQ+CQL, BC) on a frozen encoder or from scratch.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct TrainCmd {
+    #[arg(long, value_enum)]
+    pub algo: Algo,
+    #[command(flatten)]
+    pub data: DataArgs,
+    /// A `vbpr pretrain` run directory, or `scratch`.
+    #[arg(long, default_value = "scratch")]
+    pub encoder: EncoderChoice,
+    /// With a pretrained encoder: how much of it to freeze.
+    #[arg(long, value_enum, default_value_t = Freeze::All)]
+    pub freeze: Freeze,
+    /// JSON config overriding configs/<algo>.json's keys.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// A budget preset from configs/budgets.json: sets --steps.
+    #[arg(long, value_enum)]
+    pub budget: Option<BudgetName>,
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+    /// Turn augmentation off (a frozen encoder's features are then cached).
+    #[arg(long)]
+    pub no_augment: bool,
+    /// dm_control task for evaluation, when the dataset name does not say it.
+    #[arg(long)]
+    pub task: Option<String>,
+    #[command(flatten)]
+    pub eval: EvalOpts,
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+impl TrainCmd {
+    pub fn config(&self) -> Result<AgentConfig> {
+        let mut cfg = AgentConfig::load(self.algo, self.config.as_deref())?;
+        if let Some(b) = self.budget {
+            cfg.steps = b.budget().agent_steps;
+        }
+        set(&mut cfg.steps, self.steps);
+        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.eval_every, self.eval.eval_every);
+        set(&mut cfg.eval_episodes, self.eval.eval_episodes);
+        if let Some(ds) = &self.eval.eval_distraction {
+            cfg.eval_distractions = ds.iter().map(|d| d.label()).collect();
+        }
+        set(&mut cfg.eval_max_steps, self.eval.eval_max_steps);
+        set(&mut cfg.seed, self.run.seed);
+        if self.no_augment {
+            cfg.augment = false;
+        }
+        Ok(cfg)
+    }
+
+    pub fn args(&self) -> Result<TrainArgs> {
+        Ok(TrainArgs {
+            dataset: self.data.dataset.clone(),
+            data_dir: self.data.data_dir.clone(),
+            encoder: self.encoder.clone(),
+            freeze_all: self.freeze == Freeze::All,
+            config: self.config()?,
+            device: self.run.device,
+            out: self.run.out.clone(),
+            resume: self.run.resume,
+            quiet: self.run.quiet,
+            task: self.task.clone(),
+            backgrounds: crate::env::distraction::backgrounds_dir(self.eval.backgrounds.clone()),
+            eval_workers: self.eval.eval_workers,
+        })
+    }
+
+    pub fn run(&self) -> Result<()> {
+        print_summary(&train(self.args()?)?);
+        Ok(())
+    }
+
+    /// The arguments after `vbpr` that parse back into this command (used by `vbpr sweep`).
+    pub fn argv(&self) -> Vec<String> {
+        let mut v = vec![
+            "train".to_string(),
+            "--algo".into(),
+            self.algo.name().into(),
+        ];
+        v.extend(self.data.argv());
+        v.extend(["--encoder".into(), self.encoder.to_string()]);
+        v.extend([
+            "--freeze".into(),
+            match self.freeze {
+                Freeze::All => "all",
+                Freeze::Conv => "conv",
+            }
+            .into(),
+        ]);
+        if let Some(c) = &self.config {
+            v.extend(["--config".into(), c.display().to_string()]);
+        }
+        if let Some(b) = self.budget {
+            v.extend(["--budget".into(), b.key().into()]);
+        }
+        for (flag, value) in [
+            ("--steps", self.steps.map(|x| x.to_string())),
+            ("--batch-size", self.batch_size.map(|x| x.to_string())),
+            ("--task", self.task.clone()),
+        ] {
+            if let Some(x) = value {
+                v.extend([flag.to_string(), x]);
+            }
+        }
+        if self.no_augment {
+            v.push("--no-augment".into());
+        }
+        v.extend(self.eval.argv());
+        v.extend(self.run.argv());
+        v
+    }
+}
+
+fn print_summary(s: &TrainSummary) {
+    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+    println!(
+        "agent training: {} updates on {} ({:.2} updates/s)",
+        s.updates, s.device, s.updates_per_s
+    );
+    println!(
+        "  final actor loss {}   critic loss {}",
+        fmt(s.final_actor_loss),
+        fmt(s.final_critic_loss)
+    );
+    for (label, m, sd) in &s.last_eval {
+        println!("  eval {label:<24} return {m:.1} ± {sd:.1}");
+    }
+    println!("  results in {}", s.out_dir.display());
+}
