@@ -1,32 +1,260 @@
-//! `vbpr bench`: the speed figures that matter for BPR pretraining — updates/s at a given batch
-//! size on each device, and how fast a dataset loads — printed as a table and as JSON lines.
+//! Speed figures: every update vbpr trains with, batch assembly, dataset load and the env
+//! server — each timed exactly as the training loops run it (same batch code, same update code,
+//! no read-back per update), printed as JSON lines with updates/s, ms/update and peak RSS.
+//! `benches/` (cargo bench) and `vbpr bench` both run these; `scripts/torch_bench.py` is the
+//! PyTorch side and `scripts/speed_table.py` puts the two side by side.
 
-use crate::data::tensors;
-use crate::data::{names::ShardFormat, sample_shifts, FrameStore, Frames, StoreOptions};
+use crate::agent::{Agent, AgentConfig, Algo, ReprKind};
+use crate::data::names::ShardFormat;
+use crate::data::{sample_shifts, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
-use crate::model::{BprModel, EncoderConfig};
-use crate::objective::bpr_loss;
+use crate::model::{BprModel, Encoder, EncoderConfig};
 use crate::rng::{rng_for, stream};
 use crate::synthetic::{write_synthetic_dataset, SyntheticSpec};
+use crate::train::agent_loop::draw_batch;
+use crate::train::features::{FeatureCache, FeatureSource};
+use crate::train::pretrain::{bpr_batch, bpr_update};
+use crate::train::PretrainConfig;
 use anyhow::Result;
-use burn::optim::{AdamConfig, GradientsParams};
 use serde::Serialize;
 use std::time::Instant;
 
-#[derive(Clone, Debug)]
-pub struct BenchArgs {
-    pub devices: Vec<DeviceChoice>,
-    pub batch_sizes: Vec<usize>,
-    pub warmup: u64,
+/// The measured paths, named as `scripts/torch_bench.py` names its twins.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "snake_case")]
+pub enum Bench {
+    /// BPR pretraining: encoder + predictor, one random shift, one Adam.
+    Bpr,
+    /// DrQ+BC from scratch: the encoder trained by the critic (V-D4RL's baseline).
+    DrqbcScratch,
+    /// DrQ+BC on a frozen BPR encoder with shifts: the encoder runs forward only.
+    DrqbcFrozenShift,
+    /// DrQ+BC on frozen convolutions with shifts, each head with its own trunk (the release layout).
+    DrqbcFrozenConvShift,
+    /// DrQ+BC on cached frozen features (`--no-augment`).
+    DrqbcCached,
+    /// DrQ+CQL from scratch.
+    Drqcql,
+    /// BC from scratch.
+    Bc,
+    /// Batch assembly alone: DrQ+BC's obs and next obs, both shifted, as device tensors.
+    Batch,
+}
+
+impl Bench {
+    pub const UPDATES: [Bench; 7] = [
+        Bench::Bpr,
+        Bench::DrqbcScratch,
+        Bench::DrqbcFrozenShift,
+        Bench::DrqbcFrozenConvShift,
+        Bench::DrqbcCached,
+        Bench::Drqcql,
+        Bench::Bc,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Bench::Bpr => "bpr",
+            Bench::DrqbcScratch => "drqbc_scratch",
+            Bench::DrqbcFrozenShift => "drqbc_frozen_shift",
+            Bench::DrqbcFrozenConvShift => "drqbc_frozen_conv_shift",
+            Bench::DrqbcCached => "drqbc_cached",
+            Bench::Drqcql => "drqcql",
+            Bench::Bc => "bc",
+            Bench::Batch => "batch",
+        }
+    }
+}
+
+/// One measurement.
+#[derive(Clone, Debug, Serialize)]
+pub struct BenchResult {
+    pub bench: String,
+    #[serde(rename = "impl")]
+    pub implementation: &'static str,
+    pub device: String,
+    pub batch_size: usize,
+    pub updates_per_s: f64,
+    pub ms_per_update: f64,
+    /// Peak resident memory of the process while this bench ran (VmHWM, reset before it).
+    pub peak_rss_mb: f64,
     pub steps: u64,
-    /// Synthetic shards for the load benchmark (each 2 episodes of 501 rows).
-    pub load_shards: usize,
-    /// dm_control tasks for the env-server benchmark (empty: skip it).
-    pub env_tasks: Vec<String>,
-    /// Rendered agent steps timed per task and distraction.
-    pub env_steps: usize,
-    /// Skip the BPR update benchmark.
-    pub skip_bpr: bool,
+}
+
+/// Peak RSS so far, in MB (`VmHWM`); `reset_peak_rss` starts a new peak.
+pub fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1))
+                .and_then(|kb| kb.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+/// Reset the kernel's peak-RSS counter of this process (Linux `clear_refs` 5).
+pub fn reset_peak_rss() {
+    let _ = std::fs::write("/proc/self/clear_refs", "5");
+}
+
+/// The bench's frame store: 8 synthetic episodes of 501 rows (V-D4RL's episode length) at 84 px,
+/// in memory (4008 frames, 85 MB).
+pub fn bench_store(nstep: usize) -> Result<FrameStore> {
+    let spec = SyntheticSpec {
+        shards: 2,
+        episodes_per_shard: 4,
+        rows_per_episode: 501,
+        ..Default::default()
+    };
+    let options = StoreOptions {
+        nstep,
+        ..Default::default()
+    };
+    crate::synthetic::synthetic_store(&spec, options)
+}
+
+/// Time `steps` updates of `bench` after `warmup` on `device` at batch size `batch`.
+pub fn measure(
+    bench: Bench,
+    device: DeviceChoice,
+    batch: usize,
+    warmup: u64,
+    steps: u64,
+) -> Result<BenchResult> {
+    let compute = select_device(device)?;
+    let dev = compute.device.clone().autodiff();
+    dev.seed(0);
+    let algo = match bench {
+        Bench::Drqcql => Algo::Drqcql,
+        Bench::Bc => Algo::Bc,
+        _ => Algo::Drqbc,
+    };
+    let agent_cfg = AgentConfig {
+        batch_size: batch,
+        augment: bench != Bench::DrqbcCached,
+        ..AgentConfig::defaults(algo)
+    };
+    let store = bench_store(agent_cfg.nstep)?;
+    let enc_cfg = EncoderConfig {
+        image_size: store.image_size(),
+        in_channels: store.obs_channels(),
+        conv_channels: 32,
+        feature_dim: 256,
+    };
+    let mut init = rng_for(0, stream::INIT, 0);
+    reset_peak_rss();
+    let mut step: Box<dyn FnMut(u64)> = match bench {
+        Bench::Bpr => {
+            let cfg = PretrainConfig {
+                batch_size: batch,
+                ..PretrainConfig::default()
+            };
+            let mut model = Some(BprModel::new(
+                &enc_cfg,
+                cfg.predictor_hidden,
+                store.action_dim(),
+                &mut init,
+                &dev,
+            ));
+            let mut optim = crate::optim::adam(1e-5);
+            let (store, dev) = (&store, dev.clone());
+            Box::new(move |u| {
+                let mut rng = rng_for(0, stream::TRAIN_STEP, u);
+                let (obs, action) = bpr_batch(store, &cfg, &mut rng, &dev);
+                let m = model.take().expect("model");
+                model = Some(bpr_update(m, &mut optim, cfg.lr, obs, action).0);
+            })
+        }
+        Bench::Batch => {
+            let (store, dev) = (&store, dev.clone());
+            Box::new(move |u| {
+                let mut rng = rng_for(0, stream::TRAIN_STEP, u);
+                let ids = store.sample_ids(&mut rng, batch);
+                let (a, b) = (
+                    sample_shifts(&mut rng, batch, 4),
+                    sample_shifts(&mut rng, batch, 4),
+                );
+                let raw = store.batch(&ids, Some((&a, &b)), 4, Frames::ObsAndNext);
+                let (c, s) = (store.obs_channels(), store.image_size());
+                let obs = crate::data::tensors::pixels(&raw.obs, [batch, c, s, s], &dev);
+                let next = crate::data::tensors::pixels(&raw.next_obs, [batch, c, s, s], &dev);
+                std::hint::black_box((obs, next));
+            })
+        }
+        _ => {
+            let (kind, encoder) = match bench {
+                Bench::DrqbcFrozenShift | Bench::DrqbcCached => {
+                    (ReprKind::Frozen, Encoder::new(&enc_cfg, &mut init, &dev))
+                }
+                Bench::DrqbcFrozenConvShift => (
+                    ReprKind::FrozenConv,
+                    Encoder::new(&enc_cfg, &mut init, &dev),
+                ),
+                _ => (ReprKind::Scratch, Encoder::new(&enc_cfg, &mut init, &dev)),
+            };
+            let heads = kind.heads(&enc_cfg, &agent_cfg, store.action_dim());
+            let agent = Agent::new(kind, encoder, &heads, &agent_cfg, &dev);
+            let cache = (bench == Bench::DrqbcCached)
+                .then(|| FeatureCache::build(&store, &agent.encoder, &dev, true));
+            let mut agent = Some(agent);
+            let (store, dev, cfg) = (&store, dev.clone(), agent_cfg.clone());
+            Box::new(move |u| {
+                let mut a = agent.take().expect("agent");
+                let mut rng = rng_for(0, stream::TRAIN_STEP, u);
+                let source = FeatureSource {
+                    encoder: &a.encoder,
+                    kind: a.kind,
+                    cache: cache.as_ref(),
+                    next: cfg.algo != Algo::Bc,
+                };
+                let fb = draw_batch(store, &cfg, &source, &mut rng, &dev);
+                a.update(&fb, u, &mut rng);
+                agent = Some(a);
+            })
+        }
+    };
+    for u in 0..warmup {
+        step(u);
+    }
+    dev.sync().ok();
+    let t0 = Instant::now();
+    for u in warmup..warmup + steps {
+        step(u);
+    }
+    dev.sync().ok();
+    let secs = t0.elapsed().as_secs_f64();
+    drop(step);
+    Ok(BenchResult {
+        bench: bench.name().into(),
+        implementation: "vbpr",
+        device: compute.description,
+        batch_size: batch,
+        updates_per_s: steps as f64 / secs,
+        ms_per_update: secs * 1e3 / steps as f64,
+        peak_rss_mb: peak_rss_mb(),
+        steps,
+    })
+}
+
+/// Rows/s and decoded MB/s of loading synthetic 84px HDF5 shards (each 2 episodes of 501 rows).
+pub fn load_speed(shards: usize) -> Result<(f64, f64)> {
+    let dir = std::env::temp_dir().join(format!("vbpr-bench-load-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let spec = SyntheticSpec {
+        shards,
+        episodes_per_shard: 2,
+        rows_per_episode: 501,
+        ..Default::default()
+    };
+    let files = write_synthetic_dataset(&dir, &spec)?;
+    let (_, report) = FrameStore::load(&files, ShardFormat::Hdf5, StoreOptions::default())?;
+    std::fs::remove_dir_all(&dir).ok();
+    Ok((
+        report.rows as f64 / report.seconds,
+        report.frame_bytes as f64 / 1e6 / report.seconds,
+    ))
 }
 
 /// Agent steps/s of the env server (rendered 84×84, action repeat 2) for `task` under
@@ -55,93 +283,40 @@ pub fn env_steps_per_s(task: &str, distraction: &str, steps: usize) -> Result<(f
     Ok((rate, ping_us))
 }
 
-#[derive(Clone, Debug, Serialize)]
-pub struct BenchResult {
-    pub bench: String,
-    pub device: String,
-    pub batch_size: usize,
-    pub value: f64,
-    pub unit: String,
+#[derive(Clone, Debug)]
+pub struct BenchArgs {
+    pub benches: Vec<Bench>,
+    pub devices: Vec<DeviceChoice>,
+    pub batch_sizes: Vec<usize>,
+    pub warmup: u64,
+    pub steps: u64,
+    /// Synthetic shards for the load benchmark (0: skip it).
+    pub load_shards: usize,
+    /// dm_control tasks for the env-server benchmark (empty: skip it).
+    pub env_tasks: Vec<String>,
+    /// Rendered agent steps timed per task and distraction.
+    pub env_steps: usize,
 }
 
-/// Time BPR updates (batch building, augmentation, forward, backward, Adam) on `device`.
-pub fn bpr_updates_per_s(
-    store: &FrameStore,
-    device: DeviceChoice,
-    batch: usize,
-    warmup: u64,
-    steps: u64,
-) -> Result<BenchResult> {
-    let compute = select_device(device)?;
-    let dev = compute.device.clone().autodiff();
-    let cfg = EncoderConfig {
-        image_size: store.image_size(),
-        in_channels: store.obs_channels(),
-        conv_channels: 32,
-        feature_dim: 256,
-    };
-    let mut model = BprModel::new(
-        &cfg,
-        256,
-        store.action_dim(),
-        &mut rng_for(0, stream::INIT, 0),
-        &dev,
-    );
-    let mut optim = AdamConfig::new().init();
-    let mut t0 = Instant::now();
-    for step in 0..warmup + steps {
-        if step == warmup {
-            dev.sync().ok();
-            t0 = Instant::now();
-        }
-        let mut rng = rng_for(0, stream::TRAIN_STEP, step);
-        let ids = store.sample_ids(&mut rng, batch);
-        let shifts = sample_shifts(&mut rng, batch, 4);
-        let b = store.batch(&ids, Some((&shifts, &shifts)), 4, Frames::Obs);
-        let obs = tensors::obs(&b, store.obs_channels(), store.image_size(), &dev);
-        let action = tensors::matrix(&b.action, batch, store.action_dim(), &dev);
-        let loss = bpr_loss(model.forward(obs), action);
-        let _ = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        model = optim.step(3e-4, model, grads);
-    }
-    dev.sync().ok();
-    Ok(BenchResult {
-        bench: "bpr_update".into(),
-        device: compute.description,
-        batch_size: batch,
-        value: steps as f64 / t0.elapsed().as_secs_f64(),
-        unit: "updates/s".into(),
-    })
-}
-
+/// Run the requested benches, printing a table on stderr and JSON lines on stdout as they come.
 pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
-    let dir = tempfile_dir()?;
-    let spec = SyntheticSpec {
-        shards: args.load_shards,
-        episodes_per_shard: 2,
-        rows_per_episode: 501,
-        ..Default::default()
+    let mut results = Vec::new();
+    let emit = |r: &BenchResult| -> Result<()> {
+        eprintln!(
+            "{:<24} {:<26} batch {:>4}: {:>9.3} updates/s {:>9.1} ms  peak {:>7.0} MB",
+            r.bench, r.device, r.batch_size, r.updates_per_s, r.ms_per_update, r.peak_rss_mb
+        );
+        println!("{}", serde_json::to_string(r)?);
+        Ok(())
     };
-    let files = write_synthetic_dataset(&dir, &spec)?;
-    let (store, report) = FrameStore::load(&files, ShardFormat::Hdf5, StoreOptions::default())?;
-    let mut results = vec![
-        BenchResult {
-            bench: "load".into(),
-            device: "cpu".into(),
-            batch_size: 0,
-            value: report.rows as f64 / report.seconds,
-            unit: "rows/s".into(),
-        },
-        BenchResult {
-            bench: "load".into(),
-            device: "cpu".into(),
-            batch_size: 0,
-            value: report.frame_bytes as f64 / 1e6 / report.seconds,
-            unit: "MB/s (decoded frames)".into(),
-        },
-    ];
-    eprintln!("{report}");
+    if args.load_shards > 0 {
+        let (rows, mb) = load_speed(args.load_shards)?;
+        eprintln!("load: {rows:.0} rows/s, {mb:.1} MB/s of decoded frames");
+        println!(
+            "{}",
+            serde_json::json!({"bench": "load", "impl": "vbpr", "rows_per_s": rows, "mb_per_s": mb})
+        );
+    }
     for task in &args.env_tasks {
         // Humanoid has no camera distraction in V-D4RL; time its colour distraction instead.
         let distracted = if task.starts_with("humanoid") {
@@ -152,56 +327,21 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
         for d in ["none", distracted] {
             let (rate, ping) = env_steps_per_s(task, d, args.env_steps)?;
             eprintln!("env {task:<16} {d:<26}: {rate:.1} steps/s (ping {ping:.1} µs)");
-            results.push(BenchResult {
-                bench: format!("env_step {task}"),
-                device: d.to_string(),
-                batch_size: 0,
-                value: rate,
-                unit: "agent steps/s (rendered)".into(),
-            });
-            results.push(BenchResult {
-                bench: format!("env_ping {task}"),
-                device: d.to_string(),
-                batch_size: 0,
-                value: ping,
-                unit: "µs round trip".into(),
-            });
-        }
-    }
-    let devices = if args.skip_bpr {
-        Vec::new()
-    } else {
-        args.devices.clone()
-    };
-    for &device in &devices {
-        for &b in &args.batch_sizes {
-            let r = bpr_updates_per_s(&store, device, b, args.warmup, args.steps)?;
-            eprintln!(
-                "{:<12} {:<40} batch {:>4}: {:.3} {}",
-                r.bench, r.device, r.batch_size, r.value, r.unit
+            println!(
+                "{}",
+                serde_json::json!({"bench": "env_step", "impl": "vbpr", "task": task,
+                    "distraction": d, "steps_per_s": rate, "ping_us": ping})
             );
-            results.push(r);
         }
     }
-    std::fs::remove_dir_all(&dir).ok();
-    println!(
-        "{:<12} {:<44} {:>6} {:>12}  unit",
-        "bench", "device", "batch", "value"
-    );
-    for r in &results {
-        println!(
-            "{:<12} {:<44} {:>6} {:>12.3}  {}",
-            r.bench, r.device, r.batch_size, r.value, r.unit
-        );
-    }
-    for r in &results {
-        println!("{}", serde_json::to_string(r)?);
+    for &device in &args.devices {
+        for &bench in &args.benches {
+            for &b in &args.batch_sizes {
+                let r = measure(bench, device, b, args.warmup, args.steps)?;
+                emit(&r)?;
+                results.push(r);
+            }
+        }
     }
     Ok(results)
-}
-
-fn tempfile_dir() -> Result<std::path::PathBuf> {
-    let dir = std::env::temp_dir().join(format!("vbpr-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    Ok(dir)
 }

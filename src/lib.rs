@@ -22,6 +22,7 @@ pub mod eval;
 pub mod metrics;
 pub mod model;
 pub mod objective;
+pub mod optim;
 pub mod progress;
 pub mod report;
 pub mod rng;

@@ -110,3 +110,32 @@ pub fn write_synthetic_dataset(dir: &Path, spec: &SyntheticSpec) -> Result<Vec<P
     }
     Ok(files)
 }
+
+/// The synthetic dataset as a frame store in memory (no files): what benchmarks time on.
+pub fn synthetic_store(
+    spec: &SyntheticSpec,
+    options: crate::data::StoreOptions,
+) -> Result<crate::data::FrameStore> {
+    let episodes = spec.shards * spec.episodes_per_shard;
+    let mut frames = Vec::new();
+    let mut shard = crate::data::shard::ShardRows {
+        path: PathBuf::from("synthetic (in memory)"),
+        rows: 0,
+        frame_shape: [3, spec.image_size, spec.image_size],
+        action_dim: spec.action_dim,
+        actions: Vec::new(),
+        rewards: Vec::new(),
+        discounts: Vec::new(),
+        episodes: Vec::new(),
+    };
+    for e in 0..episodes as u64 {
+        let ep = synthetic_episode(spec, e);
+        shard.episodes.push((shard.rows, ep.rows()));
+        shard.rows += ep.rows();
+        frames.extend_from_slice(&ep.frames);
+        shard.actions.extend_from_slice(&ep.actions);
+        shard.rewards.extend_from_slice(&ep.rewards);
+        shard.discounts.extend_from_slice(&ep.discounts);
+    }
+    crate::data::FrameStore::from_shards(vec![shard], frames, options)
+}

@@ -528,3 +528,51 @@ fn min_pair_sends_the_gradient_to_the_smaller_q() {
     assert_eq!(g(&q1), vec![1.0, 0.0, 1.0]);
     assert_eq!(g(&q2), vec![0.0, 1.0, 0.0]);
 }
+
+/// Every parameter of the heads gets a gradient from its loss — including the trunks'
+/// LayerNorms, whose lazily initialised parameters share their require-grad flag with every
+/// clone (a `clone().no_grad()` for the target critic once switched them off for the critic).
+#[test]
+fn every_head_parameter_is_trained_by_its_loss() {
+    use burn::module::ModuleVisitor;
+    use vbpr::agent::networks::detached_copy;
+    let d = Device::flex().autodiff();
+    let heads = HeadsConfig {
+        input_dim: 12,
+        trunk_dim: Some(5),
+        hidden_dim: 8,
+        action_dim: 3,
+    };
+    let mut rng = vbpr::rng::rng_for(0, 1, 0);
+    let critic = Critic::new(&heads, &mut rng, &d);
+    let actor = Actor::new(&heads, &mut rng, &d);
+    let _target = detached_copy(&critic);
+    let _frozen_view = detached_copy(&actor);
+    struct Missing<'a>(&'a burn::tensor::Gradients, Vec<String>);
+    impl ModuleVisitor for Missing<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            if p.val().grad(self.0).is_none() {
+                self.1.push(format!("{:?}", p.val().dims()));
+            }
+        }
+    }
+    let x = Tensor::<2>::ones([4, 12], &d);
+    let a = Tensor::<2>::ones([4, 3], &d).mul_scalar(0.5);
+    let (q1, q2) = critic.forward(x.clone(), a);
+    let grads = (q1 + q2).sum().backward();
+    let mut m = Missing(&grads, Vec::new());
+    critic.visit(&mut m);
+    assert!(
+        m.1.is_empty(),
+        "critic parameters without gradient: {:?}",
+        m.1
+    );
+    let grads = actor.mean(x).sum().backward();
+    let mut m = Missing(&grads, Vec::new());
+    actor.visit(&mut m);
+    assert!(
+        m.1.is_empty(),
+        "actor parameters without gradient: {:?}",
+        m.1
+    );
+}

@@ -9,14 +9,13 @@
 use super::config::AgentConfig;
 use super::drqbc::{self, CriticLoss, FeatureBatch};
 use super::drqcql::{self, CqlNoise, CqlSettings};
-use super::networks::{normal_noise, polyak, uniform_noise, SigmaSchedule};
+use super::networks::{detached_copy, normal_noise, polyak, uniform_noise, SigmaSchedule};
 use super::{bc, Actor, Algo, Critic, HeadsConfig};
 use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
 use crate::model::{Encoder, EncoderConfig};
 use crate::rng::{rng_for, stream};
 use anyhow::Result;
-use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -134,13 +133,13 @@ impl Agent {
         let mut rng = rng_for(cfg.seed, stream::INIT, 1);
         let actor = Actor::new(heads, &mut rng, device);
         let critic = Critic::new(heads, &mut rng, device);
-        let target = critic.clone().no_grad();
+        let target = detached_copy(&critic);
         let encoder = if kind.frozen() {
-            encoder.no_grad()
+            detached_copy(&encoder)
         } else {
             encoder
         };
-        let adam = || AdamConfig::new().init();
+        let adam = || crate::optim::adam(1e-5);
         Agent {
             kind,
             algo: cfg.algo,
@@ -214,11 +213,14 @@ impl Agent {
         cql: Option<CqlNoise>,
     ) -> CriticLoss {
         let clip = self.settings.sigma_clip;
+        // The critic loss only uses the actor's actions detached: an untracked copy builds no
+        // graph for them.
+        let actor = detached_copy(&self.actor);
         match (&self.settings.cql, cql) {
             (Some(settings), Some(noise)) => drqcql::critic_loss(
                 &self.critic,
                 &self.target,
-                &self.actor,
+                &actor,
                 batch,
                 sigma,
                 clip,
@@ -226,15 +228,7 @@ impl Agent {
                 next,
                 noise,
             ),
-            _ => drqbc::critic_loss(
-                &self.critic,
-                &self.target,
-                &self.actor,
-                batch,
-                sigma,
-                clip,
-                next,
-            ),
+            _ => drqbc::critic_loss(&self.critic, &self.target, &actor, batch, sigma, clip, next),
         }
     }
 
@@ -245,11 +239,14 @@ impl Agent {
         noise: Tensor<2>,
     ) -> (Tensor<1>, Option<Tensor<1>>) {
         let clip = self.settings.sigma_clip;
+        // The actor climbs the critic without training it: an untracked critic passes the
+        // gradient to the action and computes none for its own weights.
+        let critic = detached_copy(&self.critic);
         match self.algo {
             Algo::Drqcql => (
                 drqcql::actor_loss(
                     &self.actor,
-                    &self.critic,
+                    &critic,
                     batch.features.clone(),
                     sigma,
                     clip,
@@ -260,7 +257,7 @@ impl Agent {
             _ => {
                 let (loss, lambda) = drqbc::actor_loss(
                     &self.actor,
-                    &self.critic,
+                    &critic,
                     batch.features.clone(),
                     batch.action.clone(),
                     sigma,
@@ -355,7 +352,7 @@ impl Agent {
     pub fn load(mut self, dir: &Path) -> Result<Self> {
         self.actor = load_module(self.actor, dir, "actor")?;
         self.critic = load_module(self.critic, dir, "critic")?;
-        self.target = load_module(self.target, dir, "target")?.no_grad();
+        self.target = detached_copy(&load_module(self.target, dir, "target")?);
         self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
         self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
         if !self.kind.frozen() {

@@ -183,6 +183,20 @@ impl SigmaSchedule {
     }
 }
 
+/// An untracked copy of a module: every parameter's current value, detached, in a parameter of
+/// its own. (`module.clone().no_grad()` is not one: for parameters whose initialisation is still
+/// pending — e.g. just loaded — burn records the flag in state shared with the original, which
+/// then stops training too.)
+pub fn detached_copy<M: Module>(module: &M) -> M {
+    struct Detach;
+    impl ModuleMapper for Detach {
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            Param::initialized(param.id, param.val().detach())
+        }
+    }
+    module.clone().map(&mut Detach)
+}
+
 /// Polyak averaging: `target ← τ·online + (1 − τ)·target`, parameter by parameter.
 pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
     struct Collect(Vec<Tensor<1>>);
@@ -206,18 +220,18 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
             let tau = self.tau;
             param.map(|t| {
                 let dims = t.dims();
-                (t.mul_scalar(1.0 - tau) + src.reshape(dims).mul_scalar(tau)).detach()
+                let src = src.reshape(dims);
+                crate::optim::mix_in_place(t.clone(), src.clone(), tau)
+                    .unwrap_or_else(|| (t.mul_scalar(1.0 - tau) + src.mul_scalar(tau)).detach())
             })
         }
     }
     let mut collect = Collect(Vec::new());
     online.visit(&mut collect);
-    target
-        .map(&mut Mix {
-            online: collect.0.into_iter(),
-            tau,
-        })
-        .no_grad()
+    detached_copy(&target.map(&mut Mix {
+        online: collect.0.into_iter(),
+        tau,
+    }))
 }
 
 /// Standard normal noise of a given shape from the run's generator.

@@ -21,7 +21,7 @@
 
 use super::mlp::{DenseLayer, MlpPolicyFile};
 use super::{evaluate, state_only, ReturnsLine};
-use crate::agent::networks::{mse, normal_noise, polyak, Mlp};
+use crate::agent::networks::{detached_copy, mse, normal_noise, polyak, Mlp};
 use crate::checkpoint;
 use crate::data::tensors::{matrix, to_vec};
 use crate::device::{select_device, DeviceChoice};
@@ -32,7 +32,7 @@ use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{softplus, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
@@ -277,7 +277,7 @@ impl Sac {
             q1: mlp(s + a, 1, cfg, &mut rng, device),
             q2: mlp(s + a, 1, cfg, &mut rng, device),
         };
-        let target = critic.clone().no_grad();
+        let target = detached_copy(&critic);
         let log_alpha: Tensor<1> = Tensor::from_data(
             TensorData::new(vec![cfg.init_temperature.ln() as f32], [1]),
             device,
@@ -289,9 +289,9 @@ impl Sac {
             temperature: Temperature {
                 log_alpha: Param::from_tensor(log_alpha),
             },
-            actor_opt: AdamConfig::new().init(),
-            critic_opt: AdamConfig::new().init(),
-            temperature_opt: AdamConfig::new().init(),
+            actor_opt: crate::optim::adam(1e-5),
+            critic_opt: crate::optim::adam(1e-5),
+            temperature_opt: crate::optim::adam(1e-5),
             target_entropy: -(a as f64),
             device: device.clone(),
         }
@@ -396,7 +396,7 @@ impl Sac {
         use checkpoint::{load_module, load_optim};
         self.actor = load_module(self.actor, dir, "actor")?;
         self.critic = load_module(self.critic, dir, "critic")?;
-        self.target = load_module(self.target, dir, "target")?.no_grad();
+        self.target = detached_copy(&load_module(self.target, dir, "target")?);
         self.temperature = load_module(self.temperature, dir, "temperature")?;
         self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
         self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;

@@ -1,12 +1,16 @@
 //! `vbpr bench`.
 
+use crate::bench::Bench;
 use crate::device::DeviceChoice;
 use anyhow::Result;
 use clap::Args;
 
-/// Speed figures: BPR updates/s per device and batch size, dataset load speed, env server.
+/// Speed figures as JSON lines: every update, batch assembly, dataset load, the env server.
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct BenchCmd {
+    /// Comma-separated updates to time (default: all of them).
+    #[arg(long, value_enum, value_delimiter = ',')]
+    pub benches: Option<Vec<Bench>>,
     /// Comma-separated: cpu, gpu.
     #[arg(long, value_enum, value_delimiter = ',', default_value = "cpu")]
     pub devices: Vec<DeviceChoice>,
@@ -16,6 +20,7 @@ pub struct BenchCmd {
     pub warmup: u64,
     #[arg(long, default_value_t = 5)]
     pub steps: u64,
+    /// Synthetic shards for the load benchmark (0 skips it).
     #[arg(long, default_value_t = 4)]
     pub load_shards: usize,
     /// Comma-separated dm_control tasks to time the env server on (e.g. cheetah_run,walker_walk).
@@ -23,14 +28,17 @@ pub struct BenchCmd {
     pub env_tasks: Vec<String>,
     #[arg(long, default_value_t = 100)]
     pub env_steps: usize,
-    /// Only the load and env benchmarks.
-    #[arg(long)]
-    pub skip_bpr: bool,
 }
 
 impl BenchCmd {
     pub fn run(&self) -> Result<()> {
+        let mut benches = self
+            .benches
+            .clone()
+            .unwrap_or_else(|| Bench::UPDATES.to_vec());
+        benches.dedup();
         crate::bench::run(&crate::bench::BenchArgs {
+            benches,
             devices: self.devices.clone(),
             batch_sizes: self.batch_sizes.clone(),
             warmup: self.warmup,
@@ -38,7 +46,6 @@ impl BenchCmd {
             load_shards: self.load_shards,
             env_tasks: self.env_tasks.clone(),
             env_steps: self.env_steps,
-            skip_bpr: self.skip_bpr,
         })?;
         Ok(())
     }

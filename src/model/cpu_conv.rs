@@ -4,17 +4,19 @@
 //! call, computes the weight gradient as a convolution with a 39×39 "kernel" and the input
 //! gradient through a transposed convolution, and allocates large buffers per op. Here the four
 //! 3×3 convolutions (stride 2, then three of stride 1, ReLU after each) run one sample at a time
-//! in NHWC: each layer is one im2col (3 contiguous copies of 3·C floats per output pixel) and one
-//! GEMM whose operands stay in L2 cache. The weight gradient is colᵀ·g per sample, accumulated;
-//! the input gradient is g·Wᵀ followed by col2im. Samples are split into fixed chunks of
-//! `CHUNK` and the chunks' weight gradients summed in chunk order, so the result does not depend
-//! on the number of threads.
+//! in NHWC, straight on `cpu_gemm`'s strided kernel — no im2col: in NHWC the three taps of a
+//! kernel row are 3·C contiguous floats, so output row y of a layer is, for each kernel row ky,
+//! one product of a strided view of input row y·s + ky with the matching rows of the weights.
+//! The weight gradient is the same views transposed times the output gradient; the input
+//! gradient (stride 1) is a convolution of the zero-padded output gradient with the flipped,
+//! transposed kernel. Samples are split into fixed chunks of `CHUNK` and the chunks' weight
+//! gradients summed in chunk order, so the result does not depend on the number of threads.
 //!
 //! Layouts at the boundary are burn's: pixels (B, C, S, S) row-major NCHW holding raw values
 //! 0..255 (the `x/255 − 0.5` scaling is done here), weights (C_out, C_in, 3, 3), features
 //! (B, C·S'·S') in NCHW flatten order — the same numbers as `Conv2d` + `relu` + `flatten`.
 
-use gemm::{gemm, Parallelism};
+use super::cpu_gemm::{gemm_acc, Strided};
 use rayon::prelude::*;
 
 /// Samples per parallel task (fixed, so reductions are deterministic).
@@ -59,6 +61,70 @@ impl StackShape {
     }
 }
 
+/// Buffers of the sizes the stack keeps needing, kept between updates: a fresh 25 MB allocation
+/// per update would be faulted in page by page as the kernels first write it (measured: as
+/// long as the convolutions themselves at batch 32).
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+
+/// A zeroed-or-stale f32 buffer of length `len` from the pool (callers overwrite it whole).
+fn take_buffer(len: usize) -> Buffer {
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    let v = match pool.iter().position(|b| b.capacity() >= len) {
+        Some(i) => {
+            let mut v = pool.swap_remove(i);
+            v.resize(len, 0.0);
+            v.truncate(len);
+            v
+        }
+        None => vec![0f32; len],
+    };
+    Buffer(v)
+}
+
+/// A pooled buffer: returned to the pool when dropped (bounded, so memory stays near one
+/// update's worth).
+pub struct Buffer(Vec<f32>);
+
+impl std::ops::Deref for Buffer {
+    type Target = Vec<f32>;
+    fn deref(&self) -> &Vec<f32> {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Buffer {
+    fn deref_mut(&mut self) -> &mut Vec<f32> {
+        &mut self.0
+    }
+}
+
+impl Drop for Buffer {
+    fn drop(&mut self) {
+        let v = std::mem::take(&mut self.0);
+        let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+        if pool.len() < 16 {
+            pool.push(v);
+        }
+    }
+}
+
+thread_local! {
+    /// Per-thread scratch planes, reused across calls.
+    static SCRATCH: std::cell::RefCell<Option<(StackShape, Scratch)>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Run `f` with this thread's scratch for `shape`.
+fn with_scratch<T>(shape: &StackShape, f: impl FnOnce(&mut Scratch) -> T) -> T {
+    SCRATCH.with(|cell| {
+        let mut slot = cell.borrow_mut();
+        if slot.as_ref().is_none_or(|(s, _)| s != shape) {
+            *slot = Some((shape.clone(), Scratch::new(shape)));
+        }
+        f(&mut slot.as_mut().expect("set above").1)
+    })
+}
+
 /// Per-layer weight and bias gradients (burn's layouts).
 pub type StackGrads = (Vec<Vec<f32>>, Vec<Vec<f32>>);
 
@@ -66,7 +132,7 @@ pub type StackGrads = (Vec<Vec<f32>>, Vec<Vec<f32>>);
 /// layer's post-ReLU activations (NHWC, all samples), kept for the backward pass.
 pub struct StackForward {
     pub features: Vec<f32>,
-    pub activations: Vec<Vec<f32>>,
+    pub activations: Vec<Buffer>,
 }
 
 /// Conv weights (C_out, C_in, 3, 3) → the GEMM's right operand: row (ky·3 + kx)·C_in + ci,
@@ -107,111 +173,108 @@ fn normalized_nhwc(pixels: &[f32], c: usize, s: usize, out: &mut [f32]) {
     }
 }
 
-/// im2col of one NHWC sample for a valid 3×3 convolution: row m = output pixel, columns
-/// (ky, kx, ci). For each output pixel and kernel row the three taps are contiguous in NHWC.
-fn im2col(x: &[f32], side_in: usize, cin: usize, stride: usize, side_out: usize, col: &mut [f32]) {
-    let k = 9 * cin;
-    let run = 3 * cin;
-    for oy in 0..side_out {
-        for ox in 0..side_out {
-            let row = &mut col[(oy * side_out + ox) * k..][..k];
-            for ky in 0..3 {
-                let src = ((oy * stride + ky) * side_in + ox * stride) * cin;
-                row[ky * run..][..run].copy_from_slice(&x[src..src + run]);
-            }
-        }
-    }
-}
-
-/// The adjoint of `im2col`: scatter-add the columns' gradient back onto the input.
-fn col2im(
-    dcol: &[f32],
+/// Output rows of one valid 3×3 convolution (no bias, no ReLU): out (side_out² × cout, NHWC)
+/// += conv(x) with x NHWC (side_in² × cin) and `wm` the (9·cin × cout) weight matrix.
+#[allow(clippy::too_many_arguments)]
+pub fn conv_acc(
+    x: &[f32],
     side_in: usize,
     cin: usize,
     stride: usize,
+    wm: &[f32],
+    cout: usize,
+    out: &mut [f32],
     side_out: usize,
-    dx: &mut [f32],
 ) {
-    let k = 9 * cin;
     let run = 3 * cin;
-    dx.fill(0.0);
     for oy in 0..side_out {
-        for ox in 0..side_out {
-            let row = &dcol[(oy * side_out + ox) * k..][..k];
-            for ky in 0..3 {
-                let dst = ((oy * stride + ky) * side_in + ox * stride) * cin;
-                for (d, s) in dx[dst..dst + run].iter_mut().zip(&row[ky * run..][..run]) {
-                    *d += s;
-                }
-            }
+        let orow = &mut out[oy * side_out * cout..][..side_out * cout];
+        for ky in 0..3 {
+            let start = (oy * stride + ky) * side_in * cin;
+            let a = Strided {
+                data: &x[start..],
+                rs: stride * cin,
+                cs: 1,
+            };
+            gemm_acc(
+                orow,
+                cout,
+                a,
+                &wm[ky * run * cout..],
+                cout,
+                side_out,
+                cout,
+                run,
+            );
         }
     }
 }
 
-/// dst (m × n, row-major) = [dst +] a · b, with a and b given by pointer and strides
-/// (row stride, column stride), single-threaded (the callers parallelise over samples).
+/// dW (9·cin × cout) += Σ over output pixels of the input taps ⊗ g, g the gradient of the
+/// layer's pre-activation output (side_out² × cout).
 #[allow(clippy::too_many_arguments)]
-fn matmul(
-    dst: &mut [f32],
-    accumulate: bool,
-    m: usize,
-    n: usize,
-    k: usize,
-    a: &[f32],
-    a_strides: (usize, usize),
-    b: &[f32],
-    b_strides: (usize, usize),
+pub fn weight_grad_acc(
+    x: &[f32],
+    side_in: usize,
+    cin: usize,
+    stride: usize,
+    g: &[f32],
+    cout: usize,
+    side_out: usize,
+    dw: &mut [f32],
 ) {
-    assert!(dst.len() >= m * n);
-    assert!(a.len() > (m - 1) * a_strides.0 + (k - 1) * a_strides.1);
-    assert!(b.len() > (k - 1) * b_strides.0 + (n - 1) * b_strides.1);
-    // SAFETY: the asserts above keep every index gemm forms (i·rs + j·cs for i < rows,
-    // j < cols) inside the three slices, and dst does not alias a or b (distinct borrows).
-    unsafe {
-        gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            1,
-            n as isize,
-            accumulate,
-            a.as_ptr(),
-            a_strides.1 as isize,
-            a_strides.0 as isize,
-            b.as_ptr(),
-            b_strides.1 as isize,
-            b_strides.0 as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            Parallelism::None,
-        );
+    let run = 3 * cin;
+    for ky in 0..3 {
+        let dwk = &mut dw[ky * run * cout..][..run * cout];
+        for oy in 0..side_out {
+            let start = (oy * stride + ky) * side_in * cin;
+            // A(i = tap j, q = output column x) = input[(y·s + ky, x·s) + j].
+            let a = Strided {
+                data: &x[start..],
+                rs: 1,
+                cs: stride * cin,
+            };
+            let grow = &g[oy * side_out * cout..][..side_out * cout];
+            gemm_acc(dwk, cout, a, grow, cout, run, cout, side_out);
+        }
     }
 }
 
-/// Per-thread scratch: the widest im2col buffer and two NHWC planes.
+/// The weight matrix of the input gradient of a stride-1 layer: W'[(ky', kx', co), ci] =
+/// W[(2 − ky', 2 − kx', ci), co], so that dx = conv(pad₂(g), W').
+fn flipped_weight_matrix(wm: &[f32], cin: usize, cout: usize) -> Vec<f32> {
+    let mut f = vec![0f32; wm.len()];
+    for t in 0..9 {
+        for ci in 0..cin {
+            for co in 0..cout {
+                f[((8 - t) * cout + co) * cin + ci] = wm[(t * cin + ci) * cout + co];
+            }
+        }
+    }
+    f
+}
+
+/// Per-thread scratch: the normalised input (NHWC), a zero-padded output gradient, and the
+/// gradient passed down to the layer below.
 struct Scratch {
-    col: Vec<f32>,
     a: Vec<f32>,
+    padded: Vec<f32>,
     b: Vec<f32>,
 }
 
 impl Scratch {
     fn new(shape: &StackShape) -> Self {
-        let col = (0..shape.layers())
-            .map(|l| shape.side(l + 1).pow(2) * 9 * shape.cin(l))
-            .max()
-            .unwrap_or(0);
         let plane = (0..=shape.layers())
             .map(|l| shape.side(l).pow(2) * shape.cin(l).max(shape.channels))
             .max()
             .unwrap_or(0);
+        let padded = (1..=shape.layers())
+            .map(|l| (shape.side(l) + 4).pow(2) * shape.channels)
+            .max()
+            .unwrap_or(0);
         Scratch {
-            col: vec![0.0; col],
             a: vec![0.0; plane],
+            padded: vec![0.0; padded],
             b: vec![0.0; plane],
         }
     }
@@ -232,8 +295,8 @@ pub fn forward(
     let wm: Vec<Vec<f32>> = (0..shape.layers())
         .map(|l| weight_matrix(weights[l], shape.cin(l), cout))
         .collect();
-    let mut activations: Vec<Vec<f32>> = (0..shape.layers())
-        .map(|l| vec![0f32; batch * shape.act_len(l)])
+    let mut activations: Vec<Buffer> = (0..shape.layers())
+        .map(|l| take_buffer(batch * shape.act_len(l)))
         .collect();
     let lens: Vec<usize> = (0..shape.layers()).map(|l| shape.act_len(l)).collect();
     {
@@ -251,52 +314,36 @@ pub fn forward(
                 chunks[c].push(slice);
             }
         }
-        chunks.into_par_iter().enumerate().for_each_init(
-            || Scratch::new(shape),
-            |scratch, (c, mut acts)| {
-                let first = c * CHUNK;
-                let n = (batch - first).min(CHUNK);
-                for j in 0..n {
-                    let px = &pixels[(first + j) * sample_in..][..sample_in];
-                    normalized_nhwc(px, c0, s0, &mut scratch.a);
-                    for l in 0..shape.layers() {
-                        let (side_in, side_out) = (shape.side(l), shape.side(l + 1));
-                        let cin = shape.cin(l);
-                        let m = side_out * side_out;
-                        let k = 9 * cin;
-                        let input: &[f32] = if l == 0 {
-                            &scratch.a
-                        } else {
-                            &acts[l - 1][j * lens[l - 1]..][..lens[l - 1]]
-                        };
-                        im2col(
-                            input,
-                            side_in,
-                            cin,
-                            shape.strides[l],
-                            side_out,
-                            &mut scratch.col,
-                        );
-                        let out = &mut acts[l][j * lens[l]..][..lens[l]];
-                        for row in out.chunks_exact_mut(cout) {
-                            row.copy_from_slice(biases[l]);
+        chunks
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(c, mut acts)| {
+                with_scratch(shape, |scratch| {
+                    let first = c * CHUNK;
+                    let n = (batch - first).min(CHUNK);
+                    for j in 0..n {
+                        let px = &pixels[(first + j) * sample_in..][..sample_in];
+                        normalized_nhwc(px, c0, s0, &mut scratch.a);
+                        for l in 0..shape.layers() {
+                            let (side_in, side_out) = (shape.side(l), shape.side(l + 1));
+                            let cin = shape.cin(l);
+                            let (below, this) = acts.split_at_mut(l);
+                            let input: &[f32] = if l == 0 {
+                                &scratch.a
+                            } else {
+                                &below[l - 1][j * lens[l - 1]..][..lens[l - 1]]
+                            };
+                            let out = &mut this[0][j * lens[l]..][..lens[l]];
+                            for row in out.chunks_exact_mut(cout) {
+                                row.copy_from_slice(biases[l]);
+                            }
+                            let stride = shape.strides[l];
+                            conv_acc(input, side_in, cin, stride, &wm[l], cout, out, side_out);
+                            out.iter_mut().for_each(|v| *v = v.max(0.0));
                         }
-                        matmul(
-                            out,
-                            true,
-                            m,
-                            cout,
-                            k,
-                            &scratch.col,
-                            (k, 1),
-                            &wm[l],
-                            (cout, 1),
-                        );
-                        out.iter_mut().for_each(|v| *v = v.max(0.0));
                     }
-                }
-            },
-        );
+                })
+            });
     }
     // Features in NCHW-flatten order, as `flatten(1, 3)` of an NCHW map gives them.
     let last = activations.last().expect("at least one layer");
@@ -337,8 +384,20 @@ pub fn backward(
     let cout = shape.channels;
     let flen = shape.feature_len();
     assert_eq!(grad_features.len(), batch * flen);
-    let wm: Vec<Vec<f32>> = (0..layers)
-        .map(|l| weight_matrix(weights[l], shape.cin(l), cout))
+    // The input gradient of layer l > 0 is a stride-1 convolution with the flipped kernel.
+    let flipped: Vec<Vec<f32>> = (0..layers)
+        .map(|l| {
+            let wm = weight_matrix(weights[l], shape.cin(l), cout);
+            if l > 0 {
+                assert_eq!(
+                    shape.strides[l], 1,
+                    "input gradients need stride 1 above layer 0"
+                );
+                flipped_weight_matrix(&wm, shape.cin(l), cout)
+            } else {
+                Vec::new()
+            }
+        })
         .collect();
     let lens: Vec<usize> = (0..layers).map(|l| shape.act_len(l)).collect();
     let side_last = shape.side(layers);
@@ -346,9 +405,8 @@ pub fn backward(
     // One partial (dW as GEMM matrices, db) per chunk, summed in chunk order afterwards.
     let partials: Vec<StackGrads> = (0..batch.div_ceil(CHUNK))
         .into_par_iter()
-        .map_init(
-            || Scratch::new(shape),
-            |scratch, c| {
+        .map(|c| {
+            with_scratch(shape, |scratch| {
                 let mut dw: Vec<Vec<f32>> = (0..layers)
                     .map(|l| vec![0f32; shape.weight_len(l)])
                     .collect();
@@ -368,7 +426,6 @@ pub fn backward(
                     for l in (0..layers).rev() {
                         let (side_in, side_out) = (shape.side(l), shape.side(l + 1));
                         let cin = shape.cin(l);
-                        let (m, k) = (side_out * side_out, 9 * cin);
                         let act = &fwd.activations[l][s * lens[l]..][..lens[l]];
                         let gl = &mut g[..lens[l]];
                         // Through the ReLU: zero where the output was clamped.
@@ -382,7 +439,6 @@ pub fn backward(
                                 *d += v;
                             }
                         }
-                        // Rebuild this layer's im2col (cheaper than keeping it).
                         let input: &[f32] = if l == 0 {
                             let px = &pixels[s * sample_in..][..sample_in];
                             normalized_nhwc(px, c0, s0, &mut scratch.a);
@@ -390,54 +446,30 @@ pub fn backward(
                         } else {
                             &fwd.activations[l - 1][s * lens[l - 1]..][..lens[l - 1]]
                         };
-                        im2col(
-                            input,
-                            side_in,
-                            cin,
-                            shape.strides[l],
-                            side_out,
-                            &mut scratch.col,
-                        );
-                        // dW += colᵀ · g   (K × M) · (M × C_out)
-                        matmul(
-                            &mut dw[l],
-                            true,
-                            k,
-                            cout,
-                            m,
-                            &scratch.col,
-                            (1, k),
-                            gl,
-                            (cout, 1),
+                        let stride = shape.strides[l];
+                        weight_grad_acc(
+                            input, side_in, cin, stride, gl, cout, side_out, &mut dw[l],
                         );
                         if l > 0 {
-                            // dcol = g · Wᵀ   (M × C_out) · (C_out × K), then back onto the input.
-                            matmul(
-                                &mut scratch.col,
-                                false,
-                                m,
-                                k,
-                                cout,
-                                gl,
-                                (cout, 1),
-                                &wm[l],
-                                (1, cout),
-                            );
-                            col2im(
-                                &scratch.col,
-                                side_in,
-                                cin,
-                                shape.strides[l],
-                                side_out,
-                                &mut scratch.b,
-                            );
-                            g[..lens[l - 1]].copy_from_slice(&scratch.b[..lens[l - 1]]);
+                            // dx = conv(pad₂(g), W'): g in the middle of a zeroed frame of 2.
+                            let side_p = side_out + 4;
+                            let padded = &mut scratch.padded[..side_p * side_p * cout];
+                            padded.fill(0.0);
+                            for y in 0..side_out {
+                                let dst = ((y + 2) * side_p + 2) * cout;
+                                padded[dst..dst + side_out * cout]
+                                    .copy_from_slice(&gl[y * side_out * cout..][..side_out * cout]);
+                            }
+                            let dx = &mut scratch.b[..lens[l - 1]];
+                            dx.fill(0.0);
+                            conv_acc(padded, side_p, cout, 1, &flipped[l], cin, dx, side_in);
+                            g[..lens[l - 1]].copy_from_slice(dx);
                         }
                     }
                 }
                 (dw, db)
-            },
-        )
+            })
+        })
         .collect();
     let mut dw: Vec<Vec<f32>> = (0..layers)
         .map(|l| vec![0f32; shape.weight_len(l)])

@@ -2,6 +2,7 @@
 
 pub mod conv_stack;
 pub mod cpu_conv;
+pub mod cpu_gemm;
 pub mod encoder;
 pub mod init;
 

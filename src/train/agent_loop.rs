@@ -120,6 +120,25 @@ pub fn default_out(dataset: &str, algo: Algo, encoder: &EncoderChoice, seed: u64
     base.with_file_name(format!("{}-{tag}-{seed}", algo.name()))
 }
 
+/// A training batch: uniform samples, their shifts when augmenting, and the heads' features.
+pub fn draw_batch(
+    store: &FrameStore,
+    cfg: &AgentConfig,
+    source: &FeatureSource,
+    rng: &mut impl rand::Rng,
+    device: &Device,
+) -> FeatureBatch {
+    let ids = store.sample_ids(rng, cfg.batch_size);
+    let shifts = cfg.augment.then(|| {
+        (
+            sample_shifts(rng, cfg.batch_size, cfg.pad),
+            sample_shifts(rng, cfg.batch_size, cfg.pad),
+        )
+    });
+    let shifts = shifts.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice()));
+    feature_batch(store, &ids, shifts, cfg.pad, source, device)
+}
+
 /// Train an agent: set up, loop, finish.
 pub fn train(args: TrainArgs) -> Result<TrainSummary> {
     let mut ws = Workspace::new(args)?;
@@ -301,7 +320,7 @@ impl Workspace {
         })
     }
 
-    fn source(&self) -> FeatureSource<'_> {
+    pub fn source(&self) -> FeatureSource<'_> {
         FeatureSource {
             encoder: &self.agent.encoder,
             kind: self.agent.kind,

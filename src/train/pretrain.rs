@@ -16,7 +16,7 @@ use crate::objective::{bpr_loss, effective_dimension};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};
 use anyhow::{bail, Context, Result};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
@@ -165,6 +165,41 @@ fn zeta(encoder: &Encoder, held: &Tensor<4>, epsilon: f64) -> usize {
     effective_dimension(&tensors::to_vec(features), rows, cols, epsilon)
 }
 
+/// A BPR batch: uniform samples with one shift each (obs only), as pixels and actions.
+pub fn bpr_batch(
+    store: &FrameStore,
+    cfg: &PretrainConfig,
+    rng: &mut impl rand::Rng,
+    device: &Device,
+) -> (Tensor<4>, Tensor<2>) {
+    let b = cfg.batch_size;
+    let ids = store.sample_ids(rng, b);
+    let shifts = cfg.augment.then(|| sample_shifts(rng, b, cfg.pad));
+    let batch = store.batch(
+        &ids,
+        shifts.as_deref().map(|s| (s, s)),
+        cfg.pad,
+        Frames::Obs,
+    );
+    let obs = tensors::obs(&batch, store.obs_channels(), store.image_size(), device);
+    let action = tensors::matrix(&batch.action, b, store.action_dim(), device);
+    (obs, action)
+}
+
+/// One BPR update: the loss of the predicted action directions, backward, one Adam step over
+/// encoder and predictor. Returns the updated model and the loss.
+pub fn bpr_update(
+    model: BprModel,
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+    obs: Tensor<4>,
+    action: Tensor<2>,
+) -> (BprModel, Tensor<1>) {
+    let loss = bpr_loss(model.forward(obs), action);
+    let grads = GradientsParams::from_grads(loss.backward(), &model);
+    (optim.step(lr, model, grads), loss.detach())
+}
+
 /// Pretrain an encoder: set up, loop, finish.
 pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
     let mut ws = Workspace::new(args)?;
@@ -239,7 +274,7 @@ impl Workspace {
             &mut rng_for(cfg.seed, stream::INIT, 0),
             &device,
         );
-        let mut optim: ModuleOptimizer = AdamConfig::new().init();
+        let mut optim: ModuleOptimizer = crate::optim::adam(1e-5);
         let mut state = TrainState {
             step: 0,
             first_loss: None,
@@ -299,25 +334,13 @@ impl Workspace {
     /// The loop: one BPR update per step, then whatever is due.
     pub fn train(&mut self) -> Result<()> {
         let cfg = self.cfg.clone();
-        let (size, channels, b) = (
-            self.store.image_size(),
-            self.store.obs_channels(),
-            cfg.batch_size,
-        );
         while self.state.step < cfg.steps {
             let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, self.state.step);
-            let ids = self.store.sample_ids(&mut rng, b);
-            let shifts = cfg.augment.then(|| sample_shifts(&mut rng, b, cfg.pad));
-            let batch = self.store.batch(
-                &ids,
-                shifts.as_deref().map(|s| (s, s)),
-                cfg.pad,
-                Frames::Obs,
-            );
-            let obs = tensors::obs(&batch, channels, size, &self.device);
-            let action = tensors::matrix(&batch.action, b, self.store.action_dim(), &self.device);
-            let loss = bpr_loss(self.model.forward(obs), action);
-            let value = loss.clone().into_scalar::<f32>() as f64;
+            let (obs, action) = bpr_batch(&self.store, &cfg, &mut rng, &self.device);
+            let (model, loss) =
+                bpr_update(self.model.clone(), &mut self.optim, cfg.lr, obs, action);
+            self.model = model;
+            let value = loss.into_scalar::<f32>() as f64;
             if !value.is_finite() {
                 bail!(
                     "{}: BPR loss became {value} at update {}",
@@ -325,8 +348,6 @@ impl Workspace {
                     self.state.step + 1
                 );
             }
-            let grads = GradientsParams::from_grads(loss.backward(), &self.model);
-            self.model = self.optim.step(cfg.lr, self.model.clone(), grads);
             self.state.step += 1;
             self.state.first_loss.get_or_insert(value);
             self.last_loss = Some(value);

@@ -1,0 +1,359 @@
+//! One register-blocked matrix kernel for the CPU paths: C += A·B where C and B are row-major
+//! with contiguous columns and A is any strided view — so convolutions read their input in
+//! place (no im2col) and transposes are free on the A side.
+//!
+//! The AVX-512 microkernel keeps an R×32 tile of C in registers (R ≤ 8 rows, two vectors per
+//! row) and, per k, loads one row of B and broadcasts R values of A: 2R FMAs per R + 2 loads,
+//! which keeps both FMA units busy. Columns beyond a multiple of 16 use masked loads and stores.
+//! K is blocked (`KC`) so that the B block a tile row streams stays in L2 while every row tile
+//! of C reuses it. Without AVX-512 (or with `VBPR_PORTABLE_KERNELS=1`) the same loops run in
+//! plain Rust.
+
+/// A strided read-only matrix view: element (i, k) is `data[i·rs + k·cs]`.
+#[derive(Clone, Copy)]
+pub struct Strided<'a> {
+    pub data: &'a [f32],
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl Strided<'_> {
+    #[inline(always)]
+    fn at(&self, i: usize, k: usize) -> f32 {
+        self.data[i * self.rs + k * self.cs]
+    }
+    fn check(&self, rows: usize, cols: usize) {
+        if rows > 0 && cols > 0 {
+            assert!(
+                (rows - 1) * self.rs + (cols - 1) * self.cs < self.data.len(),
+                "strided view out of bounds"
+            );
+        }
+    }
+}
+
+const TILE_ROWS: usize = 8;
+const PANEL: usize = 32;
+const KC: usize = 384;
+
+fn use_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static FAST: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *FAST.get_or_init(|| {
+            std::env::var_os("VBPR_PORTABLE_KERNELS").is_none_or(|v| v.is_empty() || v == "0")
+                && std::arch::is_x86_feature_detected!("avx512f")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// C[0..rows, 0..n] (row stride `ldc`) += A · B, with A (rows × k) strided and B (k × n)
+/// row-major with row stride `ldb`. Single-threaded: callers split rows or columns.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_acc(
+    c: &mut [f32],
+    ldc: usize,
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+) {
+    gemm_acc_on(use_avx512(), c, ldc, a, b, ldb, rows, n, k)
+}
+
+/// `gemm_acc` on the AVX-512 kernel (`fast`, when the CPU has it) or the portable one.
+///
+/// Goto-style blocking over k (`KC`), with packing where it pays: A's rows are packed tile by
+/// tile (8 rows interleaved, one cache line per step) when more than one 32-column panel will
+/// reuse them, and a block of B is packed contiguously when several row tiles will reuse it and
+/// its rows are far apart (a Linear weight's rows are 4 KB apart: unpacked, every step would
+/// cost a TLB miss and 4K aliasing). Otherwise the microkernel reads the operands in place.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_acc_on(
+    fast: bool,
+    c: &mut [f32],
+    ldc: usize,
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+) {
+    if rows == 0 || n == 0 || k == 0 {
+        return;
+    }
+    a.check(rows, k);
+    assert!((k - 1) * ldb + n <= b.len(), "B out of bounds");
+    assert!((rows - 1) * ldc + n <= c.len(), "C out of bounds");
+    let fast = fast && use_avx512();
+    let tiles = rows.div_ceil(TILE_ROWS);
+    let pack_a = n > PANEL;
+    let pack_b = tiles > 1 && ldb > 2 * PANEL;
+    PACK.with(|cell| {
+        let mut pack = cell.borrow_mut();
+        let (apack, bpack) = &mut *pack;
+        let kc_max = KC.min(k);
+        if pack_a {
+            apack.resize(tiles * TILE_ROWS * kc_max, 0.0);
+        }
+        if pack_b {
+            bpack.resize(kc_max * PANEL, 0.0);
+        }
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            if pack_a {
+                // Tile t, step q, row r at apack[(t·kc + q)·8 + r]; rows past the end are 0.
+                for t in 0..tiles {
+                    let block = &mut apack[t * kc * TILE_ROWS..][..kc * TILE_ROWS];
+                    for r in 0..TILE_ROWS {
+                        let i = t * TILE_ROWS + r;
+                        for q in 0..kc {
+                            block[q * TILE_ROWS + r] = if i < rows { a.at(i, k0 + q) } else { 0.0 };
+                        }
+                    }
+                }
+            }
+            for j0 in (0..n).step_by(PANEL) {
+                let nc = PANEL.min(n - j0);
+                if pack_b {
+                    for q in 0..kc {
+                        let src = &b[(k0 + q) * ldb + j0..][..nc];
+                        let dst = &mut bpack[q * PANEL..][..PANEL];
+                        dst[..nc].copy_from_slice(src);
+                        dst[nc..].fill(0.0);
+                    }
+                }
+                let (bdata, bstride): (&[f32], usize) = if pack_b {
+                    (&bpack[..kc * PANEL], PANEL)
+                } else {
+                    (&b[k0 * ldb + j0..], ldb)
+                };
+                for t in 0..tiles {
+                    let i0 = t * TILE_ROWS;
+                    let a_view = if pack_a {
+                        Strided {
+                            data: &apack[t * kc * TILE_ROWS..][..kc * TILE_ROWS],
+                            rs: 1,
+                            cs: TILE_ROWS,
+                        }
+                    } else {
+                        Strided {
+                            data: &a.data[i0 * a.rs + k0 * a.cs..],
+                            ..a
+                        }
+                    };
+                    let args = Tile {
+                        c: &mut c[i0 * ldc + j0..],
+                        ldc,
+                        a: a_view,
+                        b: bdata,
+                        ldb: bstride,
+                        rows: TILE_ROWS.min(rows - i0),
+                        n: nc,
+                        k: kc,
+                    };
+                    if fast {
+                        #[cfg(target_arch = "x86_64")]
+                        // SAFETY: AVX-512F was detected at run time; `tile` reads A at
+                        // (r·rs + q·cs) and B at (q·ldb + j) for r < rows, q < k, j < n, all
+                        // inside the views (asserted above or packed to these sizes), and
+                        // writes `rows × n` of `c` at stride `ldc`.
+                        unsafe {
+                            avx512::tile(args)
+                        }
+                    } else {
+                        tile_portable(args);
+                    }
+                }
+            }
+        }
+    });
+}
+
+thread_local! {
+    /// Per-thread packing buffers (A tiles, one B panel), reused across calls.
+    static PACK: std::cell::RefCell<(Vec<f32>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+}
+
+/// One tile: C[0..rows, 0..n] += A[0..rows, 0..k] · B[0..k, 0..n], rows ≤ 8, n ≤ 32.
+struct Tile<'a, 'b> {
+    c: &'a mut [f32],
+    ldc: usize,
+    a: Strided<'b>,
+    b: &'b [f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+}
+
+fn tile_portable(t: Tile) {
+    let mut acc = [[0f32; PANEL]; TILE_ROWS];
+    for q in 0..t.k {
+        let brow = &t.b[q * t.ldb..][..t.n];
+        for (r, acc_r) in acc.iter_mut().enumerate().take(t.rows) {
+            let av = t.a.at(r, q);
+            for (x, &bv) in acc_r.iter_mut().zip(brow) {
+                *x += av * bv;
+            }
+        }
+    }
+    for (r, acc_r) in acc.iter().enumerate().take(t.rows) {
+        for (c, x) in t.c[r * t.ldc..][..t.n].iter_mut().zip(acc_r) {
+            *c += x;
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+// The accumulator arrays are indexed in step with pointer offsets (row r of A, of C).
+#[allow(clippy::needless_range_loop)]
+mod avx512 {
+    use super::{Tile, TILE_ROWS};
+    use std::arch::x86_64::*;
+
+    #[inline(always)]
+    fn mask(n: usize) -> __mmask16 {
+        if n >= 16 {
+            0xFFFF
+        } else {
+            ((1u32 << n) - 1) as __mmask16
+        }
+    }
+
+    /// See `Tile`: up to 16 zmm accumulators (R rows × 2 vectors), per step one row of B
+    /// (two loads) and R broadcasts of A.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn tile(t: Tile) {
+        match t.rows {
+            8 => tile_r::<8>(t),
+            7 => tile_r::<7>(t),
+            6 => tile_r::<6>(t),
+            5 => tile_r::<5>(t),
+            4 => tile_r::<4>(t),
+            3 => tile_r::<3>(t),
+            2 => tile_r::<2>(t),
+            _ => tile_r::<1>(t),
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile_r<const R: usize>(t: Tile) {
+        debug_assert!(R <= TILE_ROWS && t.rows == R);
+        let (m0, m1) = (mask(t.n), mask(t.n.saturating_sub(16)));
+        let two = t.n > 16;
+        let mut acc0 = [_mm512_setzero_ps(); R];
+        let mut acc1 = [_mm512_setzero_ps(); R];
+        let a = t.a.data.as_ptr();
+        let (ars, acs) = (t.a.rs, t.a.cs);
+        let mut bp = t.b.as_ptr();
+        if two {
+            for q in 0..t.k {
+                let b0 = _mm512_loadu_ps(bp);
+                let b1 = _mm512_maskz_loadu_ps(m1, bp.add(16));
+                let aq = a.add(q * acs);
+                for r in 0..R {
+                    let av = _mm512_set1_ps(*aq.add(r * ars));
+                    acc0[r] = _mm512_fmadd_ps(av, b0, acc0[r]);
+                    acc1[r] = _mm512_fmadd_ps(av, b1, acc1[r]);
+                }
+                bp = bp.add(t.ldb);
+            }
+        } else {
+            for q in 0..t.k {
+                let b0 = _mm512_maskz_loadu_ps(m0, bp);
+                let aq = a.add(q * acs);
+                for r in 0..R {
+                    let av = _mm512_set1_ps(*aq.add(r * ars));
+                    acc0[r] = _mm512_fmadd_ps(av, b0, acc0[r]);
+                }
+                bp = bp.add(t.ldb);
+            }
+        }
+        let c = t.c.as_mut_ptr();
+        for r in 0..R {
+            let cp = c.add(r * t.ldc);
+            let c0 = _mm512_maskz_loadu_ps(m0, cp);
+            _mm512_mask_storeu_ps(cp, m0, _mm512_add_ps(c0, acc0[r]));
+            if two {
+                let c1 = _mm512_maskz_loadu_ps(m1, cp.add(16));
+                _mm512_mask_storeu_ps(cp.add(16), m1, _mm512_add_ps(c1, acc1[r]));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn check(rows: usize, n: usize, k: usize, transposed_a: bool) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64((rows * 1000 + n * 10 + k) as u64);
+        let a: Vec<f32> = (0..rows * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let ldb = n + 3;
+        let b: Vec<f32> = (0..k * ldb).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let ldc = n + 5;
+        let c0: Vec<f32> = (0..rows * ldc)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let view = if transposed_a {
+            Strided {
+                data: &a,
+                rs: 1,
+                cs: rows,
+            }
+        } else {
+            Strided {
+                data: &a,
+                rs: k,
+                cs: 1,
+            }
+        };
+        for fast in [true, false] {
+            let mut c = c0.clone();
+            gemm_acc_on(fast, &mut c, ldc, view, &b, ldb, rows, n, k);
+            for i in 0..rows {
+                for j in 0..ldc {
+                    let want = if j < n {
+                        c0[i * ldc + j] as f64
+                            + (0..k)
+                                .map(|q| view.at(i, q) as f64 * b[q * ldb + j] as f64)
+                                .sum::<f64>()
+                    } else {
+                        c0[i * ldc + j] as f64
+                    };
+                    let got = c[i * ldc + j] as f64;
+                    assert!(
+                        (got - want).abs() < 1e-3 * (1.0 + want.abs()),
+                        "fast {fast} ({i},{j}) {got} vs {want}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gemm_matches_a_float64_reference_at_odd_shapes() {
+        for &(rows, n, k) in &[
+            (1, 1, 1),
+            (8, 32, 16),
+            (9, 33, 400),
+            (13, 17, 5),
+            (3, 50, 777),
+            (32, 64, 100),
+        ] {
+            check(rows, n, k, false);
+            check(rows, n, k, true);
+        }
+    }
+}

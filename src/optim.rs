@@ -1,0 +1,207 @@
+//! Adam, fused on the CPU.
+//!
+//! burn's Adam updates each parameter with about ten tensor operations, each allocating and
+//! writing a tensor the size of the parameter; for the encoder's 39200×256 Linear that is ~70 ms
+//! per update on 2 cores — a third of a batch-32 BPR update. On flex this optimizer does the same
+//! arithmetic, in the same order and in f32 (so the numbers are burn's, bit for bit), in one
+//! parallel pass that updates the moments in place. On other backends it is burn's Adam. The
+//! state is burn's `AdamState`, so checkpoints have the same records either way.
+
+use burn::backend::flex::FlexTensor;
+use burn::backend::Flex;
+use burn::optim::{
+    Adam, AdamConfig, AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer,
+};
+use burn::tensor::{Device, Tensor};
+use rayon::prelude::*;
+
+/// β₁, β₂ as PyTorch's and burn's defaults.
+const BETA_1: f32 = 0.9;
+const BETA_2: f32 = 0.999;
+
+/// An Adam optimizer over a whole module with PyTorch's β and the given ε.
+pub fn adam(epsilon: f64) -> ModuleOptimizer {
+    ModuleOptimizer::from(FusedAdam {
+        epsilon: epsilon as f32,
+        fallback: AdamConfig::new()
+            .with_beta_1(BETA_1)
+            .with_beta_2(BETA_2)
+            .with_epsilon(epsilon as f32)
+            .build(),
+    })
+}
+
+/// The per-element arithmetic of one Adam step (burn's, in its order).
+#[derive(Clone, Copy)]
+struct Step {
+    first: bool,
+    combined: f32,
+    eps: f32,
+    lr: f32,
+}
+
+impl Step {
+    #[inline(always)]
+    fn body(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        let (c, e, lr) = (self.combined, self.eps, self.lr);
+        if self.first {
+            for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                *m = g * (1.0 - BETA_1);
+                *v = (g * g) * (1.0 - BETA_2);
+                *p -= (*m * c) / (v.sqrt() + e) * lr;
+            }
+        } else {
+            for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                *m = *m * BETA_1 + g * (1.0 - BETA_1);
+                *v = *v * BETA_2 + (g * g) * (1.0 - BETA_2);
+                *p -= (*m * c) / (v.sqrt() + e) * lr;
+            }
+        }
+    }
+
+    /// `body` compiled for AVX-512 when the CPU has it (the loops vectorise 16 wide; IEEE
+    /// sqrt and division give the same bits as the scalar code).
+    fn run(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            #[target_feature(enable = "avx512f")]
+            unsafe fn wide(s: Step, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+                s.body(p, m, v, g)
+            }
+            // SAFETY: AVX-512F is present (checked above).
+            return unsafe { wide(self, p, m, v, g) };
+        }
+        self.body(p, m, v, g)
+    }
+}
+
+#[derive(Clone)]
+pub struct FusedAdam {
+    epsilon: f32,
+    /// burn's Adam with the same settings, for tensors that are not on flex.
+    fallback: Adam,
+}
+
+/// The flex primitive of a tensor known to live on flex, as a buffer holding exactly its f32
+/// values (taken, not cloned: a uniquely held buffer is then updated in place). A view into a
+/// larger buffer — loaded modules keep all their parameters in one — is copied out first, since
+/// in-place updates write the whole buffer.
+fn flex_primitive<const D: usize>(t: Tensor<D>) -> FlexTensor {
+    let p = t
+        .try_into_primitive::<Flex>()
+        .unwrap_or_else(|_| unreachable!("checked to be on flex"));
+    let whole = p.dtype() == burn::tensor::DType::F32
+        && p.as_slice::<f32>()
+            .is_some_and(|s| s.len() == p.storage::<f32>().len());
+    if whole {
+        return p;
+    }
+    let p = p.to_contiguous();
+    let values = p
+        .as_slice::<f32>()
+        .expect("contiguous f32 after to_contiguous")
+        .to_vec();
+    let shape = p.layout().shape().clone();
+    FlexTensor::new(
+        burn::tensor::Bytes::from_elems(values),
+        burn::backend::flex::Layout::contiguous(shape),
+        burn::tensor::DType::F32,
+    )
+}
+
+impl Optimizer for FusedAdam {
+    type State<const D: usize> = AdamState<D>;
+
+    fn step<const D: usize>(
+        &self,
+        lr: LearningRate,
+        tensor: Tensor<D>,
+        grad: Tensor<D>,
+        state: Option<Self::State<D>>,
+    ) -> (Tensor<D>, Option<Self::State<D>>) {
+        let on_flex = |t: &Tensor<D>| crate::model::conv_stack::is_flex(&t.device());
+        if !(on_flex(&tensor) && on_flex(&grad)) {
+            return self.fallback.step(lr, tensor, grad, state);
+        }
+        let shape = tensor.shape();
+        let n = shape.num_elements();
+        let mut param = flex_primitive(tensor);
+        let grad = flex_primitive(grad);
+        let (time, mut m, mut v) = match state {
+            Some(s) => (
+                s.momentum.time + 1,
+                Some(flex_primitive(s.momentum.moment_1)),
+                Some(flex_primitive(s.momentum.moment_2)),
+            ),
+            None => (1, None, None),
+        };
+        let zeros = || FlexTensor::zeros(shape.clone(), burn::tensor::DType::F32);
+        let first = m.is_none();
+        let mut m = m.take().unwrap_or_else(zeros);
+        let mut v = v.take().unwrap_or_else(zeros);
+        // burn's arithmetic, in its order: m, v, then lr · (m · cf) / (√v + ε · √(1 − β₂ᵗ)).
+        let bias_correction2_sqrt = (1.0 - BETA_2.powi(time as i32)).sqrt();
+        let combined = bias_correction2_sqrt / (1.0 - BETA_1.powi(time as i32));
+        let eps = self.epsilon * bias_correction2_sqrt;
+        let lr = lr as f32;
+        let g = grad.as_slice::<f32>().expect("contiguous f32");
+        let (ps, ms, vs) = (
+            param.storage_mut::<f32>(),
+            m.storage_mut::<f32>(),
+            v.storage_mut::<f32>(),
+        );
+        assert!(ps.len() == n && ms.len() == n && vs.len() == n && g.len() == n);
+        let step = Step {
+            first,
+            combined,
+            eps,
+            lr,
+        };
+        const CHUNK: usize = 1 << 14;
+        ps.par_chunks_mut(CHUNK)
+            .zip(ms.par_chunks_mut(CHUNK))
+            .zip(vs.par_chunks_mut(CHUNK))
+            .zip(g.par_chunks(CHUNK))
+            .for_each(|(((p, m), v), g)| step.run(p, m, v, g));
+        let wrap = |t: FlexTensor| Tensor::<D>::from_primitive::<Flex>(t);
+        let state = AdamState::new(AdaptiveMomentumState::new(time, wrap(m), wrap(v)));
+        (wrap(param), Some(state))
+    }
+
+    fn to_device<const D: usize>(mut state: Self::State<D>, device: &Device) -> Self::State<D> {
+        state.momentum = state.momentum.to_device(device);
+        state
+    }
+}
+
+/// `target·(1 − τ) + online·τ` (Polyak averaging, burn's arithmetic in f32) computed in place on
+/// flex; `None` on other backends. The result is untracked.
+pub fn mix_in_place<const D: usize>(
+    target: Tensor<D>,
+    online: Tensor<D>,
+    tau: f64,
+) -> Option<Tensor<D>> {
+    let flex = crate::model::conv_stack::is_flex;
+    if !(flex(&target.device()) && flex(&online.device())) {
+        return None;
+    }
+    let autodiff = target.is_autodiff();
+    let mut t = flex_primitive(target.detach().inner());
+    let o = flex_primitive(online.detach().inner());
+    let (keep, take) = ((1.0 - tau) as f32, tau as f32);
+    let src = o.as_slice::<f32>().expect("contiguous f32");
+    t.storage_mut::<f32>()
+        .par_chunks_mut(1 << 14)
+        .zip(src.par_chunks(1 << 14))
+        .for_each(|(t, s)| {
+            for (t, &s) in t.iter_mut().zip(s) {
+                *t = *t * keep + s * take;
+            }
+        });
+    let mixed = Tensor::<D>::from_primitive::<Flex>(t);
+    Some(if autodiff {
+        Tensor::from_inner(mixed)
+    } else {
+        mixed
+    })
+}
