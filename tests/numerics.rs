@@ -277,3 +277,45 @@ fn assert_close(a: &[f32], b: &[f32], tol: f32, what: &str) {
         b[i]
     );
 }
+
+/// Linear layers on flex run `model::linear`'s kernels behind a burn extension with their own
+/// backward; burn's `Linear::forward` differentiated by burn is the reference: output, dW, db
+/// and dx agree, at the agents' and the encoder's shapes.
+#[test]
+fn flex_linear_matches_burn_linear_forward_and_gradients() {
+    use burn::module::Module;
+    use burn::nn::LinearConfig;
+    let d = cpu().autodiff();
+    for (m, k, n) in [(5, 7, 3), (32, 262, 1024), (9, 1203, 50), (40, 64, 1)] {
+        let layer = LinearConfig::new(k, n).init(&d);
+        let layer = layer.map(&mut BiasShift);
+        let xs: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+            .collect();
+        let x = || Tensor::<2>::from_data(TensorData::new(xs.clone(), [m, k]), &d).require_grad();
+        let rs: Vec<f32> = (0..m * n)
+            .map(|i| ((i * 13 % 29) as f32 - 14.0) / 14.0)
+            .collect();
+        let r = Tensor::<2>::from_data(TensorData::new(rs, [m, n]), &d);
+        let (xa, xb) = (x(), x());
+        let fast = vbpr::model::linear::forward_rows(&layer, xa.clone());
+        let fv = to_vec(fast.clone());
+        let gf = (fast * r.clone()).sum().backward();
+        let slow = layer.forward(xb.clone());
+        let sv = to_vec(slow.clone());
+        let gs = (slow * r).sum().backward();
+        let what = format!("{m}x{k}x{n}");
+        assert_close(&fv, &sv, 1e-5, &format!("{what} output"));
+        let w = |g: &burn::tensor::Gradients| to_vec_n(layer.weight.grad(g).unwrap());
+        let b =
+            |g: &burn::tensor::Gradients| to_vec_n(layer.bias.as_ref().unwrap().grad(g).unwrap());
+        assert_close(&w(&gf), &w(&gs), 1e-5, &format!("{what} dW"));
+        assert_close(&b(&gf), &b(&gs), 1e-5, &format!("{what} db"));
+        assert_close(
+            &to_vec_n(xa.grad(&gf).unwrap()),
+            &to_vec_n(xb.grad(&gs).unwrap()),
+            1e-5,
+            &format!("{what} dx"),
+        );
+    }
+}

@@ -6,6 +6,7 @@
 //! absent when they sit on BPR's frozen 256-d features (`--freeze all`).
 
 use crate::model::encoder::linear;
+use crate::model::linear::forward_rows;
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{LayerNorm, LayerNormConfig, Linear};
 use burn::tensor::activation::{relu, tanh};
@@ -43,7 +44,7 @@ impl Trunk {
         }
     }
     pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
-        tanh(self.norm.forward(self.linear.forward(x)))
+        tanh(self.norm.forward(forward_rows(&self.linear, x)))
     }
 }
 
@@ -68,9 +69,9 @@ impl Mlp {
         let last = self.layers.len() - 1;
         self.layers.iter().enumerate().fold(x, |x, (i, l)| {
             if i < last {
-                relu(l.forward(x))
+                relu(forward_rows(l, x))
             } else {
-                l.forward(x)
+                forward_rows(l, x)
             }
         })
     }
@@ -79,7 +80,7 @@ impl Mlp {
         let last = self.layers.len() - 1;
         self.layers[..last]
             .iter()
-            .fold(x, |x, l| relu(l.forward(x)))
+            .fold(x, |x, l| relu(forward_rows(l, x)))
     }
 }
 
@@ -183,18 +184,20 @@ impl SigmaSchedule {
     }
 }
 
-/// An untracked copy of a module: every parameter's current value, detached, in a parameter of
-/// its own. (`module.clone().no_grad()` is not one: for parameters whose initialisation is still
-/// pending — e.g. just loaded — burn records the flag in state shared with the original, which
-/// then stops training too.)
+/// An untracked copy of a module: every parameter's current value, not requiring grad, in a
+/// parameter of its own. Two look-alikes are wrong in burn 0.22: `module.clone().no_grad()` —
+/// for parameters whose initialisation is still pending (fresh bias and LayerNorm parameters,
+/// just-loaded modules) the flag lives in state shared with the original, which then stops
+/// training too; and parameters made of `.detach()`ed values — every op on them is then kept
+/// in an autodiff graph that nothing frees (~85 MB per update of a frozen encoder at batch 32).
 pub fn detached_copy<M: Module>(module: &M) -> M {
-    struct Detach;
-    impl ModuleMapper for Detach {
+    struct Untracked;
+    impl ModuleMapper for Untracked {
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            Param::initialized(param.id, param.val().detach())
+            Param::initialized(param.id, param.val().set_require_grad(false))
         }
     }
-    module.clone().map(&mut Detach)
+    module.clone().map(&mut Untracked)
 }
 
 /// Polyak averaging: `target ← τ·online + (1 − τ)·target`, parameter by parameter.

@@ -197,6 +197,15 @@ impl<C: CheckpointStrategy> ConvStackOps for Autodiff<Flex, C> {
     }
 }
 
+/// `VBPR_BURN_OPS=1` runs the encoder and linear layers with burn's own operations on every
+/// backend (to compare, or to rule the CPU kernels out when debugging).
+pub fn burn_ops_only() -> bool {
+    static SET: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *SET.get_or_init(|| {
+        std::env::var_os("VBPR_BURN_OPS").is_some_and(|v| !v.is_empty() && v != "0")
+    })
+}
+
 /// True when `device` (autodiff or not) is the flex CPU backend.
 pub fn is_flex(device: &burn::tensor::Device) -> bool {
     matches!(
@@ -226,7 +235,7 @@ pub fn conv_features(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
                 && c.bias.is_some()
                 && matches!(c.padding, burn::nn::PaddingConfig2d::Valid)
         });
-    if !(standard && is_flex(&pixels.device())) {
+    if !(standard && is_flex(&pixels.device())) || burn_ops_only() {
         return conv_features_reference(convs, pixels);
     }
     let param = |c: &Conv2d| {

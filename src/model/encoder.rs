@@ -83,10 +83,8 @@ impl Encoder {
 
     /// The 256-d state features of raw pixel values.
     pub fn forward(&self, pixels: Tensor<4>) -> Tensor<2> {
-        tanh(
-            self.norm
-                .forward(self.trunk.forward(self.conv_features(pixels))),
-        )
+        let h = super::linear::forward_rows(&self.trunk, self.conv_features(pixels));
+        tanh(self.norm.forward(h))
     }
 }
 
@@ -116,7 +114,7 @@ impl Predictor {
         let last = self.layers.len() - 1;
         let mut x = features;
         for (i, layer) in self.layers.iter().enumerate() {
-            x = layer.forward(x);
+            x = super::linear::forward_rows(layer, x);
             x = if i < last { relu(x) } else { tanh(x) };
         }
         x

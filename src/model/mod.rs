@@ -5,5 +5,6 @@ pub mod cpu_conv;
 pub mod cpu_gemm;
 pub mod encoder;
 pub mod init;
+pub mod linear;
 
 pub use encoder::{BprModel, Encoder, EncoderConfig, Predictor};

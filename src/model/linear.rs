@@ -1,0 +1,230 @@
+//! Linear layers on the CPU: y = x·W + b as one differentiable burn operation on flex, on the
+//! `cpu_gemm` kernel split across threads. burn's flex matmul reaches ~60 GFLOP/s on 2 cores at
+//! the agents' shapes (batch 32 × 1024 × 1024); this ~140. Other backends use `Linear::forward`.
+//!
+//! Backward: dW = xᵀ·dy (x read transposed in place), db = Σ dy, and dx = dy·Wᵀ computed as
+//! (W·dyᵀ)ᵀ so that W is read row by row; dx only when x needs a gradient.
+
+use super::cpu_gemm::{gemm_acc, Strided};
+use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::Autodiff;
+use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Dispatch, ExtensionType, Flex};
+use burn::nn::Linear;
+use burn::tensor::{DType, Shape, Tensor};
+use rayon::prelude::*;
+
+#[derive(ExtensionType)]
+pub struct LinearInputs<B: burn::backend::Backend> {
+    pub x: FloatTensor<B>,
+    pub weight: FloatTensor<B>,
+    pub bias: FloatTensor<B>,
+}
+
+#[backend_extension(Flex, Autodiff)]
+pub trait LinearOps: burn::backend::Backend {
+    /// x (M, K) · W (K, N) + b (N).
+    fn fast_linear(#[extension_type] inputs: LinearInputs<Self>) -> FloatTensor<Self>;
+}
+
+fn contiguous(t: &FlexTensor) -> FlexTensor {
+    let t = t.to_contiguous();
+    assert!(t.as_slice::<f32>().is_some(), "linear layers take float32");
+    t
+}
+
+fn values(t: &FlexTensor) -> &[f32] {
+    t.as_slice::<f32>().expect("contiguous float32")
+}
+
+fn tensor(values: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
+    FlexTensor::new(
+        burn::tensor::Bytes::from_elems(values),
+        Layout::contiguous(Shape::from(shape.to_vec())),
+        DType::F32,
+    )
+}
+
+fn dims2(t: &FlexTensor) -> [usize; 2] {
+    let d = t.layout().shape().to_vec();
+    [d[0], d[1]]
+}
+
+/// C (rows × n, row-major) = A·B, split over threads by 32-column panels when there are
+/// several, else by row blocks — each element is computed by one thread in one order, so the
+/// result does not depend on the split.
+pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: usize) -> Vec<f32> {
+    let mut c = vec![0f32; rows * n];
+    if rows == 0 || n == 0 {
+        return c;
+    }
+    let work = rows * n * k;
+    let threads = rayon::current_num_threads();
+    if work < 1 << 18 || threads == 1 {
+        gemm_acc(&mut c, n, a, b, ldb, rows, n, k);
+        return c;
+    }
+    let panels = n.div_ceil(32);
+    if panels >= threads {
+        // Column blocks of whole panels: C's rows are split between threads at 128-byte
+        // boundaries, B's columns likewise.
+        let per = panels.div_ceil(threads) * 32;
+        let cols: Vec<(usize, usize)> = (0..n).step_by(per).map(|j| (j, per.min(n - j))).collect();
+        let parts: Vec<Vec<f32>> = cols
+            .par_iter()
+            .map(|&(j0, nc)| {
+                let mut part = vec![0f32; rows * nc];
+                gemm_acc(&mut part, nc, a, &b[j0..], ldb, rows, nc, k);
+                part
+            })
+            .collect();
+        for ((j0, nc), part) in cols.iter().zip(parts) {
+            for (crow, prow) in c.chunks_exact_mut(n).zip(part.chunks_exact(*nc)) {
+                crow[*j0..j0 + nc].copy_from_slice(prow);
+            }
+        }
+    } else {
+        let per = rows.div_ceil(threads).max(8).next_multiple_of(8);
+        c.par_chunks_mut(per * n)
+            .enumerate()
+            .for_each(|(t, block)| {
+                let i0 = t * per;
+                let r = block.len() / n;
+                let view = Strided {
+                    data: &a.data[i0 * a.rs..],
+                    ..a
+                };
+                gemm_acc(block, n, view, b, ldb, r, n, k);
+            });
+    }
+    c
+}
+
+/// y = x·W + b.
+fn forward(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor) -> FlexTensor {
+    let ([m, k], [k2, n]) = (dims2(x), dims2(w));
+    assert_eq!(k, k2, "linear: x has {k} features, the weight expects {k2}");
+    let a = Strided {
+        data: values(x),
+        rs: k,
+        cs: 1,
+    };
+    let mut y = par_matmul(a, values(w), n, m, n, k);
+    let bias = values(b);
+    for row in y.chunks_exact_mut(n) {
+        for (v, bv) in row.iter_mut().zip(bias) {
+            *v += bv;
+        }
+    }
+    tensor(y, [m, n])
+}
+
+impl LinearOps for Flex {
+    fn fast_linear(i: LinearInputs<Self>) -> FloatTensor<Self> {
+        forward(
+            &contiguous(&i.x),
+            &contiguous(&i.weight),
+            &contiguous(&i.bias),
+        )
+    }
+}
+
+#[derive(Debug)]
+struct LinearBackward;
+
+impl Backward<Flex, 3> for LinearBackward {
+    /// x and W, contiguous.
+    type State = (FlexTensor, FlexTensor);
+
+    fn backward(self, ops: Ops<Self::State, 3>, grads: &mut Gradients, _: &mut Checkpointer) {
+        let dy = contiguous(&grads.consume::<Flex>(&ops.node));
+        let (x, w) = ops.state;
+        let ([m, k], [_, n]) = (dims2(&x), dims2(&w));
+        let g = values(&dy);
+        let [node_x, node_w, node_b] = ops.parents;
+        if let Some(node) = node_w {
+            // dW (K × N) = xᵀ·dy: A(i, q) = x[q, i].
+            let a = Strided {
+                data: values(&x),
+                rs: 1,
+                cs: k,
+            };
+            grads.register::<Flex>(node.id, tensor(par_matmul(a, g, n, k, n, m), [k, n]));
+        }
+        if let Some(node) = node_b {
+            let mut db = vec![0f32; n];
+            for row in g.chunks_exact(n) {
+                for (d, v) in db.iter_mut().zip(row) {
+                    *d += v;
+                }
+            }
+            let db = FlexTensor::new(
+                burn::tensor::Bytes::from_elems(db),
+                Layout::contiguous(Shape::from(vec![n])),
+                DType::F32,
+            );
+            grads.register::<Flex>(node.id, db);
+        }
+        if let Some(node) = node_x {
+            // dxᵀ (K × M) = W·dyᵀ, then transposed.
+            let mut dyt = vec![0f32; n * m];
+            for (r, row) in g.chunks_exact(n).enumerate() {
+                for (j, &v) in row.iter().enumerate() {
+                    dyt[j * m + r] = v;
+                }
+            }
+            let a = Strided {
+                data: values(&w),
+                rs: n,
+                cs: 1,
+            };
+            let dxt = par_matmul(a, &dyt, m, k, m, n);
+            let mut dx = vec![0f32; m * k];
+            for (i, row) in dxt.chunks_exact(m).enumerate() {
+                for (r, &v) in row.iter().enumerate() {
+                    dx[r * k + i] = v;
+                }
+            }
+            grads.register::<Flex>(node.id, tensor(dx, [m, k]));
+        }
+    }
+}
+
+impl<C: CheckpointStrategy> LinearOps for Autodiff<Flex, C> {
+    fn fast_linear(i: LinearInputs<Self>) -> FloatTensor<Self> {
+        let nodes = [i.x.node(), i.weight.node(), i.bias.node()];
+        let (x, w, b) = (
+            contiguous(i.x.primitive()),
+            contiguous(i.weight.primitive()),
+            contiguous(i.bias.primitive()),
+        );
+        let y = forward(&x, &w, &b);
+        match LinearBackward
+            .prepare::<C>(nodes)
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => prep.finish((x, w), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
+
+/// `layer.forward(x)` for a batch of rows: the flex kernels on the CPU backend, burn elsewhere.
+pub fn forward_rows(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
+    let Some(bias) = &layer.bias else {
+        return layer.forward(x);
+    };
+    if !super::conv_stack::is_flex(&x.device()) || super::conv_stack::burn_ops_only() {
+        return layer.forward(x);
+    }
+    let out = <Dispatch as LinearOps>::fast_linear(LinearInputs {
+        x: x.into_dispatch(),
+        weight: layer.weight.val().into_dispatch(),
+        bias: bias.val().into_dispatch(),
+    });
+    Tensor::from_dispatch(out)
+}
