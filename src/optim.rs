@@ -42,36 +42,61 @@ struct Step {
 
 impl Step {
     #[inline(always)]
-    fn body(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+    fn body(self, p: &mut [f32], src: Option<&[f32]>, m: &mut [f32], v: &mut [f32], g: &[f32]) {
         let (c, e, lr) = (self.combined, self.eps, self.lr);
-        if self.first {
-            for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+        let moments = |m: &mut f32, v: &mut f32, g: f32| {
+            if self.first {
                 *m = g * (1.0 - BETA_1);
                 *v = (g * g) * (1.0 - BETA_2);
-                *p -= (*m * c) / (v.sqrt() + e) * lr;
-            }
-        } else {
-            for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+            } else {
                 *m = *m * BETA_1 + g * (1.0 - BETA_1);
                 *v = *v * BETA_2 + (g * g) * (1.0 - BETA_2);
-                *p -= (*m * c) / (v.sqrt() + e) * lr;
+            }
+        };
+        match src {
+            // In place.
+            None => {
+                for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+                    moments(m, v, g);
+                    *p -= (*m * c) / (v.sqrt() + e) * lr;
+                }
+            }
+            // Into a fresh buffer, reading the shared old values.
+            Some(src) => {
+                for ((((p, &old), m), v), &g) in p
+                    .iter_mut()
+                    .zip(src)
+                    .zip(m.iter_mut())
+                    .zip(v.iter_mut())
+                    .zip(g)
+                {
+                    moments(m, v, g);
+                    *p = old - (*m * c) / (v.sqrt() + e) * lr;
+                }
             }
         }
     }
 
     /// `body` compiled for AVX-512 when the CPU has it (the loops vectorise 16 wide; IEEE
     /// sqrt and division give the same bits as the scalar code).
-    fn run(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+    fn run(self, p: &mut [f32], src: Option<&[f32]>, m: &mut [f32], v: &mut [f32], g: &[f32]) {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f") {
             #[target_feature(enable = "avx512f")]
-            unsafe fn wide(s: Step, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
-                s.body(p, m, v, g)
+            unsafe fn wide(
+                s: Step,
+                p: &mut [f32],
+                src: Option<&[f32]>,
+                m: &mut [f32],
+                v: &mut [f32],
+                g: &[f32],
+            ) {
+                s.body(p, src, m, v, g)
             }
             // SAFETY: AVX-512F is present (checked above).
-            return unsafe { wide(self, p, m, v, g) };
+            return unsafe { wide(self, p, src, m, v, g) };
         }
-        self.body(p, m, v, g)
+        self.body(p, src, m, v, g)
     }
 }
 
@@ -145,24 +170,40 @@ impl Optimizer for FusedAdam {
         let eps = self.epsilon * bias_correction2_sqrt;
         let lr = lr as f32;
         let g = grad.as_slice::<f32>().expect("contiguous f32");
-        let (ps, ms, vs) = (
-            param.storage_mut::<f32>(),
-            m.storage_mut::<f32>(),
-            v.storage_mut::<f32>(),
-        );
-        assert!(ps.len() == n && ms.len() == n && vs.len() == n && g.len() == n);
         let step = Step {
             first,
             combined,
             eps,
             lr,
         };
+        let (ms, vs) = (m.storage_mut::<f32>(), v.storage_mut::<f32>());
+        assert!(ms.len() == n && vs.len() == n && g.len() == n);
         const CHUNK: usize = 1 << 14;
-        ps.par_chunks_mut(CHUNK)
-            .zip(ms.par_chunks_mut(CHUNK))
-            .zip(vs.par_chunks_mut(CHUNK))
-            .zip(g.par_chunks(CHUNK))
-            .for_each(|(((p, m), v), g)| step.run(p, m, v, g));
+        // The module being stepped usually still shares its buffers with the caller's copy:
+        // then the new values go to a fresh buffer in the same pass (no copy-then-update).
+        let param = if param.is_unique() {
+            let ps = param.storage_mut::<f32>();
+            ps.par_chunks_mut(CHUNK)
+                .zip(ms.par_chunks_mut(CHUNK))
+                .zip(vs.par_chunks_mut(CHUNK))
+                .zip(g.par_chunks(CHUNK))
+                .for_each(|(((p, m), v), g)| step.run(p, None, m, v, g));
+            param
+        } else {
+            let src = param.as_slice::<f32>().expect("contiguous f32");
+            let mut out = vec![0f32; n];
+            out.par_chunks_mut(CHUNK)
+                .zip(src.par_chunks(CHUNK))
+                .zip(ms.par_chunks_mut(CHUNK))
+                .zip(vs.par_chunks_mut(CHUNK))
+                .zip(g.par_chunks(CHUNK))
+                .for_each(|((((p, s), m), v), g)| step.run(p, Some(s), m, v, g));
+            FlexTensor::new(
+                burn::tensor::Bytes::from_elems(out),
+                burn::backend::flex::Layout::contiguous(shape.clone()),
+                burn::tensor::DType::F32,
+            )
+        };
         let wrap = |t: FlexTensor| Tensor::<D>::from_primitive::<Flex>(t);
         let state = AdamState::new(AdaptiveMomentumState::new(time, wrap(m), wrap(v)));
         (wrap(param), Some(state))
@@ -190,14 +231,29 @@ pub fn mix_in_place<const D: usize>(
     let o = flex_primitive(online.detach().inner());
     let (keep, take) = ((1.0 - tau) as f32, tau as f32);
     let src = o.as_slice::<f32>().expect("contiguous f32");
-    t.storage_mut::<f32>()
-        .par_chunks_mut(1 << 14)
-        .zip(src.par_chunks(1 << 14))
-        .for_each(|(t, s)| {
-            for (t, &s) in t.iter_mut().zip(s) {
-                *t = *t * keep + s * take;
-            }
-        });
+    if !t.is_unique() {
+        // Shared with the caller's copy: write the mix into a fresh buffer in one pass.
+        let old = t.as_slice::<f32>().expect("contiguous f32");
+        let mixed: Vec<f32> = old
+            .iter()
+            .zip(src)
+            .map(|(&t, &s)| t * keep + s * take)
+            .collect();
+        t = FlexTensor::new(
+            burn::tensor::Bytes::from_elems(mixed),
+            burn::backend::flex::Layout::contiguous(t.layout().shape().clone()),
+            burn::tensor::DType::F32,
+        );
+    } else {
+        t.storage_mut::<f32>()
+            .par_chunks_mut(1 << 14)
+            .zip(src.par_chunks(1 << 14))
+            .for_each(|(t, s)| {
+                for (t, &s) in t.iter_mut().zip(s) {
+                    *t = *t * keep + s * take;
+                }
+            });
+    }
     let mixed = Tensor::<D>::from_primitive::<Flex>(t);
     Some(if autodiff {
         Tensor::from_inner(mixed)

@@ -39,6 +39,11 @@ fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
 }
 
 /// The two heads' CQL penalties (each a scalar), given the data Q values.
+///
+/// Every sampled action is scored at the sample's own features, so the features' trunk output
+/// (and the policy's mean) is computed once per sample and repeated, not recomputed for each of
+/// the 3·k actions — the same function as repeating the features first, at a fraction of the
+/// cost when the features are 39200-d conv maps.
 #[allow(clippy::too_many_arguments)]
 pub fn cql_penalty(
     critic: &Critic,
@@ -52,30 +57,26 @@ pub fn cql_penalty(
 ) -> (Tensor<1>, Tensor<1>) {
     let [b, _] = batch.features.dims();
     let k = s.num_samples;
-    let h = batch.features.clone();
-    let h_rep = repeat_rows(h.clone(), k);
-    let next_rep = repeat_rows(batch.next_features.clone().detach(), k);
-    let a_curr = sample_action(
-        actor.mean(h_rep.clone().detach()),
-        sigma,
-        clip,
-        noise.current,
-    )
-    .detach();
-    let a_next = sample_action(actor.mean(next_rep), sigma, clip, noise.next).detach();
-    let (r1, r2) = critic.forward(h_rep.clone(), noise.random_actions);
-    let (n1, n2) = critic.forward(h_rep.clone(), a_next);
-    let (c1, c2) = critic.forward(h_rep, a_curr);
+    let mean_curr = repeat_rows(actor.mean(batch.features.clone().detach()), k);
+    let mean_next = repeat_rows(actor.mean(batch.next_features.clone().detach()), k);
+    let a_curr = sample_action(mean_curr, sigma, clip, noise.current).detach();
+    let a_next = sample_action(mean_next, sigma, clip, noise.next).detach();
+    // One pass of the heads over [random; π(h'); π(h)] actions, each at its sample's h.
+    let z = repeat_rows(critic.embed(batch.features.clone()), k);
+    let actions = Tensor::cat(vec![noise.random_actions, a_next, a_curr], 0);
+    let (q1, q2) = critic.heads(Tensor::cat(vec![z.clone(), z.clone(), z], 0), actions);
+    let split = |q: Tensor<2>| {
+        let parts = q.chunk(3, 0);
+        let mut it = parts.into_iter().map(|p| p.reshape([b, k]));
+        (
+            it.next().expect("3 parts"),
+            it.next().expect("3 parts"),
+            it.next().expect("3 parts"),
+        )
+    };
+    let ((r1, n1, c1), (r2, n2, c2)) = (split(q1), split(q2));
     let term = |rand: Tensor<2>, data: Tensor<2>, next: Tensor<2>, curr: Tensor<2>| {
-        let cat = Tensor::cat(
-            vec![
-                rand.reshape([b, k]),
-                data.clone(),
-                next.reshape([b, k]),
-                curr.reshape([b, k]),
-            ],
-            1,
-        );
+        let cat = Tensor::cat(vec![rand, data.clone(), next, curr], 1);
         let lse = logsumexp(cat.div_scalar(s.temperature)).mul_scalar(s.temperature);
         (lse.mean() - data.mean()).mul_scalar(s.min_q_weight)
     };

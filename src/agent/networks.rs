@@ -145,12 +145,20 @@ impl Critic {
         }
     }
     fn input(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
-        Tensor::cat(vec![apply_trunk(&self.trunk, features), action], 1)
+        Tensor::cat(vec![self.embed(features), action], 1)
+    }
+    /// The features the Q heads see: the trunk's output, or the features themselves.
+    pub fn embed(&self, features: Tensor<2>) -> Tensor<2> {
+        apply_trunk(&self.trunk, features)
+    }
+    /// (Q1, Q2) of embedded features (`embed`) and actions.
+    pub fn heads(&self, embedded: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let x = Tensor::cat(vec![embedded, action], 1);
+        (self.q1.forward(x.clone()), self.q2.forward(x))
     }
     /// (Q1, Q2), each (B, 1).
     pub fn forward(&self, features: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let x = self.input(features, action);
-        (self.q1.forward(x.clone()), self.q2.forward(x))
+        self.heads(self.embed(features), action)
     }
     /// Q1's penultimate layer, for the effective dimension of the critic's representation.
     pub fn penultimate(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {

@@ -112,10 +112,29 @@ pub fn gemm_acc_on(
                 // Tile t, step q, row r at apack[(t·kc + q)·8 + r]; rows past the end are 0.
                 for t in 0..tiles {
                     let block = &mut apack[t * kc * TILE_ROWS..][..kc * TILE_ROWS];
-                    for r in 0..TILE_ROWS {
-                        let i = t * TILE_ROWS + r;
+                    let i0 = t * TILE_ROWS;
+                    let full = i0 + TILE_ROWS <= rows;
+                    if full && a.rs == 1 {
+                        // A transposed in memory: a tile's 8 values of one step are contiguous.
                         for q in 0..kc {
-                            block[q * TILE_ROWS + r] = if i < rows { a.at(i, k0 + q) } else { 0.0 };
+                            let src = &a.data[i0 + (k0 + q) * a.cs..][..TILE_ROWS];
+                            block[q * TILE_ROWS..][..TILE_ROWS].copy_from_slice(src);
+                        }
+                    } else if full && a.cs == 1 {
+                        // Row-major A: read each row once, in order.
+                        for r in 0..TILE_ROWS {
+                            let src = &a.data[(i0 + r) * a.rs + k0..][..kc];
+                            for (q, &v) in src.iter().enumerate() {
+                                block[q * TILE_ROWS + r] = v;
+                            }
+                        }
+                    } else {
+                        for r in 0..TILE_ROWS {
+                            let i = i0 + r;
+                            for q in 0..kc {
+                                block[q * TILE_ROWS + r] =
+                                    if i < rows { a.at(i, k0 + q) } else { 0.0 };
+                            }
                         }
                     }
                 }
@@ -123,11 +142,26 @@ pub fn gemm_acc_on(
             for j0 in (0..n).step_by(PANEL) {
                 let nc = PANEL.min(n - j0);
                 if pack_b {
-                    for q in 0..kc {
-                        let src = &b[(k0 + q) * ldb + j0..][..nc];
-                        let dst = &mut bpack[q * PANEL..][..PANEL];
-                        dst[..nc].copy_from_slice(src);
-                        dst[nc..].fill(0.0);
+                    if fast && nc == PANEL {
+                        #[cfg(target_arch = "x86_64")]
+                        // SAFETY: AVX-512F was detected; rows k0..k0+kc of B hold 32 floats
+                        // from column j0 (nc == 32, asserted bounds above), and bpack holds
+                        // kc × 32 floats.
+                        unsafe {
+                            avx512::pack_panel(
+                                &mut bpack[..kc * PANEL],
+                                &b[k0 * ldb + j0..],
+                                ldb,
+                                kc,
+                            )
+                        }
+                    } else {
+                        for q in 0..kc {
+                            let src = &b[(k0 + q) * ldb + j0..][..nc];
+                            let dst = &mut bpack[q * PANEL..][..PANEL];
+                            dst[..nc].copy_from_slice(src);
+                            dst[nc..].fill(0.0);
+                        }
                     }
                 }
                 let (bdata, bstride): (&[f32], usize) = if pack_b {
@@ -226,6 +260,19 @@ mod avx512 {
             0xFFFF
         } else {
             ((1u32 << n) - 1) as __mmask16
+        }
+    }
+
+    /// Copy `kc` rows of 32 floats, `ldb` apart in `src`, contiguously into `dst` — two vector
+    /// loads and stores per row instead of a `memcpy` call per 128 bytes.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn pack_panel(dst: &mut [f32], src: &[f32], ldb: usize, kc: usize) {
+        debug_assert!(dst.len() >= kc * 32 && (kc == 0 || src.len() >= (kc - 1) * ldb + 32));
+        let (d, s) = (dst.as_mut_ptr(), src.as_ptr());
+        for q in 0..kc {
+            let row = s.add(q * ldb);
+            _mm512_storeu_ps(d.add(q * 32), _mm512_loadu_ps(row));
+            _mm512_storeu_ps(d.add(q * 32 + 16), _mm512_loadu_ps(row.add(16)));
         }
     }
 

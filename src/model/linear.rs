@@ -69,23 +69,20 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
     }
     let panels = n.div_ceil(32);
     if panels >= threads {
-        // Column blocks of whole panels: C's rows are split between threads at 128-byte
-        // boundaries, B's columns likewise.
+        // Column blocks of whole panels, written straight into C: threads write disjoint
+        // columns of the same rows.
         let per = panels.div_ceil(threads) * 32;
         let cols: Vec<(usize, usize)> = (0..n).step_by(per).map(|j| (j, per.min(n - j))).collect();
-        let parts: Vec<Vec<f32>> = cols
-            .par_iter()
-            .map(|&(j0, nc)| {
-                let mut part = vec![0f32; rows * nc];
-                gemm_acc(&mut part, nc, a, &b[j0..], ldb, rows, nc, k);
-                part
-            })
-            .collect();
-        for ((j0, nc), part) in cols.iter().zip(parts) {
-            for (crow, prow) in c.chunks_exact_mut(n).zip(part.chunks_exact(*nc)) {
-                crow[*j0..j0 + nc].copy_from_slice(prow);
-            }
-        }
+        let base = SharedPtr(c.as_mut_ptr());
+        let len = c.len();
+        cols.par_iter().for_each(|&(j0, nc)| {
+            let base = &base;
+            // SAFETY: each task writes only columns j0..j0+nc of every row (gemm_acc writes
+            // `rows × nc` at stride n from offset j0), disjoint from the other tasks' columns,
+            // and the slice stays inside `c` (offset j0 < n, length len − j0).
+            let view = unsafe { std::slice::from_raw_parts_mut(base.0.add(j0), len - j0) };
+            gemm_acc(view, n, a, &b[j0..], ldb, rows, nc, k);
+        });
     } else {
         let per = rows.div_ceil(threads).max(8).next_multiple_of(8);
         c.par_chunks_mut(per * n)
@@ -102,6 +99,11 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
     }
     c
 }
+
+/// A raw pointer that threads writing disjoint parts of one buffer may share.
+struct SharedPtr(*mut f32);
+// SAFETY: only used by `par_matmul`, whose tasks write disjoint columns.
+unsafe impl Sync for SharedPtr {}
 
 /// y = x·W + b.
 fn forward(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor) -> FlexTensor {

@@ -1,0 +1,134 @@
+#!/usr/bin/env python3
+"""vbpr beside PyTorch, update by update, in one run on one machine.
+
+For every bench and batch size this runs `vbpr bench` and `scripts/torch_bench.py` (the
+PyTorch twins of vbpr's updates) one after the other, each in a fresh process, alternating
+which goes first, `--repeats` times, and keeps each side's median. It prints a Markdown table
+(updates/s, ratio vbpr / PyTorch, peak RSS) and writes it, with every raw JSON line, to --out.
+
+    python3 scripts/speed_table.py --vbpr target/release/vbpr \\
+        --torch-python ~/.cache/vbpr/torch-venv/bin/python --out curves/bench/cpu
+
+Rows (vbpr bench ↔ PyTorch bench):
+  bpr                      ↔ bpr
+  drqbc_scratch            ↔ drqbc_scratch
+  drqbc_frozen_shift       ↔ drqbc_frozen_shift          (frozen BPR encoder under no_grad)
+  drqbc_frozen_conv_shift  ↔ drqbc_frozen_shift_release  (release layout: trunks on frozen convs;
+                                                          PyTorch backprops into the encoder, as
+                                                          the BPR release code does)
+  drqbc_cached             ↔ drqbc_cached                (and vs the frozen release run: the
+                                                          issue's ≥10× / ≥5× targets)
+  drqcql                   ↔ drqcql
+  bc                       ↔ bc
+  batch                    ↔ batch
+Machines like this one vary ±30% run to run; compare ratios measured side by side.
+"""
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+PAIRS = [
+    ("bpr", "bpr"),
+    ("drqbc_scratch", "drqbc_scratch"),
+    ("drqbc_frozen_shift", "drqbc_frozen_shift"),
+    ("drqbc_frozen_conv_shift", "drqbc_frozen_shift_release"),
+    ("drqbc_cached", "drqbc_cached"),
+    ("drqcql", "drqcql"),
+    ("bc", "bc"),
+    ("batch", "batch"),
+]
+
+
+def last_json(text, key="bench"):
+    for line in reversed(text.splitlines()):
+        line = line.strip()
+        if line.startswith("{"):
+            d = json.loads(line)
+            if key in d:
+                return d
+    raise RuntimeError("no JSON result in output:\n" + text[-2000:])
+
+
+def run(cmd, env):
+    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{p.stderr[-3000:]}")
+    return last_json(p.stdout)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--vbpr", default="target/release/vbpr")
+    ap.add_argument("--torch-python", default=os.path.expanduser("~/.cache/vbpr/torch-venv/bin/python"))
+    ap.add_argument("--benches", default=",".join(v for v, _ in PAIRS))
+    ap.add_argument("--batch-sizes", default="32,256")
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--device", default="cpu", choices=["cpu", "gpu"])
+    ap.add_argument("--out", default=None, help="directory for table.md and raw.jsonl")
+    args = ap.parse_args()
+    here = os.path.dirname(os.path.abspath(__file__))
+    wanted = args.benches.split(",")
+    env = dict(os.environ, BURN_DEVICE="flex" if args.device == "cpu" else "wgpu")
+    raw, rows = [], []
+    for vb, tb in PAIRS:
+        if vb not in wanted:
+            continue
+        for b in [int(x) for x in args.batch_sizes.split(",")]:
+            results = {"vbpr": [], "pytorch": []}
+            for r in range(args.repeats):
+                order = ["vbpr", "pytorch"] if r % 2 == 0 else ["pytorch", "vbpr"]
+                for side in order:
+                    if side == "vbpr":
+                        cmd = [args.vbpr, "bench", "--benches", vb, "--batch-sizes", str(b),
+                               "--steps", str(args.steps), "--warmup", str(args.warmup),
+                               "--load-shards", "0", "--devices", args.device]
+                    else:
+                        cmd = [args.torch_python, os.path.join(here, "torch_bench.py"), "--benches", tb,
+                               "--batch-sizes", str(b), "--steps", str(args.steps), "--warmup",
+                               str(args.warmup), "--threads", str(args.threads),
+                               "--device", "cpu" if args.device == "cpu" else "cuda"]
+                    d = run(cmd, env)
+                    d["side"], d["repeat"] = side, r
+                    raw.append(d)
+                    results[side].append(d)
+                    print(f"{vb:<24} b{b:<4} {side:<8} {d['updates_per_s']:9.3f} upd/s", file=sys.stderr)
+            med = {s: statistics.median(x["updates_per_s"] for x in v) for s, v in results.items()}
+            rss = {s: max(x.get("peak_rss_mb", float("nan")) for x in v) for s, v in results.items()}
+            rows.append((vb, tb, b, med["pytorch"], med["vbpr"], rss["pytorch"], rss["vbpr"]))
+    lines = [
+        f"vbpr vs PyTorch, {args.device}, {os.cpu_count()} cores, {args.threads} torch threads, "
+        f"median of {args.repeats} alternating runs, {args.steps} timed updates after {args.warmup}, "
+        f"{time.strftime('%Y-%m-%d %H:%M')}",
+        "",
+        "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | PyTorch peak RSS MB | vbpr peak RSS MB |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for vb, tb, b, pt, vp, prss, vrss in rows:
+        name = vb if vb == tb else f"{vb} ↔ {tb}"
+        lines.append(f"| {name} | {b} | {pt:.3f} | {vp:.3f} | {vp / pt:.2f} | {prss:.0f} | {vrss:.0f} |")
+    cached = {b: vp for vb, _, b, _, vp, _, _ in rows if vb == "drqbc_cached"}
+    release = {b: pt for vb, _, b, pt, _, _, _ in rows if vb == "drqbc_frozen_conv_shift"}
+    for b in sorted(set(cached) & set(release)):
+        lines.append("")
+        lines.append(f"cached DrQ+BC at batch {b}: {cached[b] / release[b]:.1f}× the PyTorch frozen (release) run")
+    table = "\n".join(lines) + "\n"
+    print(table)
+    if args.out:
+        os.makedirs(args.out, exist_ok=True)
+        with open(os.path.join(args.out, "table.md"), "w") as f:
+            f.write(table)
+        with open(os.path.join(args.out, "raw.jsonl"), "w") as f:
+            for d in raw:
+                f.write(json.dumps(d) + "\n")
+
+
+if __name__ == "__main__":
+    main()
