@@ -59,6 +59,26 @@ pub fn features(encoder: &Encoder, kind: ReprKind, pixels: Tensor<4>) -> Tensor<
     }
 }
 
+/// The heads' features of raw pixel bytes (B, C, S, S): for a frozen encoder computed without
+/// a graph straight from the bytes; from scratch through a pixel tensor, with gradient.
+pub fn features_of_bytes(
+    encoder: &Encoder,
+    kind: ReprKind,
+    bytes: &[u8],
+    shape: [usize; 4],
+    device: &Device,
+) -> Tensor<2> {
+    match kind {
+        ReprKind::Frozen => encoder.features_of_bytes(bytes, shape, device),
+        ReprKind::FrozenConv => encoder.conv_features_of_bytes(bytes, shape, device),
+        ReprKind::Scratch => features(
+            encoder,
+            kind,
+            crate::data::tensors::pixels(bytes, shape, device),
+        ),
+    }
+}
+
 /// Per-update statistics as tensors (read back only when logged).
 pub struct UpdateStats {
     pub critic_loss: Option<Tensor<1>>,

@@ -13,7 +13,7 @@ pub mod drqcql;
 pub mod networks;
 pub mod policy;
 
-pub use agent::{features, Agent, ReprKind, UpdateNoise, UpdateStats};
+pub use agent::{features, features_of_bytes, Agent, ReprKind, UpdateNoise, UpdateStats};
 pub use config::AgentConfig;
 pub use networks::{Actor, Critic, HeadsConfig};
 

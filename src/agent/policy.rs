@@ -2,7 +2,7 @@
 //! `actor.bpk`), how it is loaded, and how it acts in the env server — the deterministic action
 //! tanh(μ) of the encoded frame stack, as V-D4RL evaluates.
 
-use super::agent::{features, ReprKind};
+use super::agent::{features_of_bytes, ReprKind};
 use super::{Actor, Algo, HeadsConfig};
 use crate::checkpoint::{load_module, save_module};
 use crate::config::write_json;
@@ -102,9 +102,8 @@ impl Policy for TrainedPolicy {
     fn act(&mut self, input: &PolicyInput) -> Result<Vec<f32>> {
         let bytes = input.frames.stacked();
         let size = self.image_size;
-        let channels = bytes.len() / (size * size);
-        let pixels = tensors::pixels(&bytes, [1, channels, size, size], &self.device);
-        let f = features(&self.encoder, self.kind, pixels);
+        let shape = [1, bytes.len() / (size * size), size, size];
+        let f = features_of_bytes(&self.encoder, self.kind, &bytes, shape, &self.device);
         Ok(tensors::to_vec(self.actor.mean(f)))
     }
 }

@@ -225,8 +225,10 @@ pub fn conv_features_reference(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2>
 
 /// Flattened conv features of raw pixels (0..255): the flex kernels on the CPU backend, burn's
 /// ops elsewhere.
-pub fn conv_features(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
-    let standard = convs.len() == STRIDES.len()
+/// The DrQ-v2 stack the kernels implement: four valid 3×3 convolutions with biases, strides
+/// 2, 1, 1, 1.
+fn is_standard(convs: &[Conv2d]) -> bool {
+    convs.len() == STRIDES.len()
         && convs.iter().zip(STRIDES).all(|(c, s)| {
             c.stride == [s, s]
                 && c.kernel_size == [3, 3]
@@ -234,8 +236,11 @@ pub fn conv_features(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
                 && c.groups == 1
                 && c.bias.is_some()
                 && matches!(c.padding, burn::nn::PaddingConfig2d::Valid)
-        });
-    if !(standard && is_flex(&pixels.device())) || burn_ops_only() {
+        })
+}
+
+pub fn conv_features(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
+    if !(is_standard(convs) && is_flex(&pixels.device())) || burn_ops_only() {
         return conv_features_reference(convs, pixels);
     }
     let param = |c: &Conv2d| {
@@ -264,6 +269,49 @@ pub fn conv_features(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
         b3,
     });
     Tensor::from_dispatch(out)
+}
+
+/// Untracked conv features of raw pixel bytes `(B, C, S, S)`, for frozen encoders and
+/// inference: on flex straight from the bytes (`cpu_conv::infer`), elsewhere through a pixel
+/// tensor and burn's ops.
+pub fn conv_features_of_bytes(
+    convs: &[Conv2d],
+    bytes: &[u8],
+    shape: [usize; 4],
+    device: &burn::tensor::Device,
+) -> Tensor<2> {
+    if !(is_standard(convs) && is_flex(device)) || burn_ops_only() {
+        return conv_features(convs, pixels_tensor(bytes, shape, device)).detach();
+    }
+    let [b, c, s, _] = shape;
+    let stack = StackShape {
+        in_channels: c,
+        image_size: s,
+        channels: convs[0].weight.dims()[0],
+        strides: STRIDES.to_vec(),
+    };
+    let params: Vec<(Vec<f32>, Vec<f32>)> = convs
+        .iter()
+        .map(|c| {
+            let w = c.weight.val().into_data().convert::<f32>();
+            let bias = c
+                .bias
+                .as_ref()
+                .expect("checked")
+                .val()
+                .into_data()
+                .convert::<f32>();
+            (
+                w.try_to_vec::<f32>().unwrap_or_default(),
+                bias.try_to_vec::<f32>().unwrap_or_default(),
+            )
+        })
+        .collect();
+    let weights: Vec<&[f32]> = params.iter().map(|p| p.0.as_slice()).collect();
+    let biases: Vec<&[f32]> = params.iter().map(|p| p.1.as_slice()).collect();
+    let features = cpu_conv::infer(&stack, bytes, &weights, &biases);
+    let flen = stack.feature_len();
+    Tensor::from_data(TensorData::new(features, [b, flen]), device)
 }
 
 /// A tensor of raw pixel bytes, for tests of this module.

@@ -173,6 +173,64 @@ fn normalized_nhwc(pixels: &[f32], c: usize, s: usize, out: &mut [f32]) {
     }
 }
 
+/// The same from raw bytes (the value as f32, then the same arithmetic).
+fn normalized_nhwc_bytes(pixels: &[u8], c: usize, s: usize, out: &mut [f32]) {
+    for ch in 0..c {
+        let plane = &pixels[ch * s * s..][..s * s];
+        for (p, &v) in plane.iter().enumerate() {
+            out[p * c + ch] = v as f32 / 255.0 - 0.5;
+        }
+    }
+}
+
+/// The stack's features of raw pixel bytes (B, C, S, S) when no gradient is wanted (frozen
+/// encoders, evaluation, ζ): no activations are kept, each sample runs through two per-thread
+/// planes, and the bytes are converted as they are read.
+pub fn infer(shape: &StackShape, pixels: &[u8], weights: &[&[f32]], biases: &[&[f32]]) -> Vec<f32> {
+    let (c0, s0) = (shape.in_channels, shape.image_size);
+    let sample_in = c0 * s0 * s0;
+    let batch = pixels.len() / sample_in;
+    assert_eq!(batch * sample_in, pixels.len(), "pixels are (B, C, S, S)");
+    let cout = shape.channels;
+    let layers = shape.layers();
+    let wm: Vec<Vec<f32>> = (0..layers)
+        .map(|l| weight_matrix(weights[l], shape.cin(l), cout))
+        .collect();
+    let side = shape.side(layers);
+    let plane = side * side;
+    let flen = shape.feature_len();
+    let mut features = vec![0f32; batch * flen];
+    features
+        .par_chunks_mut(flen)
+        .enumerate()
+        .for_each(|(j, f)| {
+            with_scratch(shape, |scratch| {
+                let px = &pixels[j * sample_in..][..sample_in];
+                normalized_nhwc_bytes(px, c0, s0, &mut scratch.a);
+                // Layer l reads `a` and writes `b`, then the two swap.
+                for l in 0..layers {
+                    let (side_in, side_out) = (shape.side(l), shape.side(l + 1));
+                    let len = shape.act_len(l);
+                    let (input, out) = (&scratch.a, &mut scratch.b[..len]);
+                    for row in out.chunks_exact_mut(cout) {
+                        row.copy_from_slice(biases[l]);
+                    }
+                    let (cin, stride) = (shape.cin(l), shape.strides[l]);
+                    conv_acc(input, side_in, cin, stride, &wm[l], cout, out, side_out);
+                    out.iter_mut().for_each(|v| *v = v.max(0.0));
+                    std::mem::swap(&mut scratch.a, &mut scratch.b);
+                }
+                let last = &scratch.a[..flen];
+                for p in 0..plane {
+                    for ch in 0..cout {
+                        f[ch * plane + p] = last[p * cout + ch];
+                    }
+                }
+            })
+        });
+    features
+}
+
 /// Output rows of one valid 3×3 convolution (no bias, no ReLU): out (side_out² × cout, NHWC)
 /// += conv(x) with x NHWC (side_in² × cin) and `wm` the (9·cin × cout) weight matrix.
 #[allow(clippy::too_many_arguments)]

@@ -33,7 +33,8 @@ impl Strided<'_> {
 }
 
 const TILE_ROWS: usize = 8;
-const PANEL: usize = 32;
+/// Columns per panel: three AVX-512 vectors.
+pub const PANEL: usize = 48;
 const KC: usize = 384;
 
 fn use_avx512() -> bool {
@@ -121,11 +122,12 @@ pub fn gemm_acc_on(
                             block[q * TILE_ROWS..][..TILE_ROWS].copy_from_slice(src);
                         }
                     } else if full && a.cs == 1 {
-                        // Row-major A: read each row once, in order.
-                        for r in 0..TILE_ROWS {
-                            let src = &a.data[(i0 + r) * a.rs + k0..][..kc];
-                            for (q, &v) in src.iter().enumerate() {
-                                block[q * TILE_ROWS + r] = v;
+                        // Row-major A: the 8 rows in lockstep, writing the block in order.
+                        let src: [&[f32]; TILE_ROWS] =
+                            std::array::from_fn(|r| &a.data[(i0 + r) * a.rs + k0..][..kc]);
+                        for (q, dst) in block.chunks_exact_mut(TILE_ROWS).enumerate() {
+                            for (d, row) in dst.iter_mut().zip(&src) {
+                                *d = row[q];
                             }
                         }
                     } else {
@@ -251,7 +253,7 @@ fn tile_portable(t: Tile) {
 // The accumulator arrays are indexed in step with pointer offsets (row r of A, of C).
 #[allow(clippy::needless_range_loop)]
 mod avx512 {
-    use super::{Tile, TILE_ROWS};
+    use super::{Tile, PANEL, TILE_ROWS};
     use std::arch::x86_64::*;
 
     #[inline(always)]
@@ -263,77 +265,76 @@ mod avx512 {
         }
     }
 
-    /// Copy `kc` rows of 32 floats, `ldb` apart in `src`, contiguously into `dst` — two vector
-    /// loads and stores per row instead of a `memcpy` call per 128 bytes.
+    /// Copy `kc` rows of a full panel (48 floats), `ldb` apart in `src`, contiguously into
+    /// `dst` — three vector loads and stores per row instead of a `memcpy` call per row.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn pack_panel(dst: &mut [f32], src: &[f32], ldb: usize, kc: usize) {
-        debug_assert!(dst.len() >= kc * 32 && (kc == 0 || src.len() >= (kc - 1) * ldb + 32));
+        debug_assert!(dst.len() >= kc * PANEL && (kc == 0 || src.len() >= (kc - 1) * ldb + PANEL));
         let (d, s) = (dst.as_mut_ptr(), src.as_ptr());
         for q in 0..kc {
             let row = s.add(q * ldb);
-            _mm512_storeu_ps(d.add(q * 32), _mm512_loadu_ps(row));
-            _mm512_storeu_ps(d.add(q * 32 + 16), _mm512_loadu_ps(row.add(16)));
+            for v in 0..PANEL / 16 {
+                _mm512_storeu_ps(d.add(q * PANEL + 16 * v), _mm512_loadu_ps(row.add(16 * v)));
+            }
         }
     }
 
-    /// See `Tile`: up to 16 zmm accumulators (R rows × 2 vectors), per step one row of B
-    /// (two loads) and R broadcasts of A.
+    /// See `Tile`: R rows × V vectors of accumulators (up to 24 zmm), per step V loads of B
+    /// and R broadcasts of A.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn tile(t: Tile) {
-        match t.rows {
-            8 => tile_r::<8>(t),
-            7 => tile_r::<7>(t),
-            6 => tile_r::<6>(t),
-            5 => tile_r::<5>(t),
-            4 => tile_r::<4>(t),
-            3 => tile_r::<3>(t),
-            2 => tile_r::<2>(t),
-            _ => tile_r::<1>(t),
+        match t.n.div_ceil(16) {
+            3 => tile_v::<3>(t),
+            2 => tile_v::<2>(t),
+            _ => tile_v::<1>(t),
         }
     }
 
     #[target_feature(enable = "avx512f")]
     #[inline]
-    unsafe fn tile_r<const R: usize>(t: Tile) {
-        debug_assert!(R <= TILE_ROWS && t.rows == R);
-        let (m0, m1) = (mask(t.n), mask(t.n.saturating_sub(16)));
-        let two = t.n > 16;
-        let mut acc0 = [_mm512_setzero_ps(); R];
-        let mut acc1 = [_mm512_setzero_ps(); R];
+    unsafe fn tile_v<const V: usize>(t: Tile) {
+        match t.rows {
+            8 => tile_rv::<8, V>(t),
+            7 => tile_rv::<7, V>(t),
+            6 => tile_rv::<6, V>(t),
+            5 => tile_rv::<5, V>(t),
+            4 => tile_rv::<4, V>(t),
+            3 => tile_rv::<3, V>(t),
+            2 => tile_rv::<2, V>(t),
+            _ => tile_rv::<1, V>(t),
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile_rv<const R: usize, const V: usize>(t: Tile) {
+        debug_assert!(R <= TILE_ROWS && t.rows == R && V * 16 >= t.n && V <= 3);
+        let masks: [__mmask16; V] = std::array::from_fn(|v| mask(t.n.saturating_sub(16 * v)));
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
         let a = t.a.data.as_ptr();
         let (ars, acs) = (t.a.rs, t.a.cs);
         let mut bp = t.b.as_ptr();
-        if two {
-            for q in 0..t.k {
-                let b0 = _mm512_loadu_ps(bp);
-                let b1 = _mm512_maskz_loadu_ps(m1, bp.add(16));
-                let aq = a.add(q * acs);
-                for r in 0..R {
-                    let av = _mm512_set1_ps(*aq.add(r * ars));
-                    acc0[r] = _mm512_fmadd_ps(av, b0, acc0[r]);
-                    acc1[r] = _mm512_fmadd_ps(av, b1, acc1[r]);
-                }
-                bp = bp.add(t.ldb);
+        for q in 0..t.k {
+            let mut bv = [_mm512_setzero_ps(); V];
+            for v in 0..V {
+                bv[v] = _mm512_maskz_loadu_ps(masks[v], bp.add(16 * v));
             }
-        } else {
-            for q in 0..t.k {
-                let b0 = _mm512_maskz_loadu_ps(m0, bp);
-                let aq = a.add(q * acs);
-                for r in 0..R {
-                    let av = _mm512_set1_ps(*aq.add(r * ars));
-                    acc0[r] = _mm512_fmadd_ps(av, b0, acc0[r]);
+            let aq = a.add(q * acs);
+            for r in 0..R {
+                let av = _mm512_set1_ps(*aq.add(r * ars));
+                for v in 0..V {
+                    acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
                 }
-                bp = bp.add(t.ldb);
             }
+            bp = bp.add(t.ldb);
         }
         let c = t.c.as_mut_ptr();
         for r in 0..R {
             let cp = c.add(r * t.ldc);
-            let c0 = _mm512_maskz_loadu_ps(m0, cp);
-            _mm512_mask_storeu_ps(cp, m0, _mm512_add_ps(c0, acc0[r]));
-            if two {
-                let c1 = _mm512_maskz_loadu_ps(m1, cp.add(16));
-                _mm512_mask_storeu_ps(cp.add(16), m1, _mm512_add_ps(c1, acc1[r]));
+            for v in 0..V {
+                let p = cp.add(16 * v);
+                let old = _mm512_maskz_loadu_ps(masks[v], p);
+                _mm512_mask_storeu_ps(p, masks[v], _mm512_add_ps(old, acc[r][v]));
             }
         }
     }

@@ -81,6 +81,25 @@ impl Encoder {
         super::conv_stack::conv_features(&self.convs, pixels)
     }
 
+    /// Conv features of raw pixel bytes (B, C, S, S), untracked (no gradient, no graph).
+    pub fn conv_features_of_bytes(
+        &self,
+        bytes: &[u8],
+        shape: [usize; 4],
+        device: &Device,
+    ) -> Tensor<2> {
+        super::conv_stack::conv_features_of_bytes(&self.convs, bytes, shape, device)
+    }
+
+    /// The 256-d state features of raw pixel bytes, untracked.
+    pub fn features_of_bytes(&self, bytes: &[u8], shape: [usize; 4], device: &Device) -> Tensor<2> {
+        let h = super::linear::forward_rows(
+            &self.trunk,
+            self.conv_features_of_bytes(bytes, shape, device),
+        );
+        tanh(self.norm.forward(h)).detach()
+    }
+
     /// The 256-d state features of raw pixel values.
     pub fn forward(&self, pixels: Tensor<4>) -> Tensor<2> {
         let h = super::linear::forward_rows(&self.trunk, self.conv_features(pixels));

@@ -5,7 +5,7 @@
 //! Backward: dW = xᵀ·dy (x read transposed in place), db = Σ dy, and dx = dy·Wᵀ computed as
 //! (W·dyᵀ)ᵀ so that W is read row by row; dx only when x needs a gradient.
 
-use super::cpu_gemm::{gemm_acc, Strided};
+use super::cpu_gemm::{gemm_acc, Strided, PANEL};
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
@@ -53,7 +53,7 @@ fn dims2(t: &FlexTensor) -> [usize; 2] {
     [d[0], d[1]]
 }
 
-/// C (rows × n, row-major) = A·B, split over threads by 32-column panels when there are
+/// C (rows × n, row-major) = A·B, split over threads by whole column panels when there are
 /// several, else by row blocks — each element is computed by one thread in one order, so the
 /// result does not depend on the split.
 pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: usize) -> Vec<f32> {
@@ -67,11 +67,11 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
         gemm_acc(&mut c, n, a, b, ldb, rows, n, k);
         return c;
     }
-    let panels = n.div_ceil(32);
+    let panels = n.div_ceil(PANEL);
     if panels >= threads {
         // Column blocks of whole panels, written straight into C: threads write disjoint
         // columns of the same rows.
-        let per = panels.div_ceil(threads) * 32;
+        let per = panels.div_ceil(threads) * PANEL;
         let cols: Vec<(usize, usize)> = (0..n).step_by(per).map(|j| (j, per.min(n - j))).collect();
         let base = SharedPtr(c.as_mut_ptr());
         let len = c.len();
@@ -104,6 +104,23 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
 struct SharedPtr(*mut f32);
 // SAFETY: only used by `par_matmul`, whose tasks write disjoint columns.
 unsafe impl Sync for SharedPtr {}
+
+/// The transpose of a row-major (rows × cols) matrix, in 16×16 blocks (both sides stay in
+/// cache).
+fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    const B: usize = 16;
+    let mut t = vec![0f32; rows * cols];
+    for i0 in (0..rows).step_by(B) {
+        for j0 in (0..cols).step_by(B) {
+            for i in i0..(i0 + B).min(rows) {
+                for j in j0..(j0 + B).min(cols) {
+                    t[j * rows + i] = x[i * cols + j];
+                }
+            }
+        }
+    }
+    t
+}
 
 /// y = x·W + b.
 fn forward(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor) -> FlexTensor {
@@ -172,25 +189,14 @@ impl Backward<Flex, 3> for LinearBackward {
         }
         if let Some(node) = node_x {
             // dxᵀ (K × M) = W·dyᵀ, then transposed.
-            let mut dyt = vec![0f32; n * m];
-            for (r, row) in g.chunks_exact(n).enumerate() {
-                for (j, &v) in row.iter().enumerate() {
-                    dyt[j * m + r] = v;
-                }
-            }
+            let dyt = transpose(g, m, n);
             let a = Strided {
                 data: values(&w),
                 rs: n,
                 cs: 1,
             };
             let dxt = par_matmul(a, &dyt, m, k, m, n);
-            let mut dx = vec![0f32; m * k];
-            for (i, row) in dxt.chunks_exact(m).enumerate() {
-                for (r, &v) in row.iter().enumerate() {
-                    dx[r * k + i] = v;
-                }
-            }
-            grads.register::<Flex>(node.id, tensor(dx, [m, k]));
+            grads.register::<Flex>(node.id, tensor(transpose(&dxt, k, m), [m, k]));
         }
     }
 }

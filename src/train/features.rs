@@ -3,7 +3,7 @@
 //! encoding the (augmented) pixels of the batch.
 
 use crate::agent::drqbc::FeatureBatch;
-use crate::agent::{features, ReprKind};
+use crate::agent::{features_of_bytes, ReprKind};
 use crate::data::{tensors, FrameStore, Frames, Shift};
 use crate::model::Encoder;
 use burn::tensor::{Device, Tensor};
@@ -36,9 +36,7 @@ impl FeatureCache {
             for (j, &(r, e)) in chunk.iter().enumerate() {
                 store.write_stack_before(r, e, &mut bytes[j * obs_bytes..][..obs_bytes]);
             }
-            let f = encoder
-                .forward(tensors::pixels(&bytes, [chunk.len(), c, s, s], device))
-                .detach();
+            let f = encoder.features_of_bytes(&bytes, [chunk.len(), c, s, s], device);
             let f = tensors::to_vec(f);
             for (j, &(r, _)) in chunk.iter().enumerate() {
                 values[r * dim..][..dim].copy_from_slice(&f[j * dim..][..dim]);
@@ -97,11 +95,17 @@ pub fn feature_batch(
             cache.gather(batch.rows.iter().map(|r| r + nstep), device),
         ),
         None => {
-            let (c, s) = (store.obs_channels(), store.image_size());
-            let encode = |bytes: &[u8]| tensors::pixels(bytes, [b, c, s, s], device);
-            let f = features(source.encoder, source.kind, encode(&batch.obs));
+            let shape = [
+                b,
+                store.obs_channels(),
+                store.image_size(),
+                store.image_size(),
+            ];
+            let encode =
+                |bytes: &[u8]| features_of_bytes(source.encoder, source.kind, bytes, shape, device);
+            let f = encode(&batch.obs);
             let next = if source.next {
-                features(source.encoder, source.kind, encode(&batch.next_obs)).detach()
+                encode(&batch.next_obs).detach()
             } else {
                 // BC never reads the next observation.
                 f.clone().detach()
