@@ -118,6 +118,42 @@ def golden(rng):
         c = np.cumsum(s)
         return int(np.searchsorted(c, (1 - eps) * c[-1] - 1e-12) + 1)
 
+    # The paper's zeta: #eigenvalues of (Psi/sqrt(n))^T (Psi/sqrt(n)) above 0.01, on a 256 x 1024
+    # matrix shaped like critic features (a decaying spectrum that straddles the threshold).
+    n, d = 256, 1024
+    u = rng.randn(n, 64) * (0.5 ** (np.arange(64) / 6.0))
+    psi = (u @ rng.randn(64, d) / np.sqrt(d) + 0.001 * rng.randn(n, d)).astype(np.float32)
+    lam = np.linalg.eigvalsh((psi.astype(np.float64) / np.sqrt(n)).T @ (psi.astype(np.float64) / np.sqrt(n)))
+    s_psi = np.linalg.svd(psi.astype(np.float64), compute_uv=False)
+    c_psi = np.cumsum(s_psi)
+    paper = dict(
+        psi=psi.reshape(-1).tolist(), rows=n, cols=d,
+        zeta_001=int((lam > 0.01).sum()), zeta_0003=int((lam > 0.003).sum()),
+        srank_001=int(np.searchsorted(c_psi, 0.99 * c_psi[-1] - 1e-12) + 1),
+    )
+
+    # Adam as torch.optim.Adam computes it (lr 3e-4, betas 0.9/0.999, eps 1e-8), in float64:
+    # 3 steps on a 4x3 weight and a 3 bias with given gradients, some tiny (1e-7), where eps
+    # decides the step size (with burn's default eps 1e-5 those entries barely move).
+    w0, b0 = rng.randn(4, 3), rng.randn(3)
+    gw = [rng.randn(4, 3) * 10.0 ** rng.randint(-7, 1, size=(4, 3)) for _ in range(3)]
+    gb = [rng.randn(3) * 1e-7 for _ in range(3)]
+
+    def torch_adam(p, grads, lr=3e-4, b1=0.9, b2=0.999, eps=1e-8):
+        p, m, v = p.astype(np.float64).copy(), np.zeros_like(p), np.zeros_like(p)
+        for t, g in enumerate(grads, start=1):
+            m = b1 * m + (1 - b1) * g
+            v = b2 * v + (1 - b2) * g * g
+            denom = np.sqrt(v) / np.sqrt(1 - b2 ** t) + eps
+            p = p - lr / (1 - b1 ** t) * m / denom
+        return p
+
+    adam = dict(
+        w0=w0.tolist(), b0=b0.tolist(), gw=[g.tolist() for g in gw], gb=[g.tolist() for g in gb],
+        w=torch_adam(w0, gw).tolist(), b=torch_adam(b0, gb).tolist(),
+        b_eps_1e5=torch_adam(b0, gb, eps=1e-5).tolist(),
+    )
+
     # Random shift: replicate-pad 4, crop at (dy, dx).
     img = rng.randint(0, 256, size=(2, 12, 12)).astype(np.uint8)
     shifts = [[0, 0], [8, 8], [3, 5], [4, 4], [8, 0]]
@@ -125,7 +161,9 @@ def golden(rng):
     shifted = [padded[:, dy:dy + 12, dx:dx + 12].reshape(-1).tolist() for dx, dy in shifts]
     return dict(
         bpr=dict(pred=pred.tolist(), action=act.tolist(), loss=loss),
-        zeta=dict(z=z.tolist(), singular_values=s.tolist(), srank_001=srank(0.01), srank_01=srank(0.1)),
+        zeta=dict(z=z.tolist(), singular_values=s.tolist(), srank_001=srank(0.01), srank_01=srank(0.1),
+                  paper_zeta=paper),
+        adam=adam,
         shift=dict(image=img.reshape(-1).tolist(), size=12, channels=2, pad=4, shifts_dx_dy=shifts, expected=shifted),
     )
 
@@ -174,6 +212,26 @@ def main(out):
         write_hdf5(os.path.join(dl, f"{k}_cheetah_run_medium_expert.hdf5"), obs, act, rew, dis, st)
     manifest["datasets"]["learnable"] = dict(name="cheetah_run_medium_expert", dir=dl)
 
+    # Cut shards, as V-D4RL's split_hdf5_shards.py makes them (np.array_split by rows): one file of
+    # 5 episodes whose last has no LAST row (a collection cut short), the same rows in 12 shards,
+    # and the 12 without their first shard (the next one starts mid-episode).
+    lens = [25, 25, 25, 25, 20]
+    obs, act, rew, dis, st = random_episodes(rng, 5, 25, 84, 6)
+    keep = np.ones(len(st), dtype=bool)
+    keep[-5:] = False  # the last episode ends after 20 rows, on a MID row
+    obs, act, rew, dis, st = obs[keep], act[keep], rew[keep], dis[keep], st[keep]
+    assert st[-1] == 1
+    base = os.path.join(out, "data", "cut")
+    whole_dir, cut_dir, orphan_dir = (os.path.join(base, n) for n in ("whole", "cut", "orphan"))
+    write_hdf5(os.path.join(whole_dir, "0_cheetah_run_medium.hdf5"), obs, act, rew, dis, st)
+    pieces = [np.array_split(x, 12) for x in (obs, act, rew, dis, st)]
+    for k in range(12):
+        for d in (cut_dir, orphan_dir) if k > 0 else (cut_dir,):
+            write_hdf5(os.path.join(d, f"{k}_cheetah_run_medium.hdf5"), *(p[k] for p in pieces))
+    assert pieces[4][1][0] == 1, "shard 1 starts mid-episode"
+    manifest["datasets"]["cut"] = dict(whole_dir=whole_dir, cut_dir=cut_dir, orphan_dir=orphan_dir,
+                                       episode_lens=lens, transitions_nstep3=sum(l - 3 for l in lens))
+
     # Bad inputs, one directory each, with the words the error must contain.
     def bad(case, expect, writer):
         d = os.path.join(out, "bad", case)
@@ -201,7 +259,9 @@ def main(out):
     bad("nan_reward", "non-finite", h5(reward=rew_nan))
     act_inf = act.copy(); act_inf[3, 2] = np.inf
     bad("inf_action", "non-finite", h5(action=act_inf))
-    st_nolast = st.copy(); st_nolast[-1] = 1
+    # (A file that ends mid-episode is fine, a cut shard; an episode running into a FIRST is not.)
+    st_nolast = st.copy(); st_nolast[7] = 1
+    assert st_nolast[8] == 0
     bad("no_last_row", "has no last row", h5(step_type=st_nolast))
     st_bad = st.copy(); st_bad[4] = 7
     bad("bad_step_type", "step_type 7", h5(step_type=st_bad))

@@ -153,12 +153,13 @@ pub fn measure(
             };
             let mut model = Some(BprModel::new(
                 &enc_cfg,
+                cfg.layout,
                 cfg.predictor_hidden,
                 store.action_dim(),
                 &mut init,
                 &dev,
             ));
-            let mut optim = crate::optim::adam(1e-5);
+            let mut optim = crate::optim::adam(cfg.adam_eps);
             let (store, dev) = (&store, dev.clone());
             Box::new(move |u| {
                 let mut rng = rng_for(0, stream::TRAIN_STEP, u);

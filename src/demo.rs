@@ -118,7 +118,7 @@ pub fn run(args: &DemoArgs) -> Result<String> {
         dataset: format!("{task}_random"),
         data_dir: Some(data),
         encoder: EncoderChoice::Pretrained(bpr_dir),
-        freeze_all: true,
+        freeze_all: Some(true),
         config: cfg,
         device: args.device,
         out: Some(agent_dir),

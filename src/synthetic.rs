@@ -126,11 +126,11 @@ pub fn synthetic_store(
         actions: Vec::new(),
         rewards: Vec::new(),
         discounts: Vec::new(),
-        episodes: Vec::new(),
+        segments: Default::default(),
     };
     for e in 0..episodes as u64 {
         let ep = synthetic_episode(spec, e);
-        shard.episodes.push((shard.rows, ep.rows()));
+        shard.segments.episodes.push((shard.rows, ep.rows()));
         shard.rows += ep.rows();
         frames.extend_from_slice(&ep.frames);
         shard.actions.extend_from_slice(&ep.actions);

@@ -280,7 +280,7 @@ fn train_args(out: &Path, encoder: EncoderChoice, cfg: AgentConfig, resume: bool
             .to_string(),
         data_dir: Some(fx.data_dir()),
         encoder,
-        freeze_all: true,
+        freeze_all: Some(true),
         config: cfg,
         device: vbpr::device::DeviceChoice::Cpu,
         out: Some(out.to_path_buf()),
@@ -307,7 +307,7 @@ fn frozen_encoder_is_bit_identical_and_gets_no_gradient() {
     for freeze_all in [true, false] {
         let out = temp_dir(&format!("frozen-{freeze_all}"));
         agent_loop::train(TrainArgs {
-            freeze_all,
+            freeze_all: Some(freeze_all),
             ..train_args(
                 &out,
                 EncoderChoice::Pretrained(pretrained().to_path_buf()),
@@ -327,7 +327,7 @@ fn frozen_encoder_is_bit_identical_and_gets_no_gradient() {
     let ad = d.clone().autodiff();
     let (enc, ecfg) = vbpr::train::pretrain::load_encoder(pretrained(), &ad).unwrap();
     let enc = enc.no_grad();
-    let heads = ReprKind::Frozen.heads(&ecfg, &small(Algo::Drqbc, 1), 6);
+    let heads = ReprKind::Frozen.heads(&ecfg.config, &small(Algo::Drqbc, 1), 6);
     let c = Critic::new(&heads, &mut vbpr::rng::rng_for(0, 1, 0), &ad);
     let pixels = Tensor::<4>::ones([2, 9, 84, 84], &ad).mul_scalar(100.0);
     let f = features(&enc, ReprKind::Frozen, pixels);
@@ -362,7 +362,7 @@ fn cached_and_on_the_fly_features_give_the_same_loss() {
     let cached = feature_batch(&store, &ids, None, 4, &source(Some(&cache)), &d);
     let fly = feature_batch(&store, &ids, None, 4, &source(None), &d);
     let cfg = small(Algo::Drqbc, 1);
-    let heads = ReprKind::Frozen.heads(&ecfg, &cfg, 6);
+    let heads = ReprKind::Frozen.heads(&ecfg.config, &cfg, 6);
     let agent = Agent::new(ReprKind::Frozen, enc.clone(), &heads, &cfg, &d);
     let noise = || agent.draw_noise(&mut vbpr::rng::rng_for(0, 9, 0), ids.len());
     let a = agent.losses(&cached, 60_000, noise());
@@ -574,5 +574,84 @@ fn every_head_parameter_is_trained_by_its_loss() {
         m.1.is_empty(),
         "actor parameters without gradient: {:?}",
         m.1
+    );
+}
+
+/// `--layout release` (the BPR release code): the predictor reads the raw conv features, so
+/// pretraining trains the convs but not the 256-d head; encoder.json records the layout, and an
+/// agent on that encoder keeps its own trunks on the frozen convs (`--freeze all` is refused).
+#[test]
+fn release_layout_pretrains_the_convs_and_agents_follow_it() {
+    let fx = fixtures();
+    let out = temp_dir("bpr-release");
+    let cfg = vbpr::train::PretrainConfig {
+        steps: 3,
+        batch_size: 4,
+        zeta_batch: 8,
+        layout: vbpr::model::Layout::Release,
+        ..Default::default()
+    };
+    let summary = vbpr::train::pretrain(vbpr::train::PretrainArgs {
+        dataset: fx.dataset("learnable")["name"]
+            .as_str()
+            .unwrap()
+            .to_string(),
+        data_dir: Some(fx.data_dir()),
+        config: cfg.clone(),
+        device: vbpr::device::DeviceChoice::Cpu,
+        out: Some(out.clone()),
+        resume: false,
+        quiet: true,
+    })
+    .unwrap();
+    assert_eq!(summary.layout, vbpr::model::Layout::Release);
+    let card: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("encoder.json")).unwrap()).unwrap();
+    assert_eq!(card["layout"], "release");
+    // The same seed's initial encoder, for comparison: convs moved, the 256-d head did not.
+    let d = Device::flex();
+    let (trained, card) = vbpr::train::pretrain::load_encoder(&out, &d).unwrap();
+    let mut rng = vbpr::rng::rng_for(cfg.seed, vbpr::rng::stream::INIT, 0);
+    let init = vbpr::model::Encoder::new(&card.config, &mut rng, &d);
+    let flat = |e: &vbpr::model::Encoder| -> (Vec<f32>, Vec<f32>) {
+        let conv = e.convs[0]
+            .weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let head = e
+            .trunk
+            .weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        (conv, head)
+    };
+    let ((c0, h0), (c1, h1)) = (flat(&init), flat(&trained));
+    assert_ne!(c0, c1, "the predictor's loss trains the convs");
+    assert_eq!(h0, h1, "the 256-d head is not on the release layout's path");
+
+    let agent_out = temp_dir("bpr-release-agent");
+    let mut args = train_args(
+        &agent_out,
+        EncoderChoice::Pretrained(out.clone()),
+        small(Algo::Drqbc, 2),
+        false,
+    );
+    args.freeze_all = None;
+    vbpr::train::train(args.clone()).unwrap();
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(agent_out.join("config.json")).unwrap())
+            .unwrap();
+    assert_eq!(config["layout"], "release");
+    assert_eq!(config["representation"], "frozen_conv");
+    args.freeze_all = Some(true);
+    args.out = Some(temp_dir("bpr-release-all"));
+    let err = vbpr::train::train(args).unwrap_err().to_string();
+    assert!(
+        err.contains("release layout") && err.contains("--freeze conv"),
+        "{err}"
     );
 }

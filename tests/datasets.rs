@@ -104,7 +104,9 @@ fn check_against_manifest(rows: &ShardRows, frames: &[u8], expected: &serde_json
             )
         })
         .collect();
-    assert_eq!(rows.episodes, episodes);
+    assert_eq!(rows.segments.episodes, episodes);
+    assert_eq!(rows.segments.leading_rows, 0);
+    assert_eq!(rows.segments.open_tail, None);
     assert_eq!(rows.actions, f32s(&expected["action"]));
     assert_eq!(rows.rewards, f32s(&expected["reward"]));
     let fb = rows.frame_bytes();
@@ -205,7 +207,10 @@ fn numbered_store(episode_lens: &[usize], nstep: usize) -> FrameStore {
         actions: (0..rows).flat_map(|r| [r as f32, -(r as f32)]).collect(),
         rewards: (0..rows).map(|r| r as f32).collect(),
         discounts: vec![1.0; rows],
-        episodes,
+        segments: vbpr::data::shard::Segments {
+            episodes,
+            ..Default::default()
+        },
     };
     FrameStore::from_shards(
         vec![shard],
@@ -371,4 +376,78 @@ print(json.dumps({k: [list(f[k].shape), str(f[k].dtype)] for k in f.keys()} | {'
     let (store, _) = FrameStore::load(&files, ShardFormat::Hdf5, StoreOptions::default()).unwrap();
     let sum: i64 = store.frames().iter().map(|&b| b as i64).sum();
     assert_eq!(sum, v["sum"].as_i64().unwrap());
+}
+
+/// V-D4RL's `split_hdf5_shards.py` cuts a file by row count (`np.array_split`); h5py wrote one
+/// file of 5 episodes (the last without LAST) and the same rows cut into 12 shards named
+/// `0_…`–`11_…` (string order would read `10_` before `2_`). Both load to the same store: same
+/// episodes, same samples, same stacks, n-step returns and actions for every sample.
+#[test]
+fn cut_shards_load_like_the_whole_file() {
+    let fx = fixtures();
+    let cut = &fx.manifest["datasets"]["cut"];
+    let load = |dir: &str| {
+        let spec = resolve_dataset(dir, None).unwrap();
+        FrameStore::load(&spec.files, spec.format, StoreOptions::default())
+            .unwrap()
+            .0
+    };
+    let whole = load(cut["whole_dir"].as_str().unwrap());
+    let parts = load(cut["cut_dir"].as_str().unwrap());
+    let lens: Vec<usize> = whole.episodes().iter().map(|e| e.len).collect();
+    let expected: Vec<usize> = cut["episode_lens"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    assert_eq!(lens, expected, "the last episode, without LAST, is kept");
+    assert_eq!(
+        parts
+            .episodes()
+            .iter()
+            .map(|e| (e.start, e.len))
+            .collect::<Vec<_>>(),
+        whole
+            .episodes()
+            .iter()
+            .map(|e| (e.start, e.len))
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(parts.len(), whole.len());
+    assert_eq!(
+        whole.len() as u64,
+        cut["transitions_nstep3"].as_u64().unwrap()
+    );
+    assert_eq!(parts.frames(), whole.frames());
+    let every: Vec<usize> = (0..whole.len()).collect();
+    let (a, b) = (
+        whole.batch(&every, None, 0, vbpr::data::Frames::ObsAndNext),
+        parts.batch(&every, None, 0, vbpr::data::Frames::ObsAndNext),
+    );
+    assert_eq!(a.obs, b.obs);
+    assert_eq!(a.next_obs, b.next_obs);
+    assert_eq!(a.action, b.action);
+    assert_eq!(a.reward, b.reward);
+    assert_eq!(a.discount, b.discount);
+    assert_eq!(a.rows, b.rows);
+    // Shards 1..=11 alone: shard 1's first rows continue an episode no file starts; they are
+    // skipped (with a warning) and the other episodes are whole.
+    let orphan = load(cut["orphan_dir"].as_str().unwrap());
+    assert_eq!(orphan.episodes().len(), expected.len() - 1);
+    assert_eq!(
+        orphan.episodes().iter().map(|e| e.len).collect::<Vec<_>>(),
+        expected[1..].to_vec()
+    );
+}
+
+#[test]
+fn shard_names_sort_in_natural_order() {
+    use std::cmp::Ordering::*;
+    use vbpr::data::names::natural_cmp;
+    assert_eq!(natural_cmp("2_cheetah.hdf5", "10_cheetah.hdf5"), Less);
+    assert_eq!(natural_cmp("a/11_x", "a/9_x"), Greater);
+    assert_eq!(natural_cmp("ep10-500.npz", "ep10-500.npz"), Equal);
+    assert_eq!(natural_cmp("b1", "a2"), Greater);
+    assert_eq!(natural_cmp("x", "x1"), Less);
 }

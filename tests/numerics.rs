@@ -7,7 +7,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use common::*;
 use vbpr::data::{random_shift_cpu, random_shift_tensor, sample_shifts, Shift};
 use vbpr::model::init::orthogonal;
-use vbpr::objective::{bpr_loss, effective_dimension, singular_values};
+use vbpr::objective::{bpr_loss, effective_dimension, paper_zeta, rank, singular_values};
 
 fn cpu() -> Device {
     Device::flex()
@@ -86,6 +86,72 @@ fn effective_dimension_matches_numpy_svd() {
     // A rank-5 signal plus small noise: ζ at ε = 0.1 sees the 5 directions.
     assert!(effective_dimension(&z, 64, 16, 0.1) <= 6);
     assert_eq!(effective_dimension(&[0.0; 32], 4, 8, 0.01), 0);
+}
+
+#[test]
+fn paper_zeta_counts_eigenvalues_of_the_scaled_gram_matrix_like_numpy() {
+    // numpy: eigvalsh((Ψ/√n)ᵀ(Ψ/√n)) on a 256 × 1024 matrix shaped like critic features.
+    let g = &fixtures().golden()["zeta"]["paper_zeta"];
+    let psi = f32s(&g["psi"]);
+    let (n, d) = (256, 1024);
+    assert_eq!(g["rows"].as_u64(), Some(n as u64));
+    assert_eq!(psi.len(), n * d);
+    let r = rank(&psi, n, d, 0.01, 0.01);
+    assert_eq!(r.zeta as u64, g["zeta_001"].as_u64().unwrap());
+    assert_eq!(r.srank as u64, g["srank_001"].as_u64().unwrap());
+    assert_eq!(
+        paper_zeta(&psi, n, d, 0.003) as u64,
+        g["zeta_0003"].as_u64().unwrap()
+    );
+    // Scaling: ζ depends on 1/n, so repeating every row (2n rows) leaves it unchanged, while
+    // srank is scale-free too; doubling the values quadruples the eigenvalues.
+    let twice: Vec<f32> = psi.iter().chain(psi.iter()).copied().collect();
+    assert_eq!(paper_zeta(&twice, 2 * n, d, 0.01), r.zeta);
+    let doubled: Vec<f32> = psi.iter().map(|v| 2.0 * v).collect();
+    assert_eq!(
+        paper_zeta(&doubled, n, d, 0.04),
+        r.zeta,
+        "eigenvalues scale by 4"
+    );
+    assert_eq!(paper_zeta(&[0.0; 32], 4, 8, 0.01), 0);
+}
+
+/// The agents' and BPR's Adam is PyTorch's (ε = 1e-8, the shipped `adam_eps`): three steps with
+/// gradients down to 1e-7, where ε sets the step size, against torch.optim.Adam's rule in numpy.
+#[test]
+fn adam_matches_pytorch_update_rule_with_shipped_epsilon() {
+    use burn::module::Param;
+    use burn::nn::LinearConfig;
+    use burn::optim::GradientsParams;
+    let g = &fixtures().golden()["adam"];
+    let eps = vbpr::agent::AgentConfig::defaults(vbpr::agent::Algo::Drqbc).adam_eps;
+    assert_eq!(eps, 1e-8);
+    assert_eq!(vbpr::train::PretrainConfig::default().adam_eps, 1e-8);
+    let d = cpu().autodiff();
+    let t2 = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [4, 3]), &d);
+    let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [3]), &d);
+    let mut layer = LinearConfig::new(4, 3).init(&d);
+    layer.weight = Param::from_tensor(t2(f32s(&g["w0"])));
+    layer.bias = Some(Param::from_tensor(t1(f32s(&g["b0"]))));
+    let mut optim = vbpr::optim::adam(eps);
+    let steps = g["gw"].as_array().unwrap().len();
+    for k in 0..steps {
+        let gw = t2(f32s(&g["gw"][k]));
+        let gb = t1(f32s(&g["gb"][k]));
+        // d/dW Σ W ⊙ G = G: the loss hands Adam exactly the golden gradients.
+        let loss =
+            (layer.weight.val() * gw).sum() + (layer.bias.as_ref().unwrap().val() * gb).sum();
+        let grads = GradientsParams::from_grads(loss.backward(), &layer);
+        layer = optim.step(3e-4, layer, grads);
+    }
+    let w = to_vec(layer.weight.val());
+    let b = to_vec(layer.bias.as_ref().unwrap().val());
+    assert_close(&w, &f32s(&g["w"]), 1e-6, "weight");
+    assert_close(&b, &f32s(&g["b"]), 1e-6, "bias");
+    // The test can tell the two ε apart: with 1e-5 the tiny-gradient bias moves ~100× less.
+    let b0 = f32s(&g["b0"]);
+    let moved = |x: &[f32]| x.iter().zip(&b0).map(|(a, z)| (a - z).abs()).sum::<f32>();
+    assert!(moved(&b) > 50.0 * moved(&f32s(&g["b_eps_1e5"])));
 }
 
 #[test]

@@ -131,13 +131,13 @@ fn run_directory_holds_config_metrics_checkpoint_and_encoder() {
         }
     }
     assert!(
-        lines[1]["zeta"].as_u64().unwrap() >= 1,
+        lines[1]["zeta"].as_u64().unwrap() >= 1 && lines[1]["srank"].as_u64().unwrap() >= 1,
         "ζ logged at step 2"
     );
     // The saved encoder reproduces a 256-d tanh feature.
     let device = burn::tensor::Device::flex();
     let (encoder, ecfg) = vbpr::train::pretrain::load_encoder(&out, &device).unwrap();
-    assert_eq!(ecfg.repr_dim(), 32 * 35 * 35);
+    assert_eq!(ecfg.config.repr_dim(), 32 * 35 * 35);
     let x = burn::tensor::Tensor::<4>::zeros([2, 9, 84, 84], &device);
     let f = encoder.forward(x).into_data().try_to_vec::<f32>().unwrap();
     assert_eq!(f.len(), 512);

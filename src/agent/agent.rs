@@ -159,7 +159,7 @@ impl Agent {
         } else {
             encoder
         };
-        let adam = || crate::optim::adam(1e-5);
+        let adam = || crate::optim::adam(cfg.adam_eps);
         Agent {
             kind,
             algo: cfg.algo,

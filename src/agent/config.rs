@@ -16,6 +16,8 @@ pub struct AgentConfig {
     pub steps: u64,
     pub batch_size: usize,
     pub lr: f64,
+    /// Adam's ε (PyTorch's default 1e-8, as both references use; burn's default is 1e-5).
+    pub adam_eps: f64,
     pub seed: u64,
     pub nstep: usize,
     pub gamma: f32,
@@ -39,7 +41,10 @@ pub struct AgentConfig {
     pub log_every: u64,
     pub zeta_every: u64,
     pub zeta_batch: usize,
+    /// The paper's ζ counts eigenvalues of (Ψ/√n)ᵀ(Ψ/√n) above `zeta_epsilon`.
     pub zeta_epsilon: f64,
+    /// Kumar et al.'s srank leaves out a `srank_delta` share of the singular-value mass.
+    pub srank_delta: f64,
     pub checkpoint_every: u64,
     /// Cache frozen 256-d features when there is no augmentation.
     pub cache_features: bool,

@@ -52,6 +52,8 @@ pub struct SacConfig {
     pub seed_steps: u64,
     pub batch_size: usize,
     pub lr: f64,
+    /// Adam's ε (PyTorch's default 1e-8).
+    pub adam_eps: f64,
     pub hidden_dim: usize,
     pub hidden_layers: usize,
     pub gamma: f64,
@@ -289,9 +291,9 @@ impl Sac {
             temperature: Temperature {
                 log_alpha: Param::from_tensor(log_alpha),
             },
-            actor_opt: crate::optim::adam(1e-5),
-            critic_opt: crate::optim::adam(1e-5),
-            temperature_opt: crate::optim::adam(1e-5),
+            actor_opt: crate::optim::adam(cfg.adam_eps),
+            critic_opt: crate::optim::adam(cfg.adam_eps),
+            temperature_opt: crate::optim::adam(cfg.adam_eps),
             target_entropy: -(a as f64),
             device: device.clone(),
         }

@@ -2,6 +2,7 @@
 
 use super::args::{set, DataArgs, RunArgs};
 use crate::config::BudgetName;
+use crate::model::Layout;
 use crate::train::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};
 use anyhow::Result;
 use clap::Args;
@@ -24,6 +25,10 @@ pub struct PretrainCmd {
     pub batch_size: Option<usize>,
     #[arg(long)]
     pub lr: Option<f64>,
+    /// Network layout: the paper's (predictor on the 256-d features) or the BPR release
+    /// code's (predictor on the raw conv features; heads then keep their own trunks).
+    #[arg(long, value_enum)]
+    pub layout: Option<Layout>,
     #[command(flatten)]
     pub run: RunArgs,
 }
@@ -38,6 +43,7 @@ impl PretrainCmd {
         set(&mut cfg.steps, self.steps);
         set(&mut cfg.batch_size, self.batch_size);
         set(&mut cfg.lr, self.lr);
+        set(&mut cfg.layout, self.layout);
         set(&mut cfg.seed, self.run.seed);
         Ok(cfg)
     }
@@ -70,6 +76,7 @@ impl PretrainCmd {
             ("--steps", self.steps.map(|x| x.to_string())),
             ("--batch-size", self.batch_size.map(|x| x.to_string())),
             ("--lr", self.lr.map(|x| x.to_string())),
+            ("--layout", self.layout.map(|l| l.name().to_string())),
         ] {
             if let Some(x) = value {
                 v.extend([flag.to_string(), x]);
@@ -82,12 +89,18 @@ impl PretrainCmd {
 
 fn print_summary(s: &PretrainSummary) {
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
-    println!("pretraining: {} updates on {}", s.steps, s.device);
     println!(
-        "  loss {} -> {}   effective dim {}   {:.2} updates/s",
+        "pretraining: {} updates on {} ({} layout)",
+        s.steps,
+        s.device,
+        s.layout.name()
+    );
+    println!(
+        "  loss {} -> {}   zeta {}   srank {}   {:.2} updates/s",
         fmt(s.first_loss),
         fmt(s.final_loss),
         s.final_zeta.map_or("-".into(), |z| z.to_string()),
+        s.final_srank.map_or("-".into(), |z| z.to_string()),
         s.updates_per_s
     );
     println!("  results in {}", s.out_dir.display());

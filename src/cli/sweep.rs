@@ -11,11 +11,12 @@
 
 use super::args::{DataArgs, EvalOpts, RunArgs};
 use super::pretrain::PretrainCmd;
-use super::train::{Freeze, TrainCmd};
+use super::train::TrainCmd;
 use crate::agent::{AgentConfig, Algo};
 use crate::config::{write_json, BudgetName};
 use crate::device::DeviceChoice;
 use crate::env::Distraction;
+use crate::model::Layout;
 use crate::report::sweep::{dataset_level, is_done, RunKind, SweepRun};
 use crate::train::{EncoderChoice, PretrainConfig};
 use anyhow::{bail, Context, Result};
@@ -50,29 +51,33 @@ pub struct SweepCmd {
     pub quiet: bool,
 }
 
-/// A method of the grid: an agent, from scratch (`drqbc`) or on a pretrained encoder
-/// (`bpr+drqbc`).
+/// A method of the grid: an agent, from scratch (`drqbc`) or on a BPR-pretrained encoder in
+/// the paper's layout (`bpr+drqbc`) or the release code's (`bpr-release+drqbc`).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Method {
     /// `None`: the encoder is trained from scratch by the agent.
-    pub pretrained: bool,
+    pub pretrained: Option<Layout>,
     pub algo: Algo,
 }
 
 impl std::str::FromStr for Method {
     type Err = anyhow::Error;
     fn from_str(s: &str) -> Result<Self> {
-        let (pretrained, algo) = match s.strip_prefix("bpr+") {
-            Some(a) => (true, a),
-            None => (false, s),
+        let (pretrained, algo) = if let Some(a) = s.strip_prefix("bpr+") {
+            (Some(Layout::Paper), a)
+        } else if let Some(a) = s.strip_prefix("bpr-release+") {
+            (Some(Layout::Release), a)
+        } else {
+            (None, s)
         };
         let algo = match algo {
             "drqbc" => Algo::Drqbc,
             "drqcql" => Algo::Drqcql,
             "bc" => Algo::Bc,
             _ => bail!(
-                "sweep method '{s}': expected drqbc, drqcql or bc, optionally with a bpr+ prefix"
+                "sweep method '{s}': expected drqbc, drqcql or bc, optionally with a bpr+ or \
+                 bpr-release+ prefix"
             ),
         };
         Ok(Method { pretrained, algo })
@@ -94,10 +99,10 @@ impl From<Method> for String {
 
 impl Method {
     pub fn name(&self) -> String {
-        if self.pretrained {
-            format!("bpr+{}", self.algo.name())
-        } else {
-            self.algo.name().to_string()
+        match self.pretrained {
+            Some(Layout::Paper) => format!("bpr+{}", self.algo.name()),
+            Some(Layout::Release) => format!("bpr-release+{}", self.algo.name()),
+            None => self.algo.name().to_string(),
         }
     }
 }
@@ -181,10 +186,22 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
     };
     let mut runs = Vec::new();
     let mut pretrain_index = std::collections::HashMap::new();
-    if cfg.methods.iter().any(|m| m.pretrained) {
+    let layouts: std::collections::BTreeSet<&'static str> = cfg
+        .methods
+        .iter()
+        .filter_map(|m| m.pretrained.map(Layout::name))
+        .collect();
+    for layout in [Layout::Paper, Layout::Release] {
+        if !layouts.contains(layout.name()) {
+            continue;
+        }
+        let tag = match layout {
+            Layout::Paper => "bpr".to_string(),
+            Layout::Release => "bpr-release".to_string(),
+        };
         for dataset in &cfg.datasets {
             for &seed in &cfg.seeds {
-                let dir = out.join(dataset).join(format!("bpr-{seed}"));
+                let dir = out.join(dataset).join(format!("{tag}-{seed}"));
                 let cmd = PretrainCmd {
                     data: data(dataset),
                     config: pretrain_config.clone(),
@@ -192,13 +209,14 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     steps: None,
                     batch_size: None,
                     lr: None,
+                    layout: (layout != Layout::Paper).then_some(layout),
                     run: run_args(seed, &dir),
                 };
-                pretrain_index.insert((dataset.clone(), seed), runs.len());
+                pretrain_index.insert((dataset.clone(), seed, layout.name()), runs.len());
                 runs.push(SweepRun {
                     kind: RunKind::Pretrain,
                     dataset: dataset.clone(),
-                    method: "bpr".into(),
+                    method: tag.clone(),
                     seed,
                     out: dir,
                     args: cmd.argv(),
@@ -229,7 +247,7 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     .join(format!("{}-{seed}", method.name().replace('+', "-")));
                 let needs = method
                     .pretrained
-                    .then(|| pretrain_index[&(dataset.clone(), seed)]);
+                    .map(|l| pretrain_index[&(dataset.clone(), seed, l.name())]);
                 let encoder = match needs {
                     Some(k) => EncoderChoice::Pretrained(runs[k].out.clone()),
                     None => EncoderChoice::Scratch,
@@ -238,7 +256,7 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     algo: method.algo,
                     data: data(dataset),
                     encoder,
-                    freeze: Freeze::All,
+                    freeze: None,
                     config: train_configs[&method.algo].clone(),
                     budget: cfg.budget,
                     steps: None,

@@ -27,9 +27,10 @@ pub struct TrainCmd {
     /// A `vbpr pretrain` run directory, or `scratch`.
     #[arg(long, default_value = "scratch")]
     pub encoder: EncoderChoice,
-    /// With a pretrained encoder: how much of it to freeze.
-    #[arg(long, value_enum, default_value_t = Freeze::All)]
-    pub freeze: Freeze,
+    /// With a pretrained encoder: how much of it to freeze (default: all for an encoder
+    /// pretrained in the paper's layout, conv for the release layout).
+    #[arg(long, value_enum)]
+    pub freeze: Option<Freeze>,
     /// JSON config overriding configs/<algo>.json's keys.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -78,7 +79,7 @@ impl TrainCmd {
             dataset: self.data.dataset.clone(),
             data_dir: self.data.data_dir.clone(),
             encoder: self.encoder.clone(),
-            freeze_all: self.freeze == Freeze::All,
+            freeze_all: self.freeze.map(|f| f == Freeze::All),
             config: self.config()?,
             device: self.run.device,
             out: self.run.out.clone(),
@@ -104,14 +105,16 @@ impl TrainCmd {
         ];
         v.extend(self.data.argv());
         v.extend(["--encoder".into(), self.encoder.to_string()]);
-        v.extend([
-            "--freeze".into(),
-            match self.freeze {
-                Freeze::All => "all",
-                Freeze::Conv => "conv",
-            }
-            .into(),
-        ]);
+        if let Some(f) = self.freeze {
+            v.extend([
+                "--freeze".into(),
+                match f {
+                    Freeze::All => "all",
+                    Freeze::Conv => "conv",
+                }
+                .into(),
+            ]);
+        }
         if let Some(c) = &self.config {
             v.extend(["--config".into(), c.display().to_string()]);
         }

@@ -200,20 +200,58 @@ impl FrameStore {
             options,
         };
         let mut base = 0;
+        // An episode cut at the end of the previous shard: (first store row, its shard).
+        let mut open: Option<(usize, usize)> = None;
         for (k, s) in shards.into_iter().enumerate() {
             store.shard_starts.push(base);
-            store.shards.push(s.path);
             store.actions.extend_from_slice(&s.actions);
             store.rewards.extend_from_slice(&s.rewards);
             store.discounts.extend_from_slice(&s.discounts);
-            for (start, len) in s.episodes {
+            let seg = &s.segments;
+            let whole_file_continues = seg.leading_rows == s.rows && !seg.leading_closed;
+            match (open.take(), seg.leading_rows) {
+                (Some((start, shard)), n) if n > 0 && seg.leading_closed => {
+                    store.episodes.push(Episode {
+                        start,
+                        len: base + n - start,
+                        shard,
+                    })
+                }
+                (Some(cut), _) if whole_file_continues => open = Some(cut),
+                (Some((start, shard)), _) => bail!(
+                    "{}: episode starting at row {} has no last row (the next shard {} starts a new episode)",
+                    store.shards[shard].display(),
+                    start - store.shard_starts[shard],
+                    s.path.display()
+                ),
+                (None, 0) => {}
+                (None, n) => eprintln!(
+                    "warning: {}: skipping its first {n} rows: they continue an episode that no \
+                     earlier shard starts",
+                    s.path.display()
+                ),
+            }
+            for &(start, len) in &seg.episodes {
                 store.episodes.push(Episode {
                     start: base + start,
                     len,
                     shard: k,
                 });
             }
+            if let Some(t) = seg.open_tail {
+                open = Some((base + t, k));
+            }
+            store.shards.push(s.path);
             base += s.rows;
+        }
+        // The dataset's last episode may end without LAST (a cut file, or a collection stopped
+        // early): keep it; its last rows simply cannot start an n-step sample past its end.
+        if let Some((start, shard)) = open {
+            store.episodes.push(Episode {
+                start,
+                len: base - start,
+                shard,
+            });
         }
         if store.frames.len() != base * store.frame_bytes() {
             bail!(

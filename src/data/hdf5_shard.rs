@@ -1,7 +1,7 @@
 //! 84px V-D4RL shards: HDF5 files of concatenated 501-row episodes, read with `hdf5-pure`
 //! (pure Rust: no libhdf5 to install, and it reads h5py's gzip-chunked files).
 
-use super::shard::{check_finite, guarded, split_episodes, step_types_from_f64, ShardRows};
+use super::shard::{check_finite, guarded, split_rows, step_types_from_f64, ShardRows};
 use anyhow::{anyhow, bail, Result};
 use hdf5_pure::{DType, Dataset, File};
 use std::path::Path;
@@ -184,7 +184,7 @@ fn inspect_unguarded(path: &Path) -> Result<ShardRows> {
         );
     }
     let step_types = step_types_from_f64(path, &read_f64(path, &st, "step_type")?)?;
-    let episodes = split_episodes(path, &step_types)?;
+    let segments = split_rows(path, &step_types)?;
 
     Ok(ShardRows {
         path: path.to_path_buf(),
@@ -194,7 +194,7 @@ fn inspect_unguarded(path: &Path) -> Result<ShardRows> {
         actions,
         rewards,
         discounts,
-        episodes,
+        segments,
     })
 }
 

@@ -203,7 +203,9 @@ fn detect_format(dir: &Path) -> Result<ShardFormat> {
     )
 }
 
-/// Shards of `format` directly inside `dir`, sorted by file name (as V-D4RL's loader does).
+/// Shards of `format` directly inside `dir`, in natural name order (`2_…` before `10_…`), so
+/// that an episode cut across shards by V-D4RL's `split_hdf5_shards.py` reads in row order
+/// (V-D4RL's own loader sorts by plain string order and skips the cut shards).
 pub fn list_shards(dir: &Path, format: ShardFormat) -> Result<Vec<PathBuf>> {
     let entries =
         std::fs::read_dir(dir).with_context(|| format!("{}: cannot list", dir.display()))?;
@@ -217,6 +219,39 @@ pub fn list_shards(dir: &Path, format: ShardFormat) -> Result<Vec<PathBuf>> {
             files.push(path);
         }
     }
-    files.sort();
+    files.sort_by(|a, b| natural_cmp(&a.to_string_lossy(), &b.to_string_lossy()));
     Ok(files)
+}
+
+/// Compare names with runs of digits taken as numbers: "2_a" < "10_a", "a9" < "a10".
+pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
+    fn chunks(s: &str) -> Vec<(bool, &str)> {
+        let mut out = Vec::new();
+        let mut rest = s;
+        while let Some(c) = rest.chars().next() {
+            let digit = c.is_ascii_digit();
+            let end = rest
+                .find(|ch: char| ch.is_ascii_digit() != digit)
+                .unwrap_or(rest.len());
+            out.push((digit, &rest[..end]));
+            rest = &rest[end..];
+        }
+        out
+    }
+    let (ca, cb) = (chunks(a), chunks(b));
+    for ((da, sa), (db, sb)) in ca.iter().zip(&cb) {
+        let ord = if *da && *db {
+            let (ta, tb) = (sa.trim_start_matches('0'), sb.trim_start_matches('0'));
+            ta.len()
+                .cmp(&tb.len())
+                .then(ta.cmp(tb))
+                .then(sa.len().cmp(&sb.len()))
+        } else {
+            sa.cmp(sb)
+        };
+        if ord != std::cmp::Ordering::Equal {
+            return ord;
+        }
+    }
+    ca.len().cmp(&cb.len())
 }

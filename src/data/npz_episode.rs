@@ -2,7 +2,7 @@
 //! them: `image` (T, H, W, 3) uint8, `action` (T, A), `reward`, `discount`, `is_first`,
 //! `is_last`, `is_terminal`. Extra keys (e.g. proprioceptive state) are ignored.
 
-use super::shard::{check_finite, guarded, split_episodes, ShardRows, FIRST, LAST, MID};
+use super::shard::{check_finite, guarded, split_episodes, Segments, ShardRows, FIRST, LAST, MID};
 use anyhow::{anyhow, bail, Result};
 use std::io::Read;
 use std::path::Path;
@@ -265,7 +265,10 @@ pub fn inspect(path: &Path) -> Result<ShardRows> {
                 }
             })
             .collect();
-        let episodes = split_episodes(path, &step_types)?;
+        let segments = Segments {
+            episodes: split_episodes(path, &step_types)?,
+            ..Segments::default()
+        };
         Ok(ShardRows {
             path: path.to_path_buf(),
             rows,
@@ -274,7 +277,7 @@ pub fn inspect(path: &Path) -> Result<ShardRows> {
             actions,
             rewards,
             discounts,
-            episodes,
+            segments,
         })
     })
 }

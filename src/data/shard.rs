@@ -23,8 +23,8 @@ pub struct ShardRows {
     pub actions: Vec<f32>,
     pub rewards: Vec<f32>,
     pub discounts: Vec<f32>,
-    /// (first row, number of rows) of each episode, in file order.
-    pub episodes: Vec<(usize, usize)>,
+    /// The rows' episodes (whole ones, and the parts cut at either end of the file).
+    pub segments: Segments,
 }
 
 impl ShardRows {
@@ -46,13 +46,39 @@ pub fn check_finite(path: &Path, key: &str, values: &[f32], row_len: usize) -> R
     Ok(())
 }
 
+/// How one file's rows fall into episodes. V-D4RL's `split_hdf5_shards.py` cuts files by row
+/// count, so a shard may begin inside an episode (its leading rows continue the previous
+/// shard's last episode) and end inside one (an open tail the next shard continues).
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct Segments {
+    /// Rows before the first FIRST (MID rows, possibly closed by one LAST).
+    pub leading_rows: usize,
+    /// The leading rows end with a LAST: the continued episode ends in this file.
+    pub leading_closed: bool,
+    /// (first row, number of rows) of each episode from a FIRST to its LAST, in file order.
+    pub episodes: Vec<(usize, usize)>,
+    /// First row of an episode the file ends inside (no LAST yet).
+    pub open_tail: Option<usize>,
+}
+
 /// Split rows into episodes from their step types: an episode runs from a FIRST row to the next
-/// LAST row. Anything else (a file not starting with FIRST, a FIRST before the LAST, a file
-/// ending mid-episode, an unknown step type) is an error naming the row.
-pub fn split_episodes(path: &Path, step_types: &[u8]) -> Result<Vec<(usize, usize)>> {
-    let mut episodes = Vec::new();
+/// LAST row; rows before the first FIRST and an episode left open at the end are reported for
+/// the caller to join with the neighbouring files. A FIRST before the LAST, rows between a LAST
+/// and the next FIRST, and unknown step types are errors naming the row.
+pub fn split_rows(path: &Path, step_types: &[u8]) -> Result<Segments> {
+    let mut seg = Segments::default();
+    // Leading continuation rows: MIDs, then at most one LAST.
+    let mut row = 0;
+    while row < step_types.len() && step_types[row] == MID {
+        row += 1;
+    }
+    if row < step_types.len() && step_types[row] == LAST {
+        row += 1;
+        seg.leading_closed = true;
+    }
+    seg.leading_rows = row;
     let mut start: Option<usize> = None;
-    for (row, &st) in step_types.iter().enumerate() {
+    for (row, &st) in step_types.iter().enumerate().skip(seg.leading_rows) {
         match (st, start) {
             (FIRST, None) => start = Some(row),
             (FIRST, Some(s)) => bail!(
@@ -61,7 +87,7 @@ pub fn split_episodes(path: &Path, step_types: &[u8]) -> Result<Vec<(usize, usiz
             ),
             (MID, Some(_)) => {}
             (LAST, Some(s)) => {
-                episodes.push((s, row + 1 - s));
+                seg.episodes.push((s, row + 1 - s));
                 start = None;
             }
             (MID | LAST, None) => bail!(
@@ -74,17 +100,30 @@ pub fn split_episodes(path: &Path, step_types: &[u8]) -> Result<Vec<(usize, usiz
             ),
         }
     }
-    if let Some(s) = start {
+    seg.open_tail = start;
+    if step_types.is_empty() {
+        bail!("{}: no episodes (the file has no rows)", path.display());
+    }
+    Ok(seg)
+}
+
+/// [`split_rows`] for a file that must hold whole episodes only (one `.npz` per episode).
+pub fn split_episodes(path: &Path, step_types: &[u8]) -> Result<Vec<(usize, usize)>> {
+    let seg = split_rows(path, step_types)?;
+    if seg.leading_rows > 0 {
+        bail!(
+            "{}: row 0 is outside an episode (expected step_type 0 = first)",
+            path.display()
+        );
+    }
+    if let Some(s) = seg.open_tail {
         bail!(
             "{}: episode starting at row {s} has no last row (the file ends at row {})",
             path.display(),
             step_types.len()
         );
     }
-    if episodes.is_empty() {
-        bail!("{}: no episodes (the file has no rows)", path.display());
-    }
-    Ok(episodes)
+    Ok(seg.episodes)
 }
 
 /// Map float or integer step types to 0/1/2, rejecting anything that is not one of them.

@@ -11,6 +11,7 @@ use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
+use serde::{Deserialize, Serialize};
 
 /// Shapes of the encoder.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -140,29 +141,64 @@ impl Predictor {
     }
 }
 
+/// Where BPR's predictor and the agents' heads sit on the encoder.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Layout {
+    /// The paper's (and the design card's): conv → Linear → LayerNorm → tanh (256-d); the
+    /// predictor and, downstream, the heads read the frozen 256-d features.
+    #[default]
+    Paper,
+    /// The BPR release code's (`drqbcbpr.py`): the predictor reads the raw conv features
+    /// (39200-d at 84 px); downstream only the convs are frozen and each head trains its own
+    /// Linear(39200→50)+LN+tanh trunk (`vbpr train --freeze conv`).
+    Release,
+}
+
+impl Layout {
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::Paper => "paper",
+            Layout::Release => "release",
+        }
+    }
+}
+
 /// Encoder and predictor, trained together by one optimizer during BPR pretraining.
 #[derive(Module, Debug)]
 pub struct BprModel {
     pub encoder: Encoder,
     pub predictor: Predictor,
+    #[module(skip)]
+    pub layout: Layout,
 }
 
 impl BprModel {
     pub fn new(
         cfg: &EncoderConfig,
+        layout: Layout,
         hidden: usize,
         action_dim: usize,
         rng: &mut impl Rng,
         device: &Device,
     ) -> Self {
+        let input = match layout {
+            Layout::Paper => cfg.feature_dim,
+            Layout::Release => cfg.repr_dim(),
+        };
         BprModel {
             encoder: Encoder::new(cfg, rng, device),
-            predictor: Predictor::new(cfg.feature_dim, hidden, action_dim, rng, device),
+            predictor: Predictor::new(input, hidden, action_dim, rng, device),
+            layout,
         }
     }
 
     /// Predicted action (before normalisation) for raw pixel observations.
     pub fn forward(&self, pixels: Tensor<4>) -> Tensor<2> {
-        self.predictor.forward(self.encoder.forward(pixels))
+        let features = match self.layout {
+            Layout::Paper => self.encoder.forward(pixels),
+            Layout::Release => self.encoder.conv_features(pixels),
+        };
+        self.predictor.forward(features)
     }
 }

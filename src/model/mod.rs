@@ -7,4 +7,4 @@ pub mod encoder;
 pub mod init;
 pub mod linear;
 
-pub use encoder::{BprModel, Encoder, EncoderConfig, Predictor};
+pub use encoder::{BprModel, Encoder, EncoderConfig, Layout, Predictor};

@@ -1,6 +1,9 @@
-//! Effective dimension ζ of a feature matrix (Kumar et al. 2021, "implicit
-//! under-parameterization", as used by the BPR paper): with the singular values σ₁ ≥ σ₂ ≥ … of
-//! the (batch × dim) features, ζ_ε = min { k : Σ_{i≤k} σᵢ ≥ (1 − ε) Σᵢ σᵢ }.
+//! Two effective dimensions of an (n × d) feature matrix Ψ, both logged by the loops:
+//! - `zeta`, the BPR paper's ζ (Definition 1 and its appendix estimator): the number of
+//!   eigenvalues of (Ψ/√n)ᵀ(Ψ/√n) above ε (ε = 0.01), i.e. #{ i : σᵢ² / n > ε }.
+//! - `srank`, Kumar et al. 2021 ("implicit under-parameterization"): with the singular values
+//!   σ₁ ≥ σ₂ ≥ …, srank_δ = min { k : Σ_{i≤k} σᵢ ≥ (1 − δ) Σᵢ σᵢ }.
+//!
 //! Singular values come from the eigenvalues of the dim × dim Gram matrix (σ² = λ), computed
 //! with a cyclic Jacobi eigensolver in f64 — the Gram matrix is symmetric PSD, so this is exact
 //! to rounding and needs no linear-algebra dependency.
@@ -35,9 +38,38 @@ pub fn singular_values(z: &[f32], rows: usize, cols: usize) -> Vec<f64> {
     eig.into_iter().map(|l| l.max(0.0).sqrt()).collect()
 }
 
-/// ζ_ε of a feature matrix. A matrix of zeros has ζ = 0.
-pub fn effective_dimension(z: &[f32], rows: usize, cols: usize, epsilon: f64) -> usize {
+/// Both ranks of one feature matrix, from one eigen-decomposition.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct Rank {
+    pub zeta: usize,
+    pub srank: usize,
+}
+
+/// The paper's ζ (threshold `epsilon` on the eigenvalues of (Ψ/√n)ᵀ(Ψ/√n)) and Kumar et al.'s
+/// srank (fraction `delta` of the singular-value mass left out) of a row-major (n × d) matrix.
+pub fn rank(z: &[f32], rows: usize, cols: usize, epsilon: f64, delta: f64) -> Rank {
     let s = singular_values(z, rows, cols);
+    Rank {
+        zeta: paper_zeta_of(&s, rows, epsilon),
+        srank: srank_of(&s, delta),
+    }
+}
+
+/// The paper's ζ: eigenvalues σᵢ²/n of (Ψ/√n)ᵀ(Ψ/√n) strictly above `epsilon`.
+pub fn paper_zeta(z: &[f32], rows: usize, cols: usize, epsilon: f64) -> usize {
+    paper_zeta_of(&singular_values(z, rows, cols), rows, epsilon)
+}
+
+fn paper_zeta_of(s: &[f64], n: usize, epsilon: f64) -> usize {
+    s.iter().filter(|&&v| v * v / n as f64 > epsilon).count()
+}
+
+/// srank_δ of a feature matrix (Kumar et al.). A matrix of zeros has srank 0.
+pub fn effective_dimension(z: &[f32], rows: usize, cols: usize, delta: f64) -> usize {
+    srank_of(&singular_values(z, rows, cols), delta)
+}
+
+fn srank_of(s: &[f64], delta: f64) -> usize {
     let total: f64 = s.iter().sum();
     if total <= 0.0 {
         return 0;
@@ -45,7 +77,7 @@ pub fn effective_dimension(z: &[f32], rows: usize, cols: usize, epsilon: f64) ->
     let mut acc = 0.0;
     for (k, v) in s.iter().enumerate() {
         acc += v;
-        if acc >= (1.0 - epsilon) * total {
+        if acc >= (1.0 - delta) * total {
             return k + 1;
         }
     }

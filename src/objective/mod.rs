@@ -4,4 +4,4 @@ pub mod bpr;
 pub mod effective_dim;
 
 pub use bpr::bpr_loss;
-pub use effective_dim::{effective_dimension, singular_values};
+pub use effective_dim::{effective_dimension, paper_zeta, rank, singular_values, Rank};

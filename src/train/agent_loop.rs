@@ -19,8 +19,8 @@ use crate::env::distraction::Distraction;
 use crate::eval::eval::{run_eval, EvalArgs};
 use crate::eval::policy_spec::PolicySpec;
 use crate::metrics::JsonlWriter;
-use crate::model::{Encoder, EncoderConfig};
-use crate::objective::effective_dimension;
+use crate::model::{Encoder, EncoderConfig, Layout};
+use crate::objective::{rank, Rank};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};
 use anyhow::{bail, Context, Result};
@@ -60,8 +60,9 @@ pub struct TrainArgs {
     pub dataset: String,
     pub data_dir: Option<PathBuf>,
     pub encoder: EncoderChoice,
-    /// With a pretrained encoder: freeze all of it (true) or only its convolutions.
-    pub freeze_all: bool,
+    /// With a pretrained encoder: freeze all of it (true) or only its convolutions (false);
+    /// `None` follows the layout it was pretrained in (paper: all, release: conv).
+    pub freeze_all: Option<bool>,
     pub config: AgentConfig,
     pub device: DeviceChoice,
     pub out: Option<PathBuf>,
@@ -84,8 +85,9 @@ struct Metrics {
     sigma: f64,
     updates_per_s: f64,
     elapsed_s: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    zeta: Option<usize>,
+    /// `zeta` (the paper's) and `srank` (Kumar et al.'s), on the lines that compute them.
+    #[serde(flatten)]
+    rank: Option<Rank>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -210,7 +212,7 @@ impl Workspace {
         let compute = select_device(args.device)?;
         let device = compute.device.clone().autodiff();
         device.seed(cfg.seed);
-        let (kind, encoder, enc_cfg) = Self::encoder(&args, &cfg, &store, &device)?;
+        let (kind, encoder, enc_cfg, layout) = Self::encoder(&args, &cfg, &store, &device)?;
         let heads = kind.heads(&enc_cfg, &cfg, store.action_dim());
         let mut agent = Agent::new(kind, encoder, &heads, &cfg, &device);
         let mut state = AgentState { update: 0 };
@@ -228,6 +230,7 @@ impl Workspace {
                 "device": &compute.description,
                 "encoder": args.encoder.to_string(),
                 "representation": kind,
+                "layout": layout,
                 "encoder_config": enc_cfg,
                 "heads": heads,
                 "transitions": store.len(),
@@ -283,10 +286,11 @@ impl Workspace {
         cfg: &AgentConfig,
         store: &FrameStore,
         device: &Device,
-    ) -> Result<(ReprKind, Encoder, EncoderConfig)> {
+    ) -> Result<(ReprKind, Encoder, EncoderConfig, Option<Layout>)> {
         Ok(match &args.encoder {
             EncoderChoice::Pretrained(dir) => {
-                let (encoder, enc_cfg) = super::pretrain::load_encoder(dir, device)?;
+                let (encoder, card) = super::pretrain::load_encoder(dir, device)?;
+                let enc_cfg = card.config;
                 if enc_cfg.image_size != store.image_size()
                     || enc_cfg.in_channels != store.obs_channels()
                 {
@@ -299,12 +303,16 @@ impl Workspace {
                         store.obs_channels()
                     );
                 }
-                let kind = if args.freeze_all {
-                    ReprKind::Frozen
-                } else {
-                    ReprKind::FrozenConv
+                let kind = match (card.layout, args.freeze_all) {
+                    (Layout::Release, Some(true)) => bail!(
+                        "{}: pretrained in the release layout (the predictor read the conv \
+                         features), so its 256-d head is untrained: use --freeze conv",
+                        dir.display()
+                    ),
+                    (Layout::Release, _) | (Layout::Paper, Some(false)) => ReprKind::FrozenConv,
+                    (Layout::Paper, _) => ReprKind::Frozen,
                 };
-                (kind, encoder, enc_cfg)
+                (kind, encoder, enc_cfg, Some(card.layout))
             }
             EncoderChoice::Scratch => {
                 let enc_cfg = EncoderConfig {
@@ -315,7 +323,7 @@ impl Workspace {
                 };
                 let mut rng = rng_for(cfg.seed, stream::INIT, 0);
                 let encoder = Encoder::new(&enc_cfg, &mut rng, device);
-                (ReprKind::Scratch, encoder, enc_cfg)
+                (ReprKind::Scratch, encoder, enc_cfg, None)
             }
         })
     }
@@ -390,7 +398,7 @@ impl Workspace {
                 self.out.display()
             );
         }
-        let zeta = with_zeta.then(|| self.zeta());
+        let rank = with_zeta.then(|| self.rank());
         self.metrics.write(&Metrics {
             update: u,
             critic_loss,
@@ -400,7 +408,7 @@ impl Workspace {
             sigma: stats.sigma,
             updates_per_s: self.window.take_rate(),
             elapsed_s: self.started.elapsed().as_secs_f64() - self.eval_s,
-            zeta,
+            rank,
         })?;
         self.last_losses = (Some(actor_loss), critic_loss);
         if let Some(b) = &self.bar {
@@ -413,8 +421,9 @@ impl Workspace {
         Ok(())
     }
 
-    /// ζ of the representation the value (or, for BC, the policy) is built on, on the held batch.
-    fn zeta(&self) -> usize {
+    /// ζ and srank of the representation the value (or, for BC, the policy) is built on: the
+    /// critic's penultimate features Ψ of the held batch's state-action pairs.
+    fn rank(&self) -> Rank {
         let held = feature_batch(
             &self.store,
             &self.held_ids,
@@ -428,7 +437,13 @@ impl Workspace {
             .penultimate(held.features.detach(), held.action)
             .detach();
         let [rows, cols] = z.dims();
-        effective_dimension(&tensors::to_vec(z), rows, cols, self.cfg.zeta_epsilon)
+        rank(
+            &tensors::to_vec(z),
+            rows,
+            cols,
+            self.cfg.zeta_epsilon,
+            self.cfg.srank_delta,
+        )
     }
 
     fn policy_card(&self) -> PolicyCard {

@@ -11,8 +11,8 @@ use crate::config::write_json;
 use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
-use crate::model::{BprModel, Encoder, EncoderConfig};
-use crate::objective::{bpr_loss, effective_dimension};
+use crate::model::{BprModel, Encoder, EncoderConfig, Layout};
+use crate::objective::{bpr_loss, rank, Rank};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};
 use anyhow::{bail, Context, Result};
@@ -35,7 +35,12 @@ pub struct PretrainConfig {
     pub steps: u64,
     pub batch_size: usize,
     pub lr: f64,
+    /// Adam's ε (PyTorch's default 1e-8, as the BPR release uses; burn's default is 1e-5).
+    pub adam_eps: f64,
     pub seed: u64,
+    /// Where the predictor reads the encoder: the paper's 256-d features or, as the BPR
+    /// release code, the raw conv features.
+    pub layout: Layout,
     /// Encoder output (the representation the agents use).
     pub feature_dim: usize,
     pub conv_channels: usize,
@@ -51,7 +56,10 @@ pub struct PretrainConfig {
     /// Effective dimension of the features on the held batch every `zeta_every` updates.
     pub zeta_every: u64,
     pub zeta_batch: usize,
+    /// The paper's ζ counts eigenvalues of (Ψ/√n)ᵀ(Ψ/√n) above `zeta_epsilon`.
     pub zeta_epsilon: f64,
+    /// Kumar et al.'s srank leaves out a `srank_delta` share of the singular-value mass.
+    pub srank_delta: f64,
     /// Atomic checkpoint every `checkpoint_every` updates.
     pub checkpoint_every: u64,
 }
@@ -100,7 +108,10 @@ pub struct PretrainSummary {
     pub steps: u64,
     pub first_loss: Option<f64>,
     pub final_loss: Option<f64>,
+    /// The paper's ζ and Kumar et al.'s srank of the final features.
     pub final_zeta: Option<usize>,
+    pub final_srank: Option<usize>,
+    pub layout: Layout,
     pub updates_per_s: f64,
     pub device: String,
     /// Wall-clock seconds of this invocation's updates.
@@ -123,8 +134,9 @@ struct MetricsLine {
     loss_last: f64,
     updates_per_s: f64,
     elapsed_s: f64,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    zeta: Option<usize>,
+    /// `zeta` (the paper's) and `srank` (Kumar et al.'s), on the lines that compute them.
+    #[serde(flatten)]
+    rank: Option<Rank>,
 }
 
 /// Everything saved beside the weights so that a run can be read on its own.
@@ -158,11 +170,17 @@ pub fn default_out(dataset: &str, seed: u64) -> PathBuf {
     PathBuf::from("runs").join(name).join(format!("bpr-{seed}"))
 }
 
-/// ζ of the encoder's features on the held batch.
-fn zeta(encoder: &Encoder, held: &Tensor<4>, epsilon: f64) -> usize {
+/// ζ and srank of the encoder's features on the held batch.
+fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> Rank {
     let features = encoder.forward(held.clone()).detach();
     let [rows, cols] = features.dims();
-    effective_dimension(&tensors::to_vec(features), rows, cols, epsilon)
+    rank(
+        &tensors::to_vec(features),
+        rows,
+        cols,
+        cfg.zeta_epsilon,
+        cfg.srank_delta,
+    )
 }
 
 /// A BPR batch: uniform samples with one shift each (obs only), as pixels and actions.
@@ -225,7 +243,7 @@ pub struct Workspace {
     window_loss: f64,
     started: Instant,
     last_loss: Option<f64>,
-    last_zeta: Option<usize>,
+    last_rank: Option<Rank>,
 }
 
 impl Workspace {
@@ -269,12 +287,13 @@ impl Workspace {
         let action_dim = store.action_dim();
         let mut model = BprModel::new(
             &encoder_cfg,
+            cfg.layout,
             cfg.predictor_hidden,
             action_dim,
             &mut rng_for(cfg.seed, stream::INIT, 0),
             &device,
         );
-        let mut optim: ModuleOptimizer = crate::optim::adam(1e-5);
+        let mut optim: ModuleOptimizer = crate::optim::adam(cfg.adam_eps);
         let mut state = TrainState {
             step: 0,
             first_loss: None,
@@ -298,7 +317,13 @@ impl Workspace {
                 pretrain: &cfg,
             },
         )?;
-        write_json(&out.join(ENCODER_CONFIG_FILE), &encoder_cfg)?;
+        write_json(
+            &out.join(ENCODER_CONFIG_FILE),
+            &EncoderCard {
+                config: encoder_cfg,
+                layout: cfg.layout,
+            },
+        )?;
         let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
         let held = {
             let mut rng = rng_for(cfg.seed, stream::HELD_BATCH, 0);
@@ -327,7 +352,7 @@ impl Workspace {
             window_loss: 0.0,
             started: Instant::now(),
             last_loss: None,
-            last_zeta: None,
+            last_rank: None,
         })
     }
 
@@ -356,7 +381,7 @@ impl Workspace {
             let (s, last) = (self.state.step, cfg.steps);
             let with_zeta = due(s, cfg.zeta_every, last);
             if with_zeta {
-                self.last_zeta = Some(zeta(&self.model.encoder, &self.held, cfg.zeta_epsilon));
+                self.last_rank = Some(features_rank(&self.model.encoder, &self.held, &cfg));
             }
             if due(s, cfg.log_every, last) {
                 self.log(value, with_zeta)?;
@@ -380,7 +405,7 @@ impl Workspace {
             loss_last: value,
             updates_per_s: self.window.take_rate(),
             elapsed_s: self.started.elapsed().as_secs_f64(),
-            zeta: if with_zeta { self.last_zeta } else { None },
+            rank: if with_zeta { self.last_rank } else { None },
         })?;
         self.window_loss = 0.0;
         Ok(())
@@ -407,7 +432,9 @@ impl Workspace {
             steps: self.state.step,
             first_loss: self.state.first_loss,
             final_loss: self.last_loss,
-            final_zeta: self.last_zeta,
+            final_zeta: self.last_rank.map(|r| r.zeta),
+            final_srank: self.last_rank.map(|r| r.srank),
+            layout: self.cfg.layout,
             updates_per_s: (self.state.step - self.start_step) as f64 / seconds.max(1e-9),
             device: self.device_name,
             seconds,
@@ -417,11 +444,24 @@ impl Workspace {
     }
 }
 
+/// `encoder.json`: the encoder's shapes and the layout it was pretrained in.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct EncoderCard {
+    #[serde(flatten)]
+    pub config: EncoderConfig,
+    /// Absent in runs made before layouts existed: those are the paper's.
+    #[serde(default)]
+    pub layout: Layout,
+}
+
 /// Load a pretrained encoder from a `vbpr pretrain` output directory.
-pub fn load_encoder(run_dir: &Path, device: &Device) -> Result<(Encoder, EncoderConfig)> {
-    let cfg: EncoderConfig = crate::config::load_json(&run_dir.join(ENCODER_CONFIG_FILE))?;
+pub fn load_encoder(run_dir: &Path, device: &Device) -> Result<(Encoder, EncoderCard)> {
+    let card: EncoderCard = crate::config::load_json(&run_dir.join(ENCODER_CONFIG_FILE))?;
     let mut rng = rng_for(0, stream::INIT, 0);
-    let encoder =
-        checkpoint::load_module(Encoder::new(&cfg, &mut rng, device), run_dir, ENCODER_NAME)?;
-    Ok((encoder, cfg))
+    let encoder = checkpoint::load_module(
+        Encoder::new(&card.config, &mut rng, device),
+        run_dir,
+        ENCODER_NAME,
+    )?;
+    Ok((encoder, card))
 }
