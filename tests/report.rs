@@ -4,6 +4,7 @@
 mod common;
 
 use common::*;
+use std::path::Path;
 use vbpr::cli::sweep::{self, SweepConfig};
 use vbpr::report::stats::{bootstrap, bootstrap_from, iqm, mean, median, Statistic};
 use vbpr::report::sweep::RunKind;
@@ -267,12 +268,33 @@ fn report_on_a_synthetic_sweep() {
     assert!((bpr.mean.value - 19.0).abs() < 1e-9, "{:?}", bpr.mean);
     let csv = table::csv(&report);
     assert_eq!(csv.lines().count(), 1 + 3 * 3);
-    let plots = table::plots(&report, &dir.join("plots")).unwrap();
-    assert_eq!(plots.len(), 2);
-    // The PNG encoder's output opens in Pillow with the right size.
+    let figures = table::plots(&report, &dir.join("figures")).unwrap();
+    let names: Vec<String> = figures
+        .iter()
+        .map(|f| f.path.file_name().unwrap().to_string_lossy().to_string())
+        .collect();
+    // A learning curve per dataset × method, the Table-2 bars, aggregates, wall-clock.
+    assert_eq!(figures.len(), 5, "{names:?}");
+    let curve = figures
+        .iter()
+        .find(|f| f.path.to_string_lossy().ends_with("__drqbc.png"))
+        .unwrap();
+    assert!(
+        curve.title.contains("drqbc") && curve.title.contains("2 seeds"),
+        "{}",
+        curve.title
+    );
+    // Three eval modes: three legend swatches in the upper-left legend box, curves drawn.
+    check_figure(&curve.path, (800, 500), 3, Legend::UpperLeft);
+    let bars = figures
+        .iter()
+        .find(|f| f.path.to_string_lossy().contains("table2__easy"))
+        .unwrap();
+    check_figure(&bars.path, (800, 500), 2, Legend::UpperRight);
+    // The PNG also opens in Pillow (an independent decoder) with the right size.
     let out = std::process::Command::new(python())
         .args(["-c", "import sys; from PIL import Image; im = Image.open(sys.argv[1]); im.load(); print(im.size, im.mode)"])
-        .arg(&plots[0])
+        .arg(&curve.path)
         .output()
         .unwrap();
     assert!(
@@ -282,8 +304,116 @@ fn report_on_a_synthetic_sweep() {
     );
     assert_eq!(
         String::from_utf8_lossy(&out.stdout).trim(),
-        "(640, 400) RGB"
+        "(800, 500) RGB"
     );
+    // report.md embeds every figure by a path relative to the sweep directory.
+    let md = table::markdown_with_figures(&report, &figures, &dir);
+    for n in &names {
+        assert!(md.contains(&format!("](figures/{n})")), "{n} not embedded");
+    }
+}
+
+enum Legend {
+    UpperLeft,
+    UpperRight,
+}
+
+/// A figure is a PNG of `size` whose plot area is drawn on (non-white pixels in the middle),
+/// whose title row has text, and whose legend box holds a solid swatch of each series' colour.
+fn check_figure(path: &Path, size: (u32, u32), series: usize, legend: Legend) {
+    let img = image::open(path).unwrap().to_rgb8();
+    assert_eq!(img.dimensions(), size, "{}", path.display());
+    let (w, h) = size;
+    let ink = |x0: u32, y0: u32, x1: u32, y1: u32| {
+        (y0..y1)
+            .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+            .filter(|&(x, y)| img.get_pixel(x, y).0 != [255, 255, 255])
+            .count()
+    };
+    assert!(
+        ink(0, 0, w, 30) > 200,
+        "no title text in {}",
+        path.display()
+    );
+    assert!(
+        ink(w / 4, h / 4, 3 * w / 4, 3 * h / 4) > 500,
+        "empty plot area in {}",
+        path.display()
+    );
+    let (x0, x1) = match legend {
+        Legend::UpperLeft => (60, w / 2),
+        Legend::UpperRight => (w / 2, w),
+    };
+    for k in 0..series {
+        let (r, g, b) = vbpr::report::plot::PALETTE[k];
+        // A 12 × 8 block of exactly this colour: a legend swatch (lines are 2 px wide).
+        let solid = |x: u32, y: u32| {
+            (0..8).all(|dy| (0..12).all(|dx| img.get_pixel(x + dx, y + dy).0 == [r, g, b]))
+        };
+        let found = (30..h / 2).any(|y| (x0..x1 - 12).any(|x| solid(x, y)));
+        assert!(
+            found,
+            "no legend swatch for series {k} in {}",
+            path.display()
+        );
+    }
+}
+
+/// `vbpr plot RUN_DIR` draws a train run's curves from its metrics and eval lines.
+#[test]
+fn plot_command_draws_a_runs_curves() {
+    let dir = temp_dir("plot-run");
+    let mut metrics = String::new();
+    for u in 1..=20u64 {
+        let z = if u % 5 == 0 {
+            format!(",\"zeta\":{},\"srank\":{}", 10 + u, 30 + u)
+        } else {
+            String::new()
+        };
+        metrics.push_str(&format!(
+            "{{\"update\":{u},\"actor_loss\":{},\"critic_loss\":{},\"q_mean\":{},\"lambda\":0.5,\"sigma\":0.2,\"updates_per_s\":9.0,\"elapsed_s\":{u}{z}}}\n",
+            -(u as f64) * 0.1,
+            1.0 / u as f64,
+            u as f64 * 0.3
+        ));
+    }
+    std::fs::write(dir.join("metrics.jsonl"), metrics).unwrap();
+    let mut evals = String::new();
+    for u in [0u64, 10, 20] {
+        for (d, base) in [("none", 100.0), ("train:easy:color", 60.0)] {
+            for ep in 0..3 {
+                evals.push_str(&format!(
+                    "{{\"update\":{u},\"distraction\":\"{d}\",\"episode\":{ep},\"return\":{}}}\n",
+                    base + u as f64 * 5.0 + ep as f64
+                ));
+            }
+        }
+    }
+    std::fs::write(dir.join("eval.jsonl"), evals).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vbpr"))
+        .arg("plot")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let eval = dir.join("plots/eval.png");
+    check_figure(&eval, (800, 500), 2, Legend::UpperLeft);
+    let training = image::open(dir.join("plots/training.png")).unwrap();
+    assert_eq!(training.width(), 3 * 520, "losses, Q/λ and ζ/srank panels");
+    // A directory that is no run is one clear line.
+    let empty = temp_dir("plot-empty");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_vbpr"))
+        .arg("plot")
+        .arg(&empty)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("not a run directory"), "{err}");
 }
 
 #[test]

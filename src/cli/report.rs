@@ -20,7 +20,8 @@ pub struct ReportCmd {
     /// Printed, and written as report.<format> in the sweep directory.
     #[arg(long, value_enum, default_value_t = ReportFormat::Md)]
     pub format: ReportFormat,
-    /// Write learning-curve PNGs here.
+    /// Write the figures (PNG) here; default with `--format md`: SWEEP_DIR/figures, embedded
+    /// in report.md. Other formats draw figures only when this is given.
     #[arg(long)]
     pub plots: Option<PathBuf>,
 }
@@ -28,8 +29,20 @@ pub struct ReportCmd {
 impl ReportCmd {
     pub fn run(&self) -> Result<()> {
         let report = table::collect(&self.sweep_dir)?;
+        let plots_dir = match (&self.plots, self.format) {
+            (Some(d), _) => Some(d.clone()),
+            (None, ReportFormat::Md) => Some(self.sweep_dir.join("figures")),
+            (None, _) => None,
+        };
+        let figures = match &plots_dir {
+            Some(d) => table::plots(&report, d)?,
+            None => Vec::new(),
+        };
         let (text, ext) = match self.format {
-            ReportFormat::Md => (table::markdown(&report), "md"),
+            ReportFormat::Md => (
+                table::markdown_with_figures(&report, &figures, &self.sweep_dir),
+                "md",
+            ),
             ReportFormat::Csv => (table::csv(&report), "csv"),
             ReportFormat::Json => (serde_json::to_string_pretty(&report)? + "\n", "json"),
         };
@@ -38,9 +51,24 @@ impl ReportCmd {
             &self.sweep_dir.join(format!("report.{ext}")),
             text.as_bytes(),
         )?;
-        if let Some(dir) = &self.plots {
-            let files = table::plots(&report, dir)?;
-            eprintln!("{} plot(s) in {}", files.len(), dir.display());
+        if let Some(dir) = &plots_dir {
+            eprintln!("{} figure(s) in {}", figures.len(), dir.display());
+        }
+        Ok(())
+    }
+}
+
+/// Draw a run's own curves (loss, Q, ζ/srank, evaluation returns) into RUN_DIR/plots/.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct PlotCmd {
+    /// A `vbpr pretrain`, `vbpr train` or `vbpr behaviour train` output directory.
+    pub run_dir: PathBuf,
+}
+
+impl PlotCmd {
+    pub fn run(&self) -> Result<()> {
+        for f in crate::report::run_plot::plot_run(&self.run_dir)? {
+            println!("{}", f.path.display());
         }
         Ok(())
     }

@@ -2,6 +2,7 @@
 //! distraction table, learning-curve plots, and the sweep that produces the runs.
 
 pub mod plot;
+pub mod run_plot;
 pub mod stats;
 pub mod sweep;
 pub mod table;

@@ -1,233 +1,482 @@
-//! Learning-curve plots as PNG, with no plotting dependency: a small raster canvas, mean lines
-//! with ±std bands, axes with numeric tick labels (a 3×5 digit font), and a minimal PNG encoder
-//! (zlib "stored" blocks, CRC-32, Adler-32).
+//! Figures as PNG, drawn with plotters on an RGB buffer and encoded by `image`: learning curves
+//! (mean line and a shaded band), grouped bars with error bars (Table 2), interval plots of
+//! aggregate statistics with their CIs (rliable's style) and stacked bars (wall-clock per
+//! phase). Text uses DejaVu Sans compiled into the binary (assets/fonts, its licence beside it),
+//! so a figure renders the same on a machine without system fonts.
 
-/// One curve: (x, mean, std) points and an RGB colour.
-pub struct Series {
-    pub points: Vec<(f64, f64, f64)>,
-    pub color: [u8; 3],
-}
+use anyhow::{anyhow, Context, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
 
-pub const PALETTE: [[u8; 3]; 6] = [
-    [31, 119, 180],
-    [214, 39, 40],
-    [44, 160, 44],
-    [255, 127, 14],
-    [148, 103, 189],
-    [140, 86, 75],
+/// Colours of successive series (matplotlib's tab10).
+pub const PALETTE: [(u8, u8, u8); 8] = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
 ];
 
-struct Canvas {
-    w: usize,
-    h: usize,
-    px: Vec<u8>,
+pub fn color(k: usize) -> RGBColor {
+    let (r, g, b) = PALETTE[k % PALETTE.len()];
+    RGBColor(r, g, b)
 }
 
-impl Canvas {
-    fn new(w: usize, h: usize) -> Self {
-        Canvas {
-            w,
-            h,
-            px: vec![255; w * h * 3],
-        }
-    }
-    fn blend(&mut self, x: i64, y: i64, c: [u8; 3], alpha: f64) {
-        if x < 0 || y < 0 || x as usize >= self.w || y as usize >= self.h {
-            return;
-        }
-        let i = (y as usize * self.w + x as usize) * 3;
-        for (p, &ck) in self.px[i..i + 3].iter_mut().zip(c.iter()) {
-            *p = (*p as f64 * (1.0 - alpha) + ck as f64 * alpha).round() as u8;
-        }
-    }
-    fn line(&mut self, (x0, y0): (f64, f64), (x1, y1): (f64, f64), c: [u8; 3]) {
-        let n = ((x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize).max(1);
-        for i in 0..=n {
-            let t = i as f64 / n as f64;
-            let (x, y) = (x0 + t * (x1 - x0), y0 + t * (y1 - y0));
-            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-                self.blend(x as i64 + dx, y as i64 + dy, c, 1.0);
-            }
-        }
-    }
-    fn text(&mut self, s: &str, x: i64, y: i64, scale: i64) {
-        const GLYPHS: &[(char, [u8; 5])] = &[
-            ('0', [7, 5, 5, 5, 7]),
-            ('1', [2, 6, 2, 2, 7]),
-            ('2', [7, 1, 7, 4, 7]),
-            ('3', [7, 1, 7, 1, 7]),
-            ('4', [5, 5, 7, 1, 1]),
-            ('5', [7, 4, 7, 1, 7]),
-            ('6', [7, 4, 7, 5, 7]),
-            ('7', [7, 1, 1, 1, 1]),
-            ('8', [7, 5, 7, 5, 7]),
-            ('9', [7, 5, 7, 1, 7]),
-            ('.', [0, 0, 0, 0, 2]),
-            ('-', [0, 0, 7, 0, 0]),
-            ('k', [4, 5, 6, 5, 5]),
-        ];
-        let mut cx = x;
-        for ch in s.chars() {
-            if let Some((_, rows)) = GLYPHS.iter().find(|(g, _)| *g == ch) {
-                for (r, bits) in rows.iter().enumerate() {
-                    for b in 0..3 {
-                        if bits & (4 >> b) != 0 {
-                            for sy in 0..scale {
-                                for sx in 0..scale {
-                                    self.blend(
-                                        cx + b * scale + sx,
-                                        y + r as i64 * scale + sy,
-                                        [40, 40, 40],
-                                        1.0,
-                                    );
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-            cx += 4 * scale;
-        }
-    }
+const FONT: &str = "sans-serif";
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        let bytes: &'static [u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+        // The bytes are a valid TrueType font compiled in; a failure here is a build defect.
+        plotters::style::register_font(FONT, FontStyle::Normal, bytes)
+            .unwrap_or_else(|_| panic!("bundled DejaVuSans.ttf is not a readable font"));
+    });
 }
 
-/// A tick value with as many decimals as the tick spacing `step` needs.
-fn tick_label(v: f64, step: f64) -> String {
-    if v.abs() >= 1000.0 && step >= 100.0 {
-        format!("{}k", (v / 1000.0 * 10.0).round() / 10.0)
+/// A drawing error from plotters as an anyhow error.
+fn draw_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+    anyhow!("drawing failed: {e:?}")
+}
+
+/// Render into an RGB buffer of `size` with `draw`, then write the PNG atomically.
+fn render(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, Shift>) -> Result<()>,
+) -> Result<()> {
+    register_font();
+    let mut buf = vec![255u8; (size.0 * size.1 * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, size).into_drawing_area();
+        root.fill(&WHITE).map_err(draw_err)?;
+        draw(&root)?;
+        root.present().map_err(draw_err)?;
+    }
+    let mut png = Vec::new();
+    image::ImageEncoder::write_image(
+        image::codecs::png::PngEncoder::new(&mut png),
+        &buf,
+        size.0,
+        size.1,
+        image::ExtendedColorType::Rgb8,
+    )
+    .with_context(|| format!("{}: encoding PNG", path.display()))?;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    crate::metrics::write_atomic(path, &png)
+}
+
+/// Axis range with a margin, never empty.
+fn padded(lo: f64, hi: f64, include_zero: bool) -> (f64, f64) {
+    let (mut lo, mut hi) = if lo.is_finite() && hi.is_finite() {
+        (lo, hi)
     } else {
-        let decimals = match step {
-            s if s >= 1.0 && s.fract() == 0.0 => 0,
-            s if s >= 1.0 => 1,
-            s => (-s.log10()).ceil() as usize,
+        (0.0, 1.0)
+    };
+    if include_zero {
+        lo = lo.min(0.0);
+        hi = hi.max(0.0);
+    }
+    let span = (hi - lo).abs().max(1e-9 * hi.abs().max(1.0));
+    if (hi - lo).abs() < 1e-12 {
+        return (lo - 0.5 * span.max(1e-3), hi + 0.5 * span.max(1e-3));
+    }
+    (lo - 0.05 * span, hi + 0.05 * span)
+}
+
+/// Tick labels with the decimals the tick spacing needs (plotters picks ~10 ticks per axis):
+/// 0, 50, 100 for a range of 400; 0.05, 0.10 for a range of 0.4.
+fn ticks(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
+    let step = ((hi - lo).abs() / 10.0).max(1e-12);
+    // The spacing plotters uses is 1, 2 or 5 × 10^k ≤ step; decimals to show its last digit.
+    let decimals = (-(step.log10().floor())).max(0.0) as usize;
+    move |v: &f64| {
+        let v = if v.abs() < 1e-12 * step.max(1.0) {
+            0.0
+        } else {
+            *v
         };
         format!("{v:.decimals$}")
     }
 }
 
-/// Render curves (x = updates, y = score) to PNG bytes.
-pub fn render(series: &[Series], width: usize, height: usize) -> Vec<u8> {
-    let mut c = Canvas::new(width, height);
-    let (left, right, top, bottom) = (60.0, 15.0, 15.0, 35.0);
-    let pts = series.iter().flat_map(|s| s.points.iter());
-    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, 0.0f64, f64::MIN);
-    for &(x, m, s) in pts {
+/// One curve: x, the centre value and a band (lo, hi) around it (equal to the centre for none).
+#[derive(Clone, Debug)]
+pub struct Curve {
+    pub label: String,
+    pub points: Vec<(f64, f64, f64, f64)>,
+}
+
+impl Curve {
+    /// A curve from (x, mean, std) triples, with a ±std band.
+    pub fn mean_std(label: impl Into<String>, points: &[(f64, f64, f64)]) -> Self {
+        Curve {
+            label: label.into(),
+            points: points
+                .iter()
+                .map(|&(x, m, s)| (x, m, m - s, m + s))
+                .collect(),
+        }
+    }
+    /// A curve without a band.
+    pub fn line(label: impl Into<String>, points: &[(f64, f64)]) -> Self {
+        Curve {
+            label: label.into(),
+            points: points.iter().map(|&(x, y)| (x, y, y, y)).collect(),
+        }
+    }
+}
+
+/// A line chart: title, axis labels, one legend entry per curve.
+#[derive(Clone, Debug)]
+pub struct LineChart {
+    pub title: String,
+    pub x_label: String,
+    pub y_label: String,
+    pub curves: Vec<Curve>,
+}
+
+pub const LINE_SIZE: (u32, u32) = (800, 500);
+
+fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Result<()> {
+    let all = chart.curves.iter().flat_map(|c| c.points.iter());
+    let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for &(x, _, lo, hi) in all {
         x0 = x0.min(x);
         x1 = x1.max(x);
-        y0 = y0.min(m - s);
-        y1 = y1.max(m + s);
+        y0 = y0.min(lo);
+        y1 = y1.max(hi);
     }
-    if x0 >= x1 {
-        x1 = x0 + 1.0;
-    }
-    if y1 <= y0 {
-        y1 = y0 + 1.0;
-    }
-    let (pw, ph) = (width as f64 - left - right, height as f64 - top - bottom);
-    let map = |x: f64, y: f64| {
-        (
-            left + (x - x0) / (x1 - x0) * pw,
-            top + (1.0 - (y - y0) / (y1 - y0)) * ph,
-        )
+    let (x0, x1) = if x0 <= x1 {
+        (x0, x1.max(x0 + 1.0))
+    } else {
+        (0.0, 1.0)
     };
-    for s in series {
-        // ±std band: fill each column between the interpolated band edges.
-        for w in s.points.windows(2) {
-            let ((xa, ma, sa), (xb, mb, sb)) = (w[0], w[1]);
-            let (pa, pb) = (map(xa, 0.0).0 as i64, map(xb, 0.0).0 as i64);
-            for px in pa..=pb.max(pa) {
-                let t = if pb > pa {
-                    (px - pa) as f64 / (pb - pa) as f64
-                } else {
-                    0.0
-                };
-                let (m, sd) = (ma + t * (mb - ma), sa + t * (sb - sa));
-                let (ya, yb) = (map(0.0, m + sd).1 as i64, map(0.0, m - sd).1 as i64);
-                for py in ya..=yb {
-                    c.blend(px, py, s.color, 0.18);
+    let (y0, y1) = padded(y0, y1, false);
+    let mut c = ChartBuilder::on(area)
+        .caption(&chart.title, (FONT, 20))
+        .margin(12)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(draw_err)?;
+    let (fx, fy) = (ticks(x0, x1), ticks(y0, y1));
+    c.configure_mesh()
+        .x_label_formatter(&fx)
+        .y_label_formatter(&fy)
+        .x_desc(&chart.x_label)
+        .y_desc(&chart.y_label)
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 15))
+        .light_line_style(WHITE.mix(0.0))
+        .draw()
+        .map_err(draw_err)?;
+    for (k, curve) in chart.curves.iter().enumerate() {
+        let col = color(k);
+        if curve.points.iter().any(|p| p.2 != p.3) {
+            let mut band: Vec<(f64, f64)> = curve.points.iter().map(|p| (p.0, p.3)).collect();
+            band.extend(curve.points.iter().rev().map(|p| (p.0, p.2)));
+            c.draw_series(std::iter::once(Polygon::new(band, col.mix(0.18))))
+                .map_err(draw_err)?;
+        }
+        let line: Vec<(f64, f64)> = curve.points.iter().map(|p| (p.0, p.1)).collect();
+        let marker = curve.points.len() <= 30;
+        c.draw_series(LineSeries::new(line.clone(), col.stroke_width(2)))
+            .map_err(draw_err)?
+            .label(&curve.label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled()));
+        if marker {
+            c.draw_series(line.iter().map(|&p| Circle::new(p, 3, col.filled())))
+                .map_err(draw_err)?;
+        }
+    }
+    c.configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()
+        .map_err(draw_err)?;
+    Ok(())
+}
+
+pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
+    render(path, LINE_SIZE, |root| draw_lines(root, chart))
+}
+
+/// Several line charts side by side in one figure (e.g. loss, Q and ζ of one run).
+pub fn line_charts(path: &Path, charts: &[LineChart]) -> Result<()> {
+    let n = charts.len().max(1) as u32;
+    render(path, (520 * n, 420), |root| {
+        for (area, chart) in root.split_evenly((1, n as usize)).iter().zip(charts) {
+            draw_lines(area, chart)?;
+        }
+        Ok(())
+    })
+}
+
+/// A bar's value and the half-length of its error bar.
+pub type ValueErr = (f64, f64);
+
+/// A point estimate and its interval: (value, lo, hi).
+pub type Interval = (f64, f64, f64);
+
+/// Grouped bars with error bars: `groups` along x (e.g. Original / Dis. Train / Dis. Test),
+/// one bar per series in each group; a `None` value leaves a gap.
+#[derive(Clone, Debug)]
+pub struct BarChart {
+    pub title: String,
+    pub y_label: String,
+    pub groups: Vec<String>,
+    /// (label, per group: (value, error)) — the error bar spans value ± error.
+    pub series: Vec<(String, Vec<Option<ValueErr>>)>,
+}
+
+pub const BAR_SIZE: (u32, u32) = (800, 500);
+
+fn draw_bars(area: &DrawingArea<BitMapBackend, Shift>, chart: &BarChart) -> Result<()> {
+    let (mut y0, mut y1) = (0f64, f64::MIN);
+    for (_, vals) in &chart.series {
+        for &(v, e) in vals.iter().flatten() {
+            y0 = y0.min(v - e);
+            y1 = y1.max(v + e);
+        }
+    }
+    let (y0, y1) = padded(y0, y1.max(y0 + 1e-6), true);
+    // Headroom for the legend above the tallest bar.
+    let y1 = y1 + 0.15 * (y1 - y0);
+    let groups = chart.groups.len().max(1);
+    let n = chart.series.len().max(1) as f64;
+    let names = chart.groups.clone();
+    let mut c = ChartBuilder::on(area)
+        .caption(&chart.title, (FONT, 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(70)
+        .build_cartesian_2d(-0.5..groups as f64 - 0.5, y0..y1)
+        .map_err(draw_err)?;
+    c.configure_mesh()
+        .disable_x_mesh()
+        .light_line_style(WHITE.mix(0.0))
+        .x_labels(groups)
+        .x_label_formatter(&|x| {
+            let k = x.round();
+            if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < names.len() {
+                names[k as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .y_label_formatter(&ticks(y0, y1))
+        .y_desc(&chart.y_label)
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 15))
+        .draw()
+        .map_err(draw_err)?;
+    let width = 0.8 / n;
+    for (k, (label, vals)) in chart.series.iter().enumerate() {
+        let col = color(k);
+        let left = |g: usize| g as f64 - 0.4 + k as f64 * width;
+        c.draw_series(vals.iter().enumerate().filter_map(|(g, v)| {
+            v.map(|(v, _)| {
+                Rectangle::new(
+                    [(left(g) + 0.05 * width, 0.0), (left(g) + 0.95 * width, v)],
+                    col.filled(),
+                )
+            })
+        }))
+        .map_err(draw_err)?
+        .label(label)
+        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled()));
+        c.draw_series(vals.iter().enumerate().filter_map(|(g, v)| {
+            v.filter(|(_, e)| *e > 0.0).map(|(v, e)| {
+                ErrorBar::new_vertical(
+                    left(g) + 0.5 * width,
+                    v - e,
+                    v,
+                    v + e,
+                    BLACK.stroke_width(2),
+                    10,
+                )
+            })
+        }))
+        .map_err(draw_err)?;
+    }
+    c.configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()
+        .map_err(draw_err)?;
+    Ok(())
+}
+
+pub fn bar_chart(path: &Path, chart: &BarChart) -> Result<()> {
+    render(path, BAR_SIZE, |root| draw_bars(root, chart))
+}
+
+/// A line chart and a bar chart side by side (the demo's figure).
+pub fn line_and_bars(path: &Path, lines: &LineChart, bars: &BarChart) -> Result<()> {
+    render(path, (1300, 480), |root| {
+        let (left, right) = root.split_horizontally(700);
+        draw_lines(&left, lines)?;
+        draw_bars(&right, bars)
+    })
+}
+
+/// Aggregate statistics with 95% CIs, one panel per statistic, one row per method (rliable).
+#[derive(Clone, Debug)]
+pub struct IntervalChart {
+    pub title: String,
+    pub x_label: String,
+    /// Panel titles (e.g. IQM, Median, Mean).
+    pub panels: Vec<String>,
+    /// (method, per panel: (value, lo, hi)).
+    pub rows: Vec<(String, Vec<Interval>)>,
+}
+
+pub fn interval_chart(path: &Path, chart: &IntervalChart) -> Result<()> {
+    let panels = chart.panels.len().max(1);
+    let rows = chart.rows.len().max(1);
+    let height = 120 + 50 * rows as u32;
+    render(path, (300 * panels as u32 + 160, height), |root| {
+        let title_area = root.titled(&chart.title, (FONT, 20)).map_err(draw_err)?;
+        let (labels, plots) = title_area.split_horizontally(160);
+        let names: Vec<String> = chart.rows.iter().map(|r| r.0.clone()).collect();
+        for (p, area) in plots.split_evenly((1, panels)).iter().enumerate() {
+            let (mut lo, mut hi) = (f64::MAX, f64::MIN);
+            for (_, vals) in &chart.rows {
+                if let Some(&(_, l, h)) = vals.get(p) {
+                    lo = lo.min(l);
+                    hi = hi.max(h);
                 }
             }
+            let (lo, hi) = padded(lo, hi, false);
+            let mut c = ChartBuilder::on(area)
+                .caption(&chart.panels[p], (FONT, 16))
+                .margin(8)
+                .x_label_area_size(40)
+                .build_cartesian_2d(lo..hi, -0.5..rows as f64 - 0.5)
+                .map_err(draw_err)?;
+            c.configure_mesh()
+                .disable_y_mesh()
+                .light_line_style(WHITE.mix(0.0))
+                .y_labels(0)
+                .x_desc(&chart.x_label)
+                .x_labels(5)
+                .x_label_formatter(&ticks(lo, hi))
+                .label_style((FONT, 13))
+                .axis_desc_style((FONT, 14))
+                .draw()
+                .map_err(draw_err)?;
+            for (k, (_, vals)) in chart.rows.iter().enumerate() {
+                let Some(&(v, l, h)) = vals.get(p) else {
+                    continue;
+                };
+                let y = (rows - 1 - k) as f64;
+                let col = color(k);
+                c.draw_series(std::iter::once(Rectangle::new(
+                    [(l, y - 0.25), (h.max(l + 1e-9), y + 0.25)],
+                    col.mix(0.45).filled(),
+                )))
+                .map_err(draw_err)?;
+                c.draw_series(std::iter::once(PathElement::new(
+                    vec![(v, y - 0.3), (v, y + 0.3)],
+                    BLACK.stroke_width(3),
+                )))
+                .map_err(draw_err)?;
+            }
         }
-        for w in s.points.windows(2) {
-            c.line(map(w[0].0, w[0].1), map(w[1].0, w[1].1), s.color);
+        // Method names beside the first panel's rows (same vertical layout: caption, plot area).
+        let (_, h) = labels.dim_in_pixel();
+        let top = 8 + 30;
+        let bottom = h as i32 - 8 - 40;
+        for (k, name) in names.iter().enumerate() {
+            let y = top + ((bottom - top) as f64 * (k as f64 + 0.5) / rows as f64) as i32;
+            labels
+                .draw(&Text::new(
+                    name.clone(),
+                    (8, y - 8),
+                    (FONT, 15).into_font().color(&color(k)),
+                ))
+                .map_err(draw_err)?;
         }
-        if s.points.len() == 1 {
-            let (x, y) = map(s.points[0].0, s.points[0].1);
-            c.line((x - 3.0, y), (x + 3.0, y), s.color);
-        }
-    }
-    let axis = [90, 90, 90];
-    c.line((left, top), (left, top + ph), axis);
-    c.line((left, top + ph), (left + pw, top + ph), axis);
-    for k in 0..=4 {
-        let f = k as f64 / 4.0;
-        let (yv, xv) = (y0 + f * (y1 - y0), x0 + f * (x1 - x0));
-        let (_, py) = map(x0, yv);
-        c.line((left - 5.0, py), (left, py), axis);
-        c.text(&tick_label(yv, (y1 - y0) / 4.0), 4, py as i64 - 5, 2);
-        let (px, _) = map(xv, y0);
-        c.line((px, top + ph), (px, top + ph + 5.0), axis);
-        c.text(
-            &tick_label(xv, (x1 - x0) / 4.0),
-            px as i64 - 10,
-            (top + ph + 10.0) as i64,
-            2,
-        );
-    }
-    encode_png(width, height, &c.px)
+        Ok(())
+    })
 }
 
-fn crc32(data: &[u8]) -> u32 {
-    let mut crc = 0xFFFF_FFFFu32;
-    for &b in data {
-        crc ^= b as u32;
-        for _ in 0..8 {
-            crc = if crc & 1 != 0 {
-                (crc >> 1) ^ 0xEDB8_8320
-            } else {
-                crc >> 1
-            };
-        }
-    }
-    !crc
+/// Stacked bars: one bar per item, its segments (e.g. pretraining / training / evaluation).
+#[derive(Clone, Debug)]
+pub struct StackedChart {
+    pub title: String,
+    pub y_label: String,
+    pub segments: Vec<String>,
+    /// (item, per segment: value).
+    pub bars: Vec<(String, Vec<f64>)>,
 }
 
-/// RGB8 pixels → PNG (zlib with uncompressed "stored" blocks: simple and always valid).
-pub fn encode_png(w: usize, h: usize, rgb: &[u8]) -> Vec<u8> {
-    let mut raw = Vec::with_capacity(h * (w * 3 + 1));
-    for row in rgb.chunks(w * 3) {
-        raw.push(0);
-        raw.extend_from_slice(row);
-    }
-    let mut z = vec![0x78, 0x01];
-    let blocks: Vec<&[u8]> = raw.chunks(65535).collect();
-    for (i, block) in blocks.iter().enumerate() {
-        z.push(u8::from(i + 1 == blocks.len()));
-        let len = block.len() as u16;
-        z.extend(len.to_le_bytes());
-        z.extend((!len).to_le_bytes());
-        z.extend_from_slice(block);
-    }
-    let (mut a, mut b) = (1u32, 0u32);
-    for &byte in &raw {
-        a = (a + byte as u32) % 65521;
-        b = (b + a) % 65521;
-    }
-    z.extend(((b << 16) | a).to_be_bytes());
-    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
-    let mut chunk = |kind: &[u8], data: &[u8]| {
-        png.extend((data.len() as u32).to_be_bytes());
-        let mut body = kind.to_vec();
-        body.extend_from_slice(data);
-        png.extend_from_slice(&body);
-        png.extend(crc32(&body).to_be_bytes());
-    };
-    let mut ihdr = Vec::new();
-    ihdr.extend((w as u32).to_be_bytes());
-    ihdr.extend((h as u32).to_be_bytes());
-    ihdr.extend([8, 2, 0, 0, 0]);
-    chunk(b"IHDR", &ihdr);
-    chunk(b"IDAT", &z);
-    chunk(b"IEND", &[]);
-    png
+pub fn stacked_chart(path: &Path, chart: &StackedChart) -> Result<()> {
+    render(path, BAR_SIZE, |root| {
+        let top = chart
+            .bars
+            .iter()
+            .map(|(_, v)| v.iter().sum::<f64>())
+            .fold(0f64, f64::max);
+        let (_, y1) = padded(0.0, top.max(1e-6), true);
+        let y1 = 1.2 * y1;
+        let n = chart.bars.len().max(1);
+        let names: Vec<String> = chart.bars.iter().map(|b| b.0.clone()).collect();
+        let mut c = ChartBuilder::on(root)
+            .caption(&chart.title, (FONT, 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(70)
+            .build_cartesian_2d(-0.5..n as f64 - 0.5, 0.0..y1)
+            .map_err(draw_err)?;
+        c.configure_mesh()
+            .disable_x_mesh()
+            .light_line_style(WHITE.mix(0.0))
+            .x_labels(n)
+            .x_label_formatter(&|x| {
+                let k = x.round();
+                if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < names.len() {
+                    names[k as usize].clone()
+                } else {
+                    String::new()
+                }
+            })
+            .y_label_formatter(&ticks(0.0, y1))
+            .y_desc(&chart.y_label)
+            .label_style((FONT, 14))
+            .axis_desc_style((FONT, 15))
+            .draw()
+            .map_err(draw_err)?;
+        for (s, label) in chart.segments.iter().enumerate() {
+            let col = color(s);
+            c.draw_series(chart.bars.iter().enumerate().map(|(i, (_, v))| {
+                let below: f64 = v[..s].iter().sum();
+                let x = i as f64;
+                Rectangle::new([(x - 0.3, below), (x + 0.3, below + v[s])], col.filled())
+            }))
+            .map_err(draw_err)?
+            .label(label)
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled()));
+        }
+        c.configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font((FONT, 14))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.4))
+            .draw()
+            .map_err(draw_err)?;
+        Ok(())
+    })
 }

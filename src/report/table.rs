@@ -193,18 +193,24 @@ fn cells(report: &Report) -> BTreeMap<(String, String, usize), (f64, f64, usize)
         .collect()
 }
 
-/// (baseline, BPR) method pairs present: `X` and `bpr+X`.
+/// (baseline, BPR) method pairs present: `X` with `bpr+X` (paper layout) and with
+/// `bpr-release+X` (release layout).
 fn pairs(report: &Report) -> Vec<(String, String)> {
     let methods: Vec<&str> = report
         .aggregates
         .iter()
         .map(|a| a.method.as_str())
         .collect();
-    methods
-        .iter()
-        .filter(|m| methods.contains(&format!("bpr+{m}").as_str()))
-        .map(|m| (m.to_string(), format!("bpr+{m}")))
-        .collect()
+    let mut out = Vec::new();
+    for prefix in ["bpr+", "bpr-release+"] {
+        for m in &methods {
+            let with = format!("{prefix}{m}");
+            if methods.contains(&with.as_str()) {
+                out.push((m.to_string(), with));
+            }
+        }
+    }
+    out
 }
 
 pub fn markdown(report: &Report) -> String {
@@ -251,25 +257,14 @@ pub fn markdown(report: &Report) -> String {
     }
     out.push_str("\n## Wall-clock per phase (mean over runs, seconds)\n\n| method | pretraining | agent training | evaluation |\n|---|---|---|---|\n");
     for a in &report.aggregates {
-        let rs: Vec<&RunResult> = report
-            .results
-            .iter()
-            .filter(|r| r.method == a.method)
-            .collect();
-        let avg = |f: &dyn Fn(&RunResult) -> Option<f64>| {
-            let v: Vec<f64> = rs.iter().filter_map(|r| f(r)).collect();
-            if v.is_empty() {
-                "–".to_string()
-            } else {
-                format!("{:.0}", v.iter().sum::<f64>() / v.len() as f64)
-            }
-        };
+        let fmt = |x: Option<f64>| x.map_or("–".to_string(), |v| format!("{v:.0}"));
+        let [p, t, e] = wall_clock(report, &a.method);
         out.push_str(&format!(
             "| {} | {} | {} | {} |\n",
             a.method,
-            avg(&|r| r.pretrain_s),
-            avg(&|r| r.train_s),
-            avg(&|r| r.eval_s)
+            fmt(p),
+            fmt(t),
+            fmt(e)
         ));
     }
     if !report.missing.is_empty() {
@@ -302,9 +297,28 @@ pub fn csv(report: &Report) -> String {
     out
 }
 
-/// One PNG per dataset and method: mean ± std over seeds of the score per eval mode.
-pub fn plots(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
+/// A figure written by [`plots`]: what it shows and where it is.
+#[derive(Clone, Debug, Serialize)]
+pub struct Figure {
+    pub title: String,
+    pub path: PathBuf,
+}
+
+fn seeds_phrase(n: usize) -> String {
+    if n == 1 {
+        "1 seed".into()
+    } else {
+        format!("{n} seeds")
+    }
+}
+
+/// The sweep's figures in `dir`: a learning curve per dataset × method (every eval mode, mean
+/// ± std over seeds), the Table-2 comparison as grouped bars per baseline/BPR pair, the
+/// aggregate statistics as an interval plot, and wall-clock per phase as stacked bars.
+pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
+    use super::plot::*;
     std::fs::create_dir_all(dir)?;
+    let mut figures = Vec::new();
     let mut groups: BTreeMap<(String, String), Vec<&RunResult>> = BTreeMap::new();
     for r in &report.results {
         groups
@@ -312,50 +326,176 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<PathBuf>> {
             .or_default()
             .push(r);
     }
-    let mut written = Vec::new();
-    for ((dataset, method), runs) in groups {
+    for ((dataset, method), runs) in &groups {
         let mut modes: Vec<&String> = runs.iter().flat_map(|r| r.curves.keys()).collect();
         modes.sort();
         modes.dedup();
-        let series: Vec<super::plot::Series> = modes
+        let curves = modes
             .iter()
-            .enumerate()
-            .map(|(k, mode)| {
+            .map(|mode| {
                 let mut at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
-                for r in &runs {
+                for r in runs {
                     for &(u, ret) in r.curves.get(*mode).into_iter().flatten() {
                         at.entry(u).or_default().push(normalised(ret));
                     }
                 }
-                let points = at
+                let points: Vec<(f64, f64, f64)> = at
                     .into_iter()
                     .map(|(u, v)| {
                         let (m, s) = mean_std(&v);
                         (u as f64, m, s)
                     })
                     .collect();
-                super::plot::Series {
-                    points,
-                    color: super::plot::PALETTE[k % super::plot::PALETTE.len()],
-                }
+                Curve::mean_std(mode.as_str(), &points)
             })
             .collect();
+        let title = format!(
+            "{dataset} · {method} · mean ± std over {}",
+            seeds_phrase(runs.len())
+        );
         let path = dir.join(format!("{dataset}__{}.png", method.replace('+', "-")));
-        std::fs::write(&path, super::plot::render(&series, 640, 400))?;
-        let legend: Vec<String> = modes
-            .iter()
-            .enumerate()
-            .map(|(k, m)| format!("{m} = colour {k}"))
-            .collect();
-        std::fs::write(
-            path.with_extension("txt"),
-            format!(
-                "{dataset} {method}: normalised score vs updates, mean ± std over {} seeds; {}\n",
-                runs.len(),
-                legend.join(", ")
-            ),
+        line_chart(
+            &path,
+            &LineChart {
+                title: title.clone(),
+                x_label: "agent updates".into(),
+                y_label: "normalised score (return / 10)".into(),
+                curves,
+            },
         )?;
-        written.push(path);
+        figures.push(Figure { title, path });
     }
-    Ok(written)
+    let cells = cells(report);
+    let mut rows: Vec<String> = cells.keys().map(|(r, _, _)| r.clone()).collect();
+    rows.dedup();
+    for (base, bpr) in pairs(report) {
+        for row in &rows {
+            let series = [&base, &bpr]
+                .iter()
+                .map(|m| {
+                    let vals = (0..3)
+                        .map(|c| {
+                            cells
+                                .get(&(row.clone(), m.to_string(), c))
+                                .map(|x| (x.0, x.1))
+                        })
+                        .collect();
+                    (m.to_string(), vals)
+                })
+                .collect();
+            let n = cells
+                .iter()
+                .filter(|((r, _, _), _)| r == row)
+                .map(|(_, v)| v.2)
+                .max()
+                .unwrap_or(0);
+            let title = format!(
+                "{row}: {base} vs {bpr} · final return, mean ± std over {}",
+                seeds_phrase(n)
+            );
+            let path = dir.join(format!(
+                "table2__{row}__{}__{}.png",
+                base.replace('+', "-"),
+                bpr.replace('+', "-")
+            ));
+            bar_chart(
+                &path,
+                &BarChart {
+                    title: title.clone(),
+                    y_label: "return".into(),
+                    groups: COLUMNS.iter().map(|c| c.to_string()).collect(),
+                    series,
+                },
+            )?;
+            figures.push(Figure { title, path });
+        }
+    }
+    if !report.aggregates.is_empty() {
+        let title = "Normalised score: IQM, median, mean with 95% bootstrap CIs".to_string();
+        let path = dir.join("aggregates.png");
+        interval_chart(
+            &path,
+            &IntervalChart {
+                title: title.clone(),
+                x_label: "normalised score".into(),
+                panels: vec!["IQM".into(), "Median".into(), "Mean".into()],
+                rows: report
+                    .aggregates
+                    .iter()
+                    .map(|a| {
+                        let e = |e: &Estimate| (e.value, e.lo, e.hi);
+                        (
+                            format!("{} (n={})", a.method, a.runs),
+                            vec![e(&a.iqm), e(&a.median), e(&a.mean)],
+                        )
+                    })
+                    .collect(),
+            },
+        )?;
+        figures.push(Figure { title, path });
+        let title = "Wall-clock per phase (mean over runs)".to_string();
+        let path = dir.join("wall_clock.png");
+        stacked_chart(
+            &path,
+            &StackedChart {
+                title: title.clone(),
+                y_label: "seconds".into(),
+                segments: vec![
+                    "pretraining".into(),
+                    "agent training".into(),
+                    "evaluation".into(),
+                ],
+                bars: report
+                    .aggregates
+                    .iter()
+                    .map(|a| {
+                        let w = wall_clock(report, &a.method);
+                        (
+                            a.method.clone(),
+                            w.iter().map(|x| x.unwrap_or(0.0)).collect(),
+                        )
+                    })
+                    .collect(),
+            },
+        )?;
+        figures.push(Figure { title, path });
+    }
+    Ok(figures)
+}
+
+/// Mean seconds over a method's runs of (pretraining, agent training, evaluation).
+fn wall_clock(report: &Report, method: &str) -> [Option<f64>; 3] {
+    let rs: Vec<&RunResult> = report
+        .results
+        .iter()
+        .filter(|r| r.method == method)
+        .collect();
+    let avg = |f: &dyn Fn(&RunResult) -> Option<f64>| {
+        let v: Vec<f64> = rs.iter().filter_map(|r| f(r)).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    [
+        avg(&|r| r.pretrain_s),
+        avg(&|r| r.train_s),
+        avg(&|r| r.eval_s),
+    ]
+}
+
+/// The Markdown report with its figures embedded (paths relative to `base`, where report.md
+/// is written).
+pub fn markdown_with_figures(report: &Report, figures: &[Figure], base: &Path) -> String {
+    let mut out = markdown(report);
+    if !figures.is_empty() {
+        out.push_str("\n## Figures\n\n");
+        for f in figures {
+            let rel = f.path.strip_prefix(base).unwrap_or(&f.path);
+            out.push_str(&format!(
+                "### {}\n\n![{}]({})\n\n",
+                f.title,
+                f.title,
+                rel.display()
+            ));
+        }
+    }
+    out
 }
