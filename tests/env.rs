@@ -5,6 +5,7 @@
 mod common;
 
 use common::*;
+use std::path::{Path, PathBuf};
 use vbpr::data::{names::ShardFormat, FrameStore, StoreOptions};
 use vbpr::env::{Distraction, EnvServer, EnvSpec};
 use vbpr::eval::collect::{run_collect, CollectArgs};
@@ -64,23 +65,28 @@ fn protocol_round_trip_and_determinism() {
 
 #[test]
 fn reward_is_the_sum_over_action_repeats() {
-    // Cross-check against dm_control called directly from Python with the same seed.
+    // A constant push (0.5 in every joint, exact in f32 and f64) for 60 agent steps makes cheetah move, so rewards
+    // keep coming: summing 2 physics steps per agent step (V-D4RL's action repeat) and
+    // summing 1 give clearly different totals. dm_control, stepped by hand from Python with
+    // the same seed, is the reference for both.
     let out = temp_dir("repeat").join("eval.jsonl");
-    let mut args = EvalArgs::new("cheetah_run", PolicySpec::Zero, out);
+    let mut args = EvalArgs::new("cheetah_run", PolicySpec::Constant(0.5), out);
     args.episodes = 1;
-    args.max_steps = 6;
+    args.max_steps = 60;
     args.quiet = true;
     let results = run_eval(&args).unwrap();
     let script = r#"
 from dm_control import suite
 import numpy as np
-env = suite.load('cheetah', 'run', task_kwargs={'random': 0}, visualize_reward=False)
-env.reset()
-total = 0.0
-for _ in range(6 * 2):
-    ts = env.step(np.zeros(6))
-    total += ts.reward or 0.0
-print(repr(total))
+def total(repeat, steps=60):
+    env = suite.load('cheetah', 'run', task_kwargs={'random': 0}, visualize_reward=False)
+    env.reset()
+    t = 0.0
+    for _ in range(steps * repeat):
+        ts = env.step(np.full(6, 0.5))
+        t += ts.reward or 0.0
+    return t
+print(repr(total(2)), repr(total(1)))
 "#;
     let py = std::process::Command::new(python())
         .args(["-c", script])
@@ -92,12 +98,22 @@ print(repr(total))
         "{}",
         String::from_utf8_lossy(&py.stderr)
     );
-    let direct: f64 = String::from_utf8_lossy(&py.stdout).trim().parse().unwrap();
-    assert_eq!(results[0].length, 6);
+    let text = String::from_utf8_lossy(&py.stdout);
+    let v: Vec<f64> = text
+        .split_whitespace()
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let (repeat2, repeat1) = (v[0], v[1]);
+    assert_eq!(results[0].length, 60);
     assert!(
-        (results[0].episode_return - direct).abs() < 1e-9,
-        "{} vs {direct}",
+        (results[0].episode_return - repeat2).abs() < 1e-9,
+        "{} vs {repeat2}",
         results[0].episode_return
+    );
+    // The test can tell the repeats apart: twice the physics steps earn visibly more.
+    assert!(
+        (repeat2 - repeat1).abs() > 0.1 * repeat2.abs().max(1e-3),
+        "repeat 2 {repeat2} vs repeat 1 {repeat1}"
     );
 }
 
@@ -303,54 +319,212 @@ fn eval_writes_one_line_per_episode_and_is_reproducible() {
     assert_eq!(a, b, "same seed → same returns, whatever the worker count");
 }
 
-#[test]
-fn a_dying_server_is_a_clear_error_and_results_so_far_stay() {
-    // A Python that stops reading after ~3 episodes' worth of requests, then exits.
-    let dir = temp_dir("dying");
-    let fake = dir.join("python");
+/// How a fake server fails: it forwards the first `bytes` of vbpr's requests to the real
+/// server, then stops its input (the server exits: it died) or keeps the pipe open without
+/// sending more (the server waits forever: it hung).
+#[derive(Clone, Copy, Debug)]
+enum Fault {
+    Dies,
+    Hangs,
+}
+
+fn faulty_python(dir: &Path, fault: Fault, bytes: usize) -> PathBuf {
+    let fake = dir.join(format!("python-{fault:?}"));
+    let feed = match fault {
+        Fault::Dies => format!("dd bs=1 count={bytes} status=none"),
+        Fault::Hangs => format!("{{ dd bs=1 count={bytes} status=none; sleep 600; }}"),
+    };
     std::fs::write(
         &fake,
-        format!(
-            "#!/bin/bash\ndd bs=1 count=1400 status=none | \"{}\" \"$@\"\n",
-            python().display()
-        ),
+        format!("#!/bin/bash\n{feed} | \"{}\" \"$@\"\n", python().display()),
     )
     .unwrap();
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let out = dir.join("eval.jsonl");
+    fake
+}
+
+/// Run vbpr with a failing server and check the one-line error: the lost server
+/// was restarted once (a warning), the second loss names the task and the episode, and a hang
+/// ends by the deadline rather than never.
+fn run_with_fault(args: &[&str], fault: Fault, bytes: usize, dir: &Path) -> String {
+    let t = std::time::Instant::now();
     let r = vbpr()
-        .args([
-            "eval",
-            "--task",
-            "cheetah_run",
-            "--policy",
-            "zero",
-            "--episodes",
-            "20",
-            "--max-steps",
-            "3",
-            "--quiet",
-            "--out",
-        ])
-        .arg(&out)
-        .env("VBPR_PYTHON", &fake)
+        .args(args)
+        .env("VBPR_PYTHON", faulty_python(dir, fault, bytes))
+        // A hang ends by a 6 s deadline; a dying server gets a generous one (a loaded machine
+        // may take seconds to start Python).
+        .env(
+            "VBPR_ENV_TIMEOUT",
+            match fault {
+                Fault::Dies => "120",
+                Fault::Hangs => "6",
+            },
+        )
         .output()
         .unwrap();
-    let stderr = String::from_utf8_lossy(&r.stderr);
-    assert_eq!(r.status.code(), Some(1), "{stderr}");
+    let stderr = String::from_utf8_lossy(&r.stderr).to_string();
+    assert_eq!(r.status.code(), Some(1), "{fault:?}: {stderr}");
+    assert!(
+        t.elapsed().as_secs() < 120,
+        "{fault:?} took {:?}",
+        t.elapsed()
+    );
     let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
-    assert_eq!(errors.len(), 1, "{stderr}");
+    assert_eq!(errors.len(), 1, "{fault:?}: {stderr}");
+    let what = match fault {
+        Fault::Dies => "died",
+        Fault::Hangs => "stopped answering",
+    };
     assert!(
-        errors[0].contains("env server for cheetah_run seed") && errors[0].contains("died"),
-        "{stderr}"
+        errors[0].contains("cheetah_run episode")
+            && errors[0].contains(what)
+            && errors[0].contains("after one restart"),
+        "{fault:?}: {stderr}"
     );
-    let done = vbpr::metrics::read_jsonl(&out).unwrap();
     assert!(
-        !done.is_empty() && done.len() < 20,
-        "{} episodes kept",
-        done.len()
+        stderr.contains("warning:") && stderr.contains("restarting it once"),
+        "{fault:?}: {stderr}"
     );
+    stderr
+}
+
+#[test]
+fn a_lost_eval_server_is_restarted_once_then_a_clear_error_and_results_so_far_stay() {
+    for fault in [Fault::Dies, Fault::Hangs] {
+        let dir = temp_dir(&format!("eval-{fault:?}"));
+        let out = dir.join("eval.jsonl");
+        let out_s = out.to_string_lossy().to_string();
+        run_with_fault(
+            &[
+                "eval",
+                "--task",
+                "cheetah_run",
+                "--policy",
+                "zero",
+                "--episodes",
+                "20",
+                "--max-steps",
+                "3",
+                "--quiet",
+                "--out",
+                &out_s,
+            ],
+            fault,
+            1400,
+            &dir,
+        );
+        // Episodes finished before the second loss are on disk, each once.
+        let done = vbpr::metrics::read_jsonl(&out).unwrap();
+        assert!(
+            !done.is_empty() && done.len() < 20,
+            "{fault:?}: {} episodes kept",
+            done.len()
+        );
+        let mut eps: Vec<u64> = done
+            .iter()
+            .map(|l| l["episode"].as_u64().unwrap())
+            .collect();
+        eps.sort();
+        eps.dedup();
+        assert_eq!(eps.len(), done.len(), "{fault:?}: an episode written twice");
+    }
+}
+
+#[test]
+fn a_lost_collect_server_leaves_only_complete_shards() {
+    for fault in [Fault::Dies, Fault::Hangs] {
+        let dir = temp_dir(&format!("collect-{fault:?}"));
+        let data = dir.join("data");
+        let data_s = data.to_string_lossy().to_string();
+        run_with_fault(
+            &[
+                "collect",
+                "--task",
+                "cheetah_run",
+                "--policy",
+                "zero",
+                "--episodes",
+                "20",
+                "--max-steps",
+                "3",
+                "--shard-episodes",
+                "2",
+                "--quiet",
+                "--out",
+                &data_s,
+            ],
+            fault,
+            1400,
+            &dir,
+        );
+        assert!(
+            !data.join("dataset_card.json").exists(),
+            "{fault:?}: an interrupted collection has no card"
+        );
+        // Every file that looks like a shard is one: whole episodes, readable.
+        let shards = vbpr::data::names::list_shards(&data, vbpr::data::ShardFormat::Hdf5).unwrap();
+        assert!(!shards.is_empty(), "{fault:?}: the first shards are kept");
+        for s in &shards {
+            let rows = vbpr::data::hdf5_shard::inspect(s).unwrap();
+            assert_eq!(rows.segments.episodes.len(), 2, "{}", s.display());
+            assert_eq!(rows.segments.open_tail, None);
+        }
+    }
+}
+
+#[test]
+fn a_lost_server_during_training_evaluation_stops_training_with_its_metrics_kept() {
+    let fx = fixtures();
+    for fault in [Fault::Dies, Fault::Hangs] {
+        let dir = temp_dir(&format!("train-{fault:?}"));
+        let run = dir.join("run");
+        let data_dir = fx.data_dir().to_string_lossy().to_string();
+        let run_s = run.to_string_lossy().to_string();
+        run_with_fault(
+            &[
+                "train",
+                "--algo",
+                "bc",
+                "--dataset",
+                "cheetah_run_medium_expert",
+                "--data-dir",
+                &data_dir,
+                "--task",
+                "cheetah_run",
+                "--steps",
+                "6",
+                "--batch-size",
+                "4",
+                "--eval-every",
+                "2",
+                "--eval-episodes",
+                "6",
+                "--eval-max-steps",
+                "3",
+                "--device",
+                "cpu",
+                "--quiet",
+                "--out",
+                &run_s,
+            ],
+            fault,
+            600,
+            &dir,
+        );
+        // Each evaluation starts its own servers: with ~2 episodes' worth of requests per
+        // server, the evaluation at update 0 (6 episodes) loses its server, restarts it once,
+        // loses it again and stops the run. The episodes finished before are kept, each once.
+        let evals = vbpr::metrics::read_jsonl(&run.join("eval.jsonl")).unwrap_or_default();
+        assert!(!evals.is_empty() && evals.len() < 6, "{fault:?}: {evals:?}");
+        let mut eps: Vec<u64> = evals
+            .iter()
+            .map(|l| l["episode"].as_u64().unwrap())
+            .collect();
+        eps.dedup();
+        assert_eq!(eps.len(), evals.len(), "{fault:?}: {evals:?}");
+        assert!(run.join("config.json").is_file());
+    }
 }
 
 #[test]
@@ -405,5 +579,199 @@ fn a_missing_gl_says_what_to_run() {
     assert!(
         errors[0].contains("MUJOCO_GL=bogus") && errors[0].contains("scripts/setup.sh"),
         "{stderr}"
+    );
+}
+
+/// `kill -9` a `vbpr train` with evaluation on, between checkpoints and after an evaluation
+/// that the last checkpoint does not cover, then `--resume`: the metrics and eval lines equal an
+/// uninterrupted run's (no duplicates, no gaps), the evaluation that had finished is not run
+/// again, and the final losses and returns are the same.
+#[test]
+fn train_killed_between_checkpoints_resumes_to_the_uninterrupted_result() {
+    let fx = fixtures();
+    let dir = temp_dir("kill-resume");
+    let data_dir = fx.data_dir().to_string_lossy().to_string();
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "train",
+            "--algo",
+            "bc",
+            "--dataset",
+            "cheetah_run_medium_expert",
+            "--data-dir",
+            &data_dir,
+            "--task",
+            "cheetah_run",
+            "--steps",
+            "16",
+            "--batch-size",
+            "4",
+            "--eval-every",
+            "4",
+            "--eval-episodes",
+            "2",
+            "--eval-max-steps",
+            "3",
+            "--device",
+            "cpu",
+            "--quiet",
+            "--config",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([
+            dir.join("small.json").to_string_lossy().to_string(),
+            "--out".into(),
+            out.to_string_lossy().to_string(),
+        ])
+        .collect()
+    };
+    std::fs::write(
+        dir.join("small.json"),
+        r#"{"hidden_dim": 16, "log_every": 1, "checkpoint_every": 8, "zeta_every": 8, "zeta_batch": 8}"#,
+    )
+    .unwrap();
+    let whole = dir.join("whole");
+    let r = vbpr().args(args(&whole)).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+
+    // Kill as soon as the evaluation at update 12 is complete (checkpoint at 8).
+    let cut = dir.join("cut");
+    let mut child = vbpr()
+        .args(args(&cut))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let evals_at = |run: &Path, u: u64| {
+        std::fs::read_to_string(run.join("eval.jsonl"))
+            .unwrap_or_default()
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter(|v| v["update"].as_u64() == Some(u))
+            .count()
+    };
+    let t = std::time::Instant::now();
+    while evals_at(&cut, 12) < 2 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before it could be killed"
+        );
+        assert!(t.elapsed().as_secs() < 120, "no evaluation at update 12");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    child.kill().unwrap(); // SIGKILL
+    let status = child.wait().unwrap();
+    assert!(!status.success(), "killed before finishing");
+    let latest = vbpr::checkpoint::latest(&cut).expect("a checkpoint before the kill");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(latest.join("state.json")).unwrap()).unwrap();
+    let at = state["update"].as_u64().unwrap();
+    assert!(
+        at < 16,
+        "killed between checkpoints (last checkpoint at {at})"
+    );
+
+    let mut resume = args(&cut);
+    resume.push("--resume".into());
+    let r = vbpr().args(&resume).output().unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    assert!(
+        !stderr.contains("eval at update 12:"),
+        "the finished evaluation at 12 ran again: {stderr}"
+    );
+    let read = |run: &Path, file: &str| vbpr::metrics::read_jsonl(&run.join(file)).unwrap();
+    // Same losses at every update, once each.
+    let losses = |run: &Path| -> Vec<(u64, f64)> {
+        read(run, "metrics.jsonl")
+            .iter()
+            .map(|l| {
+                (
+                    l["update"].as_u64().unwrap(),
+                    l["actor_loss"].as_f64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    assert_eq!(losses(&cut), losses(&whole));
+    assert_eq!(losses(&whole).len(), 16);
+    // Same evaluation results: each (update, episode) once, equal returns.
+    let evals = |run: &Path| -> Vec<(u64, u64, String)> {
+        let mut v: Vec<(u64, u64, String)> = read(run, "eval.jsonl")
+            .iter()
+            .map(|l| {
+                (
+                    l["update"].as_u64().unwrap(),
+                    l["episode"].as_u64().unwrap(),
+                    format!("{}", l["return"]),
+                )
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(evals(&cut), evals(&whole));
+    assert_eq!(
+        evals(&whole).len(),
+        5 * 2,
+        "updates 0, 4, 8, 12, 16 × 2 episodes"
+    );
+}
+
+/// `vbpr demo --quick` (shrunk further) runs every stage through the binary and writes its
+/// table and figure.
+#[test]
+fn demo_quick_runs_every_stage_and_writes_its_summary() {
+    let out = temp_dir("demo-quick");
+    let r = vbpr()
+        .args([
+            "demo",
+            "--quick",
+            "--episodes",
+            "2",
+            "--episode-steps",
+            "30",
+            "--bpr-steps",
+            "4",
+            "--agent-steps",
+            "4",
+            "--eval-episodes",
+            "2",
+            "--device",
+            "cpu",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(r.status.success(), "{stderr}");
+    for stage in ["demo 1/4", "demo 2/4", "demo 3/4", "demo 4/4"] {
+        assert!(stderr.contains(stage), "{stage}: {stderr}");
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(md.contains("| random policy, none |"), "{md}");
+    assert!(md.contains("DrQ+BC on BPR, none"), "{md}");
+    assert!(
+        md.contains("DrQ+BC on BPR, train:easy:color+camera"),
+        "{md}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(
+        summary["curve"].as_array().unwrap().len(),
+        3,
+        "updates 0, 2, 4"
+    );
+    assert_eq!(summary["random"]["episodes"], 2);
+    let png = image::open(out.join("demo.png")).unwrap();
+    assert_eq!((png.width(), png.height()), (1300, 480));
+    assert_eq!(
+        String::from_utf8_lossy(&r.stdout),
+        md.clone()
+            + &format!(
+                "results in {} (summary.md, summary.json, demo.png)\n",
+                out.display()
+            )
     );
 }

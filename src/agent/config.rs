@@ -33,8 +33,10 @@ pub struct AgentConfig {
     pub augment: bool,
     pub pad: usize,
     pub cql: CqlSettings,
-    /// Evaluate every K updates (0 = never); also at update 0 and at the end.
+    /// Evaluate every K updates (0 = never); also at the end, and at update 0 when
+    /// `eval_at_start` (a Table-2 run that reports final returns only can skip it).
     pub eval_every: u64,
+    pub eval_at_start: bool,
     pub eval_episodes: usize,
     pub eval_distractions: Vec<String>,
     pub eval_max_steps: usize,

@@ -223,6 +223,7 @@ impl<'a> Workspace<'a> {
             &jobs,
             cfg.workers,
             |&(k, _)| state_only(&self.args.task, seeds[k]),
+            |&(k, sign)| format!("{} ARS rollout, direction {k} ({sign:+})", self.args.task),
             || (),
             |_, server, &(k, sign)| {
                 let w: Vec<f32> = weights

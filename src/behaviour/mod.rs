@@ -54,6 +54,7 @@ pub(crate) fn evaluate(
         seeds,
         workers,
         |&seed| state_only(task, seed),
+        |&seed| format!("{task} evaluation episode (env seed {seed})"),
         || (),
         |_, server, _| {
             let mut obs = server.reset()?;

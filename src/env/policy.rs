@@ -80,13 +80,16 @@ impl Policy for RandomPolicy {
 }
 
 /// All-zero actions: a do-nothing baseline.
-pub struct ZeroPolicy {
+/// The same action in every dimension at every step (`zero`, `constant:V`): a policy whose
+/// actions a test can replay in dm_control by hand.
+pub struct ConstantPolicy {
     pub action_dim: usize,
+    pub value: f32,
 }
 
-impl Policy for ZeroPolicy {
+impl Policy for ConstantPolicy {
     fn begin_episode(&mut self, _: u64, _: u64) {}
     fn act(&mut self, _: &PolicyInput) -> Result<Vec<f32>> {
-        Ok(vec![0.0; self.action_dim])
+        Ok(vec![self.value; self.action_dim])
     }
 }

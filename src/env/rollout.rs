@@ -3,7 +3,7 @@
 //! how many workers ran them or in which order.
 
 use super::policy::{FrameStack, Policy, PolicyInput};
-use super::server::{EnvServer, EnvSpec};
+use super::server::{EnvServer, EnvSpec, ServerLost};
 use crate::data::writer::EpisodeRows;
 use anyhow::{anyhow, Result};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
@@ -73,13 +73,15 @@ pub fn run_episode(
 
 /// Run `jobs` on `workers` env servers, each worker keeping its own state `S` (e.g. a
 /// policy) across jobs. `spec_of(job)` says which environment a job needs (a server is
-/// re-initialised between jobs); `done(index, result)` is called on this thread as each job
+/// re-initialised between jobs), `describe(job)` names it in errors (task and episode);
+/// `done(index, result)` is called on this thread as each job
 /// finishes, so results reach disk as they come. The first error stops the pool (running jobs
 /// finish or fail) and is returned after `done` has seen every result that came before it.
 pub fn run_jobs<J: Sync, S, T: Send>(
     jobs: &[J],
     workers: usize,
     spec_of: impl Fn(&J) -> EnvSpec + Sync,
+    describe: impl Fn(&J) -> String + Sync,
     worker_state: impl Fn() -> S + Sync,
     work: impl Fn(&mut S, &mut EnvServer, &J) -> Result<T> + Sync,
     mut done: impl FnMut(usize, T) -> Result<()>,
@@ -90,10 +92,11 @@ pub fn run_jobs<J: Sync, S, T: Send>(
     std::thread::scope(|scope| -> Result<()> {
         for _ in 0..workers.max(1).min(jobs.len().max(1)) {
             let tx = tx.clone();
-            let (next, stop, spec_of, worker_state, work) =
-                (&next, &stop, &spec_of, &worker_state, &work);
+            let (next, stop, spec_of, describe, worker_state, work) =
+                (&next, &stop, &spec_of, &describe, &worker_state, &work);
             scope.spawn(move || {
                 let mut server: Option<EnvServer> = None;
+                let mut restarted = false;
                 let mut state = worker_state();
                 loop {
                     if stop.load(Ordering::Relaxed) {
@@ -103,14 +106,33 @@ pub fn run_jobs<J: Sync, S, T: Send>(
                     if i >= jobs.len() {
                         break;
                     }
-                    let result = (|| -> Result<T> {
+                    let attempt = |server: &mut Option<EnvServer>, state: &mut S| -> Result<T> {
                         let spec = spec_of(&jobs[i]);
                         match server.as_mut() {
                             Some(s) => s.reinit(&spec)?,
-                            None => server = Some(EnvServer::spawn(&spec)?),
+                            None => *server = Some(EnvServer::spawn(&spec)?),
                         }
-                        work(&mut state, server.as_mut().unwrap(), &jobs[i])
-                    })();
+                        work(state, server.as_mut().unwrap(), &jobs[i])
+                    };
+                    let mut result = attempt(&mut server, &mut state);
+                    // A server that died or hung is restarted once per worker, and the job
+                    // replayed from its start (episodes are seeded, so the replay is the same).
+                    if let Err(e) = &result {
+                        if e.downcast_ref::<ServerLost>().is_some() {
+                            server = None;
+                            let what = describe(&jobs[i]);
+                            if restarted {
+                                result = Err(anyhow!("{what}: {e:#} (again, after one restart)"));
+                            } else {
+                                restarted = true;
+                                eprintln!(
+                                    "warning: {what}: {e:#}; restarting it once and replaying"
+                                );
+                                result = attempt(&mut server, &mut state)
+                                    .map_err(|e2| anyhow!("{what}: {e2:#} (after one restart)"));
+                            }
+                        }
+                    }
                     let failed = result.is_err();
                     if tx.send((i, result)).is_err() || failed {
                         break;

@@ -2,6 +2,12 @@
 //! to its cache directory, and runs it with the dm_control venv's Python, talking a small
 //! binary protocol over stdin/stdout (see the script's docstring). One server = one process =
 //! one environment; run several for parallel rollouts.
+//!
+//! Every request has a deadline (`$VBPR_ENV_TIMEOUT` seconds, default 300 — generous: a
+//! rendered step takes ~30 ms, loading an environment a few seconds). A watchdog thread per
+//! server kills the server's whole process group when a request outlives it, so a hung server
+//! becomes the same clear error as a dead one ([`ServerLost`]); the rollout pool restarts a
+//! lost server once and replays the episode.
 
 use super::distraction::Distraction;
 use anyhow::{anyhow, bail, Context, Result};
@@ -9,7 +15,9 @@ use std::collections::VecDeque;
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 const SERVER_SOURCE: &str = include_str!("../../python/vbpr_env_server.py");
 
@@ -102,8 +110,76 @@ pub struct EnvServer {
     stdin: BufWriter<ChildStdin>,
     stdout: BufReader<ChildStdout>,
     stderr_tail: Arc<Mutex<VecDeque<String>>>,
+    watchdog: Arc<Watchdog>,
     label: String,
     pub info: EnvInfo,
+}
+
+/// The server stopped answering: it died, or it outlived a request's deadline and was killed.
+/// The rollout pool tells this apart from other errors to restart the server.
+#[derive(Debug)]
+pub struct ServerLost(pub String);
+
+impl std::fmt::Display for ServerLost {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ServerLost {}
+
+/// Seconds a request may take before the server counts as hung: `$VBPR_ENV_TIMEOUT`, else 300.
+pub fn request_timeout() -> Duration {
+    let secs = std::env::var("VBPR_ENV_TIMEOUT")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .unwrap_or(300.0);
+    Duration::from_secs_f64(secs)
+}
+
+/// Kills the server's process group when a request outlives its deadline.
+struct Watchdog {
+    /// When the request in flight was sent.
+    busy_since: Mutex<Option<Instant>>,
+    fired: AtomicBool,
+    closed: AtomicBool,
+    timeout: Duration,
+}
+
+impl Watchdog {
+    fn start(pgid: u32, timeout: Duration) -> Arc<Self> {
+        let dog = Arc::new(Watchdog {
+            busy_since: Mutex::new(None),
+            fired: AtomicBool::new(false),
+            closed: AtomicBool::new(false),
+            timeout,
+        });
+        let d = dog.clone();
+        std::thread::spawn(move || {
+            let tick =
+                (d.timeout / 10).clamp(Duration::from_millis(10), Duration::from_millis(500));
+            while !d.closed.load(Ordering::Relaxed) {
+                std::thread::sleep(tick);
+                let late = d
+                    .busy_since
+                    .lock()
+                    .unwrap()
+                    .is_some_and(|t| t.elapsed() > d.timeout);
+                if late {
+                    d.fired.store(true, Ordering::Relaxed);
+                    // The server, and anything it started (a wrapper script's children too).
+                    // SAFETY: kill(2) with a negative pid signals that process group; it has
+                    // no memory-safety preconditions.
+                    unsafe {
+                        libc::kill(-(pgid as i32), libc::SIGKILL);
+                    }
+                    break;
+                }
+            }
+        });
+        dog
+    }
 }
 
 /// The Python with dm_control: `$VBPR_PYTHON`, else the venv scripts/setup.sh creates.
@@ -158,6 +234,8 @@ impl EnvServer {
         }
         let script = server_script()?;
         let mut cmd = Command::new(&py);
+        // Its own process group, so that a hung server can be killed with all its children.
+        std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
         cmd.arg("-u")
             .arg(&script)
             .stdin(Stdio::piped())
@@ -187,11 +265,13 @@ impl EnvServer {
                 t.push_back(line);
             }
         });
+        let watchdog = Watchdog::start(child.id(), request_timeout());
         let mut server = EnvServer {
             child,
             stdin,
             stdout,
             stderr_tail,
+            watchdog,
             label,
             info: EnvInfo {
                 action_dim: 0,
@@ -215,18 +295,30 @@ impl EnvServer {
         Ok(())
     }
 
+    /// Run one request–reply exchange under the deadline.
+    fn timed<T>(&mut self, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
+        *self.watchdog.busy_since.lock().unwrap() = Some(Instant::now());
+        let out = f(self);
+        *self.watchdog.busy_since.lock().unwrap() = None;
+        out
+    }
+
     fn init(&mut self, json: &str) -> Result<EnvInfo> {
         let mut msg = vec![OP_INIT];
         msg.extend((json.len() as u32).to_le_bytes());
         msg.extend(json.as_bytes());
-        self.request(&msg)?;
-        let text = self.read_blob()?;
+        let text = self.timed(|s| {
+            s.request(&msg)?;
+            s.read_blob()
+        })?;
         serde_json::from_slice(&text).map_err(|e| anyhow!("{}: bad INIT reply ({e})", self.label))
     }
 
     pub fn reset(&mut self) -> Result<Observation> {
-        self.request(&[OP_RESET])?;
-        self.read_observation()
+        self.timed(|s| {
+            s.request(&[OP_RESET])?;
+            s.read_observation()
+        })
     }
 
     pub fn step(&mut self, action: &[f32]) -> Result<StepResult> {
@@ -244,30 +336,50 @@ impl EnvServer {
         for a in action {
             msg.extend(a.to_le_bytes());
         }
-        self.request(&msg)?;
-        let mut head = [0u8; 17];
-        self.read_exact(&mut head)?;
-        let reward = f64::from_le_bytes(head[0..8].try_into().unwrap());
-        let discount = f64::from_le_bytes(head[8..16].try_into().unwrap());
-        let last = head[16] != 0;
-        let obs = self.read_observation()?;
-        Ok(StepResult {
-            reward,
-            discount,
-            last,
-            obs,
+        self.timed(|s| {
+            s.request(&msg)?;
+            let mut head = [0u8; 17];
+            s.read_exact(&mut head)?;
+            let reward = f64::from_le_bytes(head[0..8].try_into().unwrap());
+            let discount = f64::from_le_bytes(head[8..16].try_into().unwrap());
+            let last = head[16] != 0;
+            let obs = s.read_observation()?;
+            Ok(StepResult {
+                reward,
+                discount,
+                last,
+                obs,
+            })
         })
     }
 
     /// A protocol round trip with no work (measures the pipe overhead).
     pub fn ping(&mut self) -> Result<()> {
-        self.request(&[OP_PING])
+        self.timed(|s| s.request(&[OP_PING]))
     }
 
+    /// Ask the server to exit; one that does not within 2 s is killed (with its process group).
     pub fn close(mut self) -> Result<()> {
-        let _ = self.request(&[OP_CLOSE]);
-        let _ = self.child.wait();
+        let _ = self
+            .stdin
+            .write_all(&[OP_CLOSE])
+            .and_then(|_| self.stdin.flush());
+        for _ in 0..100 {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        self.kill_group();
         Ok(())
+    }
+
+    fn kill_group(&mut self) {
+        // SAFETY: kill(2) on the server's own process group; no memory-safety preconditions.
+        unsafe {
+            libc::kill(-(self.child.id() as i32), libc::SIGKILL);
+        }
+        let _ = self.child.wait();
     }
 
     /// Send a request and read the status byte; an error status becomes the server's message.
@@ -325,8 +437,17 @@ impl EnvServer {
         Ok(Observation { frame, state })
     }
 
-    /// The error for a server that stopped answering: its exit status and last stderr line.
+    /// The error for a server that stopped answering: its exit status and last stderr line, or
+    /// the deadline it outlived.
     fn died(&mut self, io_error: &str) -> anyhow::Error {
+        if self.watchdog.fired.load(Ordering::Relaxed) {
+            let _ = self.child.wait();
+            return anyhow::Error::new(ServerLost(format!(
+                "env server for {} stopped answering: a request took over {:.0} s ($VBPR_ENV_TIMEOUT) and the server was killed",
+                self.label,
+                self.watchdog.timeout.as_secs_f64()
+            )));
+        }
         // Give the stderr reader a moment to collect the dying words.
         let status = (0..50)
             .find_map(|_| match self.child.try_wait() {
@@ -352,18 +473,18 @@ impl EnvServer {
         } else {
             format!(": {last}")
         };
-        anyhow!(
+        anyhow::Error::new(ServerLost(format!(
             "env server for {} died ({status}; {io_error}){last}",
             self.label
-        )
+        )))
     }
 }
 
 impl Drop for EnvServer {
     fn drop(&mut self) {
+        self.watchdog.closed.store(true, Ordering::Relaxed);
         if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
+            self.kill_group();
         }
     }
 }

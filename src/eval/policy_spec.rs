@@ -2,7 +2,7 @@
 //! policy: the baselines (random, zero), behaviour policies on state (`vbpr behaviour train`)
 //! and trained agents (`vbpr train` run directories).
 
-use crate::env::policy::{Policy, RandomPolicy, ZeroPolicy};
+use crate::env::policy::{ConstantPolicy, Policy, RandomPolicy};
 use anyhow::{bail, Result};
 use std::path::PathBuf;
 
@@ -10,6 +10,8 @@ use std::path::PathBuf;
 pub enum PolicySpec {
     Random,
     Zero,
+    /// The same value in every action dimension (`constant:V`, V in [−1, 1]).
+    Constant(f32),
     /// A `vbpr train` run directory.
     Run(PathBuf),
     /// A state policy file from `vbpr behaviour train` (ARS's linear or SAC's MLP), with
@@ -32,13 +34,20 @@ impl PolicySpec {
         Self::parse_with_noise(s, 0.0)
     }
 
-    /// `random`, `zero`, a `vbpr train` run, or a behaviour run `DIR[:checkpoint]` (its
+    /// `random`, `zero`, `constant:V`, a `vbpr train` run, or a behaviour run `DIR[:checkpoint]` (its
     /// `ars_policy.json`, or `checkpoints/<checkpoint>.json`), or a policy `.json` file.
     pub fn parse_with_noise(s: &str, noise: f64) -> Self {
         match s {
             "random" => return Self::Random,
             "zero" => return Self::Zero,
             _ => {}
+        }
+        if let Some(v) = s
+            .strip_prefix("constant:")
+            .and_then(|v| v.parse::<f32>().ok())
+            .filter(|v| v.is_finite())
+        {
+            return Self::Constant(v.clamp(-1.0, 1.0));
         }
         let (dir, checkpoint) = match s.rsplit_once(':') {
             Some((d, c)) if PathBuf::from(d).is_dir() => (PathBuf::from(d), Some(c)),
@@ -61,6 +70,7 @@ impl PolicySpec {
         match self {
             Self::Random => "random".into(),
             Self::Zero => "zero".into(),
+            Self::Constant(v) => format!("constant:{v}"),
             Self::Run(dir) => dir.display().to_string(),
             Self::StateFile { path, noise } if *noise > 0.0 => {
                 format!("{} (noise {noise})", path.display())
@@ -93,7 +103,14 @@ impl PolicySpec {
     pub fn build(&self, action_dim: usize) -> Result<Box<dyn Policy>> {
         Ok(match self {
             Self::Random => Box::new(RandomPolicy::new(action_dim)),
-            Self::Zero => Box::new(ZeroPolicy { action_dim }),
+            Self::Zero => Box::new(ConstantPolicy {
+                action_dim,
+                value: 0.0,
+            }),
+            Self::Constant(value) => Box::new(ConstantPolicy {
+                action_dim,
+                value: *value,
+            }),
             Self::StateFile { path, noise } => {
                 let (policy, dim) = crate::behaviour::load_state_policy(path, *noise)?;
                 if dim != action_dim {

@@ -29,7 +29,8 @@ pub fn run_pool<J: Sync>(
     run_jobs(
         jobs,
         play.workers,
-        spec_of,
+        &spec_of,
+        |job| format!("{} episode {}", spec_of(job).task, episode_of(job)),
         || None::<Box<dyn Policy>>,
         |pol, server, job| {
             if pol.is_none() {

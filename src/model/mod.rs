@@ -6,5 +6,6 @@ pub mod cpu_gemm;
 pub mod encoder;
 pub mod init;
 pub mod linear;
+pub mod params;
 
 pub use encoder::{BprModel, Encoder, EncoderConfig, Layout, Predictor};

@@ -295,19 +295,27 @@ fn draw_bars(area: &DrawingArea<BitMapBackend, Shift>, chart: &BarChart) -> Resu
         .map_err(draw_err)?
         .label(label)
         .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled()));
-        c.draw_series(vals.iter().enumerate().filter_map(|(g, v)| {
-            v.filter(|(_, e)| *e > 0.0).map(|(v, e)| {
-                ErrorBar::new_vertical(
-                    left(g) + 0.5 * width,
-                    v - e,
-                    v,
-                    v + e,
-                    BLACK.stroke_width(2),
-                    10,
-                )
-            })
-        }))
-        .map_err(draw_err)?;
+        // Error bars: a vertical line from value − error to value + error, with caps.
+        let cap = 0.15 * width;
+        for (g, (v, e)) in vals
+            .iter()
+            .enumerate()
+            .filter_map(|(g, v)| v.map(|x| (g, x)))
+            .filter(|(_, (_, e))| *e > 0.0)
+        {
+            let x = left(g) + 0.5 * width;
+            let segments = [
+                vec![(x, v - e), (x, v + e)],
+                vec![(x - cap, v - e), (x + cap, v - e)],
+                vec![(x - cap, v + e), (x + cap, v + e)],
+            ];
+            c.draw_series(
+                segments
+                    .into_iter()
+                    .map(|p| PathElement::new(p, BLACK.stroke_width(2))),
+            )
+            .map_err(draw_err)?;
+        }
     }
     c.configure_series_labels()
         .position(SeriesLabelPosition::UpperRight)

@@ -16,7 +16,7 @@ use crate::config::write_json;
 use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
 use crate::env::distraction::Distraction;
-use crate::eval::eval::{run_eval, EvalArgs};
+use crate::eval::eval::{run_eval, EpisodeResult, EvalArgs};
 use crate::eval::policy_spec::PolicySpec;
 use crate::metrics::JsonlWriter;
 use crate::model::{Encoder, EncoderConfig, Layout};
@@ -27,7 +27,8 @@ use anyhow::{bail, Context, Result};
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -172,6 +173,53 @@ pub struct Workspace {
     eval_s: f64,
     last_losses: (Option<f64>, Option<f64>),
     last_eval: Vec<(String, f64, f64)>,
+    /// Updates past the checkpoint resumed from whose evaluation finished before the run was
+    /// stopped: replaying the same updates reproduces the same policy, so they are not run again.
+    evaluated: BTreeMap<u64, Vec<EpisodeResult>>,
+}
+
+/// Keep eval.jsonl's lines up to update `kept` (the checkpoint resumed from; `None`: a fresh
+/// start keeps nothing), and past it the updates whose evaluation is complete (`per_eval`
+/// episodes); drop a partial one (the run stopped during it). Returns the complete evaluations
+/// past `kept`.
+fn trim_evals(
+    path: &Path,
+    kept: Option<u64>,
+    per_eval: usize,
+) -> Result<BTreeMap<u64, Vec<EpisodeResult>>> {
+    if !path.exists() {
+        return Ok(BTreeMap::new());
+    }
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let mut out = String::new();
+    // Past `kept`: each update's lines as written, and as results.
+    let mut later: BTreeMap<u64, (String, Vec<EpisodeResult>)> = BTreeMap::new();
+    for line in text.lines() {
+        // A line cut by the stop (the last one) does not parse and is dropped.
+        let Ok(r) = serde_json::from_str::<EpisodeResult>(line) else {
+            continue;
+        };
+        match r.update {
+            Some(u) if kept.is_some_and(|k| u <= k) => {
+                out.push_str(line);
+                out.push('\n');
+            }
+            Some(u) if kept.is_some() => {
+                let (lines, results) = later.entry(u).or_default();
+                lines.push_str(line);
+                lines.push('\n');
+                results.push(r);
+            }
+            _ => {}
+        }
+    }
+    later.retain(|_, (_, results)| results.len() == per_eval);
+    for (lines, _) in later.values() {
+        out.push_str(lines);
+    }
+    crate::metrics::write_atomic(path, out.as_bytes())?;
+    Ok(later.into_iter().map(|(u, (_, r))| (u, r)).collect())
 }
 
 impl Workspace {
@@ -239,10 +287,11 @@ impl Workspace {
         )?;
         let metrics =
             JsonlWriter::open(&out.join("metrics.jsonl"), Some(("update", state.update)))?;
-        drop(JsonlWriter::open(
+        let evaluated = trim_evals(
             &out.join("eval.jsonl"),
-            Some(("update", state.update)),
-        )?);
+            resume_from.as_ref().map(|_| state.update),
+            cfg.eval_episodes * distractions.len(),
+        )?;
         let cache = (kind == ReprKind::Frozen && !cfg.augment && cfg.cache_features)
             .then(|| FeatureCache::build(&store, &agent.encoder, &device, args.quiet));
         let held_ids = store.sample_ids(
@@ -276,6 +325,7 @@ impl Workspace {
             eval_s: 0.0,
             last_losses: (None, None),
             last_eval: Vec::new(),
+            evaluated,
         })
     }
 
@@ -361,7 +411,7 @@ impl Workspace {
 
     /// The loop: one update per step, then whatever is due.
     pub fn train(&mut self) -> Result<()> {
-        if self.state.update == 0 {
+        if self.state.update == 0 && self.cfg.eval_at_start {
             self.evaluate()?;
         }
         while self.state.update < self.cfg.steps {
@@ -375,7 +425,10 @@ impl Workspace {
                 self.log(&stats, due(u, self.cfg.zeta_every, last))?;
             }
             if due(u, self.cfg.eval_every, last) {
-                self.evaluate()?;
+                match self.evaluated.remove(&u) {
+                    Some(done) => self.last_eval = self.summarise(&done),
+                    None => self.evaluate()?,
+                }
             }
             if due(u, self.cfg.checkpoint_every, last) {
                 self.snapshot()?;
@@ -458,6 +511,22 @@ impl Workspace {
     }
 
     /// Save the current policy and evaluate it in dm_control under every eval mode.
+    /// Mean ± std of the return per distraction.
+    fn summarise(&self, results: &[EpisodeResult]) -> Vec<(String, f64, f64)> {
+        self.distractions
+            .iter()
+            .map(|d| {
+                let r: Vec<f64> = results
+                    .iter()
+                    .filter(|r| r.distraction == d.label())
+                    .map(|r| r.episode_return)
+                    .collect();
+                let (m, s) = crate::report::stats::mean_std(&r);
+                (d.label(), m, s)
+            })
+            .collect()
+    }
+
     fn evaluate(&mut self) -> Result<()> {
         let cfg = &self.cfg;
         if cfg.eval_every == 0 || cfg.eval_episodes == 0 {
@@ -489,19 +558,7 @@ impl Workspace {
         let results = run_eval(&eval);
         self.eval_s += t.elapsed().as_secs_f64();
         let results = results?;
-        self.last_eval = self
-            .distractions
-            .iter()
-            .map(|d| {
-                let r: Vec<f64> = results
-                    .iter()
-                    .filter(|r| r.distraction == d.label())
-                    .map(|r| r.episode_return)
-                    .collect();
-                let (m, s) = crate::report::stats::mean_std(&r);
-                (d.label(), m, s)
-            })
-            .collect();
+        self.last_eval = self.summarise(&results);
         let line: Vec<String> = self
             .last_eval
             .iter()
@@ -509,8 +566,9 @@ impl Workspace {
             .collect();
         let msg = format!("eval at update {u}: {}", line.join(", "));
         match &self.bar {
-            Some(b) => b.println(msg),
-            None => eprintln!("{msg}"),
+            // A hidden bar (no terminal) would swallow the line.
+            Some(b) if !b.is_hidden() => b.println(msg),
+            _ => eprintln!("{msg}"),
         }
         Ok(())
     }
