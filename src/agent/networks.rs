@@ -7,7 +7,7 @@
 
 use crate::model::encoder::linear;
 use crate::model::linear::forward_rows;
-use burn::module::{Module, Param};
+use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear};
 use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor};
