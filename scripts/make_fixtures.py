@@ -154,6 +154,26 @@ def golden(rng):
         b_eps_1e5=torch_adam(b0, gb, eps=1e-5).tolist(),
     )
 
+    # The baselines' losses (BPR paper appendix): inverse = mean ||a - a_hat||_2; CURL = CE of
+    # (z_a W z_pos^T - rowmax) against the diagonal; InfoNCE = -mean diag log_softmax(u u_k^T / 0.1).
+    def log_softmax(x):
+        x = x - x.max(axis=1, keepdims=True)
+        return x - np.log(np.exp(x).sum(axis=1, keepdims=True))
+
+    a = rng.uniform(-1, 1, size=(6, 4)); a_hat = rng.uniform(-1, 1, size=(6, 4))
+    z_a, z_pos, w = rng.randn(6, 5) * 0.5, rng.randn(6, 5) * 0.5, rng.rand(5, 5)
+    logits = z_a @ w @ z_pos.T
+    logits = logits - logits.max(axis=1, keepdims=True)
+    u, u_k = np.tanh(rng.randn(6, 5)), np.tanh(rng.randn(6, 5))
+    objectives = dict(
+        action=a.tolist(), predicted=a_hat.tolist(),
+        inverse=float(np.linalg.norm(a - a_hat, axis=1).mean()),
+        z_a=z_a.tolist(), z_pos=z_pos.tolist(), w=w.tolist(),
+        curl=float(-np.diag(log_softmax(logits)).mean()),
+        u=u.tolist(), u_k=u_k.tolist(),
+        infonce=float(-np.diag(log_softmax(u @ u_k.T / 0.1)).mean()),
+    )
+
     # Random shift: replicate-pad 4, crop at (dy, dx).
     img = rng.randint(0, 256, size=(2, 12, 12)).astype(np.uint8)
     shifts = [[0, 0], [8, 8], [3, 5], [4, 4], [8, 0]]
@@ -164,6 +184,7 @@ def golden(rng):
         zeta=dict(z=z.tolist(), singular_values=s.tolist(), srank_001=srank(0.01), srank_01=srank(0.1),
                   paper_zeta=paper),
         adam=adam,
+        objectives=objectives,
         shift=dict(image=img.reshape(-1).tolist(), size=12, channels=2, pad=4, shifts_dx_dy=shifts, expected=shifted),
     )
 

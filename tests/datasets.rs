@@ -451,3 +451,38 @@ fn shard_names_sort_in_natural_order() {
     assert_eq!(natural_cmp("b1", "a2"), Greater);
     assert_eq!(natural_cmp("x", "x1"), Less);
 }
+
+/// Pairs k steps apart (HOMER k = 1, DRIML k = 5) never cross an episode end: with two
+/// 8-row episodes and n = 1, a 5-ahead pair exists only for rows 1..=3 of each (row + 5 ≤ 8).
+#[test]
+fn k_step_pairs_stay_inside_their_episode_hand_computed() {
+    let store = numbered_store(&[8, 8], 1);
+    let ok: Vec<usize> = (0..store.len())
+        .filter(|&k| store.has_ahead(k, 5))
+        .map(|k| store.sample_row(k))
+        .collect();
+    assert_eq!(ok, vec![1, 2, 3, 9, 10, 11]);
+    let mut rng = vbpr::rng::rng_for(0, vbpr::rng::stream::TRAIN_STEP, 0);
+    let ids = store.sample_ids_ahead(&mut rng, 400, 5).unwrap();
+    let mut rows: Vec<usize> = ids.iter().map(|&k| store.sample_row(k)).collect();
+    rows.sort();
+    rows.dedup();
+    assert_eq!(rows, ok, "every valid row drawn, no other");
+    // Row 3: obs = frames 0,1,2; five steps later = frames 5,6,7 (the episode's last).
+    let k3 = (0..store.len())
+        .find(|&k| store.sample_row(k) == 3)
+        .unwrap();
+    let k9 = (0..store.len())
+        .find(|&k| store.sample_row(k) == 9)
+        .unwrap();
+    let batch = store.batch_ahead(&[k3, k9], 5, None, 4);
+    let plane = 3 * 16 * 16;
+    let firsts = |b: &[u8]| b.chunks(plane).map(|c| c[0]).collect::<Vec<u8>>();
+    assert_eq!(firsts(&batch.obs), vec![0, 1, 2, 8, 8, 8]);
+    assert_eq!(firsts(&batch.next_obs), vec![5, 6, 7, 11, 12, 13]);
+    assert_eq!(batch.action, vec![3.0, -3.0, 9.0, -9.0]);
+    // Episodes too short for the pair: none.
+    assert!(numbered_store(&[4, 4], 1)
+        .sample_ids_ahead(&mut rng, 1, 5)
+        .is_none());
+}

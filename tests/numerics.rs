@@ -154,6 +154,41 @@ fn adam_matches_pytorch_update_rule_with_shipped_epsilon() {
     assert!(moved(&b) > 50.0 * moved(&f32s(&g["b_eps_1e5"])));
 }
 
+/// The baselines' losses against numpy (scripts/make_fixtures.py).
+#[test]
+fn baseline_objective_losses_match_numpy() {
+    use vbpr::objective::{contrastive::infonce_loss, curl::curl_loss, inverse::inverse_loss};
+    let g = &fixtures().golden()["objectives"];
+    let d = cpu();
+    let m = |key: &str, rows: usize, cols: usize| {
+        Tensor::<2>::from_data(TensorData::new(f32s(&g[key]), [rows, cols]), &d)
+    };
+    let scalar = |t: Tensor<1>| t.into_scalar::<f32>() as f64;
+    let close = |got: f64, key: &str| {
+        let want = g[key].as_f64().unwrap();
+        assert!(
+            (got - want).abs() < 1e-5 * want.abs().max(1.0),
+            "{key}: {got} vs {want}"
+        );
+    };
+    close(
+        scalar(inverse_loss(m("action", 6, 4), m("predicted", 6, 4))),
+        "inverse",
+    );
+    close(
+        scalar(curl_loss(m("z_a", 6, 5), m("z_pos", 6, 5), m("w", 5, 5))),
+        "curl",
+    );
+    close(
+        scalar(infonce_loss(m("u", 6, 5), m("u_k", 6, 5), 0.1)),
+        "infonce",
+    );
+    // Matching pairs that stand out give a loss near 0; identical rows give log(batch).
+    let same = Tensor::<2>::ones([6, 5], &d);
+    let uniform = scalar(infonce_loss(same.clone(), same, 0.1));
+    assert!((uniform - 6f64.ln()).abs() < 1e-5, "{uniform}");
+}
+
 #[test]
 fn random_shift_matches_numpy_pad_and_crop() {
     let g = &fixtures().golden()["shift"];

@@ -187,3 +187,59 @@ fn cli_pretrain_writes_to_the_default_directory() {
         "load report printed: {stderr}"
     );
 }
+
+/// Every objective of the BPR paper's comparison pretrains the same encoder on the learnable
+/// fixture: finite losses, ζ logged, the encoder changes, encoder.json records the objective,
+/// and a resumed run continues the exact losses (CURL's EMA key encoder is in the checkpoint).
+#[test]
+fn every_objective_pretrains_the_shared_encoder_and_resumes_exactly() {
+    use vbpr::objective::Objective;
+    for objective in [
+        Objective::Inverse,
+        Objective::Curl,
+        Objective::Homer,
+        Objective::Driml,
+    ] {
+        let name = objective.name();
+        let cfg = BprConfig {
+            objective,
+            ..small(6)
+        };
+        let whole = temp_dir(&format!("obj-{name}"));
+        let s = pretrain(args(&whole, cfg.clone(), false)).unwrap();
+        assert_eq!(s.objective, objective);
+        let l = losses(&whole);
+        assert_eq!(l.len(), 6, "{name}");
+        assert!(l.iter().all(|v| v.is_finite()), "{name}: {l:?}");
+        let card: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(whole.join("encoder.json")).unwrap())
+                .unwrap();
+        assert_eq!(card["objective"], name);
+        let d = burn::tensor::Device::flex();
+        let (enc, card) = vbpr::train::pretrain::load_encoder(&whole, &d).unwrap();
+        let mut rng = vbpr::rng::rng_for(cfg.seed, vbpr::rng::stream::INIT, 0);
+        let init = vbpr::model::Encoder::new(&card.config, &mut rng, &d);
+        let w = |e: &vbpr::model::Encoder| {
+            e.convs[0]
+                .weight
+                .val()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+        };
+        assert_ne!(w(&enc), w(&init), "{name}: the encoder trained");
+        // Stop after 3 (the checkpoint), resume to 6: the same losses.
+        let cut = temp_dir(&format!("obj-{name}-cut"));
+        pretrain(args(
+            &cut,
+            BprConfig {
+                steps: 3,
+                ..cfg.clone()
+            },
+            false,
+        ))
+        .unwrap();
+        pretrain(args(&cut, cfg.clone(), true)).unwrap();
+        assert_eq!(losses(&cut), l, "{name}: resume");
+    }
+}

@@ -3,6 +3,7 @@
 use super::args::{set, DataArgs, RunArgs};
 use crate::config::BudgetName;
 use crate::model::Layout;
+use crate::objective::Objective;
 use crate::train::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};
 use anyhow::Result;
 use clap::Args;
@@ -25,6 +26,9 @@ pub struct PretrainCmd {
     pub batch_size: Option<usize>,
     #[arg(long)]
     pub lr: Option<f64>,
+    /// Representation objective: BPR (default) or one of the BPR paper's baselines.
+    #[arg(long, value_enum)]
+    pub objective: Option<Objective>,
     /// Network layout: the paper's (predictor on the 256-d features) or the BPR release
     /// code's (predictor on the raw conv features; heads then keep their own trunks).
     #[arg(long, value_enum)]
@@ -44,6 +48,7 @@ impl PretrainCmd {
         set(&mut cfg.batch_size, self.batch_size);
         set(&mut cfg.lr, self.lr);
         set(&mut cfg.layout, self.layout);
+        set(&mut cfg.objective, self.objective);
         set(&mut cfg.seed, self.run.seed);
         Ok(cfg)
     }
@@ -77,6 +82,7 @@ impl PretrainCmd {
             ("--batch-size", self.batch_size.map(|x| x.to_string())),
             ("--lr", self.lr.map(|x| x.to_string())),
             ("--layout", self.layout.map(|l| l.name().to_string())),
+            ("--objective", self.objective.map(|o| o.name().to_string())),
         ] {
             if let Some(x) = value {
                 v.extend([flag.to_string(), x]);
@@ -90,7 +96,8 @@ impl PretrainCmd {
 fn print_summary(s: &PretrainSummary) {
     let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
     println!(
-        "pretraining: {} updates on {} ({} layout)",
+        "pretraining ({}): {} updates on {} ({} layout)",
+        s.objective.name(),
         s.steps,
         s.device,
         s.layout.name()

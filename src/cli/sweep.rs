@@ -210,6 +210,7 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     batch_size: None,
                     lr: None,
                     layout: (layout != Layout::Paper).then_some(layout),
+                    objective: None,
                     run: run_args(seed, &dir),
                 };
                 pretrain_index.insert((dataset.clone(), seed, layout.name()), runs.len());

@@ -465,6 +465,63 @@ impl FrameStore {
         batch
     }
 
+    /// Whether sample `k`'s observation `ahead` steps later is still in its episode.
+    pub fn has_ahead(&self, k: usize, ahead: usize) -> bool {
+        let (row, e) = self.samples[k];
+        let ep = &self.episodes[e];
+        row + ahead <= ep.start + ep.len
+    }
+
+    /// Draw `batch` samples uniformly among those whose observation `ahead` steps later is in
+    /// the same episode (rejection from the n-step samples; for `ahead` ≤ n every sample
+    /// qualifies). `None` when no episode is long enough.
+    pub fn sample_ids_ahead(
+        &self,
+        rng: &mut impl Rng,
+        batch: usize,
+        ahead: usize,
+    ) -> Option<Vec<usize>> {
+        if !self.episodes.iter().any(|e| e.len > ahead + 1) {
+            return None;
+        }
+        Some(
+            (0..batch)
+                .map(|_| loop {
+                    let k = rng.random_range(0..self.samples.len());
+                    if self.has_ahead(k, ahead) {
+                        break k;
+                    }
+                })
+                .collect(),
+        )
+    }
+
+    /// The observations of samples `ids` (in `batch.obs`) and their observations `ahead` steps
+    /// later, in the same episode (in `batch.next_obs`), each with its own shift; actions are
+    /// the samples' (the action taken at the first observation).
+    pub fn batch_ahead(
+        &self,
+        ids: &[usize],
+        ahead: usize,
+        shifts: Option<(&[Shift], &[Shift])>,
+        pad: usize,
+    ) -> Batch {
+        let mut batch = self.batch(ids, shifts, pad, Frames::Obs);
+        let obs_bytes = self.frame_bytes() * self.options.frame_stack;
+        let none = Shift::identity(pad);
+        let mut next = vec![0u8; ids.len() * obs_bytes];
+        next.par_chunks_mut(obs_bytes)
+            .enumerate()
+            .for_each(|(j, out)| {
+                let (row, e) = self.samples[ids[j]];
+                debug_assert!(self.has_ahead(ids[j], ahead));
+                let rows = self.stack_rows(row + ahead, &self.episodes[e]);
+                self.write_stack(&rows, shifts.map_or(none, |(_, b)| b[j]), pad, out);
+            });
+        batch.next_obs = next;
+        batch
+    }
+
     /// Sample rows whose action vector has (near) zero norm: the BPR target `a/‖a‖` is
     /// undefined there.
     pub fn zero_norm_action_rows(&self) -> Vec<usize> {

@@ -1,7 +1,54 @@
-//! Training objectives and representation diagnostics.
+//! Training objectives and representation diagnostics. BPR (`bpr.rs`) and, to compare as the
+//! BPR paper does (its Figure 4), the baselines it pretrains the same encoder with: the
+//! time-contrastive HOMER (k = 1) and DRIML (k = 5) (`contrastive.rs`), CURL (`curl.rs`) and an
+//! inverse model (`inverse.rs`).
 
 pub mod bpr;
+pub mod contrastive;
+pub mod curl;
 pub mod effective_dim;
+pub mod inverse;
 
 pub use bpr::bpr_loss;
 pub use effective_dim::{effective_dimension, paper_zeta, rank, singular_values, Rank};
+
+use serde::{Deserialize, Serialize};
+
+/// The representation objective `vbpr pretrain --objective` trains the encoder with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Objective {
+    /// Behavior Prior Representation: predict the direction of the dataset's action.
+    #[default]
+    Bpr,
+    /// DRIML: InfoNCE between (s_t, a_t) and s_{t+5}.
+    Driml,
+    /// HOMER: InfoNCE between (s_t, a_t) and s_{t+1}.
+    Homer,
+    /// CURL: contrast two shifts of one observation against an EMA key encoder.
+    Curl,
+    /// Inverse model: predict a_t from (s_t, s_{t+1}).
+    Inverse,
+}
+
+impl Objective {
+    pub fn name(self) -> &'static str {
+        match self {
+            Objective::Bpr => "bpr",
+            Objective::Driml => "driml",
+            Objective::Homer => "homer",
+            Objective::Curl => "curl",
+            Objective::Inverse => "inverse",
+        }
+    }
+
+    /// How many steps ahead the second observation of a sample lies, for the objectives that
+    /// pair two time steps of an episode.
+    pub fn ahead(self) -> Option<usize> {
+        match self {
+            Objective::Homer | Objective::Inverse => Some(1),
+            Objective::Driml => Some(5),
+            Objective::Bpr | Objective::Curl => None,
+        }
+    }
+}

@@ -12,7 +12,10 @@ use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, Frames, S
 use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
 use crate::model::{BprModel, Encoder, EncoderConfig, Layout};
-use crate::objective::{bpr_loss, rank, Rank};
+use crate::objective::contrastive::ContrastModel;
+use crate::objective::curl::CurlModel;
+use crate::objective::inverse::InverseModel;
+use crate::objective::{bpr_loss, rank, Objective, Rank};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};
 use anyhow::{bail, Context, Result};
@@ -38,9 +41,15 @@ pub struct PretrainConfig {
     /// Adam's ε (PyTorch's default 1e-8, as the BPR release uses; burn's default is 1e-5).
     pub adam_eps: f64,
     pub seed: u64,
+    /// The representation objective (BPR, or one of the paper's baselines).
+    pub objective: Objective,
     /// Where the predictor reads the encoder: the paper's 256-d features or, as the BPR
-    /// release code, the raw conv features.
+    /// release code, the raw conv features (BPR only).
     pub layout: Layout,
+    /// CURL's key-encoder EMA rate per update (CURL's default for the encoder).
+    pub curl_tau: f64,
+    /// HOMER's and DRIML's InfoNCE temperature.
+    pub contrast_temperature: f64,
     /// Encoder output (the representation the agents use).
     pub feature_dim: usize,
     pub conv_channels: usize,
@@ -112,6 +121,7 @@ pub struct PretrainSummary {
     pub final_zeta: Option<usize>,
     pub final_srank: Option<usize>,
     pub layout: Layout,
+    pub objective: Objective,
     pub updates_per_s: f64,
     pub device: String,
     /// Wall-clock seconds of this invocation's updates.
@@ -218,6 +228,197 @@ pub fn bpr_update(
     (optim.step(lr, model, grads), loss.detach())
 }
 
+/// The network an objective trains: the shared encoder and the objective's own head.
+#[derive(Clone)]
+pub enum PretrainModel {
+    Bpr(BprModel),
+    Inverse(InverseModel),
+    Curl(CurlModel),
+    Contrast(ContrastModel),
+}
+
+/// One objective's batch: an observation, a second one (another shift of it for CURL, the
+/// observation `ahead` steps later for the time-pairing objectives), and the action.
+pub struct PretrainBatch {
+    pub obs: Tensor<4>,
+    pub second: Option<Tensor<4>>,
+    pub action: Tensor<2>,
+}
+
+impl PretrainModel {
+    pub fn new(
+        cfg: &PretrainConfig,
+        enc: &EncoderConfig,
+        action_dim: usize,
+        rng: &mut impl rand::Rng,
+        device: &Device,
+    ) -> Self {
+        if cfg.objective == Objective::Bpr {
+            return Self::Bpr(BprModel::new(
+                enc,
+                cfg.layout,
+                cfg.predictor_hidden,
+                action_dim,
+                rng,
+                device,
+            ));
+        }
+        let encoder = Encoder::new(enc, rng, device);
+        let d = enc.feature_dim;
+        match cfg.objective {
+            Objective::Inverse => Self::Inverse(InverseModel::new(
+                encoder,
+                d,
+                cfg.predictor_hidden,
+                action_dim,
+                rng,
+                device,
+            )),
+            Objective::Curl => Self::Curl(CurlModel::new(encoder, d, rng, device)),
+            Objective::Homer | Objective::Driml => {
+                Self::Contrast(ContrastModel::new(encoder, d, action_dim, rng, device))
+            }
+            Objective::Bpr => unreachable!("handled above"),
+        }
+    }
+
+    pub fn encoder(&self) -> &Encoder {
+        match self {
+            Self::Bpr(m) => &m.encoder,
+            Self::Inverse(m) => &m.encoder,
+            Self::Curl(m) => &m.encoder,
+            Self::Contrast(m) => &m.encoder,
+        }
+    }
+
+    /// One update: the objective's loss, backward, one Adam step over encoder and head (and,
+    /// for CURL, the key encoder's EMA step). Returns the updated model and the loss.
+    pub fn update(
+        self,
+        optim: &mut ModuleOptimizer,
+        cfg: &PretrainConfig,
+        batch: PretrainBatch,
+    ) -> (Self, Tensor<1>) {
+        fn step<M: burn::module::Module>(
+            model: M,
+            loss: Tensor<1>,
+            optim: &mut ModuleOptimizer,
+            lr: f64,
+        ) -> (M, Tensor<1>) {
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            (optim.step(lr, model, grads), loss.detach())
+        }
+        let second = || {
+            batch
+                .second
+                .clone()
+                .expect("this objective's batch has two observations")
+        };
+        match self {
+            Self::Bpr(m) => {
+                let (m, l) = bpr_update(m, optim, cfg.lr, batch.obs, batch.action);
+                (Self::Bpr(m), l)
+            }
+            Self::Inverse(m) => {
+                let loss = m.loss(batch.obs.clone(), second(), batch.action.clone());
+                let (m, l) = step(m, loss, optim, cfg.lr);
+                (Self::Inverse(m), l)
+            }
+            Self::Curl(m) => {
+                let loss = m.loss(batch.obs.clone(), second());
+                let (m, l) = step(m, loss, optim, cfg.lr);
+                (Self::Curl(m.update_key(cfg.curl_tau)), l)
+            }
+            Self::Contrast(m) => {
+                let loss = m.loss(
+                    batch.obs.clone(),
+                    second(),
+                    batch.action.clone(),
+                    cfg.contrast_temperature,
+                );
+                let (m, l) = step(m, loss, optim, cfg.lr);
+                (Self::Contrast(m), l)
+            }
+        }
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        match self {
+            Self::Bpr(m) => checkpoint::save_module(m, dir, "model"),
+            Self::Inverse(m) => checkpoint::save_module(m, dir, "model"),
+            Self::Curl(m) => checkpoint::save_module(m, dir, "model"),
+            Self::Contrast(m) => checkpoint::save_module(m, dir, "model"),
+        }
+    }
+
+    fn load(self, dir: &Path) -> Result<Self> {
+        Ok(match self {
+            Self::Bpr(m) => Self::Bpr(checkpoint::load_module(m, dir, "model")?),
+            Self::Inverse(m) => Self::Inverse(checkpoint::load_module(m, dir, "model")?),
+            Self::Curl(m) => Self::Curl(checkpoint::load_module(m, dir, "model")?),
+            Self::Contrast(m) => Self::Contrast(checkpoint::load_module(m, dir, "model")?),
+        })
+    }
+}
+
+/// The batch of one update for `cfg.objective`, from the update's generator. BPR's draw order
+/// is unchanged from before the other objectives existed (same seeds → same losses).
+pub fn objective_batch(
+    store: &FrameStore,
+    cfg: &PretrainConfig,
+    rng: &mut impl rand::Rng,
+    device: &Device,
+) -> PretrainBatch {
+    let b = cfg.batch_size;
+    let (c, size) = (store.obs_channels(), store.image_size());
+    let pixels = |bytes: &[u8]| tensors::pixels(bytes, [b, c, size, size], device);
+    match cfg.objective {
+        Objective::Bpr => {
+            let (obs, action) = bpr_batch(store, cfg, rng, device);
+            PretrainBatch {
+                obs,
+                second: None,
+                action,
+            }
+        }
+        Objective::Curl => {
+            let ids = store.sample_ids(rng, b);
+            let a = sample_shifts(rng, b, cfg.pad);
+            let k = sample_shifts(rng, b, cfg.pad);
+            let query = store.batch(&ids, Some((&a, &a)), cfg.pad, Frames::Obs);
+            let key = store.batch(&ids, Some((&k, &k)), cfg.pad, Frames::Obs);
+            PretrainBatch {
+                obs: pixels(&query.obs),
+                second: Some(pixels(&key.obs)),
+                action: tensors::matrix(&query.action, b, store.action_dim(), device),
+            }
+        }
+        Objective::Inverse | Objective::Homer | Objective::Driml => {
+            let ahead = cfg.objective.ahead().expect("a time-pairing objective");
+            let ids = store
+                .sample_ids_ahead(rng, b, ahead)
+                .expect("checked at setup: some episode is long enough");
+            let shifts = cfg.augment.then(|| {
+                (
+                    sample_shifts(rng, b, cfg.pad),
+                    sample_shifts(rng, b, cfg.pad),
+                )
+            });
+            let batch = store.batch_ahead(
+                &ids,
+                ahead,
+                shifts.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())),
+                cfg.pad,
+            );
+            PretrainBatch {
+                obs: pixels(&batch.obs),
+                second: Some(pixels(&batch.next_obs)),
+                action: tensors::matrix(&batch.action, b, store.action_dim(), device),
+            }
+        }
+    }
+}
+
 /// Pretrain an encoder: set up, loop, finish.
 pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
     let mut ws = Workspace::new(args)?;
@@ -232,7 +433,7 @@ pub struct Workspace {
     out: PathBuf,
     device: Device,
     device_name: String,
-    model: BprModel,
+    model: PretrainModel,
     optim: ModuleOptimizer,
     state: TrainState,
     start_step: u64,
@@ -259,7 +460,7 @@ impl Workspace {
         let (store, report) = FrameStore::load(&spec.files, spec.format, options)?;
         eprintln!("{}: {report}", spec.dir.display());
         let zero = store.zero_norm_action_rows();
-        if let Some(&row) = zero.first() {
+        if let (Objective::Bpr, Some(&row)) = (cfg.objective, zero.first()) {
             let (file, r) = store.locate(row);
             bail!(
                 "{}: {} of {} actions have zero norm (first at row {r}); BPR predicts the action's \
@@ -285,10 +486,24 @@ impl Workspace {
             feature_dim: cfg.feature_dim,
         };
         let action_dim = store.action_dim();
-        let mut model = BprModel::new(
+        if let Some(ahead) = cfg.objective.ahead() {
+            if !store.episodes().iter().any(|e| e.len > ahead + 1) {
+                bail!(
+                    "{}: objective {} pairs observations {ahead} steps apart, and no episode is that long",
+                    spec.dir.display(),
+                    cfg.objective.name()
+                );
+            }
+        }
+        if cfg.objective != Objective::Bpr && cfg.layout != Layout::Paper {
+            bail!(
+                "--layout release is BPR's release code; objective {} uses the paper's layout",
+                cfg.objective.name()
+            );
+        }
+        let mut model = PretrainModel::new(
+            &cfg,
             &encoder_cfg,
-            cfg.layout,
-            cfg.predictor_hidden,
             action_dim,
             &mut rng_for(cfg.seed, stream::INIT, 0),
             &device,
@@ -301,7 +516,7 @@ impl Workspace {
         if let Some(dir) = &resume_from {
             state = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))
                 .with_context(|| format!("{}: corrupt checkpoint state", dir.display()))?;
-            model = checkpoint::load_module(model, dir, "model")?;
+            model = model.load(dir)?;
             optim = checkpoint::load_optim(optim, dir, "model")?;
             eprintln!("{}: resuming at update {}", out.display(), state.step);
         }
@@ -322,6 +537,7 @@ impl Workspace {
             &EncoderCard {
                 config: encoder_cfg,
                 layout: cfg.layout,
+                objective: cfg.objective,
             },
         )?;
         let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
@@ -361,15 +577,15 @@ impl Workspace {
         let cfg = self.cfg.clone();
         while self.state.step < cfg.steps {
             let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, self.state.step);
-            let (obs, action) = bpr_batch(&self.store, &cfg, &mut rng, &self.device);
-            let (model, loss) =
-                bpr_update(self.model.clone(), &mut self.optim, cfg.lr, obs, action);
+            let batch = objective_batch(&self.store, &cfg, &mut rng, &self.device);
+            let (model, loss) = self.model.clone().update(&mut self.optim, &cfg, batch);
             self.model = model;
             let value = loss.into_scalar::<f32>() as f64;
             if !value.is_finite() {
                 bail!(
-                    "{}: BPR loss became {value} at update {}",
+                    "{}: {} loss became {value} at update {}",
                     self.out.display(),
+                    cfg.objective.name(),
                     self.state.step + 1
                 );
             }
@@ -381,7 +597,7 @@ impl Workspace {
             let (s, last) = (self.state.step, cfg.steps);
             let with_zeta = due(s, cfg.zeta_every, last);
             if with_zeta {
-                self.last_rank = Some(features_rank(&self.model.encoder, &self.held, &cfg));
+                self.last_rank = Some(features_rank(self.model.encoder(), &self.held, &cfg));
             }
             if due(s, cfg.log_every, last) {
                 self.log(value, with_zeta)?;
@@ -391,7 +607,7 @@ impl Workspace {
             }
             if let Some(bar) = &self.bar {
                 bar.set_position(s);
-                bar.set_message(format!("bpr loss {value:.4}"));
+                bar.set_message(format!("{} loss {value:.4}", cfg.objective.name()));
             }
         }
         Ok(())
@@ -413,7 +629,7 @@ impl Workspace {
 
     fn snapshot(&self) -> Result<()> {
         checkpoint::save(&self.out, |tmp| {
-            checkpoint::save_module(&self.model, tmp, "model")?;
+            self.model.save(tmp)?;
             checkpoint::save_optim(&self.optim, tmp, "model")?;
             write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
         })
@@ -425,7 +641,7 @@ impl Workspace {
         if let Some(bar) = &self.bar {
             bar.finish();
         }
-        checkpoint::save_module(&self.model.encoder, &self.out, ENCODER_NAME)?;
+        checkpoint::save_module(self.model.encoder(), &self.out, ENCODER_NAME)?;
         let seconds = self.started.elapsed().as_secs_f64();
         let summary = PretrainSummary {
             out_dir: self.out.clone(),
@@ -435,6 +651,7 @@ impl Workspace {
             final_zeta: self.last_rank.map(|r| r.zeta),
             final_srank: self.last_rank.map(|r| r.srank),
             layout: self.cfg.layout,
+            objective: self.cfg.objective,
             updates_per_s: (self.state.step - self.start_step) as f64 / seconds.max(1e-9),
             device: self.device_name,
             seconds,
@@ -452,6 +669,9 @@ pub struct EncoderCard {
     /// Absent in runs made before layouts existed: those are the paper's.
     #[serde(default)]
     pub layout: Layout,
+    /// The objective that trained it (absent before objectives existed: BPR).
+    #[serde(default)]
+    pub objective: Objective,
 }
 
 /// Load a pretrained encoder from a `vbpr pretrain` output directory.

@@ -1,0 +1,80 @@
+//! Time-contrastive objectives, HOMER (k = 1) and DRIML (k = 5), as the BPR paper's appendix
+//! pseudocode has them: the encoder on s_t and s_{t+k} (same episode), a small network with a
+//! FiLM block conditioned on a_t and a residual block giving u_t and u_{t+k}, and InfoNCE over
+//! the batch: −mean_i log_softmax(u_t u_{t+k}ᵀ / τ)_{ii}, τ = 0.1.
+//!
+//! Choices where the pseudocode is silent (written here and in the closing note): u_t =
+//! R(FiLM(φ(s_t); a_t)) with FiLM(x; a) = γ(a) ⊙ x + β(a), γ and β linear in a, γ initialised
+//! around 1; u_{t+k} = R(φ(s_{t+k})) with the same residual block R(x) = x + W₂ relu(W₁ x).
+
+use super::curl::diagonal_nll;
+use crate::model::encoder::linear;
+use crate::model::linear::forward_rows;
+use crate::model::Encoder;
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+/// InfoNCE over the batch with the matching pair on the diagonal.
+pub fn infonce_loss(u_t: Tensor<2>, u_tk: Tensor<2>, temperature: f64) -> Tensor<1> {
+    diagonal_nll(u_t.matmul(u_tk.transpose()).div_scalar(temperature))
+}
+
+#[derive(Module, Debug)]
+pub struct ContrastModel {
+    pub encoder: Encoder,
+    pub film_scale: Linear,
+    pub film_shift: Linear,
+    pub res_in: Linear,
+    pub res_out: Linear,
+}
+
+impl ContrastModel {
+    pub fn new(
+        encoder: Encoder,
+        feature_dim: usize,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        ContrastModel {
+            encoder,
+            film_scale: linear(action_dim, feature_dim, rng, device),
+            film_shift: linear(action_dim, feature_dim, rng, device),
+            res_in: linear(feature_dim, feature_dim, rng, device),
+            res_out: linear(feature_dim, feature_dim, rng, device),
+        }
+    }
+
+    fn residual(&self, x: Tensor<2>) -> Tensor<2> {
+        let h = relu(forward_rows(&self.res_in, x.clone()));
+        x + forward_rows(&self.res_out, h)
+    }
+
+    /// (u_t, u_{t+k}).
+    pub fn embed(
+        &self,
+        obs: Tensor<4>,
+        obs_ahead: Tensor<4>,
+        action: Tensor<2>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let z_t = self.encoder.forward(obs);
+        let z_k = self.encoder.forward(obs_ahead);
+        let gamma = forward_rows(&self.film_scale, action.clone()).add_scalar(1.0);
+        let beta = forward_rows(&self.film_shift, action);
+        (self.residual(gamma * z_t + beta), self.residual(z_k))
+    }
+
+    pub fn loss(
+        &self,
+        obs: Tensor<4>,
+        obs_ahead: Tensor<4>,
+        action: Tensor<2>,
+        temperature: f64,
+    ) -> Tensor<1> {
+        let (u_t, u_k) = self.embed(obs, obs_ahead, action);
+        infonce_loss(u_t, u_k, temperature)
+    }
+}

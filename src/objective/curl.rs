@@ -1,0 +1,66 @@
+//! CURL (Laskin et al. 2020) as the BPR paper's appendix pseudocode uses it: two independent
+//! random shifts of the same observation; the query z_a from the encoder, the key z_pos from an
+//! exponential-moving-average copy of it (no gradient); logits z_a W z_posᵀ with a learned
+//! bilinear W, each row shifted by its maximum; cross-entropy with the matching key (the
+//! diagonal) as the label.
+//!
+//! EMA rate: 0.05 per update (`curl_tau`), CURL's own default for the encoder
+//! (`encoder_tau`), since the paper gives none; the key encoder starts as a copy of the query
+//! encoder. W is initialised as CURL does it (`torch.rand`: uniform in [0, 1)), seeded.
+
+use crate::model::params::{detached_copy, polyak};
+use crate::model::Encoder;
+use burn::module::{Module, Param};
+use burn::tensor::activation::log_softmax;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::Rng;
+
+/// Cross-entropy of the bilinear logits z_a W z_posᵀ (row-max subtracted) against the diagonal.
+pub fn curl_loss(z_a: Tensor<2>, z_pos: Tensor<2>, w: Tensor<2>) -> Tensor<1> {
+    let logits = z_a.matmul(w.matmul(z_pos.transpose()));
+    let logits = logits.clone() - logits.detach().max_dim(1);
+    diagonal_nll(logits)
+}
+
+/// −mean_i log_softmax(logits)_{ii}.
+pub fn diagonal_nll(logits: Tensor<2>) -> Tensor<1> {
+    let [b, _] = logits.dims();
+    let eye = Tensor::<2>::eye(b, &logits.device());
+    (log_softmax(logits, 1) * eye).sum_dim(1).mean().neg()
+}
+
+#[derive(Module, Debug)]
+pub struct CurlModel {
+    pub encoder: Encoder,
+    /// The key encoder: an EMA of `encoder`, never trained by the loss.
+    pub key_encoder: Encoder,
+    pub w: Param<Tensor<2>>,
+}
+
+impl CurlModel {
+    pub fn new(encoder: Encoder, feature_dim: usize, rng: &mut impl Rng, device: &Device) -> Self {
+        let values: Vec<f32> = (0..feature_dim * feature_dim)
+            .map(|_| rng.random::<f32>())
+            .collect();
+        CurlModel {
+            key_encoder: detached_copy(&encoder),
+            encoder,
+            w: Param::from_tensor(Tensor::from_data(
+                TensorData::new(values, [feature_dim, feature_dim]),
+                device,
+            )),
+        }
+    }
+
+    pub fn loss(&self, obs_a: Tensor<4>, obs_b: Tensor<4>) -> Tensor<1> {
+        let z_a = self.encoder.forward(obs_a);
+        let z_pos = self.key_encoder.forward(obs_b).detach();
+        curl_loss(z_a, z_pos, self.w.val())
+    }
+
+    /// After the optimiser step: key ← τ·query + (1 − τ)·key.
+    pub fn update_key(mut self, tau: f64) -> Self {
+        self.key_encoder = polyak(self.key_encoder, &self.encoder, tau);
+        self
+    }
+}

@@ -1,0 +1,71 @@
+//! Inverse-model objective (the BPR paper's "Inverse" baseline, appendix pseudocode): an MLP on
+//! [φ(s_t), φ(s_{t+1})] predicts the action a_t that led from one to the other; the loss is
+//! the mean over the batch of ‖a_t − â_t‖₂ (the Euclidean norm, not its square).
+//!
+//! Choices where the pseudocode is silent: the MLP is 512 → 256 → 256 → |A| with ReLU and a
+//! tanh output (actions live in [−1, 1], as BPR's predictor), DrQ-v2's orthogonal init.
+
+use crate::model::encoder::linear;
+use crate::model::linear::forward_rows;
+use crate::model::Encoder;
+use burn::module::Module;
+use burn::nn::Linear;
+use burn::tensor::activation::{relu, tanh};
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+/// mean over the batch of ‖a − â‖₂.
+pub fn inverse_loss(action: Tensor<2>, predicted: Tensor<2>) -> Tensor<1> {
+    // A tiny floor inside the sqrt keeps the gradient finite at a perfect prediction.
+    (action - predicted)
+        .square()
+        .sum_dim(1)
+        .add_scalar(1e-12)
+        .sqrt()
+        .mean()
+}
+
+#[derive(Module, Debug)]
+pub struct InverseModel {
+    pub encoder: Encoder,
+    pub layers: Vec<Linear>,
+}
+
+impl InverseModel {
+    pub fn new(
+        encoder: Encoder,
+        feature_dim: usize,
+        hidden: usize,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        InverseModel {
+            encoder,
+            layers: vec![
+                linear(2 * feature_dim, hidden, rng, device),
+                linear(hidden, hidden, rng, device),
+                linear(hidden, action_dim, rng, device),
+            ],
+        }
+    }
+
+    /// The action predicted from the two observations.
+    pub fn predict(&self, obs: Tensor<4>, next_obs: Tensor<4>) -> Tensor<2> {
+        let z = Tensor::cat(
+            vec![self.encoder.forward(obs), self.encoder.forward(next_obs)],
+            1,
+        );
+        let last = self.layers.len() - 1;
+        let mut x = z;
+        for (i, layer) in self.layers.iter().enumerate() {
+            x = forward_rows(layer, x);
+            x = if i < last { relu(x) } else { tanh(x) };
+        }
+        x
+    }
+
+    pub fn loss(&self, obs: Tensor<4>, next_obs: Tensor<4>, action: Tensor<2>) -> Tensor<1> {
+        inverse_loss(action, self.predict(obs, next_obs))
+    }
+}
