@@ -8,12 +8,13 @@ use crate::agent::{Agent, AgentConfig, Algo, ReprKind};
 use crate::data::names::ShardFormat;
 use crate::data::{sample_shifts, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
-use crate::model::{BprModel, Encoder, EncoderConfig};
+use crate::model::{Encoder, EncoderConfig};
+use crate::objective::Objective;
 use crate::rng::{rng_for, stream};
 use crate::synthetic::{write_synthetic_dataset, SyntheticSpec};
 use crate::train::agent_loop::draw_batch;
 use crate::train::features::{FeatureCache, FeatureSource};
-use crate::train::pretrain::{bpr_batch, bpr_update};
+use crate::train::pretrain::{objective_batch, PretrainModel};
 use crate::train::PretrainConfig;
 use anyhow::Result;
 use serde::Serialize;
@@ -39,6 +40,11 @@ pub enum Bench {
     Bc,
     /// Batch assembly alone: DrQ+BC's obs and next obs, both shifted, as device tensors.
     Batch,
+    /// The BPR paper's baselines (its Figure 4 right), each pretraining the same encoder.
+    PretrainHomer,
+    PretrainDriml,
+    PretrainCurl,
+    PretrainInverse,
 }
 
 impl Bench {
@@ -52,8 +58,33 @@ impl Bench {
         Bench::Bc,
     ];
 
+    /// Every pretraining objective, BPR first (`vbpr bench --benches objectives`' set).
+    pub const OBJECTIVES: [Bench; 5] = [
+        Bench::Bpr,
+        Bench::PretrainHomer,
+        Bench::PretrainDriml,
+        Bench::PretrainCurl,
+        Bench::PretrainInverse,
+    ];
+
+    /// The pretraining objective a bench times, if it is one.
+    pub fn objective(self) -> Option<Objective> {
+        match self {
+            Bench::Bpr => Some(Objective::Bpr),
+            Bench::PretrainHomer => Some(Objective::Homer),
+            Bench::PretrainDriml => Some(Objective::Driml),
+            Bench::PretrainCurl => Some(Objective::Curl),
+            Bench::PretrainInverse => Some(Objective::Inverse),
+            _ => None,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
+            Bench::PretrainHomer => "pretrain_homer",
+            Bench::PretrainDriml => "pretrain_driml",
+            Bench::PretrainCurl => "pretrain_curl",
+            Bench::PretrainInverse => "pretrain_inverse",
             Bench::Bpr => "bpr",
             Bench::DrqbcScratch => "drqbc_scratch",
             Bench::DrqbcFrozenShift => "drqbc_frozen_shift",
@@ -146,15 +177,19 @@ pub fn measure(
     let mut init = rng_for(0, stream::INIT, 0);
     reset_peak_rss();
     let mut step: Box<dyn FnMut(u64)> = match bench {
-        Bench::Bpr => {
+        Bench::Bpr
+        | Bench::PretrainHomer
+        | Bench::PretrainDriml
+        | Bench::PretrainCurl
+        | Bench::PretrainInverse => {
             let cfg = PretrainConfig {
                 batch_size: batch,
+                objective: bench.objective().expect("a pretraining bench"),
                 ..PretrainConfig::default()
             };
-            let mut model = Some(BprModel::new(
+            let mut model = Some(PretrainModel::new(
+                &cfg,
                 &enc_cfg,
-                cfg.layout,
-                cfg.predictor_hidden,
                 store.action_dim(),
                 &mut init,
                 &dev,
@@ -163,9 +198,9 @@ pub fn measure(
             let (store, dev) = (&store, dev.clone());
             Box::new(move |u| {
                 let mut rng = rng_for(0, stream::TRAIN_STEP, u);
-                let (obs, action) = bpr_batch(store, &cfg, &mut rng, &dev);
+                let b = objective_batch(store, &cfg, &mut rng, &dev);
                 let m = model.take().expect("model");
-                model = Some(bpr_update(m, &mut optim, cfg.lr, obs, action).0);
+                model = Some(m.update(&mut optim, &cfg, b).0);
             })
         }
         Bench::Batch => {
@@ -345,4 +380,62 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
         }
     }
     Ok(results)
+}
+
+/// The BPR paper's Figure 4 (right) from pretraining benches: wall-clock hours of 100k
+/// pretraining updates per objective (from the measured ms per update), one bar group per
+/// batch size and device.
+pub fn objectives_figure(results: &[BenchResult], path: &std::path::Path) -> Result<()> {
+    use crate::report::plot::{bar_chart, BarChart};
+    let pretrain: Vec<&BenchResult> = results
+        .iter()
+        .filter(|r| {
+            Bench::OBJECTIVES
+                .iter()
+                .any(|b| b.name() == r.bench && r.implementation == "vbpr")
+        })
+        .collect();
+    if pretrain.is_empty() {
+        anyhow::bail!("{}: no pretraining benches to draw", path.display());
+    }
+    let mut groups: Vec<String> = Vec::new();
+    for r in &pretrain {
+        let g = format!("batch {} · {}", r.batch_size, r.device);
+        if !groups.contains(&g) {
+            groups.push(g);
+        }
+    }
+    let series = Bench::OBJECTIVES
+        .iter()
+        .filter_map(|b| {
+            let vals: Vec<Option<(f64, f64)>> = groups
+                .iter()
+                .map(|g| {
+                    pretrain
+                        .iter()
+                        .find(|r| {
+                            r.bench == b.name()
+                                && format!("batch {} · {}", r.batch_size, r.device) == *g
+                        })
+                        .map(|r| (r.ms_per_update * 1e5 / 3.6e6, 0.0))
+                })
+                .collect();
+            vals.iter().any(Option::is_some).then(|| {
+                (
+                    b.objective().expect("objective bench").name().to_string(),
+                    vals,
+                )
+            })
+        })
+        .collect();
+    bar_chart(
+        path,
+        &BarChart {
+            title: "Wall-clock of 100k pretraining updates per objective (measured ms × 100k)"
+                .into(),
+            y_label: "hours".into(),
+            groups,
+            series,
+        },
+    )
 }

@@ -28,16 +28,23 @@ pub struct BenchCmd {
     pub env_tasks: Vec<String>,
     #[arg(long, default_value_t = 100)]
     pub env_steps: usize,
+    /// Time every pretraining objective (BPR and the paper's baselines) instead of --benches.
+    #[arg(long)]
+    pub objectives: bool,
+    /// Draw the pretraining benches as the BPR paper's Figure 4 (right): hours per 100k updates.
+    #[arg(long)]
+    pub plot: Option<std::path::PathBuf>,
 }
 
 impl BenchCmd {
     pub fn run(&self) -> Result<()> {
-        let mut benches = self
-            .benches
-            .clone()
-            .unwrap_or_else(|| Bench::UPDATES.to_vec());
+        let mut benches = match (self.objectives, &self.benches) {
+            (true, _) => Bench::OBJECTIVES.to_vec(),
+            (false, Some(b)) => b.clone(),
+            (false, None) => Bench::UPDATES.to_vec(),
+        };
         benches.dedup();
-        crate::bench::run(&crate::bench::BenchArgs {
+        let results = crate::bench::run(&crate::bench::BenchArgs {
             benches,
             devices: self.devices.clone(),
             batch_sizes: self.batch_sizes.clone(),
@@ -47,6 +54,10 @@ impl BenchCmd {
             env_tasks: self.env_tasks.clone(),
             env_steps: self.env_steps,
         })?;
+        if let Some(path) = &self.plot {
+            crate::bench::objectives_figure(&results, path)?;
+            eprintln!("figure in {}", path.display());
+        }
         Ok(())
     }
 }

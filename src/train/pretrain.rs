@@ -228,8 +228,10 @@ pub fn bpr_update(
     (optim.step(lr, model, grads), loss.detach())
 }
 
-/// The network an objective trains: the shared encoder and the objective's own head.
+/// The network an objective trains: the shared encoder and the objective's own head. (One
+/// lives per run; the variants' size difference does not matter.)
 #[derive(Clone)]
+#[allow(clippy::large_enum_variant)]
 pub enum PretrainModel {
     Bpr(BprModel),
     Inverse(InverseModel),
