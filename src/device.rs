@@ -117,3 +117,12 @@ fn block_on<F: std::future::Future>(future: F) -> F::Output {
         std::thread::yield_now();
     }
 }
+
+/// True when `device` (autodiff or not) is the flex CPU backend: the kernels written for it
+/// (conv stack, linear layers, fused Adam) check this before taking over from burn's ops.
+pub fn is_flex(device: &Device) -> bool {
+    matches!(
+        device.clone().without_autodiff().as_dispatch(),
+        burn::backend::DispatchDevice::Flex(_)
+    )
+}

@@ -144,7 +144,7 @@ impl Optimizer for FusedAdam {
         grad: Tensor<D>,
         state: Option<Self::State<D>>,
     ) -> (Tensor<D>, Option<Self::State<D>>) {
-        let on_flex = |t: &Tensor<D>| crate::model::conv_stack::is_flex(&t.device());
+        let on_flex = |t: &Tensor<D>| crate::device::is_flex(&t.device());
         if !(on_flex(&tensor) && on_flex(&grad)) {
             return self.fallback.step(lr, tensor, grad, state);
         }
@@ -222,7 +222,7 @@ pub fn mix_in_place<const D: usize>(
     online: Tensor<D>,
     tau: f64,
 ) -> Option<Tensor<D>> {
-    let flex = crate::model::conv_stack::is_flex;
+    let flex = crate::device::is_flex;
     if !(flex(&target.device()) && flex(&online.device())) {
         return None;
     }

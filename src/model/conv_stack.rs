@@ -13,7 +13,7 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::Autodiff;
 use burn::backend::flex::{FlexTensor, Layout};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Dispatch, DispatchDevice, ExtensionType, Flex};
+use burn::backend::{backend_extension, Dispatch, ExtensionType, Flex};
 use burn::nn::conv::Conv2d;
 use burn::tensor::activation::relu;
 use burn::tensor::{DType, Shape, Tensor, TensorData};
@@ -206,13 +206,7 @@ pub fn burn_ops_only() -> bool {
     })
 }
 
-/// True when `device` (autodiff or not) is the flex CPU backend.
-pub fn is_flex(device: &burn::tensor::Device) -> bool {
-    matches!(
-        device.clone().without_autodiff().as_dispatch(),
-        DispatchDevice::Flex(_)
-    )
-}
+pub use crate::device::is_flex;
 
 /// The stack with burn's own ops (every backend; the reference for the flex kernels).
 pub fn conv_features_reference(convs: &[Conv2d], pixels: Tensor<4>) -> Tensor<2> {
