@@ -430,8 +430,29 @@ fn scratch_drqbc_trains_its_encoder_and_evaluates_through_vbpr_eval() {
         eval_max_steps: 3,
         ..small(Algo::Drqbc, 2)
     };
+    let seed = cfg.seed;
     let summary = agent_loop::train(train_args(&out, EncoderChoice::Scratch, cfg, false)).unwrap();
     assert_eq!(summary.updates, 2);
+    // The critic trained the convolutions: the saved policy's encoder is not the fresh one the
+    // run started from (same seed and stream as the run's own initialisation).
+    let d = Device::flex();
+    let (card, trained, _) = vbpr::agent::policy::load_policy(&out, &d).unwrap();
+    let fresh = vbpr::model::Encoder::new(
+        &card.encoder,
+        &mut vbpr::rng::rng_for(seed, vbpr::rng::stream::INIT, 0),
+        &d,
+    );
+    let conv = |e: &vbpr::model::Encoder, i: usize| {
+        e.convs[i]
+            .weight
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    for i in 0..4 {
+        assert_ne!(conv(&trained, i), conv(&fresh, i), "conv {i} did not train");
+    }
     let evals = vbpr::metrics::read_jsonl(&out.join("eval.jsonl")).unwrap();
     let updates: Vec<u64> = evals
         .iter()

@@ -61,6 +61,28 @@ fn bpr_loss_gradient_is_finite_at_zero_action() {
     assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
 }
 
+/// The sqrt(0) hazard sits on the prediction side: a predictor that outputs exactly zero (a
+/// fresh tanh head on zero features, or a dead ReLU layer) must get a finite gradient, not NaN.
+#[test]
+fn bpr_loss_gradient_is_finite_at_zero_prediction() {
+    let d = cpu().autodiff();
+    let pred = Tensor::<2>::zeros([2, 3], &d).require_grad();
+    let action = Tensor::<2>::from_data(
+        TensorData::new(vec![0.3f32, -0.2, 0.1, 1.0, 0.0, 0.0], [2, 3]),
+        &d,
+    );
+    let loss = bpr_loss(pred.clone(), action);
+    // ‖0 − â‖² = 1 per sample.
+    assert!((loss.clone().into_scalar::<f32>() - 1.0).abs() < 1e-6);
+    let g = pred
+        .grad(&loss.backward())
+        .unwrap()
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    assert!(g.iter().all(|v| v.is_finite()), "{g:?}");
+}
+
 #[test]
 fn effective_dimension_matches_numpy_svd() {
     let g = &fixtures().golden()["zeta"];

@@ -13,7 +13,10 @@ pub enum ReportFormat {
     Json,
 }
 
-/// Tables, aggregate statistics and learning curves of a sweep directory.
+/// Tables, aggregate statistics and figures of a sweep directory. Conventions: "±" in the
+/// tables is the population standard deviation over seeds (numpy's default, ddof = 0); the
+/// aggregate statistics count one score per run and eval mode (a seed evaluated on none,
+/// train and test gives three scores), as rliable does with tasks.
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct ReportCmd {
     pub sweep_dir: PathBuf,

@@ -9,9 +9,16 @@ use burn::tensor::Tensor;
 /// instead of NaN.
 pub const NORM_EPS: f32 = 1e-12;
 
-/// Row-wise L2 normalisation with a guard for zero norms.
+/// Row-wise L2 normalisation with a guard for zero norms: x / max(‖x‖, ε), computed as
+/// x / sqrt(max(‖x‖², ε²)) — the same values, but the clamp sits before the sqrt, so a zero
+/// row gets a zero gradient instead of sqrt′(0) · 0 = NaN.
 pub fn l2_normalize(x: Tensor<2>) -> Tensor<2> {
-    let norm = x.clone().square().sum_dim(1).sqrt().clamp_min(NORM_EPS);
+    let norm = x
+        .clone()
+        .square()
+        .sum_dim(1)
+        .clamp_min(NORM_EPS * NORM_EPS)
+        .sqrt();
     x.div(norm)
 }
 
