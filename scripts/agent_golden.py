@@ -87,6 +87,51 @@ def case(rng, trunk_dim):
     actor_cql = -qmin.mean()
     bc = ((a_hat - batch["action"]) ** 2).mean()
 
+    # Gradients by float64 central differences, with the maths' stop-gradients: the TD target y
+    # and lambda are held at their values (computed above); the critic is fixed in the actor loss.
+    def fd(f, arr, eps=1e-6):
+        g = np.zeros_like(arr)
+        for idx in np.ndindex(arr.shape):
+            old = arr[idx]
+            arr[idx] = old + eps
+            up = f()
+            arr[idx] = old - eps
+            down = f()
+            arr[idx] = old
+            g[idx] = (up - down) / (2 * eps)
+        return g
+
+    hh = h.copy()
+    def td_at():
+        c1, c2 = critic(crit, hh, batch["action"])
+        return ((c1 - y) ** 2).mean() + ((c2 - y) ** 2).mean()
+    def actor_at(lam_fixed):
+        a_s = sample(actor_mean(actor, h), noise["actor"])
+        s1, s2 = critic(crit, h, a_s)
+        m = np.minimum(s1, s2)
+        lam_used = lam if lam_fixed else ALPHA / np.abs(m).mean()
+        return -lam_used * m.mean() + ((a_s - batch["action"]) ** 2).mean()
+    def cql_at():
+        c1, c2 = critic(crit, h, batch["action"])
+        t = ((c1 - y) ** 2).mean() + ((c2 - y) ** 2).mean()
+        rr1, rr2 = critic(crit, h_rep, noise["random_actions"])
+        nn1, nn2 = critic(crit, h_rep, a_nxt)
+        cc1, cc2 = critic(crit, h_rep, a_curr)
+        return t + penalty(rr1, c1, nn1, cc1) + penalty(rr2, c2, nn2, cc2)
+    def bc_at():
+        a_s = sample(actor_mean(actor, hh), noise["actor"])
+        return ((a_s - batch["action"]) ** 2).mean()
+    gradients = dict(
+        critic_q1_w0=fd(td_at, crit["q1"][0]["w"]),
+        critic_features=fd(td_at, hh),
+        actor_policy_wlast=fd(lambda: actor_at(True), actor["policy"][-1]["w"]),
+        # The same with lambda differentiated: what a missing detach would give.
+        actor_policy_wlast_lambda_tracked=fd(lambda: actor_at(False), actor["policy"][-1]["w"]),
+        cql_q1_w0=fd(cql_at, crit["q1"][0]["w"]),
+        bc_features=fd(bc_at, hh),
+        bc_policy_w0=fd(bc_at, actor["policy"][0]["w"]),
+    )
+
     tolist = lambda d: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in d.items()}
     def layers(ls):
         return [tolist(l) for l in ls]
@@ -98,7 +143,7 @@ def case(rng, trunk_dim):
         dims=dict(batch=B, features=F, hidden=H, action=A, samples=K, trunk=trunk_dim),
         settings=dict(sigma=SIGMA, clip=CLIP, alpha=ALPHA, min_q_weight=MIN_Q_WEIGHT, temperature=TEMP),
         actor=heads_json(actor), critic=heads_json(crit), target=heads_json(target),
-        batch=tolist(batch), noise=tolist(noise),
+        batch=tolist(batch), noise=tolist(noise), gradients=tolist(gradients),
         expected=dict(drqbc_critic=float(td), drqbc_actor=float(actor_bc), drqbc_lambda=float(lam),
                       drqcql_critic=float(cql), drqcql_actor=float(actor_cql), bc_actor=float(bc),
                       q1_mean=float(q1.mean())),

@@ -676,3 +676,165 @@ fn release_layout_pretrains_the_convs_and_agents_follow_it() {
         "{err}"
     );
 }
+
+/// Gradients of every agent loss against float64 central differences of the numpy maths
+/// (scripts/agent_golden.py), with its stop-gradients: what reaches the critic's weights and —
+/// from scratch, through the features — the encoder; that the TD target is detached (no
+/// gradient to the next features, the target or the actor), that λ is detached (the golden
+/// with λ differentiated is told apart), that the actor's loss never reaches the features (the
+/// encoder) or the critic, and what BC sends to the features (BC trains its encoder).
+#[test]
+fn gradients_match_float64_finite_differences() {
+    let d = Device::flex().autodiff();
+    let grad_of = |p: &Param<Tensor<2>>, grads: &burn::tensor::Gradients| {
+        p.grad(grads)
+            .map(|g| g.into_data().try_to_vec::<f32>().unwrap())
+    };
+    let assert_grad = |got: Option<Vec<f32>>, want: &Value, what: &str| {
+        let got = got.unwrap_or_else(|| panic!("{what}: no gradient"));
+        let want = f32s(want);
+        assert_eq!(got.len(), want.len(), "{what}");
+        let scale = want.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert!(
+                (g - w).abs() <= 2e-3 * scale,
+                "{what}[{i}]: {g} vs finite differences {w}"
+            );
+        }
+    };
+    let none_or_zero = |g: Option<Vec<f32>>, what: &str| {
+        if let Some(g) = g {
+            assert!(g.iter().all(|v| *v == 0.0), "{what} gets a gradient: {g:?}");
+        }
+    };
+    for case in golden() {
+        let (a, c, t) = (
+            actor(&case["actor"], &d),
+            critic(&case["critic"], &d),
+            critic(&case["target"], &d),
+        );
+        let mut b = batch(&case["batch"], &d);
+        let features = Param::from_tensor(b.features.clone());
+        let next = Param::from_tensor(b.next_features.clone());
+        b.features = features.val();
+        b.next_features = next.val();
+        let s = &case["settings"];
+        let (sigma, clip, alpha) = (
+            s["sigma"].as_f64().unwrap(),
+            s["clip"].as_f64().unwrap(),
+            s["alpha"].as_f64().unwrap(),
+        );
+        let n = &case["noise"];
+        let g = &case["gradients"];
+        // DrQ+BC critic.
+        let td = drqbc::critic_loss(&c, &t, &a, &b, sigma, clip, matrix(&n["next"], &d));
+        let grads = td.loss.backward();
+        assert_grad(
+            grad_of(&c.q1.layers[0].weight, &grads),
+            &g["critic_q1_w0"],
+            "critic q1 W0",
+        );
+        assert_grad(
+            grad_of(&features, &grads),
+            &g["critic_features"],
+            "critic → features",
+        );
+        none_or_zero(grad_of(&next, &grads), "next features (TD target)");
+        none_or_zero(grad_of(&t.q1.layers[0].weight, &grads), "target critic");
+        none_or_zero(
+            grad_of(&a.policy.layers[0].weight, &grads),
+            "actor in the critic loss",
+        );
+        // DrQ+BC actor: λ detached, the features and the critic untouched.
+        let (loss, _) = drqbc::actor_loss(
+            &a,
+            &c,
+            b.features.clone(),
+            b.action.clone(),
+            sigma,
+            clip,
+            alpha,
+            matrix(&n["actor"], &d),
+        );
+        let grads = loss.backward();
+        let last = a.policy.layers.len() - 1;
+        let got = grad_of(&a.policy.layers[last].weight, &grads);
+        assert_grad(
+            got.clone(),
+            &g["actor_policy_wlast"],
+            "actor last W (λ detached)",
+        );
+        let tracked = f32s(&g["actor_policy_wlast_lambda_tracked"]);
+        assert!(
+            got.unwrap()
+                .iter()
+                .zip(&tracked)
+                .any(|(x, y)| (x - y).abs() > 1e-3),
+            "the golden cannot tell a tracked λ apart"
+        );
+        none_or_zero(
+            grad_of(&features, &grads),
+            "features in the actor loss (encoder)",
+        );
+        // DrQ+CQL critic.
+        let settings = CqlSettings {
+            min_q_weight: s["min_q_weight"].as_f64().unwrap(),
+            temperature: s["temperature"].as_f64().unwrap(),
+            num_samples: case["dims"]["samples"].as_u64().unwrap() as usize,
+        };
+        let noise = CqlNoise {
+            random_actions: matrix(&n["random_actions"], &d),
+            current: matrix(&n["current"], &d),
+            next: matrix(&n["next_cql"], &d),
+        };
+        let cql = drqcql::critic_loss(
+            &c,
+            &t,
+            &a,
+            &b,
+            sigma,
+            clip,
+            &settings,
+            matrix(&n["next"], &d),
+            noise,
+        );
+        let grads = cql.loss.backward();
+        assert_grad(
+            grad_of(&c.q1.layers[0].weight, &grads),
+            &g["cql_q1_w0"],
+            "CQL critic q1 W0",
+        );
+        none_or_zero(grad_of(&next, &grads), "next features (CQL TD target)");
+        // DrQ+CQL actor: never the features.
+        let grads = drqcql::actor_loss(
+            &a,
+            &c,
+            b.features.clone(),
+            sigma,
+            clip,
+            matrix(&n["actor"], &d),
+        )
+        .backward();
+        none_or_zero(grad_of(&features, &grads), "features in the CQL actor loss");
+        // BC: the actor's loss is what trains the encoder.
+        let grads = vbpr::agent::bc::actor_loss(
+            &a,
+            b.features.clone(),
+            b.action.clone(),
+            sigma,
+            clip,
+            matrix(&n["actor"], &d),
+        )
+        .backward();
+        assert_grad(
+            grad_of(&features, &grads),
+            &g["bc_features"],
+            "BC → features",
+        );
+        assert_grad(
+            grad_of(&a.policy.layers[0].weight, &grads),
+            &g["bc_policy_w0"],
+            "BC W0",
+        );
+    }
+}
