@@ -775,3 +775,114 @@ fn demo_quick_runs_every_stage_and_writes_its_summary() {
             )
     );
 }
+
+/// The subcommands no other test runs through the binary: synth (then inspect), bench,
+/// behaviour train, sweep with the real binary (pretraining, two agents, evaluation) and report
+/// on what it wrote — so a renamed flag or a broken command cannot land.
+#[test]
+fn remaining_subcommands_run_through_the_binary() {
+    let fx = fixtures();
+    let dir = temp_dir("subcommands");
+    let ok = |args: &[&str]| -> String {
+        let r = vbpr().args(args).output().unwrap();
+        assert!(
+            r.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&r.stderr)
+        );
+        String::from_utf8_lossy(&r.stdout).to_string()
+    };
+    let p = |q: &Path| q.to_string_lossy().to_string();
+    // synth → inspect.
+    let synth = dir.join("synth");
+    ok(&["synth", "--out", &p(&synth)]);
+    let shown = vbpr()
+        .args(["inspect", "--dataset", &p(&synth)])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&shown.stdout).to_string()
+        + &String::from_utf8_lossy(&shown.stderr);
+    assert!(
+        shown.status.success() && text.contains("transitions"),
+        "{text}"
+    );
+    // bench: one JSON line per measurement.
+    let out = ok(&[
+        "bench",
+        "--benches",
+        "batch",
+        "--batch-sizes",
+        "4",
+        "--warmup",
+        "0",
+        "--steps",
+        "1",
+        "--load-shards",
+        "0",
+    ]);
+    let line: serde_json::Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    assert_eq!(line["bench"], "batch");
+    assert!(line["updates_per_s"].as_f64().unwrap() > 0.0);
+    // behaviour train: one small ARS iteration, its returns and policy.
+    let ars_cfg = dir.join("ars.json");
+    std::fs::write(
+        &ars_cfg,
+        r#"{"directions": 2, "top": 1, "episode_steps": 10, "eval_every": 1, "eval_episodes": 1, "workers": 1}"#,
+    )
+    .unwrap();
+    let ars = dir.join("ars");
+    ok(&[
+        "behaviour",
+        "train",
+        "--task",
+        "cheetah_run",
+        "--budget",
+        "1",
+        "--config",
+        &p(&ars_cfg),
+        "--out",
+        &p(&ars),
+    ]);
+    assert_eq!(
+        vbpr::metrics::read_jsonl(&ars.join("returns.jsonl"))
+            .unwrap()
+            .len(),
+        1
+    );
+    assert!(ars.join("ars_policy.json").is_file());
+    // sweep with the real binary, then report on it.
+    let sweep_cfg = dir.join("sweep.json");
+    std::fs::write(
+        &sweep_cfg,
+        serde_json::json!({
+            "name": "tiny",
+            "datasets": ["cheetah_run_medium_expert"],
+            "data_dir": fx.data_dir(),
+            "methods": ["bc", "bpr+bc"],
+            "seeds": [0],
+            "eval_modes": ["none"],
+            "device": "cpu",
+            "pretrain": {"steps": 2, "batch_size": 4, "zeta_batch": 8},
+            "train": {"steps": 2, "batch_size": 4, "eval_every": 2, "eval_episodes": 1,
+                      "eval_max_steps": 3, "hidden_dim": 16, "zeta_batch": 8}
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let sweep = dir.join("sweep");
+    ok(&[
+        "sweep",
+        "--config",
+        &p(&sweep_cfg),
+        "--out",
+        &p(&sweep),
+        "--quiet",
+    ]);
+    let md = ok(&["report", &p(&sweep), "--format", "md"]);
+    assert!(md.contains("bc → bpr+bc"), "{md}");
+    assert!(sweep.join("report.md").is_file());
+    assert!(
+        md.contains("](figures/"),
+        "report.md embeds its figures: {md}"
+    );
+}
