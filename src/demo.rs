@@ -302,6 +302,7 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
         data_dir: Some(data),
         encoder: EncoderChoice::Pretrained(bpr_dir),
         freeze_all: Some(true),
+        cotrain: false,
         config: cfg,
         device: args.device,
         out: Some(agent_dir.clone()),

@@ -281,6 +281,7 @@ fn train_args(out: &Path, encoder: EncoderChoice, cfg: AgentConfig, resume: bool
         data_dir: Some(fx.data_dir()),
         encoder,
         freeze_all: Some(true),
+        cotrain: false,
         config: cfg,
         device: vbpr::device::DeviceChoice::Cpu,
         out: Some(out.to_path_buf()),
@@ -837,4 +838,135 @@ fn gradients_match_float64_finite_differences() {
             "BC W0",
         );
     }
+}
+
+/// Co-training (`vbpr train --cotrain bpr`): one agent update moves the encoder exactly as one
+/// BPR step alone would (same batch, same predictor init, same Adam) — the BPR gradient
+/// reaches it, the actor's and critic's do not — and the heads still learn.
+#[test]
+fn cotraining_trains_the_encoder_with_the_bpr_loss_only() {
+    use burn::optim::GradientsParams;
+    use vbpr::model::{Encoder, EncoderConfig, Predictor};
+    let d = Device::flex().autodiff();
+    let enc_cfg = EncoderConfig {
+        image_size: 20,
+        in_channels: 9,
+        conv_channels: 8,
+        feature_dim: 16,
+    };
+    let cfg = small(Algo::Drqbc, 1);
+    let mut rng = vbpr::rng::rng_for(3, vbpr::rng::stream::INIT, 0);
+    let encoder = Encoder::new(&enc_cfg, &mut rng, &d);
+    let heads = ReprKind::Cotrain.heads(&enc_cfg, &cfg, 3);
+    let mut agent = Agent::new(ReprKind::Cotrain, encoder.clone(), &heads, &cfg, &d);
+    let b = 4;
+    let px = |seed: u64| {
+        let vals: Vec<f32> = (0..b * 9 * 20 * 20)
+            .map(|i| ((i as u64 * 2654435761 + seed * 97) % 256) as f32)
+            .collect();
+        Tensor::<4>::from_data(TensorData::new(vals, [b, 9, 20, 20]), &d)
+    };
+    let (obs, next) = (px(1), px(2));
+    let action = Tensor::<2>::from_data(
+        TensorData::new(
+            vec![
+                0.5f32, -0.3, 0.2, 0.1, 0.9, -0.4, -0.7, 0.2, 0.6, 0.3, -0.1, 0.8,
+            ],
+            [b, 3],
+        ),
+        &d,
+    );
+    let batch = FeatureBatch {
+        features: agent.encoder.forward(obs.clone()),
+        next_features: agent.encoder.forward(next),
+        action: action.clone(),
+        reward: Tensor::<2>::ones([b, 1], &d),
+        discount: Tensor::<2>::ones([b, 1], &d).mul_scalar(0.97),
+    };
+    let critic_before = agent.critic.q1.layers[0].weight.val().into_data();
+    let stats = agent.update(
+        &batch,
+        0,
+        &mut vbpr::rng::rng_for(3, vbpr::rng::stream::TRAIN_STEP, 0),
+    );
+    assert!(stats.bpr_loss.is_some() && stats.critic_loss.is_some());
+    // The reference: one BPR step on the same encoder with the agent's predictor init.
+    let predictor = Predictor::new(
+        16,
+        256,
+        3,
+        &mut vbpr::rng::rng_for(cfg.seed, vbpr::rng::stream::INIT, 2),
+        &d,
+    );
+    let loss = vbpr::objective::bpr_loss(predictor.forward(encoder.forward(obs)), action);
+    let mut grads = loss.backward();
+    let g = GradientsParams::from_module(&mut grads, &encoder);
+    let reference = vbpr::optim::adam(cfg.adam_eps).step(cfg.lr, encoder, g);
+    let w = |e: &Encoder| -> Vec<f32> {
+        e.convs
+            .iter()
+            .flat_map(|c| c.weight.val().into_data().try_to_vec::<f32>().unwrap())
+            .chain(
+                e.trunk
+                    .weight
+                    .val()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap(),
+            )
+            .collect()
+    };
+    let (got, want) = (w(&agent.encoder), w(&reference));
+    let worst = got
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
+    assert!(
+        worst < 1e-6,
+        "encoder differs from a BPR-only step by {worst}"
+    );
+    assert_ne!(
+        agent.critic.q1.layers[0].weight.val().into_data(),
+        critic_before,
+        "the critic still trains"
+    );
+}
+
+/// `--cotrain bpr` end to end: the run records the representation, logs the BPR loss beside
+/// the agent's, checkpoints and resumes the predictor, and refuses a pretrained encoder.
+#[test]
+fn cotrain_run_logs_the_bpr_loss_and_resumes_exactly() {
+    let whole = temp_dir("cotrain-whole");
+    let cfg = small(Algo::Drqbc, 4);
+    let mut args = train_args(&whole, EncoderChoice::Scratch, cfg.clone(), false);
+    args.cotrain = true;
+    vbpr::train::train(args.clone()).unwrap();
+    let config: Value =
+        serde_json::from_str(&std::fs::read_to_string(whole.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["representation"], "cotrain");
+    let bpr = metric(&whole, "bpr_loss");
+    assert_eq!(bpr.len(), 4);
+    // Stopped at the checkpoint (update 2) and resumed: the same losses.
+    let cut = temp_dir("cotrain-cut");
+    let mut first = train_args(
+        &cut,
+        EncoderChoice::Scratch,
+        AgentConfig {
+            steps: 2,
+            ..cfg.clone()
+        },
+        false,
+    );
+    first.cotrain = true;
+    vbpr::train::train(first).unwrap();
+    let mut rest = train_args(&cut, EncoderChoice::Scratch, cfg, true);
+    rest.cotrain = true;
+    vbpr::train::train(rest).unwrap();
+    assert_eq!(metric(&cut, "bpr_loss"), bpr);
+    assert_eq!(metric(&cut, "critic_loss"), metric(&whole, "critic_loss"));
+    args.encoder = EncoderChoice::Pretrained(pretrained().to_path_buf());
+    args.out = Some(temp_dir("cotrain-pretrained"));
+    let err = vbpr::train::train(args).unwrap_err().to_string();
+    assert!(err.contains("--encoder scratch"), "{err}");
 }

@@ -12,7 +12,7 @@ use super::drqcql::{self, CqlNoise, CqlSettings};
 use super::networks::{detached_copy, normal_noise, polyak, uniform_noise, SigmaSchedule};
 use super::{bc, Actor, Algo, Critic, HeadsConfig};
 use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
-use crate::model::{Encoder, EncoderConfig};
+use crate::model::{Encoder, EncoderConfig, Predictor};
 use crate::rng::{rng_for, stream};
 use anyhow::Result;
 use burn::optim::{GradientsParams, ModuleOptimizer};
@@ -30,12 +30,16 @@ pub enum ReprKind {
     FrozenConv,
     /// A fresh encoder trained by the critic loss (V-D4RL's DrQ+BC).
     Scratch,
+    /// A fresh encoder trained by the BPR loss in the same update as the agent (the BPR
+    /// paper's co-training): the heads read its 256-d features detached, so neither the actor's
+    /// nor the critic's gradient reaches it.
+    Cotrain,
 }
 
 impl ReprKind {
     pub fn heads(self, enc: &EncoderConfig, cfg: &AgentConfig, action_dim: usize) -> HeadsConfig {
         let (input_dim, trunk_dim) = match self {
-            ReprKind::Frozen => (enc.feature_dim, None),
+            ReprKind::Frozen | ReprKind::Cotrain => (enc.feature_dim, None),
             _ => (enc.repr_dim(), Some(cfg.trunk_dim)),
         };
         HeadsConfig {
@@ -45,6 +49,7 @@ impl ReprKind {
             action_dim,
         }
     }
+    /// The encoder takes no gradient from the agent's losses.
     pub fn frozen(self) -> bool {
         self != ReprKind::Scratch
     }
@@ -56,6 +61,9 @@ pub fn features(encoder: &Encoder, kind: ReprKind, pixels: Tensor<4>) -> Tensor<
         ReprKind::Frozen => encoder.forward(pixels).detach(),
         ReprKind::FrozenConv => encoder.conv_features(pixels).detach(),
         ReprKind::Scratch => encoder.conv_features(pixels),
+        // Tracked: the agent's update trains the encoder on them with the BPR loss, and hands
+        // the heads a detached copy.
+        ReprKind::Cotrain => encoder.forward(pixels),
     }
 }
 
@@ -71,7 +79,7 @@ pub fn features_of_bytes(
     match kind {
         ReprKind::Frozen => encoder.features_of_bytes(bytes, shape, device),
         ReprKind::FrozenConv => encoder.conv_features_of_bytes(bytes, shape, device),
-        ReprKind::Scratch => features(
+        ReprKind::Scratch | ReprKind::Cotrain => features(
             encoder,
             kind,
             crate::data::tensors::pixels(bytes, shape, device),
@@ -86,6 +94,8 @@ pub struct UpdateStats {
     pub q_mean: Option<Tensor<1>>,
     pub lambda: Option<Tensor<1>>,
     pub sigma: f64,
+    /// Co-training: the BPR loss that trained the encoder in this update.
+    pub bpr_loss: Option<Tensor<1>>,
 }
 
 /// The action noise of one update, drawn on the CPU from the update's generator.
@@ -138,6 +148,8 @@ pub struct Agent {
     actor_opt: ModuleOptimizer,
     critic_opt: ModuleOptimizer,
     encoder_opt: ModuleOptimizer,
+    /// Co-training: BPR's action predictor on the encoder's features, and its optimizer.
+    cotrain: Option<(Predictor, ModuleOptimizer)>,
     device: Device,
 }
 
@@ -154,12 +166,17 @@ impl Agent {
         let actor = Actor::new(heads, &mut rng, device);
         let critic = Critic::new(heads, &mut rng, device);
         let target = detached_copy(&critic);
-        let encoder = if kind.frozen() {
+        let encoder = if kind.frozen() && kind != ReprKind::Cotrain {
             detached_copy(&encoder)
         } else {
             encoder
         };
         let adam = || crate::optim::adam(cfg.adam_eps);
+        let cotrain = (kind == ReprKind::Cotrain).then(|| {
+            let mut rng = rng_for(cfg.seed, stream::INIT, 2);
+            let p = Predictor::new(heads.input_dim, 256, heads.action_dim, &mut rng, device);
+            (p, adam())
+        });
         Agent {
             kind,
             algo: cfg.algo,
@@ -179,6 +196,7 @@ impl Agent {
             actor_opt: adam(),
             critic_opt: adam(),
             encoder_opt: adam(),
+            cotrain,
             device: device.clone(),
         }
     }
@@ -199,6 +217,7 @@ impl Agent {
                 q_mean: None,
                 lambda: None,
                 sigma,
+                bpr_loss: None,
             },
             Algo::Drqbc | Algo::Drqcql => {
                 let c = self.critic_loss(batch, sigma, noise.next, noise.cql);
@@ -209,6 +228,7 @@ impl Agent {
                     q_mean: Some(c.q1.mean()),
                     lambda,
                     sigma,
+                    bpr_loss: None,
                 }
             }
         }
@@ -301,6 +321,47 @@ impl Agent {
         let sigma = self.settings.sigma.at(step);
         let lr = self.settings.lr;
         let train_encoder = !self.kind.frozen();
+        // Co-training: one BPR step on the encoder (and its predictor) from this batch's
+        // tracked features, then the agent's update on a detached copy of them.
+        let (bpr_loss, detached);
+        let batch = if let Some((predictor, opt)) = self.cotrain.take() {
+            let loss = crate::objective::bpr_loss(
+                predictor.forward(batch.features.clone()),
+                batch.action.clone(),
+            );
+            let mut grads = loss.backward();
+            let g = GradientsParams::from_module(&mut grads, &self.encoder);
+            self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
+            let mut opt = opt;
+            let g = GradientsParams::from_module(&mut grads, &predictor);
+            let predictor = opt.step(lr, predictor, g);
+            self.cotrain = Some((predictor, opt));
+            bpr_loss = Some(loss.detach());
+            detached = FeatureBatch {
+                features: batch.features.clone().detach(),
+                next_features: batch.next_features.clone().detach(),
+                action: batch.action.clone(),
+                reward: batch.reward.clone(),
+                discount: batch.discount.clone(),
+            };
+            &detached
+        } else {
+            bpr_loss = None;
+            batch
+        };
+        let mut stats = self.update_heads(batch, sigma, lr, train_encoder, noise);
+        stats.bpr_loss = bpr_loss;
+        stats
+    }
+
+    fn update_heads(
+        &mut self,
+        batch: &FeatureBatch,
+        sigma: f64,
+        lr: f64,
+        train_encoder: bool,
+        noise: UpdateNoise,
+    ) -> UpdateStats {
         match self.algo {
             Algo::Bc => {
                 let loss = self.bc_loss(batch, sigma, noise.actor);
@@ -317,6 +378,7 @@ impl Agent {
                     q_mean: None,
                     lambda: None,
                     sigma,
+                    bpr_loss: None,
                 }
             }
             Algo::Drqbc | Algo::Drqcql => {
@@ -339,6 +401,7 @@ impl Agent {
                     q_mean: Some(c.q1.mean().detach()),
                     lambda,
                     sigma,
+                    bpr_loss: None,
                 }
             }
         }
@@ -362,9 +425,13 @@ impl Agent {
         save_module(&self.target, dir, "target")?;
         save_optim(&self.actor_opt, dir, "actor")?;
         save_optim(&self.critic_opt, dir, "critic")?;
-        if !self.kind.frozen() {
+        if !self.kind.frozen() || self.cotrain.is_some() {
             save_module(&self.encoder, dir, "encoder")?;
             save_optim(&self.encoder_opt, dir, "encoder")?;
+        }
+        if let Some((p, opt)) = &self.cotrain {
+            save_module(p, dir, "predictor")?;
+            save_optim(opt, dir, "predictor")?;
         }
         Ok(())
     }
@@ -375,9 +442,15 @@ impl Agent {
         self.target = detached_copy(&load_module(self.target, dir, "target")?);
         self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
         self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
-        if !self.kind.frozen() {
+        if !self.kind.frozen() || self.cotrain.is_some() {
             self.encoder = load_module(self.encoder, dir, "encoder")?;
             self.encoder_opt = load_optim(self.encoder_opt, dir, "encoder")?;
+        }
+        if let Some((p, opt)) = self.cotrain.take() {
+            self.cotrain = Some((
+                load_module(p, dir, "predictor")?,
+                load_optim(opt, dir, "predictor")?,
+            ));
         }
         Ok(self)
     }

@@ -258,6 +258,7 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     data: data(dataset),
                     encoder,
                     freeze: None,
+                    cotrain: None,
                     config: train_configs[&method.algo].clone(),
                     budget: cfg.budget,
                     steps: None,

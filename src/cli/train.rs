@@ -31,6 +31,10 @@ pub struct TrainCmd {
     /// pretrained in the paper's layout, conv for the release layout).
     #[arg(long, value_enum)]
     pub freeze: Option<Freeze>,
+    /// Co-train a fresh encoder with this objective in the same update as the agent (the BPR
+    /// paper's co-training; with --encoder scratch).
+    #[arg(long, value_enum)]
+    pub cotrain: Option<Cotrain>,
     /// JSON config overriding configs/<algo>.json's keys.
     #[arg(long)]
     pub config: Option<PathBuf>,
@@ -80,6 +84,7 @@ impl TrainCmd {
             data_dir: self.data.data_dir.clone(),
             encoder: self.encoder.clone(),
             freeze_all: self.freeze.map(|f| f == Freeze::All),
+            cotrain: self.cotrain.is_some(),
             config: self.config()?,
             device: self.run.device,
             out: self.run.out.clone(),
@@ -105,6 +110,9 @@ impl TrainCmd {
         ];
         v.extend(self.data.argv());
         v.extend(["--encoder".into(), self.encoder.to_string()]);
+        if let Some(Cotrain::Bpr) = self.cotrain {
+            v.extend(["--cotrain".into(), "bpr".into()]);
+        }
         if let Some(f) = self.freeze {
             v.extend([
                 "--freeze".into(),
@@ -154,4 +162,10 @@ fn print_summary(s: &TrainSummary) {
         println!("  eval {label:<24} return {m:.1} ± {sd:.1}");
     }
     println!("  results in {}", s.out_dir.display());
+}
+
+/// What `--cotrain` trains the encoder with.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Cotrain {
+    Bpr,
 }

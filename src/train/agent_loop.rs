@@ -64,6 +64,9 @@ pub struct TrainArgs {
     /// With a pretrained encoder: freeze all of it (true) or only its convolutions (false);
     /// `None` follows the layout it was pretrained in (paper: all, release: conv).
     pub freeze_all: Option<bool>,
+    /// Train a fresh encoder with the BPR loss in the same update as the agent (the BPR
+    /// paper's co-training); the agent's heads read its features detached.
+    pub cotrain: bool,
     pub config: AgentConfig,
     pub device: DeviceChoice,
     pub out: Option<PathBuf>,
@@ -89,6 +92,9 @@ struct Metrics {
     /// `zeta` (the paper's) and `srank` (Kumar et al.'s), on the lines that compute them.
     #[serde(flatten)]
     rank: Option<Rank>,
+    /// Co-training: the BPR loss of the update.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bpr_loss: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -338,6 +344,10 @@ impl Workspace {
         device: &Device,
     ) -> Result<(ReprKind, Encoder, EncoderConfig, Option<Layout>)> {
         Ok(match &args.encoder {
+            EncoderChoice::Pretrained(dir) if args.cotrain => bail!(
+                "{}: --cotrain bpr trains a fresh encoder alongside the agent; use --encoder scratch",
+                dir.display()
+            ),
             EncoderChoice::Pretrained(dir) => {
                 let (encoder, card) = super::pretrain::load_encoder(dir, device)?;
                 let enc_cfg = card.config;
@@ -373,7 +383,12 @@ impl Workspace {
                 };
                 let mut rng = rng_for(cfg.seed, stream::INIT, 0);
                 let encoder = Encoder::new(&enc_cfg, &mut rng, device);
-                (ReprKind::Scratch, encoder, enc_cfg, None)
+                let kind = if args.cotrain {
+                    ReprKind::Cotrain
+                } else {
+                    ReprKind::Scratch
+                };
+                (kind, encoder, enc_cfg, args.cotrain.then_some(Layout::Paper))
             }
         })
     }
@@ -462,6 +477,7 @@ impl Workspace {
             updates_per_s: self.window.take_rate(),
             elapsed_s: self.started.elapsed().as_secs_f64() - self.eval_s,
             rank,
+            bpr_loss: scalar(&stats.bpr_loss),
         })?;
         self.last_losses = (Some(actor_loss), critic_loss);
         if let Some(b) = &self.bar {
