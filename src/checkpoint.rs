@@ -57,7 +57,9 @@ pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<Option<Pat
             out.display()
         );
     }
-    if resume_from.is_none() && (latest(out).is_some() || out.join(log).exists()) {
+    // With --resume and no checkpoint (a run stopped before its first one), the files it left
+    // are replaced by the new run: the loops open their logs truncated to the resumed step (0).
+    if !resume && (latest(out).is_some() || out.join(log).exists()) {
         bail!(
             "{}: already holds a run; pass --resume to continue it or --out for a new one",
             out.display()

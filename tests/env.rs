@@ -886,3 +886,189 @@ fn remaining_subcommands_run_through_the_binary() {
         "report.md embeds its figures: {md}"
     );
 }
+
+/// Spawn `vbpr ARGS` in its own process group, wait until `ready()` holds, then SIGKILL the
+/// whole group (a crash, or Ctrl-C of a terminal) and return.
+fn kill_when(args: &[String], ready: impl Fn() -> bool) {
+    use std::os::unix::process::CommandExt;
+    let mut cmd = vbpr();
+    cmd.args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .process_group(0);
+    let mut child = cmd.spawn().unwrap();
+    let t = std::time::Instant::now();
+    while !ready() {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "{args:?} ended before it could be killed"
+        );
+        assert!(t.elapsed().as_secs() < 300, "{args:?}: never ready");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    // kill(2) directly: procps-ng 4.0's `kill -9 -PGID` signals the wrong group (seen here: it
+    // called kill(-2, SIGKILL) for `kill -9 -20568`).
+    // SAFETY: kill(2) on the child's own process group (it is the group's leader).
+    unsafe {
+        libc::kill(-(child.id() as i32), libc::SIGKILL);
+    }
+    let _ = child.wait();
+}
+
+fn lines(path: &Path) -> Vec<serde_json::Value> {
+    vbpr::metrics::read_jsonl(path).unwrap_or_default()
+}
+
+/// `behaviour train` killed between checkpoints resumes to the uninterrupted run's returns.
+#[test]
+fn behaviour_train_killed_mid_run_resumes_to_the_uninterrupted_result() {
+    let dir = temp_dir("ars-kill");
+    let cfg = dir.join("ars.json");
+    std::fs::write(
+        &cfg,
+        r#"{"directions": 2, "top": 1, "episode_steps": 20, "eval_every": 3, "eval_episodes": 1, "workers": 1}"#,
+    )
+    .unwrap();
+    let args = |out: &Path| -> Vec<String> {
+        [
+            "behaviour",
+            "train",
+            "--task",
+            "cheetah_run",
+            "--budget",
+            "9",
+            "--quiet",
+            "--config",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .chain([
+            cfg.to_string_lossy().to_string(),
+            "--out".into(),
+            out.to_string_lossy().to_string(),
+        ])
+        .collect()
+    };
+    let whole = dir.join("whole");
+    let r = vbpr().args(args(&whole)).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let cut = dir.join("cut");
+    // Past the checkpoint at iteration 3, before the one at 6.
+    kill_when(&args(&cut), || lines(&cut.join("returns.jsonl")).len() >= 4);
+    let mut resume = args(&cut);
+    resume.push("--resume".into());
+    let r = vbpr().args(&resume).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let strip = |run: &Path| -> Vec<String> {
+        lines(&run.join("returns.jsonl"))
+            .into_iter()
+            .map(|mut l| {
+                l.as_object_mut().unwrap().remove("wall_s");
+                l.to_string()
+            })
+            .collect()
+    };
+    assert_eq!(strip(&cut), strip(&whole));
+    assert_eq!(strip(&whole).len(), 9);
+}
+
+/// A sweep killed while one of its runs trains, then run again: finished runs are skipped, the
+/// interrupted one resumes, and every run's losses and returns equal an uninterrupted sweep's.
+#[test]
+fn sweep_killed_mid_run_resumes_to_the_uninterrupted_result() {
+    let fx = fixtures();
+    let dir = temp_dir("sweep-kill");
+    let cfg = dir.join("sweep.json");
+    std::fs::write(
+        &cfg,
+        serde_json::json!({
+            "name": "kill",
+            "datasets": ["cheetah_run_medium_expert"],
+            "data_dir": fx.data_dir(),
+            "methods": ["bc", "bpr+bc"],
+            "seeds": [0],
+            "eval_modes": ["none"],
+            "device": "cpu",
+            "pretrain": {"steps": 4, "batch_size": 4, "zeta_batch": 8, "checkpoint_every": 2, "log_every": 1},
+            "train": {"steps": 12, "batch_size": 4, "eval_every": 6, "eval_episodes": 1,
+                      "eval_max_steps": 3, "hidden_dim": 16, "zeta_batch": 8, "log_every": 1,
+                      "checkpoint_every": 4}
+        })
+        .to_string(),
+    )
+    .unwrap();
+    let args = |out: &Path| -> Vec<String> {
+        vec![
+            "sweep".into(),
+            "--config".into(),
+            cfg.to_string_lossy().to_string(),
+            "--out".into(),
+            out.to_string_lossy().to_string(),
+            "--quiet".into(),
+        ]
+    };
+    let whole = dir.join("whole");
+    let r = vbpr().args(args(&whole)).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let cut = dir.join("cut");
+    let runs = |root: &Path| -> Vec<std::path::PathBuf> {
+        let d = root.join("cheetah_run_medium_expert");
+        let mut v: Vec<_> = std::fs::read_dir(&d)
+            .map(|r| r.map(|e| e.unwrap().path()).collect())
+            .unwrap_or_default();
+        v.sort();
+        v
+    };
+    // Kill once some agent run is past its first checkpoint (update 4).
+    kill_when(&args(&cut), || {
+        runs(&cut).iter().any(|r| {
+            !r.file_name().unwrap().to_string_lossy().starts_with("bpr-")
+                && lines(&r.join("metrics.jsonl")).len() >= 5
+        })
+    });
+    let r = vbpr().args(args(&cut)).output().unwrap();
+    assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+    let losses = |run: &Path, key: &str| -> Vec<String> {
+        let (file, x) = if run
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .starts_with("bpr-")
+        {
+            ("metrics.jsonl", "step")
+        } else {
+            ("metrics.jsonl", "update")
+        };
+        lines(&run.join(file))
+            .iter()
+            .map(|l| format!("{} {}", l[x], l[key]))
+            .collect()
+    };
+    let (a, b) = (runs(&whole), runs(&cut));
+    assert_eq!(a.len(), 3, "{a:?}");
+    assert_eq!(
+        a.iter()
+            .map(|p| p.file_name().unwrap().to_owned())
+            .collect::<Vec<_>>(),
+        b.iter()
+            .map(|p| p.file_name().unwrap().to_owned())
+            .collect::<Vec<_>>()
+    );
+    for (w, c) in a.iter().zip(&b) {
+        let key = if w.file_name().unwrap().to_string_lossy().starts_with("bpr-") {
+            "loss_last"
+        } else {
+            "actor_loss"
+        };
+        assert_eq!(losses(c, key), losses(w, key), "{}", w.display());
+        let evals = |run: &Path| -> Vec<String> {
+            let mut v: Vec<String> = lines(&run.join("eval.jsonl"))
+                .iter()
+                .map(|l| format!("{} {} {}", l["update"], l["episode"], l["return"]))
+                .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(evals(c), evals(w), "{}", w.display());
+    }
+}
