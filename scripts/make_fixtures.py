@@ -334,6 +334,29 @@ def main(out):
     manifest["zero_actions"] = None
     bad("zero_norm_actions", "zero norm", zero_actions)
 
+    def npz_nan_reward(d):
+        p = os.path.join(d, "ep-10.npz")
+        r = np.zeros(10, np.float32); r[4] = np.nan
+        write_npz_episode(p, np.zeros((10, 64, 64, 3), np.uint8), np.ones((10, 6), np.float32),
+                          r, np.ones(10, np.float32))
+        return p
+    bad("npz_nan_reward", "non-finite", npz_nan_reward)
+
+    def mismatched_frames(d):
+        obs, act, rew, dis, st = good_arrays()
+        write_hdf5(os.path.join(d, "0.hdf5"), obs, act, rew, dis, st)
+        p = os.path.join(d, "1.hdf5")
+        write_hdf5(p, obs[:, :, :64, :64].copy(), act, rew, dis, st)
+        return p
+    bad("mismatched_frame_shapes", "differ from", mismatched_frames)
+
+    def short_episodes(d):
+        obs, act, rew, dis, st = random_episodes(np.random.RandomState(9), 3, 3, 84, 6)
+        p = os.path.join(d, "0.hdf5")
+        write_hdf5(p, obs, act, rew, dis, st)
+        return p
+    bad("episodes_shorter_than_nstep", "long enough for a 3-step sample", short_episodes)
+
     manifest["golden"] = golden(rng)
     with open(os.path.join(out, "manifest.json"), "w") as f:
         json.dump(manifest, f)

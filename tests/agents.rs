@@ -970,3 +970,99 @@ fn cotrain_run_logs_the_bpr_loss_and_resumes_exactly() {
     let err = vbpr::train::train(args).unwrap_err().to_string();
     assert!(err.contains("--encoder scratch"), "{err}");
 }
+
+/// Two more bad inputs, each one message naming the file: a corrupt checkpoint on resume, and a
+/// pretrained encoder whose input shape differs from the dataset's.
+#[test]
+fn corrupt_checkpoint_and_mismatched_encoder_are_clear_errors() {
+    let out = temp_dir("corrupt-ckpt");
+    let cfg = AgentConfig {
+        checkpoint_every: 1,
+        ..small(Algo::Bc, 2)
+    };
+    vbpr::train::train(train_args(&out, EncoderChoice::Scratch, cfg.clone(), false)).unwrap();
+    let state = vbpr::checkpoint::latest(&out).unwrap().join("state.json");
+    std::fs::write(&state, "{ not json").unwrap();
+    let err = format!(
+        "{:#}",
+        vbpr::train::train(train_args(
+            &out,
+            EncoderChoice::Scratch,
+            AgentConfig { steps: 3, ..cfg },
+            true
+        ))
+        .unwrap_err()
+    );
+    assert!(err.contains("state.json") && !err.contains('\n'), "{err}");
+    // An 84 px encoder on the 64 px npz dataset.
+    let fx = fixtures();
+    let mut args = train_args(
+        &temp_dir("mismatch"),
+        EncoderChoice::Pretrained(pretrained().to_path_buf()),
+        small(Algo::Drqbc, 1),
+        false,
+    );
+    args.dataset = fx.dataset("npz")["name"].as_str().unwrap().to_string();
+    args.task = Some("walker_walk".into());
+    let err = format!("{:#}", vbpr::train::train(args).unwrap_err());
+    assert!(
+        err.contains("encoder expects 84px") && err.contains(&pretrained().display().to_string()),
+        "{err}"
+    );
+}
+
+/// The feature cache at each episode's last valid sample (row = end − n): its next features
+/// are the stack ending at the episode's last row, exactly as computed on the fly.
+#[test]
+fn feature_cache_at_each_episodes_last_valid_sample() {
+    let fx = fixtures();
+    let spec = vbpr::data::resolve_dataset(
+        fx.dataset("learnable")["name"].as_str().unwrap(),
+        Some(&fx.data_dir()),
+    )
+    .unwrap();
+    let (store, _) =
+        vbpr::data::FrameStore::load(&spec.files, spec.format, Default::default()).unwrap();
+    let d = Device::flex().autodiff();
+    let (enc, _) = vbpr::train::pretrain::load_encoder(pretrained(), &d).unwrap();
+    let enc = enc.no_grad();
+    let cache = FeatureCache::build(&store, &enc, &d, true);
+    let n = store.options().nstep;
+    let last: Vec<usize> = store
+        .episodes()
+        .iter()
+        .map(|e| {
+            let row = e.start + e.len - n;
+            (0..store.len())
+                .find(|&k| store.sample_row(k) == row)
+                .unwrap()
+        })
+        .collect();
+    assert_eq!(last.len(), 6);
+    for &k in &last {
+        assert!(
+            !store.has_ahead(k, n + 1),
+            "sample {k} is its episode's last"
+        );
+    }
+    let source = |cache| FeatureSource {
+        encoder: &enc,
+        kind: ReprKind::Frozen,
+        cache,
+        next: true,
+    };
+    let cached = feature_batch(&store, &last, None, 4, &source(Some(&cache)), &d);
+    let fly = feature_batch(&store, &last, None, 4, &source(None), &d);
+    let v = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    let (a, b) = (v(cached.next_features), v(fly.next_features));
+    let worst = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0f32, f32::max);
+    assert!(
+        worst < 1e-5,
+        "next features at the last sample differ by {worst}"
+    );
+    assert_eq!(v(cached.reward), v(fly.reward));
+}

@@ -486,3 +486,60 @@ fn k_step_pairs_stay_inside_their_episode_hand_computed() {
         .sample_ids_ahead(&mut rng, 1, 5)
         .is_none());
 }
+
+/// n-step returns with non-unit discounts, by hand: reward = Σᵢ γⁱ (Π_{j<i} dⱼ) rᵢ and bootstrap
+/// discount γⁿ Π dⱼ, for n = 1 (V-D4RL's CQL) and n = 3 (DrQ+BC).
+#[test]
+fn nstep_returns_with_non_unit_discounts_hand_computed() {
+    let rows = 8;
+    let fb = 3 * 16 * 16;
+    let discounts = vec![1.0f32, 0.5, 1.0, 0.0, 1.0, 0.25, 1.0, 1.0];
+    let make = |nstep: usize| {
+        let shard = ShardRows {
+            path: PathBuf::from("discounts.hdf5"),
+            rows,
+            frame_shape: [3, 16, 16],
+            action_dim: 2,
+            actions: (0..rows).flat_map(|r| [r as f32, 0.0]).collect(),
+            rewards: (0..rows).map(|r| r as f32).collect(),
+            discounts: discounts.clone(),
+            segments: vbpr::data::shard::Segments {
+                episodes: vec![(0, rows)],
+                ..Default::default()
+            },
+        };
+        FrameStore::from_shards(
+            vec![shard],
+            vec![0u8; rows * fb],
+            StoreOptions {
+                frame_stack: 3,
+                nstep,
+                gamma: 0.9,
+            },
+        )
+        .unwrap()
+    };
+    let at = |store: &FrameStore, row: usize| {
+        let k = (0..store.len())
+            .find(|&k| store.sample_row(k) == row)
+            .unwrap();
+        store.sample_return(k)
+    };
+    let close = |(r, d): (f32, f32), (er, ed): (f32, f32)| {
+        assert!(
+            (r - er).abs() < 1e-6 && (d - ed).abs() < 1e-6,
+            "({r}, {d}) vs ({er}, {ed})"
+        );
+    };
+    let one = make(1);
+    close(at(&one, 1), (1.0, 0.9 * 0.5));
+    close(at(&one, 3), (3.0, 0.0)); // a terminal discount stops the bootstrap
+    let three = make(3);
+    // Row 1: r1 + γ d1 r2 + γ² d1 d2 r3; discount γ³ d1 d2 d3.
+    close(
+        at(&three, 1),
+        (1.0 + 0.9 * 0.5 * 2.0 + 0.81 * 0.5 * 3.0, 0.0),
+    );
+    // Row 4: r4 + γ d4 r5 + γ² d4 d5 r6 = 4 + 0.9·5 + 0.81·0.25·6; discount 0.729·0.25.
+    close(at(&three, 4), (4.0 + 4.5 + 0.81 * 0.25 * 6.0, 0.729 * 0.25));
+}
