@@ -126,18 +126,22 @@ fn train_distraction_is_fixed_test_changes_each_episode() {
         f
     };
     let clean = first_sky(1, "none");
-    // Same fixed distraction for two different episode seeds and two processes.
-    let t1 = first_sky(1, "train:easy:color+camera");
-    let t2 = first_sky(2, "train:easy:color+camera");
-    assert_eq!(t1, t2, "train:easy is one distraction for every episode");
-    assert_ne!(t1, clean, "train:easy differs from none");
-    // A new distraction each episode in test mode.
-    let s1 = first_sky(1, "test:easy:color+camera");
-    let s2 = first_sky(2, "test:easy:color+camera");
-    assert_ne!(s1, s2, "test:easy changes between episodes");
-    assert_ne!(s1, clean);
-    // Reproducible: the same episode seed gives the same test distraction.
-    assert_eq!(s1, first_sky(1, "test:easy:color+camera"));
+    for level in ["easy", "medium", "hard"] {
+        let train = format!("train:{level}:color+camera");
+        let test = format!("test:{level}:color+camera");
+        // Same fixed distraction for two different episode seeds and two processes.
+        let t1 = first_sky(1, &train);
+        let t2 = first_sky(2, &train);
+        assert_eq!(t1, t2, "{train} is one distraction for every episode");
+        assert_ne!(t1, clean, "{train} differs from none");
+        // A new distraction each episode in test mode.
+        let s1 = first_sky(1, &test);
+        let s2 = first_sky(2, &test);
+        assert_ne!(s1, s2, "{test} changes between episodes");
+        assert_ne!(s1, clean);
+        // Reproducible: the same episode seed gives the same test distraction.
+        assert_eq!(s1, first_sky(1, &test));
+    }
 }
 
 #[test]
