@@ -1076,3 +1076,37 @@ fn sweep_killed_mid_run_resumes_to_the_uninterrupted_result() {
         assert_eq!(evals(c), evals(w), "{}", w.display());
     }
 }
+
+/// Within an episode a distraction stays as drawn at reset (test mode draws per episode, not per
+/// step): with zero actions the sky region (it follows the camera, not the physics) barely moves
+/// over 5 steps, while two episodes' draws differ clearly — at medium and hard.
+#[test]
+fn distractions_are_static_within_an_episode() {
+    let mad = |a: &[u8], b: &[u8]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (*x as f64 - *y as f64).abs())
+            .sum::<f64>()
+            / a.len() as f64
+    };
+    for level in ["medium", "hard"] {
+        let d = format!("test:{level}:color+camera");
+        let episode = |seed: u64| -> (Vec<u8>, Vec<u8>) {
+            let mut s = EnvServer::spawn(&spec(seed, &d)).unwrap();
+            let first = sky(s.reset().unwrap().frame.as_ref().unwrap());
+            let mut last = first.clone();
+            for _ in 0..5 {
+                last = sky(s.step(&[0.0; 6]).unwrap().obs.frame.as_ref().unwrap());
+            }
+            s.close().unwrap();
+            (first, last)
+        };
+        let (a0, a5) = episode(1);
+        let (b0, _) = episode(2);
+        let (within, across) = (mad(&a0, &a5), mad(&a0, &b0));
+        assert!(
+            within * 5.0 < across,
+            "{d}: within an episode {within:.2}, between episodes {across:.2}"
+        );
+    }
+}
