@@ -324,7 +324,7 @@ impl Agent {
         // Co-training: one BPR step on the encoder (and its predictor) from this batch's
         // tracked features, then the agent's update on a detached copy of them.
         let (bpr_loss, detached);
-        let batch = if let Some((predictor, opt)) = self.cotrain.take() {
+        let batch = if let Some((predictor, mut opt)) = self.cotrain.take() {
             let loss = crate::objective::bpr_loss(
                 predictor.forward(batch.features.clone()),
                 batch.action.clone(),
@@ -332,7 +332,6 @@ impl Agent {
             let mut grads = loss.backward();
             let g = GradientsParams::from_module(&mut grads, &self.encoder);
             self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
-            let mut opt = opt;
             let g = GradientsParams::from_module(&mut grads, &predictor);
             let predictor = opt.step(lr, predictor, g);
             self.cotrain = Some((predictor, opt));

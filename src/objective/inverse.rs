@@ -2,15 +2,12 @@
 //! [φ(s_t), φ(s_{t+1})] predicts the action a_t that led from one to the other; the loss is
 //! the mean over the batch of ‖a_t − â_t‖₂ (the Euclidean norm, not its square).
 //!
-//! Choices where the pseudocode is silent: the MLP is 512 → 256 → 256 → |A| with ReLU and a
-//! tanh output (actions live in [−1, 1], as BPR's predictor), DrQ-v2's orthogonal init.
+//! Choices where the pseudocode is silent: the MLP is BPR's predictor shape on the pair,
+//! 512 → 256 → 256 → |A| with ReLU and a tanh output (actions live in [−1, 1]), DrQ-v2's
+//! orthogonal init.
 
-use crate::model::encoder::linear;
-use crate::model::linear::forward_rows;
-use crate::model::Encoder;
+use crate::model::{Encoder, Predictor};
 use burn::module::Module;
-use burn::nn::Linear;
-use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
 
@@ -28,7 +25,7 @@ pub fn inverse_loss(action: Tensor<2>, predicted: Tensor<2>) -> Tensor<1> {
 #[derive(Module, Debug)]
 pub struct InverseModel {
     pub encoder: Encoder,
-    pub layers: Vec<Linear>,
+    pub head: Predictor,
 }
 
 impl InverseModel {
@@ -42,11 +39,7 @@ impl InverseModel {
     ) -> Self {
         InverseModel {
             encoder,
-            layers: vec![
-                linear(2 * feature_dim, hidden, rng, device),
-                linear(hidden, hidden, rng, device),
-                linear(hidden, action_dim, rng, device),
-            ],
+            head: Predictor::new(2 * feature_dim, hidden, action_dim, rng, device),
         }
     }
 
@@ -56,13 +49,7 @@ impl InverseModel {
             vec![self.encoder.forward(obs), self.encoder.forward(next_obs)],
             1,
         );
-        let last = self.layers.len() - 1;
-        let mut x = z;
-        for (i, layer) in self.layers.iter().enumerate() {
-            x = forward_rows(layer, x);
-            x = if i < last { relu(x) } else { tanh(x) };
-        }
-        x
+        self.head.forward(z)
     }
 
     pub fn loss(&self, obs: Tensor<4>, next_obs: Tensor<4>, action: Tensor<2>) -> Tensor<1> {

@@ -5,6 +5,7 @@
 //! so a figure renders the same on a machine without system fonts.
 
 use anyhow::{anyhow, Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::Path;
@@ -107,6 +108,38 @@ fn ticks(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
     }
 }
 
+/// The chart type every figure here draws on: f64 × f64 on an RGB buffer.
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A legend entry's colour swatch.
+fn swatch(col: RGBColor) -> impl Fn((i32, i32)) -> Rectangle<(i32, i32)> {
+    move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled())
+}
+
+/// The legend box, at `position`.
+fn draw_legend<'a, 'b: 'a>(c: &mut Chart<'a, 'b>, position: SeriesLabelPosition) -> Result<()> {
+    c.configure_series_labels()
+        .position(position)
+        .label_font((FONT, 14))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()
+        .map_err(draw_err)
+}
+
+/// Tick labels of a categorical axis drawn at x = 0, 1, …: the category's name, blank between.
+fn category_labels(names: Vec<String>) -> impl Fn(&f64) -> String {
+    move |x: &f64| {
+        let k = x.round();
+        if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < names.len() {
+            names[k as usize].clone()
+        } else {
+            String::new()
+        }
+    }
+}
+
 /// One curve: x, the centre value and a band (lo, hi) around it (equal to the centre for none).
 #[derive(Clone, Debug)]
 pub struct Curve {
@@ -191,19 +224,13 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
         c.draw_series(LineSeries::new(line.clone(), col.stroke_width(2)))
             .map_err(draw_err)?
             .label(&curve.label)
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled()));
+            .legend(swatch(col));
         if marker {
             c.draw_series(line.iter().map(|&p| Circle::new(p, 3, col.filled())))
                 .map_err(draw_err)?;
         }
     }
-    c.configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.4))
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut c, SeriesLabelPosition::UpperLeft)?;
     Ok(())
 }
 
@@ -254,7 +281,7 @@ fn draw_bars(area: &DrawingArea<BitMapBackend, Shift>, chart: &BarChart) -> Resu
     let y1 = y1 + 0.15 * (y1 - y0);
     let groups = chart.groups.len().max(1);
     let n = chart.series.len().max(1) as f64;
-    let names = chart.groups.clone();
+    let labels = category_labels(chart.groups.clone());
     let mut c = ChartBuilder::on(area)
         .caption(&chart.title, (FONT, 20))
         .margin(12)
@@ -266,14 +293,7 @@ fn draw_bars(area: &DrawingArea<BitMapBackend, Shift>, chart: &BarChart) -> Resu
         .disable_x_mesh()
         .light_line_style(WHITE.mix(0.0))
         .x_labels(groups)
-        .x_label_formatter(&|x| {
-            let k = x.round();
-            if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < names.len() {
-                names[k as usize].clone()
-            } else {
-                String::new()
-            }
-        })
+        .x_label_formatter(&labels)
         .y_label_formatter(&ticks(y0, y1))
         .y_desc(&chart.y_label)
         .label_style((FONT, 14))
@@ -294,7 +314,7 @@ fn draw_bars(area: &DrawingArea<BitMapBackend, Shift>, chart: &BarChart) -> Resu
         }))
         .map_err(draw_err)?
         .label(label)
-        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled()));
+        .legend(swatch(col));
         // Error bars: a vertical line from value − error to value + error, with caps.
         let cap = 0.15 * width;
         for (g, (v, e)) in vals
@@ -317,13 +337,7 @@ fn draw_bars(area: &DrawingArea<BitMapBackend, Shift>, chart: &BarChart) -> Resu
             .map_err(draw_err)?;
         }
     }
-    c.configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FONT, 14))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK.mix(0.4))
-        .draw()
-        .map_err(draw_err)?;
+    draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
     Ok(())
 }
 
@@ -441,7 +455,7 @@ pub fn stacked_chart(path: &Path, chart: &StackedChart) -> Result<()> {
         let (_, y1) = padded(0.0, top.max(1e-6), true);
         let y1 = 1.2 * y1;
         let n = chart.bars.len().max(1);
-        let names: Vec<String> = chart.bars.iter().map(|b| b.0.clone()).collect();
+        let labels = category_labels(chart.bars.iter().map(|b| b.0.clone()).collect());
         let mut c = ChartBuilder::on(root)
             .caption(&chart.title, (FONT, 20))
             .margin(12)
@@ -453,14 +467,7 @@ pub fn stacked_chart(path: &Path, chart: &StackedChart) -> Result<()> {
             .disable_x_mesh()
             .light_line_style(WHITE.mix(0.0))
             .x_labels(n)
-            .x_label_formatter(&|x| {
-                let k = x.round();
-                if (x - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < names.len() {
-                    names[k as usize].clone()
-                } else {
-                    String::new()
-                }
-            })
+            .x_label_formatter(&labels)
             .y_label_formatter(&ticks(0.0, y1))
             .y_desc(&chart.y_label)
             .label_style((FONT, 14))
@@ -476,15 +483,9 @@ pub fn stacked_chart(path: &Path, chart: &StackedChart) -> Result<()> {
             }))
             .map_err(draw_err)?
             .label(label)
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], col.filled()));
+            .legend(swatch(col));
         }
-        c.configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font((FONT, 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(BLACK.mix(0.4))
-            .draw()
-            .map_err(draw_err)?;
+        draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
         Ok(())
     })
 }

@@ -214,20 +214,6 @@ pub fn bpr_batch(
     (obs, action)
 }
 
-/// One BPR update: the loss of the predicted action directions, backward, one Adam step over
-/// encoder and predictor. Returns the updated model and the loss.
-pub fn bpr_update(
-    model: BprModel,
-    optim: &mut ModuleOptimizer,
-    lr: f64,
-    obs: Tensor<4>,
-    action: Tensor<2>,
-) -> (BprModel, Tensor<1>) {
-    let loss = bpr_loss(model.forward(obs), action);
-    let grads = GradientsParams::from_grads(loss.backward(), &model);
-    (optim.step(lr, model, grads), loss.detach())
-}
-
 /// The network an objective trains: the shared encoder and the objective's own head. (One
 /// lives per run; the variants' size difference does not matter.)
 #[derive(Clone)]
@@ -318,7 +304,8 @@ impl PretrainModel {
         };
         match self {
             Self::Bpr(m) => {
-                let (m, l) = bpr_update(m, optim, cfg.lr, batch.obs, batch.action);
+                let loss = bpr_loss(m.forward(batch.obs), batch.action);
+                let (m, l) = step(m, loss, optim, cfg.lr);
                 (Self::Bpr(m), l)
             }
             Self::Inverse(m) => {
