@@ -45,6 +45,7 @@ pub enum Bench {
     PretrainDriml,
     PretrainCurl,
     PretrainInverse,
+    PretrainSgi,
 }
 
 impl Bench {
@@ -59,12 +60,13 @@ impl Bench {
     ];
 
     /// Every pretraining objective, BPR first (`vbpr bench --benches objectives`' set).
-    pub const OBJECTIVES: [Bench; 5] = [
+    pub const OBJECTIVES: [Bench; 6] = [
         Bench::Bpr,
         Bench::PretrainHomer,
         Bench::PretrainDriml,
         Bench::PretrainCurl,
         Bench::PretrainInverse,
+        Bench::PretrainSgi,
     ];
 
     /// The pretraining objective a bench times, if it is one.
@@ -75,6 +77,7 @@ impl Bench {
             Bench::PretrainDriml => Some(Objective::Driml),
             Bench::PretrainCurl => Some(Objective::Curl),
             Bench::PretrainInverse => Some(Objective::Inverse),
+            Bench::PretrainSgi => Some(Objective::Sgi),
             _ => None,
         }
     }
@@ -85,6 +88,7 @@ impl Bench {
             Bench::PretrainDriml => "pretrain_driml",
             Bench::PretrainCurl => "pretrain_curl",
             Bench::PretrainInverse => "pretrain_inverse",
+            Bench::PretrainSgi => "pretrain_sgi",
             Bench::Bpr => "bpr",
             Bench::DrqbcScratch => "drqbc_scratch",
             Bench::DrqbcFrozenShift => "drqbc_frozen_shift",
@@ -181,7 +185,8 @@ pub fn measure(
         | Bench::PretrainHomer
         | Bench::PretrainDriml
         | Bench::PretrainCurl
-        | Bench::PretrainInverse => {
+        | Bench::PretrainInverse
+        | Bench::PretrainSgi => {
             let cfg = PretrainConfig {
                 batch_size: batch,
                 objective: bench.objective().expect("a pretraining bench"),

@@ -11,12 +11,12 @@ use common::*;
 use serde_json::Value;
 use std::path::Path;
 use std::sync::OnceLock;
-use vbpr::agent::drqbc::FeatureBatch;
 use vbpr::agent::drqcql::{CqlNoise, CqlSettings};
-use vbpr::agent::networks::{polyak, SigmaSchedule, Trunk};
 use vbpr::agent::policy::load_policy;
-use vbpr::agent::{bc, drqbc, drqcql, Actor, Algo, Critic, HeadsConfig};
+use vbpr::agent::{bc, drqcql, Actor, Algo, Critic, HeadsConfig};
 use vbpr::agent::{features, Agent, AgentConfig, ReprKind};
+use vbpr::model::heads::{polyak, SigmaSchedule, Trunk};
+use vbpr::objective::td3bc::{self, FeatureBatch};
 use vbpr::train::features::{feature_batch, FeatureCache, FeatureSource};
 use vbpr::train::{self as agent_loop, EncoderChoice, TrainArgs};
 
@@ -88,10 +88,10 @@ fn losses_match_numpy_golden_values() {
         );
         let n = &case["noise"];
         let e = &case["expected"];
-        let td = drqbc::critic_loss(&c, &t, &a, &b, sigma, clip, matrix(&n["next"], &d));
+        let td = td3bc::critic_loss(&c, &t, &a, &b, sigma, clip, matrix(&n["next"], &d));
         close(td.loss, &e["drqbc_critic"], "DrQ+BC critic");
         close(td.q1.mean(), &e["q1_mean"], "Q1 mean");
-        let (loss, lambda) = drqbc::actor_loss(
+        let (loss, lambda) = td3bc::actor_loss(
             &a,
             &c,
             b.features.clone(),
@@ -557,7 +557,7 @@ fn min_pair_sends_the_gradient_to_the_smaller_q() {
 #[test]
 fn every_head_parameter_is_trained_by_its_loss() {
     use burn::module::ModuleVisitor;
-    use vbpr::agent::networks::detached_copy;
+    use vbpr::model::heads::detached_copy;
     let d = Device::flex().autodiff();
     let heads = HeadsConfig {
         input_dim: 12,
@@ -728,7 +728,7 @@ fn gradients_match_float64_finite_differences() {
         let n = &case["noise"];
         let g = &case["gradients"];
         // DrQ+BC critic.
-        let td = drqbc::critic_loss(&c, &t, &a, &b, sigma, clip, matrix(&n["next"], &d));
+        let td = td3bc::critic_loss(&c, &t, &a, &b, sigma, clip, matrix(&n["next"], &d));
         let grads = td.loss.backward();
         assert_grad(
             grad_of(&c.q1.layers[0].weight, &grads),
@@ -747,7 +747,7 @@ fn gradients_match_float64_finite_differences() {
             "actor in the critic loss",
         );
         // DrQ+BC actor: λ detached, the features and the critic untouched.
-        let (loss, _) = drqbc::actor_loss(
+        let (loss, _) = td3bc::actor_loss(
             &a,
             &c,
             b.features.clone(),

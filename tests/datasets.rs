@@ -481,6 +481,18 @@ fn k_step_pairs_stay_inside_their_episode_hand_computed() {
     assert_eq!(firsts(&batch.obs), vec![0, 1, 2, 8, 8, 8]);
     assert_eq!(firsts(&batch.next_obs), vec![5, 6, 7, 11, 12, 13]);
     assert_eq!(batch.action, vec![3.0, -3.0, 9.0, -9.0]);
+    // SGI's goals: up to `steps_left` ahead, which ends at the episode's last frame — row 3 of
+    // the first episode has 5 steps left, row 9 (the second's first sample) 7.
+    let lefts: Vec<usize> = (0..store.len()).map(|k| store.steps_left(k)).collect();
+    let by_row: Vec<usize> = (0..store.len())
+        .map(|k| {
+            let row = store.sample_row(k);
+            8 * (row / 8 + 1) - row
+        })
+        .collect();
+    assert_eq!(lefts, by_row);
+    let goals = store.obs_ahead(&[k3, k9], &[5, 7], None, 4);
+    assert_eq!(firsts(&goals), vec![5, 6, 7, 13, 14, 15]);
     // Episodes too short for the pair: none.
     assert!(numbered_store(&[4, 4], 1)
         .sample_ids_ahead(&mut rng, 1, 5)

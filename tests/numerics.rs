@@ -211,6 +211,80 @@ fn baseline_objective_losses_match_numpy() {
     assert!((uniform - 6f64.ln()).abs() < 1e-5, "{uniform}");
 }
 
+/// SGI's encoder loss against numpy (scripts/sgi_golden.py): the forward and inverse errors,
+/// the potential-based goal reward and the goal-conditioned twin critic's TD loss.
+#[test]
+fn sgi_loss_matches_numpy() {
+    use vbpr::model::heads::{Actor, Critic};
+    use vbpr::model::{Encoder, EncoderConfig, Predictor};
+    use vbpr::objective::contrastive::{Film, Residual};
+    use vbpr::objective::sgi::{goal_reward, GoalConditioner, SgiModel};
+    let d = cpu();
+    let enc = EncoderConfig {
+        image_size: 16,
+        in_channels: 9,
+        conv_channels: 4,
+        feature_dim: 6,
+    };
+    let mut rng = vbpr::rng::rng_for(0, vbpr::rng::stream::INIT, 0);
+    let scalar = |t: Tensor<1>| t.into_scalar::<f32>() as f64;
+    let heads = |v: &serde_json::Value| Critic {
+        trunk: None,
+        q1: mlp(&v["q1"], &d),
+        q2: mlp(&v["q2"], &d),
+    };
+    for case in golden_cases("sgi_golden.py") {
+        let gc = &case["goal_conditioner"];
+        let encoder = Encoder::new(&enc, &mut rng, &d);
+        let model = SgiModel {
+            target_encoder: encoder.clone(),
+            encoder,
+            forward_net: mlp(&case["forward_net"], &d),
+            prediction: mlp(&case["prediction"], &d),
+            inverse: Predictor {
+                layers: mlp(&case["inverse"], &d).layers,
+            },
+            goal: GoalConditioner {
+                film: Film {
+                    scale: linear(&gc["film"]["scale"], &d),
+                    shift: linear(&gc["film"]["shift"], &d),
+                },
+                residual: Residual {
+                    inner: linear(&gc["residual"]["inner"], &d),
+                    outer: linear(&gc["residual"]["outer"], &d),
+                },
+            },
+            critic: heads(&case["critic"]),
+            critic_target: heads(&case["target"]),
+            actor: Actor {
+                trunk: None,
+                policy: mlp(&case["actor"], &d),
+            },
+        };
+        let m = |k: &str| matrix(&case[k], &d);
+        let e = &case["expected"];
+        let reward = goal_reward(m("z"), m("z_next"), m("goal"));
+        let reward: Vec<f32> = reward.into_data().try_to_vec().unwrap();
+        let want = f32s(&e["reward"]);
+        for (g, w) in reward.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-5, "reward {g} vs numpy {w}");
+        }
+        let loss = model.loss_on_features(m("z"), m("z_next"), m("goal"), m("action"), m("noise"));
+        for (got, key) in [
+            (loss.forward, "forward"),
+            (loss.backward, "backward"),
+            (loss.td, "td"),
+            (loss.total, "total"),
+        ] {
+            let (got, want) = (scalar(got), e[key].as_f64().unwrap());
+            assert!(
+                (got - want).abs() < 1e-4 * want.abs().max(1.0),
+                "SGI {key}: {got} vs numpy {want}"
+            );
+        }
+    }
+}
+
 #[test]
 fn random_shift_matches_numpy_pad_and_crop() {
     let g = &fixtures().golden()["shift"];

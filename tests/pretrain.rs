@@ -199,6 +199,7 @@ fn every_objective_pretrains_the_shared_encoder_and_resumes_exactly() {
         Objective::Curl,
         Objective::Homer,
         Objective::Driml,
+        Objective::Sgi,
     ] {
         let name = objective.name();
         let cfg = BprConfig {

@@ -7,12 +7,12 @@
 //! the same update on any backend.
 
 use super::config::AgentConfig;
-use super::drqbc::{self, CriticLoss, FeatureBatch};
 use super::drqcql::{self, CqlNoise, CqlSettings};
-use super::networks::{detached_copy, normal_noise, polyak, uniform_noise, SigmaSchedule};
 use super::{bc, Actor, Algo, Critic, HeadsConfig};
 use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
+use crate::model::heads::{detached_copy, normal_noise, polyak, uniform_noise, SigmaSchedule};
 use crate::model::{Encoder, EncoderConfig, Predictor};
+use crate::objective::td3bc::{self, CriticLoss, FeatureBatch};
 use crate::rng::{rng_for, stream};
 use anyhow::Result;
 use burn::optim::{GradientsParams, ModuleOptimizer};
@@ -268,7 +268,7 @@ impl Agent {
                 next,
                 noise,
             ),
-            _ => drqbc::critic_loss(&self.critic, &self.target, &actor, batch, sigma, clip, next),
+            _ => td3bc::critic_loss(&self.critic, &self.target, &actor, batch, sigma, clip, next),
         }
     }
 
@@ -295,7 +295,7 @@ impl Agent {
                 None,
             ),
             _ => {
-                let (loss, lambda) = drqbc::actor_loss(
+                let (loss, lambda) = td3bc::actor_loss(
                     &self.actor,
                     &critic,
                     batch.features.clone(),
@@ -413,7 +413,10 @@ impl Agent {
             Algo::Bc => self
                 .actor
                 .policy
-                .penultimate(super::networks::apply_trunk(&self.actor.trunk, features)),
+                .penultimate(crate::model::heads::apply_trunk(
+                    &self.actor.trunk,
+                    features,
+                )),
             _ => self.critic.penultimate(features, action),
         }
     }

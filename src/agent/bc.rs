@@ -1,6 +1,6 @@
 //! BC — the actor alone, on MSE(â, a_data) with â a truncated-normal sample (V-D4RL's BC agent).
 
-use super::networks::{mse, sample_action, Actor};
+use crate::model::heads::{mse, sample_action, Actor};
 use burn::tensor::Tensor;
 
 pub fn actor_loss(

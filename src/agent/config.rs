@@ -2,8 +2,8 @@
 //! `tests/agents.rs::shipped_configs_parse_and_match_v_d4rl`), a `--config` file overrides keys.
 
 use super::drqcql::CqlSettings;
-use super::networks::SigmaSchedule;
 use super::Algo;
+use crate::model::heads::SigmaSchedule;
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;

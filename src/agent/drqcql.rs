@@ -6,8 +6,8 @@
 //! [−1, 1], policy actions are truncated-normal samples without gradient, and every action is
 //! scored at the current features h. Actor: −mean(min(Q1, Q2)(h, â)), no BC term.
 
-use super::drqbc::{critic_loss as td_loss, CriticLoss, FeatureBatch};
-use super::networks::{sample_action, Actor, Critic};
+use crate::model::heads::{sample_action, Actor, Critic};
+use crate::objective::td3bc::{critic_loss as td_loss, CriticLoss, FeatureBatch};
 use burn::tensor::Tensor;
 
 /// The CQL settings.

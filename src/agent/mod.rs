@@ -1,6 +1,8 @@
 //! Offline RL agents on encoder features: DrQ+BC (TD3+BC with DrQ augmentation), DrQ+CQL and
-//! BC, as V-D4RL runs them. `networks` holds the actor and critic they share; each algorithm's
-//! losses are in its own file; `agent` binds networks, optimizers and settings into one update;
+//! BC, as V-D4RL runs them. The actor and critic they share are `model::heads`; DrQ+BC's
+//! TD3+BC losses are `objective::td3bc` (SGI's goal-conditioned RL trains with them too), the
+//! other algorithms' losses are in their own files; `agent` binds networks, optimizers and
+//! settings into one update;
 //! `policy` is a trained agent acting in the environment.
 
 // `agent/agent.rs` is the agent itself (drqv2.py's role), beside its losses.
@@ -8,14 +10,12 @@
 pub mod agent;
 pub mod bc;
 pub mod config;
-pub mod drqbc;
 pub mod drqcql;
-pub mod networks;
 pub mod policy;
 
+pub use crate::model::heads::{Actor, Critic, HeadsConfig};
 pub use agent::{features, features_of_bytes, Agent, ReprKind, UpdateNoise, UpdateStats};
 pub use config::AgentConfig;
-pub use networks::{Actor, Critic, HeadsConfig};
 
 /// Which agent to train.
 #[derive(

@@ -21,12 +21,12 @@
 
 use super::mlp::{DenseLayer, MlpPolicyFile};
 use super::{evaluate, state_only, ReturnsLine};
-use crate::agent::networks::{detached_copy, mse, normal_noise, polyak, Mlp};
 use crate::checkpoint;
 use crate::data::tensors::{matrix, to_vec};
 use crate::device::{select_device, DeviceChoice};
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
+use crate::model::heads::{detached_copy, mse, normal_noise, polyak, Mlp};
 use crate::model::init::fan_in_uniform_linear;
 use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};

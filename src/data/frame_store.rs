@@ -467,9 +467,7 @@ impl FrameStore {
 
     /// Whether sample `k`'s observation `ahead` steps later is still in its episode.
     pub fn has_ahead(&self, k: usize, ahead: usize) -> bool {
-        let (row, e) = self.samples[k];
-        let ep = &self.episodes[e];
-        row + ahead <= ep.start + ep.len
+        ahead <= self.steps_left(k)
     }
 
     /// Draw `batch` samples uniformly among those whose observation `ahead` steps later is in
@@ -507,19 +505,42 @@ impl FrameStore {
         pad: usize,
     ) -> Batch {
         let mut batch = self.batch(ids, shifts, pad, Frames::Obs);
+        batch.next_obs = self.obs_ahead(ids, &vec![ahead; ids.len()], shifts.map(|(_, b)| b), pad);
+        batch
+    }
+
+    /// How many steps after sample `k`'s observation its episode still has an observation
+    /// (the last one is the episode's final next observation).
+    pub fn steps_left(&self, k: usize) -> usize {
+        let (row, e) = self.samples[k];
+        let ep = &self.episodes[e];
+        ep.start + ep.len - row
+    }
+
+    /// The stacked observations `ahead[j]` steps after sample `ids[j]`'s, each in the sample's
+    /// episode (`ahead[j]` ≤ `steps_left(ids[j])`), shifted by `shifts[j]` (or not at all).
+    pub fn obs_ahead(
+        &self,
+        ids: &[usize],
+        ahead: &[usize],
+        shifts: Option<&[Shift]>,
+        pad: usize,
+    ) -> Vec<u8> {
         let obs_bytes = self.frame_bytes() * self.options.frame_stack;
         let none = Shift::identity(pad);
-        let mut next = vec![0u8; ids.len() * obs_bytes];
-        next.par_chunks_mut(obs_bytes)
+        let mut out = vec![0u8; ids.len() * obs_bytes];
+        out.par_chunks_mut(obs_bytes)
             .enumerate()
             .for_each(|(j, out)| {
                 let (row, e) = self.samples[ids[j]];
-                debug_assert!(self.has_ahead(ids[j], ahead));
-                let rows = self.stack_rows(row + ahead, &self.episodes[e]);
-                self.write_stack(&rows, shifts.map_or(none, |(_, b)| b[j]), pad, out);
+                assert!(
+                    ahead[j] <= self.steps_left(ids[j]),
+                    "an observation past its episode's end"
+                );
+                let rows = self.stack_rows(row + ahead[j], &self.episodes[e]);
+                self.write_stack(&rows, shifts.map_or(none, |s| s[j]), pad, out);
             });
-        batch.next_obs = next;
-        batch
+        out
     }
 
     /// Sample rows whose action vector has (near) zero norm: the BPR target `a/‖a‖` is

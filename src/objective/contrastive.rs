@@ -22,13 +22,54 @@ pub fn infonce_loss(u_t: Tensor<2>, u_tk: Tensor<2>, temperature: f64) -> Tensor
     diagonal_nll(u_t.matmul(u_tk.transpose()).div_scalar(temperature))
 }
 
+/// FiLM: γ(c) ⊙ x + β(c), with γ(c) = 1 + W_γ c and β(c) = W_β c (so it starts near the
+/// identity in x). HOMER/DRIML condition on the action, SGI's goal conditioner on the goal.
+#[derive(Module, Debug)]
+pub struct Film {
+    pub scale: Linear,
+    pub shift: Linear,
+}
+
+impl Film {
+    pub fn new(cond_dim: usize, dim: usize, rng: &mut impl Rng, device: &Device) -> Self {
+        Film {
+            scale: linear(cond_dim, dim, rng, device),
+            shift: linear(cond_dim, dim, rng, device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>, cond: Tensor<2>) -> Tensor<2> {
+        let gamma = forward_rows(&self.scale, cond.clone()).add_scalar(1.0);
+        gamma * x + forward_rows(&self.shift, cond)
+    }
+}
+
+/// The residual block x + W₂ relu(W₁ x).
+#[derive(Module, Debug)]
+pub struct Residual {
+    pub inner: Linear,
+    pub outer: Linear,
+}
+
+impl Residual {
+    pub fn new(dim: usize, rng: &mut impl Rng, device: &Device) -> Self {
+        Residual {
+            inner: linear(dim, dim, rng, device),
+            outer: linear(dim, dim, rng, device),
+        }
+    }
+
+    pub fn forward(&self, x: Tensor<2>) -> Tensor<2> {
+        let h = relu(forward_rows(&self.inner, x.clone()));
+        x + forward_rows(&self.outer, h)
+    }
+}
+
 #[derive(Module, Debug)]
 pub struct ContrastModel {
     pub encoder: Encoder,
-    pub film_scale: Linear,
-    pub film_shift: Linear,
-    pub res_in: Linear,
-    pub res_out: Linear,
+    pub film: Film,
+    pub residual: Residual,
 }
 
 impl ContrastModel {
@@ -41,16 +82,9 @@ impl ContrastModel {
     ) -> Self {
         ContrastModel {
             encoder,
-            film_scale: linear(action_dim, feature_dim, rng, device),
-            film_shift: linear(action_dim, feature_dim, rng, device),
-            res_in: linear(feature_dim, feature_dim, rng, device),
-            res_out: linear(feature_dim, feature_dim, rng, device),
+            film: Film::new(action_dim, feature_dim, rng, device),
+            residual: Residual::new(feature_dim, rng, device),
         }
-    }
-
-    fn residual(&self, x: Tensor<2>) -> Tensor<2> {
-        let h = relu(forward_rows(&self.res_in, x.clone()));
-        x + forward_rows(&self.res_out, h)
     }
 
     /// (u_t, u_{t+k}).
@@ -62,9 +96,10 @@ impl ContrastModel {
     ) -> (Tensor<2>, Tensor<2>) {
         let z_t = self.encoder.forward(obs);
         let z_k = self.encoder.forward(obs_ahead);
-        let gamma = forward_rows(&self.film_scale, action.clone()).add_scalar(1.0);
-        let beta = forward_rows(&self.film_shift, action);
-        (self.residual(gamma * z_t + beta), self.residual(z_k))
+        (
+            self.residual.forward(self.film.forward(z_t, action)),
+            self.residual.forward(z_k),
+        )
     }
 
     pub fn loss(

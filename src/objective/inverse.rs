@@ -13,13 +13,13 @@ use rand::Rng;
 
 /// mean over the batch of ‖a − â‖₂.
 pub fn inverse_loss(action: Tensor<2>, predicted: Tensor<2>) -> Tensor<1> {
+    mean_distance(action, predicted)
+}
+
+/// mean over rows of ‖x − y‖₂ (SGI's forward and backward errors have this form too).
+pub fn mean_distance(x: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
     // A tiny floor inside the sqrt keeps the gradient finite at a perfect prediction.
-    (action - predicted)
-        .square()
-        .sum_dim(1)
-        .add_scalar(1e-12)
-        .sqrt()
-        .mean()
+    (x - y).square().sum_dim(1).add_scalar(1e-12).sqrt().mean()
 }
 
 #[derive(Module, Debug)]

@@ -1,13 +1,16 @@
 //! Training objectives and representation diagnostics. BPR (`bpr.rs`) and, to compare as the
 //! BPR paper does (its Figure 4), the baselines it pretrains the same encoder with: the
-//! time-contrastive HOMER (k = 1) and DRIML (k = 5) (`contrastive.rs`), CURL (`curl.rs`) and an
-//! inverse model (`inverse.rs`).
+//! time-contrastive HOMER (k = 1) and DRIML (k = 5) (`contrastive.rs`), CURL (`curl.rs`), an
+//! inverse model (`inverse.rs`) and SGI (`sgi.rs`, whose goal-conditioned RL trains with
+//! TD3+BC's losses, `td3bc.rs`, which DrQ+BC's agent uses too).
 
 pub mod bpr;
 pub mod contrastive;
 pub mod curl;
 pub mod effective_dim;
 pub mod inverse;
+pub mod sgi;
+pub mod td3bc;
 
 pub use bpr::bpr_loss;
 pub use effective_dim::{effective_dimension, paper_zeta, rank, singular_values, Rank};
@@ -29,6 +32,8 @@ pub enum Objective {
     Curl,
     /// Inverse model: predict a_t from (s_t, s_{t+1}).
     Inverse,
+    /// SGI: self-prediction + inverse model + goal-conditioned RL (TD3 twin critic, TD3+BC actor).
+    Sgi,
 }
 
 impl Objective {
@@ -39,6 +44,7 @@ impl Objective {
             Objective::Homer => "homer",
             Objective::Curl => "curl",
             Objective::Inverse => "inverse",
+            Objective::Sgi => "sgi",
         }
     }
 
@@ -46,7 +52,7 @@ impl Objective {
     /// pair two time steps of an episode.
     pub fn ahead(self) -> Option<usize> {
         match self {
-            Objective::Homer | Objective::Inverse => Some(1),
+            Objective::Homer | Objective::Inverse | Objective::Sgi => Some(1),
             Objective::Driml => Some(5),
             Objective::Bpr | Objective::Curl => None,
         }

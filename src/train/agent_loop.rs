@@ -8,7 +8,6 @@
 //! and no augmentation every observation is encoded once and the heads train on cached features.
 
 use super::features::{feature_batch, FeatureCache, FeatureSource};
-use crate::agent::drqbc::FeatureBatch;
 use crate::agent::policy::{save_policy, PolicyCard};
 use crate::agent::{Agent, AgentConfig, Algo, ReprKind};
 use crate::checkpoint;
@@ -20,6 +19,7 @@ use crate::eval::eval::{run_eval, EpisodeResult, EvalArgs};
 use crate::eval::policy_spec::PolicySpec;
 use crate::metrics::JsonlWriter;
 use crate::model::{Encoder, EncoderConfig, Layout};
+use crate::objective::td3bc::FeatureBatch;
 use crate::objective::{rank, Rank};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};

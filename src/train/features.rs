@@ -2,10 +2,10 @@
 //! cache of frozen features when there is no augmentation (every observation encoded once), or by
 //! encoding the (augmented) pixels of the batch.
 
-use crate::agent::drqbc::FeatureBatch;
 use crate::agent::{features_of_bytes, ReprKind};
 use crate::data::{tensors, FrameStore, Frames, Shift};
 use crate::model::Encoder;
+use crate::objective::td3bc::FeatureBatch;
 use burn::tensor::{Device, Tensor};
 
 /// Frozen 256-d features of every observation in the store, computed once: entry `r` is the

@@ -11,10 +11,12 @@ use crate::config::write_json;
 use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
+use crate::model::heads::normal_noise;
 use crate::model::{BprModel, Encoder, EncoderConfig, Layout};
 use crate::objective::contrastive::ContrastModel;
 use crate::objective::curl::CurlModel;
 use crate::objective::inverse::InverseModel;
+use crate::objective::sgi::{SgiBatch, SgiModel};
 use crate::objective::{bpr_loss, rank, Objective, Rank};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};
@@ -48,6 +50,8 @@ pub struct PretrainConfig {
     pub layout: Layout,
     /// CURL's key-encoder EMA rate per update (CURL's default for the encoder).
     pub curl_tau: f64,
+    /// SGI's target-encoder EMA rate per update (CURL's value: the paper gives none).
+    pub sgi_tau: f64,
     /// HOMER's and DRIML's InfoNCE temperature.
     pub contrast_temperature: f64,
     /// Encoder output (the representation the agents use).
@@ -223,14 +227,25 @@ pub enum PretrainModel {
     Inverse(InverseModel),
     Curl(CurlModel),
     Contrast(ContrastModel),
+    Sgi(SgiModel),
 }
 
 /// One objective's batch: an observation, a second one (another shift of it for CURL, the
-/// observation `ahead` steps later for the time-pairing objectives), and the action.
+/// observation `ahead` steps later for the time-pairing objectives), and the action; SGI's
+/// batch has its goals and action noise as well.
 pub struct PretrainBatch {
     pub obs: Tensor<4>,
     pub second: Option<Tensor<4>>,
     pub action: Tensor<2>,
+    pub sgi: Option<SgiExtra>,
+}
+
+/// What an SGI batch has beyond the time pair: the goal observations and the action noises of
+/// the TD target and the actor.
+pub struct SgiExtra {
+    pub goal_obs: Tensor<4>,
+    pub noise_next: Tensor<2>,
+    pub noise_actor: Tensor<2>,
 }
 
 impl PretrainModel {
@@ -266,6 +281,14 @@ impl PretrainModel {
             Objective::Homer | Objective::Driml => {
                 Self::Contrast(ContrastModel::new(encoder, d, action_dim, rng, device))
             }
+            Objective::Sgi => Self::Sgi(SgiModel::new(
+                encoder,
+                d,
+                cfg.predictor_hidden,
+                action_dim,
+                rng,
+                device,
+            )),
             Objective::Bpr => unreachable!("handled above"),
         }
     }
@@ -276,6 +299,7 @@ impl PretrainModel {
             Self::Inverse(m) => &m.encoder,
             Self::Curl(m) => &m.encoder,
             Self::Contrast(m) => &m.encoder,
+            Self::Sgi(m) => &m.encoder,
         }
     }
 
@@ -328,6 +352,23 @@ impl PretrainModel {
                 let (m, l) = step(m, loss, optim, cfg.lr);
                 (Self::Contrast(m), l)
             }
+            Self::Sgi(m) => {
+                let extra = batch.sgi.expect("an SGI batch");
+                let (m, l) = m.update(
+                    optim,
+                    cfg.lr,
+                    cfg.sgi_tau,
+                    SgiBatch {
+                        obs: batch.obs,
+                        next_obs: batch.second.expect("an SGI batch has s_{t+1}"),
+                        goal_obs: extra.goal_obs,
+                        action: batch.action,
+                        noise_next: extra.noise_next,
+                        noise_actor: extra.noise_actor,
+                    },
+                );
+                (Self::Sgi(m), l)
+            }
         }
     }
 
@@ -337,6 +378,7 @@ impl PretrainModel {
             Self::Inverse(m) => checkpoint::save_module(m, dir, "model"),
             Self::Curl(m) => checkpoint::save_module(m, dir, "model"),
             Self::Contrast(m) => checkpoint::save_module(m, dir, "model"),
+            Self::Sgi(m) => checkpoint::save_module(m, dir, "model"),
         }
     }
 
@@ -346,6 +388,7 @@ impl PretrainModel {
             Self::Inverse(m) => Self::Inverse(checkpoint::load_module(m, dir, "model")?),
             Self::Curl(m) => Self::Curl(checkpoint::load_module(m, dir, "model")?),
             Self::Contrast(m) => Self::Contrast(checkpoint::load_module(m, dir, "model")?),
+            Self::Sgi(m) => Self::Sgi(checkpoint::load_module(m, dir, "model")?),
         })
     }
 }
@@ -368,6 +411,7 @@ pub fn objective_batch(
                 obs,
                 second: None,
                 action,
+                sgi: None,
             }
         }
         Objective::Curl => {
@@ -380,9 +424,10 @@ pub fn objective_batch(
                 obs: pixels(&query.obs),
                 second: Some(pixels(&key.obs)),
                 action: tensors::matrix(&query.action, b, store.action_dim(), device),
+                sgi: None,
             }
         }
-        Objective::Inverse | Objective::Homer | Objective::Driml => {
+        Objective::Inverse | Objective::Homer | Objective::Driml | Objective::Sgi => {
             let ahead = cfg.objective.ahead().expect("a time-pairing objective");
             let ids = store
                 .sample_ids_ahead(rng, b, ahead)
@@ -399,10 +444,26 @@ pub fn objective_batch(
                 shifts.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())),
                 cfg.pad,
             );
+            // SGI's goals: a later observation of each sample's episode (sgi.rs's header),
+            // drawn after the pair so the pair's draws match the other time-pairing objectives.
+            let sgi = (cfg.objective == Objective::Sgi).then(|| {
+                let ahead: Vec<usize> = ids
+                    .iter()
+                    .map(|&k| rng.random_range(1..=store.steps_left(k)))
+                    .collect();
+                let shifts = cfg.augment.then(|| sample_shifts(rng, b, cfg.pad));
+                let a = store.action_dim();
+                SgiExtra {
+                    goal_obs: pixels(&store.obs_ahead(&ids, &ahead, shifts.as_deref(), cfg.pad)),
+                    noise_next: normal_noise(rng, b, a, device),
+                    noise_actor: normal_noise(rng, b, a, device),
+                }
+            });
             PretrainBatch {
                 obs: pixels(&batch.obs),
                 second: Some(pixels(&batch.next_obs)),
                 action: tensors::matrix(&batch.action, b, store.action_dim(), device),
+                sgi,
             }
         }
     }

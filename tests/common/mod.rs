@@ -9,7 +9,7 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::OnceLock;
-use vbpr::agent::networks::Mlp;
+use vbpr::model::heads::Mlp;
 
 pub struct Fixtures {
     pub root: PathBuf,

@@ -56,7 +56,7 @@ pub struct Mlp {
 
 impl Mlp {
     /// DrQ-v2's initialisation (orthogonal weights, zero biases).
-    fn new(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+    pub fn new(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
         Self::from_dims(dims, |d_in, d_out| linear(d_in, d_out, rng, device))
     }
     /// Layers `dims[0] → dims[1] → …`, each made by `layer(d_in, d_out)`.

@@ -1,11 +1,12 @@
-//! DrQ+BC (V-D4RL's TD3+BC on pixels) — the losses of one update.
+//! TD3+BC's losses on features — DrQ+BC's update (V-D4RL's TD3+BC on pixels) and the
+//! goal-conditioned RL inside SGI's pretraining (`sgi.rs`).
 //!
 //! Critic: y = r_n + γ^n · min(Q̄1, Q̄2)(h', a'), a' ~ TruncNormal(π(h'), σ, clip) from the
 //! target critic; loss = MSE(Q1(h, a), y) + MSE(Q2(h, a), y).
 //! Actor (on detached features): â ~ TruncNormal(π(h), σ, clip) (a noisy sample, as V-D4RL);
 //! Q = min(Q1, Q2)(h, â); λ = α / mean|Q| (detached); loss = −λ·mean(Q) + MSE(â, a_data).
 
-use super::networks::{mse, sample_action, Actor, Critic};
+use crate::model::heads::{mse, sample_action, Actor, Critic};
 use burn::tensor::Tensor;
 
 /// One batch on the heads' side: features of obs and next obs, and the n-step transition.
