@@ -145,12 +145,75 @@ fn grid_expands_with_shared_pretraining() {
 
 /// Every command a sweep runs is a typed CLI command rendered by the command itself: it parses
 /// back (so a renamed flag fails here, not in the middle of a study) and renders the same again.
+/// The BPR paper's Figure-4 grid: every objective's encoder under DrQ+BC, BPR co-training and
+/// the from-scratch baseline.
+fn objectives_config() -> SweepConfig {
+    SweepConfig {
+        methods: [
+            "drqbc",
+            "bpr+drqbc",
+            "driml+drqbc",
+            "homer+drqbc",
+            "curl+drqbc",
+            "inverse+drqbc",
+            "sgi+drqbc",
+            "bpr-cotrain+drqbc",
+        ]
+        .iter()
+        .map(|m| m.parse().unwrap())
+        .collect(),
+        ..config()
+    }
+}
+
+#[test]
+fn objective_methods_expand_to_their_own_pretraining_and_cotraining() {
+    let dir = temp_dir("sweep-objectives");
+    let mut cfg = objectives_config();
+    cfg.datasets.truncate(1);
+    let runs = sweep::expand(&cfg, &dir).unwrap();
+    let pre: Vec<&str> = runs
+        .iter()
+        .filter(|r| r.kind == RunKind::Pretrain && r.seed == 0)
+        .map(|r| r.method.as_str())
+        .collect();
+    assert_eq!(pre, ["bpr", "driml", "homer", "curl", "inverse", "sgi"]);
+    for r in runs.iter().filter(|r| r.kind == RunKind::Train) {
+        let line = sweep::command_line("vbpr", r);
+        match r.method.split_once('+') {
+            Some(("bpr-cotrain", _)) => {
+                assert!(r.needs.is_none(), "{line}");
+                assert!(line.contains("--encoder scratch --cotrain bpr"), "{line}");
+            }
+            Some((objective, _)) => {
+                let p = &runs[r.needs.unwrap()];
+                assert_eq!((p.method.as_str(), p.seed), (objective, r.seed));
+                let pline = sweep::command_line("vbpr", p);
+                assert_eq!(
+                    pline.contains(&format!("--objective {objective}")),
+                    objective != "bpr",
+                    "{pline}"
+                );
+                assert!(line.contains(&format!("--encoder {}", p.out.display())));
+            }
+            None => assert!(line.contains("--encoder scratch") && !line.contains("--cotrain")),
+        }
+    }
+    for bad in ["foo+drqbc", "bpr-cotrain+bc", "sgi+ppo"] {
+        assert!(bad.parse::<sweep::Method>().is_err(), "{bad}");
+    }
+    let m: sweep::Method = "bpr-release+drqcql".parse().unwrap();
+    assert_eq!(m.name(), "bpr-release+drqcql");
+}
+
 #[test]
 fn sweep_commands_parse_back_through_the_real_cli() {
     use clap::Parser;
     use vbpr::cli::{Cli, Command};
     let dir = temp_dir("sweep-argv");
-    for run in sweep::expand(&config(), &dir).unwrap() {
+    let runs = sweep::expand(&config(), &dir).unwrap();
+    let objective_runs = sweep::expand(&objectives_config(), &dir.join("objectives")).unwrap();
+    for run in runs.into_iter().chain(objective_runs) {
         let argv = std::iter::once("vbpr".to_string()).chain(run.args.iter().cloned());
         let cli = Cli::try_parse_from(argv).unwrap_or_else(|e| panic!("{:?}: {e}", run.args));
         let again = match &cli.command {
@@ -426,4 +489,81 @@ fn shipped_sweep_configs_expand() {
         let dir = temp_dir("shipped-sweep");
         assert_eq!(sweep::expand(&cfg, &dir).unwrap().len(), runs, "{file}");
     }
+}
+
+/// The Figure-4 layout: a return table per objective and the pretraining wall-clock per
+/// objective (table and bar chart) from the sweep's pretraining summaries.
+#[test]
+fn report_compares_objectives_and_their_pretraining_wall_clock() {
+    let dir = temp_dir("report-objectives");
+    let mut cfg = objectives_config();
+    cfg.datasets.truncate(1);
+    cfg.methods.retain(|m| {
+        ["drqbc", "bpr+drqbc", "sgi+drqbc", "bpr-cotrain+drqbc"].contains(&m.name().as_str())
+    });
+    let runs = sweep::expand(&cfg, &dir).unwrap();
+    vbpr::config::write_json(&dir.join("sweep.json"), &runs).unwrap();
+    for r in &runs {
+        std::fs::create_dir_all(&r.out).unwrap();
+        match r.kind {
+            RunKind::Pretrain => {
+                // BPR 10 s + seed, SGI 25 s + seed, 3 updates each.
+                let secs = if r.method == "sgi" { 25.0 } else { 10.0 } + r.seed as f64;
+                std::fs::write(
+                    r.out.join("summary.json"),
+                    format!("{{\"steps\": 3, \"seconds\": {secs}}}"),
+                )
+                .unwrap();
+            }
+            RunKind::Train => {
+                let base = match r.method.as_str() {
+                    "drqbc" => 100.0,
+                    "bpr+drqbc" => 300.0,
+                    "sgi+drqbc" => 200.0,
+                    _ => 150.0,
+                } + r.seed as f64;
+                let text: String = ["none", "train:easy"]
+                    .iter()
+                    .map(|m| format!("{{\"update\":4,\"distraction\":\"{m}\",\"episode\":0,\"return\":{base}}}\n"))
+                    .collect();
+                std::fs::write(r.out.join("eval.jsonl"), text).unwrap();
+            }
+        }
+    }
+    let report = table::collect(&dir).unwrap();
+    assert_eq!(report.pretraining.len(), 4);
+    let md = table::markdown(&report);
+    assert!(md.contains("Figure 4"), "{md}");
+    assert!(
+        md.contains("| method | Original | Dis. Train | seeds |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| bpr+drqbc | **300.5 (± 0.5)** | **300.5 (± 0.5)** | 2 |"),
+        "{md}"
+    );
+    assert!(
+        md.contains("| sgi+drqbc | 200.5 (± 0.5) | 200.5 (± 0.5) | 2 |"),
+        "{md}"
+    );
+    assert!(md.contains("| bpr-cotrain+drqbc | 150.5 (± 0.5) |"), "{md}");
+    assert!(
+        md.contains("| sgi | 3 | 25.5 (± 0.5) | 2 | 2.43× |"),
+        "{md}"
+    );
+    let figures = table::plots(&report, &dir.join("figures")).unwrap();
+    let wall = figures
+        .iter()
+        .find(|f| f.path.ends_with("objectives_wall_clock.png"))
+        .expect("the wall-clock figure");
+    assert!(wall.title.contains("3 updates each"), "{}", wall.title);
+    check_figure(&wall.path, (800, 500), 2, Legend::UpperRight);
+    // A Table-2 sweep without other objectives has neither.
+    let mut plain = config();
+    plain.datasets.truncate(1);
+    let plain_dir = temp_dir("report-no-objectives");
+    let runs = sweep::expand(&plain, &plain_dir).unwrap();
+    vbpr::config::write_json(&plain_dir.join("sweep.json"), &runs).unwrap();
+    let report = table::collect(&plain_dir).unwrap();
+    assert!(!table::markdown(&report).contains("Figure 4"));
 }

@@ -11,12 +11,13 @@
 
 use super::args::{DataArgs, EvalOpts, RunArgs};
 use super::pretrain::PretrainCmd;
-use super::train::TrainCmd;
+use super::train::{Cotrain, TrainCmd};
 use crate::agent::{AgentConfig, Algo};
 use crate::config::{write_json, BudgetName};
 use crate::device::DeviceChoice;
 use crate::env::Distraction;
 use crate::model::Layout;
+use crate::objective::Objective;
 use crate::report::sweep::{dataset_level, is_done, RunKind, SweepRun};
 use crate::train::{EncoderChoice, PretrainConfig};
 use anyhow::{bail, Context, Result};
@@ -51,36 +52,75 @@ pub struct SweepCmd {
     pub quiet: bool,
 }
 
-/// A method of the grid: an agent, from scratch (`drqbc`) or on a BPR-pretrained encoder in
-/// the paper's layout (`bpr+drqbc`) or the release code's (`bpr-release+drqbc`).
+/// Where a method's encoder comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Encoding {
+    /// Trained from scratch by the agent (`drqbc`).
+    Scratch,
+    /// Pretrained by an objective, then frozen: `bpr+drqbc` (the paper's layout),
+    /// `bpr-release+drqbc` (the release code's), `driml+`, `homer+`, `curl+`, `inverse+`,
+    /// `sgi+drqbc` (the BPR paper's Figure 4 baselines, all in the paper's layout).
+    Pretrained(Objective, Layout),
+    /// A fresh encoder trained by the BPR loss alongside the agent (`bpr-cotrain+drqbc`).
+    Cotrain,
+}
+
+impl Encoding {
+    /// The method-name prefix (before `+`), or `None` from scratch.
+    pub fn prefix(self) -> Option<String> {
+        match self {
+            Encoding::Scratch => None,
+            Encoding::Pretrained(Objective::Bpr, Layout::Release) => Some("bpr-release".into()),
+            Encoding::Pretrained(o, _) => Some(o.name().into()),
+            Encoding::Cotrain => Some("bpr-cotrain".into()),
+        }
+    }
+
+    fn parse(prefix: &str) -> Option<Self> {
+        match prefix {
+            "bpr-release" => Some(Encoding::Pretrained(Objective::Bpr, Layout::Release)),
+            "bpr-cotrain" => Some(Encoding::Cotrain),
+            _ => <Objective as clap::ValueEnum>::from_str(prefix, false)
+                .ok()
+                .map(|o| Encoding::Pretrained(o, Layout::Paper)),
+        }
+    }
+}
+
+/// A method of the grid: an encoder (see [`Encoding`]) and an agent, named `prefix+agent`.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Method {
-    /// `None`: the encoder is trained from scratch by the agent.
-    pub pretrained: Option<Layout>,
+    pub encoding: Encoding,
     pub algo: Algo,
 }
 
 impl std::str::FromStr for Method {
     type Err = anyhow::Error;
     fn from_str(s: &str) -> Result<Self> {
-        let (pretrained, algo) = if let Some(a) = s.strip_prefix("bpr+") {
-            (Some(Layout::Paper), a)
-        } else if let Some(a) = s.strip_prefix("bpr-release+") {
-            (Some(Layout::Release), a)
-        } else {
-            (None, s)
+        let prefixes = "bpr, bpr-release, bpr-cotrain, driml, homer, curl, inverse or sgi";
+        let (encoding, algo) = match s.split_once('+') {
+            Some((p, a)) => match Encoding::parse(p) {
+                Some(e) => (e, a),
+                None => {
+                    bail!("sweep method '{s}': unknown encoder prefix '{p}' (expected {prefixes})")
+                }
+            },
+            None => (Encoding::Scratch, s),
         };
         let algo = match algo {
             "drqbc" => Algo::Drqbc,
             "drqcql" => Algo::Drqcql,
             "bc" => Algo::Bc,
             _ => bail!(
-                "sweep method '{s}': expected drqbc, drqcql or bc, optionally with a bpr+ or \
-                 bpr-release+ prefix"
+                "sweep method '{s}': expected drqbc, drqcql or bc, optionally after an encoder \
+                 prefix ({prefixes}) and a +"
             ),
         };
-        Ok(Method { pretrained, algo })
+        if encoding == Encoding::Cotrain && algo == Algo::Bc {
+            bail!("sweep method '{s}': co-training needs an agent with a critic (drqbc or drqcql)");
+        }
+        Ok(Method { encoding, algo })
     }
 }
 
@@ -99,10 +139,17 @@ impl From<Method> for String {
 
 impl Method {
     pub fn name(&self) -> String {
-        match self.pretrained {
-            Some(Layout::Paper) => format!("bpr+{}", self.algo.name()),
-            Some(Layout::Release) => format!("bpr-release+{}", self.algo.name()),
+        match self.encoding.prefix() {
+            Some(p) => format!("{p}+{}", self.algo.name()),
             None => self.algo.name().to_string(),
+        }
+    }
+
+    /// The pretraining run this method's agent needs, as (objective, layout).
+    pub fn pretraining(&self) -> Option<(Objective, Layout)> {
+        match self.encoding {
+            Encoding::Pretrained(o, l) => Some((o, l)),
+            Encoding::Scratch | Encoding::Cotrain => None,
         }
     }
 }
@@ -186,19 +233,18 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
     };
     let mut runs = Vec::new();
     let mut pretrain_index = std::collections::HashMap::new();
-    let layouts: std::collections::BTreeSet<&'static str> = cfg
-        .methods
-        .iter()
-        .filter_map(|m| m.pretrained.map(Layout::name))
-        .collect();
-    for layout in [Layout::Paper, Layout::Release] {
-        if !layouts.contains(layout.name()) {
-            continue;
+    // One pretraining run per (objective, layout) the methods need, in the order methods name
+    // them, each shared by every agent on the same dataset and seed.
+    let mut pretrainings: Vec<(Objective, Layout)> = Vec::new();
+    for p in cfg.methods.iter().filter_map(Method::pretraining) {
+        if !pretrainings.contains(&p) {
+            pretrainings.push(p);
         }
-        let tag = match layout {
-            Layout::Paper => "bpr".to_string(),
-            Layout::Release => "bpr-release".to_string(),
-        };
+    }
+    for &(objective, layout) in &pretrainings {
+        let tag = Encoding::Pretrained(objective, layout)
+            .prefix()
+            .expect("a pretrained encoding has a prefix");
         for dataset in &cfg.datasets {
             for &seed in &cfg.seeds {
                 let dir = out.join(dataset).join(format!("{tag}-{seed}"));
@@ -210,10 +256,10 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     batch_size: None,
                     lr: None,
                     layout: (layout != Layout::Paper).then_some(layout),
-                    objective: None,
+                    objective: (objective != Objective::Bpr).then_some(objective),
                     run: run_args(seed, &dir),
                 };
-                pretrain_index.insert((dataset.clone(), seed, layout.name()), runs.len());
+                pretrain_index.insert((dataset.clone(), seed, objective, layout), runs.len());
                 runs.push(SweepRun {
                     kind: RunKind::Pretrain,
                     dataset: dataset.clone(),
@@ -247,8 +293,8 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     .join(dataset)
                     .join(format!("{}-{seed}", method.name().replace('+', "-")));
                 let needs = method
-                    .pretrained
-                    .map(|l| pretrain_index[&(dataset.clone(), seed, l.name())]);
+                    .pretraining()
+                    .map(|(o, l)| pretrain_index[&(dataset.clone(), seed, o, l)]);
                 let encoder = match needs {
                     Some(k) => EncoderChoice::Pretrained(runs[k].out.clone()),
                     None => EncoderChoice::Scratch,
@@ -258,7 +304,7 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     data: data(dataset),
                     encoder,
                     freeze: None,
-                    cotrain: None,
+                    cotrain: (method.encoding == Encoding::Cotrain).then_some(Cotrain::Bpr),
                     config: train_configs[&method.algo].clone(),
                     budget: cfg.budget,
                     steps: None,

@@ -142,7 +142,9 @@ impl Predictor {
 }
 
 /// Where BPR's predictor and the agents' heads sit on the encoder.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Layout {
     /// The paper's (and the design card's): conv → Linear → LayerNorm → tanh (256-d); the

@@ -18,7 +18,9 @@ pub use effective_dim::{effective_dimension, paper_zeta, rank, singular_values, 
 use serde::{Deserialize, Serialize};
 
 /// The representation objective `vbpr pretrain --objective` trains the encoder with.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum Objective {
     /// Behavior Prior Representation: predict the direction of the dataset's action.

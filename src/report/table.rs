@@ -100,12 +100,45 @@ pub struct Aggregate {
     pub mean: Estimate,
 }
 
+/// What a finished pretraining run of the sweep recorded (its `summary.json`).
+#[derive(Clone, Debug, Serialize)]
+pub struct PretrainResult {
+    pub dataset: String,
+    /// The run's tag: the objective (`bpr`, `sgi`, …) or `bpr-release`.
+    pub objective: String,
+    pub seed: u64,
+    pub steps: u64,
+    pub seconds: f64,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub sweep: PathBuf,
     pub results: Vec<RunResult>,
+    pub pretraining: Vec<PretrainResult>,
     pub missing: Vec<String>,
     pub aggregates: Vec<Aggregate>,
+}
+
+fn read_pretrain(run: &SweepRun) -> Result<Option<PretrainResult>> {
+    let path = run.out.join("summary.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let s: serde_json::Value = crate::config::load_json(&path)?;
+    let (Some(steps), Some(seconds)) = (s["steps"].as_u64(), s["seconds"].as_f64()) else {
+        bail!(
+            "{}: a pretraining summary lacks steps or seconds",
+            path.display()
+        );
+    };
+    Ok(Some(PretrainResult {
+        dataset: run.dataset.clone(),
+        objective: run.method.clone(),
+        seed: run.seed,
+        steps,
+        seconds,
+    }))
 }
 
 /// Read every run of the sweep at `dir` (its `sweep.json`).
@@ -121,6 +154,10 @@ pub fn collect(dir: &Path) -> Result<Report> {
         .with_context(|| format!("{}: corrupt sweep.json", dir.display()))?;
     let mut results = Vec::new();
     let mut missing = Vec::new();
+    let mut pretraining = Vec::new();
+    for run in runs.iter().filter(|r| r.kind == RunKind::Pretrain) {
+        pretraining.extend(read_pretrain(run)?);
+    }
     for run in runs.iter().filter(|r| r.kind == RunKind::Train) {
         match read_run(run, run.needs.map(|k| &runs[k]))? {
             Some(r) => results.push(r),
@@ -153,6 +190,7 @@ pub fn collect(dir: &Path) -> Result<Report> {
     Ok(Report {
         sweep: dir.to_path_buf(),
         results,
+        pretraining,
         missing,
         aggregates,
     })
@@ -213,6 +251,119 @@ fn pairs(report: &Report) -> Vec<(String, String)> {
     out
 }
 
+/// Whether a method name's encoder prefix is a representation objective of the BPR paper's
+/// comparison (or BPR co-training): `driml+drqbc`, `sgi+drqbc`, `bpr-cotrain+drqbc`, …
+fn objective_prefix(method: &str) -> Option<&str> {
+    let (prefix, _) = method.split_once('+')?;
+    let known = prefix == "bpr-cotrain"
+        || <crate::objective::Objective as clap::ValueEnum>::from_str(prefix, false).is_ok();
+    known.then_some(prefix)
+}
+
+/// The sweep compares objectives (the BPR paper's Figure 4) when a method uses one other than
+/// BPR's pretraining.
+fn compares_objectives(report: &Report) -> bool {
+    report
+        .aggregates
+        .iter()
+        .any(|a| objective_prefix(&a.method).is_some_and(|p| p != "bpr"))
+}
+
+/// (mean, std, n, updates) of pretraining seconds per objective tag, in sweep order.
+fn pretrain_seconds(report: &Report) -> Vec<(String, f64, f64, usize, u64)> {
+    let mut tags: Vec<&str> = Vec::new();
+    for p in &report.pretraining {
+        if !tags.contains(&p.objective.as_str()) {
+            tags.push(&p.objective);
+        }
+    }
+    tags.into_iter()
+        .map(|t| {
+            let runs: Vec<&PretrainResult> = report
+                .pretraining
+                .iter()
+                .filter(|p| p.objective == t)
+                .collect();
+            let secs: Vec<f64> = runs.iter().map(|p| p.seconds).collect();
+            let (m, s) = mean_std(&secs);
+            (t.to_string(), m, s, runs.len(), runs[0].steps)
+        })
+        .collect()
+}
+
+/// The Figure-4 layout: final return per objective (every method on a pretrained or
+/// co-trained encoder, beside the from-scratch baseline) and pretraining seconds per objective.
+fn objectives_markdown(
+    report: &Report,
+    cells: &BTreeMap<(String, String, usize), (f64, f64, usize)>,
+    rows: &[String],
+) -> String {
+    if !compares_objectives(report) {
+        return String::new();
+    }
+    let methods: Vec<&str> = report
+        .aggregates
+        .iter()
+        .map(|a| a.method.as_str())
+        .filter(|m| objective_prefix(m).is_some() || !m.contains('+'))
+        .collect();
+    let mut out = String::from("## Representation objectives (the BPR paper's Figure 4): final return, mean ± std over seeds; best in bold\n\n");
+    for row in rows {
+        let cols: Vec<usize> = (0..3)
+            .filter(|&c| {
+                methods
+                    .iter()
+                    .any(|m| cells.contains_key(&(row.clone(), m.to_string(), c)))
+            })
+            .collect();
+        out.push_str(&format!(
+            "### {row}\n\n| method | {} | seeds |\n|---{}|---|\n",
+            cols.iter()
+                .map(|&c| COLUMNS[c])
+                .collect::<Vec<_>>()
+                .join(" | "),
+            "|---".repeat(cols.len())
+        ));
+        for m in &methods {
+            let mut line = format!("| {m} |");
+            let mut n = 0;
+            for &c in &cols {
+                let best = methods
+                    .iter()
+                    .filter_map(|o| cells.get(&(row.clone(), o.to_string(), c)))
+                    .map(|x| x.0)
+                    .fold(f64::MIN, f64::max);
+                line.push_str(&match cells.get(&(row.clone(), m.to_string(), c)) {
+                    Some(&(v, sd, k)) => {
+                        n = n.max(k);
+                        if v == best {
+                            format!(" **{v:.1} (± {sd:.1})** |")
+                        } else {
+                            format!(" {v:.1} (± {sd:.1}) |")
+                        }
+                    }
+                    None => " – |".into(),
+                });
+            }
+            out.push_str(&format!("{line} {n} |\n"));
+        }
+        out.push('\n');
+    }
+    let secs = pretrain_seconds(report);
+    if !secs.is_empty() {
+        out.push_str("### Pretraining wall-clock per objective (this sweep, same machine)\n\n| objective | updates | seconds (mean ± std) | runs | relative to bpr |\n|---|---|---|---|---|\n");
+        let bpr = secs.iter().find(|s| s.0 == "bpr").map(|s| s.1);
+        for (tag, m, sd, n, steps) in &secs {
+            let rel = bpr.map_or("–".to_string(), |b| format!("{:.2}×", m / b));
+            out.push_str(&format!(
+                "| {tag} | {steps} | {m:.1} (± {sd:.1}) | {n} | {rel} |\n"
+            ));
+        }
+        out.push('\n');
+    }
+    out
+}
+
 pub fn markdown(report: &Report) -> String {
     let mut out = format!("# Sweep report: {}\n\n", report.sweep.display());
     let cells = cells(report);
@@ -243,6 +394,7 @@ pub fn markdown(report: &Report) -> String {
         }
         out.push('\n');
     }
+    out.push_str(&objectives_markdown(report, &cells, &rows));
     out.push_str("## Normalised score (return / 10) per method, 95% percentile-bootstrap CIs (5000 resamples)\n\n| method | scores | IQM | median | mean |\n|---|---|---|---|---|\n");
     for a in &report.aggregates {
         let e = |e: &Estimate| format!("{:.2} [{:.2}, {:.2}]", e.value, e.lo, e.hi);
@@ -409,6 +561,34 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
             )?;
             figures.push(Figure { title, path });
         }
+    }
+    let secs = pretrain_seconds(report);
+    if compares_objectives(report) && !secs.is_empty() {
+        let steps: Vec<u64> = secs.iter().map(|s| s.4).collect();
+        let updates = if steps.iter().all(|&u| u == steps[0]) {
+            format!("{} updates each", steps[0])
+        } else {
+            "unequal updates: see the table".to_string()
+        };
+        let n = secs.iter().map(|s| s.3).max().unwrap_or(0);
+        let title = format!(
+            "Pretraining wall-clock per objective · {updates} · mean ± std over {}",
+            seeds_phrase(n)
+        );
+        let path = dir.join("objectives_wall_clock.png");
+        bar_chart(
+            &path,
+            &BarChart {
+                title: title.clone(),
+                y_label: "seconds".into(),
+                groups: vec!["pretraining".into()],
+                series: secs
+                    .iter()
+                    .map(|(tag, m, sd, _, _)| (tag.clone(), vec![Some((*m, *sd))]))
+                    .collect(),
+            },
+        )?;
+        figures.push(Figure { title, path });
     }
     if !report.aggregates.is_empty() {
         let title = "Normalised score: IQM, median, mean with 95% bootstrap CIs".to_string();
