@@ -15,6 +15,7 @@ fn main() -> anyhow::Result<()> {
         load_shards: 0,
         env_tasks: Vec::new(),
         env_steps: 0,
+        cpu_batches: f.cpu_batches,
     })?;
     Ok(())
 }

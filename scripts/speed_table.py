@@ -22,6 +22,11 @@ Rows (vbpr bench ↔ PyTorch bench):
   bc                       ↔ bc
   batch                    ↔ batch
 Machines like this one vary ±30% run to run; compare ratios measured side by side.
+
+On a GPU (`--device gpu`, torch on CUDA) `--cpu-batches-too` also times vbpr with batches
+assembled on the CPU and uploaded (`vbpr bench --cpu-batches`) beside its default, the
+GPU-resident frame store; `--allow-missing-torch` leaves the PyTorch column empty when that
+side cannot run (no torch, no CUDA) instead of failing.
 """
 
 import argparse
@@ -73,6 +78,10 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--device", default="cpu", choices=["cpu", "gpu"])
     ap.add_argument("--out", default=None, help="directory for table.md and raw.jsonl")
+    ap.add_argument("--cpu-batches-too", action="store_true",
+                    help="also time vbpr with CPU-assembled batches (vbpr bench --cpu-batches)")
+    ap.add_argument("--allow-missing-torch", action="store_true",
+                    help="report NaN for PyTorch when its side fails instead of stopping")
     args = ap.parse_args()
     here = os.path.dirname(os.path.abspath(__file__))
     wanted = args.benches.split(",")
@@ -82,40 +91,54 @@ def main():
         if vb not in wanted:
             continue
         for b in [int(x) for x in args.batch_sizes.split(",")]:
-            results = {"vbpr": [], "pytorch": []}
+            results = {"vbpr": [], "pytorch": [], "vbpr-cpu-batches": []}
+            sides = ["vbpr", "pytorch"] + (["vbpr-cpu-batches"] if args.cpu_batches_too else [])
             for r in range(args.repeats):
-                order = ["vbpr", "pytorch"] if r % 2 == 0 else ["pytorch", "vbpr"]
+                order = sides if r % 2 == 0 else sides[::-1]
                 for side in order:
-                    if side == "vbpr":
+                    if side.startswith("vbpr"):
                         cmd = [args.vbpr, "bench", "--benches", vb, "--batch-sizes", str(b),
                                "--steps", str(args.steps), "--warmup", str(args.warmup),
                                "--load-shards", "0", "--devices", args.device]
+                        if side == "vbpr-cpu-batches":
+                            cmd.append("--cpu-batches")
                     else:
                         cmd = [args.torch_python, os.path.join(here, "torch_bench.py"), "--benches", tb,
                                "--batch-sizes", str(b), "--steps", str(args.steps), "--warmup",
                                str(args.warmup), "--threads", str(args.threads),
                                "--device", "cpu" if args.device == "cpu" else "cuda"]
-                    d = run(cmd, env)
+                    try:
+                        d = run(cmd, env)
+                    except RuntimeError as e:
+                        if side != "pytorch" or not args.allow_missing_torch:
+                            raise
+                        print(f"PyTorch side failed, left empty: {str(e)[-300:]}", file=sys.stderr)
+                        d = {"updates_per_s": float("nan"), "peak_rss_mb": float("nan")}
                     d["side"], d["repeat"] = side, r
                     raw.append(d)
                     results[side].append(d)
                     print(f"{vb:<24} b{b:<4} {side:<8} {d['updates_per_s']:9.3f} upd/s", file=sys.stderr)
-            med = {s: statistics.median(x["updates_per_s"] for x in v) for s, v in results.items()}
-            rss = {s: max(x.get("peak_rss_mb", float("nan")) for x in v) for s, v in results.items()}
-            rows.append((vb, tb, b, med["pytorch"], med["vbpr"], rss["pytorch"], rss["vbpr"]))
+            med = {s: statistics.median(x["updates_per_s"] for x in v) if v else float("nan")
+                   for s, v in results.items()}
+            rss = {s: max((x.get("peak_rss_mb", float("nan")) for x in v), default=float("nan"))
+                   for s, v in results.items()}
+            rows.append((vb, tb, b, med["pytorch"], med["vbpr"], rss["pytorch"], rss["vbpr"],
+                         med["vbpr-cpu-batches"]))
     lines = [
         f"vbpr vs PyTorch, {args.device}, {os.cpu_count()} cores, {args.threads} torch threads, "
         f"median of {args.repeats} alternating runs, {args.steps} timed updates after {args.warmup}, "
         f"{time.strftime('%Y-%m-%d %H:%M')}",
         "",
-        "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | PyTorch peak RSS MB | vbpr peak RSS MB |",
-        "|---|---|---|---|---|---|---|",
+        "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | PyTorch peak RSS MB | vbpr peak RSS MB |"
+        + (" vbpr upd/s, CPU-assembled batches |" if args.cpu_batches_too else ""),
+        "|---|---|---|---|---|---|---|" + ("---|" if args.cpu_batches_too else ""),
     ]
-    for vb, tb, b, pt, vp, prss, vrss in rows:
+    for vb, tb, b, pt, vp, prss, vrss, vcpu in rows:
         name = vb if vb == tb else f"{vb} ↔ {tb}"
-        lines.append(f"| {name} | {b} | {pt:.3f} | {vp:.3f} | {vp / pt:.2f} | {prss:.0f} | {vrss:.0f} |")
-    cached = {b: vp for vb, _, b, _, vp, _, _ in rows if vb == "drqbc_cached"}
-    release = {b: pt for vb, _, b, pt, _, _, _ in rows if vb == "drqbc_frozen_conv_shift"}
+        extra = f" {vcpu:.3f} |" if args.cpu_batches_too else ""
+        lines.append(f"| {name} | {b} | {pt:.3f} | {vp:.3f} | {vp / pt:.2f} | {prss:.0f} | {vrss:.0f} |{extra}")
+    cached = {b: vp for vb, _, b, _, vp, _, _, _ in rows if vb == "drqbc_cached"}
+    release = {b: pt for vb, _, b, pt, _, _, _, _ in rows if vb == "drqbc_frozen_conv_shift"}
     for b in sorted(set(cached) & set(release)):
         lines.append("")
         lines.append(f"cached DrQ+BC at batch {b}: {cached[b] / release[b]:.1f}× the PyTorch frozen (release) run")

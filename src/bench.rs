@@ -5,6 +5,7 @@
 //! PyTorch side and `scripts/speed_table.py` puts the two side by side.
 
 use crate::agent::{Agent, AgentConfig, Algo, ReprKind};
+use crate::data::gpu_batch::gpu_frame_store;
 use crate::data::names::ShardFormat;
 use crate::data::{sample_shifts, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
@@ -114,6 +115,8 @@ pub struct BenchResult {
     /// Peak resident memory of the process while this bench ran (VmHWM, reset before it).
     pub peak_rss_mb: f64,
     pub steps: u64,
+    /// Where batches were assembled: "device" (the GPU-resident frame store's shader) or "cpu".
+    pub batches: &'static str,
 }
 
 /// Peak RSS so far, in MB (`VmHWM`); `reset_peak_rss` starts a new peak.
@@ -157,6 +160,7 @@ pub fn measure(
     batch: usize,
     warmup: u64,
     steps: u64,
+    cpu_batches: bool,
 ) -> Result<BenchResult> {
     let compute = select_device(device)?;
     let dev = compute.device.clone().autodiff();
@@ -179,6 +183,11 @@ pub fn measure(
         feature_dim: 256,
     };
     let mut init = rng_for(0, stream::INIT, 0);
+    // On wgpu, batches come from the GPU-resident frame store (the default there) unless
+    // `cpu_batches` asks for the CPU path; the cached bench reads no pixels.
+    let gpu = gpu_frame_store(&store, &dev, !cpu_batches && bench != Bench::DrqbcCached)?;
+    let batches = if gpu.is_some() { "device" } else { "cpu" };
+    let gpu = gpu.as_ref();
     reset_peak_rss();
     let mut step: Box<dyn FnMut(u64)> = match bench {
         Bench::Bpr
@@ -203,7 +212,7 @@ pub fn measure(
             let (store, dev) = (&store, dev.clone());
             Box::new(move |u| {
                 let mut rng = rng_for(0, stream::TRAIN_STEP, u);
-                let b = objective_batch(store, &cfg, &mut rng, &dev);
+                let b = objective_batch(store, gpu, &cfg, &mut rng, &dev);
                 let m = model.take().expect("model");
                 model = Some(m.update(&mut optim, &cfg, b).0);
             })
@@ -217,6 +226,11 @@ pub fn measure(
                     sample_shifts(&mut rng, batch, 4),
                     sample_shifts(&mut rng, batch, 4),
                 );
+                if let Some(g) = gpu {
+                    let d = g.batch(&ids, Some((&a, &b)), 4, true);
+                    std::hint::black_box((d.obs, d.next_obs));
+                    return;
+                }
                 let raw = store.batch(&ids, Some((&a, &b)), 4, Frames::ObsAndNext);
                 let (c, s) = (store.obs_channels(), store.image_size());
                 let obs = crate::data::tensors::pixels(&raw.obs, [batch, c, s, s], &dev);
@@ -249,6 +263,7 @@ pub fn measure(
                     kind: a.kind,
                     cache: cache.as_ref(),
                     next: cfg.algo != Algo::Bc,
+                    gpu,
                 };
                 let fb = draw_batch(store, &cfg, &source, &mut rng, &dev);
                 a.update(&fb, u, &mut rng);
@@ -276,6 +291,7 @@ pub fn measure(
         ms_per_update: secs * 1e3 / steps as f64,
         peak_rss_mb: peak_rss_mb(),
         steps,
+        batches,
     })
 }
 
@@ -337,6 +353,8 @@ pub struct BenchArgs {
     pub env_tasks: Vec<String>,
     /// Rendered agent steps timed per task and distraction.
     pub env_steps: usize,
+    /// On gpu: assemble batches on the CPU and upload them, instead of the GPU-resident store.
+    pub cpu_batches: bool,
 }
 
 /// Run the requested benches, printing a table on stderr and JSON lines on stdout as they come.
@@ -378,7 +396,7 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
     for &device in &args.devices {
         for &bench in &args.benches {
             for &b in &args.batch_sizes {
-                let r = measure(bench, device, b, args.warmup, args.steps)?;
+                let r = measure(bench, device, b, args.warmup, args.steps, args.cpu_batches)?;
                 emit(&r)?;
                 results.push(r);
             }

@@ -359,6 +359,7 @@ fn cached_and_on_the_fly_features_give_the_same_loss() {
         kind: ReprKind::Frozen,
         cache,
         next: true,
+        gpu: None,
     };
     let cached = feature_batch(&store, &ids, None, 4, &source(Some(&cache)), &d);
     let fly = feature_batch(&store, &ids, None, 4, &source(None), &d);
@@ -1050,6 +1051,7 @@ fn feature_cache_at_each_episodes_last_valid_sample() {
         kind: ReprKind::Frozen,
         cache,
         next: true,
+        gpu: None,
     };
     let cached = feature_batch(&store, &last, None, 4, &source(Some(&cache)), &d);
     let fly = feature_batch(&store, &last, None, 4, &source(None), &d);

@@ -71,6 +71,42 @@ fn pretraining_lowers_the_loss_on_a_learnable_dataset() {
     assert!(summary.final_zeta.unwrap() >= 1);
 }
 
+/// The learning smoke of every baseline objective: on the learnable fixture its loss falls
+/// (mean of the last 6 of 24 updates below the first 6's).
+#[test]
+fn every_objective_lowers_its_loss_on_a_learnable_dataset() {
+    use vbpr::objective::Objective;
+    for objective in [
+        Objective::Inverse,
+        Objective::Curl,
+        Objective::Homer,
+        Objective::Driml,
+        Objective::Sgi,
+    ] {
+        let out = temp_dir(&format!("learn-{}", objective.name()));
+        let cfg = BprConfig {
+            objective,
+            steps: 24,
+            batch_size: 16,
+            lr: 1e-3,
+            log_every: 1,
+            zeta_every: 24,
+            zeta_batch: 16,
+            checkpoint_every: 24,
+            ..BprConfig::default()
+        };
+        pretrain(args(&out, cfg, false)).unwrap();
+        let l = losses(&out);
+        let first: f64 = l[..6].iter().sum::<f64>() / 6.0;
+        let last: f64 = l[18..].iter().sum::<f64>() / 6.0;
+        assert!(
+            last < 0.95 * first,
+            "{}: loss did not fall: first {first:.4}, last {last:.4} ({l:?})",
+            objective.name()
+        );
+    }
+}
+
 #[test]
 fn same_seed_gives_identical_losses_and_resume_continues_them() {
     let a = temp_dir("det-a");

@@ -1,5 +1,6 @@
 //! The GPU path must not rot on CPU-only CI: wgpu (Mesa lavapipe there) runs a tiny BPR
-//! pretraining and matches the flex backend's forward pass on the same weights.
+//! pretraining and matches the flex backend's forward pass on the same weights, and the
+//! GPU-resident frame store's WGSL batch shader matches the CPU batch path bit for bit.
 
 mod common;
 
@@ -79,4 +80,105 @@ fn wgpu_pretrains_and_matches_flex() {
         .fold(0.0f32, f32::max);
     assert!(max_diff < 1e-3, "flex vs wgpu max diff {max_diff}");
     assert!(on_gpu.num_params() > 0);
+}
+
+/// A store of random frames (20 px, so frames straddle u32 words), three episodes of unequal
+/// length (stacks repeat an episode's first frame, n-step next obs stop at its end), actions,
+/// rewards and discounts that differ per row.
+fn random_store() -> vbpr::data::FrameStore {
+    use rand::Rng;
+    use vbpr::data::shard::{Segments, ShardRows};
+    let (size, lens) = (20usize, [7usize, 12, 5]);
+    let rows: usize = lens.iter().sum();
+    let mut rng = vbpr::rng::rng_for(3, 0, 0);
+    let frames: Vec<u8> = (0..rows * 3 * size * size).map(|_| rng.random()).collect();
+    let mut start = 0;
+    let episodes = lens
+        .iter()
+        .map(|&l| {
+            start += l;
+            (start - l, l)
+        })
+        .collect();
+    let shard = ShardRows {
+        path: std::path::PathBuf::from("random.hdf5"),
+        rows,
+        frame_shape: [3, size, size],
+        action_dim: 2,
+        actions: (0..2 * rows).map(|_| rng.random_range(-1.0..1.0)).collect(),
+        rewards: (0..rows).map(|_| rng.random()).collect(),
+        discounts: (0..rows)
+            .map(|r| if r % 5 == 3 { 0.5 } else { 1.0 })
+            .collect(),
+        segments: Segments {
+            episodes,
+            ..Default::default()
+        },
+    };
+    vbpr::data::FrameStore::from_shards(
+        vec![shard],
+        frames,
+        vbpr::data::StoreOptions {
+            frame_stack: 3,
+            nstep: 3,
+            gamma: 0.99,
+        },
+    )
+    .unwrap()
+}
+
+/// On wgpu (lavapipe here) the device-assembled batch — stacked obs and n-step next obs, each
+/// shifted with edge replication, as floats, and the sample's action, reward and discount —
+/// equals the CPU path's (`FrameStore::batch` + `tensors`) exactly, with and without shifts,
+/// with and without next obs, on a plain and on an autodiff device.
+#[test]
+fn gpu_frame_store_batches_are_bit_identical_to_the_cpu_path() {
+    use vbpr::data::gpu_batch::GpuFrameStore;
+    use vbpr::data::{sample_shifts, tensors, Frames};
+    let store = random_store();
+    let cpu = Device::flex();
+    let bits = |t: Tensor<4>| -> Vec<u32> {
+        t.into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+            .iter()
+            .map(|x| x.to_bits())
+            .collect()
+    };
+    let bits2 = |t: Tensor<2>| -> Vec<u32> {
+        t.into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+            .iter()
+            .map(|x| x.to_bits())
+            .collect()
+    };
+    let (c, s, pad) = (store.obs_channels(), store.image_size(), 4);
+    for device in [
+        Device::wgpu(DeviceKind::DefaultDevice),
+        Device::wgpu(DeviceKind::DefaultDevice).autodiff(),
+    ] {
+        let gpu = GpuFrameStore::upload(&store, &device).unwrap();
+        for (case, shifted) in [(0u64, true), (1, false), (2, true)] {
+            let mut rng = vbpr::rng::rng_for(7, 0, case);
+            let ids = store.sample_ids(&mut rng, 37);
+            let shifts = (
+                sample_shifts(&mut rng, 37, pad),
+                sample_shifts(&mut rng, 37, pad),
+            );
+            let shifts = shifted.then_some((shifts.0.as_slice(), shifts.1.as_slice()));
+            let want = store.batch(&ids, shifts, pad, Frames::ObsAndNext);
+            let got = gpu.batch(&ids, shifts, pad, case != 2);
+            let pixels = |b: &[u8]| bits(tensors::pixels(b, [37, c, s, s], &cpu));
+            assert_eq!(bits(got.obs), pixels(&want.obs), "obs, case {case}");
+            match got.next_obs {
+                Some(next) => assert_eq!(bits(next), pixels(&want.next_obs), "next obs"),
+                None => assert_eq!(case, 2),
+            }
+            let m = |v: &[f32], cols| bits2(tensors::matrix(v, 37, cols, &cpu));
+            assert_eq!(bits2(got.action), m(&want.action, 2));
+            assert_eq!(bits2(got.reward), m(&want.reward, 1));
+            assert_eq!(bits2(got.discount), m(&want.discount, 1));
+        }
+    }
 }

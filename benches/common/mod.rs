@@ -1,5 +1,5 @@
 //! Shared by the bench targets: their flags (`cargo bench --bench NAME -- --devices cpu,gpu
-//! --batch-sizes 32,256 --steps 10 --warmup 3`), parsed by hand so the targets need no harness.
+//! --batch-sizes 32,256 --steps 10 --warmup 3 [--cpu-batches]`), parsed by hand so the targets need no harness.
 
 use vbpr::device::DeviceChoice;
 
@@ -8,6 +8,8 @@ pub struct Flags {
     pub batch_sizes: Vec<usize>,
     pub steps: u64,
     pub warmup: u64,
+    /// `--cpu-batches`: on gpu, batches assembled on the CPU instead of the device store.
+    pub cpu_batches: bool,
 }
 
 pub fn flags() -> Flags {
@@ -16,6 +18,7 @@ pub fn flags() -> Flags {
         batch_sizes: vec![32, 256],
         steps: 10,
         warmup: 3,
+        cpu_batches: false,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut it = args.iter();
@@ -37,6 +40,7 @@ pub fn flags() -> Flags {
             }
             "--steps" => f.steps = value().parse().unwrap_or(f.steps),
             "--warmup" => f.warmup = value().parse().unwrap_or(f.warmup),
+            "--cpu-batches" => f.cpu_batches = true,
             // `cargo bench` passes `--bench`; anything else is ignored.
             _ => {}
         }

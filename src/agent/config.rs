@@ -50,6 +50,9 @@ pub struct AgentConfig {
     pub checkpoint_every: u64,
     /// Cache frozen 256-d features when there is no augmentation.
     pub cache_features: bool,
+    /// On wgpu: keep the frame store on the device and assemble batches there with the WGSL
+    /// shader (`shaders/batch.wgsl`); false takes the CPU batch path.
+    pub gpu_batches: bool,
 }
 
 impl AgentConfig {

@@ -34,6 +34,10 @@ pub struct BenchCmd {
     /// Draw the pretraining benches as the BPR paper's Figure 4 (right): hours per 100k updates.
     #[arg(long)]
     pub plot: Option<std::path::PathBuf>,
+    /// On gpu: assemble batches on the CPU and upload them (the path before the GPU-resident
+    /// frame store), to measure what the store saves.
+    #[arg(long)]
+    pub cpu_batches: bool,
 }
 
 impl BenchCmd {
@@ -53,6 +57,7 @@ impl BenchCmd {
             load_shards: self.load_shards,
             env_tasks: self.env_tasks.clone(),
             env_steps: self.env_steps,
+            cpu_batches: self.cpu_batches,
         })?;
         if let Some(path) = &self.plot {
             crate::bench::objectives_figure(&results, path)?;

@@ -2,6 +2,11 @@
 
 pub mod augment;
 pub mod frame_store;
+#[cfg(not(feature = "gpu-tuned"))]
+pub mod gpu_batch;
+#[cfg(feature = "gpu-tuned")]
+#[path = "gpu_batch_fused.rs"]
+pub mod gpu_batch;
 pub mod hdf5_shard;
 pub mod names;
 pub mod npz_episode;

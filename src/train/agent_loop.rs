@@ -12,6 +12,7 @@ use crate::agent::policy::{save_policy, PolicyCard};
 use crate::agent::{Agent, AgentConfig, Algo, ReprKind};
 use crate::checkpoint;
 use crate::config::write_json;
+use crate::data::gpu_batch::{gpu_frame_store, GpuFrameStore};
 use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
 use crate::env::distraction::Distraction;
@@ -169,6 +170,7 @@ pub struct Workspace {
     enc_cfg: EncoderConfig,
     heads: crate::agent::HeadsConfig,
     cache: Option<FeatureCache>,
+    gpu: Option<GpuFrameStore>,
     held_ids: Vec<usize>,
     state: AgentState,
     start_update: u64,
@@ -300,6 +302,7 @@ impl Workspace {
         )?;
         let cache = (kind == ReprKind::Frozen && !cfg.augment && cfg.cache_features)
             .then(|| FeatureCache::build(&store, &agent.encoder, &device, args.quiet));
+        let gpu = gpu_frame_store(&store, &device, cfg.gpu_batches && cache.is_none())?;
         let held_ids = store.sample_ids(
             &mut rng_for(cfg.seed, stream::HELD_BATCH, 0),
             cfg.zeta_batch.max(1),
@@ -322,6 +325,7 @@ impl Workspace {
             enc_cfg,
             heads,
             cache,
+            gpu,
             held_ids,
             state,
             metrics,
@@ -399,29 +403,14 @@ impl Workspace {
             kind: self.agent.kind,
             cache: self.cache.as_ref(),
             next: self.cfg.algo != Algo::Bc,
+            gpu: self.gpu.as_ref(),
         }
     }
 
     /// The batch of update `u`, drawn from the update's generator (which `agent.update` then
     /// continues for its action noise).
     fn batch(&self, rng: &mut impl rand::Rng) -> FeatureBatch {
-        let cfg = &self.cfg;
-        let ids = self.store.sample_ids(rng, cfg.batch_size);
-        let shifts = cfg.augment.then(|| {
-            (
-                sample_shifts(rng, cfg.batch_size, cfg.pad),
-                sample_shifts(rng, cfg.batch_size, cfg.pad),
-            )
-        });
-        let shifts = shifts.as_ref().map(|(a, b)| (a.as_slice(), b.as_slice()));
-        feature_batch(
-            &self.store,
-            &ids,
-            shifts,
-            cfg.pad,
-            &self.source(),
-            &self.device,
-        )
+        draw_batch(&self.store, &self.cfg, &self.source(), rng, &self.device)
     }
 
     /// The loop: one update per step, then whatever is due.

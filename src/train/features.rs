@@ -1,8 +1,10 @@
 //! The heads' side of a batch: features of obs and next obs plus the n-step transition — from a
 //! cache of frozen features when there is no augmentation (every observation encoded once), or by
-//! encoding the (augmented) pixels of the batch.
+//! encoding the (augmented) pixels of the batch — assembled on the device when the frame store
+//! lives there (`data::gpu_batch`), else on the CPU.
 
-use crate::agent::{features_of_bytes, ReprKind};
+use crate::agent::{features, features_of_bytes, ReprKind};
+use crate::data::gpu_batch::GpuFrameStore;
 use crate::data::{tensors, FrameStore, Frames, Shift};
 use crate::model::Encoder;
 use crate::objective::td3bc::FeatureBatch;
@@ -69,6 +71,8 @@ pub struct FeatureSource<'a> {
     pub cache: Option<&'a FeatureCache>,
     /// Whether the loss needs next observations (not BC).
     pub next: bool,
+    /// The GPU-resident frame store, when batches are assembled on the device.
+    pub gpu: Option<&'a GpuFrameStore>,
 }
 
 /// Build the heads' batch for samples `ids`: from the cache, or by encoding (augmented) pixels.
@@ -83,6 +87,21 @@ pub fn feature_batch(
     let b = ids.len();
     let a = store.action_dim();
     let nstep = store.options().nstep;
+    if let (None, Some(gpu)) = (source.cache, source.gpu) {
+        let batch = gpu.batch(ids, shifts, pad, source.next);
+        let f = features(source.encoder, source.kind, batch.obs);
+        let next_features = match batch.next_obs {
+            Some(next) => features(source.encoder, source.kind, next).detach(),
+            None => f.clone().detach(),
+        };
+        return FeatureBatch {
+            features: f,
+            next_features,
+            action: batch.action,
+            reward: batch.reward,
+            discount: batch.discount,
+        };
+    }
     let frames = match (source.cache, source.next) {
         (Some(_), _) => Frames::None,
         (None, true) => Frames::ObsAndNext,

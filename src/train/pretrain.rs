@@ -8,6 +8,7 @@
 
 use crate::checkpoint;
 use crate::config::write_json;
+use crate::data::gpu_batch::{gpu_frame_store, GpuFrameStore};
 use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
@@ -75,6 +76,9 @@ pub struct PretrainConfig {
     pub srank_delta: f64,
     /// Atomic checkpoint every `checkpoint_every` updates.
     pub checkpoint_every: u64,
+    /// On wgpu: keep the frame store on the device and assemble BPR's batches there with the
+    /// WGSL shader (`shaders/batch.wgsl`); false (and the other objectives) take the CPU path.
+    pub gpu_batches: bool,
 }
 
 impl Default for PretrainConfig {
@@ -197,9 +201,11 @@ fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> R
     )
 }
 
-/// A BPR batch: uniform samples with one shift each (obs only), as pixels and actions.
+/// A BPR batch: uniform samples with one shift each (obs only), as pixels and actions —
+/// assembled on the device when the frame store lives there.
 pub fn bpr_batch(
     store: &FrameStore,
+    gpu: Option<&GpuFrameStore>,
     cfg: &PretrainConfig,
     rng: &mut impl rand::Rng,
     device: &Device,
@@ -207,6 +213,10 @@ pub fn bpr_batch(
     let b = cfg.batch_size;
     let ids = store.sample_ids(rng, b);
     let shifts = cfg.augment.then(|| sample_shifts(rng, b, cfg.pad));
+    if let Some(gpu) = gpu {
+        let batch = gpu.batch(&ids, shifts.as_deref().map(|s| (s, s)), cfg.pad, false);
+        return (batch.obs, batch.action);
+    }
     let batch = store.batch(
         &ids,
         shifts.as_deref().map(|s| (s, s)),
@@ -397,6 +407,7 @@ impl PretrainModel {
 /// is unchanged from before the other objectives existed (same seeds → same losses).
 pub fn objective_batch(
     store: &FrameStore,
+    gpu: Option<&GpuFrameStore>,
     cfg: &PretrainConfig,
     rng: &mut impl rand::Rng,
     device: &Device,
@@ -406,7 +417,7 @@ pub fn objective_batch(
     let pixels = |bytes: &[u8]| tensors::pixels(bytes, [b, c, size, size], device);
     match cfg.objective {
         Objective::Bpr => {
-            let (obs, action) = bpr_batch(store, cfg, rng, device);
+            let (obs, action) = bpr_batch(store, gpu, cfg, rng, device);
             PretrainBatch {
                 obs,
                 second: None,
@@ -480,6 +491,7 @@ pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
 pub struct Workspace {
     cfg: PretrainConfig,
     store: FrameStore,
+    gpu: Option<GpuFrameStore>,
     out: PathBuf,
     device: Device,
     device_name: String,
@@ -597,6 +609,11 @@ impl Workspace {
             let batch = store.batch(&ids, None, cfg.pad, Frames::Obs);
             tensors::obs(&batch, store.obs_channels(), store.image_size(), &device)
         };
+        let gpu = gpu_frame_store(
+            &store,
+            &device,
+            cfg.gpu_batches && cfg.objective == Objective::Bpr,
+        )?;
         let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "updates"));
         if let Some(bar) = &bar {
             bar.set_position(state.step);
@@ -605,6 +622,7 @@ impl Workspace {
             start_step: state.step,
             cfg,
             store,
+            gpu,
             out,
             device,
             device_name: compute.description,
@@ -627,7 +645,8 @@ impl Workspace {
         let cfg = self.cfg.clone();
         while self.state.step < cfg.steps {
             let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, self.state.step);
-            let batch = objective_batch(&self.store, &cfg, &mut rng, &self.device);
+            let batch =
+                objective_batch(&self.store, self.gpu.as_ref(), &cfg, &mut rng, &self.device);
             let (model, loss) = self.model.clone().update(&mut self.optim, &cfg, batch);
             self.model = model;
             let value = loss.into_scalar::<f32>() as f64;

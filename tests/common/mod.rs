@@ -34,6 +34,7 @@ pub fn repo() -> PathBuf {
 pub fn fixtures() -> &'static Fixtures {
     static FIXTURES: OnceLock<Fixtures> = OnceLock::new();
     FIXTURES.get_or_init(|| {
+        temp_dir("init");
         let exe = std::env::current_exe().unwrap();
         let tag = exe.file_stem().unwrap().to_string_lossy().to_string();
         let root = std::env::temp_dir().join(format!("vbpr-fixtures-{tag}-{}", std::process::id()));
@@ -87,7 +88,30 @@ pub fn vbpr() -> Command {
     Command::new(env!("CARGO_BIN_EXE_vbpr"))
 }
 
+/// Remove what earlier test processes left in the temp dir (`vbpr-test-*`, `vbpr-fixtures-*`
+/// whose owning process is gone): runs, checkpoints and fixtures add up to gigabytes per full
+/// test run, and a full disk fails the next one.
+fn remove_stale_temp_dirs() {
+    let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if !(name.starts_with("vbpr-test-") || name.starts_with("vbpr-fixtures-")) {
+            continue;
+        }
+        let Some(pid) = name.rsplit('-').next().and_then(|p| p.parse::<u32>().ok()) else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 pub fn temp_dir(name: &str) -> PathBuf {
+    static CLEANED: OnceLock<()> = OnceLock::new();
+    CLEANED.get_or_init(remove_stale_temp_dirs);
     let d = std::env::temp_dir().join(format!("vbpr-test-{name}-{}", std::process::id()));
     if d.exists() {
         std::fs::remove_dir_all(&d).unwrap();
