@@ -189,10 +189,11 @@ impl SgiModel {
             reward,
             discount: Tensor::<2>::ones([b, 1], &noise_next.device()).mul_scalar(DISCOUNT),
         };
+        // The TD target uses the actor's action detached: an untracked copy builds no graph.
         let td = critic_loss(
             &self.critic,
             &self.critic_target,
-            &self.actor,
+            &detached_copy(&self.actor),
             &batch,
             SIGMA,
             CLIP,
@@ -230,8 +231,7 @@ impl SgiModel {
         batch: SgiBatch,
     ) -> (Self, Tensor<1>) {
         let loss = self.loss(&batch).total;
-        // The actor is not in this graph (the TD target's action is detached), so this step
-        // leaves it as it is.
+        // The actor is not in this graph, so this step leaves it as it is.
         let grads = GradientsParams::from_grads(loss.backward(), &self);
         self = optim.step(lr, self, grads);
         let goal_target = self.target_encoder.forward(batch.goal_obs).detach();
@@ -239,9 +239,11 @@ impl SgiModel {
             .goal
             .forward(self.encoder.forward(batch.obs).detach(), goal_target)
             .detach();
+        // The actor climbs the critic without training it (an untracked copy computes no
+        // gradient for the critic's weights).
         let (actor_objective, _) = actor_loss(
             &self.actor,
-            &self.critic,
+            &detached_copy(&self.critic),
             z_g,
             batch.action,
             SIGMA,
