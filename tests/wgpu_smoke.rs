@@ -137,22 +137,10 @@ fn gpu_frame_store_batches_are_bit_identical_to_the_cpu_path() {
     use vbpr::data::{sample_shifts, tensors, Frames};
     let store = random_store();
     let cpu = Device::flex();
-    let bits = |t: Tensor<4>| -> Vec<u32> {
-        t.into_data()
-            .try_to_vec::<f32>()
-            .unwrap()
-            .iter()
-            .map(|x| x.to_bits())
-            .collect()
-    };
-    let bits2 = |t: Tensor<2>| -> Vec<u32> {
-        t.into_data()
-            .try_to_vec::<f32>()
-            .unwrap()
-            .iter()
-            .map(|x| x.to_bits())
-            .collect()
-    };
+    fn bits<const D: usize>(t: Tensor<D>) -> Vec<u32> {
+        let v: Vec<f32> = t.into_data().try_to_vec().unwrap();
+        v.iter().map(|x| x.to_bits()).collect()
+    }
     let (c, s, pad) = (store.obs_channels(), store.image_size(), 4);
     for device in [
         Device::wgpu(DeviceKind::DefaultDevice),
@@ -175,10 +163,10 @@ fn gpu_frame_store_batches_are_bit_identical_to_the_cpu_path() {
                 Some(next) => assert_eq!(bits(next), pixels(&want.next_obs), "next obs"),
                 None => assert_eq!(case, 2),
             }
-            let m = |v: &[f32], cols| bits2(tensors::matrix(v, 37, cols, &cpu));
-            assert_eq!(bits2(got.action), m(&want.action, 2));
-            assert_eq!(bits2(got.reward), m(&want.reward, 1));
-            assert_eq!(bits2(got.discount), m(&want.discount, 1));
+            let m = |v: &[f32], cols| bits(tensors::matrix(v, 37, cols, &cpu));
+            assert_eq!(bits(got.action), m(&want.action, 2));
+            assert_eq!(bits(got.reward), m(&want.reward, 1));
+            assert_eq!(bits(got.discount), m(&want.discount, 1));
         }
     }
 }

@@ -11,6 +11,7 @@
 
 use super::augment::Shift;
 use super::frame_store::FrameStore;
+pub use super::tensors::DeviceBatch;
 use anyhow::{bail, Result};
 use burn::backend::wgpu::CubeTensor;
 use burn::backend::Cube;
@@ -60,16 +61,6 @@ impl CubeKernel for BatchKernel {
             lang: "wgsl",
         })
     }
-}
-
-/// A batch assembled on the device: obs (and next obs) as (B, 3·stack, S, S) floats 0–255,
-/// actions (B, A), n-step rewards and discounts (B, 1).
-pub struct DeviceBatch {
-    pub obs: Tensor<4>,
-    pub next_obs: Option<Tensor<4>>,
-    pub action: Tensor<2>,
-    pub reward: Tensor<2>,
-    pub discount: Tensor<2>,
 }
 
 /// The frame store on a wgpu device.

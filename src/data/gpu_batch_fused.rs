@@ -4,16 +4,9 @@
 
 use super::augment::Shift;
 use super::frame_store::FrameStore;
+pub use super::tensors::DeviceBatch;
 use anyhow::{bail, Result};
-use burn::tensor::{Device, Tensor};
-
-pub struct DeviceBatch {
-    pub obs: Tensor<4>,
-    pub next_obs: Option<Tensor<4>>,
-    pub action: Tensor<2>,
-    pub reward: Tensor<2>,
-    pub discount: Tensor<2>,
-}
+use burn::tensor::Device;
 
 pub enum GpuFrameStore {}
 

@@ -3,6 +3,17 @@
 use crate::data::Batch;
 use burn::tensor::{Device, Tensor, TensorData};
 
+/// A batch as device tensors: obs (and next obs) as (B, 3·stack, S, S) floats 0–255, actions
+/// (B, A), n-step rewards and discounts (B, 1) — what the GPU-resident frame store
+/// (`gpu_batch`) assembles on the device.
+pub struct DeviceBatch {
+    pub obs: Tensor<4>,
+    pub next_obs: Option<Tensor<4>>,
+    pub action: Tensor<2>,
+    pub reward: Tensor<2>,
+    pub discount: Tensor<2>,
+}
+
 /// Raw pixel values (0..255) as a float tensor (B, C, H, W); the encoder scales them.
 pub fn pixels(bytes: &[u8], shape: [usize; 4], device: &Device) -> Tensor<4> {
     let values: Vec<f32> = bytes.iter().map(|&b| b as f32).collect();
