@@ -15,6 +15,21 @@ use burn::optim::{
 use burn::tensor::{Device, Tensor};
 use rayon::prelude::*;
 
+/// `optim.step` on the module in `slot`, moved out of it for the step (`stand_in`, a module
+/// sharing none of its buffers, holds the place meanwhile). Stepping a clone would leave every
+/// parameter buffer shared with the module still in `slot`, and the fused Adam would then have
+/// to write the new values to fresh buffers; moved out, they are held once and updated in place.
+pub fn step_in_place<M: burn::module::Module>(
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+    slot: &mut M,
+    stand_in: M,
+    grads: burn::optim::GradientsParams,
+) {
+    let module = std::mem::replace(slot, stand_in);
+    *slot = optim.step(lr, module, grads);
+}
+
 /// β₁, β₂ as PyTorch's and burn's defaults.
 const BETA_1: f32 = 0.9;
 const BETA_2: f32 = 0.999;

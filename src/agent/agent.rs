@@ -13,6 +13,7 @@ use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
 use crate::model::heads::{detached_copy, normal_noise, polyak, uniform_noise, SigmaSchedule};
 use crate::model::{Encoder, EncoderConfig, Predictor};
 use crate::objective::td3bc::{self, CriticLoss, FeatureBatch};
+use crate::optim::step_in_place;
 use crate::rng::{rng_for, stream};
 use anyhow::Result;
 use burn::optim::{GradientsParams, ModuleOptimizer};
@@ -366,7 +367,13 @@ impl Agent {
                 let loss = self.bc_loss(batch, sigma, noise.actor);
                 let mut grads = loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
-                self.actor = self.actor_opt.step(lr, self.actor.clone(), actor_grads);
+                step_in_place(
+                    &mut self.actor_opt,
+                    lr,
+                    &mut self.actor,
+                    Actor::empty(),
+                    actor_grads,
+                );
                 if train_encoder {
                     let g = GradientsParams::from_module(&mut grads, &self.encoder);
                     self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
@@ -384,7 +391,13 @@ impl Agent {
                 let c = self.critic_loss(batch, sigma, noise.next, noise.cql);
                 let mut grads = c.loss.backward();
                 let critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
-                self.critic = self.critic_opt.step(lr, self.critic.clone(), critic_grads);
+                step_in_place(
+                    &mut self.critic_opt,
+                    lr,
+                    &mut self.critic,
+                    Critic::empty(),
+                    critic_grads,
+                );
                 if train_encoder {
                     let g = GradientsParams::from_module(&mut grads, &self.encoder);
                     self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
@@ -392,7 +405,13 @@ impl Agent {
                 let (actor_loss, lambda) = self.actor_loss(batch, sigma, noise.actor);
                 let mut grads = actor_loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
-                self.actor = self.actor_opt.step(lr, self.actor.clone(), actor_grads);
+                step_in_place(
+                    &mut self.actor_opt,
+                    lr,
+                    &mut self.actor,
+                    Actor::empty(),
+                    actor_grads,
+                );
                 self.target = polyak(self.target.clone(), &self.critic, self.settings.tau);
                 UpdateStats {
                     critic_loss: Some(c.loss.detach()),

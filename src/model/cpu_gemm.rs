@@ -1,4 +1,5 @@
-//! One register-blocked matrix kernel for the CPU paths: C += A·B where C and B are row-major
+//! One register-blocked matrix kernel for the CPU paths: C += A·B (or C = A·B into an
+//! uninitialised buffer, `gemm_into`, which saves zeroing it first) where C and B are row-major
 //! with contiguous columns and A is any strided view — so convolutions read their input in
 //! place (no im2col) and transposes are free on the A side.
 //!
@@ -68,6 +69,51 @@ pub fn gemm_acc(
     gemm_acc_on(use_avx512(), c, ldc, a, b, ldb, rows, n, k)
 }
 
+/// C[0..rows, 0..n] (row stride `ldc`) = A · B, every element of that block written (zeros when
+/// k = 0) and none read, so C may be uninitialised; elements outside the block are left as
+/// they are. The products are summed in the same order as `gemm_acc` on a zeroed C.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_into(
+    c: &mut [std::mem::MaybeUninit<f32>],
+    ldc: usize,
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+) {
+    if rows == 0 || n == 0 {
+        return;
+    }
+    assert!((rows - 1) * ldc + n <= c.len(), "C out of bounds");
+    if k == 0 {
+        for r in 0..rows {
+            for x in &mut c[r * ldc..][..n] {
+                x.write(0.0);
+            }
+        }
+        return;
+    }
+    // SAFETY: the pointer covers `c.len()` elements (checked above against the block), and in
+    // overwrite mode the kernel writes every element of the block before reading any.
+    unsafe {
+        gemm_raw(
+            use_avx512(),
+            c.as_mut_ptr().cast::<f32>(),
+            c.len(),
+            ldc,
+            a,
+            b,
+            ldb,
+            rows,
+            n,
+            k,
+            true,
+        )
+    }
+}
+
 /// `gemm_acc` on the AVX-512 kernel (`fast`, when the CPU has it) or the portable one.
 ///
 /// Goto-style blocking over k (`KC`), with packing where it pays: A's rows are packed tile by
@@ -87,12 +133,50 @@ pub fn gemm_acc_on(
     n: usize,
     k: usize,
 ) {
+    // SAFETY: the pointer covers `c.len()` initialised elements.
+    unsafe {
+        gemm_raw(
+            fast,
+            c.as_mut_ptr(),
+            c.len(),
+            ldc,
+            a,
+            b,
+            ldb,
+            rows,
+            n,
+            k,
+            false,
+        )
+    }
+}
+
+/// The blocked kernel on C at `c` (`c_len` elements). With `overwrite`, the first k-block
+/// stores its sums instead of adding them to C (so C's block need not be initialised).
+///
+/// # Safety
+/// `c` must be valid for reads and writes of `c_len` f32s; without `overwrite` they must be
+/// initialised.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_raw(
+    fast: bool,
+    c: *mut f32,
+    c_len: usize,
+    ldc: usize,
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+    overwrite: bool,
+) {
     if rows == 0 || n == 0 || k == 0 {
         return;
     }
     a.check(rows, k);
     assert!((k - 1) * ldb + n <= b.len(), "B out of bounds");
-    assert!((rows - 1) * ldc + n <= c.len(), "C out of bounds");
+    assert!((rows - 1) * ldc + n <= c_len, "C out of bounds");
     let fast = fast && use_avx512();
     let tiles = rows.div_ceil(TILE_ROWS);
     let pack_a = n > PANEL;
@@ -186,8 +270,9 @@ pub fn gemm_acc_on(
                         }
                     };
                     let args = Tile {
-                        c: &mut c[i0 * ldc + j0..],
+                        c: c.add(i0 * ldc + j0),
                         ldc,
+                        overwrite: overwrite && k0 == 0,
                         a: a_view,
                         b: bdata,
                         ldb: bstride,
@@ -200,12 +285,13 @@ pub fn gemm_acc_on(
                         // SAFETY: AVX-512F was detected at run time; `tile` reads A at
                         // (r·rs + q·cs) and B at (q·ldb + j) for r < rows, q < k, j < n, all
                         // inside the views (asserted above or packed to these sizes), and
-                        // writes `rows × n` of `c` at stride `ldc`.
+                        // writes `rows × n` of `c` at stride `ldc` (inside `c_len`, asserted).
                         unsafe {
                             avx512::tile(args)
                         }
                     } else {
-                        tile_portable(args);
+                        // SAFETY: as above, `args.c` covers the tile's rows × n at stride ldc.
+                        unsafe { tile_portable(args) };
                     }
                 }
             }
@@ -219,10 +305,12 @@ thread_local! {
         const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
 }
 
-/// One tile: C[0..rows, 0..n] += A[0..rows, 0..k] · B[0..k, 0..n], rows ≤ 8, n ≤ 32.
-struct Tile<'a, 'b> {
-    c: &'a mut [f32],
+/// One tile: C[0..rows, 0..n] += A[0..rows, 0..k] · B[0..k, 0..n] (or `=` with `overwrite`),
+/// rows ≤ 8, n ≤ 48; C at `c` with row stride `ldc` (checked by the caller).
+struct Tile<'b> {
+    c: *mut f32,
     ldc: usize,
+    overwrite: bool,
     a: Strided<'b>,
     b: &'b [f32],
     ldb: usize,
@@ -231,7 +319,10 @@ struct Tile<'a, 'b> {
     k: usize,
 }
 
-fn tile_portable(t: Tile) {
+/// # Safety
+/// `t.c` must be valid for `t.rows` rows of `t.n` elements at stride `t.ldc` (initialised
+/// unless `t.overwrite`).
+unsafe fn tile_portable(t: Tile) {
     let mut acc = [[0f32; PANEL]; TILE_ROWS];
     for q in 0..t.k {
         let brow = &t.b[q * t.ldb..][..t.n];
@@ -243,8 +334,13 @@ fn tile_portable(t: Tile) {
         }
     }
     for (r, acc_r) in acc.iter().enumerate().take(t.rows) {
-        for (c, x) in t.c[r * t.ldc..][..t.n].iter_mut().zip(acc_r) {
-            *c += x;
+        for (j, x) in acc_r.iter().enumerate().take(t.n) {
+            let c = t.c.add(r * t.ldc + j);
+            if t.overwrite {
+                c.write(*x);
+            } else {
+                *c += x;
+            }
         }
     }
 }
@@ -328,13 +424,17 @@ mod avx512 {
             }
             bp = bp.add(t.ldb);
         }
-        let c = t.c.as_mut_ptr();
+        let c = t.c;
         for r in 0..R {
             let cp = c.add(r * t.ldc);
             for v in 0..V {
                 let p = cp.add(16 * v);
-                let old = _mm512_maskz_loadu_ps(masks[v], p);
-                _mm512_mask_storeu_ps(p, masks[v], _mm512_add_ps(old, acc[r][v]));
+                if t.overwrite {
+                    _mm512_mask_storeu_ps(p, masks[v], acc[r][v]);
+                } else {
+                    let old = _mm512_maskz_loadu_ps(masks[v], p);
+                    _mm512_mask_storeu_ps(p, masks[v], _mm512_add_ps(old, acc[r][v]));
+                }
             }
         }
     }
@@ -385,6 +485,64 @@ mod tests {
                         (got - want).abs() < 1e-3 * (1.0 + want.abs()),
                         "fast {fast} ({i},{j}) {got} vs {want}"
                     );
+                }
+            }
+        }
+    }
+
+    /// C = A·B into a buffer of garbage (NaN) equals C += A·B on zeros, bit for bit (zeros up to
+    /// sign), on both kernels, k spanning several blocks; columns past n and the stride gap
+    /// keep their garbage.
+    #[test]
+    fn gemm_into_overwrites_uninitialised_c_like_accumulating_on_zeros() {
+        for &(rows, n, k) in &[(1, 1, 1), (9, 33, 400), (13, 50, 777), (16, 96, 0)] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64((rows * 7 + n + k) as u64);
+            let a: Vec<f32> = (0..rows * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let ldc = n + 3;
+            let view = Strided {
+                data: &a,
+                rs: k,
+                cs: 1,
+            };
+            for fast in [true, false] {
+                let mut zeroed = vec![0f32; rows * ldc];
+                gemm_acc_on(fast, &mut zeroed, ldc, view, &b, n, rows, n, k);
+                let mut garbage = vec![std::mem::MaybeUninit::new(f32::NAN); rows * ldc];
+                if k == 0 {
+                    gemm_into(&mut garbage, ldc, view, &b, n, rows, n, k);
+                } else {
+                    // SAFETY: `garbage` holds rows · ldc elements.
+                    unsafe {
+                        gemm_raw(
+                            fast,
+                            garbage.as_mut_ptr().cast(),
+                            garbage.len(),
+                            ldc,
+                            view,
+                            &b,
+                            n,
+                            rows,
+                            n,
+                            k,
+                            true,
+                        )
+                    }
+                }
+                for i in 0..rows {
+                    for j in 0..ldc {
+                        // SAFETY: initialised as NaN above.
+                        let got = unsafe { garbage[i * ldc + j].assume_init() };
+                        if j < n {
+                            let want = zeroed[i * ldc + j];
+                            assert!(
+                                got.to_bits() == want.to_bits() || (got == 0.0 && want == 0.0),
+                                "fast {fast} ({i},{j}) {got} vs {want}"
+                            );
+                        } else {
+                            assert!(got.is_nan(), "column {j} past n was written");
+                        }
+                    }
                 }
             }
         }

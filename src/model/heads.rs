@@ -115,6 +115,14 @@ impl Actor {
             ),
         }
     }
+    /// An actor with no layers: a stand-in that shares no buffer with any real one (for
+    /// `optim::step_in_place`); never run.
+    pub fn empty() -> Self {
+        Actor {
+            trunk: None,
+            policy: Mlp { layers: Vec::new() },
+        }
+    }
     /// The deterministic action tanh(μ) (what evaluation uses).
     pub fn mean(&self, features: Tensor<2>) -> Tensor<2> {
         tanh(self.policy.forward(apply_trunk(&self.trunk, features)))
@@ -142,6 +150,15 @@ impl Critic {
                 .map(|t| Trunk::new(cfg.input_dim, t, rng, device)),
             q1: Mlp::new(&dims, rng, device),
             q2: Mlp::new(&dims, rng, device),
+        }
+    }
+    /// A critic with no layers: a stand-in that shares no buffer with any real one (for
+    /// `optim::step_in_place`); never run.
+    pub fn empty() -> Self {
+        Critic {
+            trunk: None,
+            q1: Mlp { layers: Vec::new() },
+            q2: Mlp { layers: Vec::new() },
         }
     }
     fn input(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {

@@ -5,7 +5,7 @@
 //! Backward: dW = xᵀ·dy (x read transposed in place), db = Σ dy, and dx = dy·Wᵀ computed as
 //! (W·dyᵀ)ᵀ so that W is read row by row; dx only when x needs a gradient.
 
-use super::cpu_gemm::{gemm_acc, Strided, PANEL};
+use super::cpu_gemm::{gemm_into, Strided, PANEL};
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
@@ -55,20 +55,20 @@ fn dims2(t: &FlexTensor) -> [usize; 2] {
 
 /// C (rows × n, row-major) = A·B, split over threads by whole column panels when there are
 /// several, else by row blocks — each element is computed by one thread in one order, so the
-/// result does not depend on the split.
+/// result does not depend on the split. C is written straight into an uninitialised buffer
+/// (`gemm_into`): no zeroing pass.
 pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: usize) -> Vec<f32> {
-    let mut c = vec![0f32; rows * n];
+    use std::mem::MaybeUninit;
     if rows == 0 || n == 0 {
-        return c;
+        return Vec::new();
     }
+    let mut c: Box<[MaybeUninit<f32>]> = Box::new_uninit_slice(rows * n);
     let work = rows * n * k;
     let threads = rayon::current_num_threads();
-    if work < 1 << 18 || threads == 1 {
-        gemm_acc(&mut c, n, a, b, ldb, rows, n, k);
-        return c;
-    }
     let panels = n.div_ceil(PANEL);
-    if panels >= threads {
+    if work < 1 << 18 || threads == 1 {
+        gemm_into(&mut c, n, a, b, ldb, rows, n, k);
+    } else if panels >= threads {
         // Column blocks of whole panels, written straight into C: threads write disjoint
         // columns of the same rows.
         let per = panels.div_ceil(threads) * PANEL;
@@ -77,11 +77,11 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
         let len = c.len();
         cols.par_iter().for_each(|&(j0, nc)| {
             let base = &base;
-            // SAFETY: each task writes only columns j0..j0+nc of every row (gemm_acc writes
+            // SAFETY: each task writes only columns j0..j0+nc of every row (gemm_into writes
             // `rows × nc` at stride n from offset j0), disjoint from the other tasks' columns,
             // and the slice stays inside `c` (offset j0 < n, length len − j0).
             let view = unsafe { std::slice::from_raw_parts_mut(base.0.add(j0), len - j0) };
-            gemm_acc(view, n, a, &b[j0..], ldb, rows, nc, k);
+            gemm_into(view, n, a, &b[j0..], ldb, rows, nc, k);
         });
     } else {
         let per = rows.div_ceil(threads).max(8).next_multiple_of(8);
@@ -94,14 +94,16 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
                     data: &a.data[i0 * a.rs..],
                     ..a
                 };
-                gemm_acc(block, n, view, b, ldb, r, n, k);
+                gemm_into(block, n, view, b, ldb, r, n, k);
             });
     }
-    c
+    // SAFETY: every split above covers all rows × n elements, and gemm_into writes each
+    // element of its block.
+    unsafe { c.assume_init() }.into_vec()
 }
 
 /// A raw pointer that threads writing disjoint parts of one buffer may share.
-struct SharedPtr(*mut f32);
+struct SharedPtr(*mut std::mem::MaybeUninit<f32>);
 // SAFETY: only used by `par_matmul`, whose tasks write disjoint columns.
 unsafe impl Sync for SharedPtr {}
 

@@ -495,7 +495,8 @@ pub struct Workspace {
     out: PathBuf,
     device: Device,
     device_name: String,
-    model: PretrainModel,
+    /// Always `Some` between updates (taken for the update itself).
+    model: Option<PretrainModel>,
     optim: ModuleOptimizer,
     state: TrainState,
     start_step: u64,
@@ -626,7 +627,7 @@ impl Workspace {
             out,
             device,
             device_name: compute.description,
-            model,
+            model: Some(model),
             optim,
             state,
             held,
@@ -647,8 +648,14 @@ impl Workspace {
             let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, self.state.step);
             let batch =
                 objective_batch(&self.store, self.gpu.as_ref(), &cfg, &mut rng, &self.device);
-            let (model, loss) = self.model.clone().update(&mut self.optim, &cfg, batch);
-            self.model = model;
+            // The model moves through the update (a clone would share every parameter buffer
+            // with the one kept here, and Adam could not update them in place).
+            let model = self
+                .model
+                .take()
+                .expect("the model is back after every update");
+            let (model, loss) = model.update(&mut self.optim, &cfg, batch);
+            self.model = Some(model);
             let value = loss.into_scalar::<f32>() as f64;
             if !value.is_finite() {
                 bail!(
@@ -666,7 +673,7 @@ impl Workspace {
             let (s, last) = (self.state.step, cfg.steps);
             let with_zeta = due(s, cfg.zeta_every, last);
             if with_zeta {
-                self.last_rank = Some(features_rank(self.model.encoder(), &self.held, &cfg));
+                self.last_rank = Some(features_rank(self.model().encoder(), &self.held, &cfg));
             }
             if due(s, cfg.log_every, last) {
                 self.log(value, with_zeta)?;
@@ -680,6 +687,12 @@ impl Workspace {
             }
         }
         Ok(())
+    }
+
+    fn model(&self) -> &PretrainModel {
+        self.model
+            .as_ref()
+            .expect("the model is back after every update")
     }
 
     fn log(&mut self, value: f64, with_zeta: bool) -> Result<()> {
@@ -698,7 +711,7 @@ impl Workspace {
 
     fn snapshot(&self) -> Result<()> {
         checkpoint::save(&self.out, |tmp| {
-            self.model.save(tmp)?;
+            self.model().save(tmp)?;
             checkpoint::save_optim(&self.optim, tmp, "model")?;
             write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
         })
@@ -710,7 +723,7 @@ impl Workspace {
         if let Some(bar) = &self.bar {
             bar.finish();
         }
-        checkpoint::save_module(self.model.encoder(), &self.out, ENCODER_NAME)?;
+        checkpoint::save_module(self.model().encoder(), &self.out, ENCODER_NAME)?;
         let seconds = self.started.elapsed().as_secs_f64();
         let summary = PretrainSummary {
             out_dir: self.out.clone(),
