@@ -557,7 +557,7 @@ fn report_compares_objectives_and_their_pretraining_wall_clock() {
         .find(|f| f.path.ends_with("objectives_wall_clock.png"))
         .expect("the wall-clock figure");
     assert!(wall.title.contains("3 updates each"), "{}", wall.title);
-    check_figure(&wall.path, (800, 500), 2, Legend::UpperRight);
+    check_figure(&wall.path, (800, 500), 1, Legend::UpperRight);
     // A Table-2 sweep without other objectives has neither.
     let mut plain = config();
     plain.datasets.truncate(1);

@@ -581,11 +581,12 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
             &BarChart {
                 title: title.clone(),
                 y_label: "seconds".into(),
-                groups: vec!["pretraining".into()],
-                series: secs
-                    .iter()
-                    .map(|(tag, m, sd, _, _)| (tag.clone(), vec![Some((*m, *sd))]))
-                    .collect(),
+                // One bar per objective, named on the axis.
+                groups: secs.iter().map(|s| s.0.clone()).collect(),
+                series: vec![(
+                    "pretraining seconds".into(),
+                    secs.iter().map(|s| Some((s.1, s.2))).collect(),
+                )],
             },
         )?;
         figures.push(Figure { title, path });
