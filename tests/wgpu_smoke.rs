@@ -170,3 +170,49 @@ fn gpu_frame_store_batches_are_bit_identical_to_the_cpu_path() {
         }
     }
 }
+
+/// The agents' pixel path on wgpu: `feature_batch` with the device store gives the heads the
+/// same features, actions, rewards and discounts as the CPU batch path on the same device
+/// (the same pixels reach the same encoder).
+#[test]
+fn agent_feature_batches_from_the_device_store_match_the_cpu_path() {
+    use vbpr::agent::ReprKind;
+    use vbpr::data::gpu_batch::GpuFrameStore;
+    use vbpr::data::sample_shifts;
+    use vbpr::train::features::{feature_batch, FeatureSource};
+    let store = random_store();
+    let device = Device::wgpu(DeviceKind::DefaultDevice).autodiff();
+    let ecfg = EncoderConfig {
+        image_size: store.image_size(),
+        in_channels: store.obs_channels(),
+        conv_channels: 4,
+        feature_dim: 8,
+    };
+    let encoder = Encoder::new(&ecfg, &mut vbpr::rng::rng_for(2, 1, 0), &device);
+    let gpu = GpuFrameStore::upload(&store, &device).unwrap();
+    let mut rng = vbpr::rng::rng_for(9, 0, 0);
+    let ids = store.sample_ids(&mut rng, 6);
+    let (a, b) = (sample_shifts(&mut rng, 6, 4), sample_shifts(&mut rng, 6, 4));
+    let source = |g| FeatureSource {
+        encoder: &encoder,
+        kind: ReprKind::Frozen,
+        cache: None,
+        next: true,
+        gpu: g,
+    };
+    let on_device = feature_batch(
+        &store,
+        &ids,
+        Some((&a, &b)),
+        4,
+        &source(Some(&gpu)),
+        &device,
+    );
+    let on_cpu = feature_batch(&store, &ids, Some((&a, &b)), 4, &source(None), &device);
+    let v = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    assert_eq!(v(on_device.features), v(on_cpu.features));
+    assert_eq!(v(on_device.next_features), v(on_cpu.next_features));
+    assert_eq!(v(on_device.action), v(on_cpu.action));
+    assert_eq!(v(on_device.reward), v(on_cpu.reward));
+    assert_eq!(v(on_device.discount), v(on_cpu.discount));
+}
