@@ -126,3 +126,12 @@ pub fn is_flex(device: &Device) -> bool {
         burn::backend::DispatchDevice::Flex(_)
     )
 }
+
+/// True when `device` (autodiff or not) is burn's cubecl backend (wgpu here): what the
+/// GPU-resident frame store's shader runs on.
+pub fn is_cube(device: &Device) -> bool {
+    matches!(
+        device.clone().without_autodiff().as_dispatch(),
+        burn::backend::DispatchDevice::Cube(_)
+    )
+}

@@ -61,6 +61,39 @@ fn batch(v: &Value, d: &Device) -> FeatureBatch {
     }
 }
 
+/// A golden case's actor, critic and target critic.
+fn golden_heads(case: &Value, d: &Device) -> (Actor, Critic, Critic) {
+    (
+        actor(&case["actor"], d),
+        critic(&case["critic"], d),
+        critic(&case["target"], d),
+    )
+}
+
+/// A golden case's (σ, clip, α).
+fn golden_settings(case: &Value) -> (f64, f64, f64) {
+    let s = &case["settings"];
+    let f = |k: &str| s[k].as_f64().unwrap();
+    (f("sigma"), f("clip"), f("alpha"))
+}
+
+/// A golden case's CQL settings and noise.
+fn golden_cql(case: &Value, d: &Device) -> (CqlSettings, CqlNoise) {
+    let (s, n) = (&case["settings"], &case["noise"]);
+    (
+        CqlSettings {
+            min_q_weight: s["min_q_weight"].as_f64().unwrap(),
+            temperature: s["temperature"].as_f64().unwrap(),
+            num_samples: case["dims"]["samples"].as_u64().unwrap() as usize,
+        },
+        CqlNoise {
+            random_actions: matrix(&n["random_actions"], d),
+            current: matrix(&n["current"], d),
+            next: matrix(&n["next_cql"], d),
+        },
+    )
+}
+
 fn close(got: Tensor<1>, expected: &Value, what: &str) {
     let got = got.into_scalar::<f32>() as f64;
     let e = expected.as_f64().unwrap();
@@ -74,18 +107,9 @@ fn close(got: Tensor<1>, expected: &Value, what: &str) {
 fn losses_match_numpy_golden_values() {
     let d = Device::flex();
     for case in golden() {
-        let (a, c, t) = (
-            actor(&case["actor"], &d),
-            critic(&case["critic"], &d),
-            critic(&case["target"], &d),
-        );
+        let (a, c, t) = golden_heads(case, &d);
         let b = batch(&case["batch"], &d);
-        let s = &case["settings"];
-        let (sigma, clip, alpha) = (
-            s["sigma"].as_f64().unwrap(),
-            s["clip"].as_f64().unwrap(),
-            s["alpha"].as_f64().unwrap(),
-        );
+        let (sigma, clip, alpha) = golden_settings(case);
         let n = &case["noise"];
         let e = &case["expected"];
         let td = td3bc::critic_loss(&c, &t, &a, &b, sigma, clip, matrix(&n["next"], &d));
@@ -103,16 +127,7 @@ fn losses_match_numpy_golden_values() {
         );
         close(loss, &e["drqbc_actor"], "DrQ+BC actor");
         close(lambda, &e["drqbc_lambda"], "λ");
-        let settings = CqlSettings {
-            min_q_weight: s["min_q_weight"].as_f64().unwrap(),
-            temperature: s["temperature"].as_f64().unwrap(),
-            num_samples: case["dims"]["samples"].as_u64().unwrap() as usize,
-        };
-        let noise = CqlNoise {
-            random_actions: matrix(&n["random_actions"], &d),
-            current: matrix(&n["current"], &d),
-            next: matrix(&n["next_cql"], &d),
-        };
+        let (settings, noise) = golden_cql(case, &d);
         let cql = drqcql::critic_loss(
             &c,
             &t,
@@ -710,22 +725,13 @@ fn gradients_match_float64_finite_differences() {
         }
     };
     for case in golden() {
-        let (a, c, t) = (
-            actor(&case["actor"], &d),
-            critic(&case["critic"], &d),
-            critic(&case["target"], &d),
-        );
+        let (a, c, t) = golden_heads(case, &d);
         let mut b = batch(&case["batch"], &d);
         let features = Param::from_tensor(b.features.clone());
         let next = Param::from_tensor(b.next_features.clone());
         b.features = features.val();
         b.next_features = next.val();
-        let s = &case["settings"];
-        let (sigma, clip, alpha) = (
-            s["sigma"].as_f64().unwrap(),
-            s["clip"].as_f64().unwrap(),
-            s["alpha"].as_f64().unwrap(),
-        );
+        let (sigma, clip, alpha) = golden_settings(case);
         let n = &case["noise"];
         let g = &case["gradients"];
         // DrQ+BC critic.
@@ -779,16 +785,7 @@ fn gradients_match_float64_finite_differences() {
             "features in the actor loss (encoder)",
         );
         // DrQ+CQL critic.
-        let settings = CqlSettings {
-            min_q_weight: s["min_q_weight"].as_f64().unwrap(),
-            temperature: s["temperature"].as_f64().unwrap(),
-            num_samples: case["dims"]["samples"].as_u64().unwrap() as usize,
-        };
-        let noise = CqlNoise {
-            random_actions: matrix(&n["random_actions"], &d),
-            current: matrix(&n["current"], &d),
-            next: matrix(&n["next_cql"], &d),
-        };
+        let (settings, noise) = golden_cql(case, &d);
         let cql = drqcql::critic_loss(
             &c,
             &t,

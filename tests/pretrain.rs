@@ -62,8 +62,8 @@ fn pretraining_lowers_the_loss_on_a_learnable_dataset() {
     let summary = pretrain(args(&out, cfg, false)).unwrap();
     let l = losses(&out);
     assert_eq!(l.len(), 60);
-    let first: f64 = l[..10].iter().sum::<f64>() / 10.0;
-    let last: f64 = l[50..].iter().sum::<f64>() / 10.0;
+    let first = vbpr::report::stats::mean(&l[..10]);
+    let last = vbpr::report::stats::mean(&l[50..]);
     assert!(
         last < 0.6 * first,
         "loss did not fall enough: first {first:.4}, last {last:.4}"
@@ -97,8 +97,8 @@ fn every_objective_lowers_its_loss_on_a_learnable_dataset() {
         };
         pretrain(args(&out, cfg, false)).unwrap();
         let l = losses(&out);
-        let first: f64 = l[..6].iter().sum::<f64>() / 6.0;
-        let last: f64 = l[18..].iter().sum::<f64>() / 6.0;
+        let first = vbpr::report::stats::mean(&l[..6]);
+        let last = vbpr::report::stats::mean(&l[18..]);
         assert!(
             last < 0.95 * first,
             "{}: loss did not fall: first {first:.4}, last {last:.4} ({l:?})",

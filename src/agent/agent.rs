@@ -332,7 +332,7 @@ impl Agent {
             );
             let mut grads = loss.backward();
             let g = GradientsParams::from_module(&mut grads, &self.encoder);
-            self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
+            self.step_encoder(lr, g);
             let g = GradientsParams::from_module(&mut grads, &predictor);
             let predictor = opt.step(lr, predictor, g);
             self.cotrain = Some((predictor, opt));
@@ -354,6 +354,29 @@ impl Agent {
         stats
     }
 
+    /// The actor's Adam step, in place (see `optim::step_in_place`).
+    fn step_actor(&mut self, lr: f64, grads: GradientsParams) {
+        step_in_place(
+            &mut self.actor_opt,
+            lr,
+            &mut self.actor,
+            Actor::empty(),
+            grads,
+        );
+    }
+
+    /// The encoder's Adam step, in place.
+    fn step_encoder(&mut self, lr: f64, grads: GradientsParams) {
+        let stand_in = Encoder::empty(&self.device);
+        step_in_place(
+            &mut self.encoder_opt,
+            lr,
+            &mut self.encoder,
+            stand_in,
+            grads,
+        );
+    }
+
     fn update_heads(
         &mut self,
         batch: &FeatureBatch,
@@ -367,16 +390,10 @@ impl Agent {
                 let loss = self.bc_loss(batch, sigma, noise.actor);
                 let mut grads = loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
-                step_in_place(
-                    &mut self.actor_opt,
-                    lr,
-                    &mut self.actor,
-                    Actor::empty(),
-                    actor_grads,
-                );
+                self.step_actor(lr, actor_grads);
                 if train_encoder {
                     let g = GradientsParams::from_module(&mut grads, &self.encoder);
-                    self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
+                    self.step_encoder(lr, g);
                 }
                 UpdateStats {
                     critic_loss: None,
@@ -400,18 +417,12 @@ impl Agent {
                 );
                 if train_encoder {
                     let g = GradientsParams::from_module(&mut grads, &self.encoder);
-                    self.encoder = self.encoder_opt.step(lr, self.encoder.clone(), g);
+                    self.step_encoder(lr, g);
                 }
                 let (actor_loss, lambda) = self.actor_loss(batch, sigma, noise.actor);
                 let mut grads = actor_loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
-                step_in_place(
-                    &mut self.actor_opt,
-                    lr,
-                    &mut self.actor,
-                    Actor::empty(),
-                    actor_grads,
-                );
+                self.step_actor(lr, actor_grads);
                 self.target = polyak(self.target.clone(), &self.critic, self.settings.tau);
                 UpdateStats {
                     critic_loss: Some(c.loss.detach()),

@@ -18,7 +18,7 @@ use crate::device::DeviceChoice;
 use crate::env::Distraction;
 use crate::model::Layout;
 use crate::objective::Objective;
-use crate::report::sweep::{dataset_level, is_done, RunKind, SweepRun};
+use crate::report::sweep::{dataset_level, is_done, Encoding, RunKind, SweepRun};
 use crate::train::{EncoderChoice, PretrainConfig};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -50,41 +50,6 @@ pub struct SweepCmd {
     pub emit: Option<Emit>,
     #[arg(long)]
     pub quiet: bool,
-}
-
-/// Where a method's encoder comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Encoding {
-    /// Trained from scratch by the agent (`drqbc`).
-    Scratch,
-    /// Pretrained by an objective, then frozen: `bpr+drqbc` (the paper's layout),
-    /// `bpr-release+drqbc` (the release code's), `driml+`, `homer+`, `curl+`, `inverse+`,
-    /// `sgi+drqbc` (the BPR paper's Figure 4 baselines, all in the paper's layout).
-    Pretrained(Objective, Layout),
-    /// A fresh encoder trained by the BPR loss alongside the agent (`bpr-cotrain+drqbc`).
-    Cotrain,
-}
-
-impl Encoding {
-    /// The method-name prefix (before `+`), or `None` from scratch.
-    pub fn prefix(self) -> Option<String> {
-        match self {
-            Encoding::Scratch => None,
-            Encoding::Pretrained(Objective::Bpr, Layout::Release) => Some("bpr-release".into()),
-            Encoding::Pretrained(o, _) => Some(o.name().into()),
-            Encoding::Cotrain => Some("bpr-cotrain".into()),
-        }
-    }
-
-    fn parse(prefix: &str) -> Option<Self> {
-        match prefix {
-            "bpr-release" => Some(Encoding::Pretrained(Objective::Bpr, Layout::Release)),
-            "bpr-cotrain" => Some(Encoding::Cotrain),
-            _ => <Objective as clap::ValueEnum>::from_str(prefix, false)
-                .ok()
-                .map(|o| Encoding::Pretrained(o, Layout::Paper)),
-        }
-    }
 }
 
 /// A method of the grid: an encoder (see [`Encoding`]) and an agent, named `prefix+agent`.

@@ -93,10 +93,7 @@ fn bytes_of(words: &[u32]) -> Vec<u8> {
 
 /// Whether `device` is a wgpu device this build can run the batch shader on.
 pub fn supported(device: &Device) -> bool {
-    matches!(
-        device.clone().without_autodiff().as_dispatch(),
-        burn::backend::DispatchDevice::Cube(_)
-    )
+    crate::device::is_cube(device)
 }
 
 /// The store on `device` when `wanted` and the device is wgpu (the default there); `None`

@@ -208,19 +208,6 @@ impl SgiModel {
         }
     }
 
-    /// The targets φ̄(s_{t+1}), φ̄(goal) and the encoder's loss on a batch.
-    pub fn loss(&self, batch: &SgiBatch) -> SgiLoss {
-        let next_target = self.target_encoder.forward(batch.next_obs.clone()).detach();
-        let goal_target = self.target_encoder.forward(batch.goal_obs.clone()).detach();
-        self.loss_on_features(
-            self.encoder.forward(batch.obs.clone()),
-            next_target,
-            goal_target,
-            batch.action.clone(),
-            batch.noise_next.clone(),
-        )
-    }
-
     /// One SGI update (see the header): the encoder's step, the actor's step, the EMA steps.
     /// Returns the model and the encoder's loss.
     pub fn update(
@@ -230,11 +217,22 @@ impl SgiModel {
         target_tau: f64,
         batch: SgiBatch,
     ) -> (Self, Tensor<1>) {
-        let loss = self.loss(&batch).total;
+        // The targets φ̄(s_{t+1}) and φ̄(goal): the target encoder only moves in the EMA step
+        // at the end, so both steps use the same values.
+        let next_target = self.target_encoder.forward(batch.next_obs).detach();
+        let goal_target = self.target_encoder.forward(batch.goal_obs).detach();
+        let loss = self
+            .loss_on_features(
+                self.encoder.forward(batch.obs.clone()),
+                next_target,
+                goal_target.clone(),
+                batch.action.clone(),
+                batch.noise_next,
+            )
+            .total;
         // The actor is not in this graph, so this step leaves it as it is.
         let grads = GradientsParams::from_grads(loss.backward(), &self);
         self = optim.step(lr, self, grads);
-        let goal_target = self.target_encoder.forward(batch.goal_obs).detach();
         let z_g = self
             .goal
             .forward(self.encoder.forward(batch.obs).detach(), goal_target)

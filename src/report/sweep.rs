@@ -4,6 +4,8 @@
 //! Layout: `<out>/sweep.json`, `<out>/<dataset>/bpr-<seed>/`, `<out>/<dataset>/<method>-<seed>/`
 //! with `log.txt` beside each run's own files.
 
+use crate::model::Layout;
+use crate::objective::Objective;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -40,4 +42,49 @@ pub fn dataset_level(dataset: &str) -> Option<&'static str> {
 /// A run whose `summary.json` exists is finished.
 pub fn is_done(run: &SweepRun) -> bool {
     run.out.join("summary.json").is_file()
+}
+
+/// Where a method's encoder comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Encoding {
+    /// Trained from scratch by the agent (`drqbc`).
+    Scratch,
+    /// Pretrained by an objective, then frozen: `bpr+drqbc` (the paper's layout),
+    /// `bpr-release+drqbc` (the release code's), `driml+`, `homer+`, `curl+`, `inverse+`,
+    /// `sgi+drqbc` (the BPR paper's Figure 4 baselines, all in the paper's layout).
+    Pretrained(Objective, Layout),
+    /// A fresh encoder trained by the BPR loss alongside the agent (`bpr-cotrain+drqbc`).
+    Cotrain,
+}
+
+impl Encoding {
+    /// The encoding of a method name (`prefix+agent`, or an agent alone from scratch); `None`
+    /// for an unknown prefix.
+    pub fn of_method(method: &str) -> Option<Self> {
+        match method.split_once('+') {
+            Some((prefix, _)) => Self::parse(prefix),
+            None => Some(Encoding::Scratch),
+        }
+    }
+
+    /// The method-name prefix (before `+`), or `None` from scratch.
+    pub fn prefix(self) -> Option<String> {
+        match self {
+            Encoding::Scratch => None,
+            Encoding::Pretrained(Objective::Bpr, Layout::Release) => Some("bpr-release".into()),
+            Encoding::Pretrained(o, _) => Some(o.name().into()),
+            Encoding::Cotrain => Some("bpr-cotrain".into()),
+        }
+    }
+
+    /// The encoding a method-name prefix names (`None`: unknown).
+    pub fn parse(prefix: &str) -> Option<Self> {
+        match prefix {
+            "bpr-release" => Some(Encoding::Pretrained(Objective::Bpr, Layout::Release)),
+            "bpr-cotrain" => Some(Encoding::Cotrain),
+            _ => <Objective as clap::ValueEnum>::from_str(prefix, false)
+                .ok()
+                .map(|o| Encoding::Pretrained(o, Layout::Paper)),
+        }
+    }
 }

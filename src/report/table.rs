@@ -5,7 +5,9 @@
 //! what is missing.
 
 use super::stats::{bootstrap, mean_std, Estimate, Statistic};
-use super::sweep::{dataset_level, RunKind, SweepRun};
+use super::sweep::{dataset_level, Encoding, RunKind, SweepRun};
+use crate::model::Layout;
+use crate::objective::Objective;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -251,13 +253,13 @@ fn pairs(report: &Report) -> Vec<(String, String)> {
     out
 }
 
-/// Whether a method name's encoder prefix is a representation objective of the BPR paper's
-/// comparison (or BPR co-training): `driml+drqbc`, `sgi+drqbc`, `bpr-cotrain+drqbc`, …
-fn objective_prefix(method: &str) -> Option<&str> {
-    let (prefix, _) = method.split_once('+')?;
-    let known = prefix == "bpr-cotrain"
-        || <crate::objective::Objective as clap::ValueEnum>::from_str(prefix, false).is_ok();
-    known.then_some(prefix)
+/// Whether a method belongs in the BPR paper's Figure-4 comparison: from scratch, on an
+/// encoder pretrained in the paper's layout by any objective, or co-trained.
+fn in_objective_comparison(method: &str) -> bool {
+    matches!(
+        Encoding::of_method(method),
+        Some(Encoding::Scratch | Encoding::Pretrained(_, Layout::Paper) | Encoding::Cotrain)
+    )
 }
 
 /// The sweep compares objectives (the BPR paper's Figure 4) when a method uses one other than
@@ -266,7 +268,11 @@ fn compares_objectives(report: &Report) -> bool {
     report
         .aggregates
         .iter()
-        .any(|a| objective_prefix(&a.method).is_some_and(|p| p != "bpr"))
+        .any(|a| match Encoding::of_method(&a.method) {
+            Some(Encoding::Cotrain) => true,
+            Some(Encoding::Pretrained(o, _)) => o != Objective::Bpr,
+            _ => false,
+        })
 }
 
 /// (mean, std, n, updates) of pretraining seconds per objective tag, in sweep order.
@@ -305,7 +311,7 @@ fn objectives_markdown(
         .aggregates
         .iter()
         .map(|a| a.method.as_str())
-        .filter(|m| objective_prefix(m).is_some() || !m.contains('+'))
+        .filter(|m| in_objective_comparison(m))
         .collect();
     let mut out = String::from("## Representation objectives (the BPR paper's Figure 4): final return, mean ± std over seeds; best in bold\n\n");
     for row in rows {

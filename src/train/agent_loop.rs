@@ -515,7 +515,6 @@ impl Workspace {
         }
     }
 
-    /// Save the current policy and evaluate it in dm_control under every eval mode.
     /// Mean ± std of the return per distraction.
     fn summarise(&self, results: &[EpisodeResult]) -> Vec<(String, f64, f64)> {
         self.distractions
@@ -532,6 +531,7 @@ impl Workspace {
             .collect()
     }
 
+    /// Save the current policy and evaluate it in dm_control under every eval mode.
     fn evaluate(&mut self) -> Result<()> {
         let cfg = &self.cfg;
         if cfg.eval_every == 0 || cfg.eval_episodes == 0 {

@@ -75,6 +75,13 @@ pub struct FeatureSource<'a> {
     pub gpu: Option<&'a GpuFrameStore>,
 }
 
+/// (features, next features), the next ones detached; without next features (BC never reads
+/// the next observation) the detached features stand in for them.
+fn with_next(features: Tensor<2>, next: Option<Tensor<2>>) -> (Tensor<2>, Tensor<2>) {
+    let next = next.unwrap_or_else(|| features.clone()).detach();
+    (features, next)
+}
+
 /// Build the heads' batch for samples `ids`: from the cache, or by encoding (augmented) pixels.
 pub fn feature_batch(
     store: &FrameStore,
@@ -89,13 +96,10 @@ pub fn feature_batch(
     let nstep = store.options().nstep;
     if let (None, Some(gpu)) = (source.cache, source.gpu) {
         let batch = gpu.batch(ids, shifts, pad, source.next);
-        let f = features(source.encoder, source.kind, batch.obs);
-        let next_features = match batch.next_obs {
-            Some(next) => features(source.encoder, source.kind, next).detach(),
-            None => f.clone().detach(),
-        };
+        let encode = |pixels| features(source.encoder, source.kind, pixels);
+        let (features, next_features) = with_next(encode(batch.obs), batch.next_obs.map(encode));
         return FeatureBatch {
-            features: f,
+            features,
             next_features,
             action: batch.action,
             reward: batch.reward,
@@ -122,14 +126,10 @@ pub fn feature_batch(
             ];
             let encode =
                 |bytes: &[u8]| features_of_bytes(source.encoder, source.kind, bytes, shape, device);
-            let f = encode(&batch.obs);
-            let next = if source.next {
-                encode(&batch.next_obs).detach()
-            } else {
-                // BC never reads the next observation.
-                f.clone().detach()
-            };
-            (f, next)
+            with_next(
+                encode(&batch.obs),
+                source.next.then(|| encode(&batch.next_obs)),
+            )
         }
     };
     FeatureBatch {
