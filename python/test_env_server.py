@@ -321,6 +321,10 @@ def test_basic(acts):
                                        mode='train', kinds=['camera'])),
                  'camera distraction is not supported for domain humanoid',
                  'humanoid camera distraction -> error')
+    expect_error(c, lambda: c.init(cfg(domain='humanoid', task='walk',
+                                       mode='train', kinds=['background'])),
+                 'background distraction is not supported for domain humanoid',
+                 'humanoid background distraction -> error (as V-D4RL)')
     expect_error(c, lambda: c.init(cfg(mode='train', kinds=['background'])),
                  'background distraction needs', 'background without dir')
     # A failed INIT keeps the previous env: stepping still works.

@@ -61,6 +61,9 @@ OP_INIT, OP_RESET, OP_STEP, OP_CLOSE, OP_PING = 0x01, 0x02, 0x03, 0x04, 0x05
 LEVEL_SCALE = {'easy': 0.1, 'medium': 0.2, 'hard': 0.3}
 LEVEL_NUM_VIDEOS = {'easy': 4, 'medium': 8, 'hard': None}
 DISTRACTION_KINDS = ('color', 'camera', 'background')
+# Domains V-D4RL's vendored distracting_control moves the camera of and draws
+# backgrounds behind; it refuses both for the others (humanoid among them), and
+# so does this server. Colour works on every domain.
 CAMERA_DOMAINS = ('cheetah', 'walker', 'cartpole', 'finger', 'reacher',
                   'ball_in_cup')
 # Ground-plane alpha when a background is shown (Distracting Control Suite):
@@ -749,9 +752,10 @@ class Env:
     if mode == 'none':
       kinds = []
 
-    if 'camera' in kinds and domain not in CAMERA_DOMAINS:
-      raise RequestError('camera distraction is not supported for domain %s'
-                         % domain)
+    for kind in ('camera', 'background'):
+      if kind in kinds and domain not in CAMERA_DOMAINS:
+        raise RequestError('%s distraction is not supported for domain %s '
+                           '(as in V-D4RL)' % (kind, domain))
     videos = None
     if 'background' in kinds:
       if not bg_dir:

@@ -118,6 +118,15 @@ def case(rng, trunk_dim):
         nn1, nn2 = critic(crit, h_rep, a_nxt)
         cc1, cc2 = critic(crit, h_rep, a_curr)
         return t + penalty(rr1, c1, nn1, cc1) + penalty(rr2, c2, nn2, cc2)
+    def cql_features_at():
+        # The policy's sampled actions are data to the critic loss (detached), and y is fixed.
+        c1, c2 = critic(crit, hh, batch["action"])
+        t = ((c1 - y) ** 2).mean() + ((c2 - y) ** 2).mean()
+        hr = np.repeat(hh, K, axis=0)
+        rr1, rr2 = critic(crit, hr, noise["random_actions"])
+        nn1, nn2 = critic(crit, hr, a_nxt)
+        cc1, cc2 = critic(crit, hr, a_curr)
+        return t + penalty(rr1, c1, nn1, cc1) + penalty(rr2, c2, nn2, cc2)
     def bc_at():
         a_s = sample(actor_mean(actor, hh), noise["actor"])
         return ((a_s - batch["action"]) ** 2).mean()
@@ -128,6 +137,8 @@ def case(rng, trunk_dim):
         # The same with lambda differentiated: what a missing detach would give.
         actor_policy_wlast_lambda_tracked=fd(lambda: actor_at(False), actor["policy"][-1]["w"]),
         cql_q1_w0=fd(cql_at, crit["q1"][0]["w"]),
+        # What trains a scratch DrQ+CQL encoder: the CQL loss's gradient to the features.
+        cql_features=fd(cql_features_at, hh),
         bc_features=fd(bc_at, hh),
         bc_policy_w0=fd(bc_at, actor["policy"][0]["w"]),
     )

@@ -172,6 +172,8 @@ def golden(rng):
         curl=float(-np.diag(log_softmax(logits)).mean()),
         u=u.tolist(), u_k=u_k.tolist(),
         infonce=float(-np.diag(log_softmax(u @ u_k.T / 0.1)).mean()),
+        # DRIML's scoring: dot products / sqrt(d), soft-clipped to 10 * tanh(x / 10).
+        infonce_driml=float(-np.diag(log_softmax(10 * np.tanh(u @ u_k.T / np.sqrt(u.shape[1]) / 10))).mean()),
     )
 
     # Random shift: replicate-pad 4, crop at (dy, dx).

@@ -80,12 +80,19 @@ def main():
     ap.add_argument("--out", default=None, help="directory for table.md and raw.jsonl")
     ap.add_argument("--cpu-batches-too", action="store_true",
                     help="also time vbpr with CPU-assembled batches (vbpr bench --cpu-batches)")
+    ap.add_argument("--kernels", default=None, choices=["avx512", "avx2", "neon", "portable"],
+                    help="force vbpr's CPU kernel path (VBPR_CPU_KERNELS); with avx2, PyTorch is held "
+                         "to AVX2 too (ONEDNN_MAX_CPU_ISA=AVX2, MKL_ENABLE_INSTRUCTIONS=AVX2)")
     ap.add_argument("--allow-missing-torch", action="store_true",
                     help="report NaN for PyTorch when its side fails instead of stopping")
     args = ap.parse_args()
     here = os.path.dirname(os.path.abspath(__file__))
     wanted = args.benches.split(",")
     env = dict(os.environ, BURN_DEVICE="flex" if args.device == "cpu" else "wgpu")
+    if args.kernels:
+        env["VBPR_CPU_KERNELS"] = args.kernels
+    if args.kernels == "avx2":
+        env.update(ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
     raw, rows = [], []
     for vb, tb in PAIRS:
         if vb not in wanted:
@@ -122,23 +129,39 @@ def main():
                    for s, v in results.items()}
             rss = {s: max((x.get("peak_rss_mb", float("nan")) for x in v), default=float("nan"))
                    for s, v in results.items()}
+            flop = next((x.get("gflop_per_update") for x in results["vbpr"]
+                         if x.get("gflop_per_update") is not None), None)
+            peak = next((x.get("peak_gflops") for x in results["vbpr"]
+                         if x.get("peak_gflops") is not None), None)
             rows.append((vb, tb, b, med["pytorch"], med["vbpr"], rss["pytorch"], rss["vbpr"],
-                         med["vbpr-cpu-batches"]))
+                         med["vbpr-cpu-batches"], flop, peak))
+    vb_lines = [d for d in raw if d.get("side") == "vbpr"]
+    pt_lines = [d for d in raw if d.get("side") == "pytorch"]
+    kernels = sorted({d.get("kernels", "?") for d in vb_lines})
+    cpu = next((d.get("cpu") for d in vb_lines if d.get("cpu")), "?")
+    capability = sorted({str(d.get("cpu_capability", "?")) for d in pt_lines})
+    peak = next((r[9] for r in rows if r[9]), None)
     lines = [
         f"vbpr vs PyTorch, {args.device}, {os.cpu_count()} cores, {args.threads} torch threads, "
         f"median of {args.repeats} alternating runs, {args.steps} timed updates after {args.warmup}, "
         f"{time.strftime('%Y-%m-%d %H:%M')}",
         "",
-        "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | PyTorch peak RSS MB | vbpr peak RSS MB |"
+        f"CPU: {cpu}; vbpr kernel path: {', '.join(kernels)}; PyTorch CPU capability: "
+        f"{', '.join(capability)}" + (f"; FP32 peak {peak:.0f} GFLOP/s (threads × 2 FMA × lanes × 2 × clock)"
+                                      if peak else ""),
+        "",
+        "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | GFLOP/update | vbpr % of peak | PyTorch peak RSS MB | vbpr peak RSS MB |"
         + (" vbpr upd/s, CPU-assembled batches |" if args.cpu_batches_too else ""),
-        "|---|---|---|---|---|---|---|" + ("---|" if args.cpu_batches_too else ""),
+        "|---|---|---|---|---|---|---|---|---|" + ("---|" if args.cpu_batches_too else ""),
     ]
-    for vb, tb, b, pt, vp, prss, vrss, vcpu in rows:
+    for vb, tb, b, pt, vp, prss, vrss, vcpu, flop, pk in rows:
         name = vb if vb == tb else f"{vb} ↔ {tb}"
         extra = f" {vcpu:.3f} |" if args.cpu_batches_too else ""
-        lines.append(f"| {name} | {b} | {pt:.3f} | {vp:.3f} | {vp / pt:.2f} | {prss:.0f} | {vrss:.0f} |{extra}")
-    cached = {b: vp for vb, _, b, _, vp, _, _, _ in rows if vb == "drqbc_cached"}
-    release = {b: pt for vb, _, b, pt, _, _, _, _ in rows if vb == "drqbc_frozen_conv_shift"}
+        fl = f"{flop:.3f}" if flop else "–"
+        pc = f"{100 * flop * vp / pk:.0f}%" if flop and pk else "–"
+        lines.append(f"| {name} | {b} | {pt:.3f} | {vp:.3f} | {vp / pt:.2f} | {fl} | {pc} | {prss:.0f} | {vrss:.0f} |{extra}")
+    cached = {r[2]: r[4] for r in rows if r[0] == "drqbc_cached"}
+    release = {r[2]: r[3] for r in rows if r[0] == "drqbc_frozen_conv_shift"}
     for b in sorted(set(cached) & set(release)):
         lines.append("")
         lines.append(f"cached DrQ+BC at batch {b}: {cached[b] / release[b]:.1f}× the PyTorch frozen (release) run")

@@ -624,6 +624,8 @@ def run_one(name, batch, args, store, device, aug):
         "torch": torch.__version__,
         "device": device_name(device),
         "threads": torch.get_num_threads(),
+        # The ISA PyTorch's CPU kernels run (ONEDNN_MAX_CPU_ISA / MKL_ENABLE_INSTRUCTIONS cap it).
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
         "batch_size": batch,
         "updates_per_s": args.steps / dt,
         "ms_per_update": dt / args.steps * 1e3,

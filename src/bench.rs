@@ -117,6 +117,38 @@ pub struct BenchResult {
     pub steps: u64,
     /// Where batches were assembled: "device" (the GPU-resident frame store's shader) or "cpu".
     pub batches: &'static str,
+    /// vbpr's CPU kernel path (`$VBPR_CPU_KERNELS`) and the CPU's model name.
+    pub kernels: &'static str,
+    pub cpu: String,
+    /// Multiply-add FLOPs per update counted in vbpr's GEMM kernels (every convolution and
+    /// Linear product on the CPU; elementwise work not counted); None on a GPU device.
+    pub gflop_per_update: Option<f64>,
+    /// Achieved GFLOP/s of those products, and the machine's FP32 peak it is measured against
+    /// (`cpu_peak_gflops`).
+    pub gflops: Option<f64>,
+    pub peak_gflops: Option<f64>,
+}
+
+/// The CPU's FP32 peak in GFLOP/s on the process's kernel path: threads × 2 FMA units × lanes
+/// × 2 FLOPs × clock (the clock `/proc/cpuinfo` reports; 2 FMA pipes per core, as on every
+/// recent x86 server core and Apple/Neoverse cores). None when the clock is not reported.
+pub fn cpu_peak_gflops() -> Option<f64> {
+    use crate::device::CpuKernels;
+    let mhz: f64 = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()?
+        .lines()
+        .find(|l| l.starts_with("cpu MHz"))?
+        .split_once(':')?
+        .1
+        .trim()
+        .parse()
+        .ok()?;
+    let lanes = match crate::device::cpu_kernels() {
+        CpuKernels::Avx512 => 16.0,
+        CpuKernels::Avx2 => 8.0,
+        CpuKernels::Neon | CpuKernels::Portable => 4.0,
+    };
+    Some(rayon::current_num_threads() as f64 * 2.0 * lanes * 2.0 * mhz / 1e3)
 }
 
 /// Peak RSS so far, in MB (`VmHWM`); `reset_peak_rss` starts a new peak.
@@ -275,13 +307,17 @@ pub fn measure(
         step(u);
     }
     dev.sync().ok();
+    let flops0 = crate::model::cpu_gemm::flops_counted();
     let t0 = Instant::now();
     for u in warmup..warmup + steps {
         step(u);
     }
     dev.sync().ok();
     let secs = t0.elapsed().as_secs_f64();
+    let flops = (crate::model::cpu_gemm::flops_counted() - flops0) as f64;
     drop(step);
+    let on_cpu = crate::device::is_flex(&compute.device);
+    let gflop = on_cpu.then_some(flops / steps as f64 / 1e9);
     Ok(BenchResult {
         bench: bench.name().into(),
         implementation: "vbpr",
@@ -292,6 +328,11 @@ pub fn measure(
         peak_rss_mb: peak_rss_mb(),
         steps,
         batches,
+        kernels: crate::device::cpu_kernels().name(),
+        cpu: crate::device::cpu_model(),
+        gflop_per_update: gflop,
+        gflops: gflop.map(|g| g * steps as f64 / secs),
+        peak_gflops: on_cpu.then(cpu_peak_gflops).flatten(),
     })
 }
 
@@ -361,9 +402,25 @@ pub struct BenchArgs {
 pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
     let mut results = Vec::new();
     let emit = |r: &BenchResult| -> Result<()> {
+        let flops = match (r.gflop_per_update, r.gflops, r.peak_gflops) {
+            (Some(g), Some(rate), Some(peak)) => {
+                format!(
+                    "  {g:.3} GFLOP/upd, {rate:.0} GFLOP/s = {:.0}% of peak",
+                    100.0 * rate / peak
+                )
+            }
+            (Some(g), Some(rate), None) => format!("  {g:.3} GFLOP/upd, {rate:.0} GFLOP/s"),
+            _ => String::new(),
+        };
         eprintln!(
-            "{:<24} {:<26} batch {:>4}: {:>9.3} updates/s {:>9.1} ms  peak {:>7.0} MB",
-            r.bench, r.device, r.batch_size, r.updates_per_s, r.ms_per_update, r.peak_rss_mb
+            "{:<24} {:<26} batch {:>4}: {:>9.3} updates/s {:>9.1} ms  peak {:>7.0} MB  [{}]{flops}",
+            r.bench,
+            r.device,
+            r.batch_size,
+            r.updates_per_s,
+            r.ms_per_update,
+            r.peak_rss_mb,
+            r.kernels
         );
         println!("{}", serde_json::to_string(r)?);
         Ok(())
@@ -461,4 +518,132 @@ pub fn objectives_figure(results: &[BenchResult], path: &std::path::Path) -> Res
             series,
         },
     )
+}
+
+/// One GEMM shape of vbpr's updates, timed on one thread.
+#[derive(Clone, Debug, Serialize)]
+pub struct GemmResult {
+    pub bench: &'static str,
+    /// What product of an update the shape is.
+    pub shape: &'static str,
+    pub rows: usize,
+    pub n: usize,
+    pub k: usize,
+    /// A kernel path (`avx512`, `avx2`, `portable`) or `gemm-crate`.
+    #[serde(rename = "impl")]
+    pub implementation: String,
+    pub gflops: f64,
+    pub cpu: String,
+}
+
+/// The products vbpr's updates are made of — conv layers' output rows and weight gradients, the
+/// encoder's 39200→256 Linear, the heads' 1024-wide layers — each as C += A·B on one thread,
+/// through every kernel path this CPU has and through the `gemm` crate on the same strided
+/// views: what decides where a hand-written kernel stays (`model/cpu_gemm.rs`' header).
+pub fn gemm_kernels(min_seconds: f64) -> Vec<GemmResult> {
+    use crate::model::cpu_gemm::{gemm_acc_library, gemm_acc_on, Strided};
+    use rand::{Rng, SeedableRng};
+    // (name, rows, n, k, A transposed in memory)
+    let shapes: [(&'static str, usize, usize, usize, bool); 7] = [
+        (
+            "conv0 output row (41 px × 32 ← 3·9 taps)",
+            41,
+            32,
+            27,
+            false,
+        ),
+        (
+            "conv output row (37 px × 32 ← 3·32 taps)",
+            37,
+            32,
+            96,
+            false,
+        ),
+        ("conv weight grad (3·32 taps × 32, 37 px)", 96, 32, 37, true),
+        (
+            "encoder Linear b32 (32 × 256 ← 39200)",
+            32,
+            256,
+            39200,
+            false,
+        ),
+        ("encoder Linear dW (39200 × 256, b32)", 39200, 256, 32, true),
+        (
+            "head layer b256 (256 × 1024 ← 1024)",
+            256,
+            1024,
+            1024,
+            false,
+        ),
+        ("head layer b32 (32 × 1024 ← 1024)", 32, 1024, 1024, false),
+    ];
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    let mut out = Vec::new();
+    let cpu = crate::device::cpu_model();
+    for (name, rows, n, k, transposed) in shapes {
+        let a: Vec<f32> = (0..rows * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let b = b.as_slice();
+        let mut c = vec![0f32; rows * n];
+        let view = if transposed {
+            Strided {
+                data: &a,
+                rs: 1,
+                cs: rows,
+            }
+        } else {
+            Strided {
+                data: &a,
+                rs: k,
+                cs: 1,
+            }
+        };
+        let mut impls: Vec<(String, Box<dyn Fn(&mut [f32])>)> =
+            crate::device::CpuKernels::supported()
+                .into_iter()
+                .map(|p| {
+                    let f: Box<dyn Fn(&mut [f32])> =
+                        Box::new(move |c: &mut [f32]| gemm_acc_on(p, c, n, view, b, n, rows, n, k));
+                    (p.name().to_string(), f)
+                })
+                .collect();
+        impls.push((
+            "gemm-crate".into(),
+            Box::new(move |c: &mut [f32]| gemm_acc_library(c, n, view, b, n, rows, n, k)),
+        ));
+        for (label, f) in &impls {
+            f(&mut c);
+            let (mut calls, t0) = (0u64, Instant::now());
+            while calls < 3 || t0.elapsed().as_secs_f64() < min_seconds {
+                f(&mut c);
+                calls += 1;
+            }
+            let secs = t0.elapsed().as_secs_f64();
+            std::hint::black_box(&c);
+            out.push(GemmResult {
+                bench: "gemm",
+                shape: name,
+                rows,
+                n,
+                k,
+                implementation: label.clone(),
+                gflops: 2.0 * (rows * n * k) as f64 * calls as f64 / secs / 1e9,
+                cpu: cpu.clone(),
+            });
+        }
+    }
+    out
+}
+
+/// `gemm_kernels`, printed as a table on stderr and JSON lines on stdout.
+pub fn run_gemm(min_seconds: f64) -> Result<Vec<GemmResult>> {
+    let results = gemm_kernels(min_seconds);
+    for r in &results {
+        eprintln!(
+            "{:<44} {:>6}×{:<5}×{:>6}  {:<11} {:>7.1} GFLOP/s",
+            r.shape, r.rows, r.n, r.k, r.implementation, r.gflops
+        );
+        println!("{}", serde_json::to_string(r)?);
+    }
+    Ok(results)
 }

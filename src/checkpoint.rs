@@ -1,17 +1,33 @@
-//! Atomic checkpoint directories. A checkpoint is written whole into `checkpoint.tmp/`, then
-//! swapped in by renames, so at any instant `checkpoint/` (or, in the instant of the swap,
-//! `checkpoint.old/`) holds a complete one.
+//! Run directories and their atomic, durable checkpoints.
+//!
+//! - A checkpoint is written whole into `checkpoint.tmp/`, each file fsynced, with a
+//!   `manifest.json` of every file's size and hash, then swapped in by renames (the directory
+//!   fsynced before and after), so at any instant `checkpoint/` (or, in the instant of the swap,
+//!   `checkpoint.old/`) holds a complete one, and a crash, a full disk or a truncated file can
+//!   cost at most the checkpoint being written. `verify` checks the manifest before a resume.
+//! - A run directory has one writer: `prepare_run_dir` takes an exclusive advisory lock
+//!   (`flock` on `.vbpr.lock`, holding the pid), released by the kernel when the process ends, so
+//!   a crashed run leaves no stale lock; a second process is refused with the holder's pid.
+//! - `write_run_config` writes the resolved configuration, and on a resume first compares it
+//!   with the one the checkpoint was made under (a copy travels in every checkpoint): a changed
+//!   learning rate or dataset is an error naming the keys, unless `--force`, which is recorded.
 
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
 pub const STATE_FILE: &str = "state.json";
+/// Every checkpoint file's size and hash, written last.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// The resolved configuration of the run, beside its logs and inside each checkpoint.
+pub const CONFIG_FILE: &str = "config.json";
+const LOCK_FILE: &str = ".vbpr.lock";
 
 pub fn dir(out: &Path) -> PathBuf {
     out.join("checkpoint")
 }
 
-/// Write a checkpoint with `fill(tmp_dir)`, then swap it in.
+/// Write a checkpoint with `fill(tmp_dir)`, then swap it in. The run's `config.json` goes in
+/// with it; every file is fsynced and listed in the manifest before the swap.
 pub fn save(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let tmp = out.join("checkpoint.tmp");
     let old = out.join("checkpoint.old");
@@ -21,9 +37,26 @@ pub fn save(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
             .with_context(|| format!("{}: cannot remove", tmp.display()))?;
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("{}: cannot create", tmp.display()))?;
-    fill(&tmp)?;
-    if !tmp.join(STATE_FILE).exists() {
-        bail!("{}: checkpoint has no {STATE_FILE}", tmp.display());
+    let written = (|| {
+        fill(&tmp)?;
+        if !tmp.join(STATE_FILE).exists() {
+            bail!("{}: checkpoint has no {STATE_FILE}", tmp.display());
+        }
+        let config = out.join(CONFIG_FILE);
+        if config.is_file() {
+            std::fs::copy(&config, tmp.join(CONFIG_FILE))
+                .with_context(|| format!("{}: cannot write", tmp.join(CONFIG_FILE).display()))?;
+        }
+        write_manifest(&tmp)
+    })();
+    if let Err(e) = written {
+        // A failed write (a full disk, a crash of the writer) leaves the previous checkpoint
+        // as it was; the partial one is removed so that it takes no space.
+        std::fs::remove_dir_all(&tmp).ok();
+        return Err(e.context(format!(
+            "{}: checkpoint not written; the previous one is kept",
+            out.display()
+        )));
     }
     if cur.exists() {
         if old.exists() {
@@ -33,8 +66,122 @@ pub fn save(out: &Path, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     }
     std::fs::rename(&tmp, &cur)
         .with_context(|| format!("{}: cannot move into place", cur.display()))?;
+    sync_dir(out)?;
     if old.exists() {
         std::fs::remove_dir_all(&old).ok();
+    }
+    Ok(())
+}
+
+/// fsync a directory (its entries: the renames into and out of it).
+fn sync_dir(dir: &Path) -> Result<()> {
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .with_context(|| format!("{}: cannot sync", dir.display()))
+}
+
+/// FNV-1a over a file's bytes: cheap (a checkpoint is ~10² MB) and enough to tell a truncated or
+/// overwritten file from the one that was written.
+fn file_hash(path: &Path) -> Result<(u64, u64)> {
+    use std::io::Read;
+    let mut f =
+        std::fs::File::open(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let (mut hash, mut len) = (0xcbf29ce484222325u64, 0u64);
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f
+            .read(&mut buf)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        if n == 0 {
+            break;
+        }
+        len += n as u64;
+        for &b in &buf[..n] {
+            hash = (hash ^ b as u64).wrapping_mul(0x100000001b3);
+        }
+    }
+    Ok((len, hash))
+}
+
+/// The files of a checkpoint directory (not the manifest), sorted.
+fn checkpoint_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot list", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.file_name().is_some_and(|n| n != MANIFEST_FILE))
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
+/// fsync every file of `tmp`, then write and fsync the manifest and the directory.
+fn write_manifest(tmp: &Path) -> Result<()> {
+    let mut entries = serde_json::Map::new();
+    for path in checkpoint_files(tmp)? {
+        std::fs::File::open(&path)
+            .and_then(|f| f.sync_all())
+            .with_context(|| format!("{}: cannot sync", path.display()))?;
+        let (bytes, hash) = file_hash(&path)?;
+        let name = path
+            .file_name()
+            .expect("a file")
+            .to_string_lossy()
+            .to_string();
+        entries.insert(
+            name,
+            serde_json::json!({ "bytes": bytes, "fnv1a": format!("{hash:016x}") }),
+        );
+    }
+    if let Some(fail) = injected_write_failure() {
+        bail!("{}: {fail}", tmp.join(MANIFEST_FILE).display());
+    }
+    crate::config::write_json(&tmp.join(MANIFEST_FILE), &entries)?;
+    sync_dir(tmp)
+}
+
+/// `$VBPR_FAIL_CHECKPOINT_AFTER=N`: the checkpoint writes after the N-th fail as a full disk
+/// would (the test hook for "a failed write keeps the previous checkpoint").
+fn injected_write_failure() -> Option<String> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static WRITES: AtomicU64 = AtomicU64::new(0);
+    let after: u64 = std::env::var("VBPR_FAIL_CHECKPOINT_AFTER")
+        .ok()?
+        .parse()
+        .ok()?;
+    let n = WRITES.fetch_add(1, Ordering::Relaxed) + 1;
+    (n > after).then(|| "No space left on device (injected by $VBPR_FAIL_CHECKPOINT_AFTER)".into())
+}
+
+/// Check a checkpoint against its manifest: a missing, truncated or changed file is a one-line
+/// error naming it. Checkpoints written before manifests existed pass unchecked.
+pub fn verify(dir: &Path) -> Result<()> {
+    let manifest = dir.join(MANIFEST_FILE);
+    if !manifest.is_file() {
+        return Ok(());
+    }
+    let entries: serde_json::Map<String, serde_json::Value> = crate::config::load_json(&manifest)?;
+    for (name, entry) in &entries {
+        let path = dir.join(name);
+        if !path.is_file() {
+            bail!(
+                "{}: missing from the checkpoint (listed in its manifest)",
+                path.display()
+            );
+        }
+        let (bytes, hash) = file_hash(&path)?;
+        let want = entry["bytes"].as_u64().unwrap_or(u64::MAX);
+        if bytes != want {
+            bail!(
+                "{}: truncated or overwritten ({bytes} bytes, the checkpoint wrote {want})",
+                path.display()
+            );
+        }
+        if entry["fnv1a"].as_str() != Some(format!("{hash:016x}").as_str()) {
+            bail!(
+                "{}: corrupt (its contents differ from what the checkpoint wrote)",
+                path.display()
+            );
+        }
     }
     Ok(())
 }
@@ -46,10 +193,57 @@ pub fn latest(out: &Path) -> Option<PathBuf> {
         .find(|d| d.join(STATE_FILE).is_file())
 }
 
-/// Prepare a run's output directory: with `resume`, the newest checkpoint to continue from (a
-/// run with none starts afresh); without, refuse a directory that already holds a run (a
-/// checkpoint or its `log` file), so results are never overwritten by accident.
-pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<Option<PathBuf>> {
+/// A prepared run directory: its lock (held while this value lives) and, with `--resume`, the
+/// verified checkpoint to continue from.
+pub struct RunDir {
+    pub resume_from: Option<PathBuf>,
+    _lock: RunLock,
+}
+
+/// An exclusive `flock` on a directory's lock file, released when dropped or when the process
+/// ends (however it ends).
+pub struct RunLock {
+    _file: std::fs::File,
+}
+
+/// Lock `dir` for this process, or fail with a one-line error naming the holder's pid.
+pub fn lock_dir(dir: &Path) -> Result<RunLock> {
+    use std::io::{Read, Seek, Write};
+    use std::os::fd::AsRawFd;
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let path = dir.join(LOCK_FILE);
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .with_context(|| format!("{}: cannot open", path.display()))?;
+    // SAFETY: flock on a file descriptor this function owns.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let mut holder = String::new();
+        file.read_to_string(&mut holder).ok();
+        bail!(
+            "{}: in use by another vbpr process (pid {}); wait for it to finish or pass another --out",
+            dir.display(),
+            holder.trim().parse::<u32>().map_or("unknown".to_string(), |p| p.to_string())
+        );
+    }
+    // A lock left by a process that died was released with it; the pid written here is ours.
+    file.set_len(0)
+        .and_then(|_| file.rewind())
+        .and_then(|_| writeln!(file, "{}", std::process::id()))
+        .and_then(|_| file.flush())
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    Ok(RunLock { _file: file })
+}
+
+/// Prepare a run's output directory: lock it for this process, and with `resume` find and
+/// verify the newest checkpoint to continue from (a run with none starts afresh); without,
+/// refuse a directory that already holds a run (a checkpoint or its `log` file), so results
+/// are never overwritten by accident.
+pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<RunDir> {
+    let lock = lock_dir(out)?;
     let resume_from = if resume { latest(out) } else { None };
     if resume && resume_from.is_none() {
         eprintln!(
@@ -65,8 +259,102 @@ pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<Option<Pat
             out.display()
         );
     }
-    std::fs::create_dir_all(out).with_context(|| format!("{}: cannot create", out.display()))?;
-    Ok(resume_from)
+    if let Some(dir) = &resume_from {
+        verify(dir)?;
+    }
+    Ok(RunDir {
+        resume_from,
+        _lock: lock,
+    })
+}
+
+/// Keys whose change does not make a resumed run a different run: how long it goes on (to
+/// extend a finished run), vbpr's version, and the record of earlier forced resumes.
+const RESUMABLE_KEYS: [&str; 4] = ["steps", "iterations", "vbpr_version", "forced_resumes"];
+
+/// Leaf paths (`a.b.c`) whose values differ between two JSON values, as `key: old → new`.
+pub fn config_differences(old: &serde_json::Value, new: &serde_json::Value) -> Vec<String> {
+    fn walk(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
+        use serde_json::Value;
+        match (a, b) {
+            (Value::Object(x), Value::Object(y)) => {
+                let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+                keys.sort();
+                keys.dedup();
+                for k in keys {
+                    if RESUMABLE_KEYS.contains(&k.as_str()) {
+                        continue;
+                    }
+                    let path = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    let null = Value::Null;
+                    walk(
+                        &path,
+                        x.get(k).unwrap_or(&null),
+                        y.get(k).unwrap_or(&null),
+                        out,
+                    );
+                }
+            }
+            _ if a != b => out.push(format!("{prefix}: {a} → {b}")),
+            _ => {}
+        }
+    }
+    let mut out = Vec::new();
+    walk("", old, new, &mut out);
+    out
+}
+
+/// Write the run's resolved configuration to `config.json`. On a resume (`resume_from`: the
+/// checkpoint), first compare it with the configuration that checkpoint was made under: any
+/// difference is an error naming the keys, unless `force`, which continues and records the
+/// differences (with the update resumed at) in `config.json`'s `forced_resumes`.
+pub fn write_run_config(
+    out: &Path,
+    resume_from: Option<&Path>,
+    resumed_at: u64,
+    config: &impl serde::Serialize,
+    force: bool,
+) -> Result<()> {
+    let mut new = serde_json::to_value(config)?;
+    let mut forced: Vec<serde_json::Value> = Vec::new();
+    if let Some(dir) = resume_from {
+        // The checkpoint's own copy; older checkpoints have none, then the run's file.
+        let saved = [dir.join(CONFIG_FILE), out.join(CONFIG_FILE)]
+            .into_iter()
+            .find(|p| p.is_file());
+        if let Some(saved) = saved {
+            let old: serde_json::Value = crate::config::load_json(&saved)?;
+            if let Some(list) = old.get("forced_resumes").and_then(|v| v.as_array()) {
+                forced = list.clone();
+            }
+            let diff = config_differences(&old, &new);
+            if !diff.is_empty() {
+                if !force {
+                    bail!(
+                        "{}: --resume with a different configuration than the checkpoint's ({});                          use the same settings, another --out, or --force to continue anyway (recorded in config.json)",
+                        out.display(),
+                        diff.join(", ")
+                    );
+                }
+                eprintln!(
+                    "warning: {}: resuming with a changed configuration (--force): {}",
+                    out.display(),
+                    diff.join(", ")
+                );
+                forced.push(serde_json::json!({ "update": resumed_at, "changed": diff }));
+            }
+        }
+    }
+    if !forced.is_empty() {
+        if let Some(obj) = new.as_object_mut() {
+            obj.insert("forced_resumes".into(), serde_json::Value::Array(forced));
+        }
+    }
+    crate::config::write_json(&out.join(CONFIG_FILE), &new)
 }
 
 /// Save a module's parameters as `<dir>/<name>.bpk`.

@@ -216,6 +216,7 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
             },
             out: behaviour_dir.clone(),
             resume: false,
+            force: false,
             quiet: false,
         })?;
         seconds.insert("behaviour".into(), t.elapsed().as_secs_f64());
@@ -271,6 +272,7 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
         device: args.device,
         out: Some(bpr_dir.clone()),
         resume: false,
+        force: false,
         quiet: false,
     })?;
     seconds.insert("bpr".into(), t.elapsed().as_secs_f64());
@@ -307,6 +309,7 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
         device: args.device,
         out: Some(agent_dir.clone()),
         resume: false,
+        force: false,
         quiet: false,
         task: None,
         backgrounds: args.backgrounds.clone(),

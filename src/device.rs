@@ -49,11 +49,17 @@ pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
         DeviceChoice::Auto => hardware_gpu_adapter().is_some(),
     };
     let chosen = if use_gpu {
-        let name = hardware_gpu_adapter()
-            .or_else(any_wgpu_adapter)
-            .unwrap_or_else(|| "no adapter found".to_string());
-        if name == "no adapter found" {
+        let hardware = hardware_gpu_adapter();
+        let Some(name) = hardware.clone().or_else(any_wgpu_adapter) else {
             bail!("--device gpu: wgpu found no adapter (install mesa-vulkan-drivers for a CPU fallback)");
+        };
+        if hardware.is_none() {
+            // A software rasteriser (Mesa lavapipe/llvmpipe) runs every kernel on the CPU, far
+            // slower than `--device cpu`: say so instead of letting a run crawl.
+            eprintln!(
+                "warning: --device gpu: the only wgpu adapter is a software one ({name}); it runs on \
+                 the CPU and is much slower than --device cpu"
+            );
         }
         set_env("BURN_DEVICE", "wgpu");
         ComputeDevice {
@@ -134,4 +140,116 @@ pub fn is_cube(device: &Device) -> bool {
         device.clone().without_autodiff().as_dispatch(),
         burn::backend::DispatchDevice::Cube(_)
     )
+}
+
+/// The instruction-set paths of vbpr's own CPU kernels (the GEMM under convolutions and Linear
+/// layers, the fused Adam and Polyak loops), chosen once per process at run time: the best the
+/// CPU has, or the one `$VBPR_CPU_KERNELS` names (`avx512|avx2|neon|portable`; an error if the
+/// CPU lacks it), so that every path can be tested and benched on a machine that has it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CpuKernels {
+    /// x86-64 with AVX-512F: vbpr's hand-written 8×48 GEMM microkernel, 16-wide loops.
+    Avx512,
+    /// x86-64 with AVX2 and FMA: vbpr's hand-written 4×24 GEMM microkernels, 8-wide loops.
+    Avx2,
+    /// aarch64 (Advanced SIMD is part of its baseline): GEMM by the `gemm` crate, which tests its
+    /// own NEON kernels; the loops compile to NEON as they are.
+    Neon,
+    /// Plain Rust at the target's baseline (SSE2 on x86-64): what any other CPU runs.
+    Portable,
+}
+
+impl CpuKernels {
+    pub const ALL: [CpuKernels; 4] = [
+        CpuKernels::Avx512,
+        CpuKernels::Avx2,
+        CpuKernels::Neon,
+        CpuKernels::Portable,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            CpuKernels::Avx512 => "avx512",
+            CpuKernels::Avx2 => "avx2",
+            CpuKernels::Neon => "neon",
+            CpuKernels::Portable => "portable",
+        }
+    }
+
+    /// Whether this CPU can run the path.
+    pub fn available(self) -> bool {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            CpuKernels::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(target_arch = "x86_64")]
+            CpuKernels::Avx2 => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(target_arch = "aarch64")]
+            CpuKernels::Neon => std::arch::is_aarch64_feature_detected!("neon"),
+            CpuKernels::Portable => true,
+            #[allow(unreachable_patterns)]
+            _ => false,
+        }
+    }
+
+    /// Every path this CPU can run, fastest first (what the kernel tests loop over).
+    pub fn supported() -> Vec<CpuKernels> {
+        Self::ALL.into_iter().filter(|k| k.available()).collect()
+    }
+
+    /// The fastest path this CPU has.
+    pub fn best() -> CpuKernels {
+        Self::supported()[0]
+    }
+
+    fn parse(s: &str) -> Option<CpuKernels> {
+        Self::ALL.into_iter().find(|k| k.name() == s)
+    }
+}
+
+/// The kernel path `$VBPR_CPU_KERNELS` asks for (unset or empty: the best this CPU has), or a
+/// one-line error naming what is wrong. The binary checks this at start-up.
+pub fn requested_cpu_kernels() -> Result<CpuKernels> {
+    let raw = std::env::var("VBPR_CPU_KERNELS").unwrap_or_default();
+    if raw.is_empty() {
+        return Ok(CpuKernels::best());
+    }
+    let Some(k) = CpuKernels::parse(&raw) else {
+        let names: Vec<&str> = CpuKernels::ALL.iter().map(|k| k.name()).collect();
+        bail!(
+            "VBPR_CPU_KERNELS={raw}: unknown kernel path (one of {})",
+            names.join(", ")
+        );
+    };
+    if !k.available() {
+        let have: Vec<&str> = CpuKernels::supported().iter().map(|k| k.name()).collect();
+        bail!(
+            "VBPR_CPU_KERNELS={raw}: this CPU ({}) cannot run it (it has {})",
+            cpu_model(),
+            have.join(", ")
+        );
+    }
+    Ok(k)
+}
+
+/// The kernel path of this process, fixed at first use.
+pub fn cpu_kernels() -> CpuKernels {
+    static PATH: std::sync::OnceLock<CpuKernels> = std::sync::OnceLock::new();
+    *PATH.get_or_init(|| requested_cpu_kernels().unwrap_or_else(|e| panic!("{e:#}")))
+}
+
+/// The CPU's model name (`/proc/cpuinfo`), for bench lines and error messages.
+pub fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name") || l.starts_with("Model"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }

@@ -92,27 +92,40 @@ impl Step {
         }
     }
 
-    /// `body` compiled for AVX-512 when the CPU has it (the loops vectorise 16 wide; IEEE
-    /// sqrt and division give the same bits as the scalar code).
+    /// `body` compiled for the process's kernel path (`device::cpu_kernels`): the loops
+    /// vectorise 16 wide on AVX-512, 8 wide on AVX2, 4 wide on NEON and SSE2. No FMA
+    /// contraction happens (Rust does not fuse `a * b + c`), and IEEE sqrt and division are
+    /// exact, so every path gives the same bits as the scalar code.
     fn run(self, p: &mut [f32], src: Option<&[f32]>, m: &mut [f32], v: &mut [f32], g: &[f32]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            #[target_feature(enable = "avx512f")]
-            unsafe fn wide(
-                s: Step,
-                p: &mut [f32],
-                src: Option<&[f32]>,
-                m: &mut [f32],
-                v: &mut [f32],
-                g: &[f32],
-            ) {
-                s.body(p, src, m, v, g)
-            }
-            // SAFETY: AVX-512F is present (checked above).
-            return unsafe { wide(self, p, src, m, v, g) };
-        }
-        self.body(p, src, m, v, g)
+        on_kernel_path(|| self.body(p, src, m, v, g))
     }
+}
+
+/// Run `f` compiled for the process's kernel path: `f` is inlined into a function with that
+/// path's target features, so plain loops in it vectorise at that width.
+#[inline(always)]
+fn on_kernel_path<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use crate::device::CpuKernels;
+        #[target_feature(enable = "avx512f")]
+        unsafe fn avx512<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        #[target_feature(enable = "avx2,fma")]
+        unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
+            f()
+        }
+        match crate::device::cpu_kernels() {
+            // SAFETY: the path's features were detected at run time (`cpu_kernels` only returns
+            // a path the CPU has).
+            CpuKernels::Avx512 => return unsafe { avx512(f) },
+            // SAFETY: as above.
+            CpuKernels::Avx2 => return unsafe { avx2(f) },
+            _ => {}
+        }
+    }
+    f()
 }
 
 #[derive(Clone)]
@@ -264,9 +277,11 @@ pub fn mix_in_place<const D: usize>(
             .par_chunks_mut(1 << 14)
             .zip(src.par_chunks(1 << 14))
             .for_each(|(t, s)| {
-                for (t, &s) in t.iter_mut().zip(s) {
-                    *t = *t * keep + s * take;
-                }
+                on_kernel_path(|| {
+                    for (t, &s) in t.iter_mut().zip(s) {
+                        *t = *t * keep + s * take;
+                    }
+                })
             });
     }
     let mixed = Tensor::<D>::from_primitive::<Flex>(t);

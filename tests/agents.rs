@@ -58,6 +58,7 @@ fn batch(v: &Value, d: &Device) -> FeatureBatch {
         action: matrix(&v["action"], d),
         reward: matrix(&v["reward"], d),
         discount: matrix(&v["discount"], d),
+        pixels: None,
     }
 }
 
@@ -264,6 +265,7 @@ fn pretrained() -> &'static Path {
             device: vbpr::device::DeviceChoice::Cpu,
             out: Some(out.clone()),
             resume: false,
+            force: false,
             quiet: true,
         })
         .unwrap();
@@ -301,6 +303,7 @@ fn train_args(out: &Path, encoder: EncoderChoice, cfg: AgentConfig, resume: bool
         device: vbpr::device::DeviceChoice::Cpu,
         out: Some(out.to_path_buf()),
         resume,
+        force: false,
         quiet: true,
         task: None,
         backgrounds: None,
@@ -639,6 +642,7 @@ fn release_layout_pretrains_the_convs_and_agents_follow_it() {
         device: vbpr::device::DeviceChoice::Cpu,
         out: Some(out.clone()),
         resume: false,
+        force: false,
         quiet: true,
     })
     .unwrap();
@@ -699,7 +703,9 @@ fn release_layout_pretrains_the_convs_and_agents_follow_it() {
 /// from scratch, through the features — the encoder; that the TD target is detached (no
 /// gradient to the next features, the target or the actor), that λ is detached (the golden
 /// with λ differentiated is told apart), that the actor's loss never reaches the features (the
-/// encoder) or the critic, and what BC sends to the features (BC trains its encoder).
+/// encoder) or the critic, what the CQL loss sends to the features (a scratch CQL encoder
+/// trains on it) and that neither critic loss reaches the actor, and what BC sends to the
+/// features (BC trains its encoder).
 #[test]
 fn gradients_match_float64_finite_differences() {
     let d = Device::flex().autodiff();
@@ -803,7 +809,20 @@ fn gradients_match_float64_finite_differences() {
             &g["cql_q1_w0"],
             "CQL critic q1 W0",
         );
+        assert_grad(
+            grad_of(&features, &grads),
+            &g["cql_features"],
+            "CQL critic → features",
+        );
         none_or_zero(grad_of(&next, &grads), "next features (CQL TD target)");
+        none_or_zero(
+            grad_of(&t.q1.layers[0].weight, &grads),
+            "target critic (CQL)",
+        );
+        none_or_zero(
+            grad_of(&a.policy.layers[0].weight, &grads),
+            "actor in the CQL critic loss",
+        );
         // DrQ+CQL actor: never the features.
         let grads = drqcql::actor_loss(
             &a,
@@ -880,6 +899,7 @@ fn cotraining_trains_the_encoder_with_the_bpr_loss_only() {
         action: action.clone(),
         reward: Tensor::<2>::ones([b, 1], &d),
         discount: Tensor::<2>::ones([b, 1], &d).mul_scalar(0.97),
+        pixels: None,
     };
     let critic_before = agent.critic.q1.layers[0].weight.val().into_data();
     let stats = agent.update(

@@ -104,6 +104,7 @@ fn ars_is_deterministic_resumes_and_feeds_collect() {
         config: tiny(4),
         out: a.clone(),
         resume: false,
+        force: false,
         quiet: true,
     })
     .unwrap();
@@ -113,6 +114,7 @@ fn ars_is_deterministic_resumes_and_feeds_collect() {
         config: tiny(2),
         out: b.clone(),
         resume: false,
+        force: false,
         quiet: true,
     })
     .unwrap();
@@ -121,6 +123,7 @@ fn ars_is_deterministic_resumes_and_feeds_collect() {
         config: tiny(4),
         out: b.clone(),
         resume: true,
+        force: false,
         quiet: true,
     })
     .unwrap();
@@ -291,6 +294,7 @@ fn train_sac(out: &std::path::Path, steps: u64, resume: bool) {
         device: vbpr::device::DeviceChoice::Cpu,
         out: out.to_path_buf(),
         resume,
+        force: false,
         quiet: true,
     })
     .unwrap();

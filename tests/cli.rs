@@ -164,3 +164,64 @@ fn an_unknown_config_key_is_an_error_naming_the_key_and_the_file() {
     assert_eq!(err.lines().count(), 1, "{err}");
     assert!(err.contains("unknown key 'stpes'"), "{err}");
 }
+
+/// `$VBPR_CPU_KERNELS`: an unknown path or one this CPU lacks is a one-line error through the
+/// binary, before any work; every path the CPU has runs an update and is named, with the CPU
+/// and the update's GEMM FLOPs, in the bench's JSON line.
+#[test]
+fn a_forced_cpu_kernel_path_is_checked_at_start_up_and_named_by_the_bench() {
+    use vbpr::device::CpuKernels;
+    let run = |value: &str| {
+        vbpr()
+            .env("VBPR_CPU_KERNELS", value)
+            .args([
+                "bench",
+                "--benches",
+                "bc",
+                "--batch-sizes",
+                "4",
+                "--steps",
+                "1",
+            ])
+            .args(["--warmup", "0", "--load-shards", "0"])
+            .output()
+            .unwrap()
+    };
+    let out = run("sse9");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("VBPR_CPU_KERNELS=sse9") && err.contains("avx512, avx2, neon, portable"),
+        "{err}"
+    );
+    // x86-64 has no NEON and aarch64 no AVX: one of the two is always missing.
+    let missing = if cfg!(target_arch = "x86_64") {
+        "neon"
+    } else {
+        "avx2"
+    };
+    let out = run(missing);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.lines().count() == 1 && err.contains("cannot run it"),
+        "{err}"
+    );
+    for path in CpuKernels::supported() {
+        let out = run(path.name());
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{}: {}",
+            path.name(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let line: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+        assert_eq!(line["kernels"], path.name(), "{stdout}");
+        assert_eq!(line["cpu"], vbpr::device::cpu_model().as_str(), "{stdout}");
+        // BC at batch 4: at least the encoder's 39200×256 Linear forward, 2·4·39200·256 FLOPs.
+        let gflop = line["gflop_per_update"].as_f64().unwrap();
+        assert!(gflop > 2.0 * 4.0 * 39200.0 * 256.0 / 1e9, "{stdout}");
+    }
+}

@@ -356,15 +356,11 @@ fn run_with_fault(args: &[&str], fault: Fault, bytes: usize, dir: &Path) -> Stri
     let r = vbpr()
         .args(args)
         .env("VBPR_PYTHON", faulty_python(dir, fault, bytes))
-        // A hang ends by a 6 s deadline; a dying server gets a generous one (a loaded machine
-        // may take seconds to start Python).
-        .env(
-            "VBPR_ENV_TIMEOUT",
-            match fault {
-                Fault::Dies => "120",
-                Fault::Hangs => "6",
-            },
-        )
+        // A hang (in a step: the first bytes fed through cover INIT) ends by a 6 s step
+        // deadline; loading the environment has its own, generous one, so a loaded machine
+        // that takes seconds to start Python cannot fail the test.
+        .env("VBPR_ENV_TIMEOUT", "6")
+        .env("VBPR_ENV_INIT_TIMEOUT", "120")
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&r.stderr).to_string();
@@ -892,11 +888,16 @@ fn remaining_subcommands_run_through_the_binary() {
 }
 
 /// Spawn `vbpr ARGS` in its own process group, wait until `ready()` holds, then SIGKILL the
-/// whole group (a crash, or Ctrl-C of a terminal) and return.
-fn kill_when(args: &[String], ready: impl Fn() -> bool) {
-    use std::os::unix::process::CommandExt;
+/// whole group (a crash, or Ctrl-C of a terminal) and return — proving that the kill landed on
+/// a live, unfinished run: the child ended by SIGKILL (not by finishing first), `unfinished()`
+/// holds after the kill, and no env server the run started outlives it.
+fn kill_when(args: &[String], ready: impl Fn() -> bool, unfinished: impl Fn() -> bool) {
+    use std::os::unix::process::{CommandExt, ExitStatusExt};
+    // Every process the run starts inherits this mark: how its env servers are found below.
+    let mark = format!("kill-{}-{}", std::process::id(), args.join(" ").len());
     let mut cmd = vbpr();
     cmd.args(args)
+        .env("VBPR_TEST_MARK", &mark)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .process_group(0);
@@ -916,7 +917,40 @@ fn kill_when(args: &[String], ready: impl Fn() -> bool) {
     unsafe {
         libc::kill(-(child.id() as i32), libc::SIGKILL);
     }
-    let _ = child.wait();
+    let status = child.wait().unwrap();
+    assert_eq!(
+        status.signal(),
+        Some(libc::SIGKILL),
+        "{args:?} was not alive when killed: {status}"
+    );
+    assert!(unfinished(), "{args:?} had finished its work when killed");
+    // Env servers run in process groups of their own; they must end with the run (their
+    // stdin closes), not linger.
+    let marked = || -> Vec<String> {
+        std::fs::read_dir("/proc")
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().parse::<u32>().is_ok())
+            .filter(|e| {
+                std::fs::read(e.path().join("environ"))
+                    .map(|env| {
+                        env.split(|&b| b == 0)
+                            .any(|kv| kv == format!("VBPR_TEST_MARK={mark}").as_bytes())
+                    })
+                    .unwrap_or(false)
+            })
+            .map(|e| e.file_name().to_string_lossy().to_string())
+            .collect()
+    };
+    let t = std::time::Instant::now();
+    while !marked().is_empty() && t.elapsed().as_secs() < 20 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    assert!(
+        marked().is_empty(),
+        "{args:?}: processes outlived the kill: {:?}",
+        marked()
+    );
 }
 
 fn lines(path: &Path) -> Vec<serde_json::Value> {
@@ -958,7 +992,11 @@ fn behaviour_train_killed_mid_run_resumes_to_the_uninterrupted_result() {
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let cut = dir.join("cut");
     // Past the checkpoint at iteration 3, before the one at 6.
-    kill_when(&args(&cut), || lines(&cut.join("returns.jsonl")).len() >= 4);
+    kill_when(
+        &args(&cut),
+        || lines(&cut.join("returns.jsonl")).len() >= 4,
+        || lines(&cut.join("returns.jsonl")).len() < 9,
+    );
     let mut resume = args(&cut);
     resume.push("--resume".into());
     let r = vbpr().args(&resume).output().unwrap();
@@ -1024,12 +1062,23 @@ fn sweep_killed_mid_run_resumes_to_the_uninterrupted_result() {
         v
     };
     // Kill once some agent run is past its first checkpoint (update 4).
-    kill_when(&args(&cut), || {
-        runs(&cut).iter().any(|r| {
-            !r.file_name().unwrap().to_string_lossy().starts_with("bpr-")
-                && lines(&r.join("metrics.jsonl")).len() >= 5
-        })
-    });
+    kill_when(
+        &args(&cut),
+        || {
+            runs(&cut).iter().any(|r| {
+                !r.file_name().unwrap().to_string_lossy().starts_with("bpr-")
+                    && lines(&r.join("metrics.jsonl")).len() >= 5
+            })
+        },
+        // The sweep had runs left: not every one of its three runs has a summary.
+        || {
+            let finished = runs(&cut)
+                .iter()
+                .filter(|r| r.join("summary.json").is_file())
+                .count();
+            finished < 3
+        },
+    );
     let r = vbpr().args(args(&cut)).output().unwrap();
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let losses = |run: &Path, key: &str| -> Vec<String> {

@@ -201,14 +201,21 @@ fn baseline_objective_losses_match_numpy() {
         scalar(curl_loss(m("z_a", 6, 5), m("z_pos", 6, 5), m("w", 5, 5))),
         "curl",
     );
+    use vbpr::objective::contrastive::ContrastScoring::{Driml, Temperature};
     close(
-        scalar(infonce_loss(m("u", 6, 5), m("u_k", 6, 5), 0.1)),
+        scalar(infonce_loss(m("u", 6, 5), m("u_k", 6, 5), Temperature, 0.1)),
         "infonce",
     );
-    // Matching pairs that stand out give a loss near 0; identical rows give log(batch).
+    close(
+        scalar(infonce_loss(m("u", 6, 5), m("u_k", 6, 5), Driml, 0.1)),
+        "infonce_driml",
+    );
+    // Identical rows give log(batch) under either scoring.
     let same = Tensor::<2>::ones([6, 5], &d);
-    let uniform = scalar(infonce_loss(same.clone(), same, 0.1));
-    assert!((uniform - 6f64.ln()).abs() < 1e-5, "{uniform}");
+    for scoring in [Temperature, Driml] {
+        let uniform = scalar(infonce_loss(same.clone(), same.clone(), scoring, 0.1));
+        assert!((uniform - 6f64.ln()).abs() < 1e-5, "{uniform}");
+    }
 }
 
 /// SGI's encoder loss against numpy (scripts/sgi_golden.py): the forward and inverse errors,

@@ -21,6 +21,7 @@ fn args(out: &Path, cfg: BprConfig, resume: bool) -> PretrainArgs {
         device: DeviceChoice::Cpu,
         out: Some(out.to_path_buf()),
         resume,
+        force: false,
         quiet: true,
     }
 }

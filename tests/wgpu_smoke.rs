@@ -41,6 +41,7 @@ fn wgpu_pretrains_and_matches_flex() {
         device: DeviceChoice::Gpu,
         out: Some(dir.join("run")),
         resume: false,
+        force: false,
         quiet: true,
     })
     .unwrap();

@@ -323,7 +323,9 @@ impl Agent {
         let lr = self.settings.lr;
         let train_encoder = !self.kind.frozen();
         // Co-training: one BPR step on the encoder (and its predictor) from this batch's
-        // tracked features, then the agent's update on a detached copy of them.
+        // tracked features, then the agent's update on the observations re-encoded by the
+        // updated encoder (detached), as the paper's pseudocode orders it; a batch without
+        // its pixels gives the heads the features from before the step (detached).
         let (bpr_loss, detached);
         let batch = if let Some((predictor, mut opt)) = self.cotrain.take() {
             let loss = crate::objective::bpr_loss(
@@ -337,12 +339,27 @@ impl Agent {
             let predictor = opt.step(lr, predictor, g);
             self.cotrain = Some((predictor, opt));
             bpr_loss = Some(loss.detach());
+            let (features, next_features) = match &batch.pixels {
+                Some((obs, next)) => {
+                    let features = self.encoder.forward(obs.clone()).detach();
+                    let next_features = match next {
+                        Some(n) => self.encoder.forward(n.clone()).detach(),
+                        None => features.clone(),
+                    };
+                    (features, next_features)
+                }
+                None => (
+                    batch.features.clone().detach(),
+                    batch.next_features.clone().detach(),
+                ),
+            };
             detached = FeatureBatch {
-                features: batch.features.clone().detach(),
-                next_features: batch.next_features.clone().detach(),
+                features,
+                next_features,
                 action: batch.action.clone(),
                 reward: batch.reward.clone(),
                 discount: batch.discount.clone(),
+                pixels: None,
             };
             &detached
         } else {

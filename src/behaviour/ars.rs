@@ -62,6 +62,8 @@ pub struct ArsArgs {
     pub config: ArsConfig,
     pub out: PathBuf,
     pub resume: bool,
+    /// With `resume`: continue even if the configuration differs from the checkpoint's.
+    pub force: bool,
     pub quiet: bool,
 }
 
@@ -145,6 +147,8 @@ struct Workspace<'a> {
     bar: Option<indicatif::ProgressBar>,
     started: Instant,
     wall0: f64,
+    /// The run directory's lock, held for the run's life.
+    _run_dir: checkpoint::RunDir,
 }
 
 impl<'a> Workspace<'a> {
@@ -154,7 +158,8 @@ impl<'a> Workspace<'a> {
             bail!("ARS needs 1 <= top <= directions and eval_every >= 1");
         }
         let out = &args.out;
-        let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
+        let run_dir = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
+        let resume_from = run_dir.resume_from.clone();
         std::fs::create_dir_all(out.join("checkpoints"))
             .with_context(|| format!("{}: cannot create", out.display()))?;
         let probe = EnvServer::spawn(&state_only(
@@ -173,9 +178,12 @@ impl<'a> Workspace<'a> {
                 wall_s: 0.0,
             },
         };
-        crate::config::write_json(
-            &out.join("config.json"),
+        checkpoint::write_run_config(
+            out,
+            resume_from.as_deref(),
+            state.iteration,
             &serde_json::json!({ "task": args.task, "algo": "ars", "ars": cfg, "vbpr_version": crate::version() }),
+            args.force,
         )?;
         let log = JsonlWriter::open(
             &out.join("returns.jsonl"),
@@ -195,6 +203,7 @@ impl<'a> Workspace<'a> {
             log,
             bar,
             started: Instant::now(),
+            _run_dir: run_dir,
         })
     }
 

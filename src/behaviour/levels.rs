@@ -6,18 +6,31 @@ use crate::data::names::Level;
 use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
-/// The evaluated checkpoints of a behaviour run: (name, eval return), in iteration order.
+/// The evaluated checkpoints of a behaviour run: (name, eval return), in iteration order. A
+/// return that is not a finite number (NaN/inf written by a diverged run) is an error naming
+/// the file and the checkpoint: the levels are chosen by comparing returns.
 pub fn checkpoints(run: &Path) -> Result<Vec<(String, f64)>> {
-    let lines = crate::metrics::read_jsonl(&run.join("returns.jsonl"))?;
-    Ok(lines
-        .iter()
-        .filter_map(|l| {
-            Some((
-                l.get("checkpoint")?.as_str()?.to_string(),
-                l.get("eval_return")?.as_f64()?,
-            ))
-        })
-        .collect())
+    let file = run.join("returns.jsonl");
+    let lines = crate::metrics::read_jsonl(&file)?;
+    let mut out = Vec::new();
+    for l in &lines {
+        let Some(name) = l.get("checkpoint").and_then(|c| c.as_str()) else {
+            continue;
+        };
+        let ret = match l.get("eval_return") {
+            None => continue,
+            Some(v) => v.as_f64().filter(|r| r.is_finite()),
+        };
+        let Some(ret) = ret else {
+            bail!(
+                "{}: checkpoint {name} has a non-finite eval_return ({}); the behaviour run diverged",
+                file.display(),
+                l["eval_return"]
+            );
+        };
+        out.push((name.to_string(), ret));
+    }
+    Ok(out)
 }
 
 /// V-D4RL's levels from a behaviour run: `expert` = the final policy; `medium` = the checkpoint
@@ -29,17 +42,16 @@ pub fn level_checkpoint(run: &Path, level: Level) -> Result<PathBuf> {
     };
     let name = match level {
         Level::Expert => last,
+        // Returns are finite (checked by `checkpoints`), so `total_cmp` orders them as numbers.
         Level::Medium => cps
             .iter()
             .min_by(|x, y| {
                 (x.1 - expert / 2.0)
                     .abs()
-                    .partial_cmp(&(y.1 - expert / 2.0).abs())
-                    .unwrap()
+                    .total_cmp(&(y.1 - expert / 2.0).abs())
             })
-            .unwrap()
-            .0
-            .clone(),
+            .map(|c| c.0.clone())
+            .unwrap_or(last),
         other => bail!("level {other} has no single checkpoint (use expert or medium)"),
     };
     Ok(super::checkpoint_file(run, &name))

@@ -92,6 +92,8 @@ pub struct SacArgs {
     pub device: DeviceChoice,
     pub out: PathBuf,
     pub resume: bool,
+    /// With `resume`: continue even if the configuration differs from the checkpoint's.
+    pub force: bool,
     pub quiet: bool,
 }
 
@@ -586,6 +588,8 @@ struct Workspace<'a> {
     bar: Option<indicatif::ProgressBar>,
     started: Instant,
     wall0: f64,
+    /// The run directory's lock, held for the run's life.
+    _run_dir: checkpoint::RunDir,
 }
 
 impl<'a> Workspace<'a> {
@@ -605,7 +609,8 @@ impl<'a> Workspace<'a> {
             bail!("SAC needs init_temperature > 0 and log_std_min < log_std_max");
         }
         let out = &args.out;
-        let resume_from = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
+        let run_dir = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
+        let resume_from = run_dir.resume_from.clone();
         std::fs::create_dir_all(out.join("checkpoints"))
             .with_context(|| format!("{}: cannot create", out.display()))?;
         let compute = select_device(args.device)?;
@@ -644,10 +649,13 @@ impl<'a> Workspace<'a> {
                 StateReplay::new(s, a),
             ),
         };
-        crate::config::write_json(
-            &out.join("config.json"),
+        checkpoint::write_run_config(
+            out,
+            resume_from.as_deref(),
+            state.step,
             &serde_json::json!({ "task": args.task, "algo": "sac", "sac": cfg,
                 "device": compute.description, "vbpr_version": crate::version() }),
+            args.force,
         )?;
         let log = JsonlWriter::open(&out.join("returns.jsonl"), Some(("iteration", state.step)))?;
         let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
@@ -671,6 +679,7 @@ impl<'a> Workspace<'a> {
             totals: UpdateTotals::default(),
             bar,
             started: Instant::now(),
+            _run_dir: run_dir,
         })
     }
 

@@ -14,6 +14,11 @@ pub struct DataArgs {
     /// Root of the V-D4RL folders (default: $VBPR_DATA_DIR, else ./vd4rl_data).
     #[arg(long)]
     pub data_dir: Option<PathBuf>,
+    /// Most memory the dataset may take once loaded (e.g. 8G, 512M; default: what the system
+    /// has available, `MemAvailable`). A larger dataset stops before loading, with the size it
+    /// needs. Same as $VBPR_MAX_MEMORY.
+    #[arg(long, value_parser = crate::data::parse_bytes)]
+    pub max_memory: Option<u64>,
 }
 
 impl DataArgs {
@@ -22,7 +27,19 @@ impl DataArgs {
         if let Some(d) = &self.data_dir {
             v.extend(["--data-dir".into(), d.display().to_string()]);
         }
+        if let Some(m) = self.max_memory {
+            v.extend(["--max-memory".into(), m.to_string()]);
+        }
         v
+    }
+
+    /// Make `--max-memory` the limit the loaders check (through `$VBPR_MAX_MEMORY`, which the
+    /// processes a sweep starts inherit too).
+    pub fn apply_memory_limit(&self) {
+        if let Some(m) = self.max_memory {
+            // Set at start-up, before any thread that reads the environment exists.
+            std::env::set_var("VBPR_MAX_MEMORY", m.to_string());
+        }
     }
 }
 
@@ -39,6 +56,10 @@ pub struct RunArgs {
     /// Continue from the last checkpoint in --out.
     #[arg(long)]
     pub resume: bool,
+    /// With --resume: continue even if the configuration differs from the checkpoint's (the
+    /// differences are recorded in config.json).
+    #[arg(long, requires = "resume")]
+    pub force: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -56,6 +77,9 @@ impl RunArgs {
         }
         if self.resume {
             v.push("--resume".into());
+        }
+        if self.force {
+            v.push("--force".into());
         }
         if self.quiet {
             v.push("--quiet".into());

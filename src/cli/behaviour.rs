@@ -45,6 +45,10 @@ pub struct BehaviourTrainCmd {
     pub out: PathBuf,
     #[arg(long)]
     pub resume: bool,
+    /// With --resume: continue even if the configuration differs from the checkpoint's (the
+    /// differences are recorded in config.json).
+    #[arg(long, requires = "resume")]
+    pub force: bool,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -70,6 +74,7 @@ impl BehaviourTrainCmd {
                     config: cfg,
                     out: self.out.clone(),
                     resume: self.resume,
+                    force: self.force,
                     quiet: self.quiet,
                 })?
             }
@@ -84,6 +89,7 @@ impl BehaviourTrainCmd {
                     device: self.device,
                     out: self.out.clone(),
                     resume: self.resume,
+                    force: self.force,
                     quiet: self.quiet,
                 })?
             }

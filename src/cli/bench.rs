@@ -38,10 +38,18 @@ pub struct BenchCmd {
     /// frame store), to measure what the store saves.
     #[arg(long)]
     pub cpu_batches: bool,
+    /// Time vbpr's GEMM shapes on one thread through every CPU kernel path this machine has and
+    /// through the `gemm` crate (GFLOP/s), instead of the updates.
+    #[arg(long)]
+    pub gemm: bool,
 }
 
 impl BenchCmd {
     pub fn run(&self) -> Result<()> {
+        if self.gemm {
+            crate::bench::run_gemm(0.5)?;
+            return Ok(());
+        }
         let mut benches = match (self.objectives, &self.benches) {
             (true, _) => Bench::OBJECTIVES.to_vec(),
             (false, Some(b)) => b.clone(),

@@ -47,6 +47,8 @@ pub enum Command {
 }
 
 pub fn run(cli: Cli) -> Result<()> {
+    // A forced kernel path the CPU lacks is a one-line error here, before any work.
+    crate::device::requested_cpu_kernels()?;
     match &cli.command {
         Command::Pretrain(c) => c.run(),
         Command::Train(c) => c.run(),

@@ -54,6 +54,7 @@ impl PretrainCmd {
     }
 
     pub fn run(&self) -> Result<()> {
+        self.data.apply_memory_limit();
         let summary = pretrain(PretrainArgs {
             dataset: self.data.dataset.clone(),
             data_dir: self.data.data_dir.clone(),
@@ -61,6 +62,7 @@ impl PretrainCmd {
             device: self.run.device,
             out: self.run.out.clone(),
             resume: self.run.resume,
+            force: self.run.force,
             quiet: self.run.quiet,
         })?;
         print_summary(&summary);

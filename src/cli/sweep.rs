@@ -48,8 +48,36 @@ pub struct SweepCmd {
     pub out: Option<PathBuf>,
     #[arg(long, value_enum)]
     pub emit: Option<Emit>,
+    /// Go on although the sweep's run settings changed since its runs were made (finished runs
+    /// keep their results; unfinished ones resume under the new settings); recorded in
+    /// forced.jsonl.
+    #[arg(long)]
+    pub force: bool,
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// Keys of a sweep config that only add or leave out runs; every other key changes the runs
+/// themselves.
+const GRID_KEYS: [&str; 4] = ["name", "datasets", "methods", "seeds"];
+
+/// The differences between the sweep config its runs were made under and `cfg` in the keys
+/// that change runs.
+fn changed_settings(old: &Value, cfg: &SweepConfig) -> Result<Vec<String>> {
+    let strip = |v: &Value| {
+        let mut v = v.clone();
+        if let Some(o) = v.as_object_mut() {
+            for k in GRID_KEYS {
+                o.remove(k);
+            }
+        }
+        v
+    };
+    let new = serde_json::to_value(cfg)?;
+    Ok(crate::checkpoint::config_differences(
+        &strip(old),
+        &strip(&new),
+    ))
 }
 
 /// A method of the grid: an encoder (see [`Encoding`]) and an agent, named `prefix+agent`.
@@ -190,11 +218,14 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
         device: cfg.device.unwrap_or(DeviceChoice::Auto),
         out: Some(dir.to_path_buf()),
         resume: true,
+        force: false,
         quiet: true,
     };
     let data = |dataset: &str| DataArgs {
         dataset: dataset.to_string(),
         data_dir: cfg.data_dir.clone(),
+        // Runs inherit the sweep's $VBPR_MAX_MEMORY.
+        max_memory: None,
     };
     let mut runs = Vec::new();
     let mut pretrain_index = std::collections::HashMap::new();
@@ -456,8 +487,37 @@ impl SweepCmd {
             .out
             .clone()
             .unwrap_or_else(|| PathBuf::from("runs/sweeps").join(&cfg.name));
-        std::fs::create_dir_all(&out)?;
-        let runs = expand(&cfg, &out)?;
+        // One sweep process per output folder (each run also locks its own folder).
+        let _lock = crate::checkpoint::lock_dir(&out)?;
+        let saved = out.join("sweep-config.json");
+        if saved.is_file() {
+            let old: Value = crate::config::load_json(&saved)?;
+            let diff = changed_settings(&old, &cfg)?;
+            if !diff.is_empty() {
+                if !self.force {
+                    bail!(
+                        "{}: the sweep's run settings changed since its runs were made ({}); finished \
+                         runs would mix both: restore them, use another --out, or pass --force",
+                        out.display(),
+                        diff.join(", ")
+                    );
+                }
+                eprintln!(
+                    "warning: {}: sweep settings changed (--force): {}",
+                    out.display(),
+                    diff.join(", ")
+                );
+                crate::metrics::JsonlWriter::open(&out.join("forced.jsonl"), None)?
+                    .write(&serde_json::json!({ "changed": diff }))?;
+            }
+        }
+        let mut runs = expand(&cfg, &out)?;
+        if self.force {
+            // Unfinished runs resume under the new settings too.
+            for run in &mut runs {
+                run.args.push("--force".into());
+            }
+        }
         write_json(&out.join("sweep.json"), &runs)?;
         write_json(&out.join("sweep-config.json"), &cfg)?;
         match self.emit {

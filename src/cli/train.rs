@@ -89,6 +89,7 @@ impl TrainCmd {
             device: self.run.device,
             out: self.run.out.clone(),
             resume: self.run.resume,
+            force: self.run.force,
             quiet: self.run.quiet,
             task: self.task.clone(),
             backgrounds: crate::env::distraction::backgrounds_dir(self.eval.backgrounds.clone()),
@@ -97,6 +98,7 @@ impl TrainCmd {
     }
 
     pub fn run(&self) -> Result<()> {
+        self.data.apply_memory_limit();
         print_summary(&train(self.args()?)?);
         Ok(())
     }

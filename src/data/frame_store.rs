@@ -154,6 +154,18 @@ impl FrameStore {
         }
         let frame_bytes = first.frame_bytes();
         let total_rows: usize = shards.iter().map(|s| s.rows).sum();
+        // Frames, per-row actions/rewards/discounts, the sample table: known from the headers.
+        let needed = total_rows * (frame_bytes + 4 * first.action_dim + 8 + 16);
+        let dir = first.path.parent().unwrap_or(&first.path);
+        super::memory::check(
+            &dir.display().to_string(),
+            needed as u64,
+            &format!(
+                "{total_rows} rows of {:?} uint8 frames in {} shards",
+                first.frame_shape,
+                shards.len()
+            ),
+        )?;
         let mut frames = vec![0u8; total_rows * frame_bytes];
         {
             let mut slices = Vec::with_capacity(shards.len());

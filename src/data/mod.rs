@@ -8,6 +8,7 @@ pub mod gpu_batch;
 #[path = "gpu_batch_fused.rs"]
 pub mod gpu_batch;
 pub mod hdf5_shard;
+pub mod memory;
 pub mod names;
 pub mod npz_episode;
 pub mod shard;
@@ -16,4 +17,5 @@ pub mod writer;
 
 pub use augment::{random_shift_cpu, random_shift_tensor, sample_shifts, Shift};
 pub use frame_store::{Batch, FrameStore, Frames, StoreOptions};
+pub use memory::parse_bytes;
 pub use names::{resolve_dataset, DatasetSpec, ShardFormat};

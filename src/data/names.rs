@@ -172,6 +172,8 @@ pub fn resolve_dataset(name: &str, data_dir: Option<&Path>) -> Result<DatasetSpe
                 root.display()
             );
         }
+        // The name fixes the format; files of the other one beside them are still an error.
+        formats_present(&dir)?;
         (dir, format, Some(task))
     };
     let files = list_shards(&dir, format)?;
@@ -191,16 +193,32 @@ pub fn resolve_dataset(name: &str, data_dir: Option<&Path>) -> Result<DatasetSpe
     })
 }
 
-fn detect_format(dir: &Path) -> Result<ShardFormat> {
-    for format in [ShardFormat::Hdf5, ShardFormat::Npz] {
-        if !list_shards(dir, format)?.is_empty() {
-            return Ok(format);
-        }
+/// The shard formats present in `dir` (HDF5, npz). A folder holding both is an error: which
+/// files are the dataset is not for vbpr to guess.
+fn formats_present(dir: &Path) -> Result<(bool, bool)> {
+    let (hdf5, npz) = (
+        list_shards(dir, ShardFormat::Hdf5)?.len(),
+        list_shards(dir, ShardFormat::Npz)?.len(),
+    );
+    if hdf5 > 0 && npz > 0 {
+        bail!(
+            "{}: holds both HDF5 ({hdf5} files) and npz ({npz} files) shards; keep one format per dataset directory",
+            dir.display()
+        );
     }
-    bail!(
-        "{}: no shard files (*.hdf5, *.h5 or *.npz) in the dataset directory",
-        dir.display()
-    )
+    Ok((hdf5 > 0, npz > 0))
+}
+
+/// The one shard format in `dir`.
+fn detect_format(dir: &Path) -> Result<ShardFormat> {
+    match formats_present(dir)? {
+        (true, _) => Ok(ShardFormat::Hdf5),
+        (_, true) => Ok(ShardFormat::Npz),
+        _ => bail!(
+            "{}: no shard files (*.hdf5, *.h5 or *.npz) in the dataset directory",
+            dir.display()
+        ),
+    }
 }
 
 /// Shards of `format` directly inside `dir`, in natural name order (`2_…` before `10_…`), so

@@ -29,10 +29,11 @@ pub fn obs(batch: &Batch, channels: usize, size: usize, device: &Device) -> Tens
     pixels(&batch.obs, [batch.size, channels, size, size], device)
 }
 
-/// Read a tensor back as f32 values.
+/// Read a tensor back as f32 values. `convert` makes the data f32, so the typed read cannot
+/// fail; if it ever did, that is a bug to stop on, not an empty batch to train on.
 pub fn to_vec(t: Tensor<2>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_to_vec::<f32>()
-        .unwrap_or_default()
+        .unwrap_or_else(|e| panic!("reading a tensor back as f32 failed: {e:?}"))
 }

@@ -3,11 +3,13 @@
 //! binary protocol over stdin/stdout (see the script's docstring). One server = one process =
 //! one environment; run several for parallel rollouts.
 //!
-//! Every request has a deadline (`$VBPR_ENV_TIMEOUT` seconds, default 300 — generous: a
-//! rendered step takes ~30 ms, loading an environment a few seconds). A watchdog thread per
-//! server kills the server's whole process group when a request outlives it, so a hung server
-//! becomes the same clear error as a dead one ([`ServerLost`]); the rollout pool restarts a
-//! lost server once and replays the episode.
+//! Every request has a deadline: loading an environment (INIT: Python start-up, imports, MuJoCo
+//! compile, backgrounds) `$VBPR_ENV_INIT_TIMEOUT` seconds, default 300; a step or reset
+//! `$VBPR_ENV_TIMEOUT` seconds, default 30 (a rendered step takes ~30 ms, so a hung server is
+//! found in seconds, not minutes). A watchdog thread per server kills the server's whole
+//! process group when a request outlives its deadline, so a hung server becomes the same clear
+//! error as a dead one ([`ServerLost`]); the rollout pool restarts a lost server once and
+//! replays the episode.
 
 use super::distraction::Distraction;
 use anyhow::{anyhow, bail, Context, Result};
@@ -128,45 +130,58 @@ impl std::fmt::Display for ServerLost {
 
 impl std::error::Error for ServerLost {}
 
-/// Seconds a request may take before the server counts as hung: `$VBPR_ENV_TIMEOUT`, else 300.
-pub fn request_timeout() -> Duration {
-    let secs = std::env::var("VBPR_ENV_TIMEOUT")
+fn seconds_from_env(key: &str, default: f64) -> Duration {
+    let secs = std::env::var(key)
         .ok()
         .and_then(|v| v.parse::<f64>().ok())
         .filter(|v| v.is_finite() && *v > 0.0)
-        .unwrap_or(300.0);
+        .unwrap_or(default);
     Duration::from_secs_f64(secs)
+}
+
+/// Seconds a step or reset may take before the server counts as hung: `$VBPR_ENV_TIMEOUT`,
+/// else 30.
+pub fn request_timeout() -> Duration {
+    seconds_from_env("VBPR_ENV_TIMEOUT", 30.0)
+}
+
+/// Seconds loading an environment (INIT) may take: `$VBPR_ENV_INIT_TIMEOUT`, else 300 — the
+/// first start on a loaded machine (imports, MuJoCo's compile, reading backgrounds) is slow.
+pub fn init_timeout() -> Duration {
+    seconds_from_env("VBPR_ENV_INIT_TIMEOUT", 300.0)
 }
 
 /// Kills the server's process group when a request outlives its deadline.
 struct Watchdog {
-    /// When the request in flight was sent.
-    busy_since: Mutex<Option<Instant>>,
+    /// When the request in flight was sent, and its deadline.
+    busy_since: Mutex<Option<(Instant, Duration)>>,
     fired: AtomicBool,
     closed: AtomicBool,
-    timeout: Duration,
+    /// The deadline of the request that outlived it (for the message).
+    fired_after: Mutex<Duration>,
 }
 
 impl Watchdog {
-    fn start(pgid: u32, timeout: Duration) -> Arc<Self> {
+    fn start(pgid: u32, shortest: Duration) -> Arc<Self> {
         let dog = Arc::new(Watchdog {
             busy_since: Mutex::new(None),
             fired: AtomicBool::new(false),
             closed: AtomicBool::new(false),
-            timeout,
+            fired_after: Mutex::new(Duration::ZERO),
         });
         let d = dog.clone();
         std::thread::spawn(move || {
-            let tick =
-                (d.timeout / 10).clamp(Duration::from_millis(10), Duration::from_millis(500));
+            let tick = (shortest / 10).clamp(Duration::from_millis(10), Duration::from_millis(500));
             while !d.closed.load(Ordering::Relaxed) {
                 std::thread::sleep(tick);
                 let late = d
                     .busy_since
                     .lock()
                     .unwrap()
-                    .is_some_and(|t| t.elapsed() > d.timeout);
-                if late {
+                    .filter(|(t, limit)| t.elapsed() > *limit)
+                    .map(|(_, limit)| limit);
+                if let Some(limit) = late {
+                    *d.fired_after.lock().unwrap() = limit;
                     d.fired.store(true, Ordering::Relaxed);
                     // The server, and anything it started (a wrapper script's children too).
                     // SAFETY: kill(2) with a negative pid signals that process group; it has
@@ -265,7 +280,7 @@ impl EnvServer {
                 t.push_back(line);
             }
         });
-        let watchdog = Watchdog::start(child.id(), request_timeout());
+        let watchdog = Watchdog::start(child.id(), request_timeout().min(init_timeout()));
         let mut server = EnvServer {
             child,
             stdin,
@@ -295,9 +310,9 @@ impl EnvServer {
         Ok(())
     }
 
-    /// Run one request–reply exchange under the deadline.
-    fn timed<T>(&mut self, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
-        *self.watchdog.busy_since.lock().unwrap() = Some(Instant::now());
+    /// Run one request–reply exchange under a deadline.
+    fn timed<T>(&mut self, limit: Duration, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
+        *self.watchdog.busy_since.lock().unwrap() = Some((Instant::now(), limit));
         let out = f(self);
         *self.watchdog.busy_since.lock().unwrap() = None;
         out
@@ -307,7 +322,7 @@ impl EnvServer {
         let mut msg = vec![OP_INIT];
         msg.extend((json.len() as u32).to_le_bytes());
         msg.extend(json.as_bytes());
-        let text = self.timed(|s| {
+        let text = self.timed(init_timeout(), |s| {
             s.request(&msg)?;
             s.read_blob()
         })?;
@@ -315,7 +330,7 @@ impl EnvServer {
     }
 
     pub fn reset(&mut self) -> Result<Observation> {
-        self.timed(|s| {
+        self.timed(request_timeout(), |s| {
             s.request(&[OP_RESET])?;
             s.read_observation()
         })
@@ -336,7 +351,7 @@ impl EnvServer {
         for a in action {
             msg.extend(a.to_le_bytes());
         }
-        self.timed(|s| {
+        self.timed(request_timeout(), |s| {
             s.request(&msg)?;
             let mut head = [0u8; 17];
             s.read_exact(&mut head)?;
@@ -355,7 +370,7 @@ impl EnvServer {
 
     /// A protocol round trip with no work (measures the pipe overhead).
     pub fn ping(&mut self) -> Result<()> {
-        self.timed(|s| s.request(&[OP_PING]))
+        self.timed(request_timeout(), |s| s.request(&[OP_PING]))
     }
 
     /// Ask the server to exit; one that does not within 2 s is killed (with its process group).
@@ -442,10 +457,16 @@ impl EnvServer {
     fn died(&mut self, io_error: &str) -> anyhow::Error {
         if self.watchdog.fired.load(Ordering::Relaxed) {
             let _ = self.child.wait();
+            let limit = *self.watchdog.fired_after.lock().unwrap();
+            let var = if limit == init_timeout() && limit != request_timeout() {
+                "$VBPR_ENV_INIT_TIMEOUT"
+            } else {
+                "$VBPR_ENV_TIMEOUT"
+            };
             return anyhow::Error::new(ServerLost(format!(
-                "env server for {} stopped answering: a request took over {:.0} s ($VBPR_ENV_TIMEOUT) and the server was killed",
+                "env server for {} stopped answering: a request took over {:.0} s ({var}) and the server was killed",
                 self.label,
-                self.watchdog.timeout.as_secs_f64()
+                limit.as_secs_f64()
             )));
         }
         // Give the stderr reader a moment to collect the dying words.

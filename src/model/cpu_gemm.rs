@@ -3,12 +3,40 @@
 //! with contiguous columns and A is any strided view — so convolutions read their input in
 //! place (no im2col) and transposes are free on the A side.
 //!
-//! The AVX-512 microkernel keeps an R×32 tile of C in registers (R ≤ 8 rows, two vectors per
-//! row) and, per k, loads one row of B and broadcasts R values of A: 2R FMAs per R + 2 loads,
-//! which keeps both FMA units busy. Columns beyond a multiple of 16 use masked loads and stores.
-//! K is blocked (`KC`) so that the B block a tile row streams stays in L2 while every row tile
-//! of C reuses it. Without AVX-512 (or with `VBPR_PORTABLE_KERNELS=1`) the same loops run in
-//! plain Rust.
+//! The kernel path is chosen once per process (`device::cpu_kernels`, `$VBPR_CPU_KERNELS`):
+//! - **avx512**: vbpr's own kernel, an R×48 tile of C in registers (R ≤ 8 rows, three zmm per
+//!   row); per k, three loads of B and R broadcasts of A feed 3R FMAs; tails masked. Kept
+//!   because it put every CPU row of curves/bench ahead of PyTorch on an AVX-512 machine;
+//!   it has not been benched against the crate there (no AVX-512 machine in this session).
+//! - **avx2**: the `gemm` crate's AVX2+FMA microkernels and driver, called by name (through
+//!   `gemm-common`) so that a forced `avx2` runs the same kernel on an AVX-512 CPU, where the
+//!   crate's own dispatch would pick its AVX-512 kernels.
+//! - **neon**: the `gemm` crate with its runtime dispatch (NEON on aarch64; that library tests
+//!   its NEON kernels — nothing here runs ARM).
+//! - **portable**: the tile loops in plain Rust (vectorised at the target's baseline, SSE2).
+//!
+//! Both libraries take arbitrary strides, so A (a conv layer's input rows) is read in place on
+//! every path. K is blocked (`KC`) on the hand-written paths so that the B block a tile row
+//! streams stays in L2 while every row tile of C reuses it.
+//!
+//! Why the crate on AVX2: `vbpr bench --gemm` (or `cargo bench --bench gemm`), one thread, AMD
+//! EPYC (AVX2+FMA, no AVX-512), 2026-12-17, GFLOP/s at vbpr's shapes — a hand-written 4×24 AVX2
+//! microkernel in this file's style vs the crate:
+//!
+//! | product | shape (rows×n×k) | hand AVX2 | `gemm` crate | portable |
+//! |---|---|---|---|---|
+//! | conv0 output row | 41×32×27 | 38.9 | 72.8 | 15.2 |
+//! | conv output row | 37×32×96 | 41.4 | 83.4 | 16.7 |
+//! | conv weight grad | 96×32×37 | 40.9 | 79.3 | 15.6 |
+//! | encoder Linear, b32 | 32×256×39200 | 31.5 | 47.8 | 16.8 |
+//! | encoder Linear dW, b32 | 39200×256×32 | 27.2 | 40.7 | 13.0 |
+//! | head layer, b256 | 256×1024×1024 | 37.7 | 80.3 | 16.1 |
+//! | head layer, b32 | 32×1024×1024 | 35.1 | 46.9 | 16.8 |
+//!
+//! The crate wins at every shape (1.3–2.1×, its microkernel near the core's 78 GFLOP/s FP32
+//! peak at 2.45 GHz), so the hand-written AVX2 kernel was dropped.
+
+use crate::device::{cpu_kernels, CpuKernels};
 
 /// A strided read-only matrix view: element (i, k) is `data[i·rs + k·cs]`.
 #[derive(Clone, Copy)]
@@ -34,23 +62,37 @@ impl Strided<'_> {
 }
 
 const TILE_ROWS: usize = 8;
-/// Columns per panel: three AVX-512 vectors.
+/// Columns per panel: three AVX-512 vectors, six AVX2 ones.
 pub const PANEL: usize = 48;
 const KC: usize = 384;
 
-fn use_avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static FAST: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *FAST.get_or_init(|| {
-            std::env::var_os("VBPR_PORTABLE_KERNELS").is_none_or(|v| v.is_empty() || v == "0")
-                && std::arch::is_x86_feature_detected!("avx512f")
-        })
+/// FLOPs (2 per multiply-add) of every product this process ran through these kernels: one
+/// uncontended counter per thread, summed on demand (a shared atomic would bounce between cores
+/// on each of the ~10⁵ small products of a conv-stack pass).
+pub fn flops_counted() -> u64 {
+    FLOP_COUNTERS
+        .lock()
+        .map(|v| v.iter().map(|c| c.load(Ordering::Relaxed)).sum())
+        .unwrap_or(0)
+}
+
+use std::sync::atomic::{AtomicU64, Ordering};
+static FLOP_COUNTERS: std::sync::Mutex<Vec<std::sync::Arc<AtomicU64>>> =
+    std::sync::Mutex::new(Vec::new());
+
+fn count_flops(rows: usize, n: usize, k: usize) {
+    thread_local! {
+        static MINE: std::sync::Arc<AtomicU64> = {
+            let c = std::sync::Arc::new(AtomicU64::new(0));
+            if let Ok(mut all) = FLOP_COUNTERS.lock() {
+                all.push(c.clone());
+            }
+            c
+        };
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    let add = 2 * (rows * n * k) as u64;
+    // Only this thread writes its counter: a plain load + store, no locked instruction.
+    MINE.with(|c| c.store(c.load(Ordering::Relaxed) + add, Ordering::Relaxed));
 }
 
 /// C[0..rows, 0..n] (row stride `ldc`) += A · B, with A (rows × k) strided and B (k × n)
@@ -66,7 +108,7 @@ pub fn gemm_acc(
     n: usize,
     k: usize,
 ) {
-    gemm_acc_on(use_avx512(), c, ldc, a, b, ldb, rows, n, k)
+    gemm_acc_on(cpu_kernels(), c, ldc, a, b, ldb, rows, n, k)
 }
 
 /// C[0..rows, 0..n] (row stride `ldc`) = A · B, every element of that block written (zeros when
@@ -74,6 +116,22 @@ pub fn gemm_acc(
 /// they are. The products are summed in the same order as `gemm_acc` on a zeroed C.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_into(
+    c: &mut [std::mem::MaybeUninit<f32>],
+    ldc: usize,
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+) {
+    gemm_into_on(cpu_kernels(), c, ldc, a, b, ldb, rows, n, k)
+}
+
+/// `gemm_into` on a given kernel path.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_into_on(
+    path: CpuKernels,
     c: &mut [std::mem::MaybeUninit<f32>],
     ldc: usize,
     a: Strided,
@@ -99,7 +157,7 @@ pub fn gemm_into(
     // overwrite mode the kernel writes every element of the block before reading any.
     unsafe {
         gemm_raw(
-            use_avx512(),
+            path,
             c.as_mut_ptr().cast::<f32>(),
             c.len(),
             ldc,
@@ -114,16 +172,16 @@ pub fn gemm_into(
     }
 }
 
-/// `gemm_acc` on the AVX-512 kernel (`fast`, when the CPU has it) or the portable one.
+/// `gemm_acc` on a given kernel path (one the CPU has: see `CpuKernels::supported`).
 ///
 /// Goto-style blocking over k (`KC`), with packing where it pays: A's rows are packed tile by
-/// tile (8 rows interleaved, one cache line per step) when more than one 32-column panel will
+/// tile (8 rows interleaved, one cache line per step) when more than one 48-column panel will
 /// reuse them, and a block of B is packed contiguously when several row tiles will reuse it and
 /// its rows are far apart (a Linear weight's rows are 4 KB apart: unpacked, every step would
 /// cost a TLB miss and 4K aliasing). Otherwise the microkernel reads the operands in place.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_acc_on(
-    fast: bool,
+    path: CpuKernels,
     c: &mut [f32],
     ldc: usize,
     a: Strided,
@@ -136,9 +194,133 @@ pub fn gemm_acc_on(
     // SAFETY: the pointer covers `c.len()` initialised elements.
     unsafe {
         gemm_raw(
-            fast,
+            path,
             c.as_mut_ptr(),
             c.len(),
+            ldc,
+            a,
+            b,
+            ldb,
+            rows,
+            n,
+            k,
+            false,
+        )
+    }
+}
+
+/// The same product through the `gemm` crate (arbitrary strides, so A is still read in place):
+/// on `Avx2` its AVX2+FMA microkernels, named explicitly so that the path is the same on a CPU
+/// that also has AVX-512 (the crate's own dispatch would pick its AVX-512 ones there); on any
+/// other path the crate's runtime dispatch (NEON on aarch64).
+///
+/// # Safety
+/// `c` must be valid for reads (unless `overwrite`) and writes of the `rows × n` block at
+/// stride `ldc`; A and B are checked by the caller.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_library(
+    path: CpuKernels,
+    c: *mut f32,
+    ldc: usize,
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+    overwrite: bool,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if path == CpuKernels::Avx2 {
+        // The crate's AVX2 entry point, as its `gemm` would call it for a row-major C: the
+        // problem transposed (Cᵀ = Bᵀ·Aᵀ, C column-major for its column-major microkernel).
+        use gemm_f32::microkernel::fma::f32 as ukr;
+        let simd = gemm_common::simd::V3::try_new().expect("AVX2+FMA detected by the caller");
+        gemm_common::gemm::gemm_basic_generic::<
+            _,
+            f32,
+            8,
+            { ukr::MR_DIV_N * 8 },
+            { ukr::NR },
+            { ukr::MR_DIV_N },
+            { ukr::H_M },
+            { ukr::H_N },
+        >(
+            simd,
+            n,
+            rows,
+            k,
+            c,
+            ldc as isize,
+            1,
+            !overwrite,
+            b.as_ptr(),
+            ldb as isize,
+            1,
+            a.data.as_ptr(),
+            a.rs as isize,
+            a.cs as isize,
+            1.0f32,
+            1.0f32,
+            false,
+            false,
+            false,
+            |x, y, z| x * y + z,
+            &ukr::UKR,
+            &ukr::H_UKR,
+            false,
+            gemm::Parallelism::None,
+        );
+        return;
+    }
+    let _ = path;
+    // dst = alpha·dst + beta·lhs·rhs; alpha is ignored when dst is not read.
+    gemm::gemm(
+        rows,
+        n,
+        k,
+        c,
+        1,
+        ldc as isize,
+        !overwrite,
+        a.data.as_ptr(),
+        a.cs as isize,
+        a.rs as isize,
+        b.as_ptr(),
+        1,
+        ldb as isize,
+        1.0f32,
+        1.0f32,
+        false,
+        false,
+        false,
+        gemm::Parallelism::None,
+    )
+}
+
+/// `gemm_acc` through the `gemm` crate (for the kernel bench and its test).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm_acc_library(
+    c: &mut [f32],
+    ldc: usize,
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+) {
+    if rows == 0 || n == 0 || k == 0 {
+        return;
+    }
+    a.check(rows, k);
+    assert!((k - 1) * ldb + n <= b.len(), "B out of bounds");
+    assert!((rows - 1) * ldc + n <= c.len(), "C out of bounds");
+    // SAFETY: bounds checked above; the crate's own dispatch (a path every CPU has).
+    unsafe {
+        gemm_library(
+            CpuKernels::Portable,
+            c.as_mut_ptr(),
             ldc,
             a,
             b,
@@ -159,7 +341,7 @@ pub fn gemm_acc_on(
 /// initialised.
 #[allow(clippy::too_many_arguments)]
 unsafe fn gemm_raw(
-    fast: bool,
+    path: CpuKernels,
     c: *mut f32,
     c_len: usize,
     ldc: usize,
@@ -177,7 +359,16 @@ unsafe fn gemm_raw(
     a.check(rows, k);
     assert!((k - 1) * ldb + n <= b.len(), "B out of bounds");
     assert!((rows - 1) * ldc + n <= c_len, "C out of bounds");
-    let fast = fast && use_avx512();
+    assert!(
+        path.available(),
+        "kernel path {} on a CPU without it",
+        path.name()
+    );
+    count_flops(rows, n, k);
+    if matches!(path, CpuKernels::Avx2 | CpuKernels::Neon) {
+        gemm_library(path, c, ldc, a, b, ldb, rows, n, k, overwrite);
+        return;
+    }
     let tiles = rows.div_ceil(TILE_ROWS);
     let pack_a = n > PANEL;
     let pack_b = tiles > 1 && ldb > 2 * PANEL;
@@ -228,11 +419,11 @@ unsafe fn gemm_raw(
             for j0 in (0..n).step_by(PANEL) {
                 let nc = PANEL.min(n - j0);
                 if pack_b {
-                    if fast && nc == PANEL {
+                    if path == CpuKernels::Avx512 && nc == PANEL {
                         #[cfg(target_arch = "x86_64")]
-                        // SAFETY: AVX-512F was detected; rows k0..k0+kc of B hold 32 floats
-                        // from column j0 (nc == 32, asserted bounds above), and bpack holds
-                        // kc × 32 floats.
+                        // SAFETY: AVX-512F was detected (asserted above); rows k0..k0+kc of B
+                        // hold 48 floats from column j0 (nc == 48, bounds asserted above), and
+                        // bpack holds kc × 48 floats.
                         unsafe {
                             avx512::pack_panel(
                                 &mut bpack[..kc * PANEL],
@@ -280,18 +471,17 @@ unsafe fn gemm_raw(
                         n: nc,
                         k: kc,
                     };
-                    if fast {
-                        #[cfg(target_arch = "x86_64")]
-                        // SAFETY: AVX-512F was detected at run time; `tile` reads A at
-                        // (r·rs + q·cs) and B at (q·ldb + j) for r < rows, q < k, j < n, all
-                        // inside the views (asserted above or packed to these sizes), and
-                        // writes `rows × n` of `c` at stride `ldc` (inside `c_len`, asserted).
-                        unsafe {
-                            avx512::tile(args)
+                    // SAFETY: the path's features were detected at run time (asserted
+                    // above); a tile reads A at (r·rs + q·cs) and B at (q·ldb + j) for
+                    // r < rows, q < k, j < n, all inside the views (asserted above or packed
+                    // to these sizes), and writes `rows × n` of `c` at stride `ldc` (inside
+                    // `c_len`, asserted).
+                    unsafe {
+                        match path {
+                            #[cfg(target_arch = "x86_64")]
+                            CpuKernels::Avx512 => avx512::tile(args),
+                            _ => tile_portable(args),
                         }
-                    } else {
-                        // SAFETY: as above, `args.c` covers the tile's rows × n at stride ldc.
-                        unsafe { tile_portable(args) };
                     }
                 }
             }
@@ -307,6 +497,7 @@ thread_local! {
 
 /// One tile: C[0..rows, 0..n] += A[0..rows, 0..k] · B[0..k, 0..n] (or `=` with `overwrite`),
 /// rows ≤ 8, n ≤ 48; C at `c` with row stride `ldc` (checked by the caller).
+#[derive(Clone, Copy)]
 struct Tile<'b> {
     c: *mut f32,
     ldc: usize,
@@ -467,9 +658,9 @@ mod tests {
                 cs: 1,
             }
         };
-        for fast in [true, false] {
+        for path in CpuKernels::supported() {
             let mut c = c0.clone();
-            gemm_acc_on(fast, &mut c, ldc, view, &b, ldb, rows, n, k);
+            gemm_acc_on(path, &mut c, ldc, view, &b, ldb, rows, n, k);
             for i in 0..rows {
                 for j in 0..ldc {
                     let want = if j < n {
@@ -483,9 +674,22 @@ mod tests {
                     let got = c[i * ldc + j] as f64;
                     assert!(
                         (got - want).abs() < 1e-3 * (1.0 + want.abs()),
-                        "fast {fast} ({i},{j}) {got} vs {want}"
+                        "{} ({i},{j}) {got} vs {want}",
+                        path.name()
                     );
                 }
+            }
+        }
+        let mut c = c0.clone();
+        gemm_acc_library(&mut c, ldc, view, &b, ldb, rows, n, k);
+        for i in 0..rows {
+            for j in 0..n {
+                let want = c0[i * ldc + j] as f64
+                    + (0..k)
+                        .map(|q| view.at(i, q) as f64 * b[q * ldb + j] as f64)
+                        .sum::<f64>();
+                let got = c[i * ldc + j] as f64;
+                assert!((got - want).abs() < 1e-3 * (1.0 + want.abs()), "gemm crate");
             }
         }
     }
@@ -505,17 +709,17 @@ mod tests {
                 rs: k,
                 cs: 1,
             };
-            for fast in [true, false] {
+            for path in CpuKernels::supported() {
                 let mut zeroed = vec![0f32; rows * ldc];
-                gemm_acc_on(fast, &mut zeroed, ldc, view, &b, n, rows, n, k);
+                gemm_acc_on(path, &mut zeroed, ldc, view, &b, n, rows, n, k);
                 let mut garbage = vec![std::mem::MaybeUninit::new(f32::NAN); rows * ldc];
                 if k == 0 {
-                    gemm_into(&mut garbage, ldc, view, &b, n, rows, n, k);
+                    gemm_into_on(path, &mut garbage, ldc, view, &b, n, rows, n, k);
                 } else {
                     // SAFETY: `garbage` holds rows · ldc elements.
                     unsafe {
                         gemm_raw(
-                            fast,
+                            path,
                             garbage.as_mut_ptr().cast(),
                             garbage.len(),
                             ldc,
@@ -537,7 +741,8 @@ mod tests {
                             let want = zeroed[i * ldc + j];
                             assert!(
                                 got.to_bits() == want.to_bits() || (got == 0.0 && want == 0.0),
-                                "fast {fast} ({i},{j}) {got} vs {want}"
+                                "{} ({i},{j}) {got} vs {want}",
+                                path.name()
                             );
                         } else {
                             assert!(got.is_nan(), "column {j} past n was written");

@@ -140,6 +140,25 @@ impl Predictor {
         }
     }
 
+    /// The same layers with PyTorch's default `nn.Linear` init (uniform ±1/√fan_in): the BPR
+    /// release code's predictor, which `drqbcbpr.py` never passes through its `weight_init`.
+    pub fn fan_in_uniform(
+        feature_dim: usize,
+        hidden: usize,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        use super::init::fan_in_uniform_linear as layer;
+        Predictor {
+            layers: vec![
+                layer(feature_dim, hidden, rng, device),
+                layer(hidden, hidden, rng, device),
+                layer(hidden, action_dim, rng, device),
+            ],
+        }
+    }
+
     pub fn forward(&self, features: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
         let mut x = features;
@@ -194,13 +213,16 @@ impl BprModel {
         rng: &mut impl Rng,
         device: &Device,
     ) -> Self {
-        let input = match layout {
-            Layout::Paper => cfg.feature_dim,
-            Layout::Release => cfg.repr_dim(),
+        let encoder = Encoder::new(cfg, rng, device);
+        let predictor = match layout {
+            Layout::Paper => Predictor::new(cfg.feature_dim, hidden, action_dim, rng, device),
+            Layout::Release => {
+                Predictor::fan_in_uniform(cfg.repr_dim(), hidden, action_dim, rng, device)
+            }
         };
         BprModel {
-            encoder: Encoder::new(cfg, rng, device),
-            predictor: Predictor::new(input, hidden, action_dim, rng, device),
+            encoder,
+            predictor,
             layout,
         }
     }

@@ -1,7 +1,12 @@
 //! Time-contrastive objectives, HOMER (k = 1) and DRIML (k = 5), as the BPR paper's appendix
 //! pseudocode has them: the encoder on s_t and s_{t+k} (same episode), a small network with a
 //! FiLM block conditioned on a_t and a residual block giving u_t and u_{t+k}, and InfoNCE over
-//! the batch: −mean_i log_softmax(u_t u_{t+k}ᵀ / τ)_{ii}, τ = 0.1.
+//! the batch: −mean_i log_softmax(S)_{ii} with scores S from u_t u_{t+k}ᵀ.
+//!
+//! Scoring ([`ContrastScoring`]): by default DRIML's own (its code scales the dot products by
+//! 1/√d and soft-clips them, 10·tanh(S/10)); the pseudocode's S/τ with τ = 0.1 is the
+//! `temperature` option. On 256-d tanh features S/τ reaches 10²–10³, where the softmax is
+//! saturated and the loss's gradient vanishes for all but the hardest negative.
 //!
 //! Choices where the pseudocode is silent (written here and in the closing note): u_t =
 //! R(FiLM(φ(s_t); a_t)) with FiLM(x; a) = γ(a) ⊙ x + β(a), γ and β linear in a, γ initialised
@@ -17,9 +22,47 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
 
+/// How HOMER/DRIML turn the dot products u_t·u_{t+k} into InfoNCE logits.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum ContrastScoring {
+    /// DRIML's code: S/√d, then the soft clip 10·tanh(·/10).
+    #[default]
+    Driml,
+    /// The BPR paper's pseudocode: S/τ (`contrast_temperature`).
+    Temperature,
+}
+
+/// DRIML's soft clip of the scores: c·tanh(x/c), c = 10.
+pub const DRIML_CLIP: f64 = 10.0;
+
 /// InfoNCE over the batch with the matching pair on the diagonal.
-pub fn infonce_loss(u_t: Tensor<2>, u_tk: Tensor<2>, temperature: f64) -> Tensor<1> {
-    diagonal_nll(u_t.matmul(u_tk.transpose()).div_scalar(temperature))
+pub fn infonce_loss(
+    u_t: Tensor<2>,
+    u_tk: Tensor<2>,
+    scoring: ContrastScoring,
+    temperature: f64,
+) -> Tensor<1> {
+    let dim = u_t.dims()[1].max(1);
+    let scores = u_t.matmul(u_tk.transpose());
+    let logits = match scoring {
+        ContrastScoring::Temperature => scores.div_scalar(temperature),
+        ContrastScoring::Driml => {
+            burn::tensor::activation::tanh(scores.div_scalar((dim as f64).sqrt() * DRIML_CLIP))
+                .mul_scalar(DRIML_CLIP)
+        }
+    };
+    diagonal_nll(logits)
 }
 
 /// FiLM: γ(c) ⊙ x + β(c), with γ(c) = 1 + W_γ c and β(c) = W_β c (so it starts near the
@@ -107,9 +150,10 @@ impl ContrastModel {
         obs: Tensor<4>,
         obs_ahead: Tensor<4>,
         action: Tensor<2>,
+        scoring: ContrastScoring,
         temperature: f64,
     ) -> Tensor<1> {
         let (u_t, u_k) = self.embed(obs, obs_ahead, action);
-        infonce_loss(u_t, u_k, temperature)
+        infonce_loss(u_t, u_k, scoring, temperature)
     }
 }

@@ -188,6 +188,7 @@ impl SgiModel {
             action,
             reward,
             discount: Tensor::<2>::ones([b, 1], &noise_next.device()).mul_scalar(DISCOUNT),
+            pixels: None,
         };
         // The TD target uses the actor's action detached: an untracked copy builds no graph.
         let td = critic_loss(

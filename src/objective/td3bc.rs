@@ -19,6 +19,10 @@ pub struct FeatureBatch {
     pub reward: Tensor<2>,
     /// γ^n · Π discounts, (B, 1).
     pub discount: Tensor<2>,
+    /// Co-training only: the (augmented) observations and next observations the features were
+    /// encoded from, so that the agent's heads can read them re-encoded after the encoder's
+    /// BPR step, as the paper's co-training pseudocode does.
+    pub pixels: Option<(Tensor<4>, Option<Tensor<4>>)>,
 }
 
 /// The critic's TD loss and Q1's mean on the batch.

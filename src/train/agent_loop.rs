@@ -72,6 +72,9 @@ pub struct TrainArgs {
     pub device: DeviceChoice,
     pub out: Option<PathBuf>,
     pub resume: bool,
+    /// With `resume`: continue even if the configuration differs from the checkpoint's (the
+    /// differences are recorded in config.json).
+    pub force: bool,
     pub quiet: bool,
     /// dm_control task for evaluation, when the dataset name does not say it.
     pub task: Option<String>,
@@ -184,6 +187,8 @@ pub struct Workspace {
     /// Updates past the checkpoint resumed from whose evaluation finished before the run was
     /// stopped: replaying the same updates reproduces the same policy, so they are not run again.
     evaluated: BTreeMap<u64, Vec<EpisodeResult>>,
+    /// The run directory's lock, held for the run's life.
+    _run_dir: checkpoint::RunDir,
 }
 
 /// Keep eval.jsonl's lines up to update `kept` (the checkpoint resumed from; `None`: a fresh
@@ -256,14 +261,15 @@ impl Workspace {
             nstep: cfg.nstep,
             gamma: cfg.gamma,
         };
-        let (store, report) = FrameStore::load(&spec.files, spec.format, options)?;
-        eprintln!("{}: {report}", spec.dir.display());
-
         let out = args
             .out
             .clone()
             .unwrap_or_else(|| default_out(&args.dataset, cfg.algo, &args.encoder, cfg.seed));
-        let resume_from = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
+        // Locked before the (long) load: a second writer is refused at once.
+        let run_dir = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
+        let resume_from = run_dir.resume_from.clone();
+        let (store, report) = FrameStore::load(&spec.files, spec.format, options)?;
+        eprintln!("{}: {report}", spec.dir.display());
 
         let compute = select_device(args.device)?;
         let device = compute.device.clone().autodiff();
@@ -277,8 +283,10 @@ impl Workspace {
             agent = agent.load(dir)?;
             eprintln!("{}: resuming at update {}", out.display(), state.update);
         }
-        write_json(
-            &out.join("config.json"),
+        checkpoint::write_run_config(
+            &out,
+            resume_from.as_deref(),
+            state.update,
             &serde_json::json!({
                 "vbpr_version": crate::version(),
                 "dataset": &spec,
@@ -292,6 +300,7 @@ impl Workspace {
                 "transitions": store.len(),
                 "agent": &cfg,
             }),
+            args.force,
         )?;
         let metrics =
             JsonlWriter::open(&out.join("metrics.jsonl"), Some(("update", state.update)))?;
@@ -336,6 +345,7 @@ impl Workspace {
             last_losses: (None, None),
             last_eval: Vec::new(),
             evaluated,
+            _run_dir: run_dir,
         })
     }
 

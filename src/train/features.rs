@@ -94,9 +94,12 @@ pub fn feature_batch(
     let b = ids.len();
     let a = store.action_dim();
     let nstep = store.options().nstep;
+    // Co-training keeps the pixels: the heads read them re-encoded after the encoder's step.
+    let cotrain = source.kind == ReprKind::Cotrain;
     if let (None, Some(gpu)) = (source.cache, source.gpu) {
         let batch = gpu.batch(ids, shifts, pad, source.next);
         let encode = |pixels| features(source.encoder, source.kind, pixels);
+        let pixels = cotrain.then(|| (batch.obs.clone(), batch.next_obs.clone()));
         let (features, next_features) = with_next(encode(batch.obs), batch.next_obs.map(encode));
         return FeatureBatch {
             features,
@@ -104,6 +107,7 @@ pub fn feature_batch(
             action: batch.action,
             reward: batch.reward,
             discount: batch.discount,
+            pixels,
         };
     }
     let frames = match (source.cache, source.next) {
@@ -112,18 +116,29 @@ pub fn feature_batch(
         (None, false) => Frames::Obs,
     };
     let batch = store.batch(ids, shifts, pad, frames);
+    let shape = [
+        b,
+        store.obs_channels(),
+        store.image_size(),
+        store.image_size(),
+    ];
+    let mut pixels = None;
     let (features, next_features) = match source.cache {
         Some(cache) => (
             cache.gather(batch.rows.iter().copied(), device),
             cache.gather(batch.rows.iter().map(|r| r + nstep), device),
         ),
+        None if cotrain => {
+            let obs = tensors::pixels(&batch.obs, shape, device);
+            let next = source
+                .next
+                .then(|| tensors::pixels(&batch.next_obs, shape, device));
+            let encode = |p: Tensor<4>| features(source.encoder, source.kind, p);
+            let encoded = with_next(encode(obs.clone()), next.clone().map(encode));
+            pixels = Some((obs, next));
+            encoded
+        }
         None => {
-            let shape = [
-                b,
-                store.obs_channels(),
-                store.image_size(),
-                store.image_size(),
-            ];
             let encode =
                 |bytes: &[u8]| features_of_bytes(source.encoder, source.kind, bytes, shape, device);
             with_next(
@@ -138,5 +153,6 @@ pub fn feature_batch(
         action: tensors::matrix(&batch.action, b, a, device),
         reward: tensors::matrix(&batch.reward, b, 1, device),
         discount: tensors::matrix(&batch.discount, b, 1, device),
+        pixels,
     }
 }

@@ -14,7 +14,7 @@ use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
 use crate::model::heads::normal_noise;
 use crate::model::{BprModel, Encoder, EncoderConfig, Layout};
-use crate::objective::contrastive::ContrastModel;
+use crate::objective::contrastive::{ContrastModel, ContrastScoring};
 use crate::objective::curl::CurlModel;
 use crate::objective::inverse::InverseModel;
 use crate::objective::sgi::{SgiBatch, SgiModel};
@@ -53,7 +53,11 @@ pub struct PretrainConfig {
     pub curl_tau: f64,
     /// SGI's target-encoder EMA rate per update (CURL's value: the paper gives none).
     pub sgi_tau: f64,
-    /// HOMER's and DRIML's InfoNCE temperature.
+    /// HOMER's and DRIML's scoring of u_t·u_{t+k}: `driml` (its code: /√d, soft clip at 10)
+    /// or `temperature` (the BPR paper's pseudocode: /τ).
+    #[serde(default)]
+    pub contrast_scoring: ContrastScoring,
+    /// HOMER's and DRIML's InfoNCE temperature (`contrast_scoring: temperature`).
     pub contrast_temperature: f64,
     /// Encoder output (the representation the agents use).
     pub feature_dim: usize,
@@ -115,6 +119,8 @@ pub struct PretrainArgs {
     pub device: DeviceChoice,
     pub out: Option<PathBuf>,
     pub resume: bool,
+    /// With `resume`: continue even if the configuration differs from the checkpoint's.
+    pub force: bool,
     /// No progress bar (tests, benchmarks).
     pub quiet: bool,
 }
@@ -188,9 +194,15 @@ pub fn default_out(dataset: &str, seed: u64) -> PathBuf {
     PathBuf::from("runs").join(name).join(format!("bpr-{seed}"))
 }
 
-/// ζ and srank of the encoder's features on the held batch.
+/// ζ and srank of the representation the objective trains, on the held batch: the encoder's
+/// features, or in the release layout the raw conv features its predictor reads (the trunk
+/// there stays untrained, so its output would measure the initialisation).
 fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> Rank {
-    let features = encoder.forward(held.clone()).detach();
+    let features = match cfg.layout {
+        Layout::Paper => encoder.forward(held.clone()),
+        Layout::Release => encoder.conv_features(held.clone()),
+    }
+    .detach();
     let [rows, cols] = features.dims();
     rank(
         &tensors::to_vec(features),
@@ -357,6 +369,7 @@ impl PretrainModel {
                     batch.obs.clone(),
                     second(),
                     batch.action.clone(),
+                    cfg.contrast_scoring,
                     cfg.contrast_temperature,
                 );
                 let (m, l) = step(m, loss, optim, cfg.lr);
@@ -508,6 +521,8 @@ pub struct Workspace {
     started: Instant,
     last_loss: Option<f64>,
     last_rank: Option<Rank>,
+    /// The run directory's lock, held for the run's life.
+    _run_dir: checkpoint::RunDir,
 }
 
 impl Workspace {
@@ -520,6 +535,13 @@ impl Workspace {
             nstep: cfg.nstep,
             gamma: cfg.gamma,
         };
+        let out = args
+            .out
+            .clone()
+            .unwrap_or_else(|| default_out(&args.dataset, cfg.seed));
+        // Locked before the (long) load: a second writer is refused at once.
+        let run_dir = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
+        let resume_from = run_dir.resume_from.clone();
         let (store, report) = FrameStore::load(&spec.files, spec.format, options)?;
         eprintln!("{}: {report}", spec.dir.display());
         let zero = store.zero_norm_action_rows();
@@ -533,11 +555,6 @@ impl Workspace {
                 store.len()
             );
         }
-        let out = args
-            .out
-            .clone()
-            .unwrap_or_else(|| default_out(&args.dataset, cfg.seed));
-        let resume_from = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
 
         let compute = select_device(args.device)?;
         let device = compute.device.clone().autodiff();
@@ -583,8 +600,10 @@ impl Workspace {
             optim = checkpoint::load_optim(optim, dir, "model")?;
             eprintln!("{}: resuming at update {}", out.display(), state.step);
         }
-        write_json(
-            &out.join("config.json"),
+        checkpoint::write_run_config(
+            &out,
+            resume_from.as_deref(),
+            state.step,
             &ResolvedConfig {
                 vbpr_version: crate::version(),
                 dataset: &spec,
@@ -594,6 +613,7 @@ impl Workspace {
                 transitions: store.len(),
                 pretrain: &cfg,
             },
+            args.force,
         )?;
         write_json(
             &out.join(ENCODER_CONFIG_FILE),
@@ -638,6 +658,7 @@ impl Workspace {
             started: Instant::now(),
             last_loss: None,
             last_rank: None,
+            _run_dir: run_dir,
         })
     }
 
