@@ -536,6 +536,9 @@ pub struct GemmResult {
     pub cpu: String,
 }
 
+/// One way of computing C += A·B into the given C.
+type Product<'a> = Box<dyn Fn(&mut [f32]) + 'a>;
+
 /// The products vbpr's updates are made of — conv layers' output rows and weight gradients, the
 /// encoder's 39200→256 Linear, the heads' 1024-wide layers — each as C += A·B on one thread,
 /// through every kernel path this CPU has and through the `gemm` crate on the same strided
@@ -598,15 +601,14 @@ pub fn gemm_kernels(min_seconds: f64) -> Vec<GemmResult> {
                 cs: 1,
             }
         };
-        let mut impls: Vec<(String, Box<dyn Fn(&mut [f32])>)> =
-            crate::device::CpuKernels::supported()
-                .into_iter()
-                .map(|p| {
-                    let f: Box<dyn Fn(&mut [f32])> =
-                        Box::new(move |c: &mut [f32]| gemm_acc_on(p, c, n, view, b, n, rows, n, k));
-                    (p.name().to_string(), f)
-                })
-                .collect();
+        let mut impls: Vec<(String, Product)> = crate::device::CpuKernels::supported()
+            .into_iter()
+            .map(|p| {
+                let f: Product =
+                    Box::new(move |c: &mut [f32]| gemm_acc_on(p, c, n, view, b, n, rows, n, k));
+                (p.name().to_string(), f)
+            })
+            .collect();
         impls.push((
             "gemm-crate".into(),
             Box::new(move |c: &mut [f32]| gemm_acc_library(c, n, view, b, n, rows, n, k)),

@@ -356,9 +356,9 @@ fn run_with_fault(args: &[&str], fault: Fault, bytes: usize, dir: &Path) -> Stri
     let r = vbpr()
         .args(args)
         .env("VBPR_PYTHON", faulty_python(dir, fault, bytes))
-        // A hang (in a step: the first bytes fed through cover INIT) ends by a 6 s step
-        // deadline; loading the environment has its own, generous one, so a loaded machine
-        // that takes seconds to start Python cannot fail the test.
+        // A hang (in a step or a later episode's INIT: the first bytes fed through cover the
+        // server's start) ends by a 6 s deadline; the start has its own, generous one, so a
+        // loaded machine that takes seconds to start Python cannot fail the test.
         .env("VBPR_ENV_TIMEOUT", "6")
         .env("VBPR_ENV_INIT_TIMEOUT", "120")
         .output()

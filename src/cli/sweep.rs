@@ -142,7 +142,7 @@ impl Method {
     pub fn pretraining(&self) -> Option<(Objective, Layout)> {
         match self.encoding {
             Encoding::Pretrained(o, l) => Some((o, l)),
-            Encoding::Scratch | Encoding::Cotrain => None,
+            Encoding::Scratch | Encoding::Cotrain | Encoding::Random => None,
         }
     }
 }
@@ -291,9 +291,10 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                 let needs = method
                     .pretraining()
                     .map(|(o, l)| pretrain_index[&(dataset.clone(), seed, o, l)]);
-                let encoder = match needs {
-                    Some(k) => EncoderChoice::Pretrained(runs[k].out.clone()),
-                    None => EncoderChoice::Scratch,
+                let encoder = match (needs, method.encoding) {
+                    (Some(k), _) => EncoderChoice::Pretrained(runs[k].out.clone()),
+                    (None, Encoding::Random) => EncoderChoice::Random,
+                    (None, _) => EncoderChoice::Scratch,
                 };
                 let cmd = TrainCmd {
                     algo: method.algo,

@@ -3,9 +3,9 @@
 //! binary protocol over stdin/stdout (see the script's docstring). One server = one process =
 //! one environment; run several for parallel rollouts.
 //!
-//! Every request has a deadline: loading an environment (INIT: Python start-up, imports, MuJoCo
-//! compile, backgrounds) `$VBPR_ENV_INIT_TIMEOUT` seconds, default 300; a step or reset
-//! `$VBPR_ENV_TIMEOUT` seconds, default 30 (a rendered step takes ~30 ms, so a hung server is
+//! Every request has a deadline: a server's first INIT (Python start-up, imports, MuJoCo's
+//! compile, backgrounds) `$VBPR_ENV_INIT_TIMEOUT` seconds, default 300; a step, a reset or
+//! loading another environment into a running server `$VBPR_ENV_TIMEOUT` seconds, default 30 (a rendered step takes ~30 ms, so a hung server is
 //! found in seconds, not minutes). A watchdog thread per server kills the server's whole
 //! process group when a request outlives its deadline, so a hung server becomes the same clear
 //! error as a dead one ([`ServerLost`]); the rollout pool restarts a lost server once and
@@ -294,7 +294,7 @@ impl EnvServer {
                 frame_shape: None,
             },
         };
-        server.info = server.init(&init)?;
+        server.info = server.init(&init, init_timeout())?;
         Ok(server)
     }
 
@@ -306,7 +306,9 @@ impl EnvServer {
     pub fn reinit(&mut self, spec: &EnvSpec) -> Result<()> {
         self.label = format!("{} seed {}", spec.task, spec.seed);
         let init = spec.init_json()?;
-        self.info = self.init(&init)?;
+        // The process is up and its imports done: a new environment loads in well under a
+        // second (seconds with backgrounds), so the step deadline applies.
+        self.info = self.init(&init, request_timeout())?;
         Ok(())
     }
 
@@ -318,11 +320,11 @@ impl EnvServer {
         out
     }
 
-    fn init(&mut self, json: &str) -> Result<EnvInfo> {
+    fn init(&mut self, json: &str, limit: Duration) -> Result<EnvInfo> {
         let mut msg = vec![OP_INIT];
         msg.extend((json.len() as u32).to_le_bytes());
         msg.extend(json.as_bytes());
-        let text = self.timed(init_timeout(), |s| {
+        let text = self.timed(limit, |s| {
             s.request(&msg)?;
             s.read_blob()
         })?;

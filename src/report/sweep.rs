@@ -55,6 +55,9 @@ pub enum Encoding {
     Pretrained(Objective, Layout),
     /// A fresh encoder trained by the BPR loss alongside the agent (`bpr-cotrain+drqbc`).
     Cotrain,
+    /// A fresh encoder, frozen and never trained (`random+drqbc`): the control for what any
+    /// pretraining adds.
+    Random,
 }
 
 impl Encoding {
@@ -74,6 +77,7 @@ impl Encoding {
             Encoding::Pretrained(Objective::Bpr, Layout::Release) => Some("bpr-release".into()),
             Encoding::Pretrained(o, _) => Some(o.name().into()),
             Encoding::Cotrain => Some("bpr-cotrain".into()),
+            Encoding::Random => Some("random".into()),
         }
     }
 
@@ -82,6 +86,7 @@ impl Encoding {
         match prefix {
             "bpr-release" => Some(Encoding::Pretrained(Objective::Bpr, Layout::Release)),
             "bpr-cotrain" => Some(Encoding::Cotrain),
+            "random" => Some(Encoding::Random),
             _ => <Objective as clap::ValueEnum>::from_str(prefix, false)
                 .ok()
                 .map(|o| Encoding::Pretrained(o, Layout::Paper)),

@@ -258,7 +258,12 @@ fn pairs(report: &Report) -> Vec<(String, String)> {
 fn in_objective_comparison(method: &str) -> bool {
     matches!(
         Encoding::of_method(method),
-        Some(Encoding::Scratch | Encoding::Pretrained(_, Layout::Paper) | Encoding::Cotrain)
+        Some(
+            Encoding::Scratch
+                | Encoding::Pretrained(_, Layout::Paper)
+                | Encoding::Cotrain
+                | Encoding::Random
+        )
     )
 }
 

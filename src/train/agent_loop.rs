@@ -35,6 +35,9 @@ use std::time::Instant;
 #[derive(Clone, Debug, PartialEq)]
 pub enum EncoderChoice {
     Scratch,
+    /// A fresh encoder from the run's seed, frozen and never trained: the control that tells
+    /// what a pretrained encoder adds over a random projection (`random+drqbc`).
+    Random,
     Pretrained(PathBuf),
 }
 
@@ -43,6 +46,7 @@ impl std::str::FromStr for EncoderChoice {
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         Ok(match s {
             "scratch" => Self::Scratch,
+            "random" => Self::Random,
             dir => Self::Pretrained(PathBuf::from(dir)),
         })
     }
@@ -52,6 +56,7 @@ impl std::fmt::Display for EncoderChoice {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Scratch => write!(f, "scratch"),
+            Self::Random => write!(f, "random"),
             Self::Pretrained(dir) => write!(f, "{}", dir.display()),
         }
     }
@@ -128,6 +133,7 @@ pub fn default_out(dataset: &str, algo: Algo, encoder: &EncoderChoice, seed: u64
     let base = super::pretrain::default_out(dataset, seed);
     let tag = match encoder {
         EncoderChoice::Scratch => "scratch",
+        EncoderChoice::Random => "random",
         EncoderChoice::Pretrained(_) => "bpr",
     };
     base.with_file_name(format!("{}-{tag}-{seed}", algo.name()))
@@ -388,7 +394,10 @@ impl Workspace {
                 };
                 (kind, encoder, enc_cfg, Some(card.layout))
             }
-            EncoderChoice::Scratch => {
+            EncoderChoice::Random if args.cotrain => bail!(
+                "--cotrain bpr trains its encoder; --encoder random is never trained: use --encoder scratch"
+            ),
+            EncoderChoice::Scratch | EncoderChoice::Random => {
                 let enc_cfg = EncoderConfig {
                     image_size: store.image_size(),
                     in_channels: store.obs_channels(),
@@ -397,12 +406,13 @@ impl Workspace {
                 };
                 let mut rng = rng_for(cfg.seed, stream::INIT, 0);
                 let encoder = Encoder::new(&enc_cfg, &mut rng, device);
-                let kind = if args.cotrain {
-                    ReprKind::Cotrain
-                } else {
-                    ReprKind::Scratch
+                let kind = match (&args.encoder, args.cotrain) {
+                    (EncoderChoice::Random, _) => ReprKind::Frozen,
+                    (_, true) => ReprKind::Cotrain,
+                    _ => ReprKind::Scratch,
                 };
-                (kind, encoder, enc_cfg, args.cotrain.then_some(Layout::Paper))
+                let layout = (args.cotrain || kind == ReprKind::Frozen).then_some(Layout::Paper);
+                (kind, encoder, enc_cfg, layout)
             }
         })
     }
@@ -491,22 +501,33 @@ impl Workspace {
 
     /// ζ and srank of the representation the value (or, for BC, the policy) is built on: the
     /// critic's penultimate features Ψ of the held batch's state-action pairs.
+    ///
+    /// The held batch (`zeta_batch`, ≥ the layer's width so that ζ is not capped by the rows)
+    /// is encoded in chunks of 256 samples: 4096 pixel observations at once would take ~4 GB
+    /// of conv activations.
     fn rank(&self) -> Rank {
-        let held = feature_batch(
-            &self.store,
-            &self.held_ids,
-            None,
-            self.cfg.pad,
-            &self.source(),
-            &self.device,
-        );
-        let z = self
-            .agent
-            .penultimate(held.features.detach(), held.action)
-            .detach();
-        let [rows, cols] = z.dims();
+        const CHUNK: usize = 256;
+        let mut values = Vec::new();
+        let mut cols = 0;
+        for ids in self.held_ids.chunks(CHUNK) {
+            let held = feature_batch(
+                &self.store,
+                ids,
+                None,
+                self.cfg.pad,
+                &self.source(),
+                &self.device,
+            );
+            let z = self
+                .agent
+                .penultimate(held.features.detach(), held.action)
+                .detach();
+            cols = z.dims()[1];
+            values.extend(tensors::to_vec(z));
+        }
+        let rows = self.held_ids.len();
         rank(
-            &tensors::to_vec(z),
+            &values,
             rows,
             cols,
             self.cfg.zeta_epsilon,

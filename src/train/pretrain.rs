@@ -134,6 +134,9 @@ pub struct PretrainSummary {
     /// The paper's ζ and Kumar et al.'s srank of the final features.
     pub final_zeta: Option<usize>,
     pub final_srank: Option<usize>,
+    /// The share of final feature values beyond ±0.99 (tanh saturation).
+    #[serde(default)]
+    pub final_saturated: Option<f64>,
     pub layout: Layout,
     pub objective: Objective,
     pub updates_per_s: f64,
@@ -161,6 +164,10 @@ struct MetricsLine {
     /// `zeta` (the paper's) and `srank` (Kumar et al.'s), on the lines that compute them.
     #[serde(flatten)]
     rank: Option<Rank>,
+    /// The share of feature values the tanh has saturated (|φ| > 0.99), on the same lines:
+    /// saturated features carry little more than their sign.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    saturated: Option<f64>,
 }
 
 /// Everything saved beside the weights so that a run can be read on its own.
@@ -196,21 +203,24 @@ pub fn default_out(dataset: &str, seed: u64) -> PathBuf {
 
 /// ζ and srank of the representation the objective trains, on the held batch: the encoder's
 /// features, or in the release layout the raw conv features its predictor reads (the trunk
-/// there stays untrained, so its output would measure the initialisation).
-fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> Rank {
+/// there stays untrained, so its output would measure the initialisation); and the share of
+/// those values beyond ±0.99 (tanh saturation; conv features are ReLUs and never count).
+fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> (Rank, f64) {
     let features = match cfg.layout {
         Layout::Paper => encoder.forward(held.clone()),
         Layout::Release => encoder.conv_features(held.clone()),
     }
     .detach();
     let [rows, cols] = features.dims();
-    rank(
-        &tensors::to_vec(features),
-        rows,
-        cols,
-        cfg.zeta_epsilon,
-        cfg.srank_delta,
-    )
+    let values = tensors::to_vec(features);
+    let saturated = match cfg.layout {
+        Layout::Paper => {
+            values.iter().filter(|v| v.abs() > 0.99).count() as f64 / values.len().max(1) as f64
+        }
+        Layout::Release => 0.0,
+    };
+    let r = rank(&values, rows, cols, cfg.zeta_epsilon, cfg.srank_delta);
+    (r, saturated)
 }
 
 /// A BPR batch: uniform samples with one shift each (obs only), as pixels and actions —
@@ -520,7 +530,7 @@ pub struct Workspace {
     window_loss: f64,
     started: Instant,
     last_loss: Option<f64>,
-    last_rank: Option<Rank>,
+    last_rank: Option<(Rank, f64)>,
     /// The run directory's lock, held for the run's life.
     _run_dir: checkpoint::RunDir,
 }
@@ -724,7 +734,16 @@ impl Workspace {
             loss_last: value,
             updates_per_s: self.window.take_rate(),
             elapsed_s: self.started.elapsed().as_secs_f64(),
-            rank: if with_zeta { self.last_rank } else { None },
+            rank: if with_zeta {
+                self.last_rank.map(|r| r.0)
+            } else {
+                None
+            },
+            saturated: if with_zeta {
+                self.last_rank.map(|r| r.1)
+            } else {
+                None
+            },
         })?;
         self.window_loss = 0.0;
         Ok(())
@@ -751,8 +770,9 @@ impl Workspace {
             steps: self.state.step,
             first_loss: self.state.first_loss,
             final_loss: self.last_loss,
-            final_zeta: self.last_rank.map(|r| r.zeta),
-            final_srank: self.last_rank.map(|r| r.srank),
+            final_zeta: self.last_rank.map(|r| r.0.zeta),
+            final_srank: self.last_rank.map(|r| r.0.srank),
+            final_saturated: self.last_rank.map(|r| r.1),
             layout: self.cfg.layout,
             objective: self.cfg.objective,
             updates_per_s: (self.state.step - self.start_step) as f64 / seconds.max(1e-9),
