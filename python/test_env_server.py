@@ -62,8 +62,13 @@ class Client:
   """Minimal protocol client (mirrors what the Rust side does)."""
 
   def __init__(self, log_path=None):
-    self.log_path = log_path or tempfile.mktemp(prefix='vbpr_srv_',
-                                                suffix='.log')
+    # The server's stderr, kept only when something failed: a clean close()
+    # removes a log this client made (an error message names it).
+    self._own_log = log_path is None
+    if self._own_log:
+      fd, log_path = tempfile.mkstemp(prefix='vbpr_srv_', suffix='.log')
+      os.close(fd)
+    self.log_path = log_path
     self._log = open(self.log_path, 'wb')
     self.proc = subprocess.Popen(
         [sys.executable, '-u', SERVER], stdin=subprocess.PIPE,
@@ -138,6 +143,8 @@ class Client:
     self._status()
     rc = self.proc.wait(timeout=30)
     self._close_pipes()
+    if rc == 0 and self._own_log:
+      os.remove(self.log_path)
     return rc
 
   def kill(self):
@@ -412,6 +419,44 @@ def test_state_only(acts, rewards, states):
   except Exception:
     traceback.print_exc()
     check('state-only (exception)', False)
+    c.kill()
+
+
+def test_gymnasium():
+  """Gymnasium MuJoCo envs (the D4RL half): state only, the same returns as
+  Gymnasium driven directly with the same seed and actions, termination with
+  discount 0 (Hopper falls under zero torque), determinism per seed."""
+  import gymnasium
+  c = Client()
+  try:
+    info = c.init({'gymnasium': 'HalfCheetah-v5', 'seed': 3})
+    check('gymnasium: 17-d state, 6 actions, no frame',
+          info['state_dim'] == 17 and info['action_dim'] == 6
+          and info['frame_shape'] is None)
+    rng = np.random.RandomState(0)
+    acts = rng.uniform(-1, 1, (20, 6)).astype(np.float32)
+    f, s0 = c.reset()
+    got = [c.step(a)[0] for a in acts]
+    env = gymnasium.make('HalfCheetah-v5')
+    o, _ = env.reset(seed=3)
+    want = [float(env.step(a.astype(np.float64))[1]) for a in acts]
+    check('gymnasium: same observation and rewards as Gymnasium itself',
+          f is None and np.array_equal(s0, o.astype(np.float32))
+          and np.allclose(got, want, rtol=0, atol=1e-9), '%s vs %s' % (got[:3], want[:3]))
+    c.init({'gymnasium': 'Hopper-v5', 'seed': 0})
+    c.reset()
+    n, last, d = 0, False, None
+    while not last:
+      _, d, last, _, _ = c.step(np.zeros(3))
+      n += 1
+    check('gymnasium: Hopper terminates under zero torque with discount 0',
+          n < 1000 and d == 0.0, 'n=%d discount=%s' % (n, d))
+    expect_error(c, lambda: c.init({'gymnasium': 'Ant-v5'}),
+                 'unknown Gymnasium environment Ant-v5', 'unknown gym env')
+    c.close()
+  except Exception:
+    traceback.print_exc()
+    check('gymnasium (exception)', False)
     c.kill()
 
 
@@ -937,6 +982,9 @@ class EnvServerTest(unittest.TestCase):
 
   def test_8_eof(self):
     self._group(test_eof)
+
+  def test_9_gymnasium(self):
+    self._group(test_gymnasium)
 
 
 def main():

@@ -11,7 +11,9 @@ Request  = u8 opcode, then a payload.
 Response = u8 status (0 ok, 1 error), then a payload.  An error payload is
            u32 length + a one-line UTF-8 message; the server keeps serving.
 
-  0x01 INIT   u32 len + UTF-8 JSON (see `_parse_init`).  ok payload:
+  0x01 INIT   u32 len + UTF-8 JSON (see `Env`; {"gymnasium": id, "seed": s}
+              loads a Gymnasium MuJoCo environment instead, see `GymEnv`).
+              ok payload:
               u32 len + JSON {"action_dim", "state_dim", "action_min",
               "action_max", "frame_shape": [3, H, W] or null}.
               May be sent again to replace the environment; a failed INIT
@@ -935,6 +937,92 @@ class Env:
     return b''.join([head] + self._obs_block(ts.observation))
 
 
+class GymEnv:
+  """One Gymnasium MuJoCo environment (HalfCheetah-v5, Hopper-v5, Walker2d-v5:
+  the BPR paper's D4RL half) behind the same protocol: state only (no frame),
+  actions in [-1, 1] mapped linearly onto the action space's bounds, discount 0
+  when the episode terminated (unhealthy), 1 otherwise, last = terminated or
+  truncated (the 1000-step limit).  The environment's RNG is seeded once, at
+  the first RESET after INIT, from "seed"; later resets continue it, as
+  Gymnasium's own seeding does."""
+
+  IDS = ('HalfCheetah-v5', 'Hopper-v5', 'Walker2d-v5')
+
+  def __init__(self, cfg):
+    np_ = _np()
+    env_id = _get(cfg, 'gymnasium', None, str)
+    if env_id not in self.IDS:
+      raise RequestError('unknown Gymnasium environment %s (one of %s)'
+                         % (env_id, ', '.join(self.IDS)))
+    try:
+      import gymnasium  # pylint: disable=import-outside-toplevel
+    except ImportError as e:
+      raise RequestError('gymnasium is not installed in this Python: run '
+                         'scripts/setup.sh (%s)' % e)
+    seed = _get(cfg, 'seed', 0, int)
+    if not 0 <= seed < 2**32:
+      raise RequestError('INIT: "seed" must be in [0, 2^32), got %d' % seed)
+    self.seed = seed
+    self.env = gymnasium.make(env_id)
+    space = self.env.action_space
+    self.action_min = np_.asarray(space.low, dtype=np_.float64)
+    self.action_scale = (np_.asarray(space.high, dtype=np_.float64)
+                         - self.action_min) / 2.0
+    self.action_dim = int(np_.prod(space.shape))
+    state_dim = int(np_.prod(self.env.observation_space.shape))
+    self.started = False
+    self.ended = False
+    self.seeded = False
+    self.info = json.dumps({
+        'action_dim': self.action_dim, 'state_dim': state_dim,
+        'action_min': self.action_min.tolist(),
+        'action_max': np_.asarray(space.high).tolist(), 'frame_shape': None,
+    }).encode()
+    log('INIT gymnasium %s seed=%d' % (env_id, seed))
+
+  def close(self):
+    try:
+      self.env.close()
+    except Exception:  # pylint: disable=broad-except
+      pass
+
+  @staticmethod
+  def _obs_block(obs):
+    np_ = _np()
+    state = np_.asarray(obs, dtype=np_.float32).reshape(-1)
+    return [_NO_FRAME, _U32.pack(state.shape[0]), state.tobytes()]
+
+  def reset(self):
+    if self.seeded:
+      obs, _ = self.env.reset()
+    else:
+      obs, _ = self.env.reset(seed=self.seed)
+      self.seeded = True
+    self.started = True
+    self.ended = False
+    return b''.join([_OK] + self._obs_block(obs))
+
+  def step(self, payload):
+    np_ = _np()
+    if not self.started:
+      raise RequestError('STEP before RESET')
+    if self.ended:
+      raise RequestError('STEP after the episode ended: send RESET')
+    n = len(payload) // 4
+    if n != self.action_dim:
+      raise RequestError('expected %d actions, got %d' % (self.action_dim, n))
+    a = np_.frombuffer(payload, dtype='<f4').astype(np_.float64)
+    if not np_.all(np_.isfinite(a)):
+      raise RequestError('action contains NaN or infinite values')
+    np_.clip(a, -1.0, 1.0, out=a)
+    action = self.action_min + self.action_scale * (a + 1.0)
+    obs, reward, terminated, truncated, _ = self.env.step(action)
+    self.ended = bool(terminated or truncated)
+    head = _STEP_HEAD.pack(0, float(reward), 0.0 if terminated else 1.0,
+                           1 if self.ended else 0)
+    return b''.join([head] + self._obs_block(obs))
+
+
 # --------------------------------------------------------------------------
 # Server loop
 # --------------------------------------------------------------------------
@@ -1012,7 +1100,10 @@ class Server:
             cfg = json.loads(text.decode('utf-8'))
           except (UnicodeDecodeError, ValueError) as e:
             raise RequestError('INIT: bad JSON: %s' % e)
-          new_env = Env(cfg, self._suite, self._mujoco)
+          if isinstance(cfg, dict) and 'gymnasium' in cfg:
+            new_env = GymEnv(cfg)
+          else:
+            new_env = Env(cfg, self._suite, self._mujoco)
           old, self.env = self.env, new_env
           if old is not None:
             old.close()

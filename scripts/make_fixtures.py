@@ -360,9 +360,129 @@ def main(out):
     bad("episodes_shorter_than_nstep", "long enough for a 3-step sample", short_episodes)
 
     manifest["golden"] = golden(rng)
+    manifest["state"] = state_fixtures(os.path.join(out, "state"))
     with open(os.path.join(out, "manifest.json"), "w") as f:
         json.dump(manifest, f)
     print(f"fixtures written to {out}")
+
+
+def qlearning_transitions(obs, act, rew, terminals, timeouts=None, max_steps=1000):
+    """The transitions d4rl.qlearning_dataset builds (terminate_on_end=False), written from its
+    documented semantics: next = the following row, a row at a timeout (or, without timeouts,
+    the max_steps-th step of an episode) dropped, a terminal row kept with done = 1."""
+    out = dict(observations=[], actions=[], rewards=[], next_observations=[], terminals=[], dropped=[])
+    step = 0
+    for i in range(len(rew) - 1):
+        final = bool(timeouts[i]) if timeouts is not None else step == max_steps - 1
+        if final:
+            step = 0
+            out["dropped"].append(i)
+            continue
+        if terminals[i]:
+            step = 0
+        out["observations"].append(obs[i].tolist())
+        out["actions"].append(act[i].tolist())
+        out["rewards"].append(float(np.float32(rew[i])))
+        out["next_observations"].append(obs[i + 1].tolist())
+        out["terminals"].append(1.0 if terminals[i] else 0.0)
+        step += 1
+    return out
+
+
+def state_fixtures(root):
+    """D4RL files and a Minari dataset written with h5py, with the transitions a reader must
+    return, and bad files."""
+    rng = np.random.RandomState(77)
+    man = dict(d4rl_root=os.path.join(root, "d4rl"), bad=[])
+    # A D4RL file: an episode cut by a timeout (row 9), one ended by a terminal (row 16), and a
+    # last one running to the end of the file. Bools as h5py writes them, next_observations
+    # present (qlearning_dataset ignores it).
+    n, d, a = 25, 3, 2
+    obs = rng.randn(n, d).astype(np.float32)
+    act = rng.uniform(-1, 1, (n, a)).astype(np.float32)
+    rew = rng.randn(n).astype(np.float32)
+    terminals = np.zeros(n, dtype=bool)
+    timeouts = np.zeros(n, dtype=bool)
+    timeouts[9] = True
+    terminals[16] = True
+    path = os.path.join(man["d4rl_root"], "halfcheetah_medium_expert-v2.hdf5")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with h5py.File(path, "w") as f:
+        f["observations"], f["actions"], f["rewards"] = obs, act, rew
+        f["terminals"], f["timeouts"] = terminals, timeouts
+        f["next_observations"] = np.roll(obs, -1, axis=0)
+        f["infos/qpos"] = rng.randn(n, 2)
+    man["d4rl"] = dict(name="halfcheetah-medium-expert-v2", path=path, obs_dim=d, action_dim=a,
+                       expected=qlearning_transitions(obs, act, rew, terminals, timeouts),
+                       episode_returns=[float(rew[:10].astype(np.float64).sum()),
+                                        float(rew[10:17].astype(np.float64).sum()),
+                                        float(rew[17:].astype(np.float64).sum())])
+    # Without timeouts: qlearning_dataset cuts every 1000 steps (and a terminal restarts the
+    # count one step late, as its counter does).
+    n2 = 1006
+    obs2 = rng.randn(n2, 2).astype(np.float32)
+    act2 = rng.uniform(-1, 1, (n2, 1)).astype(np.float32)
+    rew2 = rng.randn(n2).astype(np.float32)
+    term2 = np.zeros(n2, dtype=bool)
+    term2[3] = True
+    path2 = os.path.join(man["d4rl_root"], "hopper_medium-v2.hdf5")
+    with h5py.File(path2, "w") as f:
+        f["observations"], f["actions"], f["rewards"], f["terminals"] = obs2, act2, rew2, term2
+    exp2 = qlearning_transitions(obs2, act2, rew2, term2)
+    man["d4rl_no_timeouts"] = dict(path=path2, transitions=len(exp2["rewards"]), dropped=exp2["dropped"],
+                                   first_next=exp2["next_observations"][0])
+    # Minari: two episodes with T+1 observations each, and its metadata.
+    mdir = os.path.join(root, "minari", "mujoco", "halfcheetah", "expert-v0")
+    mfile = os.path.join(mdir, "data", "main_data.hdf5")
+    os.makedirs(os.path.dirname(mfile), exist_ok=True)
+    expected = dict(observations=[], actions=[], rewards=[], next_observations=[], terminals=[])
+    returns = []
+    with h5py.File(mfile, "w") as f:
+        for e, t in enumerate([5, 7]):
+            o = rng.randn(t + 1, d).astype(np.float64)
+            ac = rng.uniform(-1, 1, (t, a)).astype(np.float32)
+            r = rng.randn(t).astype(np.float64)
+            term = np.zeros(t, dtype=bool)
+            trunc = np.zeros(t, dtype=bool)
+            (term if e == 0 else trunc)[-1] = True
+            g = f.create_group(f"episode_{e}")
+            g["observations"], g["actions"], g["rewards"] = o, ac, r
+            g["terminations"], g["truncations"] = term, trunc
+            g.attrs["id"] = e
+            expected["observations"] += o[:-1].astype(np.float32).tolist()
+            expected["next_observations"] += o[1:].astype(np.float32).tolist()
+            expected["actions"] += ac.tolist()
+            expected["rewards"] += r.astype(np.float32).tolist()
+            expected["terminals"] += term.astype(np.float64).tolist()
+            returns.append(float(r.sum()))
+    with open(os.path.join(mdir, "data", "metadata.json"), "w") as f:
+        json.dump(dict(dataset_id="mujoco/halfcheetah/expert-v0", ref_min_score=-100.0,
+                       ref_max_score=900.0, env_spec=json.dumps(dict(id="HalfCheetah-v5"))), f)
+    man["minari"] = dict(root=os.path.join(root, "minari"), id="mujoco/halfcheetah/expert-v0",
+                         expected=expected, episode_returns=returns, env="HalfCheetah-v5",
+                         reference=[-100.0, 900.0])
+    # Bad D4RL files, each with the text its error must contain.
+    def bad(case, expect, fill):
+        p = os.path.join(root, "bad", case, "walker2d_medium-v2.hdf5")
+        os.makedirs(os.path.dirname(p), exist_ok=True)
+        with h5py.File(p, "w") as f:
+            f["observations"] = obs
+            f["terminals"] = terminals
+            fill(f)
+        man["bad"].append(dict(case=case, path=p, expect=expect))
+    bad("missing_actions", "'actions'", lambda f: f.__setitem__("rewards", rew))
+    bad("nan_reward", "non-finite", lambda f: (f.__setitem__("actions", act),
+                                               f.__setitem__("rewards", np.where(np.arange(n) == 4, np.nan, rew))))
+    bad("short_actions", "expected 25 rows", lambda f: (f.__setitem__("actions", act[:-3]),
+                                                        f.__setitem__("rewards", rew)))
+    trunc = os.path.join(root, "bad", "truncated", "walker2d_medium-v2.hdf5")
+    os.makedirs(os.path.dirname(trunc), exist_ok=True)
+    with open(path, "rb") as src:
+        data = src.read()
+    with open(trunc, "wb") as dst:
+        dst.write(data[: len(data) // 3])
+    man["bad"].append(dict(case="truncated", path=trunc, expect="walker2d_medium-v2.hdf5"))
+    return man
 
 
 if __name__ == "__main__":

@@ -20,8 +20,10 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}" >/dev/null
 fi
 
-PY_PACKAGES=(mujoco==4.0.1 dm-control==1.0.52 h5py numpy pillow==13.0.0)
-if ! "$VENV/bin/python" -c "import dm_control, mujoco, h5py, numpy, PIL; assert mujoco.__version__ == '4.0.1' and PIL.__version__ == '13.0.0'" 2>/dev/null; then
+# gymnasium (with the imageio and packaging its MuJoCo envs import) hosts HalfCheetah/Hopper/
+# Walker2d-v5 for the state-based half; it runs on the same mujoco.
+PY_PACKAGES=(mujoco==4.0.1 dm-control==1.0.52 h5py numpy pillow==13.0.0 gymnasium==1.4.0 imageio==2.38.2 packaging==26.4)
+if ! "$VENV/bin/python" -c "import dm_control, mujoco, h5py, numpy, PIL, gymnasium, imageio, packaging; assert mujoco.__version__ == '4.0.1' and PIL.__version__ == '13.0.0' and gymnasium.__version__ == '1.4.0'" 2>/dev/null; then
   echo "setup: creating Python env at $VENV"
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip

@@ -247,7 +247,7 @@ fn polyak_mixes_every_parameter() {
 fn pretrained() -> &'static Path {
     static DIR: OnceLock<std::path::PathBuf> = OnceLock::new();
     DIR.get_or_init(|| {
-        let out = temp_dir("agents-bpr");
+        let out = temp_dir("agents-bpr").keep();
         let fx = fixtures();
         let cfg = vbpr::train::PretrainConfig {
             steps: 2,
@@ -690,7 +690,8 @@ fn release_layout_pretrains_the_convs_and_agents_follow_it() {
     assert_eq!(config["layout"], "release");
     assert_eq!(config["representation"], "frozen_conv");
     args.freeze_all = Some(true);
-    args.out = Some(temp_dir("bpr-release-all"));
+    let all = temp_dir("bpr-release-all");
+    args.out = Some(all.to_path_buf());
     let err = vbpr::train::train(args).unwrap_err().to_string();
     assert!(
         err.contains("release layout") && err.contains("--freeze conv"),
@@ -984,7 +985,8 @@ fn cotrain_run_logs_the_bpr_loss_and_resumes_exactly() {
     assert_eq!(metric(&cut, "bpr_loss"), bpr);
     assert_eq!(metric(&cut, "critic_loss"), metric(&whole, "critic_loss"));
     args.encoder = EncoderChoice::Pretrained(pretrained().to_path_buf());
-    args.out = Some(temp_dir("cotrain-pretrained"));
+    let other = temp_dir("cotrain-pretrained");
+    args.out = Some(other.to_path_buf());
     let err = vbpr::train::train(args).unwrap_err().to_string();
     assert!(err.contains("--encoder scratch"), "{err}");
 }

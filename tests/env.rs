@@ -69,7 +69,8 @@ fn reward_is_the_sum_over_action_repeats() {
     // keep coming: summing 2 physics steps per agent step (V-D4RL's action repeat) and
     // summing 1 give clearly different totals. dm_control, stepped by hand from Python with
     // the same seed, is the reference for both.
-    let out = temp_dir("repeat").join("eval.jsonl");
+    let dir = temp_dir("repeat");
+    let out = dir.join("eval.jsonl");
     let mut args = EvalArgs::new("cheetah_run", PolicySpec::Constant(0.5), out);
     args.episodes = 1;
     args.max_steps = 60;
@@ -251,7 +252,7 @@ print(json.dumps(rets))
     // Same seed, one worker: identical shards' returns (results do not depend on workers).
     let dir2 = temp_dir("collect-1w");
     let card2 = run_collect(&CollectArgs {
-        out: dir2,
+        out: dir2.to_path_buf(),
         workers: 1,
         ..args.clone()
     })
@@ -261,8 +262,8 @@ print(json.dumps(rets))
 
 #[test]
 fn eval_writes_one_line_per_episode_and_is_reproducible() {
-    let out = temp_dir("eval").join("eval.jsonl");
-    let out2 = temp_dir("eval2").join("eval.jsonl");
+    let (dir, dir2) = (temp_dir("eval"), temp_dir("eval2"));
+    let (out, out2) = (dir.join("eval.jsonl"), dir2.join("eval.jsonl"));
     let cli = |out: &std::path::Path, workers: &str| {
         vbpr()
             .args([
@@ -1158,4 +1159,43 @@ fn distractions_are_static_within_an_episode() {
             "{d}: within an episode {within:.2}, between episodes {across:.2}"
         );
     }
+}
+
+/// `vbpr eval` on the Gymnasium MuJoCo tasks of the D4RL half: state only, every line with the
+/// D4RL normalised score of its return (D4RL's reference returns), episodes that end when the
+/// robot falls (Hopper under zero torque), and the same returns for the same seed.
+#[test]
+fn eval_on_gymnasium_tasks_reports_d4rl_normalised_scores() {
+    let dir = temp_dir("gym-eval");
+    let run = |task: &str, policy: &str, out: &Path, steps: &str| {
+        let r = vbpr()
+            .args([
+                "eval",
+                "--task",
+                task,
+                "--policy",
+                policy,
+                "--episodes",
+                "2",
+            ])
+            .args(["--max-steps", steps, "--quiet", "--out"])
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        lines(out)
+    };
+    let a = run("HalfCheetah-v5", "random", &dir.join("a.jsonl"), "30");
+    let b = run("HalfCheetah-v5", "random", &dir.join("b.jsonl"), "30");
+    assert_eq!(a.len(), 2);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x["return"], y["return"]);
+        let ret = x["return"].as_f64().unwrap();
+        let want = 100.0 * (ret + 280.178953) / (12135.0 + 280.178953);
+        let got = x["normalized_score"].as_f64().unwrap();
+        assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+        assert_eq!(x["length"], 30);
+    }
+    let hop = run("Hopper-v5", "zero", &dir.join("h.jsonl"), "1000");
+    assert!(hop[0]["length"].as_u64().unwrap() < 1000, "{hop:?}");
 }

@@ -12,7 +12,8 @@ use vbpr::report::table;
 
 #[test]
 fn statistics_match_numpy() {
-    let out = temp_dir("stats-golden").join("g.json");
+    let dir = temp_dir("stats-golden");
+    let out = dir.join("g.json");
     let st = std::process::Command::new(python())
         .arg(repo().join("scripts/stats_golden.py"))
         .arg(&out)

@@ -217,3 +217,34 @@ fn agent_feature_batches_from_the_device_store_match_the_cpu_path() {
     assert_eq!(v(on_device.reward), v(on_cpu.reward));
     assert_eq!(v(on_device.discount), v(on_cpu.discount));
 }
+
+/// `--device gpu` on a machine whose only wgpu adapter is a software rasteriser (lavapipe on
+/// CI) runs, with one `warning:` line naming the adapter; on a machine with a hardware GPU
+/// there is no warning to check.
+#[test]
+fn a_software_gpu_adapter_is_named_in_a_warning() {
+    if vbpr::device::hardware_gpu_adapter().is_some() {
+        return;
+    }
+    let out = vbpr()
+        .args([
+            "bench",
+            "--devices",
+            "gpu",
+            "--benches",
+            "batch",
+            "--batch-sizes",
+            "2",
+        ])
+        .args(["--steps", "1", "--warmup", "0", "--load-shards", "0"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let warnings: Vec<&str> = err.lines().filter(|l| l.starts_with("warning:")).collect();
+    assert_eq!(warnings.len(), 1, "{err}");
+    assert!(
+        warnings[0].contains("software one") && warnings[0].contains("--device cpu"),
+        "{err}"
+    );
+}

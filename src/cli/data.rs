@@ -10,15 +10,32 @@ use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
 
+/// What a dataset's observations are.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum ObsKind {
+    /// V-D4RL frames (HDF5 shards or npz episodes).
+    #[default]
+    Pixels,
+    /// Proprioceptive state: a D4RL HDF5 file or a Minari dataset.
+    State,
+}
+
 /// Load a dataset and print what it holds.
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct InspectCmd {
     #[command(flatten)]
     pub data: DataArgs,
+    /// `state`: a D4RL name (`halfcheetah-medium-expert-v2`), a Minari id
+    /// (`mujoco/halfcheetah/expert-v0`) or a path to either (see datasets.md).
+    #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
+    pub obs: ObsKind,
 }
 
 impl InspectCmd {
     pub fn run(&self) -> Result<()> {
+        if self.obs == ObsKind::State {
+            return inspect_state(&self.data);
+        }
         let spec = crate::data::resolve_dataset(&self.data.dataset, self.data.data_dir.as_deref())?;
         let (store, report) =
             crate::data::FrameStore::load(&spec.files, spec.format, Default::default())?;
@@ -37,6 +54,35 @@ impl InspectCmd {
         );
         Ok(())
     }
+}
+
+/// `vbpr inspect --obs state`: transitions, episodes, returns and their normalised scores.
+fn inspect_state(data: &DataArgs) -> Result<()> {
+    use crate::data::state::{load_state_dataset, normalized_score};
+    let ds = load_state_dataset(&data.dataset, data.data_dir.as_deref())?;
+    println!(
+        "{}: {:?}, env {}, {} transitions ({} terminal), {} episodes, state dim {}, action dim {}",
+        ds.path.display(),
+        ds.format,
+        if ds.env.is_empty() { "?" } else { &ds.env },
+        ds.len(),
+        ds.dones.iter().filter(|&&d| d > 0.0).count(),
+        ds.episode_returns.len(),
+        ds.obs_dim,
+        ds.action_dim
+    );
+    let (mean, std) = crate::report::stats::mean_std(&ds.episode_returns);
+    match ds.reference {
+        Some(r) => println!(
+            "episode return {mean:.1} ± {std:.1} (normalised score {:.1} ± {:.1}; reference random {:.1}, expert {:.1})",
+            normalized_score(mean, r),
+            100.0 * std / (r.1 - r.0),
+            r.0,
+            r.1
+        ),
+        None => println!("episode return {mean:.1} ± {std:.1} (no reference scores for this env)"),
+    }
+    Ok(())
 }
 
 /// Write the built-in synthetic dataset (V-D4RL 84px layout) to a directory.

@@ -12,6 +12,7 @@ pub mod memory;
 pub mod names;
 pub mod npz_episode;
 pub mod shard;
+pub mod state;
 pub mod tensors;
 pub mod writer;
 

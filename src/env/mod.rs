@@ -12,6 +12,15 @@ pub use distraction::{Distraction, DistractionKind, DistractionLevel, Distractio
 pub use server::{EnvServer, EnvSpec, Observation, StepResult};
 
 /// dm_control `(domain, task)` of a task name such as `cheetah_run` or `ball_in_cup_catch`.
+/// The Gymnasium MuJoCo environments the env server hosts (the BPR paper's D4RL half).
+pub const GYMNASIUM_ENVS: [&str; 3] = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"];
+
+/// Whether a task names a Gymnasium environment (`HalfCheetah-v5`) rather than a dm_control
+/// one (`cheetah_run`).
+pub fn is_gymnasium(task: &str) -> bool {
+    GYMNASIUM_ENVS.contains(&task)
+}
+
 pub fn split_task(name: &str) -> anyhow::Result<(String, String)> {
     for domain in ["ball_in_cup", "point_mass", "manipulator"] {
         if let Some(task) = name.strip_prefix(domain).and_then(|r| r.strip_prefix('_')) {

@@ -63,6 +63,15 @@ impl EnvSpec {
     }
 
     fn init_json(&self) -> Result<String> {
+        if super::is_gymnasium(&self.task) {
+            // State only: Gymnasium's MuJoCo envs (the BPR paper's D4RL half) are not rendered
+            // and have no distractions or action repeat.
+            if self.distraction.mode != super::DistractionMode::None {
+                bail!("{}: distractions are for dm_control tasks", self.task);
+            }
+            let json = serde_json::json!({"gymnasium": self.task, "seed": self.seed % (1 << 32)});
+            return Ok(json.to_string());
+        }
         let (domain, task) = super::split_task(&self.task)?;
         let camera = super::default_camera(&domain);
         let json = serde_json::json!({

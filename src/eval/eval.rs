@@ -65,6 +65,9 @@ pub struct EpisodeResult {
     pub episode_return: f64,
     pub length: usize,
     pub policy: String,
+    /// D4RL's normalised score of the return, for the Gymnasium MuJoCo tasks (the D4RL half).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub normalized_score: Option<f64>,
 }
 
 pub fn run_eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
@@ -115,6 +118,10 @@ pub fn run_eval(args: &EvalArgs) -> Result<Vec<EpisodeResult>> {
                 episode_return: rollout.episode_return,
                 length: rollout.length,
                 policy: args.policy.name(),
+                normalized_score: crate::env::is_gymnasium(&args.task)
+                    .then(|| crate::data::state::d4rl_reference(&args.task))
+                    .flatten()
+                    .map(|r| crate::data::state::normalized_score(rollout.episode_return, r)),
             };
             out.write(&r)?;
             if let Some(b) = &bar {

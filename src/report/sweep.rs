@@ -33,7 +33,11 @@ pub struct SweepRun {
 
 /// The distraction level a dataset name carries (`…_easy`, `…_medium`, `…_hard`).
 pub fn dataset_level(dataset: &str) -> Option<&'static str> {
-    let stem = dataset.trim_end_matches("_64px");
+    // Either resolution suffix (`…_hard_64px`, `…_hard_84px`; none means 84 px).
+    let stem = dataset
+        .strip_suffix("_64px")
+        .or_else(|| dataset.strip_suffix("_84px"))
+        .unwrap_or(dataset);
     ["easy", "medium", "hard"]
         .into_iter()
         .find(|l| stem.ends_with(&format!("_{l}")) && stem.starts_with("distracting_"))
@@ -91,5 +95,23 @@ impl Encoding {
                 .ok()
                 .map(|o| Encoding::Pretrained(o, Layout::Paper)),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::dataset_level;
+
+    #[test]
+    fn a_distracted_datasets_level_is_read_with_either_resolution_suffix() {
+        for name in [
+            "distracting_cheetah_run_medium_expert_hard",
+            "distracting_cheetah_run_medium_expert_hard_84px",
+            "distracting_cheetah_run_medium_expert_hard_64px",
+        ] {
+            assert_eq!(dataset_level(name), Some("hard"), "{name}");
+        }
+        assert_eq!(dataset_level("cheetah_run_medium_expert_84px"), None);
+        assert_eq!(dataset_level("walker_walk_medium"), None);
     }
 }

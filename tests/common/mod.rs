@@ -53,6 +53,7 @@ pub fn fixtures() -> &'static Fixtures {
         let manifest =
             serde_json::from_str(&std::fs::read_to_string(root.join("manifest.json")).unwrap())
                 .unwrap();
+        remove_at_exit(root.clone());
         Fixtures { root, manifest }
     })
 }
@@ -109,7 +110,72 @@ fn remove_stale_temp_dirs() {
     }
 }
 
-pub fn temp_dir(name: &str) -> PathBuf {
+/// A test's own scratch directory (`vbpr-test-<name>-<pid>` in the temp dir), removed when the
+/// test passes (dropped without a panic); a failing test keeps it to look at. Derefs to its
+/// path.
+pub struct TestDir(PathBuf);
+
+impl std::ops::Deref for TestDir {
+    type Target = PathBuf;
+    fn deref(&self) -> &PathBuf {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for TestDir {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for TestDir {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.0.as_os_str()
+    }
+}
+
+impl TestDir {
+    /// Keep the directory past this value (a directory shared by several tests), removed when
+    /// the test process exits instead.
+    pub fn keep(self) -> PathBuf {
+        let path = self.0.clone();
+        std::mem::forget(self);
+        remove_at_exit(path.clone());
+        path
+    }
+}
+
+impl Drop for TestDir {
+    fn drop(&mut self) {
+        if !std::thread::panicking() {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
+
+/// Remove `path` when the test process exits (shared fixtures and directories).
+pub fn remove_at_exit(path: PathBuf) {
+    static PATHS: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+    static HOOK: OnceLock<()> = OnceLock::new();
+    extern "C" fn clean() {
+        if let Ok(paths) = PATHS.lock() {
+            for p in paths.iter() {
+                let _ = std::fs::remove_dir_all(p);
+            }
+        }
+    }
+    HOOK.get_or_init(|| {
+        // SAFETY: registers a plain `extern "C" fn` with no arguments, as atexit(3) requires.
+        unsafe {
+            libc::atexit(clean);
+        }
+    });
+    if let Ok(mut paths) = PATHS.lock() {
+        paths.push(path);
+    }
+}
+
+pub fn temp_dir(name: &str) -> TestDir {
     static CLEANED: OnceLock<()> = OnceLock::new();
     CLEANED.get_or_init(remove_stale_temp_dirs);
     let d = std::env::temp_dir().join(format!("vbpr-test-{name}-{}", std::process::id()));
@@ -117,7 +183,7 @@ pub fn temp_dir(name: &str) -> PathBuf {
         std::fs::remove_dir_all(&d).unwrap();
     }
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TestDir(d)
 }
 
 pub fn read_text(p: &Path) -> String {
@@ -126,7 +192,8 @@ pub fn read_text(p: &Path) -> String {
 
 /// The cases a golden-value script in scripts/ writes (run once per call).
 pub fn golden_cases(script: &str) -> Vec<Value> {
-    let out = temp_dir(script.trim_end_matches(".py")).join("golden.json");
+    let dir = temp_dir(script.trim_end_matches(".py"));
+    let out = dir.join("golden.json");
     let st = Command::new(python())
         .arg(repo().join("scripts").join(script))
         .arg(&out)

@@ -1,0 +1,169 @@
+//! State datasets (the paper's D4RL half) against files written by h5py
+//! (scripts/make_fixtures.py, `state`): D4RL's `qlearning_dataset` transitions (a timeout row
+//! dropped, a terminal kept with done = 1, the 1000-step cut without timeouts), Minari episodes,
+//! names resolved where D4RL's and Minari's tools keep them, normalised scores, and bad files
+//! as one-line errors through the binary.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use vbpr::data::state::{
+    d4rl_file_name, d4rl_reference, load_state_dataset, normalized_score, StateDataset, StateFormat,
+};
+
+fn state() -> &'static Value {
+    &fixtures().manifest["state"]
+}
+
+fn assert_rows(got: &[f32], want: &Value, what: &str) {
+    let want = f32s(want);
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert!(g.to_bits() == w.to_bits(), "{what}[{i}]: {g} vs {w}");
+    }
+}
+
+fn assert_transitions(ds: &StateDataset, want: &Value) {
+    assert_rows(&ds.observations, &want["observations"], "observations");
+    assert_rows(&ds.actions, &want["actions"], "actions");
+    assert_rows(&ds.rewards, &want["rewards"], "rewards");
+    assert_rows(&ds.next_observations, &want["next_observations"], "next");
+    assert_rows(&ds.dones, &want["terminals"], "dones");
+}
+
+#[test]
+fn d4rl_files_give_qlearning_dataset_transitions() {
+    let s = state();
+    let d4rl = &s["d4rl"];
+    let ds = StateDataset::load(std::path::Path::new(d4rl["path"].as_str().unwrap())).unwrap();
+    assert_eq!(ds.format, StateFormat::D4rl);
+    assert_eq!((ds.obs_dim, ds.action_dim), (3, 2));
+    // 25 rows: 24 candidate transitions, the timeout row dropped, the terminal kept.
+    assert_eq!(ds.len(), 23);
+    assert_transitions(&ds, &d4rl["expected"]);
+    assert_eq!(ds.dones.iter().filter(|&&d| d == 1.0).count(), 1);
+    let returns: Vec<f64> = d4rl["episode_returns"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(ds.episode_returns.len(), 3);
+    for (g, w) in ds.episode_returns.iter().zip(&returns) {
+        assert!((g - w).abs() < 1e-9, "{g} vs {w}");
+    }
+    assert_eq!(ds.env, "halfcheetah");
+    assert_eq!(ds.reference, Some((-280.178953, 12135.0)));
+    // Without timeouts the episode is cut at its 1000th step (counted as d4rl counts).
+    let no = &s["d4rl_no_timeouts"];
+    let ds = StateDataset::load(std::path::Path::new(no["path"].as_str().unwrap())).unwrap();
+    assert_eq!(ds.len() as u64, no["transitions"].as_u64().unwrap());
+    assert_eq!(no["dropped"], serde_json::json!([1002]));
+    assert_rows(&ds.next_observations[..2], &no["first_next"], "first next");
+}
+
+#[test]
+fn minari_datasets_give_every_step_with_terminations_as_done() {
+    let s = state();
+    let m = &s["minari"];
+    let root = std::path::Path::new(m["root"].as_str().unwrap());
+    let ds = StateDataset::load(&root.join(m["id"].as_str().unwrap())).unwrap();
+    assert_eq!(ds.format, StateFormat::Minari);
+    assert_eq!(ds.len(), 12);
+    assert_transitions(&ds, &m["expected"]);
+    assert_eq!(ds.env, "HalfCheetah-v5");
+    // The dataset's own reference scores win over D4RL's.
+    assert_eq!(ds.reference, Some((-100.0, 900.0)));
+    assert_eq!(ds.episode_returns.len(), 2);
+}
+
+#[test]
+fn names_resolve_under_the_data_root_and_the_tools_own_folders() {
+    assert_eq!(
+        d4rl_file_name("halfcheetah-medium-expert-v2"),
+        "halfcheetah_medium_expert-v2.hdf5"
+    );
+    assert_eq!(d4rl_file_name("hopper-medium-v2"), "hopper_medium-v2.hdf5");
+    let s = state();
+    let d4rl_root = std::path::Path::new(s["d4rl_root"].as_str().unwrap());
+    // Under --data-dir.
+    let ds = load_state_dataset("halfcheetah-medium-expert-v2", Some(d4rl_root)).unwrap();
+    assert_eq!(ds.len(), 23);
+    // Under $D4RL_DATASET_DIR / $MINARI_DATASETS_PATH, through the binary.
+    let empty = temp_dir("state-names");
+    let run = |args: &[&str]| {
+        vbpr()
+            .args(["inspect", "--obs", "state", "--data-dir"])
+            .arg(&*empty)
+            .args(args)
+            .env("D4RL_DATASET_DIR", d4rl_root)
+            .env(
+                "MINARI_DATASETS_PATH",
+                s["minari"]["root"].as_str().unwrap(),
+            )
+            .output()
+            .unwrap()
+    };
+    let out = run(&["--dataset", "halfcheetah-medium-expert-v2"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("23 transitions (1 terminal), 3 episodes, state dim 3, action dim 2"),
+        "{text}"
+    );
+    let out = run(&["--dataset", "mujoco/halfcheetah/expert-v0"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("Minari, env HalfCheetah-v5, 12 transitions"),
+        "{text}"
+    );
+    // Missing: one line naming where it looked.
+    let out = run(&["--dataset", "walker2d-expert-v2"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.contains("walker2d_expert-v2.hdf5") && err.contains("not found"),
+        "{err}"
+    );
+}
+
+#[test]
+fn bad_state_files_are_one_line_errors_naming_the_file() {
+    for case in state()["bad"].as_array().unwrap() {
+        let path = case["path"].as_str().unwrap();
+        let out = vbpr()
+            .args(["inspect", "--obs", "state", "--dataset", path])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{case}: {err}");
+        assert_eq!(err.lines().count(), 1, "{case}: {err}");
+        assert!(
+            err.contains(path) && err.contains(case["expect"].as_str().unwrap()),
+            "{case}: {err}"
+        );
+    }
+}
+
+#[test]
+fn normalised_scores_use_d4rls_reference_returns() {
+    let hc = d4rl_reference("HalfCheetah-v5").unwrap();
+    assert_eq!(hc, (-280.178953, 12135.0));
+    assert!((normalized_score(12135.0, hc) - 100.0).abs() < 1e-12);
+    assert!(normalized_score(-280.178953, hc).abs() < 1e-12);
+    assert_eq!(
+        d4rl_reference("mujoco/walker2d/medium-v0"),
+        Some((1.629008, 4592.3))
+    );
+    assert_eq!(
+        d4rl_reference("hopper-medium-v2"),
+        Some((-20.272305, 3234.3))
+    );
+    assert_eq!(d4rl_reference("cheetah_run"), None);
+}
