@@ -60,7 +60,7 @@ impl Bench {
         Bench::Bc,
     ];
 
-    /// Every pretraining objective, BPR first (`vbpr bench --benches objectives`' set).
+    /// Every pretraining objective, BPR first (`vbpr bench --objectives`' set).
     pub const OBJECTIVES: [Bench; 6] = [
         Bench::Bpr,
         Bench::PretrainHomer,

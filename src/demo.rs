@@ -464,16 +464,17 @@ fn figure(s: &DemoSummary, path: &Path) -> Result<()> {
         title: "Final return, mean ± std over episodes".into(),
         y_label: "return".into(),
         groups: modes.clone(),
+        // The same series order as the curves: each series keeps one colour in both panels.
         series: vec![
-            ("random policy".into(), clean(&s.random)),
-            (format!("data ({})", s.data_level), clean(&s.data)),
             (
-                "vbpr".into(),
+                "vbpr (DrQ+BC on BPR)".into(),
                 modes
                     .iter()
                     .map(|m| s.vbpr.get(m).map(|sc| (sc.mean, sc.std)))
                     .collect(),
             ),
+            ("random policy".into(), clean(&s.random)),
+            (format!("data ({})", s.data_level), clean(&s.data)),
         ],
     };
     line_and_bars(path, &lines, &bars)

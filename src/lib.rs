@@ -1,12 +1,13 @@
 //! vbpr: offline reinforcement learning from pixels on V-D4RL.
 //!
-//! The modules follow the pipeline, each using only those below it: `device`, `rng`, `metrics`,
-//! `progress`, `schedule`, `checkpoint`, `model` (encoder, conv kernels), `objective` (BPR loss, ζ) at the
-//! bottom; then `data` (dataset names → frame store → batches → tensors), `config`, `report`
-//! (statistics, tables, figures); `env` (the dm_control server, distractions, episodes);
-//! `agent` (DrQ+BC, DrQ+CQL, BC and the trained policy); `behaviour` (ARS, SAC on state);
-//! `eval` (policy kinds, evaluation, dataset collection); `train` (pretraining and agent
-//! loops); `demo`, `bench`; and `cli` on top. `device` is the one place a backend is chosen.
+//! The modules follow the pipeline, each using only those below it: `device`, `rng`,
+//! `metrics`, `progress`, `schedule` at the bottom; `config` and `optim`; `checkpoint`; `data`
+//! (dataset names → frame store → batches → tensors; state datasets); `model` (encoder, heads,
+//! CPU kernels), `env` (the env server, distractions, episodes) and `synthetic`; `objective`
+//! (BPR and the baselines, ζ); `report` (statistics, tables, figures) and `agent` (DrQ+BC,
+//! DrQ+CQL, BC and the trained policy); `behaviour` (ARS, SAC on state); `eval` (policy kinds,
+//! evaluation, dataset collection); `train` (pretraining and agent loops); `demo`, `bench`; and
+//! `cli` on top. `device` is the one place a backend and a CPU kernel path are chosen.
 
 pub mod agent;
 pub mod behaviour;

@@ -8,7 +8,8 @@ use clap::Args;
 /// Speed figures as JSON lines: every update, batch assembly, dataset load, the env server.
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct BenchCmd {
-    /// Comma-separated updates to time (default: all of them).
+    /// Comma-separated updates to time (default: every agent and BPR update, `Bench::UPDATES`;
+    /// `--objectives` for the pretraining objectives).
     #[arg(long, value_enum, value_delimiter = ',')]
     pub benches: Option<Vec<Bench>>,
     /// Comma-separated: cpu, gpu.

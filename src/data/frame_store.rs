@@ -93,16 +93,7 @@ impl std::fmt::Display for LoadReport {
     }
 }
 
-pub fn human_bytes(n: usize) -> String {
-    let n = n as f64;
-    if n >= 1e9 {
-        format!("{:.2} GB", n / 1e9)
-    } else if n >= 1e6 {
-        format!("{:.1} MB", n / 1e6)
-    } else {
-        format!("{:.1} kB", n / 1e3)
-    }
-}
+pub use super::memory::human_bytes;
 
 pub struct FrameStore {
     frames: Vec<u8>,

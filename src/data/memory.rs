@@ -4,6 +4,18 @@
 
 use anyhow::{bail, Result};
 
+/// A byte count for people: kB, MB or GB (powers of 1000).
+pub fn human_bytes(n: usize) -> String {
+    let n = n as f64;
+    if n >= 1e9 {
+        format!("{:.2} GB", n / 1e9)
+    } else if n >= 1e6 {
+        format!("{:.1} MB", n / 1e6)
+    } else {
+        format!("{:.1} kB", n / 1e3)
+    }
+}
+
 /// Bytes from a size like `8G`, `512M`, `64k` or `1234` (powers of 1024; `B` and `iB` optional).
 pub fn parse_bytes(s: &str) -> std::result::Result<u64, String> {
     let t = s.trim();
@@ -63,8 +75,8 @@ pub fn check(what: &str, needed: u64, detail: &str) -> Result<()> {
             bail!(
                 "{what}: loading needs about {} ({detail}) but the limit is {} ({source}); use a \
                  machine with more memory, fewer shards (a dataset directory of a subset), or raise --max-memory",
-                super::frame_store::human_bytes(needed as usize),
-                super::frame_store::human_bytes(limit as usize)
+                human_bytes(needed as usize),
+                human_bytes(limit as usize)
             );
         }
     }

@@ -308,7 +308,7 @@ pub fn conv_features_of_bytes(
     Tensor::from_data(TensorData::new(features, [b, flen]), device)
 }
 
-/// A tensor of raw pixel bytes, for tests of this module.
+/// A float tensor of raw pixel bytes (values 0–255, as the conv stack takes them).
 pub fn pixels_tensor(bytes: &[u8], shape: [usize; 4], device: &burn::tensor::Device) -> Tensor<4> {
     let values: Vec<f32> = bytes.iter().map(|&b| b as f32).collect();
     Tensor::from_data(TensorData::new(values, shape), device)

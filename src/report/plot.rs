@@ -187,10 +187,15 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
         y0 = y0.min(lo);
         y1 = y1.max(hi);
     }
-    let (x0, x1) = if x0 <= x1 {
-        (x0, x1.max(x0 + 1.0))
-    } else {
+    // A run evaluated once has every point at one x: centre it on an axis around that x
+    // (±10%, at least ±1) instead of an axis from x to x + 1 with the point on its edge.
+    let (x0, x1) = if x0 > x1 {
         (0.0, 1.0)
+    } else if x1 - x0 < 1e-9 {
+        let half = (x0.abs() * 0.1).max(1.0);
+        (x0 - half, x1 + half)
+    } else {
+        (x0, x1)
     };
     let (y0, y1) = padded(y0, y1, false);
     let mut c = ChartBuilder::on(area)
@@ -228,6 +233,22 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
         if marker {
             c.draw_series(line.iter().map(|&p| Circle::new(p, 3, col.filled())))
                 .map_err(draw_err)?;
+        }
+        // A single point's band has no width: draw its ± as an error bar with caps.
+        if let [(x, _, lo, hi)] = curve.points[..] {
+            if lo != hi {
+                let cap = (x1 - x0) * 0.01;
+                let bar = [
+                    vec![(x, lo), (x, hi)],
+                    vec![(x - cap, lo), (x + cap, lo)],
+                    vec![(x - cap, hi), (x + cap, hi)],
+                ];
+                c.draw_series(
+                    bar.into_iter()
+                        .map(|p| PathElement::new(p, col.stroke_width(2))),
+                )
+                .map_err(draw_err)?;
+            }
         }
     }
     draw_legend(&mut c, SeriesLabelPosition::UpperLeft)?;

@@ -1,8 +1,9 @@
 //! A sweep's listing, `<sweep>/sweep.json`: one record per `vbpr` run of the grid (written by
 //! `vbpr sweep`, read by `vbpr report`).
 //!
-//! Layout: `<out>/sweep.json`, `<out>/<dataset>/bpr-<seed>/`, `<out>/<dataset>/<method>-<seed>/`
-//! with `log.txt` beside each run's own files.
+//! Layout: `<out>/sweep.json`; pretraining runs at `<out>/<dataset>/<objective tag>-<seed>/`
+//! (`bpr-0`, `bpr-release-0`, `curl-0`, …); agent runs at `<out>/<dataset>/<method>-<seed>/` with
+//! `+` written as `-` (`bpr-drqbc-0`, `random-drqbc-0`); `log.txt` beside each run's own files.
 
 use crate::model::Layout;
 use crate::objective::Objective;

@@ -134,7 +134,12 @@ pub fn default_out(dataset: &str, algo: Algo, encoder: &EncoderChoice, seed: u64
     let tag = match encoder {
         EncoderChoice::Scratch => "scratch",
         EncoderChoice::Random => "random",
-        EncoderChoice::Pretrained(_) => "bpr",
+        // The objective its card names (`curl`, `sgi`, …); BPR when it has no readable card.
+        EncoderChoice::Pretrained(dir) => crate::config::load_json::<super::pretrain::EncoderCard>(
+            &dir.join(super::pretrain::ENCODER_CONFIG_FILE),
+        )
+        .map(|card| card.objective.name())
+        .unwrap_or("bpr"),
     };
     base.with_file_name(format!("{}-{tag}-{seed}", algo.name()))
 }

@@ -672,7 +672,8 @@ impl Workspace {
         })
     }
 
-    /// The loop: one BPR update per step, then whatever is due.
+    /// The loop: one update of the objective per step, then whatever is due (log, ζ,
+    /// checkpoint).
     pub fn train(&mut self) -> Result<()> {
         let cfg = self.cfg.clone();
         while self.state.step < cfg.steps {
