@@ -21,6 +21,8 @@ Rows (vbpr bench ↔ PyTorch bench):
   drqcql                   ↔ drqcql
   bc                       ↔ bc
   batch                    ↔ batch
+  td3bc_state              ↔ td3bc_state                 (TD3+BC on state, the D4RL half's backbone:
+                                                          the TD3_BC code's update, halfcheetah shapes)
 Machines like this one vary ±30% run to run; compare ratios measured side by side.
 
 On a GPU (`--device gpu`, torch on CUDA) `--cpu-batches-too` also times vbpr with batches
@@ -46,6 +48,7 @@ PAIRS = [
     ("drqcql", "drqcql"),
     ("bc", "bc"),
     ("batch", "batch"),
+    ("td3bc_state", "td3bc_state"),
 ]
 
 

@@ -52,7 +52,7 @@ import torch.nn.functional as F
 DEFAULT_BENCHES = (
     "bpr,drqbc_scratch,drqbc_frozen_shift,drqbc_frozen_shift_release,drqbc_cached,drqcql,bc,batch"
 )
-ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once"]
+ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once", "td3bc_state"]
 
 FRAME_STACK = 3
 IMAGE = 84
@@ -555,7 +555,76 @@ def batch_setup(store, batcher, device, batch):
     return step
 
 
+def td3bc_state_setup(store, batcher, device, batch):
+    """TD3+BC on state as Fujimoto & Gu's TD3_BC code (which the BPR authors' TD3_BC_BPR builds
+    on) runs one `train` call: 2x256 actor and twin critic with PyTorch's default init, target
+    copies, policy noise 0.2 clipped at 0.5, the actor and the Polyak steps (tau 0.005) every 2nd
+    critic update, lambda = 2.5 / mean|Q| detached. Halfcheetah's shapes (17-d states, 6-d
+    actions); batches drawn uniformly from a synthetic table of 100k transitions on the device,
+    as its replay buffer does."""
+    sd, ad, n = 17, 6, 100_000
+    g = torch.Generator(device="cpu").manual_seed(0)
+    table = {k: torch.rand(n, d, generator=g).mul_(2).sub_(1).to(device)
+             for k, d in (("s", sd), ("a", ad), ("r", 1), ("s2", sd))}
+    not_done = torch.ones(n, 1, device=device)
+
+    class Actor(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.l1, self.l2, self.l3 = nn.Linear(sd, 256), nn.Linear(256, 256), nn.Linear(256, ad)
+
+        def forward(self, s):
+            return torch.tanh(self.l3(F.relu(self.l2(F.relu(self.l1(s))))))
+
+    class Critic(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.q1 = nn.Sequential(nn.Linear(sd + ad, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, 1))
+            self.q2 = nn.Sequential(nn.Linear(sd + ad, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, 1))
+
+        def forward(self, s, a):
+            sa = torch.cat([s, a], 1)
+            return self.q1(sa), self.q2(sa)
+
+    actor, critic = Actor().to(device), Critic().to(device)
+    actor_t, critic_t = copy.deepcopy(actor), copy.deepcopy(critic)
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=3e-4)
+    critic_opt = torch.optim.Adam(critic.parameters(), lr=3e-4)
+    it = [0]
+
+    def step():
+        it[0] += 1
+        idx = torch.randint(0, n, (batch,), device=device)
+        s, a, r, s2, nd = table["s"][idx], table["a"][idx], table["r"][idx], table["s2"][idx], not_done[idx]
+        with torch.no_grad():
+            noise = (torch.randn_like(a) * 0.2).clamp(-0.5, 0.5)
+            a2 = (actor_t(s2) + noise).clamp(-1.0, 1.0)
+            t1, t2 = critic_t(s2, a2)
+            y = r + nd * 0.99 * torch.min(t1, t2)
+        q1, q2 = critic(s, a)
+        critic_loss = F.mse_loss(q1, y) + F.mse_loss(q2, y)
+        critic_opt.zero_grad()
+        critic_loss.backward()
+        critic_opt.step()
+        if it[0] % 2 == 0:
+            pi = actor(s)
+            q = critic(s, pi)[0]
+            lmbda = 2.5 / q.abs().mean().detach()
+            actor_loss = -lmbda * q.mean() + F.mse_loss(pi, a)
+            actor_opt.zero_grad()
+            actor_loss.backward()
+            actor_opt.step()
+            with torch.no_grad():
+                for p, tp in zip(critic.parameters(), critic_t.parameters()):
+                    tp.data.copy_(0.005 * p.data + 0.995 * tp.data)
+                for p, tp in zip(actor.parameters(), actor_t.parameters()):
+                    tp.data.copy_(0.005 * p.data + 0.995 * tp.data)
+
+    return step
+
+
 SETUPS = {
+    "td3bc_state": td3bc_state_setup,
     "bpr": bpr_setup,
     "drqbc_scratch": drqbc_setup("scratch"),
     "drqbc_frozen_shift": drqbc_setup("frozen_shift"),

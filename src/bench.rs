@@ -47,6 +47,8 @@ pub enum Bench {
     PretrainCurl,
     PretrainInverse,
     PretrainSgi,
+    /// TD3+BC on state (the D4RL half): 17-d states, 6-d actions, 2×256 MLPs.
+    Td3bcState,
 }
 
 impl Bench {
@@ -98,6 +100,7 @@ impl Bench {
             Bench::Drqcql => "drqcql",
             Bench::Bc => "bc",
             Bench::Batch => "batch",
+            Bench::Td3bcState => "td3bc_state",
         }
     }
 }
@@ -194,6 +197,9 @@ pub fn measure(
     steps: u64,
     cpu_batches: bool,
 ) -> Result<BenchResult> {
+    if bench == Bench::Td3bcState {
+        return measure_td3bc_state(device, batch, warmup, steps);
+    }
     let compute = select_device(device)?;
     let dev = compute.device.clone().autodiff();
     dev.seed(0);
@@ -221,7 +227,7 @@ pub fn measure(
     let batches = if gpu.is_some() { "device" } else { "cpu" };
     let gpu = gpu.as_ref();
     reset_peak_rss();
-    let mut step: Box<dyn FnMut(u64)> = match bench {
+    let step: Box<dyn FnMut(u64)> = match bench {
         Bench::Bpr
         | Bench::PretrainHomer
         | Bench::PretrainDriml
@@ -303,6 +309,20 @@ pub fn measure(
             })
         }
     };
+    timed(bench, &compute, batch, batches, warmup, steps, step)
+}
+
+/// Run `step` for `warmup` then `steps` updates on `compute` and report the timed ones.
+fn timed(
+    bench: Bench,
+    compute: &crate::device::ComputeDevice,
+    batch: usize,
+    batches: &'static str,
+    warmup: u64,
+    steps: u64,
+    mut step: Box<dyn FnMut(u64) + '_>,
+) -> Result<BenchResult> {
+    let dev = &compute.device;
     for u in 0..warmup {
         step(u);
     }
@@ -321,7 +341,7 @@ pub fn measure(
     Ok(BenchResult {
         bench: bench.name().into(),
         implementation: "vbpr",
-        device: compute.description,
+        device: compute.description.clone(),
         batch_size: batch,
         updates_per_s: steps as f64 / secs,
         ms_per_update: secs * 1e3 / steps as f64,
@@ -334,6 +354,64 @@ pub fn measure(
         gflops: gflop.map(|g| g * steps as f64 / secs),
         peak_gflops: on_cpu.then(cpu_peak_gflops).flatten(),
     })
+}
+
+/// TD3+BC on state at D4RL halfcheetah's shapes (17-d states, 6-d actions): batches drawn
+/// uniformly from a synthetic table of 100k transitions, as a state training loop draws them.
+fn measure_td3bc_state(
+    device: DeviceChoice,
+    batch: usize,
+    warmup: u64,
+    steps: u64,
+) -> Result<BenchResult> {
+    use crate::agent::td3bc_state::{StateBatch, Td3bc, Td3bcSettings};
+    use crate::data::tensors::matrix;
+    use rand::Rng;
+    let compute = select_device(device)?;
+    let dev = compute.device.clone().autodiff();
+    dev.seed(0);
+    let (n, sd, ad) = (100_000usize, 17usize, 6usize);
+    let row = 2 * sd + ad + 2;
+    let mut rng = rng_for(0, stream::INIT, 1);
+    let table: Vec<f32> = (0..n * row).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let mut agent = Td3bc::new(sd, ad, Td3bcSettings::default(), &mut rng, &dev);
+    reset_peak_rss();
+    let step = Box::new(move |u: u64| {
+        let mut rng = rng_for(0, stream::TRAIN_STEP, u);
+        let (mut st, mut ac, mut rw, mut nx, mut nd) = (
+            Vec::with_capacity(batch * sd),
+            Vec::with_capacity(batch * ad),
+            Vec::with_capacity(batch),
+            Vec::with_capacity(batch * sd),
+            Vec::with_capacity(batch),
+        );
+        for _ in 0..batch {
+            let r = &table[rng.random_range(0..n) * row..][..row];
+            st.extend_from_slice(&r[..sd]);
+            ac.extend_from_slice(&r[sd..sd + ad]);
+            rw.push(r[sd + ad]);
+            nx.extend_from_slice(&r[sd + ad + 1..2 * sd + ad + 1]);
+            nd.push(1.0);
+        }
+        let b = StateBatch {
+            state: matrix(&st, batch, sd, &dev),
+            action: matrix(&ac, batch, ad, &dev),
+            reward: matrix(&rw, batch, 1, &dev),
+            next_state: matrix(&nx, batch, sd, &dev),
+            not_done: matrix(&nd, batch, 1, &dev),
+        };
+        let noise = crate::model::heads::normal_noise(&mut rng, batch, ad, &dev);
+        std::hint::black_box(agent.update(&b, noise).critic_loss);
+    });
+    timed(
+        Bench::Td3bcState,
+        &compute,
+        batch,
+        "cpu",
+        warmup,
+        steps,
+        step,
+    )
 }
 
 /// Rows/s and decoded MB/s of loading synthetic 84px HDF5 shards (each 2 episodes of 501 rows).

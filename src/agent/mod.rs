@@ -12,6 +12,7 @@ pub mod bc;
 pub mod config;
 pub mod drqcql;
 pub mod policy;
+pub mod td3bc_state;
 
 pub use crate::model::heads::{Actor, Critic, HeadsConfig};
 pub use agent::{features, features_of_bytes, Agent, ReprKind, UpdateNoise, UpdateStats};

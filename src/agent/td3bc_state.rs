@@ -1,0 +1,205 @@
+//! TD3+BC on state (Fujimoto & Gu 2021), the BPR paper's D4RL backbone, in one file: actor
+//! and twin critic as in the TD3+BC code the BPR authors build on (2×256 ReLU MLPs, PyTorch's
+//! default `nn.Linear` init, actor max_action·tanh with max_action 1), target networks for
+//! both, hyperparameters bound at construction ([`Td3bcSettings`], the paper's defaults).
+//!
+//! Critic: a' = clip(π̄(s') + clip(0.2·ε, ±0.5), ±1); y = r + γ·(1 − done)·min(Q̄1, Q̄2)(s', a');
+//! loss = MSE(Q1(s, a), y) + MSE(Q2(s, a), y). Every `policy_freq`-th update, the actor:
+//! π = π(s), Q = Q1(s, π), λ = α / mean|Q| (detached); loss = −λ·mean(Q) + MSE(π, a); then both
+//! targets ← τ·online + (1 − τ)·target. The states are the (normalised) dataset states, or the
+//! features of a frozen state encoder.
+
+use crate::model::heads::{detached_copy, mse, polyak, Actor, Critic, Mlp};
+use crate::model::init::fan_in_uniform_linear;
+use crate::optim::{adam, step_in_place};
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+/// TD3+BC's defaults (Fujimoto & Gu 2021, Table 4 / the TD3_BC code's `main.py`).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Td3bcSettings {
+    /// Width of both hidden layers (256).
+    pub hidden_dim: usize,
+    /// Adam learning rate, actor and critic (3e-4).
+    pub lr: f64,
+    /// Discount (0.99).
+    pub gamma: f64,
+    /// Target-network Polyak rate (0.005).
+    pub tau: f64,
+    /// Target policy smoothing: noise std (0.2) and its clip (0.5), in units of max_action.
+    pub policy_noise: f64,
+    pub noise_clip: f64,
+    /// Actor and target updates every this many critic updates (2).
+    pub policy_freq: u64,
+    /// The BC trade-off α (2.5): λ = α / mean|Q|.
+    pub alpha: f64,
+}
+
+impl Default for Td3bcSettings {
+    fn default() -> Self {
+        Td3bcSettings {
+            hidden_dim: 256,
+            lr: 3e-4,
+            gamma: 0.99,
+            tau: 0.005,
+            policy_noise: 0.2,
+            noise_clip: 0.5,
+            policy_freq: 2,
+            alpha: 2.5,
+        }
+    }
+}
+
+/// One batch of transitions, (B, ·) each; `not_done` = 1 − terminal.
+pub struct StateBatch {
+    pub state: Tensor<2>,
+    pub action: Tensor<2>,
+    pub reward: Tensor<2>,
+    pub next_state: Tensor<2>,
+    pub not_done: Tensor<2>,
+}
+
+/// Per-update losses (the actor's on the updates that step it).
+pub struct Td3bcStats {
+    pub critic_loss: Tensor<1>,
+    pub actor_loss: Option<Tensor<1>>,
+}
+
+/// The critic's TD loss (y computed without a graph).
+pub fn critic_loss(
+    critic: &Critic,
+    critic_target: &Critic,
+    actor_target: &Actor,
+    b: &StateBatch,
+    s: &Td3bcSettings,
+    noise: Tensor<2>,
+) -> Tensor<1> {
+    let smoothing = noise
+        .mul_scalar(s.policy_noise)
+        .clamp(-s.noise_clip, s.noise_clip);
+    let next_action = (actor_target.mean(b.next_state.clone()) + smoothing).clamp(-1.0, 1.0);
+    let (t1, t2) = critic_target.forward(b.next_state.clone(), next_action);
+    let y = (b.reward.clone() + b.not_done.clone() * t1.min_pair(t2).mul_scalar(s.gamma)).detach();
+    let (q1, q2) = critic.forward(b.state.clone(), b.action.clone());
+    mse(q1, y.clone()) + mse(q2, y)
+}
+
+/// The actor's TD3+BC loss; λ is detached.
+pub fn actor_loss(actor: &Actor, critic: &Critic, b: &StateBatch, s: &Td3bcSettings) -> Tensor<1> {
+    let pi = actor.mean(b.state.clone());
+    let q = critic.forward(b.state.clone(), pi.clone()).0;
+    let lambda = q.clone().abs().mean().detach().recip().mul_scalar(s.alpha);
+    -(lambda * q.mean()) + mse(pi, b.action.clone())
+}
+
+/// A 2×`hidden` ReLU MLP with PyTorch's default init.
+fn mlp(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Mlp {
+    Mlp::from_dims(dims, |i, o| fan_in_uniform_linear(i, o, rng, device))
+}
+
+/// Networks, targets, optimizers and settings: one TD3+BC agent.
+pub struct Td3bc {
+    pub actor: Actor,
+    pub critic: Critic,
+    actor_target: Actor,
+    critic_target: Critic,
+    actor_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    pub settings: Td3bcSettings,
+    /// Critic updates done (the actor steps when it is a multiple of `policy_freq`).
+    pub updates: u64,
+}
+
+impl Td3bc {
+    pub fn new(
+        state_dim: usize,
+        action_dim: usize,
+        settings: Td3bcSettings,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let h = settings.hidden_dim;
+        let actor = Actor {
+            trunk: None,
+            policy: mlp(&[state_dim, h, h, action_dim], rng, device),
+        };
+        let critic = Critic {
+            trunk: None,
+            q1: mlp(&[state_dim + action_dim, h, h, 1], rng, device),
+            q2: mlp(&[state_dim + action_dim, h, h, 1], rng, device),
+        };
+        Td3bc {
+            actor_target: detached_copy(&actor),
+            critic_target: detached_copy(&critic),
+            actor,
+            critic,
+            // TD3+BC uses PyTorch's Adam defaults (ε 1e-8).
+            actor_opt: adam(1e-8),
+            critic_opt: adam(1e-8),
+            settings,
+            updates: 0,
+        }
+    }
+
+    /// The target actor's parameters, flattened in visit order (for tests and diagnostics).
+    pub fn actor_target_values(&self) -> Vec<f32> {
+        struct Collect(Vec<f32>);
+        impl burn::module::ModuleVisitor for Collect {
+            fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+                let data = p.val().into_data().convert::<f32>();
+                self.0
+                    .extend(data.try_to_vec::<f32>().expect("f32 after convert"));
+            }
+        }
+        let mut c = Collect(Vec::new());
+        burn::module::Module::visit(&self.actor_target, &mut c);
+        c.0
+    }
+
+    /// One update: the critic, and every `policy_freq`-th time the actor and both targets.
+    /// `noise` is ε ~ N(0, 1) of the target policy smoothing, (B, A).
+    pub fn update(&mut self, b: &StateBatch, noise: Tensor<2>) -> Td3bcStats {
+        let s = self.settings;
+        let loss = critic_loss(
+            &self.critic,
+            &self.critic_target,
+            &self.actor_target,
+            b,
+            &s,
+            noise,
+        );
+        let mut grads = loss.backward();
+        let g = GradientsParams::from_module(&mut grads, &self.critic);
+        step_in_place(
+            &mut self.critic_opt,
+            s.lr,
+            &mut self.critic,
+            Critic::empty(),
+            g,
+        );
+        self.updates += 1;
+        let mut actor_loss_value = None;
+        if self.updates.is_multiple_of(s.policy_freq) {
+            // The critic as just stepped, untracked: the actor's loss builds no graph for it.
+            let critic = detached_copy(&self.critic);
+            let loss = actor_loss(&self.actor, &critic, b, &s);
+            let mut grads = loss.backward();
+            let g = GradientsParams::from_module(&mut grads, &self.actor);
+            step_in_place(
+                &mut self.actor_opt,
+                s.lr,
+                &mut self.actor,
+                Actor::empty(),
+                g,
+            );
+            self.critic_target = polyak(self.critic_target.clone(), &self.critic, s.tau);
+            self.actor_target = polyak(self.actor_target.clone(), &self.actor, s.tau);
+            actor_loss_value = Some(loss.detach());
+        }
+        Td3bcStats {
+            critic_loss: loss.detach(),
+            actor_loss: actor_loss_value,
+        }
+    }
+}
