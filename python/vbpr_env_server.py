@@ -692,6 +692,24 @@ def _get(cfg, key, default, kind, what=None):
   return value
 
 
+def _step_action(env, payload):
+  """A STEP's actions, checked against the env's protocol state and mapped from [-1, 1]
+  (clipped) linearly onto its bounds (`action_min`, `action_scale`): flat float64."""
+  np_ = _np()
+  if not env.started:
+    raise RequestError('STEP before RESET')
+  if env.ended:
+    raise RequestError('STEP after the episode ended: send RESET')
+  n = len(payload) // 4
+  if n != env.action_dim:
+    raise RequestError('expected %d actions, got %d' % (env.action_dim, n))
+  a = np_.frombuffer(payload, dtype='<f4').astype(np_.float64)
+  if not np_.all(np_.isfinite(a)):
+    raise RequestError('action contains NaN or infinite values')
+  np_.clip(a, -1.0, 1.0, out=a)
+  return env.action_min + env.action_scale * (a + 1.0)
+
+
 class Env:
   """One dm_control environment plus its protocol state."""
 
@@ -903,20 +921,7 @@ class Env:
     return b''.join([_OK] + self._obs_block(ts.observation))
 
   def step(self, payload):
-    np_ = _np()
-    if not self.started:
-      raise RequestError('STEP before RESET')
-    if self.ended:
-      raise RequestError('STEP after the episode ended: send RESET')
-    n = len(payload) // 4
-    if n != self.action_dim:
-      raise RequestError('expected %d actions, got %d' % (self.action_dim, n))
-    a = np_.frombuffer(payload, dtype='<f4').astype(np_.float64)
-    if not np_.all(np_.isfinite(a)):
-      raise RequestError('action contains NaN or infinite values')
-    np_.clip(a, -1.0, 1.0, out=a)
-    action = (self.action_min + self.action_scale * (a + 1.0)).reshape(
-        self.action_shape)
+    action = _step_action(self, payload).reshape(self.action_shape)
     reward = 0.0
     discount = 1.0
     env = self.env
@@ -1003,19 +1008,7 @@ class GymEnv:
     return b''.join([_OK] + self._obs_block(obs))
 
   def step(self, payload):
-    np_ = _np()
-    if not self.started:
-      raise RequestError('STEP before RESET')
-    if self.ended:
-      raise RequestError('STEP after the episode ended: send RESET')
-    n = len(payload) // 4
-    if n != self.action_dim:
-      raise RequestError('expected %d actions, got %d' % (self.action_dim, n))
-    a = np_.frombuffer(payload, dtype='<f4').astype(np_.float64)
-    if not np_.all(np_.isfinite(a)):
-      raise RequestError('action contains NaN or infinite values')
-    np_.clip(a, -1.0, 1.0, out=a)
-    action = self.action_min + self.action_scale * (a + 1.0)
+    action = _step_action(self, payload)
     obs, reward, terminated, truncated, _ = self.env.step(action)
     self.ended = bool(terminated or truncated)
     head = _STEP_HEAD.pack(0, float(reward), 0.0 if terminated else 1.0,

@@ -9,7 +9,7 @@ import sys
 
 import numpy as np
 
-from golden_nets import linear, mlp, mlp_params
+from golden_nets import fd, linear, mlp, mlp_params
 
 B, F, H, A, K = 5, 6, 8, 3, 4   # batch, feature dim, hidden, action dim, CQL samples
 SIGMA, CLIP, ALPHA = 0.4, 0.3, 2.5
@@ -89,18 +89,6 @@ def case(rng, trunk_dim):
 
     # Gradients by float64 central differences, with the maths' stop-gradients: the TD target y
     # and lambda are held at their values (computed above); the critic is fixed in the actor loss.
-    def fd(f, arr, eps=1e-6):
-        g = np.zeros_like(arr)
-        for idx in np.ndindex(arr.shape):
-            old = arr[idx]
-            arr[idx] = old + eps
-            up = f()
-            arr[idx] = old - eps
-            down = f()
-            arr[idx] = old
-            g[idx] = (up - down) / (2 * eps)
-        return g
-
     hh = h.copy()
     def td_at():
         c1, c2 = critic(crit, hh, batch["action"])

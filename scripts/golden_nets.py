@@ -17,3 +17,18 @@ def mlp(layers, x):
         if i < len(layers) - 1:
             x = np.maximum(x, 0)
     return x
+
+
+def fd(f, arr, eps=1e-6):
+    """float64 central differences of the scalar f() with respect to every entry of arr
+    (perturbed in place and restored)."""
+    g = np.zeros_like(arr)
+    for idx in np.ndindex(arr.shape):
+        old = arr[idx]
+        arr[idx] = old + eps
+        up = f()
+        arr[idx] = old - eps
+        down = f()
+        arr[idx] = old
+        g[idx] = (up - down) / (2 * eps)
+    return g

@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from golden_nets import mlp, mlp_params
+from golden_nets import fd, mlp, mlp_params
 
 B, S, A, H = 4, 3, 2, 5               # batch, state dim, action dim, hidden width
 LOG_STD_MIN, LOG_STD_MAX = -0.1, 0.05  # narrow, so that some entries are clamped
@@ -67,19 +67,7 @@ def arrays(tree):
 def numeric_grad(f, tree):
     """Central differences of f() w.r.t. every entry of every array in tree (changed in place
     and restored)."""
-    grads = []
-    for arr in arrays(tree):
-        g = np.zeros_like(arr)
-        for idx in np.ndindex(arr.shape):
-            keep = arr[idx]
-            arr[idx] = keep + STEP
-            up = f()
-            arr[idx] = keep - STEP
-            down = f()
-            arr[idx] = keep
-            g[idx] = (up - down) / (2 * STEP)
-        grads.append(g)
-    return grads
+    return [fd(f, arr, STEP) for arr in arrays(tree)]
 
 
 def to_json(tree):

@@ -12,7 +12,7 @@ import sys
 
 import numpy as np
 
-from golden_nets import mlp, mlp_params
+from golden_nets import fd, mlp, mlp_params
 
 B, S, H, A = 6, 4, 7, 2
 GAMMA, NOISE, NOISE_CLIP, ALPHA = 0.99, 0.2, 0.5, 2.5
@@ -54,18 +54,6 @@ def case(rng):
         p = actor(pi, batch["state"])
         q = critic(crit, batch["state"], p)[0]
         return -lam * q.mean() + ((p - batch["action"]) ** 2).mean()
-
-    def fd(f, arr, eps=1e-6):
-        g = np.zeros_like(arr)
-        for idx in np.ndindex(arr.shape):
-            old = arr[idx]
-            arr[idx] = old + eps
-            up = f()
-            arr[idx] = old - eps
-            down = f()
-            arr[idx] = old
-            g[idx] = (up - down) / (2 * eps)
-        return g
 
     grads = dict(critic_q1_w0=fd(critic_loss, crit["q1"][0]["w"]),
                  critic_q2_w2=fd(critic_loss, crit["q2"][2]["w"]),

@@ -313,9 +313,7 @@ pub fn gemm_acc_library(
     if rows == 0 || n == 0 || k == 0 {
         return;
     }
-    a.check(rows, k);
-    assert!((k - 1) * ldb + n <= b.len(), "B out of bounds");
-    assert!((rows - 1) * ldc + n <= c.len(), "C out of bounds");
+    check_operands(a, b, ldb, c.len(), ldc, rows, n, k);
     // SAFETY: bounds checked above; the crate's own dispatch (a path every CPU has).
     unsafe {
         gemm_library(
@@ -331,6 +329,24 @@ pub fn gemm_acc_library(
             false,
         )
     }
+}
+
+/// Panic unless A (rows × k), B (k × n at row stride `ldb`) and C (rows × n at row stride
+/// `ldc`, `c_len` elements) hold the product's operands (rows, n, k ≥ 1).
+#[allow(clippy::too_many_arguments)]
+fn check_operands(
+    a: Strided,
+    b: &[f32],
+    ldb: usize,
+    c_len: usize,
+    ldc: usize,
+    rows: usize,
+    n: usize,
+    k: usize,
+) {
+    a.check(rows, k);
+    assert!((k - 1) * ldb + n <= b.len(), "B out of bounds");
+    assert!((rows - 1) * ldc + n <= c_len, "C out of bounds");
 }
 
 /// The blocked kernel on C at `c` (`c_len` elements). With `overwrite`, the first k-block
@@ -356,9 +372,7 @@ unsafe fn gemm_raw(
     if rows == 0 || n == 0 || k == 0 {
         return;
     }
-    a.check(rows, k);
-    assert!((k - 1) * ldb + n <= b.len(), "B out of bounds");
-    assert!((rows - 1) * ldc + n <= c_len, "C out of bounds");
+    check_operands(a, b, ldb, c_len, ldc, rows, n, k);
     assert!(
         path.available(),
         "kernel path {} on a CPU without it",

@@ -131,13 +131,9 @@ impl Predictor {
         rng: &mut impl Rng,
         device: &Device,
     ) -> Self {
-        Predictor {
-            layers: vec![
-                linear(feature_dim, hidden, rng, device),
-                linear(hidden, hidden, rng, device),
-                linear(hidden, action_dim, rng, device),
-            ],
-        }
+        Self::with_layers(feature_dim, hidden, action_dim, |i, o| {
+            linear(i, o, rng, device)
+        })
     }
 
     /// The same layers with PyTorch's default `nn.Linear` init (uniform ±1/√fan_in): the BPR
@@ -150,11 +146,24 @@ impl Predictor {
         device: &Device,
     ) -> Self {
         use super::init::fan_in_uniform_linear as layer;
+        Self::with_layers(feature_dim, hidden, action_dim, |i, o| {
+            layer(i, o, rng, device)
+        })
+    }
+
+    /// feature_dim → hidden → hidden → action_dim, each layer made by `layer(d_in, d_out)` in
+    /// that order (the order the generator is drawn in).
+    fn with_layers(
+        feature_dim: usize,
+        hidden: usize,
+        action_dim: usize,
+        mut layer: impl FnMut(usize, usize) -> Linear,
+    ) -> Self {
         Predictor {
             layers: vec![
-                layer(feature_dim, hidden, rng, device),
-                layer(hidden, hidden, rng, device),
-                layer(hidden, action_dim, rng, device),
+                layer(feature_dim, hidden),
+                layer(hidden, hidden),
+                layer(hidden, action_dim),
             ],
         }
     }
