@@ -291,3 +291,48 @@ fn a_behaviour_run_with_a_nan_return_is_an_error_naming_the_file() {
         "{err}"
     );
 }
+
+/// A sweep whose run settings changed under its finished runs is refused, naming the keys;
+/// adding seeds is fine; `--force` goes on, records the change and passes `--force` to the runs.
+/// (`--emit slurm` expands and writes the grid without running it.)
+#[test]
+fn a_sweep_whose_settings_changed_is_refused_unless_forced() {
+    let dir = temp_dir("safety-sweep");
+    let out = dir.join("sweep");
+    let write = |seeds: &str, lr: &str| {
+        let cfg = dir.join("sweep.json");
+        std::fs::write(
+            &cfg,
+            format!(
+                r#"{{"name": "s", "datasets": ["cheetah_run_medium"], "methods": ["drqbc"],
+                    "seeds": {seeds}, "eval_modes": ["none"], "train": {{"lr": {lr}}}}}"#
+            ),
+        )
+        .unwrap();
+        cfg
+    };
+    let sweep = |cfg: &Path, extra: &[&str]| {
+        vbpr()
+            .args(["sweep", "--emit", "slurm", "--config"])
+            .arg(cfg)
+            .arg("--out")
+            .arg(&out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let first = sweep(&write("[0]", "0.0003"), &[]);
+    assert!(first.status.success(), "{}", stderr(&first));
+    let more_seeds = sweep(&write("[0, 1]", "0.0003"), &[]);
+    assert!(more_seeds.status.success(), "{}", stderr(&more_seeds));
+    let err = one_error(&sweep(&write("[0, 1]", "0.001"), &[]));
+    assert!(
+        err.contains("run settings changed") && err.contains("train.lr: 0.0003 → 0.001"),
+        "{err}"
+    );
+    let forced = sweep(&write("[0, 1]", "0.001"), &["--force"]);
+    assert!(forced.status.success(), "{}", stderr(&forced));
+    assert!(read_text(&out.join("forced.jsonl")).contains("train.lr"));
+    let listing = read_text(&out.join("sweep.json"));
+    assert!(listing.contains("--force"), "{listing}");
+}
