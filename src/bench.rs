@@ -666,19 +666,7 @@ pub fn gemm_kernels(min_seconds: f64) -> Vec<GemmResult> {
         let b: Vec<f32> = (0..k * n).map(|_| rng.random_range(-1.0..1.0)).collect();
         let b = b.as_slice();
         let mut c = vec![0f32; rows * n];
-        let view = if transposed {
-            Strided {
-                data: &a,
-                rs: 1,
-                cs: rows,
-            }
-        } else {
-            Strided {
-                data: &a,
-                rs: k,
-                cs: 1,
-            }
-        };
+        let view = Strided::matrix(&a, rows, k, transposed);
         let mut impls: Vec<(String, Product)> = crate::device::CpuKernels::supported()
             .into_iter()
             .map(|p| {

@@ -46,7 +46,25 @@ pub struct Strided<'a> {
     pub cs: usize,
 }
 
-impl Strided<'_> {
+impl<'a> Strided<'a> {
+    /// A (rows × cols) matrix stored row-major in `data`, or — `transposed` — the transpose of
+    /// a row-major (cols × rows) one, read in place.
+    pub fn matrix(data: &'a [f32], rows: usize, cols: usize, transposed: bool) -> Self {
+        if transposed {
+            Strided {
+                data,
+                rs: 1,
+                cs: rows,
+            }
+        } else {
+            Strided {
+                data,
+                rs: cols,
+                cs: 1,
+            }
+        }
+    }
+
     #[inline(always)]
     fn at(&self, i: usize, k: usize) -> f32 {
         self.data[i * self.rs + k * self.cs]
@@ -659,19 +677,7 @@ mod tests {
         let c0: Vec<f32> = (0..rows * ldc)
             .map(|_| rng.random_range(-1.0..1.0))
             .collect();
-        let view = if transposed_a {
-            Strided {
-                data: &a,
-                rs: 1,
-                cs: rows,
-            }
-        } else {
-            Strided {
-                data: &a,
-                rs: k,
-                cs: 1,
-            }
-        };
+        let view = Strided::matrix(&a, rows, k, transposed_a);
         for path in CpuKernels::supported() {
             let mut c = c0.clone();
             gemm_acc_on(path, &mut c, ldc, view, &b, ldb, rows, n, k);
