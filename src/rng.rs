@@ -63,6 +63,9 @@ pub enum EnvPurpose {
     SacEpisode,
     /// SAC evaluation at agent step `s`, episode `e`.
     SacEval,
+    /// `vbpr behaviour d4rl`: episode `e` of the dataset rollouts of policy `p` (1 expert,
+    /// 2 medium).
+    StateDataset,
 }
 
 /// Field widths of the seed layout: purpose tag in bits 56..60, run seed in bits 36..56,
@@ -107,6 +110,7 @@ pub fn env_seed(purpose: EnvPurpose, seed: u64, outer: u64, inner: u64) -> Resul
         EnvPurpose::ArsEval => 2,
         EnvPurpose::SacEpisode => 3,
         EnvPurpose::SacEval => 4,
+        EnvPurpose::StateDataset => 5,
     };
     let outer = field(outer, OUTER_BITS, "iteration/step")?;
     let inner = field(inner, INNER_BITS, "episode/direction")?;

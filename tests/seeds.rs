@@ -58,6 +58,11 @@ fn environment_seeds_never_collide_across_purposes_seeds_and_indices() {
                 add(EnvPurpose::SacEval, seed, step, e);
             }
         }
+        for policy in 1..=2 {
+            for e in 0..100 {
+                add(EnvPurpose::StateDataset, seed, policy, e);
+            }
+        }
     }
     // The collision the old formulas had: ARS eval seeds of seed 1 at iteration 0 were those of
     // seed 0 at iteration 1000.

@@ -170,3 +170,83 @@ fn td3bc_state_update_delays_the_actor_and_moves_the_targets_by_tau() {
         );
     }
 }
+
+#[test]
+fn bpr_state_loss_and_gradients_match_numpy() {
+    use vbpr::model::state_encoder::StateEncoder;
+    use vbpr::objective::bpr_state::BprStateNets;
+    let d = Device::flex().autodiff();
+    for case in golden_cases("bpr_state_golden.py") {
+        let nets = BprStateNets {
+            encoder: StateEncoder {
+                net: mlp(&case["encoder"], &d),
+            },
+            predictor: mlp(&case["predictor"], &d),
+        };
+        let loss = nets.loss(matrix(&case["state"], &d), matrix(&case["action"], &d));
+        let want = case["expected"]["loss"].as_f64().unwrap();
+        let got = scalar(loss.clone());
+        assert!(
+            (got - want).abs() < 1e-5 * want.abs().max(1.0),
+            "loss {got} vs {want}"
+        );
+        let grads = loss.backward();
+        let g = &case["gradients"];
+        assert_grad(
+            grad(&nets.encoder.net.layers[0].weight, &grads),
+            &g["encoder_w0"],
+            "encoder W0",
+        );
+        assert_grad(
+            grad(&nets.encoder.net.layers[2].weight, &grads),
+            &g["encoder_w2"],
+            "encoder W2 (ReLU after it)",
+        );
+        assert_grad(
+            grad(&nets.predictor.layers[2].weight, &grads),
+            &g["predictor_w2"],
+            "predictor W2",
+        );
+    }
+}
+
+/// The policy evaluation runs (plain numbers: normaliser, encoder layers, actor layers) acts as
+/// the trained networks do on tensors.
+#[test]
+fn state_policy_file_acts_as_encoder_then_actor() {
+    use vbpr::behaviour::mlp::{dense_layer, MlpPolicyFile};
+    use vbpr::model::state_encoder::{normalize_states, StateEncoder};
+    use vbpr::train::state::StatePolicyFile;
+    let d = Device::flex();
+    let mut rng = vbpr::rng::rng_for(3, vbpr::rng::stream::INIT, 0);
+    let enc = StateEncoder::new(5, 16, 8, &mut rng, &d);
+    let agent = Td3bc::new(8, 2, Td3bcSettings::default(), &mut rng, &d);
+    let mean = vec![0.5f32, -1.0, 0.0, 2.0, 0.1];
+    let std = vec![1.5f32, 0.5, 1.0, 3.0, 0.2];
+    let mut layers: Vec<_> = enc.net.layers.iter().map(dense_layer).collect();
+    layers.extend(agent.actor.policy.layers.iter().map(dense_layer));
+    let policy = StatePolicyFile {
+        state_mean: mean.clone(),
+        state_std: std.clone(),
+        mlp: MlpPolicyFile {
+            task: "HalfCheetah-v5".into(),
+            step: 0,
+            eval_return: 0.0,
+            action_dim: 2,
+            state_dim: 5,
+            layers,
+        },
+    };
+    let state = vec![1.0f32, -2.0, 0.3, 4.0, -0.1];
+    let mut x = state.clone();
+    normalize_states(&mut x, &mean, &std);
+    let features = enc.forward(vbpr::data::tensors::matrix(&x, 1, 5, &d));
+    let want = vbpr::data::tensors::to_vec(agent.actor.mean(features));
+    let got = policy.act(&state);
+    assert_eq!(got.len(), 2);
+    for (g, w) in got.iter().zip(&want) {
+        assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
+    }
+    // A zero-information check would pass with any action: the actions differ across states.
+    assert_ne!(policy.act(&[0.0; 5]), got);
+}

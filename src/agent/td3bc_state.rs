@@ -142,6 +142,29 @@ impl Td3bc {
         }
     }
 
+    /// Networks, targets and optimizer states into a checkpoint folder.
+    pub fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        use crate::checkpoint::{save_module, save_optim};
+        save_module(&self.actor, dir, "actor")?;
+        save_module(&self.critic, dir, "critic")?;
+        save_module(&self.actor_target, dir, "actor_target")?;
+        save_module(&self.critic_target, dir, "critic_target")?;
+        save_optim(&self.actor_opt, dir, "actor")?;
+        save_optim(&self.critic_opt, dir, "critic")
+    }
+
+    /// What [`Td3bc::save`] wrote (the update count is the caller's to restore).
+    pub fn load(mut self, dir: &std::path::Path) -> anyhow::Result<Self> {
+        use crate::checkpoint::{load_module, load_optim};
+        self.actor = load_module(self.actor, dir, "actor")?;
+        self.critic = load_module(self.critic, dir, "critic")?;
+        self.actor_target = detached_copy(&load_module(self.actor_target, dir, "actor_target")?);
+        self.critic_target = detached_copy(&load_module(self.critic_target, dir, "critic_target")?);
+        self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
+        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
+        Ok(self)
+    }
+
     /// The target actor's parameters, flattened in visit order (for tests and diagnostics).
     pub fn actor_target_values(&self) -> Vec<f32> {
         struct Collect(Vec<f32>);

@@ -9,6 +9,22 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// A burn `Linear` layer's numbers.
+pub fn dense_layer(l: &burn::nn::Linear) -> DenseLayer {
+    use crate::data::tensors::to_vec;
+    let [d_in, d_out] = l.weight.val().dims();
+    let bias = match &l.bias {
+        Some(b) => to_vec(b.val().unsqueeze::<2>()),
+        None => vec![0.0; d_out],
+    };
+    DenseLayer {
+        d_in,
+        d_out,
+        weight: to_vec(l.weight.val()),
+        bias,
+    }
+}
+
 /// One affine layer: `y = x·W + b`, `W` row-major (d_in × d_out), as burn stores it.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct DenseLayer {

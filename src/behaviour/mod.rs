@@ -5,6 +5,7 @@
 //! files and the final policy file, which `vbpr collect` turns into datasets.
 
 pub mod ars;
+pub mod d4rl;
 pub mod levels;
 pub mod linear;
 pub mod mlp;

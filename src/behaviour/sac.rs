@@ -19,7 +19,7 @@
 //! from its index; checkpoints are taken at episode ends with the replay buffer, so a resumed run
 //! equals an uninterrupted one.
 
-use super::mlp::{DenseLayer, MlpPolicyFile};
+use super::mlp::{dense_layer, MlpPolicyFile};
 use super::{evaluate, state_only, ReturnsLine};
 use crate::checkpoint;
 use crate::data::tensors::{matrix, to_vec};
@@ -31,7 +31,6 @@ use crate::model::init::fan_in_uniform_linear;
 use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};
 use burn::module::{Module, Param};
-use burn::nn::Linear;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{softplus, tanh};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -409,20 +408,6 @@ impl Sac {
     }
 }
 
-fn dense_layer(l: &Linear) -> DenseLayer {
-    let [d_in, d_out] = l.weight.val().dims();
-    let bias = match &l.bias {
-        Some(b) => to_vec(b.val().unsqueeze::<2>()),
-        None => vec![0.0; d_out],
-    };
-    DenseLayer {
-        d_in,
-        d_out,
-        weight: to_vec(l.weight.val()),
-        bias,
-    }
-}
-
 /// Transitions on state, appended in order; written whole into checkpoints.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct StateReplay {
@@ -506,7 +491,7 @@ impl StateReplay {
         }
         crate::metrics::write_atomic(path, &bytes)
     }
-    fn read(path: &Path) -> Result<Self> {
+    pub fn read(path: &Path) -> Result<Self> {
         let bytes =
             std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
         let header = |k: usize| -> Result<usize> {
@@ -551,7 +536,7 @@ struct SacState {
     wall_s: f64,
 }
 
-const REPLAY_FILE: &str = "replay.bin";
+pub const REPLAY_FILE: &str = "replay.bin";
 
 /// Train SAC on state: set up, play episodes (one update per agent step after the seed steps),
 /// evaluate and checkpoint at the first episode end after every `eval_every` steps.

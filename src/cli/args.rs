@@ -66,6 +66,20 @@ pub struct RunArgs {
 }
 
 impl RunArgs {
+    /// A state run's arguments (`--obs state`), writing to `out`.
+    pub fn state_args(&self, data: &DataArgs, out: PathBuf) -> crate::train::state::StateRunArgs {
+        crate::train::state::StateRunArgs {
+            dataset: data.dataset.clone(),
+            data_dir: data.data_dir.clone(),
+            device: self.device,
+            out,
+            resume: self.resume,
+            force: self.force,
+            quiet: self.quiet,
+            workers: 2,
+        }
+    }
+
     pub fn argv(&self) -> Vec<String> {
         let mut v = Vec::new();
         if let Some(s) = self.seed {

@@ -11,6 +11,57 @@ use std::path::PathBuf;
 pub enum BehaviourCommand {
     /// Train a behaviour policy (ARS or SAC) on state through the env server; no rendering.
     Train(BehaviourTrainCmd),
+    /// D4RL's recipe on a SAC run in a Gymnasium environment: expert, medium, medium-expert and
+    /// medium-replay datasets as D4RL HDF5 files with cards.
+    D4rl(BehaviourD4rlCmd),
+}
+
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct BehaviourD4rlCmd {
+    /// A finished `vbpr behaviour train --algo sac --task HalfCheetah-v5` run.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Where the HDF5 files go (e.g. the data root, where `--dataset` names resolve).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Episodes of each of expert and medium (1000 transitions each in HalfCheetah; D4RL: 1000).
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Gaussian noise on the policy's mean action (D4RL sampled from SAC's own Gaussian).
+    #[arg(long, default_value_t = 0.1)]
+    pub noise: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, default_value_t = 2)]
+    pub workers: usize,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl BehaviourD4rlCmd {
+    pub fn run(&self) -> Result<()> {
+        let cards = crate::behaviour::d4rl::generate(&crate::behaviour::d4rl::D4rlArgs {
+            run: self.run.clone(),
+            out: self.out.clone(),
+            episodes: self.episodes,
+            noise: self.noise,
+            seed: self.seed,
+            workers: self.workers,
+            quiet: self.quiet,
+        })?;
+        for c in cards {
+            println!(
+                "{}: {} transitions, {} episodes, return {:.1} (normalised {:.1}) in {}",
+                c.name,
+                c.transitions,
+                c.episodes,
+                c.return_mean,
+                c.normalized_score_mean.unwrap_or(f64::NAN),
+                self.out.join(&c.file).display()
+            );
+        }
+        Ok(())
+    }
 }
 
 /// Which behaviour learner.
@@ -57,6 +108,7 @@ impl BehaviourCommand {
     pub fn run(&self) -> Result<()> {
         match self {
             Self::Train(cmd) => cmd.run(),
+            Self::D4rl(cmd) => cmd.run(),
         }
     }
 }

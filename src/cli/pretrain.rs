@@ -1,11 +1,13 @@
 //! `vbpr pretrain`.
 
 use super::args::{set, DataArgs, RunArgs};
+use super::data::ObsKind;
 use crate::config::BudgetName;
 use crate::model::Layout;
 use crate::objective::Objective;
+use crate::train::state::StatePretrainConfig;
 use crate::train::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};
-use anyhow::Result;
+use anyhow::{bail, Result};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -14,7 +16,10 @@ use std::path::PathBuf;
 pub struct PretrainCmd {
     #[command(flatten)]
     pub data: DataArgs,
-    /// JSON config overriding configs/pretrain.json's keys.
+    /// `state`: BPR on a D4RL/Minari state dataset (configs/pretrain-state.json).
+    #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
+    pub obs: ObsKind,
+    /// JSON config overriding configs/pretrain.json's keys (pretrain-state.json's on state).
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// A budget preset from configs/budgets.json: sets --steps.
@@ -53,8 +58,46 @@ impl PretrainCmd {
         Ok(cfg)
     }
 
+    /// The resolved state-pretraining settings.
+    pub fn state_config(&self) -> Result<StatePretrainConfig> {
+        if self.objective.is_some_and(|o| o != Objective::Bpr) || self.layout.is_some() {
+            bail!("on state, vbpr pretrains with BPR only (no --objective other than bpr, no --layout)");
+        }
+        let mut cfg = StatePretrainConfig::load(self.config.as_deref())?;
+        if let Some(b) = self.budget {
+            cfg.steps = b.budget().bpr_steps;
+        }
+        set(&mut cfg.steps, self.steps);
+        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.lr, self.lr);
+        set(&mut cfg.seed, self.run.seed);
+        Ok(cfg)
+    }
+
+    fn run_state(&self) -> Result<()> {
+        let cfg = self.state_config()?;
+        let out = self.run.out.clone().unwrap_or_else(|| {
+            crate::train::state::default_out(&self.data.dataset, &format!("bpr-{}", cfg.seed))
+        });
+        let s = crate::train::state::pretrain_state(&self.run.state_args(&self.data, out), &cfg)?;
+        let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
+        println!(
+            "BPR on state: {} updates on {} ({:.1} updates/s), loss {} -> {}",
+            s.steps,
+            s.device,
+            s.updates_per_s,
+            fmt(s.first_loss),
+            fmt(s.final_loss)
+        );
+        println!("  encoder in {}", s.out_dir.display());
+        Ok(())
+    }
+
     pub fn run(&self) -> Result<()> {
         self.data.apply_memory_limit();
+        if self.obs == ObsKind::State {
+            return self.run_state();
+        }
         let summary = pretrain(PretrainArgs {
             dataset: self.data.dataset.clone(),
             data_dir: self.data.data_dir.clone(),
@@ -73,6 +116,9 @@ impl PretrainCmd {
     pub fn argv(&self) -> Vec<String> {
         let mut v = vec!["pretrain".to_string()];
         v.extend(self.data.argv());
+        if self.obs == ObsKind::State {
+            v.extend(["--obs".into(), "state".into()]);
+        }
         if let Some(c) = &self.config {
             v.extend(["--config".into(), c.display().to_string()]);
         }

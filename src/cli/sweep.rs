@@ -246,6 +246,7 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                 let dir = out.join(dataset).join(format!("{tag}-{seed}"));
                 let cmd = PretrainCmd {
                     data: data(dataset),
+                    obs: Default::default(),
                     config: pretrain_config.clone(),
                     budget: cfg.budget,
                     steps: None,
@@ -297,7 +298,8 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     (None, _) => EncoderChoice::Scratch,
                 };
                 let cmd = TrainCmd {
-                    algo: method.algo,
+                    algo: method.algo.into(),
+                    obs: Default::default(),
                     data: data(dataset),
                     encoder,
                     freeze: None,

@@ -1,12 +1,53 @@
 //! `vbpr train`.
 
 use super::args::{set, DataArgs, EvalOpts, RunArgs};
+use super::data::ObsKind;
 use crate::agent::{AgentConfig, Algo};
 use crate::config::BudgetName;
+use crate::train::state::{StateAgentConfig, StateEncoderChoice};
 use crate::train::{train, EncoderChoice, TrainArgs, TrainSummary};
-use anyhow::Result;
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
+
+/// The agent `vbpr train --algo` trains: the pixel agents, or on state (`--obs state`) the
+/// BPR paper's D4RL backbones.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainAlgo {
+    Drqbc,
+    Drqcql,
+    Bc,
+    /// TD3+BC on state (`--obs state`).
+    Td3bc,
+}
+
+impl TrainAlgo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Td3bc => "td3bc",
+            other => other.pixel().expect("a pixel agent").name(),
+        }
+    }
+    /// The pixel agent, or None for a state one.
+    pub fn pixel(self) -> Option<Algo> {
+        match self {
+            Self::Drqbc => Some(Algo::Drqbc),
+            Self::Drqcql => Some(Algo::Drqcql),
+            Self::Bc => Some(Algo::Bc),
+            Self::Td3bc => None,
+        }
+    }
+}
+
+impl From<Algo> for TrainAlgo {
+    fn from(a: Algo) -> Self {
+        match a {
+            Algo::Drqbc => Self::Drqbc,
+            Algo::Drqcql => Self::Drqcql,
+            Algo::Bc => Self::Bc,
+        }
+    }
+}
 
 /// How much of a pretrained encoder stays fixed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -21,10 +62,14 @@ pub enum Freeze {
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct TrainCmd {
     #[arg(long, value_enum)]
-    pub algo: Algo,
+    pub algo: TrainAlgo,
     #[command(flatten)]
     pub data: DataArgs,
-    /// A `vbpr pretrain` run directory, or `scratch`.
+    /// `state`: the BPR paper's D4RL half (a D4RL HDF5 file or a Minari dataset; `--algo td3bc`,
+    /// `--encoder raw` or a `vbpr pretrain --obs state` run).
+    #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
+    pub obs: ObsKind,
+    /// A `vbpr pretrain` run directory, or `scratch` (on state: `raw`).
     #[arg(long, default_value = "scratch")]
     pub encoder: EncoderChoice,
     /// With a pretrained encoder: how much of it to freeze (default: all for an encoder
@@ -58,8 +103,18 @@ pub struct TrainCmd {
 }
 
 impl TrainCmd {
+    /// The pixel agent, or a one-line error for a state one.
+    fn pixel_algo(&self) -> Result<Algo> {
+        self.algo.pixel().with_context(|| {
+            format!(
+                "--algo {} trains on state: add --obs state",
+                self.algo.name()
+            )
+        })
+    }
+
     pub fn config(&self) -> Result<AgentConfig> {
-        let mut cfg = AgentConfig::load(self.algo, self.config.as_deref())?;
+        let mut cfg = AgentConfig::load(self.pixel_algo()?, self.config.as_deref())?;
         if let Some(b) = self.budget {
             cfg.steps = b.budget().agent_steps;
         }
@@ -99,7 +154,68 @@ impl TrainCmd {
 
     pub fn run(&self) -> Result<()> {
         self.data.apply_memory_limit();
+        if self.obs == ObsKind::State {
+            return self.run_state();
+        }
         print_summary(&train(self.args()?)?);
+        Ok(())
+    }
+
+    /// The resolved state-agent settings: shipped defaults, the config file, then the flags.
+    pub fn state_config(&self) -> Result<StateAgentConfig> {
+        if self.algo != TrainAlgo::Td3bc {
+            bail!(
+                "--algo {} is a pixel agent; on state: td3bc",
+                self.algo.name()
+            );
+        }
+        if self.freeze.is_some() || self.cotrain.is_some() || self.no_augment || self.task.is_some()
+        {
+            bail!("--freeze, --cotrain, --no-augment and --task are for pixels");
+        }
+        let mut cfg = StateAgentConfig::load(self.config.as_deref())?;
+        if let Some(b) = self.budget {
+            cfg.steps = b.budget().agent_steps;
+        }
+        set(&mut cfg.steps, self.steps);
+        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.eval_every, self.eval.eval_every);
+        set(&mut cfg.eval_episodes, self.eval.eval_episodes);
+        set(&mut cfg.seed, self.run.seed);
+        Ok(cfg)
+    }
+
+    fn run_state(&self) -> Result<()> {
+        let cfg = self.state_config()?;
+        let encoder = StateEncoderChoice::from_choice(&self.encoder)?;
+        let kind = match &encoder {
+            StateEncoderChoice::Raw => "raw".to_string(),
+            StateEncoderChoice::Run(p) => {
+                crate::model::state_encoder::load_state_encoder(p, &Default::default())?
+                    .1
+                    .objective
+            }
+        };
+        let out = self.run.out.clone().unwrap_or_else(|| {
+            crate::train::state::default_out(
+                &self.data.dataset,
+                &format!("{}-{kind}-{}", self.algo.name(), cfg.seed),
+            )
+        });
+        let mut args = self.run.state_args(&self.data, out);
+        args.workers = self.eval.eval_workers;
+        let s = crate::train::state::train_state(&args, &cfg, &encoder)?;
+        println!(
+            "TD3+BC on state: {} updates on {} ({:.1} updates/s)",
+            s.updates, s.device, s.updates_per_s
+        );
+        if let Some(e) = &s.last_eval {
+            println!(
+                "  eval {} at update {}: return {:.1}, normalised score {:.1}",
+                e.env, e.step, e.return_mean, e.normalized_score
+            );
+        }
+        println!("  results in {}", s.out_dir.display());
         Ok(())
     }
 
@@ -111,6 +227,9 @@ impl TrainCmd {
             self.algo.name().into(),
         ];
         v.extend(self.data.argv());
+        if self.obs == ObsKind::State {
+            v.extend(["--obs".into(), "state".into()]);
+        }
         v.extend(["--encoder".into(), self.encoder.to_string()]);
         if let Some(Cotrain::Bpr) = self.cotrain {
             v.extend(["--cotrain".into(), "bpr".into()]);

@@ -13,6 +13,7 @@ pub mod names;
 pub mod npz_episode;
 pub mod shard;
 pub mod state;
+pub mod state_writer;
 pub mod tensors;
 pub mod writer;
 

@@ -11,7 +11,6 @@ pub mod server;
 pub use distraction::{Distraction, DistractionKind, DistractionLevel, DistractionMode};
 pub use server::{EnvServer, EnvSpec, Observation, StepResult};
 
-/// dm_control `(domain, task)` of a task name such as `cheetah_run` or `ball_in_cup_catch`.
 /// The Gymnasium MuJoCo environments the env server hosts (the BPR paper's D4RL half).
 pub const GYMNASIUM_ENVS: [&str; 3] = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"];
 
@@ -21,6 +20,26 @@ pub fn is_gymnasium(task: &str) -> bool {
     GYMNASIUM_ENVS.contains(&task)
 }
 
+/// The Gymnasium environment of a D4RL-style name (`halfcheetah`, `halfcheetah-medium-v2`,
+/// `mujoco/hopper/expert-v0`), or None.
+pub fn gymnasium_env_for(name: &str) -> Option<&'static str> {
+    let lower = name.to_ascii_lowercase().replace(['-', '_', '/'], "");
+    GYMNASIUM_ENVS
+        .iter()
+        .find(|id| lower.contains(&d4rl_env_name(id)))
+        .copied()
+}
+
+/// D4RL's name of a Gymnasium environment: `HalfCheetah-v5` → `halfcheetah`.
+pub fn d4rl_env_name(gym_id: &str) -> String {
+    gym_id
+        .split('-')
+        .next()
+        .unwrap_or(gym_id)
+        .to_ascii_lowercase()
+}
+
+/// dm_control `(domain, task)` of a task name such as `cheetah_run` or `ball_in_cup_catch`.
 pub fn split_task(name: &str) -> anyhow::Result<(String, String)> {
     for domain in ["ball_in_cup", "point_mass", "manipulator"] {
         if let Some(task) = name.strip_prefix(domain).and_then(|r| r.strip_prefix('_')) {

@@ -9,5 +9,6 @@ pub mod heads;
 pub mod init;
 pub mod linear;
 pub mod params;
+pub mod state_encoder;
 
 pub use encoder::{BprModel, Encoder, EncoderConfig, Layout, Predictor};

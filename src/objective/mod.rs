@@ -5,6 +5,7 @@
 //! TD3+BC's losses, `td3bc.rs`, which DrQ+BC's agent uses too).
 
 pub mod bpr;
+pub mod bpr_state;
 pub mod contrastive;
 pub mod curl;
 pub mod effective_dim;

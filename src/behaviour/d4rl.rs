@@ -1,0 +1,343 @@
+//! D4RL's recipe for state datasets, on a vbpr SAC run in a Gymnasium MuJoCo environment
+//! (`vbpr behaviour d4rl`; no D4RL download is possible here and its v2 envs need mujoco-py).
+//!
+//! D4RL (Fu et al. 2020, §5 and its `scripts/generation`): SAC trained online; **expert** = the
+//! final policy's rollouts; **medium** = the rollouts of a policy stopped early at about one third
+//! of expert's return; **medium-expert** = medium then expert, concatenated; **medium-replay** =
+//! the replay buffer up to the medium policy. Here: expert = the run's final policy, medium = the
+//! evaluated checkpoint whose return is nearest a third of the final one (ties: the earlier),
+//! medium-replay = the first `step(medium)` transitions of the run's replay buffer (which holds
+//! every transition in order). Rollouts act with the policy's mean action plus Gaussian noise
+//! (`noise`, clipped to [−1, 1]) — D4RL sampled from SAC's own Gaussian; a policy file keeps only
+//! the mean. Each dataset is a D4RL HDF5 file named as D4RL names them, with `-v5` for the
+//! Gymnasium env it came from (`halfcheetah_medium_expert-v5.hdf5`), and a card beside it.
+
+use super::mlp::MlpPolicyFile;
+use super::{checkpoint_file, state_only, ReturnsLine};
+use crate::data::state_writer::{write_d4rl_hdf5, D4rlRows};
+use crate::env::rollout::run_jobs;
+use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// The datasets of the recipe, in the order they are written.
+pub const LEVELS: [&str; 4] = ["expert", "medium", "medium-expert", "medium-replay"];
+
+#[derive(Clone, Debug)]
+pub struct D4rlArgs {
+    /// A finished `vbpr behaviour train --algo sac` run in a Gymnasium environment.
+    pub run: PathBuf,
+    pub out: PathBuf,
+    /// Episodes of each of expert and medium (1000 steps each in HalfCheetah).
+    pub episodes: usize,
+    pub noise: f64,
+    pub seed: u64,
+    pub workers: usize,
+    pub quiet: bool,
+}
+
+/// `<file>.card.json`: how a dataset was made.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StateDatasetCard {
+    pub name: String,
+    pub file: String,
+    pub env: String,
+    pub level: String,
+    pub generator_run: String,
+    /// The policies whose rollouts it holds (agent step and evaluation return at that step).
+    pub policies: Vec<PolicyUsed>,
+    pub transitions: usize,
+    pub episodes: usize,
+    pub return_mean: f64,
+    pub return_min: f64,
+    pub return_max: f64,
+    pub normalized_score_mean: Option<f64>,
+    pub action_noise: f64,
+    pub seed: u64,
+    pub recipe: String,
+    pub vbpr_version: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct PolicyUsed {
+    pub step: u64,
+    pub eval_return: f64,
+}
+
+/// The dataset name (`halfcheetah-medium-expert-v5`) of a level.
+pub fn dataset_name(gym_id: &str, level: &str) -> String {
+    format!("{}-{level}-v5", crate::env::d4rl_env_name(gym_id))
+}
+
+/// The medium checkpoint: the evaluated line whose return is nearest a third of `expert`'s.
+pub fn pick_medium(lines: &[ReturnsLine], expert_return: f64) -> Option<&ReturnsLine> {
+    let target = expert_return / 3.0;
+    lines
+        .iter()
+        .filter(|l| l.checkpoint.is_some() && l.eval_return.is_some_and(f64::is_finite))
+        .min_by(|a, b| {
+            let d = |l: &ReturnsLine| (l.eval_return.unwrap() - target).abs();
+            d(a).total_cmp(&d(b)).then(a.iteration.cmp(&b.iteration))
+        })
+}
+
+/// Roll `policy` out for `episodes` episodes (environment seeds `(seed, outer, e)`).
+fn rollouts(task: &str, policy: &MlpPolicyFile, args: &D4rlArgs, outer: u64) -> Result<D4rlRows> {
+    let jobs: Vec<u64> = (0..args.episodes as u64).collect();
+    let mut episodes: Vec<Option<D4rlRows>> = vec![None; jobs.len()];
+    let bar = (!args.quiet).then(|| crate::progress::bar(jobs.len() as u64, "episodes"));
+    run_jobs(
+        &jobs,
+        args.workers,
+        |&e| {
+            state_only(
+                task,
+                env_seed(EnvPurpose::StateDataset, args.seed, outer, e).expect("checked"),
+            )
+        },
+        |&e| format!("{task} dataset episode {e}"),
+        || (),
+        |_, server, &e| {
+            let mut rng = rng_for(args.seed, stream::POLICY, (outer << 32) | e);
+            let mut rows = D4rlRows::new(policy.state_dim, policy.action_dim);
+            let mut obs = server.reset()?;
+            // Gymnasium's time limit ends every episode (1000 steps); this bounds a broken one.
+            for _ in 0..100_000 {
+                let mut a = policy.act(&obs.state);
+                super::add_action_noise(&mut a, args.noise, &mut rng);
+                let step = server.step(&a)?;
+                let terminal = step.discount == 0.0;
+                rows.push(
+                    &obs.state,
+                    &a,
+                    step.reward,
+                    &step.obs.state,
+                    terminal,
+                    step.last,
+                );
+                obs = step.obs;
+                if step.last {
+                    return Ok(rows);
+                }
+            }
+            bail!("{task}: episode {e} did not end in 100,000 steps")
+        },
+        |i, rows| {
+            episodes[i] = Some(rows);
+            if let Some(b) = &bar {
+                b.inc(1);
+            }
+            Ok(())
+        },
+    )?;
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let mut all = D4rlRows::new(policy.state_dim, policy.action_dim);
+    for rows in episodes.into_iter().flatten() {
+        all.extend(&rows);
+    }
+    Ok(all)
+}
+
+/// The replay buffer's first `steps` transitions as D4RL rows: an episode ends where the next
+/// row does not start from this row's next state (or at a terminal).
+fn replay_rows(replay: &super::sac::StateReplay, steps: usize) -> D4rlRows {
+    let (s, a) = (replay.state_dim, replay.action_dim);
+    let n = steps.min(replay.reward.len());
+    let mut rows = D4rlRows::new(s, a);
+    for i in 0..n {
+        let next = &replay.next_state[i * s..][..s];
+        let terminal = replay.discount[i] == 0.0;
+        let cut = i + 1 == n || replay.state[(i + 1) * s..][..s] != *next;
+        rows.push(
+            &replay.state[i * s..][..s],
+            &replay.action[i * a..][..a],
+            replay.reward[i] as f64,
+            next,
+            terminal,
+            cut,
+        );
+    }
+    rows
+}
+
+/// Write the four datasets of the recipe from a SAC run; returns their cards.
+pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
+    let run = &args.run;
+    let config: serde_json::Value =
+        crate::config::load_json(&run.join(crate::checkpoint::CONFIG_FILE))?;
+    let task = config["task"]
+        .as_str()
+        .with_context(|| format!("{}: config.json names no task", run.display()))?
+        .to_string();
+    if !crate::env::is_gymnasium(&task) || config["algo"] != "sac" {
+        bail!(
+            "{}: not a SAC run in a Gymnasium environment (task {task}); D4RL's recipe needs one",
+            run.display()
+        );
+    }
+    let lines: Vec<ReturnsLine> = crate::metrics::read_jsonl(&run.join("returns.jsonl"))?
+        .into_iter()
+        .map(serde_json::from_value)
+        .collect::<std::result::Result<_, _>>()
+        .with_context(|| format!("{}: unreadable returns.jsonl", run.display()))?;
+    let load_policy = |path: &Path| -> Result<MlpPolicyFile> { crate::config::load_json(path) };
+    let expert = load_policy(&run.join(super::sac::POLICY_FILE))?;
+    let medium_line = pick_medium(&lines, expert.eval_return).with_context(|| {
+        format!(
+            "{}: no evaluated checkpoint to use as medium",
+            run.display()
+        )
+    })?;
+    let medium = load_policy(&checkpoint_file(
+        run,
+        medium_line.checkpoint.as_deref().unwrap(),
+    ))?;
+    if medium.step >= expert.step {
+        bail!(
+            "{}: the medium policy (step {}) is the final one: train longer",
+            run.display(),
+            medium.step
+        );
+    }
+    let replay =
+        super::sac::StateReplay::read(&crate::checkpoint::dir(run).join(super::sac::REPLAY_FILE))?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    env_seed(
+        EnvPurpose::StateDataset,
+        args.seed,
+        2,
+        args.episodes as u64 - 1,
+    )?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("{}: cannot create", args.out.display()))?;
+
+    let expert_rows = rollouts(&task, &expert, args, 1)?;
+    let medium_rows = rollouts(&task, &medium, args, 2)?;
+    let mut medium_expert = medium_rows.clone();
+    medium_expert.extend(&expert_rows);
+    let medium_replay = replay_rows(&replay, medium.step as usize);
+    let used = |p: &MlpPolicyFile| PolicyUsed {
+        step: p.step,
+        eval_return: p.eval_return,
+    };
+    let datasets = [
+        (
+            LEVELS[0],
+            &expert_rows,
+            vec![used(&expert)],
+            "the final policy's rollouts",
+        ),
+        (
+            LEVELS[1],
+            &medium_rows,
+            vec![used(&medium)],
+            "the rollouts of the checkpoint nearest a third of the final return",
+        ),
+        (
+            LEVELS[2],
+            &medium_expert,
+            vec![used(&medium), used(&expert)],
+            "medium then expert, concatenated",
+        ),
+        (
+            LEVELS[3],
+            &medium_replay,
+            vec![used(&medium)],
+            "the replay buffer up to the medium checkpoint",
+        ),
+    ];
+    let reference = crate::data::state::d4rl_reference(&task);
+    let mut cards = Vec::new();
+    for (level, rows, policies, recipe) in datasets {
+        let name = dataset_name(&task, level);
+        let file = crate::data::state::d4rl_file_name(&name);
+        let path = args.out.join(&file);
+        write_d4rl_hdf5(&path, rows)?;
+        let returns = rows.episode_returns();
+        let mean = returns.iter().sum::<f64>() / returns.len().max(1) as f64;
+        let card = StateDatasetCard {
+            name: name.clone(),
+            file,
+            env: task.clone(),
+            level: level.to_string(),
+            generator_run: run.display().to_string(),
+            policies,
+            transitions: rows.len(),
+            episodes: returns.len(),
+            return_mean: mean,
+            return_min: returns.iter().cloned().fold(f64::INFINITY, f64::min),
+            return_max: returns.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+            normalized_score_mean: reference.map(|r| crate::data::state::normalized_score(mean, r)),
+            action_noise: if level == "medium-replay" {
+                f64::NAN
+            } else {
+                args.noise
+            },
+            seed: args.seed,
+            recipe: recipe.to_string(),
+            vbpr_version: crate::version().to_string(),
+        };
+        crate::config::write_json(&path.with_extension("card.json"), &card)?;
+        cards.push(card);
+    }
+    Ok(cards)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn line(iteration: u64, ret: f64) -> ReturnsLine {
+        ReturnsLine {
+            iteration,
+            eval_return: Some(ret),
+            train_return_mean: 0.0,
+            train_return_max: 0.0,
+            agent_steps: iteration,
+            wall_s: 0.0,
+            checkpoint: Some(format!("step-{iteration:07}")),
+        }
+    }
+
+    #[test]
+    fn medium_is_the_checkpoint_nearest_a_third_of_expert() {
+        let lines = vec![
+            line(10, 100.0),
+            line(20, 1900.0),
+            line(30, 2100.0),
+            line(40, 6000.0),
+        ];
+        // A third of 6000 is 2000: 1900 and 2100 are as near; the earlier wins.
+        assert_eq!(pick_medium(&lines, 6000.0).unwrap().iteration, 20);
+        assert_eq!(pick_medium(&lines, 300.0).unwrap().iteration, 10);
+        assert!(pick_medium(&[], 10.0).is_none());
+    }
+
+    #[test]
+    fn replay_rows_cut_episodes_where_the_next_row_starts_elsewhere() {
+        let replay = super::super::sac::StateReplay {
+            state_dim: 1,
+            action_dim: 1,
+            // Episode 1: 0 → 1 → 2 (time limit); episode 2: 10 → 11 (terminal) ; 20 → 21.
+            state: vec![0.0, 1.0, 10.0, 20.0],
+            next_state: vec![1.0, 2.0, 11.0, 21.0],
+            action: vec![0.1; 4],
+            reward: vec![1.0, 2.0, 3.0, 4.0],
+            discount: vec![1.0, 1.0, 0.0, 1.0],
+        };
+        let rows = replay_rows(&replay, 4);
+        assert_eq!(rows.terminals, vec![0, 0, 1, 0]);
+        assert_eq!(rows.timeouts, vec![0, 1, 0, 1]);
+        assert_eq!(rows.episode_returns(), vec![3.0, 3.0, 4.0]);
+        assert_eq!(replay_rows(&replay, 2).timeouts, vec![0, 1]);
+        assert_eq!(
+            dataset_name("HalfCheetah-v5", "medium-expert"),
+            "halfcheetah-medium-expert-v5"
+        );
+    }
+}

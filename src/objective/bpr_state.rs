@@ -1,0 +1,94 @@
+//! BPR on state, the BPR paper's D4RL half, as the authors' `TD3_BC_pretrain.py` trains it:
+//! the state encoder (`model::state_encoder`) and a predictor Linear(256, 256)–ReLU–
+//! Linear(256, 256)–ReLU–Linear(256, |A|)–tanh, both stepped by one Adam (lr 3e-4, PyTorch's
+//! defaults; the authors' launch script passes `--opt_predictor True`, which optimises both),
+//! on loss = MSE(normalize(predictor(encoder(s))), normalize(a)) — PyTorch's `F.mse_loss`, the
+//! mean over the batch *and* the action's components, so 1/|A| of the pixel `bpr_loss`.
+
+use super::bpr::bpr_loss;
+use crate::model::heads::Mlp;
+use crate::model::init::fan_in_uniform_linear;
+use crate::model::state_encoder::StateEncoder;
+use crate::optim::{adam, step_in_place};
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::tanh;
+use burn::tensor::{Device, Tensor};
+use rand::Rng;
+
+/// Encoder and predictor: one module, so one optimizer steps both.
+#[derive(Module, Debug)]
+pub struct BprStateNets {
+    pub encoder: StateEncoder,
+    pub predictor: Mlp,
+}
+
+impl BprStateNets {
+    /// The encoder first, then the predictor, from one generator (PyTorch's order of
+    /// construction in the authors' code).
+    pub fn new(
+        obs_dim: usize,
+        action_dim: usize,
+        hidden: usize,
+        feature_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, rng, device);
+        let predictor = Mlp::from_dims(&[feature_dim, hidden, hidden, action_dim], |i, o| {
+            fan_in_uniform_linear(i, o, rng, device)
+        });
+        BprStateNets { encoder, predictor }
+    }
+
+    /// Networks with no layers: a stand-in that shares no buffer with any real one (for
+    /// `optim::step_in_place`); never run.
+    pub fn empty() -> Self {
+        BprStateNets {
+            encoder: StateEncoder {
+                net: Mlp { layers: Vec::new() },
+            },
+            predictor: Mlp { layers: Vec::new() },
+        }
+    }
+
+    /// The authors' loss on a batch of normalised states and their actions.
+    pub fn loss(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
+        let action_dim = action.dims()[1] as f64;
+        let prediction = tanh(self.predictor.forward(self.encoder.forward(state)));
+        bpr_loss(prediction, action).div_scalar(action_dim)
+    }
+}
+
+/// BPR-on-state pretraining: the networks and their optimizer.
+pub struct BprState {
+    pub nets: BprStateNets,
+    pub optim: ModuleOptimizer,
+    pub lr: f64,
+}
+
+impl BprState {
+    pub fn new(nets: BprStateNets, lr: f64) -> Self {
+        BprState {
+            nets,
+            // PyTorch's Adam ε.
+            optim: adam(1e-8),
+            lr,
+        }
+    }
+
+    /// One update; returns the loss (detached).
+    pub fn update(&mut self, state: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
+        let loss = self.nets.loss(state, action);
+        let mut grads = loss.backward();
+        let g = GradientsParams::from_module(&mut grads, &self.nets);
+        step_in_place(
+            &mut self.optim,
+            self.lr,
+            &mut self.nets,
+            BprStateNets::empty(),
+            g,
+        );
+        loss.detach()
+    }
+}

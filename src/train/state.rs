@@ -1,0 +1,602 @@
+//! The BPR paper's D4RL half: `vbpr pretrain --obs state` (BPR on state) and `vbpr train --obs
+//! state --algo td3bc` (on raw normalised state or a frozen BPR encoder's features), evaluated
+//! in Gymnasium MuJoCo with D4RL normalised scores.
+//!
+//! As the authors' `main.py` does: states normalised by the dataset's mean and std (+ 1e-3);
+//! every `eval_every` updates, 10 episodes of the deterministic policy in the environment, the
+//! same environment seeds at every evaluation; the frozen encoder's features of every dataset
+//! state computed once, before the first update (the authors recompute them on every batch).
+//! Every draw comes from `(seed, stream, update)`, and a checkpoint is written at each log or
+//! evaluation point, so a resumed run equals an uninterrupted one.
+
+use crate::agent::td3bc_state::{StateBatch, Td3bc, Td3bcSettings};
+use crate::behaviour::mlp::{dense_layer, MlpPolicyFile};
+use crate::checkpoint;
+use crate::data::state::{load_state_dataset, normalized_score, StateDataset};
+use crate::data::tensors::matrix;
+use crate::device::{select_device, DeviceChoice};
+use crate::metrics::JsonlWriter;
+use crate::model::heads::normal_noise;
+use crate::model::state_encoder::{
+    load_state_encoder, normalize_states, save_state_encoder, StateEncoderCard,
+};
+use crate::objective::bpr_state::{BprState, BprStateNets};
+use crate::rng::{rng_for, stream};
+use anyhow::{bail, Context, Result};
+use burn::tensor::Device;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// `vbpr pretrain --obs state` settings (defaults: `configs/pretrain-state.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StatePretrainConfig {
+    pub steps: u64,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub hidden_dim: usize,
+    pub feature_dim: usize,
+    /// Mean loss logged, and a checkpoint written, every this many updates.
+    pub log_every: u64,
+    pub seed: u64,
+    /// Where each default comes from.
+    pub sources: BTreeMap<String, String>,
+}
+
+/// `vbpr train --obs state --algo td3bc` settings (defaults: `configs/td3bc-state.json`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateAgentConfig {
+    pub steps: u64,
+    pub batch_size: usize,
+    pub eval_every: u64,
+    pub eval_episodes: usize,
+    /// Normalise states by the dataset's mean and std (TD3+BC's default; a BPR encoder always
+    /// normalises as it was pretrained).
+    pub normalize_states: bool,
+    /// Mean losses logged every this many updates.
+    pub log_every: u64,
+    pub seed: u64,
+    pub td3bc: Td3bcSettings,
+    pub sources: BTreeMap<String, String>,
+}
+
+impl StatePretrainConfig {
+    pub fn load(file: Option<&Path>) -> Result<Self> {
+        crate::config::load("pretrain-state", file)
+    }
+}
+
+impl StateAgentConfig {
+    pub fn load(file: Option<&Path>) -> Result<Self> {
+        crate::config::load("td3bc-state", file)
+    }
+}
+
+/// What a state agent's networks read.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum StateEncoderChoice {
+    /// The (normalised) state itself.
+    Raw,
+    /// A `vbpr pretrain --obs state` run, frozen.
+    Run(PathBuf),
+}
+
+impl StateEncoderChoice {
+    /// `--encoder` as `vbpr train` parses it: `raw` (or `scratch`) or a pretraining run.
+    pub fn from_choice(c: &super::EncoderChoice) -> Result<Self> {
+        Ok(match c {
+            super::EncoderChoice::Scratch => Self::Raw,
+            super::EncoderChoice::Pretrained(p) if p.as_os_str() == "raw" => Self::Raw,
+            super::EncoderChoice::Pretrained(p) => Self::Run(p.clone()),
+            super::EncoderChoice::Random => {
+                bail!("--encoder random is for pixels; on state use raw or a pretraining run")
+            }
+        })
+    }
+}
+
+impl std::fmt::Display for StateEncoderChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Raw => f.write_str("raw"),
+            Self::Run(p) => write!(f, "{}", p.display()),
+        }
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct StateRunArgs {
+    pub dataset: String,
+    pub data_dir: Option<PathBuf>,
+    pub device: DeviceChoice,
+    pub out: PathBuf,
+    pub resume: bool,
+    pub force: bool,
+    pub quiet: bool,
+    /// Parallel evaluation episodes (agents only).
+    pub workers: usize,
+}
+
+/// A run folder name from a dataset name (`runs/state/<dataset>/<run>`).
+pub fn default_out(dataset: &str, run: &str) -> PathBuf {
+    let name = super::pretrain::default_out(dataset, 0);
+    let dataset = name
+        .parent()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| dataset.to_string());
+    PathBuf::from("runs").join("state").join(dataset).join(run)
+}
+
+/// Row indices of a batch of update `update`.
+fn batch_rows(n: usize, size: usize, rng: &mut impl Rng) -> Vec<usize> {
+    (0..size).map(|_| rng.random_range(0..n)).collect()
+}
+
+/// Gather `rows` of a row-major table of width `d`.
+fn gather(table: &[f32], d: usize, rows: &[usize]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(rows.len() * d);
+    for &r in rows {
+        out.extend_from_slice(&table[r * d..][..d]);
+    }
+    out
+}
+
+fn load_dataset(args: &StateRunArgs) -> Result<StateDataset> {
+    let ds = load_state_dataset(&args.dataset, args.data_dir.as_deref())?;
+    if ds.is_empty() {
+        bail!("{}: the dataset has no transitions", ds.path.display());
+    }
+    Ok(ds)
+}
+
+/// Counters a run checkpoints.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+struct RunState {
+    update: u64,
+    wall_s: f64,
+}
+
+/// One run folder: lock, config, logs, checkpoint, progress.
+struct RunFolder {
+    out: PathBuf,
+    resume_from: Option<PathBuf>,
+    state: RunState,
+    bar: Option<indicatif::ProgressBar>,
+    started: Instant,
+    _dir: checkpoint::RunDir,
+}
+
+impl RunFolder {
+    fn open(args: &StateRunArgs, log: &str, total: u64) -> Result<Self> {
+        let dir = checkpoint::prepare_run_dir(&args.out, args.resume, log)?;
+        let resume_from = dir.resume_from.clone();
+        let state = match &resume_from {
+            Some(c) => crate::config::load_json(&c.join(checkpoint::STATE_FILE))?,
+            None => RunState::default(),
+        };
+        let bar = (!args.quiet).then(|| crate::progress::bar(total, "updates"));
+        if let Some(b) = &bar {
+            b.set_position(state.update);
+        }
+        Ok(RunFolder {
+            out: args.out.clone(),
+            resume_from,
+            state,
+            bar,
+            started: Instant::now(),
+            _dir: dir,
+        })
+    }
+
+    fn config(&self, config: &serde_json::Value, force: bool) -> Result<()> {
+        checkpoint::write_run_config(
+            &self.out,
+            self.resume_from.as_deref(),
+            self.state.update,
+            config,
+            force,
+        )
+    }
+
+    fn wall_s(&self, wall0: f64) -> f64 {
+        wall0 + self.started.elapsed().as_secs_f64()
+    }
+
+    fn checkpoint(&self, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+        checkpoint::save(&self.out, |tmp| {
+            fill(tmp)?;
+            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
+        })
+    }
+}
+
+/// What `vbpr pretrain --obs state` reports.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StatePretrainSummary {
+    pub steps: u64,
+    pub first_loss: Option<f64>,
+    pub final_loss: Option<f64>,
+    pub updates_per_s: f64,
+    pub device: String,
+    pub out_dir: PathBuf,
+}
+
+/// One line of a state pretraining's `metrics.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StatePretrainLine {
+    pub step: u64,
+    pub loss: f64,
+    pub wall_s: f64,
+}
+
+/// Pretrain the state encoder with BPR.
+pub fn pretrain_state(
+    args: &StateRunArgs,
+    cfg: &StatePretrainConfig,
+) -> Result<StatePretrainSummary> {
+    if cfg.batch_size == 0 || cfg.log_every == 0 {
+        bail!("state pretraining needs batch_size and log_every >= 1");
+    }
+    let mut folder = RunFolder::open(args, "metrics.jsonl", cfg.steps)?;
+    let ds = load_dataset(args)?;
+    let compute = select_device(args.device)?;
+    let device: Device = compute.device.clone().autodiff();
+    device.seed(cfg.seed);
+    let (mean, std) = ds.normalizer();
+    let mut states = ds.observations.clone();
+    normalize_states(&mut states, &mean, &std);
+    let (d, a) = (ds.obs_dim, ds.action_dim);
+    let nets = BprStateNets::new(
+        d,
+        a,
+        cfg.hidden_dim,
+        cfg.feature_dim,
+        &mut rng_for(cfg.seed, stream::INIT, 0),
+        &device,
+    );
+    let mut bpr = BprState::new(nets, cfg.lr);
+    if let Some(dir) = &folder.resume_from {
+        bpr.nets = checkpoint::load_module(bpr.nets, dir, "bpr_state")?;
+        bpr.optim = checkpoint::load_optim(bpr.optim, dir, "bpr_state")?;
+    }
+    folder.config(
+        &serde_json::json!({ "obs": "state", "objective": "bpr", "dataset": args.dataset,
+            "dataset_path": ds.path, "pretrain": cfg, "device": compute.description,
+            "vbpr_version": crate::version() }),
+        args.force,
+    )?;
+    let mut log = JsonlWriter::open(
+        &args.out.join("metrics.jsonl"),
+        folder
+            .resume_from
+            .as_ref()
+            .map(|_| ("step", folder.state.update)),
+    )?;
+    let wall0 = folder.state.wall_s;
+    let start = folder.state.update;
+    let t0 = Instant::now();
+    let (mut sum, mut count) = (0.0, 0u64);
+    let mut first_loss = None;
+    let mut final_loss = None;
+    while folder.state.update < cfg.steps {
+        let u = folder.state.update;
+        let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, u);
+        let rows = batch_rows(ds.len(), cfg.batch_size, &mut rng);
+        let b = cfg.batch_size;
+        let state = matrix(&gather(&states, d, &rows), b, d, &device);
+        let action = matrix(&gather(&ds.actions, a, &rows), b, a, &device);
+        let loss = bpr.update(state, action).into_scalar::<f32>() as f64;
+        if !loss.is_finite() {
+            bail!("BPR on state: the loss is not finite at update {u}");
+        }
+        first_loss.get_or_insert(loss);
+        sum += loss;
+        count += 1;
+        folder.state.update += 1;
+        if folder.state.update.is_multiple_of(cfg.log_every) || folder.state.update == cfg.steps {
+            folder.state.wall_s = folder.wall_s(wall0);
+            let line = StatePretrainLine {
+                step: folder.state.update,
+                loss: sum / count as f64,
+                wall_s: folder.state.wall_s,
+            };
+            final_loss = Some(line.loss);
+            log.write(&line)?;
+            (sum, count) = (0.0, 0);
+            folder.checkpoint(|tmp| {
+                checkpoint::save_module(&bpr.nets, tmp, "bpr_state")?;
+                checkpoint::save_optim(&bpr.optim, tmp, "bpr_state")
+            })?;
+        }
+        if let Some(bar) = &folder.bar {
+            bar.set_position(folder.state.update);
+        }
+    }
+    let card = StateEncoderCard {
+        obs_dim: d,
+        hidden_dim: cfg.hidden_dim,
+        feature_dim: cfg.feature_dim,
+        objective: "bpr".into(),
+        dataset: args.dataset.clone(),
+        steps: cfg.steps,
+        seed: cfg.seed,
+        state_mean: mean,
+        state_std: std,
+        vbpr_version: crate::version().to_string(),
+    };
+    save_state_encoder(&bpr.nets.encoder, &card, &args.out)?;
+    if let Some(bar) = &folder.bar {
+        bar.finish();
+    }
+    let done = folder.state.update - start;
+    Ok(StatePretrainSummary {
+        steps: cfg.steps,
+        first_loss,
+        final_loss,
+        updates_per_s: done as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+        device: compute.description,
+        out_dir: args.out.clone(),
+    })
+}
+
+/// One line of a state agent's `eval.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct StateEvalLine {
+    pub step: u64,
+    pub env: String,
+    pub returns: Vec<f64>,
+    pub return_mean: f64,
+    /// D4RL's normalised score of each episode's return, and their mean.
+    pub normalized_scores: Vec<f64>,
+    pub normalized_score: f64,
+    pub wall_s: f64,
+}
+
+/// One line of a state agent's `metrics.jsonl`: means over the updates since the last line.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StateAgentLine {
+    pub step: u64,
+    pub critic_loss: f64,
+    pub actor_loss: Option<f64>,
+    pub wall_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StateTrainSummary {
+    pub updates: u64,
+    pub updates_per_s: f64,
+    pub last_eval: Option<StateEvalLine>,
+    pub device: String,
+    pub out_dir: PathBuf,
+}
+
+/// The policy a state agent evaluates with: normaliser, then the encoder's and the actor's
+/// layers (ReLU between every two, tanh on the output).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StatePolicyFile {
+    pub state_mean: Vec<f32>,
+    pub state_std: Vec<f32>,
+    pub mlp: MlpPolicyFile,
+}
+
+impl StatePolicyFile {
+    pub fn act(&self, state: &[f32]) -> Vec<f32> {
+        let mut x = state.to_vec();
+        normalize_states(&mut x, &self.state_mean, &self.state_std);
+        self.mlp.act(&x)
+    }
+}
+
+/// Train TD3+BC on a state dataset, raw or on a frozen state encoder.
+pub fn train_state(
+    args: &StateRunArgs,
+    cfg: &StateAgentConfig,
+    encoder: &StateEncoderChoice,
+) -> Result<StateTrainSummary> {
+    if cfg.batch_size == 0 || cfg.log_every == 0 || cfg.eval_every == 0 {
+        bail!("state training needs batch_size, log_every and eval_every >= 1");
+    }
+    if !cfg.eval_every.is_multiple_of(cfg.log_every) {
+        // Checkpoints are taken at evaluations: a log interval must not straddle one.
+        bail!("state training needs eval_every a multiple of log_every");
+    }
+    let mut folder = RunFolder::open(args, "eval.jsonl", cfg.steps)?;
+    let ds = load_dataset(args)?;
+    let env = crate::env::gymnasium_env_for(&ds.env)
+        .or_else(|| crate::env::gymnasium_env_for(&args.dataset))
+        .with_context(|| {
+            format!(
+                "{}: no Gymnasium environment for '{}' (one of {})",
+                ds.path.display(),
+                ds.env,
+                crate::env::GYMNASIUM_ENVS.join(", ")
+            )
+        })?;
+    let reference = ds
+        .reference
+        .or_else(|| crate::data::state::d4rl_reference(env))
+        .expect("every Gymnasium env vbpr hosts has D4RL reference returns");
+    let compute = select_device(args.device)?;
+    let device: Device = compute.device.clone().autodiff();
+    device.seed(cfg.seed);
+    let (d, a) = (ds.obs_dim, ds.action_dim);
+
+    // Inputs: normalised states, or the frozen encoder's features of them (computed once).
+    let (mut states, mut next_states) = (ds.observations.clone(), ds.next_observations.clone());
+    let (mean, std, encoder_layers, input_dim, encoder_card) = match encoder {
+        StateEncoderChoice::Raw => {
+            let (mean, std) = if cfg.normalize_states {
+                ds.normalizer()
+            } else {
+                (vec![0.0; d], vec![1.0; d])
+            };
+            (mean, std, Vec::new(), d, None)
+        }
+        StateEncoderChoice::Run(run) => {
+            let (enc, card) = load_state_encoder(run, &device)?;
+            if card.obs_dim != d {
+                bail!(
+                    "{}: encoder takes {}-d states, {} has {d}",
+                    run.display(),
+                    card.obs_dim,
+                    ds.path.display()
+                );
+            }
+            let layers = enc.net.layers.iter().map(dense_layer).collect();
+            normalize_states(&mut states, &card.state_mean, &card.state_std);
+            normalize_states(&mut next_states, &card.state_mean, &card.state_std);
+            states = enc.features(&states, ds.len(), &device);
+            next_states = enc.features(&next_states, ds.len(), &device);
+            (
+                card.state_mean.clone(),
+                card.state_std.clone(),
+                layers,
+                card.feature_dim,
+                Some(card),
+            )
+        }
+    };
+    if encoder_card.is_none() {
+        normalize_states(&mut states, &mean, &std);
+        normalize_states(&mut next_states, &mean, &std);
+    }
+
+    let mut agent = Td3bc::new(
+        input_dim,
+        a,
+        cfg.td3bc,
+        &mut rng_for(cfg.seed, stream::INIT, 0),
+        &device,
+    );
+    if let Some(dir) = &folder.resume_from {
+        agent = agent.load(dir)?;
+        agent.updates = folder.state.update;
+    }
+    folder.config(
+        &serde_json::json!({ "obs": "state", "algo": "td3bc", "dataset": args.dataset,
+            "dataset_path": ds.path, "env": env, "encoder": encoder.to_string(),
+            "encoder_card": encoder_card, "agent": cfg, "device": compute.description,
+            "vbpr_version": crate::version() }),
+        args.force,
+    )?;
+    let keep = folder
+        .resume_from
+        .as_ref()
+        .map(|_| ("step", folder.state.update));
+    let mut eval_log = JsonlWriter::open(&args.out.join("eval.jsonl"), keep)?;
+    let mut metrics = JsonlWriter::open(&args.out.join("metrics.jsonl"), keep)?;
+    let wall0 = folder.state.wall_s;
+    let start = folder.state.update;
+    let t0 = Instant::now();
+    let (mut critic_sum, mut actor_sum, mut count, mut actor_count) = (0.0, 0.0, 0u64, 0u64);
+    let mut last_eval = None;
+    let b = cfg.batch_size;
+    let id = input_dim;
+    let column = |v: &[f32], rows: &[usize]| -> Vec<f32> { rows.iter().map(|&r| v[r]).collect() };
+    let not_done: Vec<f32> = ds.dones.iter().map(|x| 1.0 - x).collect();
+    while folder.state.update < cfg.steps {
+        let u = folder.state.update;
+        let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, u);
+        let rows = batch_rows(ds.len(), b, &mut rng);
+        let batch = StateBatch {
+            state: matrix(&gather(&states, id, &rows), b, id, &device),
+            action: matrix(&gather(&ds.actions, a, &rows), b, a, &device),
+            reward: matrix(&column(&ds.rewards, &rows), b, 1, &device),
+            next_state: matrix(&gather(&next_states, id, &rows), b, id, &device),
+            not_done: matrix(&column(&not_done, &rows), b, 1, &device),
+        };
+        let noise = normal_noise(&mut rng, b, a, &device);
+        let stats = agent.update(&batch, noise);
+        let critic_loss = stats.critic_loss.into_scalar::<f32>() as f64;
+        if !critic_loss.is_finite() {
+            bail!("TD3+BC on state: the critic loss is not finite at update {u}");
+        }
+        critic_sum += critic_loss;
+        count += 1;
+        if let Some(l) = stats.actor_loss {
+            actor_sum += l.into_scalar::<f32>() as f64;
+            actor_count += 1;
+        }
+        folder.state.update += 1;
+        let step = folder.state.update;
+        if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
+            metrics.write(&StateAgentLine {
+                step,
+                critic_loss: critic_sum / count as f64,
+                actor_loss: (actor_count > 0).then(|| actor_sum / actor_count as f64),
+                wall_s: folder.wall_s(wall0),
+            })?;
+            (critic_sum, actor_sum, count, actor_count) = (0.0, 0.0, 0, 0);
+        }
+        if step.is_multiple_of(cfg.eval_every) || step == cfg.steps {
+            let mut layers = encoder_layers.clone();
+            layers.extend(agent.actor.policy.layers.iter().map(dense_layer));
+            let policy = StatePolicyFile {
+                state_mean: mean.clone(),
+                state_std: std.clone(),
+                mlp: MlpPolicyFile {
+                    task: env.to_string(),
+                    step,
+                    eval_return: f64::NAN,
+                    action_dim: a,
+                    state_dim: d,
+                    layers,
+                },
+            };
+            let seeds: Vec<u64> = (0..cfg.eval_episodes as u64)
+                .map(|e| crate::rng::env_seed(crate::rng::EnvPurpose::Episode, cfg.seed, 0, e))
+                .collect::<Result<_>>()?;
+            let returns =
+                crate::behaviour::evaluate(env, &seeds, args.workers, 100_000, |s| policy.act(s))?;
+            let scores: Vec<f64> = returns
+                .iter()
+                .map(|&r| normalized_score(r, reference))
+                .collect();
+            folder.state.wall_s = folder.wall_s(wall0);
+            let line = StateEvalLine {
+                step,
+                env: env.to_string(),
+                return_mean: returns.iter().sum::<f64>() / returns.len().max(1) as f64,
+                normalized_score: scores.iter().sum::<f64>() / scores.len().max(1) as f64,
+                returns,
+                normalized_scores: scores,
+                wall_s: folder.state.wall_s,
+            };
+            if let Some(bar) = &folder.bar {
+                bar.set_message(format!("score {:.1}", line.normalized_score));
+            }
+            // The log first: a resume from an older checkpoint drops lines past it.
+            eval_log.write(&line)?;
+            crate::config::write_json(
+                &args.out.join("state_policy.json"),
+                &StatePolicyFile {
+                    mlp: MlpPolicyFile {
+                        eval_return: line.return_mean,
+                        ..policy.mlp
+                    },
+                    ..policy
+                },
+            )?;
+            folder.checkpoint(|tmp| agent.save(tmp))?;
+            last_eval = Some(line);
+        }
+        if let Some(bar) = &folder.bar {
+            bar.set_position(folder.state.update);
+        }
+    }
+    if let Some(bar) = &folder.bar {
+        bar.finish();
+    }
+    Ok(StateTrainSummary {
+        updates: folder.state.update,
+        updates_per_s: (folder.state.update - start) as f64 / t0.elapsed().as_secs_f64().max(1e-9),
+        last_eval,
+        device: compute.description,
+        out_dir: args.out.clone(),
+    })
+}

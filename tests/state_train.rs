@@ -1,0 +1,241 @@
+//! The D4RL half end to end through the binary: a D4RL file written by vbpr's writer reads back
+//! in h5py with D4RL's keys and dtypes and in vbpr's reader as `qlearning_dataset` would;
+//! `vbpr pretrain --obs state` and `vbpr train --obs state --algo td3bc` on raw state and on the
+//! pretrained encoder, evaluated in Gymnasium's HalfCheetah-v5 with D4RL normalised scores; and
+//! a run stopped and resumed gives the same losses and evaluations as one that was not.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+use vbpr::data::state::StateDataset;
+use vbpr::data::state_writer::{write_d4rl_hdf5, D4rlRows};
+
+/// Random HalfCheetah-shaped (17-d state, 6-d action) episodes: two of `len` steps cut by the
+/// time limit, one ended by a terminal at step 7.
+fn write_dataset(path: &Path, len: usize) -> D4rlRows {
+    use rand::Rng;
+    let mut rng = vbpr::rng::rng_for(9, vbpr::rng::stream::SYNTHETIC, 0);
+    let mut rows = D4rlRows::new(17, 6);
+    for (e, steps) in [len, 8, len].into_iter().enumerate() {
+        let mut s: Vec<f32> = (0..17).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for t in 0..steps {
+            let a: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let next: Vec<f32> = s
+                .iter()
+                .zip(a.iter().cycle())
+                .map(|(x, u)| 0.9 * x + 0.1 * u)
+                .collect();
+            let r = a.iter().map(|&u| u as f64).sum::<f64>();
+            let last = t + 1 == steps;
+            rows.push(&s, &a, r, &next, last && e == 1, last);
+            s = next;
+        }
+    }
+    write_d4rl_hdf5(path, &rows).unwrap();
+    rows
+}
+
+#[test]
+fn d4rl_files_written_by_vbpr_read_back_in_h5py_and_as_qlearning_dataset() {
+    let dir = temp_dir("state-writer");
+    let path = dir.join("halfcheetah_medium-v5.hdf5");
+    let rows = write_dataset(&path, 20);
+    let ds = StateDataset::load(&path).unwrap();
+    // Two timeout rows are dropped; the terminal row is kept with done = 1.
+    assert_eq!(ds.len(), rows.len() - 2);
+    assert_eq!(ds.dones.iter().filter(|&&d| d == 1.0).count(), 1);
+    assert_eq!(ds.episode_returns.len(), 3);
+    assert_eq!(ds.observations[..17], rows.observations[..17]);
+    assert_eq!(ds.next_observations[..17], rows.observations[17..34]);
+    let script = "import h5py, json, sys\n\
+        f = h5py.File(sys.argv[1], 'r')\n\
+        print(json.dumps({k: [list(f[k].shape), f[k].dtype.str] for k in f.keys()}))\n\
+        print(json.dumps([int(f['terminals'][:].sum()), int(f['timeouts'][:].sum()), float(f['observations'][0, 0])]))";
+    let out = std::process::Command::new(python())
+        .args(["-c", script])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    let mut lines = text.lines();
+    let keys: Value = serde_json::from_str(lines.next().unwrap()).unwrap();
+    let n = rows.len() as u64;
+    assert_eq!(keys["observations"], serde_json::json!([[n, 17], "<f4"]));
+    assert_eq!(
+        keys["next_observations"],
+        serde_json::json!([[n, 17], "<f4"])
+    );
+    assert_eq!(keys["actions"], serde_json::json!([[n, 6], "<f4"]));
+    assert_eq!(keys["rewards"], serde_json::json!([[n], "<f4"]));
+    assert_eq!(keys["terminals"][0], serde_json::json!([n]));
+    let counts: Value = serde_json::from_str(lines.next().unwrap()).unwrap();
+    assert_eq!(counts[0], 1);
+    assert_eq!(counts[1], 2);
+    assert!((counts[2].as_f64().unwrap() - rows.observations[0] as f64).abs() < 1e-7);
+}
+
+fn jsonl(path: &Path) -> Vec<Value> {
+    read_text(path)
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            v.as_object_mut().unwrap().remove("wall_s");
+            v
+        })
+        .collect()
+}
+
+fn run(args: &[&str]) {
+    let out = vbpr().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "vbpr {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
+    let dir = temp_dir("state-train");
+    let data = dir.join("data");
+    write_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    let data = data.to_str().unwrap().to_string();
+    let ds = [
+        "--dataset",
+        "halfcheetah-medium-v5",
+        "--data-dir",
+        &data,
+        "--quiet",
+        "--device",
+        "cpu",
+    ];
+    let bpr = dir.join("bpr");
+    let bpr_s = bpr.to_str().unwrap();
+    run(&[
+        &[
+            "pretrain",
+            "--obs",
+            "state",
+            "--steps",
+            "200",
+            "--batch-size",
+            "32",
+            "--out",
+            bpr_s,
+        ],
+        &ds[..],
+    ]
+    .concat());
+    let card: Value = serde_json::from_str(&read_text(&bpr.join("state_encoder.json"))).unwrap();
+    assert_eq!(card["obs_dim"], 17);
+    assert_eq!(card["objective"], "bpr");
+    let losses: Vec<f64> = jsonl(&bpr.join("metrics.jsonl"))
+        .iter()
+        .map(|l| l["loss"].as_f64().unwrap())
+        .collect();
+    assert_eq!(losses.len(), 1);
+    assert!(
+        losses[0].is_finite() && losses[0] < 0.34,
+        "BPR loss {losses:?} (2/|A| = 0.33 at chance)"
+    );
+
+    // Raw state: 400 updates straight, and 200 then resumed to 400.
+    let agent = |out: &Path, steps: &str, encoder: &str, resume: bool| {
+        let out = out.to_str().unwrap().to_string();
+        let mut a: Vec<&str> = vec![
+            "train",
+            "--obs",
+            "state",
+            "--algo",
+            "td3bc",
+            "--encoder",
+            encoder,
+            "--steps",
+            steps,
+            "--batch-size",
+            "32",
+            "--eval-every",
+            "200",
+            "--eval-episodes",
+            "2",
+            "--config",
+            "CONFIG",
+            "--out",
+            &out,
+        ];
+        let cfg = dir.join("log.json");
+        std::fs::write(&cfg, r#"{"log_every": 100}"#).unwrap();
+        let cfg = cfg.to_str().unwrap().to_string();
+        a.iter_mut().for_each(|x| {
+            if *x == "CONFIG" {
+                *x = &cfg
+            }
+        });
+        if resume {
+            a.push("--resume");
+        }
+        a.extend_from_slice(&ds);
+        run(&a);
+    };
+    let straight = dir.join("raw-straight");
+    agent(&straight, "400", "raw", false);
+    let resumed = dir.join("raw-resumed");
+    agent(&resumed, "200", "raw", false);
+    agent(&resumed, "400", "raw", true);
+    let (e1, e2) = (
+        jsonl(&straight.join("eval.jsonl")),
+        jsonl(&resumed.join("eval.jsonl")),
+    );
+    assert_eq!(e1.len(), 2);
+    assert_eq!(e1, e2, "evaluations after a resume");
+    assert_eq!(
+        jsonl(&straight.join("metrics.jsonl")),
+        jsonl(&resumed.join("metrics.jsonl"))
+    );
+    let line = &e1[1];
+    assert_eq!(line["env"], "HalfCheetah-v5");
+    let ret = line["returns"][0].as_f64().unwrap();
+    let score = line["normalized_scores"][0].as_f64().unwrap();
+    assert!((score - 100.0 * (ret + 280.178953) / (12135.0 + 280.178953)).abs() < 1e-9);
+
+    // On the frozen BPR encoder: runs, and records the encoder it read.
+    let on_bpr = dir.join("on-bpr");
+    agent(&on_bpr, "200", bpr_s, false);
+    assert_eq!(jsonl(&on_bpr.join("eval.jsonl")).len(), 1);
+    let cfg: Value = serde_json::from_str(&read_text(&on_bpr.join("config.json"))).unwrap();
+    assert_eq!(cfg["encoder_card"]["feature_dim"], 256);
+    let policy: Value =
+        serde_json::from_str(&read_text(&on_bpr.join("state_policy.json"))).unwrap();
+    assert_eq!(
+        policy["mlp"]["layers"].as_array().unwrap().len(),
+        6,
+        "encoder + actor layers"
+    );
+
+    // A pixel agent on state, and TD3+BC on pixels, are one-line errors.
+    let out = vbpr()
+        .args([
+            "train",
+            "--obs",
+            "state",
+            "--algo",
+            "drqbc",
+            "--dataset",
+            "x",
+        ])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("pixel agent"));
+    let out = vbpr()
+        .args(["train", "--algo", "td3bc", "--dataset", "x"])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&out.stderr).contains("add --obs state"));
+}
