@@ -52,7 +52,7 @@ import torch.nn.functional as F
 DEFAULT_BENCHES = (
     "bpr,drqbc_scratch,drqbc_frozen_shift,drqbc_frozen_shift_release,drqbc_cached,drqcql,bc,batch"
 )
-ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once", "td3bc_state"]
+ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once", "td3bc_state", "bpr_state"]
 
 FRAME_STACK = 3
 IMAGE = 84
@@ -623,8 +623,37 @@ def td3bc_state_setup(store, batcher, device, batch):
     return step
 
 
+def bpr_state_setup(store, batcher, device, batch):
+    """BPR on state as the BPR authors' TD3_BC_pretrain.py trains it for its first 100k
+    updates: encoder Linear(17, 256)-ReLU-Linear(256, 256)-ReLU-Linear(256, 256)-ReLU, predictor
+    Linear(256, 256)-ReLU-Linear(256, 256)-ReLU-Linear(256, 6)-tanh, one Adam (3e-4) on both,
+    loss F.mse_loss(F.normalize(pred), F.normalize(a)). Halfcheetah's shapes, batches drawn
+    uniformly from a synthetic table of 100k transitions on the device."""
+    sd, ad, n = 17, 6, 100_000
+    g = torch.Generator(device="cpu").manual_seed(0)
+    states = torch.rand(n, sd, generator=g).mul_(2).sub_(1).to(device)
+    actions = torch.rand(n, ad, generator=g).mul_(2).sub_(1).to(device)
+    encoder = nn.Sequential(nn.Linear(sd, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+                            nn.Linear(256, 256), nn.ReLU()).to(device)
+    predictor = nn.Sequential(nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+                              nn.Linear(256, ad), nn.Tanh()).to(device)
+    opt = torch.optim.Adam(list(encoder.parameters()) + list(predictor.parameters()), lr=3e-4)
+
+    def step():
+        idx = torch.randint(0, n, (batch,), device=device)
+        s, a = states[idx], actions[idx]
+        pred = F.normalize(predictor(encoder(s)), dim=1, p=2)
+        loss = F.mse_loss(pred, F.normalize(a, dim=1, p=2))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    return step
+
+
 SETUPS = {
     "td3bc_state": td3bc_state_setup,
+    "bpr_state": bpr_state_setup,
     "bpr": bpr_setup,
     "drqbc_scratch": drqbc_setup("scratch"),
     "drqbc_frozen_shift": drqbc_setup("frozen_shift"),

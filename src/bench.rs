@@ -49,6 +49,8 @@ pub enum Bench {
     PretrainSgi,
     /// TD3+BC on state (the D4RL half): 17-d states, 6-d actions, 2×256 MLPs.
     Td3bcState,
+    /// BPR on state (the D4RL half): the 3×256 state encoder and its predictor.
+    BprState,
 }
 
 impl Bench {
@@ -101,6 +103,7 @@ impl Bench {
             Bench::Bc => "bc",
             Bench::Batch => "batch",
             Bench::Td3bcState => "td3bc_state",
+            Bench::BprState => "bpr_state",
         }
     }
 }
@@ -197,8 +200,8 @@ pub fn measure(
     steps: u64,
     cpu_batches: bool,
 ) -> Result<BenchResult> {
-    if bench == Bench::Td3bcState {
-        return measure_td3bc_state(device, batch, warmup, steps);
+    if matches!(bench, Bench::Td3bcState | Bench::BprState) {
+        return measure_state(bench, device, batch, warmup, steps);
     }
     let compute = select_device(device)?;
     let dev = compute.device.clone().autodiff();
@@ -356,9 +359,10 @@ fn timed(
     })
 }
 
-/// TD3+BC on state at D4RL halfcheetah's shapes (17-d states, 6-d actions): batches drawn
+/// The D4RL half's updates at halfcheetah's shapes (17-d states, 6-d actions): batches drawn
 /// uniformly from a synthetic table of 100k transitions, as a state training loop draws them.
-fn measure_td3bc_state(
+fn measure_state(
+    bench: Bench,
     device: DeviceChoice,
     batch: usize,
     warmup: u64,
@@ -366,6 +370,7 @@ fn measure_td3bc_state(
 ) -> Result<BenchResult> {
     use crate::agent::td3bc_state::{StateBatch, Td3bc, Td3bcSettings};
     use crate::data::tensors::matrix;
+    use crate::objective::bpr_state::{BprState, BprStateNets};
     use rand::Rng;
     let compute = select_device(device)?;
     let dev = compute.device.clone().autodiff();
@@ -374,9 +379,7 @@ fn measure_td3bc_state(
     let row = 2 * sd + ad + 2;
     let mut rng = rng_for(0, stream::INIT, 1);
     let table: Vec<f32> = (0..n * row).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let mut agent = Td3bc::new(sd, ad, Td3bcSettings::default(), &mut rng, &dev);
-    reset_peak_rss();
-    let step = Box::new(move |u: u64| {
+    let draw = move |u: u64, dev: &burn::tensor::Device| {
         let mut rng = rng_for(0, stream::TRAIN_STEP, u);
         let (mut st, mut ac, mut rw, mut nx, mut nd) = (
             Vec::with_capacity(batch * sd),
@@ -394,24 +397,33 @@ fn measure_td3bc_state(
             nd.push(1.0);
         }
         let b = StateBatch {
-            state: matrix(&st, batch, sd, &dev),
-            action: matrix(&ac, batch, ad, &dev),
-            reward: matrix(&rw, batch, 1, &dev),
-            next_state: matrix(&nx, batch, sd, &dev),
-            not_done: matrix(&nd, batch, 1, &dev),
+            state: matrix(&st, batch, sd, dev),
+            action: matrix(&ac, batch, ad, dev),
+            reward: matrix(&rw, batch, 1, dev),
+            next_state: matrix(&nx, batch, sd, dev),
+            not_done: matrix(&nd, batch, 1, dev),
         };
-        let noise = crate::model::heads::normal_noise(&mut rng, batch, ad, &dev);
-        std::hint::black_box(agent.update(&b, noise).critic_loss);
-    });
-    timed(
-        Bench::Td3bcState,
-        &compute,
-        batch,
-        "cpu",
-        warmup,
-        steps,
-        step,
-    )
+        (b, rng)
+    };
+    reset_peak_rss();
+    let step: Box<dyn FnMut(u64)> = if bench == Bench::BprState {
+        let nets = BprStateNets::new(sd, ad, 256, 256, &mut rng, &dev);
+        let mut bpr = BprState::new(nets, 3e-4);
+        let dev = dev.clone();
+        Box::new(move |u: u64| {
+            let (b, _) = draw(u, &dev);
+            std::hint::black_box(bpr.update(b.state, b.action));
+        })
+    } else {
+        let mut agent = Td3bc::new(sd, ad, Td3bcSettings::default(), &mut rng, &dev);
+        let dev = dev.clone();
+        Box::new(move |u: u64| {
+            let (b, mut rng) = draw(u, &dev);
+            let noise = crate::model::heads::normal_noise(&mut rng, batch, ad, &dev);
+            std::hint::black_box(agent.update(&b, noise).critic_loss);
+        })
+    };
+    timed(bench, &compute, batch, "cpu", warmup, steps, step)
 }
 
 /// Rows/s and decoded MB/s of loading synthetic 84px HDF5 shards (each 2 episodes of 501 rows).

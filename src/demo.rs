@@ -452,6 +452,7 @@ fn figure(s: &DemoSummary, path: &Path) -> Result<()> {
             Curve::line("random policy", &flat(s.random.mean)),
             Curve::line(format!("data ({})", s.data_level), &flat(s.data.mean)),
         ],
+        vlines: Vec::new(),
     };
     let modes: Vec<String> = s.vbpr.keys().cloned().collect();
     let clean = |sc: &Score| {

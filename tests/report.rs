@@ -226,7 +226,7 @@ fn sweep_commands_parse_back_through_the_real_cli() {
             Command::Train(c) => {
                 assert_eq!(run.kind, RunKind::Train);
                 assert_eq!(c.run.seed, Some(run.seed));
-                assert_eq!(c.algo, vbpr::agent::Algo::Drqbc);
+                assert_eq!(c.algo, vbpr::cli::train::TrainAlgo::Drqbc);
                 let modes: Vec<String> = c.config().unwrap().eval_distractions;
                 assert_eq!(modes.len(), 3, "{modes:?}");
                 c.argv()

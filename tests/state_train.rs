@@ -219,6 +219,30 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "encoder + actor layers"
     );
 
+    // The Figure-1 report: the raw runs (two, seed 0) beside the one on the BPR encoder, whose
+    // curve starts after its 200 pretraining updates.
+    run(&["report", "--obs", "state", dir.to_str().unwrap()]);
+    let rows: Value = serde_json::from_str(&read_text(&dir.join("report.json"))).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    let bpr_row = rows.iter().find(|r| r["encoder"] == "bpr").unwrap();
+    assert_eq!(
+        (
+            bpr_row["seeds"].as_u64(),
+            bpr_row["pretrain_updates"].as_u64()
+        ),
+        (Some(1), Some(200))
+    );
+    let raw_row = rows.iter().find(|r| r["encoder"] == "raw").unwrap();
+    assert_eq!(raw_row["seeds"], 2);
+    assert_eq!(
+        raw_row["final_std"], 0.0,
+        "a resumed run ends where the straight one does"
+    );
+    assert!(dir
+        .join("figures/halfcheetah-medium-v5-td3bc.png")
+        .is_file());
+
     // A pixel agent on state, and TD3+BC on pixels, are one-line errors.
     let out = vbpr()
         .args([

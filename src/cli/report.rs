@@ -20,6 +20,10 @@ pub enum ReportFormat {
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct ReportCmd {
     pub sweep_dir: PathBuf,
+    /// `state`: the D4RL half's runs under SWEEP_DIR (any depth) — Figure 1 and the summary
+    /// table, as report.md, report.json and figures/.
+    #[arg(long, value_enum, default_value_t = super::data::ObsKind::Pixels)]
+    pub obs: super::data::ObsKind,
     /// Printed, and written as report.<format> in the sweep directory.
     #[arg(long, value_enum, default_value_t = ReportFormat::Md)]
     pub format: ReportFormat,
@@ -31,6 +35,10 @@ pub struct ReportCmd {
 
 impl ReportCmd {
     pub fn run(&self) -> Result<()> {
+        if self.obs == super::data::ObsKind::State {
+            print!("{}", crate::report::state::report(&self.sweep_dir)?);
+            return Ok(());
+        }
         let report = table::collect(&self.sweep_dir)?;
         let plots_dir = match (&self.plots, self.format) {
             (Some(d), _) => Some(d.clone()),

@@ -45,7 +45,7 @@ impl StateEncoder {
 
     /// Features of `rows` normalised states (row-major), in chunks, without a graph.
     pub fn features(&self, states: &[f32], rows: usize, device: &Device) -> Vec<f32> {
-        let d = if rows == 0 { 0 } else { states.len() / rows };
+        let d = states.len().checked_div(rows).unwrap_or(0);
         let encoder = self.clone().no_grad();
         let mut out = Vec::new();
         for start in (0..rows).step_by(4096) {

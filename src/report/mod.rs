@@ -3,6 +3,7 @@
 
 pub mod plot;
 pub mod run_plot;
+pub mod state;
 pub mod stats;
 pub mod sweep;
 pub mod table;

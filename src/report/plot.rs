@@ -145,6 +145,8 @@ fn category_labels(names: Vec<String>) -> impl Fn(&f64) -> String {
 pub struct Curve {
     pub label: String,
     pub points: Vec<(f64, f64, f64, f64)>,
+    /// Its colour; None: the palette's colour of its position.
+    pub color: Option<(u8, u8, u8)>,
 }
 
 impl Curve {
@@ -156,6 +158,7 @@ impl Curve {
                 .iter()
                 .map(|&(x, m, s)| (x, m, m - s, m + s))
                 .collect(),
+            color: None,
         }
     }
     /// A curve without a band.
@@ -163,6 +166,7 @@ impl Curve {
         Curve {
             label: label.into(),
             points: points.iter().map(|&(x, y)| (x, y, y, y)).collect(),
+            color: None,
         }
     }
 }
@@ -174,6 +178,8 @@ pub struct LineChart {
     pub x_label: String,
     pub y_label: String,
     pub curves: Vec<Curve>,
+    /// Dotted vertical lines at these x (e.g. where pretraining ends).
+    pub vlines: Vec<f64>,
 }
 
 pub const LINE_SIZE: (u32, u32) = (800, 500);
@@ -186,6 +192,10 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
         x1 = x1.max(x);
         y0 = y0.min(lo);
         y1 = y1.max(hi);
+    }
+    for &x in &chart.vlines {
+        x0 = x0.min(x);
+        x1 = x1.max(x);
     }
     // A run evaluated once has every point at one x: centre it on an axis around that x
     // (±10%, at least ±1) instead of an axis from x to x + 1 with the point on its edge.
@@ -216,8 +226,17 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
         .light_line_style(WHITE.mix(0.0))
         .draw()
         .map_err(draw_err)?;
+    for &x in &chart.vlines {
+        c.draw_series(DashedLineSeries::new(
+            [(x, y0), (x, y1)],
+            4,
+            4,
+            BLACK.mix(0.6).stroke_width(1),
+        ))
+        .map_err(draw_err)?;
+    }
     for (k, curve) in chart.curves.iter().enumerate() {
-        let col = color(k);
+        let col = curve.color.map_or(color(k), |(r, g, b)| RGBColor(r, g, b));
         if curve.points.iter().any(|p| p.2 != p.3) {
             let mut band: Vec<(f64, f64)> = curve.points.iter().map(|p| (p.0, p.3)).collect();
             band.extend(curve.points.iter().rev().map(|p| (p.0, p.2)));

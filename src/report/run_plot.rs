@@ -42,6 +42,7 @@ fn chart(title: String, x: &str, y: &str, curves: Vec<Curve>) -> LineChart {
         x_label: x.into(),
         y_label: y.into(),
         curves,
+        vlines: Vec::new(),
     }
 }
 

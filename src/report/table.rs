@@ -524,6 +524,7 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
                 x_label: "agent updates".into(),
                 y_label: "normalised score (return / 10)".into(),
                 curves,
+                vlines: Vec::new(),
             },
         )?;
         figures.push(Figure { title, path });

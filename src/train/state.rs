@@ -21,6 +21,7 @@ use crate::model::state_encoder::{
     load_state_encoder, normalize_states, save_state_encoder, StateEncoderCard,
 };
 use crate::objective::bpr_state::{BprState, BprStateNets};
+use crate::report::state::StateEvalLine;
 use crate::rng::{rng_for, stream};
 use anyhow::{bail, Context, Result};
 use burn::tensor::Device;
@@ -342,19 +343,6 @@ pub fn pretrain_state(
         device: compute.description,
         out_dir: args.out.clone(),
     })
-}
-
-/// One line of a state agent's `eval.jsonl`.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct StateEvalLine {
-    pub step: u64,
-    pub env: String,
-    pub returns: Vec<f64>,
-    pub return_mean: f64,
-    /// D4RL's normalised score of each episode's return, and their mean.
-    pub normalized_scores: Vec<f64>,
-    pub normalized_score: f64,
-    pub wall_s: f64,
 }
 
 /// One line of a state agent's `metrics.jsonl`: means over the updates since the last line.

@@ -1,0 +1,282 @@
+//! The D4RL half's report (`vbpr report --obs state DIR`): the BPR paper's Figure-1 layout — per
+//! dataset and backbone, D4RL normalised score against gradient updates, the baseline on raw
+//! state light, the backbone on the frozen BPR encoder dark and shifted by its pretraining
+//! updates, a dotted line where pretraining ends, mean ± std over seeds — and a Table-2-style
+//! summary: the final evaluation's normalised score, mean ± std over seeds and the IQM over
+//! seeds with its 95% bootstrap CI.
+
+use super::plot::{line_chart, Curve, LineChart};
+use super::stats::{bootstrap, mean_std, Estimate, Statistic};
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// One line of a state agent's `eval.jsonl`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct StateEvalLine {
+    pub step: u64,
+    pub env: String,
+    pub returns: Vec<f64>,
+    pub return_mean: f64,
+    /// D4RL's normalised score of each episode's return, and their mean.
+    pub normalized_scores: Vec<f64>,
+    pub normalized_score: f64,
+    pub wall_s: f64,
+}
+
+/// One `vbpr train --obs state` run, read back.
+#[derive(Clone, Debug)]
+pub struct StateRun {
+    pub dir: PathBuf,
+    pub dataset: String,
+    pub algo: String,
+    /// `raw`, or the encoder's objective (`bpr`).
+    pub encoder: String,
+    /// Pretraining updates of the encoder (0 on raw state).
+    pub pretrain_steps: u64,
+    pub seed: u64,
+    pub evals: Vec<StateEvalLine>,
+}
+
+/// Read a state run folder (None when `dir` is not one).
+pub fn read_run(dir: &Path) -> Result<Option<StateRun>> {
+    let (cfg_path, eval_path) = (dir.join("config.json"), dir.join("eval.jsonl"));
+    if !cfg_path.is_file() || !eval_path.is_file() {
+        return Ok(None);
+    }
+    let cfg: serde_json::Value = crate::config::load_json(&cfg_path)?;
+    if cfg["obs"] != "state" || cfg.get("algo").is_none() {
+        return Ok(None);
+    }
+    let evals = crate::metrics::read_jsonl(&eval_path)?
+        .into_iter()
+        .map(serde_json::from_value)
+        .collect::<std::result::Result<Vec<StateEvalLine>, _>>()
+        .with_context(|| format!("{}: unreadable evaluation lines", eval_path.display()))?;
+    let card = &cfg["encoder_card"];
+    let text = |v: &serde_json::Value| v.as_str().unwrap_or("?").to_string();
+    Ok(Some(StateRun {
+        dir: dir.to_path_buf(),
+        dataset: text(&cfg["dataset"]),
+        algo: text(&cfg["algo"]),
+        encoder: if card.is_null() {
+            "raw".into()
+        } else {
+            text(&card["objective"])
+        },
+        pretrain_steps: card["steps"].as_u64().unwrap_or(0),
+        seed: cfg["agent"]["seed"].as_u64().unwrap_or(0),
+        evals,
+    }))
+}
+
+/// Every state run under `root` (any depth), sorted by folder.
+pub fn collect_runs(root: &Path) -> Result<Vec<StateRun>> {
+    let mut runs = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(dir) = stack.pop() {
+        if let Some(run) = read_run(&dir)? {
+            runs.push(run);
+            continue;
+        }
+        let entries =
+            std::fs::read_dir(&dir).with_context(|| format!("{}: cannot list", dir.display()))?;
+        for e in entries.flatten() {
+            if e.path().is_dir() && !e.file_name().to_string_lossy().starts_with("checkpoint") {
+                stack.push(e.path());
+            }
+        }
+    }
+    runs.sort_by(|a, b| a.dir.cmp(&b.dir));
+    Ok(runs)
+}
+
+/// One row of the summary table.
+#[derive(Clone, Debug, Serialize)]
+pub struct StateRow {
+    pub dataset: String,
+    pub algo: String,
+    pub encoder: String,
+    pub seeds: usize,
+    pub agent_updates: u64,
+    pub pretrain_updates: u64,
+    pub final_mean: f64,
+    pub final_std: f64,
+    pub final_iqm: Estimate,
+}
+
+/// Runs grouped by (dataset, algo, encoder).
+fn groups(runs: &[StateRun]) -> BTreeMap<(String, String, String), Vec<&StateRun>> {
+    let mut g: BTreeMap<_, Vec<&StateRun>> = BTreeMap::new();
+    for r in runs.iter().filter(|r| !r.evals.is_empty()) {
+        g.entry((r.dataset.clone(), r.algo.clone(), r.encoder.clone()))
+            .or_default()
+            .push(r);
+    }
+    g
+}
+
+pub fn rows(runs: &[StateRun]) -> Vec<StateRow> {
+    groups(runs)
+        .into_iter()
+        .map(|((dataset, algo, encoder), rs)| {
+            let finals: Vec<f64> = rs
+                .iter()
+                .map(|r| r.evals.last().unwrap().normalized_score)
+                .collect();
+            let (m, s) = mean_std(&finals);
+            StateRow {
+                dataset,
+                algo,
+                encoder,
+                seeds: rs.len(),
+                agent_updates: rs
+                    .iter()
+                    .map(|r| r.evals.last().unwrap().step)
+                    .min()
+                    .unwrap_or(0),
+                pretrain_updates: rs[0].pretrain_steps,
+                final_mean: m,
+                final_std: s,
+                final_iqm: bootstrap(&finals, Statistic::Iqm, 5000, 0),
+            }
+        })
+        .collect()
+}
+
+/// Mean ± std over seeds at every evaluation step all of them reached, x shifted by `offset`.
+fn curve_points(rs: &[&StateRun], offset: u64) -> Vec<(f64, f64, f64)> {
+    let mut by_step: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for r in rs {
+        for e in &r.evals {
+            by_step.entry(e.step).or_default().push(e.normalized_score);
+        }
+    }
+    by_step
+        .into_iter()
+        .filter(|(_, v)| v.len() == rs.len())
+        .map(|(step, v)| {
+            let (m, s) = mean_std(&v);
+            ((step + offset) as f64, m, s)
+        })
+        .collect()
+}
+
+/// Light and dark shades of one hue per backbone: the baseline light, BPR dark (Figure 1).
+type Rgb = (u8, u8, u8);
+const SHADES: [(Rgb, Rgb); 3] = [
+    ((158, 202, 225), (8, 81, 156)),
+    ((253, 174, 107), (166, 54, 3)),
+    ((161, 217, 155), (0, 109, 44)),
+];
+
+/// Figure 1: one PNG per (dataset, algo) in `dir`; returns (title, path).
+pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let g = groups(runs);
+    type Series<'a> = Vec<(String, Vec<&'a StateRun>)>;
+    let mut panels: BTreeMap<(String, String), Series> = BTreeMap::new();
+    for ((dataset, algo, encoder), rs) in g {
+        panels
+            .entry((dataset, algo))
+            .or_default()
+            .push((encoder, rs));
+    }
+    let mut out = Vec::new();
+    for (k, ((dataset, algo), mut series)) in panels.into_iter().enumerate() {
+        // The baseline first (light), then the encoders (dark).
+        series.sort_by_key(|(e, _)| (e != "raw", e.clone()));
+        let (light, dark) = SHADES[k % SHADES.len()];
+        let mut curves = Vec::new();
+        let mut vlines = Vec::new();
+        for (encoder, rs) in &series {
+            let offset = rs[0].pretrain_steps;
+            let label = if encoder == "raw" {
+                format!("{algo} (raw state)")
+            } else {
+                format!("{encoder}+{algo}")
+            };
+            let mut c = Curve::mean_std(
+                format!("{label}, {} seed(s)", rs.len()),
+                &curve_points(rs, offset),
+            );
+            c.color = Some(if encoder == "raw" { light } else { dark });
+            if offset > 0 && !vlines.contains(&(offset as f64)) {
+                vlines.push(offset as f64);
+            }
+            curves.push(c);
+        }
+        let title = format!("{dataset} · {algo}");
+        let path = dir.join(format!("{dataset}-{algo}.png"));
+        line_chart(
+            &path,
+            &LineChart {
+                title: title.clone(),
+                x_label: "gradient updates (pretraining, then agent)".into(),
+                y_label: "D4RL normalised score".into(),
+                curves,
+                vlines,
+            },
+        )?;
+        out.push((title, path));
+    }
+    Ok(out)
+}
+
+/// The summary as Markdown, with the figures embedded (paths relative to `root`).
+pub fn markdown(rows: &[StateRow], figures: &[(String, PathBuf)], root: &Path) -> String {
+    let mut s = String::from(
+        "# D4RL half: normalised scores\n\n\
+         Final evaluation (10 episodes, deterministic policy), D4RL normalised score; mean ± std \
+         over seeds (ddof 0) and the IQM over seeds with its 95% percentile-bootstrap CI (5000 \
+         resamples).\n\n\
+         | dataset | algo | state | seeds | agent updates | pretraining | final score | IQM [95% CI] |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} [{:.1}, {:.1}] |\n",
+            r.dataset,
+            r.algo,
+            if r.encoder == "raw" {
+                "raw".to_string()
+            } else {
+                format!("{} encoder", r.encoder)
+            },
+            r.seeds,
+            r.agent_updates,
+            r.pretrain_updates,
+            r.final_mean,
+            r.final_std,
+            r.final_iqm.value,
+            r.final_iqm.lo,
+            r.final_iqm.hi
+        );
+    }
+    for (title, path) in figures {
+        let rel = path.strip_prefix(root).unwrap_or(path);
+        s += &format!("\n![{title}]({})\n", rel.display());
+    }
+    s
+}
+
+/// `vbpr report --obs state DIR`: report.md, report.json and figures/ in DIR.
+pub fn report(root: &Path) -> Result<String> {
+    let runs = collect_runs(root)?;
+    if runs.is_empty() {
+        bail!(
+            "{}: no `vbpr train --obs state` runs under it",
+            root.display()
+        );
+    }
+    let rows = rows(&runs);
+    let figs = figures(&runs, &root.join("figures"))?;
+    let md = markdown(&rows, &figs, root);
+    crate::metrics::write_atomic(&root.join("report.md"), md.as_bytes())?;
+    crate::metrics::write_atomic(
+        &root.join("report.json"),
+        (serde_json::to_string_pretty(&rows)? + "\n").as_bytes(),
+    )?;
+    Ok(md)
+}
