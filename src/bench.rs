@@ -15,7 +15,6 @@ use crate::rng::{rng_for, stream};
 use crate::synthetic::{write_synthetic_dataset, SyntheticSpec};
 use crate::train::agent_loop::draw_batch;
 use crate::train::features::{FeatureCache, FeatureSource};
-use crate::train::pretrain::{objective_batch, PretrainModel};
 use crate::train::PretrainConfig;
 use anyhow::Result;
 use serde::Serialize;
@@ -242,20 +241,26 @@ pub fn measure(
                 objective: bench.objective().expect("a pretraining bench"),
                 ..PretrainConfig::default()
             };
-            let mut model = Some(PretrainModel::new(
-                &cfg,
+            let mut objective = cfg.objective.build(
+                &cfg.objective_settings(),
                 &enc_cfg,
                 store.action_dim(),
                 &mut init,
                 &dev,
-            ));
+            );
             let mut optim = crate::optim::adam(cfg.adam_eps);
             let (store, dev) = (&store, dev.clone());
             Box::new(move |u| {
                 let mut rng = rng_for(0, stream::TRAIN_STEP, u);
-                let b = objective_batch(store, gpu, &cfg, &mut rng, &dev);
-                let m = model.take().expect("model");
-                model = Some(m.update(&mut optim, &cfg, b).0);
+                let source = crate::objective::BatchSource {
+                    store,
+                    gpu,
+                    batch_size: cfg.batch_size,
+                    augment: cfg.augment,
+                    pad: cfg.pad,
+                    device: &dev,
+                };
+                std::hint::black_box(objective.update(&source, &mut rng, &mut optim));
             })
         }
         Bench::Batch => {

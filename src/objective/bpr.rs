@@ -27,3 +27,68 @@ pub fn bpr_loss(prediction: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
     let diff = l2_normalize(prediction) - l2_normalize(action);
     diff.square().sum_dim(1).mean()
 }
+
+/// BPR as a pretraining objective: encoder + action predictor ([`crate::model::BprModel`], in the
+/// paper's or the release code's layout), one Adam over both.
+pub struct BprObjective {
+    model: super::Moving<crate::model::BprModel>,
+    lr: f64,
+}
+
+impl BprObjective {
+    pub fn new(
+        s: &super::ObjectiveSettings,
+        enc: &crate::model::EncoderConfig,
+        action_dim: usize,
+        rng: &mut impl rand::Rng,
+        device: &burn::tensor::Device,
+    ) -> Self {
+        let model =
+            crate::model::BprModel::new(enc, s.layout, s.predictor_hidden, action_dim, rng, device);
+        BprObjective {
+            model: super::Moving::new(model),
+            lr: s.lr,
+        }
+    }
+}
+
+/// A BPR batch: uniform samples with one shift each (obs only), as pixels and actions —
+/// assembled on the device when the frame store lives there.
+pub fn bpr_batch(
+    source: &super::BatchSource,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> (Tensor<4>, Tensor<2>) {
+    let (store, b, pad) = (source.store, source.batch_size, source.pad);
+    let ids = store.sample_ids(rng, b);
+    let shifts = source
+        .augment
+        .then(|| crate::data::sample_shifts(rng, b, pad));
+    if let Some(gpu) = source.gpu {
+        let batch = gpu.batch(&ids, shifts.as_deref().map(|s| (s, s)), pad, false);
+        return (batch.obs, batch.action);
+    }
+    let batch = store.batch(
+        &ids,
+        shifts.as_deref().map(|s| (s, s)),
+        pad,
+        crate::data::Frames::Obs,
+    );
+    (source.pixels(&batch.obs), source.actions(&batch.action))
+}
+
+impl super::PretrainObjective for BprObjective {
+    fn update(
+        &mut self,
+        source: &super::BatchSource,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        optim: &mut burn::optim::ModuleOptimizer,
+    ) -> Tensor<1> {
+        let (obs, action) = bpr_batch(source, rng);
+        let lr = self.lr;
+        self.model.update(|m| {
+            let loss = bpr_loss(m.forward(obs), action);
+            super::adam_step(m, loss, optim, lr)
+        })
+    }
+    super::moving_model_objective!();
+}

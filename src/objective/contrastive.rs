@@ -157,3 +157,56 @@ impl ContrastModel {
         infonce_loss(u_t, u_k, scoring, temperature)
     }
 }
+
+/// HOMER (k = 1) or DRIML (k = 5) as a pretraining objective: (s_t, a_t, s_{t+k}) triples, one
+/// Adam over encoder, FiLM and residual head.
+pub struct ContrastObjective {
+    model: super::Moving<ContrastModel>,
+    ahead: usize,
+    lr: f64,
+    scoring: ContrastScoring,
+    temperature: f64,
+}
+
+impl ContrastObjective {
+    pub fn new(
+        objective: super::Objective,
+        s: &super::ObjectiveSettings,
+        enc: &crate::model::EncoderConfig,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let encoder = Encoder::new(enc, rng, device);
+        ContrastObjective {
+            model: super::Moving::new(ContrastModel::new(
+                encoder,
+                enc.feature_dim,
+                action_dim,
+                rng,
+                device,
+            )),
+            ahead: objective.ahead().expect("HOMER or DRIML"),
+            lr: s.lr,
+            scoring: s.contrast_scoring,
+            temperature: s.contrast_temperature,
+        }
+    }
+}
+
+impl super::PretrainObjective for ContrastObjective {
+    fn update(
+        &mut self,
+        source: &super::BatchSource,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        optim: &mut burn::optim::ModuleOptimizer,
+    ) -> Tensor<1> {
+        let (obs, ahead_obs, action, _) = source.time_pair(rng, self.ahead);
+        let (lr, scoring, temperature) = (self.lr, self.scoring, self.temperature);
+        self.model.update(|m| {
+            let loss = m.loss(obs, ahead_obs, action, scoring, temperature);
+            super::adam_step(m, loss, optim, lr)
+        })
+    }
+    super::moving_model_objective!();
+}

@@ -64,3 +64,52 @@ impl CurlModel {
         self
     }
 }
+
+/// CURL as a pretraining objective: two shifts of each observation (query and key), one Adam
+/// over encoder and W, then the key encoder's EMA step.
+pub struct CurlObjective {
+    model: super::Moving<CurlModel>,
+    lr: f64,
+    tau: f64,
+}
+
+impl CurlObjective {
+    pub fn new(
+        s: &super::ObjectiveSettings,
+        enc: &crate::model::EncoderConfig,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let encoder = Encoder::new(enc, rng, device);
+        CurlObjective {
+            model: super::Moving::new(CurlModel::new(encoder, enc.feature_dim, rng, device)),
+            lr: s.lr,
+            tau: s.curl_tau,
+        }
+    }
+}
+
+impl super::PretrainObjective for CurlObjective {
+    fn update(
+        &mut self,
+        source: &super::BatchSource,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        optim: &mut burn::optim::ModuleOptimizer,
+    ) -> Tensor<1> {
+        let (store, b, pad) = (source.store, source.batch_size, source.pad);
+        let ids = store.sample_ids(rng, b);
+        // Two shifts are CURL's pair, so it shifts whatever `augment` says.
+        let a = crate::data::sample_shifts(rng, b, pad);
+        let k = crate::data::sample_shifts(rng, b, pad);
+        let query = store.batch(&ids, Some((&a, &a)), pad, crate::data::Frames::Obs);
+        let key = store.batch(&ids, Some((&k, &k)), pad, crate::data::Frames::Obs);
+        let (obs, key_obs) = (source.pixels(&query.obs), source.pixels(&key.obs));
+        let (lr, tau) = (self.lr, self.tau);
+        self.model.update(|m| {
+            let loss = m.loss(obs, key_obs);
+            let (m, l) = super::adam_step(m, loss, optim, lr);
+            (m.update_key(tau), l)
+        })
+    }
+    super::moving_model_objective!();
+}

@@ -56,3 +56,52 @@ impl InverseModel {
         inverse_loss(action, self.predict(obs, next_obs))
     }
 }
+
+/// The inverse model as a pretraining objective: (s_t, s_{t+1}) pairs, one Adam over encoder
+/// and head.
+pub struct InverseObjective {
+    model: super::Moving<InverseModel>,
+    lr: f64,
+}
+
+impl InverseObjective {
+    pub fn new(
+        s: &super::ObjectiveSettings,
+        enc: &crate::model::EncoderConfig,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let encoder = Encoder::new(enc, rng, device);
+        let model = InverseModel::new(
+            encoder,
+            enc.feature_dim,
+            s.predictor_hidden,
+            action_dim,
+            rng,
+            device,
+        );
+        InverseObjective {
+            model: super::Moving::new(model),
+            lr: s.lr,
+        }
+    }
+}
+
+impl super::PretrainObjective for InverseObjective {
+    fn update(
+        &mut self,
+        source: &super::BatchSource,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        optim: &mut burn::optim::ModuleOptimizer,
+    ) -> Tensor<1> {
+        let ahead = super::Objective::Inverse.ahead().expect("a time pair");
+        let (obs, next, action, _) = source.time_pair(rng, ahead);
+        let lr = self.lr;
+        self.model.update(|m| {
+            let loss = m.loss(obs, next, action);
+            super::adam_step(m, loss, optim, lr)
+        })
+    }
+    super::moving_model_objective!();
+}

@@ -2,10 +2,16 @@
 //! BPR paper does (its Figure 4), the baselines it pretrains the same encoder with: the
 //! time-contrastive HOMER (k = 1) and DRIML (k = 5) (`contrastive.rs`), CURL (`curl.rs`), an
 //! inverse model (`inverse.rs`) and SGI (`sgi.rs`, whose goal-conditioned RL trains with
-//! TD3+BC's losses, `td3bc.rs`, which DrQ+BC's agent uses too).
+//! TD3+BC's losses, `td3bc.rs`, which DrQ+BC's agent uses too); BPR on state (`bpr_state.rs`).
+//!
+//! Every pixel objective is one [`PretrainObjective`]: its file holds its networks, how it draws
+//! its batch from the frame store and its update, with its hyperparameters bound when it is
+//! built ([`Objective::build`]); `train::pretrain` only drives it. A new objective is one file
+//! and one arm of [`Objective`] and of `build`.
 
 pub mod bpr;
 pub mod bpr_state;
+pub mod card;
 pub mod contrastive;
 pub mod curl;
 pub mod effective_dim;
@@ -16,7 +22,15 @@ pub mod td3bc;
 pub use bpr::bpr_loss;
 pub use effective_dim::{effective_dimension, paper_zeta, rank, singular_values, Rank};
 
+use crate::data::gpu_batch::GpuFrameStore;
+use crate::data::{tensors, FrameStore};
+use crate::model::{Encoder, EncoderConfig, Layout};
+use anyhow::Result;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::path::Path;
 
 /// The representation objective `vbpr pretrain --objective` trains the encoder with.
 #[derive(
@@ -58,6 +72,178 @@ impl Objective {
             Objective::Homer | Objective::Inverse | Objective::Sgi => Some(1),
             Objective::Driml => Some(5),
             Objective::Bpr | Objective::Curl => None,
+        }
+    }
+}
+
+/// Where an objective draws its batches: the frame store (and its copy on the device, for the
+/// batches the shader assembles), the batch size and the random-shift augmentation.
+pub struct BatchSource<'a> {
+    pub store: &'a FrameStore,
+    pub gpu: Option<&'a GpuFrameStore>,
+    pub batch_size: usize,
+    pub augment: bool,
+    pub pad: usize,
+    pub device: &'a Device,
+}
+
+impl BatchSource<'_> {
+    /// (B, C, H, W) pixels of a batch's observation bytes.
+    pub fn pixels(&self, bytes: &[u8]) -> Tensor<4> {
+        let (c, size) = (self.store.obs_channels(), self.store.image_size());
+        tensors::pixels(bytes, [self.batch_size, c, size, size], self.device)
+    }
+
+    /// (B, A) actions.
+    pub fn actions(&self, values: &[f32]) -> Tensor<2> {
+        tensors::matrix(
+            values,
+            self.batch_size,
+            self.store.action_dim(),
+            self.device,
+        )
+    }
+
+    /// A time pair for the objectives that pair s_t with s_{t+ahead} (HOMER, DRIML, the inverse
+    /// model, SGI): (obs_t, obs_{t+ahead}, a_t, sample ids), one shift each when augmenting.
+    pub fn time_pair(
+        &self,
+        rng: &mut ChaCha8Rng,
+        ahead: usize,
+    ) -> (Tensor<4>, Tensor<4>, Tensor<2>, Vec<usize>) {
+        let (b, pad) = (self.batch_size, self.pad);
+        let ids = self
+            .store
+            .sample_ids_ahead(rng, b, ahead)
+            .expect("checked at setup: some episode is long enough");
+        let shifts = self.augment.then(|| {
+            (
+                crate::data::sample_shifts(rng, b, pad),
+                crate::data::sample_shifts(rng, b, pad),
+            )
+        });
+        let batch = self.store.batch_ahead(
+            &ids,
+            ahead,
+            shifts.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())),
+            pad,
+        );
+        (
+            self.pixels(&batch.obs),
+            self.pixels(&batch.next_obs),
+            self.actions(&batch.action),
+            ids,
+        )
+    }
+}
+
+/// The hyperparameters objectives are built with (from `configs/pretrain.json`).
+#[derive(Clone, Copy, Debug)]
+pub struct ObjectiveSettings {
+    pub lr: f64,
+    /// BPR only: where its predictor reads the encoder.
+    pub layout: Layout,
+    pub predictor_hidden: usize,
+    pub curl_tau: f64,
+    pub sgi_tau: f64,
+    pub contrast_scoring: contrastive::ContrastScoring,
+    pub contrast_temperature: f64,
+}
+
+/// A pixel pretraining objective: the shared encoder and the objective's own networks.
+pub trait PretrainObjective {
+    /// One update: draw this objective's batch from `source` with `rng` (the update's
+    /// generator), its loss, backward and one step of `optim`. Returns the loss (detached).
+    fn update(
+        &mut self,
+        source: &BatchSource,
+        rng: &mut ChaCha8Rng,
+        optim: &mut ModuleOptimizer,
+    ) -> Tensor<1>;
+    /// The encoder being trained (what the agents later read).
+    fn encoder(&self) -> &Encoder;
+    /// Save every network into a checkpoint folder, and load them back.
+    fn save(&self, dir: &Path) -> Result<()>;
+    fn load(&mut self, dir: &Path) -> Result<()>;
+}
+
+/// A module that moves through each update: a clone would share every parameter buffer with
+/// the one kept, and Adam could not update them in place. Always `Some` between updates.
+pub struct Moving<M>(Option<M>);
+
+impl<M: burn::module::Module> Moving<M> {
+    pub fn new(m: M) -> Self {
+        Moving(Some(m))
+    }
+    pub fn get(&self) -> &M {
+        self.0
+            .as_ref()
+            .expect("the model is back after every update")
+    }
+    /// Run `f` on the module moved out, and keep what it returns.
+    pub fn update<T>(&mut self, f: impl FnOnce(M) -> (M, T)) -> T {
+        let (m, t) = f(self.0.take().expect("the model is back after every update"));
+        self.0 = Some(m);
+        t
+    }
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        crate::checkpoint::save_module(self.get(), dir, "model")
+    }
+    pub fn load(&mut self, dir: &Path) -> Result<()> {
+        let m = self.0.take().expect("the model is back after every update");
+        self.0 = Some(crate::checkpoint::load_module(m, dir, "model")?);
+        Ok(())
+    }
+}
+
+/// Backward of `loss` and one step of `optim` over the whole `model`.
+pub fn adam_step<M: burn::module::Module>(
+    model: M,
+    loss: Tensor<1>,
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+) -> (M, Tensor<1>) {
+    let grads = GradientsParams::from_grads(loss.backward(), &model);
+    (optim.step(lr, model, grads), loss.detach())
+}
+
+/// The `encoder`/`save`/`load` of an objective whose networks are one `Moving` field `model`
+/// with an `encoder` inside.
+macro_rules! moving_model_objective {
+    () => {
+        fn encoder(&self) -> &crate::model::Encoder {
+            &self.model.get().encoder
+        }
+        fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+            self.model.save(dir)
+        }
+        fn load(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
+            self.model.load(dir)
+        }
+    };
+}
+pub(crate) use moving_model_objective;
+
+impl Objective {
+    /// The objective's networks from `rng` (the encoder first), its hyperparameters bound.
+    pub fn build(
+        self,
+        s: &ObjectiveSettings,
+        enc: &EncoderConfig,
+        action_dim: usize,
+        rng: &mut impl rand::Rng,
+        device: &Device,
+    ) -> Box<dyn PretrainObjective> {
+        match self {
+            Objective::Bpr => Box::new(bpr::BprObjective::new(s, enc, action_dim, rng, device)),
+            Objective::Inverse => Box::new(inverse::InverseObjective::new(
+                s, enc, action_dim, rng, device,
+            )),
+            Objective::Curl => Box::new(curl::CurlObjective::new(s, enc, rng, device)),
+            Objective::Homer | Objective::Driml => Box::new(contrastive::ContrastObjective::new(
+                self, s, enc, action_dim, rng, device,
+            )),
+            Objective::Sgi => Box::new(sgi::SgiObjective::new(s, enc, action_dim, rng, device)),
         }
     }
 }

@@ -257,3 +257,70 @@ impl SgiModel {
         (self, loss.detach())
     }
 }
+
+/// SGI as a pretraining objective: (s_t, a_t, s_{t+1}) pairs plus a goal later in each
+/// sample's episode and the TD target's and the actor's action noise; [`SgiModel::update`].
+pub struct SgiObjective {
+    model: super::Moving<SgiModel>,
+    lr: f64,
+    tau: f64,
+}
+
+impl SgiObjective {
+    pub fn new(
+        s: &super::ObjectiveSettings,
+        enc: &crate::model::EncoderConfig,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let encoder = crate::model::Encoder::new(enc, rng, device);
+        let model = SgiModel::new(
+            encoder,
+            enc.feature_dim,
+            s.predictor_hidden,
+            action_dim,
+            rng,
+            device,
+        );
+        SgiObjective {
+            model: super::Moving::new(model),
+            lr: s.lr,
+            tau: s.sgi_tau,
+        }
+    }
+}
+
+impl super::PretrainObjective for SgiObjective {
+    fn update(
+        &mut self,
+        source: &super::BatchSource,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        optim: &mut ModuleOptimizer,
+    ) -> Tensor<1> {
+        let (store, b, pad) = (source.store, source.batch_size, source.pad);
+        let ahead = super::Objective::Sgi.ahead().expect("a time pair");
+        let (obs, next_obs, action, ids) = source.time_pair(rng, ahead);
+        // The goals: a later observation of each sample's episode (the header), drawn after
+        // the pair so the pair's draws match the other time-pairing objectives'.
+        let goal_ahead: Vec<usize> = ids
+            .iter()
+            .map(|&k| rng.random_range(1..=store.steps_left(k)))
+            .collect();
+        let shifts = source
+            .augment
+            .then(|| crate::data::sample_shifts(rng, b, pad));
+        let a = store.action_dim();
+        let batch = SgiBatch {
+            obs,
+            next_obs,
+            goal_obs: source.pixels(&store.obs_ahead(&ids, &goal_ahead, shifts.as_deref(), pad)),
+            action,
+            noise_next: crate::model::heads::normal_noise(rng, b, a, source.device),
+            noise_actor: crate::model::heads::normal_noise(rng, b, a, source.device),
+        };
+        let (lr, tau) = (self.lr, self.tau);
+        self.model.update(|m| m.update(optim, lr, tau, batch))
+    }
+    super::moving_model_objective!();
+}

@@ -9,29 +9,25 @@
 use crate::checkpoint;
 use crate::config::write_json;
 use crate::data::gpu_batch::{gpu_frame_store, GpuFrameStore};
-use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, Frames, StoreOptions};
+use crate::data::{resolve_dataset, tensors, FrameStore, Frames, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
-use crate::model::heads::normal_noise;
-use crate::model::{BprModel, Encoder, EncoderConfig, Layout};
-use crate::objective::contrastive::{ContrastModel, ContrastScoring};
-use crate::objective::curl::CurlModel;
-use crate::objective::inverse::InverseModel;
-use crate::objective::sgi::{SgiBatch, SgiModel};
-use crate::objective::{bpr_loss, rank, Objective, Rank};
+use crate::model::{Encoder, EncoderConfig, Layout};
+use crate::objective::contrastive::ContrastScoring;
+use crate::objective::{rank, BatchSource, Objective, ObjectiveSettings, PretrainObjective, Rank};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};
 use anyhow::{bail, Context, Result};
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-pub const ENCODER_NAME: &str = "encoder";
-pub const ENCODER_FILE: &str = "encoder.bpk";
-pub const ENCODER_CONFIG_FILE: &str = "encoder.json";
+pub use crate::objective::card::{
+    load_encoder, EncoderCard, ENCODER_CONFIG_FILE, ENCODER_FILE, ENCODER_NAME,
+};
 
 /// Pretraining settings (defaults: `configs/pretrain.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -95,6 +91,19 @@ impl Default for PretrainConfig {
 impl PretrainConfig {
     pub fn load(file: Option<&Path>) -> Result<Self> {
         crate::config::load("pretrain", file)
+    }
+
+    /// The hyperparameters the objective is built with.
+    pub fn objective_settings(&self) -> ObjectiveSettings {
+        ObjectiveSettings {
+            lr: self.lr,
+            layout: self.layout,
+            predictor_hidden: self.predictor_hidden,
+            curl_tau: self.curl_tau,
+            sgi_tau: self.sgi_tau,
+            contrast_scoring: self.contrast_scoring,
+            contrast_temperature: self.contrast_temperature,
+        }
     }
 
     fn validate(&self) -> Result<()> {
@@ -223,286 +232,6 @@ fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> (
     (r, saturated)
 }
 
-/// A BPR batch: uniform samples with one shift each (obs only), as pixels and actions —
-/// assembled on the device when the frame store lives there.
-pub fn bpr_batch(
-    store: &FrameStore,
-    gpu: Option<&GpuFrameStore>,
-    cfg: &PretrainConfig,
-    rng: &mut impl rand::Rng,
-    device: &Device,
-) -> (Tensor<4>, Tensor<2>) {
-    let b = cfg.batch_size;
-    let ids = store.sample_ids(rng, b);
-    let shifts = cfg.augment.then(|| sample_shifts(rng, b, cfg.pad));
-    if let Some(gpu) = gpu {
-        let batch = gpu.batch(&ids, shifts.as_deref().map(|s| (s, s)), cfg.pad, false);
-        return (batch.obs, batch.action);
-    }
-    let batch = store.batch(
-        &ids,
-        shifts.as_deref().map(|s| (s, s)),
-        cfg.pad,
-        Frames::Obs,
-    );
-    let obs = tensors::obs(&batch, store.obs_channels(), store.image_size(), device);
-    let action = tensors::matrix(&batch.action, b, store.action_dim(), device);
-    (obs, action)
-}
-
-/// The network an objective trains: the shared encoder and the objective's own head. (One
-/// lives per run; the variants' size difference does not matter.)
-#[derive(Clone)]
-#[allow(clippy::large_enum_variant)]
-pub enum PretrainModel {
-    Bpr(BprModel),
-    Inverse(InverseModel),
-    Curl(CurlModel),
-    Contrast(ContrastModel),
-    Sgi(SgiModel),
-}
-
-/// One objective's batch: an observation, a second one (another shift of it for CURL, the
-/// observation `ahead` steps later for the time-pairing objectives), and the action; SGI's
-/// batch has its goals and action noise as well.
-pub struct PretrainBatch {
-    pub obs: Tensor<4>,
-    pub second: Option<Tensor<4>>,
-    pub action: Tensor<2>,
-    pub sgi: Option<SgiExtra>,
-}
-
-/// What an SGI batch has beyond the time pair: the goal observations and the action noises of
-/// the TD target and the actor.
-pub struct SgiExtra {
-    pub goal_obs: Tensor<4>,
-    pub noise_next: Tensor<2>,
-    pub noise_actor: Tensor<2>,
-}
-
-impl PretrainModel {
-    pub fn new(
-        cfg: &PretrainConfig,
-        enc: &EncoderConfig,
-        action_dim: usize,
-        rng: &mut impl rand::Rng,
-        device: &Device,
-    ) -> Self {
-        if cfg.objective == Objective::Bpr {
-            return Self::Bpr(BprModel::new(
-                enc,
-                cfg.layout,
-                cfg.predictor_hidden,
-                action_dim,
-                rng,
-                device,
-            ));
-        }
-        let encoder = Encoder::new(enc, rng, device);
-        let d = enc.feature_dim;
-        match cfg.objective {
-            Objective::Inverse => Self::Inverse(InverseModel::new(
-                encoder,
-                d,
-                cfg.predictor_hidden,
-                action_dim,
-                rng,
-                device,
-            )),
-            Objective::Curl => Self::Curl(CurlModel::new(encoder, d, rng, device)),
-            Objective::Homer | Objective::Driml => {
-                Self::Contrast(ContrastModel::new(encoder, d, action_dim, rng, device))
-            }
-            Objective::Sgi => Self::Sgi(SgiModel::new(
-                encoder,
-                d,
-                cfg.predictor_hidden,
-                action_dim,
-                rng,
-                device,
-            )),
-            Objective::Bpr => unreachable!("handled above"),
-        }
-    }
-
-    pub fn encoder(&self) -> &Encoder {
-        match self {
-            Self::Bpr(m) => &m.encoder,
-            Self::Inverse(m) => &m.encoder,
-            Self::Curl(m) => &m.encoder,
-            Self::Contrast(m) => &m.encoder,
-            Self::Sgi(m) => &m.encoder,
-        }
-    }
-
-    /// One update: the objective's loss, backward, one Adam step over encoder and head (and,
-    /// for CURL, the key encoder's EMA step). Returns the updated model and the loss.
-    pub fn update(
-        self,
-        optim: &mut ModuleOptimizer,
-        cfg: &PretrainConfig,
-        batch: PretrainBatch,
-    ) -> (Self, Tensor<1>) {
-        fn step<M: burn::module::Module>(
-            model: M,
-            loss: Tensor<1>,
-            optim: &mut ModuleOptimizer,
-            lr: f64,
-        ) -> (M, Tensor<1>) {
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            (optim.step(lr, model, grads), loss.detach())
-        }
-        let second = || {
-            batch
-                .second
-                .clone()
-                .expect("this objective's batch has two observations")
-        };
-        match self {
-            Self::Bpr(m) => {
-                let loss = bpr_loss(m.forward(batch.obs), batch.action);
-                let (m, l) = step(m, loss, optim, cfg.lr);
-                (Self::Bpr(m), l)
-            }
-            Self::Inverse(m) => {
-                let loss = m.loss(batch.obs.clone(), second(), batch.action.clone());
-                let (m, l) = step(m, loss, optim, cfg.lr);
-                (Self::Inverse(m), l)
-            }
-            Self::Curl(m) => {
-                let loss = m.loss(batch.obs.clone(), second());
-                let (m, l) = step(m, loss, optim, cfg.lr);
-                (Self::Curl(m.update_key(cfg.curl_tau)), l)
-            }
-            Self::Contrast(m) => {
-                let loss = m.loss(
-                    batch.obs.clone(),
-                    second(),
-                    batch.action.clone(),
-                    cfg.contrast_scoring,
-                    cfg.contrast_temperature,
-                );
-                let (m, l) = step(m, loss, optim, cfg.lr);
-                (Self::Contrast(m), l)
-            }
-            Self::Sgi(m) => {
-                let extra = batch.sgi.expect("an SGI batch");
-                let (m, l) = m.update(
-                    optim,
-                    cfg.lr,
-                    cfg.sgi_tau,
-                    SgiBatch {
-                        obs: batch.obs,
-                        next_obs: batch.second.expect("an SGI batch has s_{t+1}"),
-                        goal_obs: extra.goal_obs,
-                        action: batch.action,
-                        noise_next: extra.noise_next,
-                        noise_actor: extra.noise_actor,
-                    },
-                );
-                (Self::Sgi(m), l)
-            }
-        }
-    }
-
-    fn save(&self, dir: &Path) -> Result<()> {
-        match self {
-            Self::Bpr(m) => checkpoint::save_module(m, dir, "model"),
-            Self::Inverse(m) => checkpoint::save_module(m, dir, "model"),
-            Self::Curl(m) => checkpoint::save_module(m, dir, "model"),
-            Self::Contrast(m) => checkpoint::save_module(m, dir, "model"),
-            Self::Sgi(m) => checkpoint::save_module(m, dir, "model"),
-        }
-    }
-
-    fn load(self, dir: &Path) -> Result<Self> {
-        Ok(match self {
-            Self::Bpr(m) => Self::Bpr(checkpoint::load_module(m, dir, "model")?),
-            Self::Inverse(m) => Self::Inverse(checkpoint::load_module(m, dir, "model")?),
-            Self::Curl(m) => Self::Curl(checkpoint::load_module(m, dir, "model")?),
-            Self::Contrast(m) => Self::Contrast(checkpoint::load_module(m, dir, "model")?),
-            Self::Sgi(m) => Self::Sgi(checkpoint::load_module(m, dir, "model")?),
-        })
-    }
-}
-
-/// The batch of one update for `cfg.objective`, from the update's generator. BPR's draw order
-/// is unchanged from before the other objectives existed (same seeds → same losses).
-pub fn objective_batch(
-    store: &FrameStore,
-    gpu: Option<&GpuFrameStore>,
-    cfg: &PretrainConfig,
-    rng: &mut impl rand::Rng,
-    device: &Device,
-) -> PretrainBatch {
-    let b = cfg.batch_size;
-    let (c, size) = (store.obs_channels(), store.image_size());
-    let pixels = |bytes: &[u8]| tensors::pixels(bytes, [b, c, size, size], device);
-    match cfg.objective {
-        Objective::Bpr => {
-            let (obs, action) = bpr_batch(store, gpu, cfg, rng, device);
-            PretrainBatch {
-                obs,
-                second: None,
-                action,
-                sgi: None,
-            }
-        }
-        Objective::Curl => {
-            let ids = store.sample_ids(rng, b);
-            let a = sample_shifts(rng, b, cfg.pad);
-            let k = sample_shifts(rng, b, cfg.pad);
-            let query = store.batch(&ids, Some((&a, &a)), cfg.pad, Frames::Obs);
-            let key = store.batch(&ids, Some((&k, &k)), cfg.pad, Frames::Obs);
-            PretrainBatch {
-                obs: pixels(&query.obs),
-                second: Some(pixels(&key.obs)),
-                action: tensors::matrix(&query.action, b, store.action_dim(), device),
-                sgi: None,
-            }
-        }
-        Objective::Inverse | Objective::Homer | Objective::Driml | Objective::Sgi => {
-            let ahead = cfg.objective.ahead().expect("a time-pairing objective");
-            let ids = store
-                .sample_ids_ahead(rng, b, ahead)
-                .expect("checked at setup: some episode is long enough");
-            let shifts = cfg.augment.then(|| {
-                (
-                    sample_shifts(rng, b, cfg.pad),
-                    sample_shifts(rng, b, cfg.pad),
-                )
-            });
-            let batch = store.batch_ahead(
-                &ids,
-                ahead,
-                shifts.as_ref().map(|(x, y)| (x.as_slice(), y.as_slice())),
-                cfg.pad,
-            );
-            // SGI's goals: a later observation of each sample's episode (sgi.rs's header),
-            // drawn after the pair so the pair's draws match the other time-pairing objectives.
-            let sgi = (cfg.objective == Objective::Sgi).then(|| {
-                let ahead: Vec<usize> = ids
-                    .iter()
-                    .map(|&k| rng.random_range(1..=store.steps_left(k)))
-                    .collect();
-                let shifts = cfg.augment.then(|| sample_shifts(rng, b, cfg.pad));
-                let a = store.action_dim();
-                SgiExtra {
-                    goal_obs: pixels(&store.obs_ahead(&ids, &ahead, shifts.as_deref(), cfg.pad)),
-                    noise_next: normal_noise(rng, b, a, device),
-                    noise_actor: normal_noise(rng, b, a, device),
-                }
-            });
-            PretrainBatch {
-                obs: pixels(&batch.obs),
-                second: Some(pixels(&batch.next_obs)),
-                action: tensors::matrix(&batch.action, b, store.action_dim(), device),
-                sgi,
-            }
-        }
-    }
-}
-
 /// Pretrain an encoder: set up, loop, finish.
 pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
     let mut ws = Workspace::new(args)?;
@@ -518,8 +247,7 @@ pub struct Workspace {
     out: PathBuf,
     device: Device,
     device_name: String,
-    /// Always `Some` between updates (taken for the update itself).
-    model: Option<PretrainModel>,
+    objective: Box<dyn PretrainObjective>,
     optim: ModuleOptimizer,
     state: TrainState,
     start_step: u64,
@@ -591,8 +319,8 @@ impl Workspace {
                 cfg.objective.name()
             );
         }
-        let mut model = PretrainModel::new(
-            &cfg,
+        let mut objective = cfg.objective.build(
+            &cfg.objective_settings(),
             &encoder_cfg,
             action_dim,
             &mut rng_for(cfg.seed, stream::INIT, 0),
@@ -606,7 +334,7 @@ impl Workspace {
         if let Some(dir) = &resume_from {
             state = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))
                 .with_context(|| format!("{}: corrupt checkpoint state", dir.display()))?;
-            model = model.load(dir)?;
+            objective.load(dir)?;
             optim = checkpoint::load_optim(optim, dir, "model")?;
             eprintln!("{}: resuming at update {}", out.display(), state.step);
         }
@@ -657,7 +385,7 @@ impl Workspace {
             out,
             device,
             device_name: compute.description,
-            model: Some(model),
+            objective,
             optim,
             state,
             held,
@@ -678,16 +406,15 @@ impl Workspace {
         let cfg = self.cfg.clone();
         while self.state.step < cfg.steps {
             let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, self.state.step);
-            let batch =
-                objective_batch(&self.store, self.gpu.as_ref(), &cfg, &mut rng, &self.device);
-            // The model moves through the update (a clone would share every parameter buffer
-            // with the one kept here, and Adam could not update them in place).
-            let model = self
-                .model
-                .take()
-                .expect("the model is back after every update");
-            let (model, loss) = model.update(&mut self.optim, &cfg, batch);
-            self.model = Some(model);
+            let source = BatchSource {
+                store: &self.store,
+                gpu: self.gpu.as_ref(),
+                batch_size: cfg.batch_size,
+                augment: cfg.augment,
+                pad: cfg.pad,
+                device: &self.device,
+            };
+            let loss = self.objective.update(&source, &mut rng, &mut self.optim);
             let value = loss.into_scalar::<f32>() as f64;
             if !value.is_finite() {
                 bail!(
@@ -705,7 +432,7 @@ impl Workspace {
             let (s, last) = (self.state.step, cfg.steps);
             let with_zeta = due(s, cfg.zeta_every, last);
             if with_zeta {
-                self.last_rank = Some(features_rank(self.model().encoder(), &self.held, &cfg));
+                self.last_rank = Some(features_rank(self.objective.encoder(), &self.held, &cfg));
             }
             if due(s, cfg.log_every, last) {
                 self.log(value, with_zeta)?;
@@ -719,12 +446,6 @@ impl Workspace {
             }
         }
         Ok(())
-    }
-
-    fn model(&self) -> &PretrainModel {
-        self.model
-            .as_ref()
-            .expect("the model is back after every update")
     }
 
     fn log(&mut self, value: f64, with_zeta: bool) -> Result<()> {
@@ -752,7 +473,7 @@ impl Workspace {
 
     fn snapshot(&self) -> Result<()> {
         checkpoint::save(&self.out, |tmp| {
-            self.model().save(tmp)?;
+            self.objective.save(tmp)?;
             checkpoint::save_optim(&self.optim, tmp, "model")?;
             write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
         })
@@ -764,7 +485,7 @@ impl Workspace {
         if let Some(bar) = &self.bar {
             bar.finish();
         }
-        checkpoint::save_module(self.model().encoder(), &self.out, ENCODER_NAME)?;
+        checkpoint::save_module(self.objective.encoder(), &self.out, ENCODER_NAME)?;
         let seconds = self.started.elapsed().as_secs_f64();
         let summary = PretrainSummary {
             out_dir: self.out.clone(),
@@ -783,29 +504,4 @@ impl Workspace {
         write_json(&self.out.join("summary.json"), &summary)?;
         Ok(summary)
     }
-}
-
-/// `encoder.json`: the encoder's shapes and the layout it was pretrained in.
-#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
-pub struct EncoderCard {
-    #[serde(flatten)]
-    pub config: EncoderConfig,
-    /// Absent in runs made before layouts existed: those are the paper's.
-    #[serde(default)]
-    pub layout: Layout,
-    /// The objective that trained it (absent before objectives existed: BPR).
-    #[serde(default)]
-    pub objective: Objective,
-}
-
-/// Load a pretrained encoder from a `vbpr pretrain` output directory.
-pub fn load_encoder(run_dir: &Path, device: &Device) -> Result<(Encoder, EncoderCard)> {
-    let card: EncoderCard = crate::config::load_json(&run_dir.join(ENCODER_CONFIG_FILE))?;
-    let mut rng = rng_for(0, stream::INIT, 0);
-    let encoder = checkpoint::load_module(
-        Encoder::new(&card.config, &mut rng, device),
-        run_dir,
-        ENCODER_NAME,
-    )?;
-    Ok((encoder, card))
 }
