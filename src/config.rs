@@ -19,7 +19,7 @@ pub fn shipped(name: &str) -> Result<&'static str> {
         "ars" => include_str!("../configs/ars.json"),
         "sac" => include_str!("../configs/sac.json"),
         "pretrain-state" => include_str!("../configs/pretrain-state.json"),
-        "td3bc-state" => include_str!("../configs/td3bc-state.json"),
+        "agent-state" => include_str!("../configs/agent-state.json"),
         "budgets" => include_str!("../configs/budgets.json"),
         other => bail!("no shipped config named '{other}'"),
     })

@@ -250,3 +250,142 @@ fn state_policy_file_acts_as_encoder_then_actor() {
     // A zero-information check would pass with any action: the actions differ across states.
     assert_ne!(policy.act(&[0.0; 5]), got);
 }
+
+#[test]
+fn cql_state_losses_and_gradients_match_numpy() {
+    use vbpr::agent::cql_state::{
+        alpha_loss, cql_losses, CqlNoise, CqlSettings, GaussianPolicy, LogScalar,
+    };
+    let d = Device::flex().autodiff();
+    for case in golden_cases("cql_state_golden.py") {
+        let s = CqlSettings {
+            num_random: case["settings"]["num_random"].as_u64().unwrap() as usize,
+            hidden_layers: 2,
+            ..CqlSettings::default()
+        };
+        let policy = GaussianPolicy {
+            net: mlp(&case["policy"], &d),
+        };
+        let (q, q_t) = (
+            critic(&case["critic"], &d),
+            critic(&case["critic_target"], &d),
+        );
+        let b = batch(&case["batch"], &d);
+        let nz = &case["noise"];
+        let noise = CqlNoise {
+            pi: matrix(&nz["pi"], &d),
+            next: matrix(&nz["next"], &d),
+            random_actions: matrix(&nz["random_actions"], &d),
+            curr: matrix(&nz["curr"], &d),
+            next_curr: matrix(&nz["next_curr"], &d),
+        };
+        let scalar_of = |key: &str| LogScalar::new(case[key].as_f64().unwrap().exp(), &d);
+        let (log_alpha, log_ap) = (scalar_of("log_alpha"), scalar_of("log_alpha_prime"));
+        let alpha = Tensor::<2>::ones([1, 1], &d).mul_scalar(case["alpha"].as_f64().unwrap());
+        let e = &case["expected"];
+        let close = |got: f64, key: &str| {
+            let want = e[key].as_f64().unwrap();
+            assert!(
+                (got - want).abs() < 2e-4 * want.abs().max(1.0),
+                "{key}: {got} vs {want}"
+            );
+        };
+        let (_, log_pi) = policy.sample(b.state.clone(), noise.pi.clone(), &s);
+        close(scalar(alpha_loss(&log_alpha, log_pi, -2.0)), "alpha_loss");
+        for bc in [false, true] {
+            // A fresh forward per backward (burn keeps no graph after one).
+            let (new_a, log_pi) = policy.sample(b.state.clone(), noise.pi.clone(), &s);
+            let l = cql_losses(
+                &policy,
+                &q,
+                &q_t,
+                Some(&log_ap),
+                &b,
+                &noise,
+                alpha.clone(),
+                log_pi,
+                new_a,
+                bc,
+                &s,
+            );
+            close(
+                scalar(l.policy.clone()),
+                if bc { "policy_bc" } else { "policy" },
+            );
+            if bc {
+                let grads = l.policy.backward();
+                assert_grad(
+                    grad(&policy.net.layers[0].weight, &grads),
+                    &case["gradients"]["policy_bc_w0"],
+                    "π W0 (BC)",
+                );
+                continue;
+            }
+            close(scalar(l.qf1.clone()), "qf1");
+            close(scalar(l.qf2.clone()), "qf2");
+            close(scalar(l.cql1.clone()), "cql1");
+            close(scalar(l.cql2.clone()), "cql2");
+            let ap = l.alpha_prime.clone().expect("the Lagrange version");
+            close(scalar(ap.clone()), "alpha_prime");
+            // One backward of the sum, as the update does: each parameter gets its own loss's
+            // gradient — Q1 only the Q1 loss's (α' held), π only the policy loss's (critic
+            // held), log α' only the α' loss's.
+            let total = l.policy + l.qf1 + l.qf2 + ap;
+            let grads = total.backward();
+            let g = &case["gradients"];
+            assert_grad(grad(&q.q1.layers[0].weight, &grads), &g["qf1_w0"], "Q1 W0");
+            assert_grad(
+                grad(&policy.net.layers[0].weight, &grads),
+                &g["policy_w0"],
+                "π W0",
+            );
+            let ga = log_ap
+                .log
+                .grad(&grads)
+                .unwrap()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let want = f32s(&g["log_alpha_prime"])[0];
+            assert!(
+                (ga[0] - want).abs() < 2e-3 * want.abs().max(1e-3),
+                "log α': {} vs {want}",
+                ga[0]
+            );
+            if let Some(gt) = grad(&q_t.q1.layers[0].weight, &grads) {
+                assert!(
+                    gt.iter().all(|v| *v == 0.0),
+                    "the target critic gets a gradient"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn cql_state_update_moves_every_part_and_clones_before_policy_eval_start() {
+    use vbpr::agent::cql_state::{Cql, CqlNoise, CqlSettings};
+    let d = Device::flex().autodiff();
+    let mut rng = vbpr::rng::rng_for(0, vbpr::rng::stream::INIT, 0);
+    let s = CqlSettings {
+        policy_eval_start: 1,
+        ..CqlSettings::default()
+    };
+    let mut agent = Cql::new(5, 2, s, &mut rng, &d);
+    let b = StateBatch {
+        state: Tensor::<2>::ones([8, 5], &d).mul_scalar(0.3),
+        action: Tensor::<2>::ones([8, 2], &d).mul_scalar(0.5),
+        reward: Tensor::<2>::ones([8, 1], &d),
+        next_state: Tensor::<2>::ones([8, 5], &d).mul_scalar(-0.2),
+        not_done: Tensor::<2>::ones([8, 1], &d),
+    };
+    let (p0, c0) = (values(&agent.policy), values(&agent.critic));
+    let st = agent.update(&b, CqlNoise::draw(&mut rng, 8, 2, s.num_random, &d));
+    // α steps by lr against the sign of (log π + H̄): it moved off 1.
+    assert!((st.alpha.into_scalar::<f32>() - 1.0).abs() > 1e-5);
+    assert_ne!(values(&agent.policy), p0);
+    assert_ne!(values(&agent.critic), c0);
+    let st = agent.update(&b, CqlNoise::draw(&mut rng, 8, 2, s.num_random, &d));
+    assert!(scalar(st.critic_loss).is_finite() && scalar(st.cql).is_finite());
+    assert_eq!(agent.updates, 2);
+}

@@ -1,8 +1,9 @@
 //! The D4RL half end to end through the binary: a D4RL file written by vbpr's writer reads back
 //! in h5py with D4RL's keys and dtypes and in vbpr's reader as `qlearning_dataset` would;
 //! `vbpr pretrain --obs state` and `vbpr train --obs state --algo td3bc` on raw state and on the
-//! pretrained encoder, evaluated in Gymnasium's HalfCheetah-v5 with D4RL normalised scores; and
-//! a run stopped and resumed gives the same losses and evaluations as one that was not.
+//! pretrained encoder, and `--algo cql`, evaluated in Gymnasium's HalfCheetah-v5 with D4RL
+//! normalised scores; a run stopped and resumed gives the same losses and evaluations as one
+//! that was not; `vbpr report --obs state` draws and tabulates them.
 
 mod common;
 
@@ -219,12 +220,54 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "encoder + actor layers"
     );
 
+    // CQL: resumed equals straight too (its α, α' and four optimizers are in the checkpoint).
+    let cql = |out: &Path, steps: &str, resume: bool| {
+        let out = out.to_str().unwrap().to_string();
+        let mut a: Vec<&str> = vec![
+            "train",
+            "--obs",
+            "state",
+            "--algo",
+            "cql",
+            "--encoder",
+            "raw",
+            "--steps",
+            steps,
+            "--batch-size",
+            "8",
+            "--eval-every",
+            "3",
+            "--eval-episodes",
+            "1",
+            "--out",
+            &out,
+        ];
+        if resume {
+            a.push("--resume");
+        }
+        a.extend_from_slice(&ds);
+        run(&a);
+    };
+    let (c1, c2) = (dir.join("cql-straight"), dir.join("cql-resumed"));
+    cql(&c1, "6", false);
+    cql(&c2, "3", false);
+    cql(&c2, "6", true);
+    let m1 = jsonl(&c1.join("metrics.jsonl"));
+    assert_eq!(m1.len(), 2);
+    assert!(m1[1]["cql"].as_f64().unwrap().is_finite());
+    assert_eq!(
+        m1,
+        jsonl(&c2.join("metrics.jsonl")),
+        "CQL losses after a resume"
+    );
+    assert_eq!(jsonl(&c1.join("eval.jsonl")), jsonl(&c2.join("eval.jsonl")));
+
     // The Figure-1 report: the raw runs (two, seed 0) beside the one on the BPR encoder, whose
     // curve starts after its 200 pretraining updates.
     run(&["report", "--obs", "state", dir.to_str().unwrap()]);
     let rows: Value = serde_json::from_str(&read_text(&dir.join("report.json"))).unwrap();
     let rows = rows.as_array().unwrap();
-    assert_eq!(rows.len(), 2);
+    assert_eq!(rows.len(), 3, "td3bc raw, td3bc on BPR, cql raw");
     let bpr_row = rows.iter().find(|r| r["encoder"] == "bpr").unwrap();
     assert_eq!(
         (
@@ -233,7 +276,10 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         ),
         (Some(1), Some(200))
     );
-    let raw_row = rows.iter().find(|r| r["encoder"] == "raw").unwrap();
+    let raw_row = rows
+        .iter()
+        .find(|r| r["encoder"] == "raw" && r["algo"] == "td3bc")
+        .unwrap();
     assert_eq!(raw_row["seeds"], 2);
     assert_eq!(
         raw_row["final_std"], 0.0,

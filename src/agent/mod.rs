@@ -10,6 +10,7 @@
 pub mod agent;
 pub mod bc;
 pub mod config;
+pub mod cql_state;
 pub mod drqcql;
 pub mod policy;
 pub mod td3bc_state;

@@ -32,7 +32,7 @@ use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};
 use burn::module::{Module, Param};
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::{softplus, tanh};
+use burn::tensor::activation::tanh;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -145,16 +145,7 @@ impl SacActor {
     }
 }
 
-/// log π of a tanh-squashed Gaussian sample u = μ + σ·ε, summed over actions: the Gaussian term
-/// minus log(1 − tanh²(u)), the latter in the stable form 2·(log 2 − u − softplus(−2u)).
-pub fn squashed_log_prob(u: Tensor<2>, eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
-    let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-    let gaussian = eps.square().mul_scalar(-0.5) - log_std - half_log_2pi;
-    let log_det = (u.clone().neg() - softplus(u.mul_scalar(-2.0), 1.0))
-        .add_scalar(std::f64::consts::LN_2)
-        .mul_scalar(2.0);
-    (gaussian - log_det).sum_dim(1)
-}
+pub use crate::model::heads::squashed_log_prob;
 
 impl SacCritic {
     pub fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {

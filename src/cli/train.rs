@@ -4,7 +4,7 @@ use super::args::{set, DataArgs, EvalOpts, RunArgs};
 use super::data::ObsKind;
 use crate::agent::{AgentConfig, Algo};
 use crate::config::BudgetName;
-use crate::train::state::{StateAgentConfig, StateEncoderChoice};
+use crate::train::state::{StateAgentConfig, StateAlgo, StateEncoderChoice};
 use crate::train::{train, EncoderChoice, TrainArgs, TrainSummary};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -19,12 +19,15 @@ pub enum TrainAlgo {
     Bc,
     /// TD3+BC on state (`--obs state`).
     Td3bc,
+    /// CQL on state (`--obs state`; SAC-based, as the BPR authors' rlkit code).
+    Cql,
 }
 
 impl TrainAlgo {
     pub fn name(self) -> &'static str {
         match self {
             Self::Td3bc => "td3bc",
+            Self::Cql => "cql",
             other => other.pixel().expect("a pixel agent").name(),
         }
     }
@@ -34,7 +37,15 @@ impl TrainAlgo {
             Self::Drqbc => Some(Algo::Drqbc),
             Self::Drqcql => Some(Algo::Drqcql),
             Self::Bc => Some(Algo::Bc),
-            Self::Td3bc => None,
+            Self::Td3bc | Self::Cql => None,
+        }
+    }
+    /// The state backbone, or None for a pixel agent.
+    pub fn state(self) -> Option<StateAlgo> {
+        match self {
+            Self::Td3bc => Some(StateAlgo::Td3bc),
+            Self::Cql => Some(StateAlgo::Cql),
+            _ => None,
         }
     }
 }
@@ -65,7 +76,7 @@ pub struct TrainCmd {
     pub algo: TrainAlgo,
     #[command(flatten)]
     pub data: DataArgs,
-    /// `state`: the BPR paper's D4RL half (a D4RL HDF5 file or a Minari dataset; `--algo td3bc`,
+    /// `state`: the BPR paper's D4RL half (a D4RL HDF5 file or a Minari dataset; `--algo td3bc|cql`,
     /// `--encoder raw` or a `vbpr pretrain --obs state` run).
     #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
     pub obs: ObsKind,
@@ -163,9 +174,9 @@ impl TrainCmd {
 
     /// The resolved state-agent settings: shipped defaults, the config file, then the flags.
     pub fn state_config(&self) -> Result<StateAgentConfig> {
-        if self.algo != TrainAlgo::Td3bc {
+        if self.algo.state().is_none() {
             bail!(
-                "--algo {} is a pixel agent; on state: td3bc",
+                "--algo {} is a pixel agent; on state: td3bc or cql",
                 self.algo.name()
             );
         }
@@ -204,10 +215,14 @@ impl TrainCmd {
         });
         let mut args = self.run.state_args(&self.data, out);
         args.workers = self.eval.eval_workers;
-        let s = crate::train::state::train_state(&args, &cfg, &encoder)?;
+        let algo = self.algo.state().expect("checked in state_config");
+        let s = crate::train::state::train_state(&args, algo, &cfg, &encoder)?;
         println!(
-            "TD3+BC on state: {} updates on {} ({:.1} updates/s)",
-            s.updates, s.device, s.updates_per_s
+            "{} on state: {} updates on {} ({:.1} updates/s)",
+            algo.name(),
+            s.updates,
+            s.device,
+            s.updates_per_s
         );
         if let Some(e) = &s.last_eval {
             println!(

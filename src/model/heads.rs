@@ -220,6 +220,17 @@ pub fn normal_noise(rng: &mut impl Rng, rows: usize, cols: usize, device: &Devic
     crate::data::tensors::matrix(&v, rows, cols, device)
 }
 
+/// log π of a tanh-squashed Gaussian sample u = μ + σ·ε, summed over actions: the Gaussian term
+/// minus log(1 − tanh²(u)), the latter in the stable form 2·(log 2 − u − burn::tensor::activation::softplus(−2u)).
+pub fn squashed_log_prob(u: Tensor<2>, eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
+    let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+    let gaussian = eps.square().mul_scalar(-0.5) - log_std - half_log_2pi;
+    let log_det = (u.clone().neg() - burn::tensor::activation::softplus(u.mul_scalar(-2.0), 1.0))
+        .add_scalar(std::f64::consts::LN_2)
+        .mul_scalar(2.0);
+    (gaussian - log_det).sum_dim(1)
+}
+
 /// Uniform noise in [lo, hi) of a given shape.
 pub fn uniform_noise(
     rng: &mut impl Rng,

@@ -1,6 +1,6 @@
 //! The BPR paper's D4RL half: `vbpr pretrain --obs state` (BPR on state) and `vbpr train --obs
-//! state --algo td3bc` (on raw normalised state or a frozen BPR encoder's features), evaluated
-//! in Gymnasium MuJoCo with D4RL normalised scores.
+//! state --algo td3bc|cql` (on raw normalised state or a frozen BPR encoder's features),
+//! evaluated in Gymnasium MuJoCo with D4RL normalised scores.
 //!
 //! As the authors' `main.py` does: states normalised by the dataset's mean and std (+ 1e-3);
 //! every `eval_every` updates, 10 episodes of the deterministic policy in the environment, the
@@ -9,8 +9,9 @@
 //! Every draw comes from `(seed, stream, update)`, and a checkpoint is written at each log or
 //! evaluation point, so a resumed run equals an uninterrupted one.
 
+use crate::agent::cql_state::{Cql, CqlNoise, CqlSettings};
 use crate::agent::td3bc_state::{StateBatch, Td3bc, Td3bcSettings};
-use crate::behaviour::mlp::{dense_layer, MlpPolicyFile};
+use crate::behaviour::mlp::{dense_layer, DenseLayer, MlpPolicyFile};
 use crate::checkpoint;
 use crate::data::state::{load_state_dataset, normalized_score, StateDataset};
 use crate::data::tensors::matrix;
@@ -24,7 +25,7 @@ use crate::objective::bpr_state::{BprState, BprStateNets};
 use crate::report::state::StateEvalLine;
 use crate::rng::{rng_for, stream};
 use anyhow::{bail, Context, Result};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -47,7 +48,8 @@ pub struct StatePretrainConfig {
     pub sources: BTreeMap<String, String>,
 }
 
-/// `vbpr train --obs state --algo td3bc` settings (defaults: `configs/td3bc-state.json`).
+/// `vbpr train --obs state` settings (defaults: `configs/agent-state.json`): the loop's and
+/// each backbone's.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct StateAgentConfig {
@@ -61,8 +63,111 @@ pub struct StateAgentConfig {
     /// Mean losses logged every this many updates.
     pub log_every: u64,
     pub seed: u64,
+    pub cql: CqlSettings,
     pub td3bc: Td3bcSettings,
     pub sources: BTreeMap<String, String>,
+}
+
+/// The offline backbones on state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StateAlgo {
+    Td3bc,
+    Cql,
+}
+
+impl StateAlgo {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Td3bc => "td3bc",
+            Self::Cql => "cql",
+        }
+    }
+}
+
+/// One state agent of either backbone.
+enum StateAgent {
+    Td3bc(Td3bc),
+    Cql(Cql),
+}
+
+/// The scalars of one update.
+struct StepValues {
+    critic_loss: f64,
+    actor_loss: Option<f64>,
+    cql: Option<f64>,
+}
+
+impl StateAgent {
+    fn new(
+        algo: StateAlgo,
+        input_dim: usize,
+        a: usize,
+        cfg: &StateAgentConfig,
+        device: &Device,
+    ) -> Self {
+        let mut rng = rng_for(cfg.seed, stream::INIT, 0);
+        match algo {
+            StateAlgo::Td3bc => Self::Td3bc(Td3bc::new(input_dim, a, cfg.td3bc, &mut rng, device)),
+            StateAlgo::Cql => Self::Cql(Cql::new(input_dim, a, cfg.cql, &mut rng, device)),
+        }
+    }
+
+    /// One update on `batch`, its noise drawn from `rng` after the batch.
+    fn step(&mut self, batch: &StateBatch, rng: &mut impl Rng, device: &Device) -> StepValues {
+        let [b, a] = batch.action.dims();
+        let value = |t: Tensor<1>| t.into_scalar::<f32>() as f64;
+        match self {
+            Self::Td3bc(agent) => {
+                let stats = agent.update(batch, normal_noise(rng, b, a, device));
+                StepValues {
+                    critic_loss: value(stats.critic_loss),
+                    actor_loss: stats.actor_loss.map(value),
+                    cql: None,
+                }
+            }
+            Self::Cql(agent) => {
+                let noise = CqlNoise::draw(rng, b, a, agent.settings.num_random, device);
+                let stats = agent.update(batch, noise);
+                StepValues {
+                    critic_loss: value(stats.critic_loss),
+                    actor_loss: Some(value(stats.policy_loss)),
+                    cql: Some(value(stats.cql)),
+                }
+            }
+        }
+    }
+
+    /// The deterministic policy's layers (TD3+BC's actor; CQL's tanh of the Gaussian's mean,
+    /// the first |A| outputs).
+    fn policy_layers(&self) -> Vec<DenseLayer> {
+        match self {
+            Self::Td3bc(agent) => agent.actor.policy.layers.iter().map(dense_layer).collect(),
+            Self::Cql(agent) => agent.policy.net.layers.iter().map(dense_layer).collect(),
+        }
+    }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        match self {
+            Self::Td3bc(agent) => agent.save(dir),
+            Self::Cql(agent) => agent.save(dir),
+        }
+    }
+
+    fn load(self, dir: &Path, updates: u64) -> Result<Self> {
+        Ok(match self {
+            Self::Td3bc(agent) => {
+                let mut agent = agent.load(dir)?;
+                agent.updates = updates;
+                Self::Td3bc(agent)
+            }
+            Self::Cql(agent) => {
+                let mut agent = agent.load(dir)?;
+                agent.updates = updates;
+                Self::Cql(agent)
+            }
+        })
+    }
 }
 
 impl StatePretrainConfig {
@@ -73,7 +178,7 @@ impl StatePretrainConfig {
 
 impl StateAgentConfig {
     pub fn load(file: Option<&Path>) -> Result<Self> {
-        crate::config::load("td3bc-state", file)
+        crate::config::load("agent-state", file)
     }
 }
 
@@ -351,6 +456,9 @@ pub struct StateAgentLine {
     pub step: u64,
     pub critic_loss: f64,
     pub actor_loss: Option<f64>,
+    /// CQL's regulariser (mean of the two Qs'), before α'.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cql: Option<f64>,
     pub wall_s: f64,
 }
 
@@ -380,18 +488,15 @@ impl StatePolicyFile {
     }
 }
 
-/// Train TD3+BC on a state dataset, raw or on a frozen state encoder.
+/// Train a state backbone on a state dataset, raw or on a frozen state encoder.
 pub fn train_state(
     args: &StateRunArgs,
+    algo: StateAlgo,
     cfg: &StateAgentConfig,
     encoder: &StateEncoderChoice,
 ) -> Result<StateTrainSummary> {
     if cfg.batch_size == 0 || cfg.log_every == 0 || cfg.eval_every == 0 {
         bail!("state training needs batch_size, log_every and eval_every >= 1");
-    }
-    if !cfg.eval_every.is_multiple_of(cfg.log_every) {
-        // Checkpoints are taken at evaluations: a log interval must not straddle one.
-        bail!("state training needs eval_every a multiple of log_every");
     }
     let mut folder = RunFolder::open(args, "eval.jsonl", cfg.steps)?;
     let ds = load_dataset(args)?;
@@ -454,21 +559,23 @@ pub fn train_state(
         normalize_states(&mut next_states, &mean, &std);
     }
 
-    let mut agent = Td3bc::new(
-        input_dim,
-        a,
-        cfg.td3bc,
-        &mut rng_for(cfg.seed, stream::INIT, 0),
-        &device,
-    );
+    let mut agent = StateAgent::new(algo, input_dim, a, cfg, &device);
     if let Some(dir) = &folder.resume_from {
-        agent = agent.load(dir)?;
-        agent.updates = folder.state.update;
+        agent = agent.load(dir, folder.state.update)?;
     }
+    // Only the chosen backbone's settings: the other's do not make this run another.
+    let mut agent_cfg = serde_json::to_value(cfg)?;
+    agent_cfg
+        .as_object_mut()
+        .expect("a config is an object")
+        .remove(match algo {
+            StateAlgo::Td3bc => "cql",
+            StateAlgo::Cql => "td3bc",
+        });
     folder.config(
-        &serde_json::json!({ "obs": "state", "algo": "td3bc", "dataset": args.dataset,
+        &serde_json::json!({ "obs": "state", "algo": algo.name(), "dataset": args.dataset,
             "dataset_path": ds.path, "env": env, "encoder": encoder.to_string(),
-            "encoder_card": encoder_card, "agent": cfg, "device": compute.description,
+            "encoder_card": encoder_card, "agent": agent_cfg, "device": compute.description,
             "vbpr_version": crate::version() }),
         args.force,
     )?;
@@ -482,6 +589,7 @@ pub fn train_state(
     let start = folder.state.update;
     let t0 = Instant::now();
     let (mut critic_sum, mut actor_sum, mut count, mut actor_count) = (0.0, 0.0, 0u64, 0u64);
+    let mut cql_sum = 0.0;
     let mut last_eval = None;
     let b = cfg.batch_size;
     let id = input_dim;
@@ -498,32 +606,39 @@ pub fn train_state(
             next_state: matrix(&gather(&next_states, id, &rows), b, id, &device),
             not_done: matrix(&column(&not_done, &rows), b, 1, &device),
         };
-        let noise = normal_noise(&mut rng, b, a, &device);
-        let stats = agent.update(&batch, noise);
-        let critic_loss = stats.critic_loss.into_scalar::<f32>() as f64;
-        if !critic_loss.is_finite() {
-            bail!("TD3+BC on state: the critic loss is not finite at update {u}");
+        let values = agent.step(&batch, &mut rng, &device);
+        if !values.critic_loss.is_finite() {
+            bail!(
+                "{} on state: the critic loss is not finite at update {u}",
+                algo.name()
+            );
         }
-        critic_sum += critic_loss;
+        critic_sum += values.critic_loss;
         count += 1;
-        if let Some(l) = stats.actor_loss {
-            actor_sum += l.into_scalar::<f32>() as f64;
+        if let Some(l) = values.actor_loss {
+            actor_sum += l;
             actor_count += 1;
         }
+        cql_sum += values.cql.unwrap_or(0.0);
         folder.state.update += 1;
         let step = folder.state.update;
-        if step.is_multiple_of(cfg.log_every) || step == cfg.steps {
+        let eval_due = step.is_multiple_of(cfg.eval_every) || step == cfg.steps;
+        // A log line at every evaluation too: checkpoints are taken there, so no log interval
+        // straddles one and a resumed run's lines equal an uninterrupted run's.
+        if step.is_multiple_of(cfg.log_every) || eval_due {
             metrics.write(&StateAgentLine {
                 step,
                 critic_loss: critic_sum / count as f64,
                 actor_loss: (actor_count > 0).then(|| actor_sum / actor_count as f64),
+                cql: (algo == StateAlgo::Cql).then(|| cql_sum / count as f64),
                 wall_s: folder.wall_s(wall0),
             })?;
             (critic_sum, actor_sum, count, actor_count) = (0.0, 0.0, 0, 0);
+            cql_sum = 0.0;
         }
-        if step.is_multiple_of(cfg.eval_every) || step == cfg.steps {
+        if eval_due {
             let mut layers = encoder_layers.clone();
-            layers.extend(agent.actor.policy.layers.iter().map(dense_layer));
+            layers.extend(agent.policy_layers());
             let policy = StatePolicyFile {
                 state_mean: mean.clone(),
                 state_std: std.clone(),

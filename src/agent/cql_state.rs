@@ -1,0 +1,440 @@
+//! CQL on state (Kumar et al. 2020), the BPR paper's second D4RL backbone, as the authors' rlkit
+//! code runs it (`CQL_BPR_pretrain/examples/cql_mujoco_new.py` and its `CQLTrainer`): SAC with
+//! a tanh-Gaussian policy and twin Q-functions (3×256 ReLU each), automatic entropy tuning
+//! (target entropy −|A|), and the CQL(H) regulariser on each Q:
+//!
+//!   w·τ·mean_b logsumexp_j( [Q(s, a_rand) − log(0.5^|A|), Q(s, a'_{s'}) − log π(a'|s'),
+//!                            Q(s, a_s) − log π(a|s)]_j / τ ) − w·mean_b Q(s, a_data)
+//!
+//! over N = 10 uniform actions, N policy actions at s and N policy actions at s' (scored at s, as
+//! that code does), w = min_q_weight 1, τ = temp 1. With the Lagrange version (the script's
+//! default, threshold 5): each term is α'·(term − threshold), α' = clamp(exp(log α'), 0, 1e6),
+//! and log α' climbs (−term1 − term2)/2. The TD target is deterministic (no entropy backup:
+//! `--deterministic_backup True`), y = r + γ·(1 − done)·min Q̄(s', a'), targets Polyak-averaged
+//! (τ 0.005) every update. The policy's loss is mean(α·log π − min Q(s, π(s))), except during
+//! the first `policy_eval_start` = 40k updates, where it is mean(α·log π − log π(a_data|s))
+//! (behaviour cloning by likelihood). Learning rates: policy 1e-4, Q 3e-4, α and α' 3e-4.
+//!
+//! As rlkit orders one update: α steps first and the new α enters the policy loss; every other
+//! loss uses the parameters from before this update. All of them go through one backward: the
+//! policy loss reads an untracked copy of the critic, α' reads the regulariser detached, and the
+//! regulariser reads α' detached, so each parameter's gradient is its own loss's.
+//! Differences from rlkit, on purpose: PyTorch's default layer init instead of rlkit's fan-in
+//! init with 0.1 biases and ±1e-3 output layer; log π in the stable softplus form
+//! (`squashed_log_prob`) instead of log(1 − tanh² + 1e-6) — except log π(a_data|s), which needs
+//! atanh of the data's action and keeps rlkit's form (clamped at 1e-6).
+
+use crate::model::heads::{detached_copy, mse, polyak, squashed_log_prob, Critic, Mlp};
+use crate::model::heads::{normal_noise, uniform_noise};
+use crate::model::init::fan_in_uniform_linear;
+use crate::optim::adam;
+use burn::module::{Module, Param};
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::tanh;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// CQL's defaults (the authors' `cql_mujoco_new.py`: its `variant` and argparse defaults).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CqlSettings {
+    pub hidden_dim: usize,
+    pub hidden_layers: usize,
+    pub policy_lr: f64,
+    pub qf_lr: f64,
+    pub gamma: f64,
+    pub tau: f64,
+    /// Sampled actions of each kind (uniform, policy at s, policy at s') per state.
+    pub num_random: usize,
+    pub min_q_weight: f64,
+    /// The logsumexp's temperature.
+    pub temp: f64,
+    /// Lagrange version (α' tuned to keep the regulariser near `lagrange_thresh`).
+    pub lagrange: bool,
+    pub lagrange_thresh: f64,
+    /// Updates of behaviour cloning by likelihood before the policy climbs Q.
+    pub policy_eval_start: u64,
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+}
+
+impl Default for CqlSettings {
+    fn default() -> Self {
+        CqlSettings {
+            hidden_dim: 256,
+            hidden_layers: 3,
+            policy_lr: 1e-4,
+            qf_lr: 3e-4,
+            gamma: 0.99,
+            tau: 5e-3,
+            num_random: 10,
+            min_q_weight: 1.0,
+            temp: 1.0,
+            lagrange: true,
+            lagrange_thresh: 5.0,
+            policy_eval_start: 40_000,
+            log_std_min: -20.0,
+            log_std_max: 2.0,
+        }
+    }
+}
+
+/// A tanh-Gaussian policy: one MLP giving (μ, log σ), log σ clamped.
+#[derive(Module, Debug)]
+pub struct GaussianPolicy {
+    pub net: Mlp,
+}
+
+impl GaussianPolicy {
+    /// (μ, log σ), each (B, A).
+    pub fn distribution(&self, state: Tensor<2>, s: &CqlSettings) -> (Tensor<2>, Tensor<2>) {
+        let out = self.net.forward(state);
+        let a = out.dims()[1] / 2;
+        let mean = out.clone().narrow(1, 0, a);
+        let log_std = out.narrow(1, a, a).clamp(s.log_std_min, s.log_std_max);
+        (mean, log_std)
+    }
+
+    /// a = tanh(μ + σ·ε) and log π(a|s) (B, 1).
+    pub fn sample(
+        &self,
+        state: Tensor<2>,
+        eps: Tensor<2>,
+        s: &CqlSettings,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let (mean, log_std) = self.distribution(state, s);
+        let u = mean + log_std.clone().exp() * eps.clone();
+        (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
+    }
+
+    /// log π(a|s) of given actions, as rlkit computes it: u = atanh(a) (both sides of the ratio
+    /// clamped at 1e-6), Gaussian log-density of u minus log(1 − a² + 1e-6).
+    pub fn log_prob(&self, state: Tensor<2>, action: Tensor<2>, s: &CqlSettings) -> Tensor<2> {
+        let (mean, log_std) = self.distribution(state, s);
+        let u = (action.clone().add_scalar(1.0).clamp_min(1e-6)
+            / action.clone().neg().add_scalar(1.0).clamp_min(1e-6))
+        .log()
+        .mul_scalar(0.5);
+        let z = (u - mean) / log_std.clone().exp();
+        let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let gaussian = z.square().mul_scalar(-0.5) - log_std - half_log_2pi;
+        let log_det = (action.square().neg().add_scalar(1.0 + 1e-6)).log();
+        (gaussian - log_det).sum_dim(1)
+    }
+}
+
+/// A learnt scalar kept as its log (α, α').
+#[derive(Module, Debug)]
+pub struct LogScalar {
+    pub log: Param<Tensor<1>>,
+}
+
+impl LogScalar {
+    pub fn new(value: f64, device: &Device) -> Self {
+        LogScalar {
+            log: Param::from_data(TensorData::new(vec![value.ln() as f32], [1]), device),
+        }
+    }
+    /// exp(log), (1, 1) for broadcasting.
+    pub fn value(&self) -> Tensor<2> {
+        self.log.val().exp().unsqueeze::<2>()
+    }
+}
+
+/// One batch: (B, ·) each; `not_done` = 1 − terminal.
+pub use super::td3bc_state::StateBatch;
+
+/// The draws of one update: the policy's noise at s (for the policy and α losses) and at s'
+/// (the TD target), and the regulariser's N uniform actions and noises per state.
+pub struct CqlNoise {
+    pub pi: Tensor<2>,
+    pub next: Tensor<2>,
+    /// (B·N, A) each, row b·N + j the j-th sample of state b.
+    pub random_actions: Tensor<2>,
+    pub curr: Tensor<2>,
+    pub next_curr: Tensor<2>,
+}
+
+impl CqlNoise {
+    pub fn draw(rng: &mut impl Rng, b: usize, a: usize, n: usize, device: &Device) -> Self {
+        CqlNoise {
+            pi: normal_noise(rng, b, a, device),
+            next: normal_noise(rng, b, a, device),
+            random_actions: uniform_noise(rng, b * n, a, -1.0, 1.0, device),
+            curr: normal_noise(rng, b * n, a, device),
+            next_curr: normal_noise(rng, b * n, a, device),
+        }
+    }
+}
+
+/// Every loss of one update, from the same parameters.
+pub struct CqlLosses {
+    pub policy: Tensor<1>,
+    /// TD + regulariser, per Q.
+    pub qf1: Tensor<1>,
+    pub qf2: Tensor<1>,
+    /// The regularisers before α' (what α' is tuned on).
+    pub cql1: Tensor<1>,
+    pub cql2: Tensor<1>,
+    pub alpha_prime: Option<Tensor<1>>,
+    pub q1_mean: Tensor<1>,
+}
+
+/// Each row of `x` (B, D) repeated `n` times: (B·n, D), rows b·n .. b·n + n − 1 copies of b.
+fn repeat_rows(x: Tensor<2>, n: usize) -> Tensor<2> {
+    let [b, d] = x.dims();
+    x.unsqueeze_dim::<3>(1).repeat_dim(1, n).reshape([b * n, d])
+}
+
+/// The α loss of rlkit: −mean(log α · (log π + H̄)) with log π detached.
+pub fn alpha_loss(log_alpha: &LogScalar, log_pi: Tensor<2>, target_entropy: f64) -> Tensor<1> {
+    -(log_alpha.log.val().unsqueeze::<2>() * log_pi.detach().add_scalar(target_entropy)).mean()
+}
+
+/// Every loss but α's, with `alpha` the temperature after its step (detached) and `bc` whether
+/// the policy still clones the data.
+#[allow(clippy::too_many_arguments)]
+pub fn cql_losses(
+    policy: &GaussianPolicy,
+    critic: &Critic,
+    target: &Critic,
+    alpha_prime: Option<&LogScalar>,
+    b: &StateBatch,
+    noise: &CqlNoise,
+    alpha: Tensor<2>,
+    log_pi: Tensor<2>,
+    new_actions: Tensor<2>,
+    bc: bool,
+    s: &CqlSettings,
+) -> CqlLosses {
+    let [batch, a] = b.action.dims();
+    let n = s.num_random;
+    // The policy: climb min Q of an untracked critic copy, or clone the data's actions.
+    let policy_loss = if bc {
+        (log_pi.clone() * alpha.clone() - policy.log_prob(b.state.clone(), b.action.clone(), s))
+            .mean()
+    } else {
+        let frozen = detached_copy(critic);
+        let (q1, q2) = frozen.forward(b.state.clone(), new_actions);
+        (log_pi * alpha - q1.min_pair(q2)).mean()
+    };
+    // The TD target (deterministic backup).
+    let (next_actions, _) = policy.sample(b.next_state.clone(), noise.next.clone(), s);
+    let (t1, t2) = target.forward(b.next_state.clone(), next_actions.detach());
+    let y = (b.reward.clone() + b.not_done.clone() * t1.min_pair(t2).mul_scalar(s.gamma)).detach();
+    let (q1, q2) = critic.forward(b.state.clone(), b.action.clone());
+    // The regulariser's samples, all scored at s: one critic pass over the 3·B·N rows (uniform,
+    // policy at s, policy at s'), the policy's samples drawn without a graph (no loss here
+    // trains the policy).
+    let state_rep = repeat_rows(b.state.clone(), n);
+    let next_rep = repeat_rows(b.next_state.clone(), n);
+    let untracked = detached_copy(policy);
+    let (curr, curr_log_pi) = untracked.sample(state_rep.clone(), noise.curr.clone(), s);
+    let (next_curr, next_log_pi) = untracked.sample(next_rep, noise.next_curr.clone(), s);
+    let rows = batch * n;
+    let (q1_all, q2_all) = critic.forward(
+        Tensor::cat(vec![state_rep.clone(), state_rep.clone(), state_rep], 0),
+        Tensor::cat(vec![noise.random_actions.clone(), curr, next_curr], 0),
+    );
+    let random_density = (a as f64) * 0.5f64.ln();
+    let regulariser = |all: Tensor<2>, q: &Tensor<2>| {
+        let r = all.clone().narrow(0, 0, rows);
+        let c = all.clone().narrow(0, rows, rows);
+        let nx = all.narrow(0, 2 * rows, rows);
+        let cat = Tensor::cat(
+            vec![
+                r.sub_scalar(random_density).reshape([batch, n]),
+                (nx - next_log_pi.clone()).reshape([batch, n]),
+                (c - curr_log_pi.clone()).reshape([batch, n]),
+            ],
+            1,
+        );
+        let lse = logsumexp(cat.div_scalar(s.temp));
+        lse.mean().mul_scalar(s.min_q_weight * s.temp) - q.clone().mean().mul_scalar(s.min_q_weight)
+    };
+    let cql1 = regulariser(q1_all, &q1);
+    let cql2 = regulariser(q2_all, &q2);
+    let (reg1, reg2, alpha_prime_loss) = match alpha_prime {
+        Some(ap) => {
+            let ap_value = ap.value().clamp(0.0, 1e6).reshape([1]);
+            let gap = |c: &Tensor<1>| c.clone().sub_scalar(s.lagrange_thresh);
+            let reg1 = ap_value.clone().detach() * gap(&cql1);
+            let reg2 = ap_value.clone().detach() * gap(&cql2);
+            let loss = -(ap_value.clone() * gap(&cql1).detach() + ap_value * gap(&cql2).detach())
+                .mul_scalar(0.5);
+            (reg1, reg2, Some(loss))
+        }
+        None => (cql1.clone(), cql2.clone(), None),
+    };
+    CqlLosses {
+        policy: policy_loss,
+        q1_mean: q1.clone().mean().detach(),
+        qf1: mse(q1, y.clone()) + reg1,
+        qf2: mse(q2, y) + reg2,
+        cql1,
+        cql2,
+        alpha_prime: alpha_prime_loss,
+    }
+}
+
+/// Row-wise log Σ exp, stable: m + log Σ exp(x − m), (B, K) → (B, 1).
+fn logsumexp(x: Tensor<2>) -> Tensor<2> {
+    let m = x.clone().max_dim(1).detach();
+    (x - m.clone()).exp().sum_dim(1).log() + m
+}
+
+/// Networks, targets, temperatures, optimizers and settings: one CQL agent.
+pub struct Cql {
+    pub policy: GaussianPolicy,
+    pub critic: Critic,
+    target: Critic,
+    log_alpha: LogScalar,
+    log_alpha_prime: LogScalar,
+    policy_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    alpha_opt: ModuleOptimizer,
+    alpha_prime_opt: ModuleOptimizer,
+    pub settings: CqlSettings,
+    pub updates: u64,
+    action_dim: usize,
+}
+
+/// Per-update values for the metrics.
+pub struct CqlStats {
+    pub critic_loss: Tensor<1>,
+    pub policy_loss: Tensor<1>,
+    pub cql: Tensor<1>,
+    pub alpha: Tensor<2>,
+}
+
+fn mlp(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Mlp {
+    Mlp::from_dims(dims, |i, o| fan_in_uniform_linear(i, o, rng, device))
+}
+
+impl Cql {
+    pub fn new(
+        state_dim: usize,
+        action_dim: usize,
+        settings: CqlSettings,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let hidden = vec![settings.hidden_dim; settings.hidden_layers];
+        let dims = |first: usize, last: usize| {
+            let mut d = vec![first];
+            d.extend(&hidden);
+            d.push(last);
+            d
+        };
+        let policy = GaussianPolicy {
+            net: mlp(&dims(state_dim, 2 * action_dim), rng, device),
+        };
+        let critic = Critic {
+            trunk: None,
+            q1: mlp(&dims(state_dim + action_dim, 1), rng, device),
+            q2: mlp(&dims(state_dim + action_dim, 1), rng, device),
+        };
+        Cql {
+            target: detached_copy(&critic),
+            policy,
+            critic,
+            log_alpha: LogScalar::new(1.0, device),
+            log_alpha_prime: LogScalar::new(1.0, device),
+            policy_opt: adam(1e-8),
+            critic_opt: adam(1e-8),
+            alpha_opt: adam(1e-8),
+            alpha_prime_opt: adam(1e-8),
+            settings,
+            updates: 0,
+            action_dim,
+        }
+    }
+
+    /// One update on `b` with the draws `noise`.
+    pub fn update(&mut self, b: &StateBatch, noise: CqlNoise) -> CqlStats {
+        let s = self.settings;
+        // α first: its new value enters the policy loss.
+        let (new_actions, log_pi) = self.policy.sample(b.state.clone(), noise.pi.clone(), &s);
+        let loss = alpha_loss(&self.log_alpha, log_pi.clone(), -(self.action_dim as f64));
+        let grads = GradientsParams::from_grads(loss.backward(), &self.log_alpha);
+        let module =
+            std::mem::replace(&mut self.log_alpha, LogScalar::new(1.0, &b.action.device()));
+        self.log_alpha = self.alpha_opt.step(s.qf_lr, module, grads);
+        let alpha = self.log_alpha.value().detach();
+
+        let bc = self.updates < s.policy_eval_start;
+        let losses = cql_losses(
+            &self.policy,
+            &self.critic,
+            &self.target,
+            s.lagrange.then_some(&self.log_alpha_prime),
+            b,
+            &noise,
+            alpha.clone(),
+            log_pi,
+            new_actions,
+            bc,
+            &s,
+        );
+        let critic_loss = losses.qf1.clone() + losses.qf2.clone();
+        let mut total = losses.policy.clone() + critic_loss.clone();
+        if let Some(ap) = &losses.alpha_prime {
+            total = total + ap.clone();
+        }
+        let mut grads = total.backward();
+        let g_policy = GradientsParams::from_module(&mut grads, &self.policy);
+        let g_critic = GradientsParams::from_module(&mut grads, &self.critic);
+        let policy = std::mem::replace(
+            &mut self.policy,
+            GaussianPolicy {
+                net: Mlp { layers: Vec::new() },
+            },
+        );
+        self.policy = self.policy_opt.step(s.policy_lr, policy, g_policy);
+        let critic = std::mem::replace(&mut self.critic, Critic::empty());
+        self.critic = self.critic_opt.step(s.qf_lr, critic, g_critic);
+        if s.lagrange {
+            let g = GradientsParams::from_module(&mut grads, &self.log_alpha_prime);
+            let module = std::mem::replace(
+                &mut self.log_alpha_prime,
+                LogScalar::new(1.0, &b.action.device()),
+            );
+            self.log_alpha_prime = self.alpha_prime_opt.step(s.qf_lr, module, g);
+        }
+        self.target = polyak(self.target.clone(), &self.critic, s.tau);
+        self.updates += 1;
+        CqlStats {
+            critic_loss: critic_loss.detach(),
+            policy_loss: losses.policy.detach(),
+            cql: ((losses.cql1 + losses.cql2).mul_scalar(0.5)).detach(),
+            alpha,
+        }
+    }
+
+    pub fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        use crate::checkpoint::{save_module, save_optim};
+        save_module(&self.policy, dir, "policy")?;
+        save_module(&self.critic, dir, "critic")?;
+        save_module(&self.target, dir, "critic_target")?;
+        save_module(&self.log_alpha, dir, "log_alpha")?;
+        save_module(&self.log_alpha_prime, dir, "log_alpha_prime")?;
+        save_optim(&self.policy_opt, dir, "policy")?;
+        save_optim(&self.critic_opt, dir, "critic")?;
+        save_optim(&self.alpha_opt, dir, "log_alpha")?;
+        save_optim(&self.alpha_prime_opt, dir, "log_alpha_prime")
+    }
+
+    pub fn load(mut self, dir: &std::path::Path) -> anyhow::Result<Self> {
+        use crate::checkpoint::{load_module, load_optim};
+        self.policy = load_module(self.policy, dir, "policy")?;
+        self.critic = load_module(self.critic, dir, "critic")?;
+        self.target = detached_copy(&load_module(self.target, dir, "critic_target")?);
+        self.log_alpha = load_module(self.log_alpha, dir, "log_alpha")?;
+        self.log_alpha_prime = load_module(self.log_alpha_prime, dir, "log_alpha_prime")?;
+        self.policy_opt = load_optim(self.policy_opt, dir, "policy")?;
+        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
+        self.alpha_opt = load_optim(self.alpha_opt, dir, "log_alpha")?;
+        self.alpha_prime_opt = load_optim(self.alpha_prime_opt, dir, "log_alpha_prime")?;
+        Ok(self)
+    }
+}
