@@ -85,7 +85,8 @@ impl StateAlgo {
     }
 }
 
-/// One state agent of either backbone.
+/// One state agent of either backbone (one lives per run; the size difference does not matter).
+#[allow(clippy::large_enum_variant)]
 enum StateAgent {
     Td3bc(Td3bc),
     Cql(Cql),
