@@ -1,0 +1,46 @@
+#!/usr/bin/env bash
+# The BPR paper's D4RL figure (Figure 1) at the budget a 2-core CPU fits in a session: D4RL's
+# recipe on a vbpr SAC run in Gymnasium's HalfCheetah-v5 (200k SAC steps), then on its
+# medium-expert set BPR pretraining on state at the paper's 100k updates, TD3+BC on raw state and
+# on each frozen BPR encoder (3 seeds, AGENT_STEPS updates, evaluated every 5,000 over 10
+# episodes), CQL on raw state and on the BPR encoder of seed 0 at a smoke-test budget (CQL's
+# update is ~30x TD3+BC's: 14 GFLOP at batch 256), and the report (Figure 1, the table).
+# Two processes at a time, one thread each.
+# Usage: scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000]
+set -euo pipefail
+OUT=${1:-runs/state}
+AGENT_STEPS=${2:-60000}
+VBPR=${VBPR:-target/release/vbpr}
+DATA=$OUT/data
+DS=halfcheetah-medium-expert-v5
+RUNS=$OUT/$DS
+export RAYON_NUM_THREADS=1
+[ -f "$OUT/sac-halfcheetah/sac_policy.json" ] || $VBPR behaviour train --algo sac --task HalfCheetah-v5 \
+  --config configs/sac-halfcheetah.json --seed 0 --out "$OUT/sac-halfcheetah" --quiet
+[ -f "$DATA/halfcheetah_medium_expert-v5.hdf5" ] || $VBPR behaviour d4rl --run "$OUT/sac-halfcheetah" \
+  --out "$DATA" --episodes 100 --quiet
+common="--obs state --dataset $DS --data-dir $DATA --device cpu --quiet"
+job() {  # run one job unless it finished (its summary line is in log.txt)
+  local dir=$1; shift
+  mkdir -p "$dir"
+  if [ -f "$dir/done" ]; then return; fi
+  local resume=""
+  [ -d "$dir/checkpoint" ] && resume="--resume"
+  "$VBPR" "$@" --out "$dir" $resume > "$dir/log.txt" 2>&1 && touch "$dir/done"
+}
+export -f job; export VBPR
+# Phase 1: the pretraining and the raw baselines.
+{
+  for s in 0 1 2; do echo "$RUNS/bpr-$s pretrain $common --seed $s"; done
+  for s in 0 1 2; do echo "$RUNS/td3bc-raw-$s train --algo td3bc --encoder raw --steps $AGENT_STEPS $common --seed $s"; done
+} | xargs -P 2 -I{} bash -c 'job {}'
+# Phase 2: TD3+BC on each frozen encoder, and CQL's smoke runs.
+cat > "$OUT/cql-cpu.json" <<'JSON'
+{"cql": {"policy_eval_start": 1000}, "eval_every": 1000}
+JSON
+{
+  for s in 0 1 2; do echo "$RUNS/td3bc-bpr-$s train --algo td3bc --encoder $RUNS/bpr-$s --steps $AGENT_STEPS $common --seed $s"; done
+  echo "$RUNS/cql-raw-0 train --algo cql --encoder raw --steps 2000 --config $OUT/cql-cpu.json $common --seed 0"
+  echo "$RUNS/cql-bpr-0 train --algo cql --encoder $RUNS/bpr-0 --steps 2000 --config $OUT/cql-cpu.json $common --seed 0"
+} | xargs -P 2 -I{} bash -c 'job {}'
+$VBPR report --obs state "$RUNS"
