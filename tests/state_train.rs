@@ -262,12 +262,69 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     );
     assert_eq!(jsonl(&c1.join("eval.jsonl")), jsonl(&c2.join("eval.jsonl")));
 
+    // Co-training (a fresh encoder trained by BPR in each update, the agent on its features):
+    // its BPR loss is logged, and a resume continues it exactly.
+    let cotrain = |out: &Path, steps: &str, resume: bool| {
+        let out = out.to_str().unwrap().to_string();
+        let mut a: Vec<&str> = vec![
+            "train",
+            "--obs",
+            "state",
+            "--algo",
+            "td3bc",
+            "--encoder",
+            "raw",
+            "--cotrain",
+            "bpr",
+            "--steps",
+            steps,
+            "--batch-size",
+            "16",
+            "--eval-every",
+            "3",
+            "--eval-episodes",
+            "1",
+            "--out",
+            &out,
+        ];
+        if resume {
+            a.push("--resume");
+        }
+        a.extend_from_slice(&ds);
+        run(&a);
+    };
+    let (t1, t2) = (dir.join("cotrain-straight"), dir.join("cotrain-resumed"));
+    cotrain(&t1, "6", false);
+    cotrain(&t2, "3", false);
+    cotrain(&t2, "6", true);
+    let m1 = jsonl(&t1.join("metrics.jsonl"));
+    assert!(m1
+        .iter()
+        .all(|l| l["bpr_loss"].as_f64().is_some_and(f64::is_finite)));
+    assert_eq!(
+        m1,
+        jsonl(&t2.join("metrics.jsonl")),
+        "co-training losses after a resume"
+    );
+    assert_eq!(jsonl(&t1.join("eval.jsonl")), jsonl(&t2.join("eval.jsonl")));
+    let policy: Value = serde_json::from_str(&read_text(&t1.join("state_policy.json"))).unwrap();
+    assert_eq!(
+        policy["mlp"]["layers"].as_array().unwrap().len(),
+        6,
+        "the co-trained encoder's layers + the actor's"
+    );
+
     // The Figure-1 report: the raw runs (two, seed 0) beside the one on the BPR encoder, whose
     // curve starts after its 200 pretraining updates.
     run(&["report", "--obs", "state", dir.to_str().unwrap()]);
     let rows: Value = serde_json::from_str(&read_text(&dir.join("report.json"))).unwrap();
     let rows = rows.as_array().unwrap();
-    assert_eq!(rows.len(), 3, "td3bc raw, td3bc on BPR, cql raw");
+    assert_eq!(
+        rows.len(),
+        4,
+        "td3bc raw, td3bc on BPR, td3bc co-trained, cql raw"
+    );
+    assert!(rows.iter().any(|r| r["encoder"] == "bpr-cotrain"));
     let bpr_row = rows.iter().find(|r| r["encoder"] == "bpr").unwrap();
     assert_eq!(
         (

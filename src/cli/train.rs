@@ -180,9 +180,8 @@ impl TrainCmd {
                 self.algo.name()
             );
         }
-        if self.freeze.is_some() || self.cotrain.is_some() || self.no_augment || self.task.is_some()
-        {
-            bail!("--freeze, --cotrain, --no-augment and --task are for pixels");
+        if self.freeze.is_some() || self.no_augment || self.task.is_some() {
+            bail!("--freeze, --no-augment and --task are for pixels");
         }
         let mut cfg = StateAgentConfig::load(self.config.as_deref())?;
         if let Some(b) = self.budget {
@@ -198,9 +197,16 @@ impl TrainCmd {
 
     fn run_state(&self) -> Result<()> {
         let cfg = self.state_config()?;
-        let encoder = StateEncoderChoice::from_choice(&self.encoder)?;
+        let mut encoder = StateEncoderChoice::from_choice(&self.encoder)?;
+        if self.cotrain.is_some() {
+            if encoder != StateEncoderChoice::Raw {
+                bail!("--cotrain bpr trains a fresh encoder: use it with --encoder raw");
+            }
+            encoder = StateEncoderChoice::Cotrain;
+        }
         let kind = match &encoder {
             StateEncoderChoice::Raw => "raw".to_string(),
+            StateEncoderChoice::Cotrain => "bpr-cotrain".to_string(),
             StateEncoderChoice::Run(p) => {
                 crate::model::state_encoder::load_state_encoder(p, &Default::default())?
                     .1

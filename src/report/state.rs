@@ -60,7 +60,9 @@ pub fn read_run(dir: &Path) -> Result<Option<StateRun>> {
         dir: dir.to_path_buf(),
         dataset: text(&cfg["dataset"]),
         algo: text(&cfg["algo"]),
-        encoder: if card.is_null() {
+        encoder: if !cfg["cotrain"].is_null() {
+            "bpr-cotrain".into()
+        } else if card.is_null() {
             "raw".into()
         } else {
             text(&card["objective"])
@@ -201,7 +203,19 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
                 format!("{label}, {} seed(s)", rs.len()),
                 &curve_points(rs, offset),
             );
-            c.color = Some(if encoder == "raw" { light } else { dark });
+            // Co-training between the two: the same hue, half way.
+            let mid = |(r1, g1, b1): Rgb, (r2, g2, b2): Rgb| {
+                (
+                    ((r1 as u16 + r2 as u16) / 2) as u8,
+                    ((g1 as u16 + g2 as u16) / 2) as u8,
+                    ((b1 as u16 + b2 as u16) / 2) as u8,
+                )
+            };
+            c.color = Some(match encoder.as_str() {
+                "raw" => light,
+                "bpr-cotrain" => mid(light, dark),
+                _ => dark,
+            });
             if offset > 0 && !vlines.contains(&(offset as f64)) {
                 vlines.push(offset as f64);
             }

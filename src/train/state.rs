@@ -190,6 +190,9 @@ pub enum StateEncoderChoice {
     Raw,
     /// A `vbpr pretrain --obs state` run, frozen.
     Run(PathBuf),
+    /// A fresh state encoder trained by BPR in the same update as the agent, which reads its
+    /// features detached (the paper's appendix "TD3+BC Co-training with BPR"; `--cotrain bpr`).
+    Cotrain,
 }
 
 impl StateEncoderChoice {
@@ -211,6 +214,7 @@ impl std::fmt::Display for StateEncoderChoice {
         match self {
             Self::Raw => f.write_str("raw"),
             Self::Run(p) => write!(f, "{}", p.display()),
+            Self::Cotrain => f.write_str("cotrain:bpr"),
         }
     }
 }
@@ -460,6 +464,9 @@ pub struct StateAgentLine {
     /// CQL's regulariser (mean of the two Qs'), before α'.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cql: Option<f64>,
+    /// Co-training: the encoder's BPR loss.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bpr_loss: Option<f64>,
     pub wall_s: f64,
 }
 
@@ -522,7 +529,25 @@ pub fn train_state(
 
     // Inputs: normalised states, or the frozen encoder's features of them (computed once).
     let (mut states, mut next_states) = (ds.observations.clone(), ds.next_observations.clone());
+    // Co-training: BPR's networks and settings as `vbpr pretrain --obs state` makes them, from
+    // their own generator (the agent's initialisation is the same as without).
+    let pretrain_cfg = StatePretrainConfig::load(None)?;
+    let mut cotrain = (*encoder == StateEncoderChoice::Cotrain).then(|| {
+        let nets = BprStateNets::new(
+            d,
+            a,
+            pretrain_cfg.hidden_dim,
+            pretrain_cfg.feature_dim,
+            &mut rng_for(cfg.seed, stream::INIT, 1),
+            &device,
+        );
+        BprState::new(nets, pretrain_cfg.lr)
+    });
     let (mean, std, encoder_layers, input_dim, encoder_card) = match encoder {
+        StateEncoderChoice::Cotrain => {
+            let (mean, std) = ds.normalizer();
+            (mean, std, Vec::new(), pretrain_cfg.feature_dim, None)
+        }
         StateEncoderChoice::Raw => {
             let (mean, std) = if cfg.normalize_states {
                 ds.normalizer()
@@ -563,6 +588,14 @@ pub fn train_state(
     let mut agent = StateAgent::new(algo, input_dim, a, cfg, &device);
     if let Some(dir) = &folder.resume_from {
         agent = agent.load(dir, folder.state.update)?;
+        if let Some(bpr) = &mut cotrain {
+            bpr.nets = checkpoint::load_module(bpr.nets.clone(), dir, "bpr_state")?;
+            bpr.optim = checkpoint::load_optim(
+                std::mem::replace(&mut bpr.optim, crate::optim::adam(1e-8)),
+                dir,
+                "bpr_state",
+            )?;
+        }
     }
     // Only the chosen backbone's settings: the other's do not make this run another.
     let mut agent_cfg = serde_json::to_value(cfg)?;
@@ -577,6 +610,7 @@ pub fn train_state(
         &serde_json::json!({ "obs": "state", "algo": algo.name(), "dataset": args.dataset,
             "dataset_path": ds.path, "env": env, "encoder": encoder.to_string(),
             "encoder_card": encoder_card, "agent": agent_cfg, "device": compute.description,
+            "cotrain": cotrain.as_ref().map(|_| serde_json::json!({"objective": "bpr", "pretrain": &pretrain_cfg})),
             "vbpr_version": crate::version() }),
         args.force,
     )?;
@@ -591,22 +625,32 @@ pub fn train_state(
     let t0 = Instant::now();
     let (mut critic_sum, mut actor_sum, mut count, mut actor_count) = (0.0, 0.0, 0u64, 0u64);
     let mut cql_sum = 0.0;
+    let mut bpr_sum = 0.0;
     let mut last_eval = None;
     let b = cfg.batch_size;
-    let id = input_dim;
+    // Co-training draws raw (normalised) states; the agent reads the encoder's features.
+    let id = if cotrain.is_some() { d } else { input_dim };
     let column = |v: &[f32], rows: &[usize]| -> Vec<f32> { rows.iter().map(|&r| v[r]).collect() };
     let not_done: Vec<f32> = ds.dones.iter().map(|x| 1.0 - x).collect();
     while folder.state.update < cfg.steps {
         let u = folder.state.update;
         let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, u);
         let rows = batch_rows(ds.len(), b, &mut rng);
-        let batch = StateBatch {
+        let mut batch = StateBatch {
             state: matrix(&gather(&states, id, &rows), b, id, &device),
             action: matrix(&gather(&ds.actions, a, &rows), b, a, &device),
             reward: matrix(&column(&ds.rewards, &rows), b, 1, &device),
             next_state: matrix(&gather(&next_states, id, &rows), b, id, &device),
             not_done: matrix(&column(&not_done, &rows), b, 1, &device),
         };
+        if let Some(bpr) = &mut cotrain {
+            // The encoder's BPR step first, then the agent on its features, detached.
+            let bpr_loss = bpr.update(batch.state.clone(), batch.action.clone());
+            bpr_sum += bpr_loss.into_scalar::<f32>() as f64;
+            let encoder = crate::model::params::detached_copy(&bpr.nets.encoder);
+            batch.state = encoder.forward(batch.state).detach();
+            batch.next_state = encoder.forward(batch.next_state).detach();
+        }
         let values = agent.step(&batch, &mut rng, &device);
         if !values.critic_loss.is_finite() {
             bail!(
@@ -632,13 +676,24 @@ pub fn train_state(
                 critic_loss: critic_sum / count as f64,
                 actor_loss: (actor_count > 0).then(|| actor_sum / actor_count as f64),
                 cql: (algo == StateAlgo::Cql).then(|| cql_sum / count as f64),
+                bpr_loss: cotrain.is_some().then(|| bpr_sum / count as f64),
                 wall_s: folder.wall_s(wall0),
             })?;
             (critic_sum, actor_sum, count, actor_count) = (0.0, 0.0, 0, 0);
-            cql_sum = 0.0;
+            (cql_sum, bpr_sum) = (0.0, 0.0);
         }
         if eval_due {
-            let mut layers = encoder_layers.clone();
+            let mut layers = match &cotrain {
+                Some(bpr) => bpr
+                    .nets
+                    .encoder
+                    .net
+                    .layers
+                    .iter()
+                    .map(dense_layer)
+                    .collect(),
+                None => encoder_layers.clone(),
+            };
             layers.extend(agent.policy_layers());
             let policy = StatePolicyFile {
                 state_mean: mean.clone(),
@@ -686,7 +741,14 @@ pub fn train_state(
                     ..policy
                 },
             )?;
-            folder.checkpoint(|tmp| agent.save(tmp))?;
+            folder.checkpoint(|tmp| {
+                agent.save(tmp)?;
+                if let Some(bpr) = &cotrain {
+                    checkpoint::save_module(&bpr.nets, tmp, "bpr_state")?;
+                    checkpoint::save_optim(&bpr.optim, tmp, "bpr_state")?;
+                }
+                Ok(())
+            })?;
             last_eval = Some(line);
         }
         if let Some(bar) = &folder.bar {
