@@ -2,7 +2,8 @@
 //! (compiled into the binary), a `--config` file overrides some of its keys (nested objects key
 //! by key), a key the default does not have is an error naming the key and the file, and the
 //! resolved config is written next to the run's results so every number traces to its settings.
-//! Command-line flags are applied on top by the CLI.
+//! Command-line flags are applied on top by the CLI. A shipped config may name another as its
+//! `"_base"` and hold only what differs from it (the agents' `drqbc`/`drqcql`/`bc` over `agent`).
 
 use anyhow::{bail, Context, Result};
 use serde::{de::DeserializeOwned, Serialize};
@@ -13,6 +14,7 @@ use std::path::Path;
 pub fn shipped(name: &str) -> Result<&'static str> {
     Ok(match name {
         "pretrain" => include_str!("../configs/pretrain.json"),
+        "agent" => include_str!("../configs/agent.json"),
         "drqbc" => include_str!("../configs/drqbc.json"),
         "drqcql" => include_str!("../configs/drqcql.json"),
         "bc" => include_str!("../configs/bc.json"),
@@ -25,16 +27,33 @@ pub fn shipped(name: &str) -> Result<&'static str> {
     })
 }
 
+/// The shipped default `name` as JSON, its `"_base"` (if any) resolved: the base's keys with
+/// this file's on top (a key the base lacks is an error, as in a `--config` file).
+pub fn shipped_value(name: &str) -> Result<Value> {
+    let path = Path::new("configs").join(format!("{name}.json"));
+    let mut own: Value = serde_json::from_str(shipped(name)?)
+        .map_err(|e| anyhow::anyhow!("{}: invalid JSON ({e})", path.display()))?;
+    let Some(base) = own.as_object_mut().and_then(|o| o.remove("_base")) else {
+        return Ok(own);
+    };
+    let base = base
+        .as_str()
+        .with_context(|| format!("{}: \"_base\" is not a config name", path.display()))?;
+    let mut value = shipped_value(base)?;
+    merge(&mut value, &own, "", &path)?;
+    Ok(value)
+}
+
 /// The shipped default `name` as a typed value.
 pub fn defaults<T: DeserializeOwned>(name: &str) -> T {
-    let text = shipped(name).expect("a shipped config name");
-    serde_json::from_str(text)
+    let value = shipped_value(name).expect("a shipped config name");
+    serde_json::from_value(value)
         .unwrap_or_else(|e| panic!("configs/{name}.json does not parse as its type: {e}"))
 }
 
 /// The shipped default `name`, overridden by the keys of `file` when given.
 pub fn load<T: DeserializeOwned>(name: &str, file: Option<&Path>) -> Result<T> {
-    let mut value: Value = serde_json::from_str(shipped(name)?)?;
+    let mut value = shipped_value(name)?;
     if let Some(path) = file {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("{}: cannot read config", path.display()))?;
@@ -124,5 +143,36 @@ impl BudgetName {
         all.get(self.key())
             .cloned()
             .unwrap_or_else(|| panic!("configs/budgets.json has no '{}'", self.key()))
+    }
+}
+
+#[cfg(test)]
+mod base_tests {
+    use super::shipped_value;
+
+    /// The agents' shipped configs are `agent.json` with only their own keys changed.
+    #[test]
+    fn agent_configs_are_the_base_with_their_deltas() {
+        let base = shipped_value("agent").unwrap();
+        for (name, changed) in [
+            ("drqbc", vec![("algo", serde_json::json!("drqbc"))]),
+            (
+                "drqcql",
+                vec![
+                    ("algo", serde_json::json!("drqcql")),
+                    ("nstep", serde_json::json!(1)),
+                ],
+            ),
+            ("bc", vec![("algo", serde_json::json!("bc"))]),
+        ] {
+            let mut want = base.clone();
+            for (k, v) in changed {
+                want[k] = v;
+            }
+            let got = shipped_value(name).unwrap();
+            assert_eq!(got, want, "{name}");
+            assert!(got.get("_base").is_none());
+        }
+        assert_eq!(base["nstep"], 3);
     }
 }
