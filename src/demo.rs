@@ -145,23 +145,20 @@ type FinalReturns = BTreeMap<String, Vec<f64>>;
 
 /// Returns per eval mode at the end and the `none` curve from a train run's eval.jsonl.
 fn read_evals(path: &Path) -> Result<(FinalReturns, Vec<(u64, f64)>)> {
-    let lines = crate::metrics::read_jsonl(path)?;
-    let last = lines.iter().filter_map(|l| l["update"].as_u64()).max();
+    let episodes = crate::report::read_eval_episodes(path)?;
+    let last = episodes.iter().filter_map(|e| e.update).max();
     let mut finals: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let mut curve: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
-    for l in &lines {
-        let (Some(d), Some(u), Some(r)) = (
-            l["distraction"].as_str(),
-            l["update"].as_u64(),
-            l["return"].as_f64(),
-        ) else {
-            continue;
-        };
-        if Some(u) == last {
-            finals.entry(d.to_string()).or_default().push(r);
+    for e in episodes {
+        let Some(u) = e.update else { continue };
+        if e.distraction == "none" {
+            curve.entry(u).or_default().push(e.episode_return);
         }
-        if d == "none" {
-            curve.entry(u).or_default().push(r);
+        if Some(u) == last {
+            finals
+                .entry(e.distraction)
+                .or_default()
+                .push(e.episode_return);
         }
     }
     let curve = curve

@@ -38,24 +38,16 @@ fn read_run(run: &SweepRun, pretrain: Option<&SweepRun>) -> Result<Option<RunRes
     if !path.is_file() {
         return Ok(None);
     }
-    let lines = crate::metrics::read_jsonl(&path)?;
     let mut by: BTreeMap<String, BTreeMap<u64, Vec<f64>>> = BTreeMap::new();
-    for l in &lines {
-        let (Some(mode), Some(update), Some(ret)) = (
-            l["distraction"].as_str(),
-            l["update"].as_u64(),
-            l["return"].as_f64(),
-        ) else {
-            bail!(
-                "{}: a line lacks distraction, update or return",
-                path.display()
-            );
-        };
-        by.entry(mode.to_string())
+    for e in super::read_eval_episodes(&path)? {
+        let update = e
+            .update
+            .with_context(|| format!("{}: an episode has no update", path.display()))?;
+        by.entry(e.distraction)
             .or_default()
             .entry(update)
             .or_default()
-            .push(ret);
+            .push(e.episode_return);
     }
     if by.is_empty() {
         return Ok(None);
