@@ -22,6 +22,31 @@ pub const MANIFEST_FILE: &str = "manifest.json";
 pub const CONFIG_FILE: &str = "config.json";
 const LOCK_FILE: &str = ".vbpr.lock";
 
+/// A run folder's name, the one convention every default output and sweep uses:
+/// `<what>-<seed>`, e.g. `bpr-0`, `drqbc-bpr-1`, `td3bc-raw-2`.
+pub fn run_name(what: &[&str], seed: u64) -> String {
+    format!("{}-{seed}", what.join("-"))
+}
+
+/// A dataset name or path as one folder name (`runs/<dataset>/…`): its last path component,
+/// characters other than letters, digits, `_` and `-` replaced by `_`.
+pub fn dataset_folder(dataset: &str) -> String {
+    dataset
+        .trim_end_matches('/')
+        .rsplit('/')
+        .next()
+        .unwrap_or(dataset)
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
 pub fn dir(out: &Path) -> PathBuf {
     out.join("checkpoint")
 }
@@ -392,4 +417,18 @@ pub fn load_optim(
     optim
         .load(&path)
         .map_err(|e| anyhow::anyhow!("{}: cannot load {name}'s optimizer ({e:?})", path.display()))
+}
+
+#[cfg(test)]
+mod name_tests {
+    #[test]
+    fn run_and_dataset_folder_names() {
+        assert_eq!(super::run_name(&["drqbc", "bpr"], 1), "drqbc-bpr-1");
+        assert_eq!(super::run_name(&["bpr"], 0), "bpr-0");
+        assert_eq!(
+            super::dataset_folder("data/main/cheetah_run_medium_expert/"),
+            "cheetah_run_medium_expert"
+        );
+        assert_eq!(super::dataset_folder("my set.v2"), "my_set_v2");
+    }
 }

@@ -177,8 +177,8 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
     let (behaviour_dir, data, bpr_dir, agent_dir) = (
         dirs("behaviour"),
         dirs("data"),
-        dirs("bpr-0"),
-        dirs("drqbc-bpr-0"),
+        dirs(&crate::checkpoint::run_name(&["bpr"], 0)),
+        dirs(&crate::checkpoint::run_name(&["drqbc", "bpr"], 0)),
     );
     for d in [&behaviour_dir, &data, &bpr_dir, &agent_dir] {
         fresh(d)?;

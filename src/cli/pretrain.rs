@@ -77,7 +77,7 @@ impl PretrainCmd {
     fn run_state(&self) -> Result<()> {
         let cfg = self.state_config()?;
         let out = self.run.out.clone().unwrap_or_else(|| {
-            crate::train::state::default_out(&self.data.dataset, &format!("bpr-{}", cfg.seed))
+            crate::train::state::default_out(&self.data.dataset, &["bpr"], cfg.seed)
         });
         let s = crate::train::state::pretrain_state(&self.run.state_args(&self.data, out), &cfg)?;
         let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));

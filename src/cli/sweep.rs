@@ -243,7 +243,9 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
             .expect("a pretrained encoding has a prefix");
         for dataset in &cfg.datasets {
             for &seed in &cfg.seeds {
-                let dir = out.join(dataset).join(format!("{tag}-{seed}"));
+                let dir = out
+                    .join(dataset)
+                    .join(crate::checkpoint::run_name(&[&tag], seed));
                 let cmd = PretrainCmd {
                     data: data(dataset),
                     obs: Default::default(),
@@ -286,9 +288,10 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
             .collect::<Result<_>>()?;
         for method in &cfg.methods {
             for &seed in &cfg.seeds {
-                let dir = out
-                    .join(dataset)
-                    .join(format!("{}-{seed}", method.name().replace('+', "-")));
+                let dir = out.join(dataset).join(crate::checkpoint::run_name(
+                    &[&method.name().replace('+', "-")],
+                    seed,
+                ));
                 let needs = method
                     .pretraining()
                     .map(|(o, l)| pretrain_index[&(dataset.clone(), seed, o, l)]);

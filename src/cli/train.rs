@@ -216,7 +216,8 @@ impl TrainCmd {
         let out = self.run.out.clone().unwrap_or_else(|| {
             crate::train::state::default_out(
                 &self.data.dataset,
-                &format!("{}-{kind}-{}", self.algo.name(), cfg.seed),
+                &[self.algo.name(), &kind],
+                cfg.seed,
             )
         });
         let mut args = self.run.state_args(&self.data, out);

@@ -130,7 +130,6 @@ fn scalar(t: &Option<Tensor<1>>) -> Option<f64> {
 }
 
 pub fn default_out(dataset: &str, algo: Algo, encoder: &EncoderChoice, seed: u64) -> PathBuf {
-    let base = super::pretrain::default_out(dataset, seed);
     let tag = match encoder {
         EncoderChoice::Scratch => "scratch",
         EncoderChoice::Random => "random",
@@ -141,7 +140,9 @@ pub fn default_out(dataset: &str, algo: Algo, encoder: &EncoderChoice, seed: u64
         .map(|card| card.objective.name())
         .unwrap_or("bpr"),
     };
-    base.with_file_name(format!("{}-{tag}-{seed}", algo.name()))
+    PathBuf::from("runs")
+        .join(crate::checkpoint::dataset_folder(dataset))
+        .join(crate::checkpoint::run_name(&[algo.name(), tag], seed))
 }
 
 /// A training batch: uniform samples, their shifts when augmenting, and the heads' features.

@@ -191,23 +191,16 @@ struct ResolvedConfig<'a> {
     pretrain: &'a PretrainConfig,
 }
 
-/// The default output directory: `runs/<dataset>/bpr-<seed>`.
-pub fn default_out(dataset: &str, seed: u64) -> PathBuf {
-    let name: String = dataset
-        .trim_end_matches('/')
-        .rsplit('/')
-        .next()
-        .unwrap_or(dataset)
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    PathBuf::from("runs").join(name).join(format!("bpr-{seed}"))
+/// The default output directory: `runs/<dataset>/<objective>-<seed>` (`bpr-0`; the release
+/// layout `bpr-release-0`).
+pub fn default_out(dataset: &str, cfg: &PretrainConfig) -> PathBuf {
+    let mut what = vec![cfg.objective.name()];
+    if cfg.layout == Layout::Release {
+        what.push("release");
+    }
+    PathBuf::from("runs")
+        .join(checkpoint::dataset_folder(dataset))
+        .join(checkpoint::run_name(&what, cfg.seed))
 }
 
 /// ζ and srank of the representation the objective trains, on the held batch: the encoder's
@@ -276,7 +269,7 @@ impl Workspace {
         let out = args
             .out
             .clone()
-            .unwrap_or_else(|| default_out(&args.dataset, cfg.seed));
+            .unwrap_or_else(|| default_out(&args.dataset, &cfg));
         // Locked before the (long) load: a second writer is refused at once.
         let run_dir = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
         let resume_from = run_dir.resume_from.clone();

@@ -232,15 +232,12 @@ pub struct StateRunArgs {
     pub workers: usize,
 }
 
-/// A run folder name from a dataset name (`runs/state/<dataset>/<run>`).
-pub fn default_out(dataset: &str, run: &str) -> PathBuf {
-    let name = super::pretrain::default_out(dataset, 0);
-    let dataset = name
-        .parent()
-        .and_then(|p| p.file_name())
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| dataset.to_string());
-    PathBuf::from("runs").join("state").join(dataset).join(run)
+/// A state run's default folder: `runs/state/<dataset>/<what>-<seed>`.
+pub fn default_out(dataset: &str, what: &[&str], seed: u64) -> PathBuf {
+    PathBuf::from("runs")
+        .join("state")
+        .join(checkpoint::dataset_folder(dataset))
+        .join(checkpoint::run_name(what, seed))
 }
 
 /// Row indices of a batch of update `update`.
