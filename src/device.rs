@@ -161,6 +161,12 @@ pub enum CpuKernels {
 }
 
 impl CpuKernels {
+    /// Whether this path's GEMM is the `gemm` crate's (which reads both operands at any
+    /// strides), not vbpr's own blocked kernel.
+    pub fn library(self) -> bool {
+        matches!(self, CpuKernels::Avx2 | CpuKernels::Neon)
+    }
+
     pub const ALL: [CpuKernels; 4] = [
         CpuKernels::Avx512,
         CpuKernels::Avx2,

@@ -69,7 +69,7 @@ impl<'a> Strided<'a> {
     fn at(&self, i: usize, k: usize) -> f32 {
         self.data[i * self.rs + k * self.cs]
     }
-    fn check(&self, rows: usize, cols: usize) {
+    pub fn check(&self, rows: usize, cols: usize) {
         if rows > 0 && cols > 0 {
             assert!(
                 (rows - 1) * self.rs + (cols - 1) * self.cs < self.data.len(),
@@ -241,8 +241,7 @@ unsafe fn gemm_library(
     c: *mut f32,
     ldc: usize,
     a: Strided,
-    b: &[f32],
-    ldb: usize,
+    b: Strided,
     rows: usize,
     n: usize,
     k: usize,
@@ -272,9 +271,9 @@ unsafe fn gemm_library(
             ldc as isize,
             1,
             !overwrite,
-            b.as_ptr(),
-            ldb as isize,
-            1,
+            b.data.as_ptr(),
+            b.rs as isize,
+            b.cs as isize,
             a.data.as_ptr(),
             a.rs as isize,
             a.cs as isize,
@@ -304,9 +303,9 @@ unsafe fn gemm_library(
         a.data.as_ptr(),
         a.cs as isize,
         a.rs as isize,
-        b.as_ptr(),
-        1,
-        ldb as isize,
+        b.data.as_ptr(),
+        b.cs as isize,
+        b.rs as isize,
         1.0f32,
         1.0f32,
         false,
@@ -314,6 +313,52 @@ unsafe fn gemm_library(
         false,
         gemm::Parallelism::None,
     )
+}
+
+/// C (rows × n, row-major, fresh) = A·B with B read at any strides, on the library paths
+/// (AVX2, NEON: the `gemm` crate takes both operands strided); None on the others, whose
+/// kernels read B row by row. A Linear layer's dx = dy·Wᵀ then reads W in place instead of two
+/// transposes. Threads split C by row blocks (each element computed by one thread, one order).
+pub fn matmul_strided_b(
+    a: Strided,
+    b: Strided,
+    rows: usize,
+    n: usize,
+    k: usize,
+) -> Option<Vec<f32>> {
+    use rayon::prelude::*;
+    let path = cpu_kernels();
+    if !path.library() {
+        return None;
+    }
+    if rows == 0 || n == 0 {
+        return Some(Vec::new());
+    }
+    a.check(rows, k);
+    b.check(k, n);
+    let mut c = vec![0f32; rows * n];
+    if k == 0 {
+        return Some(c);
+    }
+    let threads = rayon::current_num_threads();
+    let per = if rows * n * k < 1 << 18 || threads == 1 {
+        rows
+    } else {
+        rows.div_ceil(threads).max(8).next_multiple_of(8)
+    };
+    c.par_chunks_mut(per * n)
+        .enumerate()
+        .for_each(|(t, block)| {
+            let r = block.len() / n;
+            let view = Strided {
+                data: &a.data[t * per * a.rs..],
+                ..a
+            };
+            count_flops(r, n, k);
+            // SAFETY: `block` is r × n, written at stride n; A's and B's views were checked.
+            unsafe { gemm_library(path, block.as_mut_ptr(), n, view, b, r, n, k, true) };
+        });
+    Some(c)
 }
 
 /// `gemm_acc` through the `gemm` crate (for the kernel bench and its test).
@@ -339,8 +384,11 @@ pub fn gemm_acc_library(
             c.as_mut_ptr(),
             ldc,
             a,
-            b,
-            ldb,
+            Strided {
+                data: b,
+                rs: ldb,
+                cs: 1,
+            },
             rows,
             n,
             k,
@@ -397,8 +445,13 @@ unsafe fn gemm_raw(
         path.name()
     );
     count_flops(rows, n, k);
-    if matches!(path, CpuKernels::Avx2 | CpuKernels::Neon) {
-        gemm_library(path, c, ldc, a, b, ldb, rows, n, k, overwrite);
+    if path.library() {
+        let b = Strided {
+            data: b,
+            rs: ldb,
+            cs: 1,
+        };
+        gemm_library(path, c, ldc, a, b, rows, n, k, overwrite);
         return;
     }
     let tiles = rows.div_ceil(TILE_ROWS);
@@ -768,6 +821,44 @@ mod tests {
                             assert!(got.is_nan(), "column {j} past n was written");
                         }
                     }
+                }
+            }
+        }
+    }
+
+    /// A·Bᵀ with B read transposed in place (a Linear layer's dx = dy·Wᵀ) against float64, at
+    /// shapes that split across threads and that do not; None exactly on vbpr's own kernels.
+    #[test]
+    fn strided_b_product_matches_a_float64_reference() {
+        for &(rows, n, k) in &[(1, 1, 1), (7, 5, 3), (256, 256, 256), (300, 17, 64)] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64((rows + n * 3 + k * 7) as u64);
+            let a: Vec<f32> = (0..rows * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+            // W is n × k row-major; B = Wᵀ (k × n).
+            let w: Vec<f32> = (0..n * k).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let got = matmul_strided_b(
+                Strided::matrix(&a, rows, k, false),
+                Strided::matrix(&w, k, n, true),
+                rows,
+                n,
+                k,
+            );
+            let Some(got) = got else {
+                assert!(
+                    !cpu_kernels().library(),
+                    "the library paths take a strided B"
+                );
+                return;
+            };
+            for i in 0..rows {
+                for j in 0..n {
+                    let want: f64 = (0..k)
+                        .map(|q| a[i * k + q] as f64 * w[j * k + q] as f64)
+                        .sum();
+                    let g = got[i * n + j] as f64;
+                    assert!(
+                        (g - want).abs() < 1e-3 * (1.0 + want.abs()),
+                        "({i},{j}) {g} vs {want}"
+                    );
                 }
             }
         }

@@ -190,7 +190,15 @@ impl Backward<Flex, 3> for LinearBackward {
             grads.register::<Flex>(node.id, db);
         }
         if let Some(node) = node_x {
-            // dxᵀ (K × M) = W·dyᵀ, then transposed.
+            // dx (M × K) = dy·Wᵀ: on the library paths with Wᵀ read in place (B(q, j) =
+            // W[j, q]); elsewhere as dxᵀ = W·dyᵀ, then transposed, so that vbpr's kernel reads
+            // W row by row.
+            let dy = Strided::matrix(g, m, n, false);
+            let wt = Strided::matrix(values(&w), n, k, true);
+            if let Some(dx) = super::cpu_gemm::matmul_strided_b(dy, wt, m, k, n) {
+                grads.register::<Flex>(node.id, tensor(dx, [m, k]));
+                return;
+            }
             let dyt = transpose(g, m, n);
             let a = Strided {
                 data: values(&w),
