@@ -34,22 +34,10 @@ import zlib
 
 import numpy as np
 
-# The 60 DAVIS 2017 training videos, in the order V-D4RL lists them (the
-# order matters: a level uses a prefix of this list).
-DAVIS17_TRAINING_VIDEOS = [
-    'bear', 'bmx-bumps', 'boat', 'boxing-fisheye', 'breakdance-flare', 'bus',
-    'car-turn', 'cat-girl', 'classic-car', 'color-run', 'crossing',
-    'dance-jump', 'dancing', 'disc-jockey', 'dog-agility', 'dog-gooses',
-    'dogs-scale', 'drift-turn', 'drone', 'elephant', 'flamingo', 'hike',
-    'hockey', 'horsejump-low', 'kid-football', 'kite-walk', 'koala',
-    'lady-running', 'lindy-hop', 'longboard', 'lucia', 'mallard-fly',
-    'mallard-water', 'miami-surf', 'motocross-bumps', 'motorbike',
-    'night-race', 'paragliding', 'planes-water', 'rallye', 'rhino',
-    'rollerblade', 'schoolgirls', 'scooter-board', 'scooter-gray', 'sheep',
-    'skate-park', 'snowboard', 'soccerball', 'stroller', 'stunt', 'surf',
-    'swing', 'tennis', 'tractor-sand', 'train', 'tuk-tuk', 'upside-down',
-    'varanus-cage', 'walking',
-]
+# The 60 DAVIS 2017 training videos in V-D4RL's order: the env server's list,
+# the one place it is written (a level uses a prefix of it).
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'python'))
+from vbpr_env_server import DAVIS17_TRAINING_VIDEOS  # noqa: E402  pylint: disable=wrong-import-position
 
 WIDTH, HEIGHT = 854, 480
 DEFAULT_FRAMES = 3
