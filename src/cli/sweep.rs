@@ -277,7 +277,7 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
             .eval_modes
             .iter()
             .filter_map(|m| match (m.contains("{level}"), level) {
-                (true, Some(l)) => Some(m.replace("{level}", l)),
+                (true, Some(l)) => Some(m.replace("{level}", l.name())),
                 (true, None) => None,
                 (false, _) => Some(m.clone()),
             })

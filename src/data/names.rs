@@ -1,19 +1,16 @@
 //! Dataset names → directories of shard files, following V-D4RL's layout (see datasets.md).
 
 use anyhow::{bail, Context, Result};
+
+fn level_names() -> String {
+    Level::ALL.map(Level::name).join(", ")
+}
 use std::path::{Path, PathBuf};
 
 /// Tasks V-D4RL ships, by their dm_control `domain_task` name.
 pub const TASKS: [&str; 3] = ["cheetah_run", "walker_walk", "humanoid_walk"];
-/// Behaviour levels of the main datasets (`medium_replay` is called "mixed" in the paper).
-pub const LEVELS: [&str; 5] = [
-    "random",
-    "medium_replay",
-    "medium",
-    "medium_expert",
-    "expert",
-];
-/// A V-D4RL behaviour level, as `vbpr collect --level` takes it.
+/// A V-D4RL behaviour level of the main datasets, as `vbpr collect --level` takes it
+/// (`medium_replay` is called "mixed" in the paper).
 #[derive(
     Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum, serde::Serialize, serde::Deserialize,
 )]
@@ -28,6 +25,19 @@ pub enum Level {
 }
 
 impl Level {
+    pub const ALL: [Level; 5] = [
+        Self::Random,
+        Self::MediumReplay,
+        Self::Medium,
+        Self::MediumExpert,
+        Self::Expert,
+    ];
+
+    /// The one named `name` in dataset names (`medium_expert`).
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|l| l.name() == name)
+    }
+
     /// The name in dataset names and directories (`medium_expert`).
     pub fn name(self) -> &'static str {
         match self {
@@ -46,8 +56,51 @@ impl std::fmt::Display for Level {
     }
 }
 
-/// Distraction levels of the distracting datasets.
-pub const DISTRACTION_LEVELS: [&str; 3] = ["easy", "medium", "hard"];
+/// A distraction level: of the distracting datasets' names, and of the env's distractions
+/// (V-D4RL's scale 0.1 / 0.2 / 0.3).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DistractionLevel {
+    Easy,
+    Medium,
+    Hard,
+}
+
+impl DistractionLevel {
+    pub const ALL: [DistractionLevel; 3] = [Self::Easy, Self::Medium, Self::Hard];
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Easy => "easy",
+            Self::Medium => "medium",
+            Self::Hard => "hard",
+        }
+    }
+    pub fn scale(self) -> f64 {
+        match self {
+            Self::Easy => 0.1,
+            Self::Medium => 0.2,
+            Self::Hard => 0.3,
+        }
+    }
+    /// V-D4RL's fixed seed for `train:<level>`: `int.from_bytes(f'{level}_0'.encode(), 'little') % 2**31`.
+    pub fn fixed_seed(self) -> u64 {
+        let bytes = format!("{}_0", self.name()).into_bytes();
+        // Little-endian integer of the bytes, reduced mod 2^31 — only the low 31 bits matter.
+        let mut low: u64 = 0;
+        for (i, b) in bytes.iter().enumerate().take(4) {
+            low |= (*b as u64) << (8 * i);
+        }
+        low % (1 << 31)
+    }
+    pub fn parse(s: &str) -> Result<Self> {
+        Ok(match s {
+            "easy" => Self::Easy,
+            "medium" => Self::Medium,
+            "hard" => Self::Hard,
+            other => bail!("unknown distraction level '{other}': expected easy, medium or hard"),
+        })
+    }
+}
 
 /// On-disk format of a dataset's shards.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -110,7 +163,7 @@ pub fn name_to_relative(name: &str) -> Result<(PathBuf, ShardFormat, String)> {
         let Some((set, level)) = rest.rsplit_once('_') else {
             bail!("dataset '{name}': expected distracting_<set>_<easy|medium|hard>");
         };
-        if !DISTRACTION_LEVELS.contains(&level) {
+        if DistractionLevel::parse(level).is_err() {
             bail!("dataset '{name}': distraction level '{level}' is not one of easy, medium, hard");
         }
         let task = task_of_prefix(set)
@@ -120,13 +173,13 @@ pub fn name_to_relative(name: &str) -> Result<(PathBuf, ShardFormat, String)> {
     }
     for task in TASKS {
         if let Some(level) = stem.strip_prefix(task).and_then(|r| r.strip_prefix('_')) {
-            if LEVELS.contains(&level) {
+            if Level::parse(level).is_some() {
                 let rel = Path::new("main").join(task).join(level).join(px);
                 return Ok((rel, format, task.to_string()));
             }
             bail!(
                 "dataset '{name}': level '{level}' is not one of {}",
-                LEVELS.join(", ")
+                level_names()
             );
         }
     }
@@ -134,7 +187,7 @@ pub fn name_to_relative(name: &str) -> Result<(PathBuf, ShardFormat, String)> {
         "unknown dataset '{name}': expected <task>_<level>[_64px] with task one of {} \
          and level one of {}, distracting_<set>_<level>, or a directory path",
         TASKS.join(", "),
-        LEVELS.join(", ")
+        level_names()
     )
 }
 

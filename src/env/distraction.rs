@@ -6,48 +6,8 @@
 use anyhow::{bail, Result};
 use std::path::PathBuf;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum DistractionLevel {
-    Easy,
-    Medium,
-    Hard,
-}
-
-impl DistractionLevel {
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Easy => "easy",
-            Self::Medium => "medium",
-            Self::Hard => "hard",
-        }
-    }
-    pub fn scale(self) -> f64 {
-        match self {
-            Self::Easy => 0.1,
-            Self::Medium => 0.2,
-            Self::Hard => 0.3,
-        }
-    }
-    /// V-D4RL's fixed seed for `train:<level>`: `int.from_bytes(f'{level}_0'.encode(), 'little') % 2**31`.
-    pub fn fixed_seed(self) -> u64 {
-        let bytes = format!("{}_0", self.name()).into_bytes();
-        // Little-endian integer of the bytes, reduced mod 2^31 — only the low 31 bits matter.
-        let mut low: u64 = 0;
-        for (i, b) in bytes.iter().enumerate().take(4) {
-            low |= (*b as u64) << (8 * i);
-        }
-        low % (1 << 31)
-    }
-    fn parse(s: &str) -> Result<Self> {
-        Ok(match s {
-            "easy" => Self::Easy,
-            "medium" => Self::Medium,
-            "hard" => Self::Hard,
-            other => bail!("unknown distraction level '{other}': expected easy, medium or hard"),
-        })
-    }
-}
+/// One type for a distraction level everywhere (dataset names, the env, the reports).
+pub use crate::data::names::DistractionLevel;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
 #[serde(rename_all = "lowercase")]

@@ -32,16 +32,18 @@ pub struct SweepRun {
     pub needs: Option<usize>,
 }
 
+use crate::data::names::DistractionLevel;
+
 /// The distraction level a dataset name carries (`…_easy`, `…_medium`, `…_hard`).
-pub fn dataset_level(dataset: &str) -> Option<&'static str> {
+pub fn dataset_level(dataset: &str) -> Option<DistractionLevel> {
     // Either resolution suffix (`…_hard_64px`, `…_hard_84px`; none means 84 px).
     let stem = dataset
         .strip_suffix("_64px")
         .or_else(|| dataset.strip_suffix("_84px"))
         .unwrap_or(dataset);
-    ["easy", "medium", "hard"]
+    DistractionLevel::ALL
         .into_iter()
-        .find(|l| stem.ends_with(&format!("_{l}")) && stem.starts_with("distracting_"))
+        .find(|l| stem.ends_with(&format!("_{}", l.name())) && stem.starts_with("distracting_"))
 }
 
 /// A run whose `summary.json` exists is finished.
@@ -110,7 +112,11 @@ mod tests {
             "distracting_cheetah_run_medium_expert_hard_84px",
             "distracting_cheetah_run_medium_expert_hard_64px",
         ] {
-            assert_eq!(dataset_level(name), Some("hard"), "{name}");
+            assert_eq!(
+                dataset_level(name),
+                Some(crate::data::names::DistractionLevel::Hard),
+                "{name}"
+            );
         }
         assert_eq!(dataset_level("cheetah_run_medium_expert_84px"), None);
         assert_eq!(dataset_level("walker_walk_medium"), None);

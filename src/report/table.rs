@@ -207,7 +207,7 @@ fn cells(report: &Report) -> BTreeMap<(String, String, usize), (f64, f64, usize)
     let mut acc: BTreeMap<(String, String, usize), Vec<f64>> = BTreeMap::new();
     for r in &report.results {
         let row = dataset_level(&r.dataset)
-            .map(str::to_string)
+            .map(|l| l.name().to_string())
             .unwrap_or_else(|| r.dataset.clone());
         for (mode, &ret) in &r.final_returns {
             if let Some(c) = column(mode) {
