@@ -1,13 +1,17 @@
-//! vbpr: offline reinforcement learning from pixels on V-D4RL.
+//! vbpr: offline reinforcement learning from pixels on V-D4RL, and the BPR paper's state-based
+//! half on D4RL-format data.
 //!
 //! The modules follow the pipeline, each using only those below it: `device`, `rng`,
-//! `metrics`, `progress`, `schedule` at the bottom; `config` and `optim`; `checkpoint`; `data`
-//! (dataset names → frame store → batches → tensors; state datasets); `model` (encoder, heads,
-//! CPU kernels), `env` (the env server, distractions, episodes) and `synthetic`; `objective`
-//! (BPR and the baselines, ζ); `report` (statistics, tables, figures) and `agent` (DrQ+BC,
-//! DrQ+CQL, BC and the trained policy); `behaviour` (ARS, SAC on state); `eval` (policy kinds,
-//! evaluation, dataset collection); `train` (pretraining and agent loops); `demo`, `bench`; and
-//! `cli` on top. `device` is the one place a backend and a CPU kernel path are chosen.
+//! `metrics`, `progress`, `schedule` at the bottom; `config` and `optim`; `checkpoint` (and the
+//! run-folder names); `data` (dataset names → frame store → batches → tensors; state datasets
+//! and their writer); `model` (encoders — pixel and state — heads, CPU kernels), `env` (the env
+//! server, distractions, episodes) and `synthetic`; `objective` (BPR and the baselines as one
+//! `PretrainObjective` trait, BPR on state, ζ); `report` (statistics, tables, figures, the typed
+//! results they read) and `agent` (DrQ+BC, DrQ+CQL, BC and the trained policy; TD3+BC and CQL on
+//! state); `behaviour` (ARS, SAC on state, D4RL's dataset recipe); `eval` (policy kinds,
+//! evaluation, dataset collection); `train` (pretraining and agent loops, pixel and state);
+//! `demo`, `bench`; and `cli` on top. `device` is the one place a backend and a CPU kernel path
+//! are chosen.
 
 pub mod agent;
 pub mod behaviour;
