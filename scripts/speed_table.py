@@ -24,6 +24,7 @@ Rows (vbpr bench ↔ PyTorch bench):
   td3bc_state              ↔ td3bc_state                 (TD3+BC on state, the D4RL half's backbone:
                                                           the TD3_BC code's update, halfcheetah shapes)
   bpr_state                ↔ bpr_state                   (BPR on state: the authors' pretraining update)
+  cql_state                ↔ cql_state                   (CQL on state: rlkit's CQL(H) + Lagrange update)
 Machines like this one vary ±30% run to run; compare ratios measured side by side.
 
 On a GPU (`--device gpu`, torch on CUDA) `--cpu-batches-too` also times vbpr with batches
@@ -51,6 +52,7 @@ PAIRS = [
     ("batch", "batch"),
     ("td3bc_state", "td3bc_state"),
     ("bpr_state", "bpr_state"),
+    ("cql_state", "cql_state"),
 ]
 
 

@@ -36,6 +36,7 @@ Benches:
 
 import argparse
 import copy
+import math
 import gc
 import json
 import os
@@ -52,7 +53,7 @@ import torch.nn.functional as F
 DEFAULT_BENCHES = (
     "bpr,drqbc_scratch,drqbc_frozen_shift,drqbc_frozen_shift_release,drqbc_cached,drqcql,bc,batch"
 )
-ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once", "td3bc_state", "bpr_state"]
+ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once", "td3bc_state", "bpr_state", "cql_state"]
 
 FRAME_STACK = 3
 IMAGE = 84
@@ -651,8 +652,89 @@ def bpr_state_setup(store, batcher, device, batch):
     return step
 
 
+def cql_state_setup(store, batcher, device, batch):
+    """CQL on state as the BPR authors' rlkit CQLTrainer runs it (cql_mujoco_new.py defaults):
+    tanh-Gaussian policy and twin Q-functions with 3x256 hidden layers, automatic entropy,
+    CQL(H) with 10 uniform / 10 policy-at-s / 10 policy-at-s' actions per state, Lagrange
+    alpha' (threshold 5), deterministic backup, Polyak 5e-3 every update, policy 1e-4, Q 3e-4.
+    The update after the 40k behaviour-cloning updates (the policy climbs min Q). Halfcheetah's
+    shapes; batches drawn uniformly from a synthetic table of 100k transitions on the device."""
+    sd, ad, n, N = 17, 6, 100_000, 10
+    g = torch.Generator(device="cpu").manual_seed(0)
+    table = {k: torch.rand(n, d, generator=g).mul_(2).sub_(1).to(device)
+             for k, d in (("s", sd), ("a", ad), ("r", 1), ("s2", sd))}
+
+    def mlp(i, o):
+        return nn.Sequential(nn.Linear(i, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+                             nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, o)).to(device)
+
+    policy, q1, q2 = mlp(sd, 2 * ad), mlp(sd + ad, 1), mlp(sd + ad, 1)
+    t1, t2 = copy.deepcopy(q1), copy.deepcopy(q2)
+    log_alpha = torch.zeros(1, requires_grad=True, device=device)
+    log_alpha_prime = torch.zeros(1, requires_grad=True, device=device)
+    opt_pi = torch.optim.Adam(policy.parameters(), lr=1e-4)
+    opt_q1 = torch.optim.Adam(q1.parameters(), lr=3e-4)
+    opt_q2 = torch.optim.Adam(q2.parameters(), lr=3e-4)
+    opt_a = torch.optim.Adam([log_alpha], lr=3e-4)
+    opt_ap = torch.optim.Adam([log_alpha_prime], lr=3e-4)
+
+    def sample(s):
+        out = policy(s)
+        mean, log_std = out[:, :ad], out[:, ad:].clamp(-20, 2)
+        eps = torch.randn_like(mean)
+        u = mean + log_std.exp() * eps
+        logp = (-0.5 * eps ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+                - 2 * (math.log(2) - u - F.softplus(-2 * u))).sum(1, keepdim=True)
+        return torch.tanh(u), logp
+
+    def q(net, s, a):
+        return net(torch.cat([s, a], 1))
+
+    def step():
+        idx = torch.randint(0, n, (batch,), device=device)
+        s, a, r, s2 = table["s"][idx], table["a"][idx], table["r"][idx], table["s2"][idx]
+        new_a, logp = sample(s)
+        alpha_loss = -(log_alpha * (logp + ad).detach()).mean()
+        opt_a.zero_grad(); alpha_loss.backward(); opt_a.step()
+        alpha = log_alpha.exp().detach()
+        policy_loss = (alpha * logp - torch.min(q(q1, s, new_a), q(q2, s, new_a))).mean()
+        q1p, q2p = q(q1, s, a), q(q2, s, a)
+        with torch.no_grad():
+            na, _ = sample(s2)
+            y = r + 0.99 * torch.min(q(t1, s2, na), q(t2, s2, na))
+        s_rep = s.unsqueeze(1).repeat(1, N, 1).view(-1, sd)
+        s2_rep = s2.unsqueeze(1).repeat(1, N, 1).view(-1, sd)
+        rand_a = torch.empty(batch * N, ad, device=device).uniform_(-1, 1)
+        with torch.no_grad():
+            ca, clp = sample(s_rep)
+            nca, nlp = sample(s2_rep)
+        losses = []
+        for net, qp in ((q1, q1p), (q2, q2p)):
+            cat = torch.cat([q(net, s_rep, rand_a).view(batch, N) - ad * math.log(0.5),
+                             q(net, s_rep, nca).view(batch, N) - nlp.view(batch, N),
+                             q(net, s_rep, ca).view(batch, N) - clp.view(batch, N)], 1)
+            cql = torch.logsumexp(cat, 1).mean() - qp.mean()
+            losses.append((F.mse_loss(qp, y), cql))
+        ap = log_alpha_prime.exp().clamp(0, 1e6)
+        ap_loss = -0.5 * (ap * (losses[0][1].detach() - 5.0) + ap * (losses[1][1].detach() - 5.0))
+        opt_ap.zero_grad(); ap_loss.backward(); opt_ap.step()
+        apd = ap.detach()
+        qf1 = losses[0][0] + apd * (losses[0][1] - 5.0)
+        qf2 = losses[1][0] + apd * (losses[1][1] - 5.0)
+        opt_pi.zero_grad(); policy_loss.backward(); opt_pi.step()
+        opt_q1.zero_grad(); qf1.backward(); opt_q1.step()
+        opt_q2.zero_grad(); qf2.backward(); opt_q2.step()
+        with torch.no_grad():
+            for net, tn in ((q1, t1), (q2, t2)):
+                for p, tp in zip(net.parameters(), tn.parameters()):
+                    tp.data.mul_(0.995).add_(0.005 * p.data)
+
+    return step
+
+
 SETUPS = {
     "td3bc_state": td3bc_state_setup,
+    "cql_state": cql_state_setup,
     "bpr_state": bpr_state_setup,
     "bpr": bpr_setup,
     "drqbc_scratch": drqbc_setup("scratch"),

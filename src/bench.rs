@@ -50,6 +50,8 @@ pub enum Bench {
     Td3bcState,
     /// BPR on state (the D4RL half): the 3×256 state encoder and its predictor.
     BprState,
+    /// CQL on state (the D4RL half), after its behaviour-cloning phase.
+    CqlState,
 }
 
 impl Bench {
@@ -103,6 +105,7 @@ impl Bench {
             Bench::Batch => "batch",
             Bench::Td3bcState => "td3bc_state",
             Bench::BprState => "bpr_state",
+            Bench::CqlState => "cql_state",
         }
     }
 }
@@ -199,7 +202,7 @@ pub fn measure(
     steps: u64,
     cpu_batches: bool,
 ) -> Result<BenchResult> {
-    if matches!(bench, Bench::Td3bcState | Bench::BprState) {
+    if matches!(bench, Bench::Td3bcState | Bench::BprState | Bench::CqlState) {
         return measure_state(bench, device, batch, warmup, steps);
     }
     let compute = select_device(device)?;
@@ -411,7 +414,21 @@ fn measure_state(
         (b, rng)
     };
     reset_peak_rss();
-    let step: Box<dyn FnMut(u64)> = if bench == Bench::BprState {
+    let step: Box<dyn FnMut(u64)> = if bench == Bench::CqlState {
+        use crate::agent::cql_state::{Cql, CqlNoise, CqlSettings};
+        // Past the behaviour-cloning phase: the update the run spends most of its time in.
+        let settings = CqlSettings {
+            policy_eval_start: 0,
+            ..CqlSettings::default()
+        };
+        let mut agent = Cql::new(sd, ad, settings, &mut rng, &dev);
+        let dev = dev.clone();
+        Box::new(move |u: u64| {
+            let (b, mut rng) = draw(u, &dev);
+            let noise = CqlNoise::draw(&mut rng, batch, ad, settings.num_random, &dev);
+            std::hint::black_box(agent.update(&b, noise).critic_loss);
+        })
+    } else if bench == Bench::BprState {
         let nets = BprStateNets::new(sd, ad, 256, 256, &mut rng, &dev);
         let mut bpr = BprState::new(nets, 3e-4);
         let dev = dev.clone();
