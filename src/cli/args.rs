@@ -169,3 +169,38 @@ pub fn set<T>(field: &mut T, flag: Option<T>) {
         *field = v;
     }
 }
+
+/// How much a run trains and on what settings: the flags `vbpr pretrain` and `vbpr train` share.
+#[derive(Args, Clone, Debug, Default, PartialEq)]
+pub struct SizeArgs {
+    /// JSON config overriding the shipped defaults' keys (configs/pretrain.json, configs/<algo>.json;
+    /// on state configs/pretrain-state.json, configs/agent-state.json).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// A budget preset from configs/budgets.json: sets --steps.
+    #[arg(long, value_enum)]
+    pub budget: Option<crate::config::BudgetName>,
+    #[arg(long)]
+    pub steps: Option<u64>,
+    #[arg(long)]
+    pub batch_size: Option<usize>,
+}
+
+impl SizeArgs {
+    pub fn argv(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(c) = &self.config {
+            v.extend(["--config".into(), c.display().to_string()]);
+        }
+        if let Some(b) = self.budget {
+            v.extend(["--budget".into(), b.key().into()]);
+        }
+        if let Some(x) = self.steps {
+            v.extend(["--steps".into(), x.to_string()]);
+        }
+        if let Some(x) = self.batch_size {
+            v.extend(["--batch-size".into(), x.to_string()]);
+        }
+        v
+    }
+}

@@ -1,15 +1,13 @@
 //! `vbpr pretrain`.
 
-use super::args::{set, DataArgs, RunArgs};
+use super::args::{set, DataArgs, RunArgs, SizeArgs};
 use super::data::ObsKind;
-use crate::config::BudgetName;
 use crate::model::Layout;
 use crate::objective::Objective;
 use crate::train::state::StatePretrainConfig;
 use crate::train::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};
 use anyhow::{bail, Result};
 use clap::Args;
-use std::path::PathBuf;
 
 /// Pretrain an encoder on a dataset with a representation objective (BPR by default).
 #[derive(Args, Clone, Debug, PartialEq)]
@@ -19,16 +17,8 @@ pub struct PretrainCmd {
     /// `state`: BPR on a D4RL/Minari state dataset (configs/pretrain-state.json).
     #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
     pub obs: ObsKind,
-    /// JSON config overriding configs/pretrain.json's keys (pretrain-state.json's on state).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// A budget preset from configs/budgets.json: sets --steps.
-    #[arg(long, value_enum)]
-    pub budget: Option<BudgetName>,
-    #[arg(long)]
-    pub steps: Option<u64>,
-    #[arg(long)]
-    pub batch_size: Option<usize>,
+    #[command(flatten)]
+    pub size: SizeArgs,
     #[arg(long)]
     pub lr: Option<f64>,
     /// Representation objective: BPR (default) or one of the BPR paper's baselines.
@@ -45,12 +35,12 @@ pub struct PretrainCmd {
 impl PretrainCmd {
     /// The resolved settings: shipped defaults, then the config file, the budget and the flags.
     pub fn config(&self) -> Result<PretrainConfig> {
-        let mut cfg = PretrainConfig::load(self.config.as_deref())?;
-        if let Some(b) = self.budget {
+        let mut cfg = PretrainConfig::load(self.size.config.as_deref())?;
+        if let Some(b) = self.size.budget {
             cfg.steps = b.budget().bpr_steps;
         }
-        set(&mut cfg.steps, self.steps);
-        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.steps, self.size.steps);
+        set(&mut cfg.batch_size, self.size.batch_size);
         set(&mut cfg.lr, self.lr);
         set(&mut cfg.layout, self.layout);
         set(&mut cfg.objective, self.objective);
@@ -63,12 +53,12 @@ impl PretrainCmd {
         if self.objective.is_some_and(|o| o != Objective::Bpr) || self.layout.is_some() {
             bail!("on state, vbpr pretrains with BPR only (no --objective other than bpr, no --layout)");
         }
-        let mut cfg = StatePretrainConfig::load(self.config.as_deref())?;
-        if let Some(b) = self.budget {
+        let mut cfg = StatePretrainConfig::load(self.size.config.as_deref())?;
+        if let Some(b) = self.size.budget {
             cfg.steps = b.budget().bpr_steps;
         }
-        set(&mut cfg.steps, self.steps);
-        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.steps, self.size.steps);
+        set(&mut cfg.batch_size, self.size.batch_size);
         set(&mut cfg.lr, self.lr);
         set(&mut cfg.seed, self.run.seed);
         Ok(cfg)
@@ -119,15 +109,8 @@ impl PretrainCmd {
         if self.obs == ObsKind::State {
             v.extend(["--obs".into(), "state".into()]);
         }
-        if let Some(c) = &self.config {
-            v.extend(["--config".into(), c.display().to_string()]);
-        }
-        if let Some(b) = self.budget {
-            v.extend(["--budget".into(), b.key().into()]);
-        }
+        v.extend(self.size.argv());
         for (flag, value) in [
-            ("--steps", self.steps.map(|x| x.to_string())),
-            ("--batch-size", self.batch_size.map(|x| x.to_string())),
             ("--lr", self.lr.map(|x| x.to_string())),
             ("--layout", self.layout.map(|l| l.name().to_string())),
             ("--objective", self.objective.map(|o| o.name().to_string())),

@@ -9,7 +9,7 @@
 //! cannot silently break a sweep; config overrides are validated against the shipped configs
 //! when the grid is expanded.
 
-use super::args::{DataArgs, EvalOpts, RunArgs};
+use super::args::{DataArgs, EvalOpts, RunArgs, SizeArgs};
 use super::pretrain::PretrainCmd;
 use super::train::{Cotrain, TrainCmd};
 use crate::agent::{AgentConfig, Algo};
@@ -249,10 +249,11 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                 let cmd = PretrainCmd {
                     data: data(dataset),
                     obs: Default::default(),
-                    config: pretrain_config.clone(),
-                    budget: cfg.budget,
-                    steps: None,
-                    batch_size: None,
+                    size: SizeArgs {
+                        config: pretrain_config.clone(),
+                        budget: cfg.budget,
+                        ..SizeArgs::default()
+                    },
                     lr: None,
                     layout: (layout != Layout::Paper).then_some(layout),
                     objective: (objective != Objective::Bpr).then_some(objective),
@@ -307,10 +308,11 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
                     encoder,
                     freeze: None,
                     cotrain: (method.encoding == Encoding::Cotrain).then_some(Cotrain::Bpr),
-                    config: train_configs[&method.algo].clone(),
-                    budget: cfg.budget,
-                    steps: None,
-                    batch_size: None,
+                    size: SizeArgs {
+                        config: train_configs[&method.algo].clone(),
+                        budget: cfg.budget,
+                        ..SizeArgs::default()
+                    },
                     no_augment: false,
                     task: None,
                     eval: EvalOpts {

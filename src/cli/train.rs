@@ -1,14 +1,12 @@
 //! `vbpr train`.
 
-use super::args::{set, DataArgs, EvalOpts, RunArgs};
+use super::args::{set, DataArgs, EvalOpts, RunArgs, SizeArgs};
 use super::data::ObsKind;
 use crate::agent::{AgentConfig, Algo};
-use crate::config::BudgetName;
 use crate::train::state::{StateAgentConfig, StateAlgo, StateEncoderChoice};
 use crate::train::{train, EncoderChoice, TrainArgs, TrainSummary};
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use std::path::PathBuf;
 
 /// The agent `vbpr train --algo` trains: the pixel agents, or on state (`--obs state`) the
 /// BPR paper's D4RL backbones.
@@ -91,16 +89,8 @@ pub struct TrainCmd {
     /// paper's co-training; with --encoder scratch).
     #[arg(long, value_enum)]
     pub cotrain: Option<Cotrain>,
-    /// JSON config overriding configs/<algo>.json's keys.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// A budget preset from configs/budgets.json: sets --steps.
-    #[arg(long, value_enum)]
-    pub budget: Option<BudgetName>,
-    #[arg(long)]
-    pub steps: Option<u64>,
-    #[arg(long)]
-    pub batch_size: Option<usize>,
+    #[command(flatten)]
+    pub size: SizeArgs,
     /// Turn augmentation off (a frozen encoder's features are then cached).
     #[arg(long)]
     pub no_augment: bool,
@@ -125,12 +115,12 @@ impl TrainCmd {
     }
 
     pub fn config(&self) -> Result<AgentConfig> {
-        let mut cfg = AgentConfig::load(self.pixel_algo()?, self.config.as_deref())?;
-        if let Some(b) = self.budget {
+        let mut cfg = AgentConfig::load(self.pixel_algo()?, self.size.config.as_deref())?;
+        if let Some(b) = self.size.budget {
             cfg.steps = b.budget().agent_steps;
         }
-        set(&mut cfg.steps, self.steps);
-        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.steps, self.size.steps);
+        set(&mut cfg.batch_size, self.size.batch_size);
         set(&mut cfg.eval_every, self.eval.eval_every);
         set(&mut cfg.eval_episodes, self.eval.eval_episodes);
         if let Some(ds) = &self.eval.eval_distraction {
@@ -183,12 +173,12 @@ impl TrainCmd {
         if self.freeze.is_some() || self.no_augment || self.task.is_some() {
             bail!("--freeze, --no-augment and --task are for pixels");
         }
-        let mut cfg = StateAgentConfig::load(self.config.as_deref())?;
-        if let Some(b) = self.budget {
+        let mut cfg = StateAgentConfig::load(self.size.config.as_deref())?;
+        if let Some(b) = self.size.budget {
             cfg.steps = b.budget().agent_steps;
         }
-        set(&mut cfg.steps, self.steps);
-        set(&mut cfg.batch_size, self.batch_size);
+        set(&mut cfg.steps, self.size.steps);
+        set(&mut cfg.batch_size, self.size.batch_size);
         set(&mut cfg.eval_every, self.eval.eval_every);
         set(&mut cfg.eval_episodes, self.eval.eval_episodes);
         set(&mut cfg.seed, self.run.seed);
@@ -266,17 +256,8 @@ impl TrainCmd {
                 .into(),
             ]);
         }
-        if let Some(c) = &self.config {
-            v.extend(["--config".into(), c.display().to_string()]);
-        }
-        if let Some(b) = self.budget {
-            v.extend(["--budget".into(), b.key().into()]);
-        }
-        for (flag, value) in [
-            ("--steps", self.steps.map(|x| x.to_string())),
-            ("--batch-size", self.batch_size.map(|x| x.to_string())),
-            ("--task", self.task.clone()),
-        ] {
+        v.extend(self.size.argv());
+        for (flag, value) in [("--task", self.task.clone())] {
             if let Some(x) = value {
                 v.extend([flag.to_string(), x]);
             }
