@@ -102,6 +102,44 @@ fn run(args: &[&str]) {
     );
 }
 
+/// `vbpr train --obs state FLAGS` for `total` updates straight into `<dir>/<name>-straight`, and
+/// for `half` then resumed to `total` into `<dir>/<name>-resumed`; asserts both wrote the same
+/// losses and evaluations (wall times aside) and returns the straight run's folder.
+fn straight_and_resumed(
+    dir: &Path,
+    name: &str,
+    total: &str,
+    half: &str,
+    flags: &[&str],
+    ds: &[&str],
+) -> std::path::PathBuf {
+    let train = |out: &Path, steps: &str, resume: bool| {
+        let out = out.to_str().unwrap().to_string();
+        let mut a: Vec<&str> = vec!["train", "--obs", "state", "--steps", steps, "--out", &out];
+        a.extend_from_slice(flags);
+        a.extend_from_slice(ds);
+        if resume {
+            a.push("--resume");
+        }
+        run(&a);
+    };
+    let (straight, resumed) = (
+        dir.join(format!("{name}-straight")),
+        dir.join(format!("{name}-resumed")),
+    );
+    train(&straight, total, false);
+    train(&resumed, half, false);
+    train(&resumed, total, true);
+    for file in ["metrics.jsonl", "eval.jsonl"] {
+        assert_eq!(
+            jsonl(&straight.join(file)),
+            jsonl(&resumed.join(file)),
+            "{name}: {file} after a resume"
+        );
+    }
+    straight
+}
+
 #[test]
 fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     let dir = temp_dir("state-train");
@@ -148,58 +186,23 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     );
 
     // Raw state: 400 updates straight, and 200 then resumed to 400.
-    let agent = |out: &Path, steps: &str, encoder: &str, resume: bool| {
-        let out = out.to_str().unwrap().to_string();
-        let mut a: Vec<&str> = vec![
-            "train",
-            "--obs",
-            "state",
-            "--algo",
-            "td3bc",
-            "--encoder",
-            encoder,
-            "--steps",
-            steps,
-            "--batch-size",
-            "32",
-            "--eval-every",
-            "200",
-            "--eval-episodes",
-            "2",
-            "--config",
-            "CONFIG",
-            "--out",
-            &out,
-        ];
-        let cfg = dir.join("log.json");
-        std::fs::write(&cfg, r#"{"log_every": 100}"#).unwrap();
-        let cfg = cfg.to_str().unwrap().to_string();
-        a.iter_mut().for_each(|x| {
-            if *x == "CONFIG" {
-                *x = &cfg
-            }
-        });
-        if resume {
-            a.push("--resume");
-        }
-        a.extend_from_slice(&ds);
-        run(&a);
-    };
-    let straight = dir.join("raw-straight");
-    agent(&straight, "400", "raw", false);
-    let resumed = dir.join("raw-resumed");
-    agent(&resumed, "200", "raw", false);
-    agent(&resumed, "400", "raw", true);
-    let (e1, e2) = (
-        jsonl(&straight.join("eval.jsonl")),
-        jsonl(&resumed.join("eval.jsonl")),
-    );
+    let cfg = dir.join("log.json");
+    std::fs::write(&cfg, r#"{"log_every": 100}"#).unwrap();
+    let cfg = cfg.to_str().unwrap().to_string();
+    let common = [
+        "--batch-size",
+        "32",
+        "--eval-every",
+        "200",
+        "--eval-episodes",
+        "2",
+        "--config",
+        &cfg,
+    ];
+    let flags = [&["--algo", "td3bc", "--encoder", "raw"][..], &common[..]].concat();
+    let straight = straight_and_resumed(&dir, "raw", "400", "200", &flags, &ds);
+    let e1 = jsonl(&straight.join("eval.jsonl"));
     assert_eq!(e1.len(), 2);
-    assert_eq!(e1, e2, "evaluations after a resume");
-    assert_eq!(
-        jsonl(&straight.join("metrics.jsonl")),
-        jsonl(&resumed.join("metrics.jsonl"))
-    );
     let line = &e1[1];
     assert_eq!(line["env"], "HalfCheetah-v5");
     let ret = line["returns"][0].as_f64().unwrap();
@@ -208,7 +211,26 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
 
     // On the frozen BPR encoder: runs, and records the encoder it read.
     let on_bpr = dir.join("on-bpr");
-    agent(&on_bpr, "200", bpr_s, false);
+    let out = on_bpr.to_str().unwrap().to_string();
+    let flags = [
+        &[
+            "train",
+            "--obs",
+            "state",
+            "--algo",
+            "td3bc",
+            "--encoder",
+            bpr_s,
+            "--steps",
+            "200",
+            "--out",
+            &out,
+        ][..],
+        &common[..],
+        &ds[..],
+    ]
+    .concat();
+    run(&flags);
     assert_eq!(jsonl(&on_bpr.join("eval.jsonl")).len(), 1);
     let cfg: Value = serde_json::from_str(&read_text(&on_bpr.join("config.json"))).unwrap();
     assert_eq!(cfg["encoder_card"]["feature_dim"], 256);
@@ -221,92 +243,44 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     );
 
     // CQL: resumed equals straight too (its α, α' and four optimizers are in the checkpoint).
-    let cql = |out: &Path, steps: &str, resume: bool| {
-        let out = out.to_str().unwrap().to_string();
-        let mut a: Vec<&str> = vec![
-            "train",
-            "--obs",
-            "state",
-            "--algo",
-            "cql",
-            "--encoder",
-            "raw",
-            "--steps",
-            steps,
-            "--batch-size",
-            "8",
-            "--eval-every",
-            "3",
-            "--eval-episodes",
-            "1",
-            "--out",
-            &out,
-        ];
-        if resume {
-            a.push("--resume");
-        }
-        a.extend_from_slice(&ds);
-        run(&a);
-    };
-    let (c1, c2) = (dir.join("cql-straight"), dir.join("cql-resumed"));
-    cql(&c1, "6", false);
-    cql(&c2, "3", false);
-    cql(&c2, "6", true);
+    let flags = [
+        "--algo",
+        "cql",
+        "--encoder",
+        "raw",
+        "--batch-size",
+        "8",
+        "--eval-every",
+        "3",
+        "--eval-episodes",
+        "1",
+    ];
+    let c1 = straight_and_resumed(&dir, "cql", "6", "3", &flags, &ds);
     let m1 = jsonl(&c1.join("metrics.jsonl"));
     assert_eq!(m1.len(), 2);
     assert!(m1[1]["cql"].as_f64().unwrap().is_finite());
-    assert_eq!(
-        m1,
-        jsonl(&c2.join("metrics.jsonl")),
-        "CQL losses after a resume"
-    );
-    assert_eq!(jsonl(&c1.join("eval.jsonl")), jsonl(&c2.join("eval.jsonl")));
 
     // Co-training (a fresh encoder trained by BPR in each update, the agent on its features):
     // its BPR loss is logged, and a resume continues it exactly.
-    let cotrain = |out: &Path, steps: &str, resume: bool| {
-        let out = out.to_str().unwrap().to_string();
-        let mut a: Vec<&str> = vec![
-            "train",
-            "--obs",
-            "state",
-            "--algo",
-            "td3bc",
-            "--encoder",
-            "raw",
-            "--cotrain",
-            "bpr",
-            "--steps",
-            steps,
-            "--batch-size",
-            "16",
-            "--eval-every",
-            "3",
-            "--eval-episodes",
-            "1",
-            "--out",
-            &out,
-        ];
-        if resume {
-            a.push("--resume");
-        }
-        a.extend_from_slice(&ds);
-        run(&a);
-    };
-    let (t1, t2) = (dir.join("cotrain-straight"), dir.join("cotrain-resumed"));
-    cotrain(&t1, "6", false);
-    cotrain(&t2, "3", false);
-    cotrain(&t2, "6", true);
+    let flags = [
+        "--algo",
+        "td3bc",
+        "--encoder",
+        "raw",
+        "--cotrain",
+        "bpr",
+        "--batch-size",
+        "16",
+        "--eval-every",
+        "3",
+        "--eval-episodes",
+        "1",
+    ];
+    let t1 = straight_and_resumed(&dir, "cotrain", "6", "3", &flags, &ds);
     let m1 = jsonl(&t1.join("metrics.jsonl"));
     assert!(m1
         .iter()
         .all(|l| l["bpr_loss"].as_f64().is_some_and(f64::is_finite)));
-    assert_eq!(
-        m1,
-        jsonl(&t2.join("metrics.jsonl")),
-        "co-training losses after a resume"
-    );
-    assert_eq!(jsonl(&t1.join("eval.jsonl")), jsonl(&t2.join("eval.jsonl")));
     let policy: Value = serde_json::from_str(&read_text(&t1.join("state_policy.json"))).unwrap();
     assert_eq!(
         policy["mlp"]["layers"].as_array().unwrap().len(),
