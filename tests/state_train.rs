@@ -175,6 +175,12 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     let card: Value = serde_json::from_str(&read_text(&bpr.join("state_encoder.json"))).unwrap();
     assert_eq!(card["obs_dim"], 17);
     assert_eq!(card["objective"], "bpr");
+    let line = &jsonl(&bpr.join("metrics.jsonl"))[0];
+    let zeta = line["zeta"].as_u64().unwrap();
+    assert!(
+        (1..=256).contains(&zeta) && line["srank"].as_u64().unwrap() <= 256,
+        "{line}"
+    );
     let losses: Vec<f64> = jsonl(&bpr.join("metrics.jsonl"))
         .iter()
         .map(|l| l["loss"].as_f64().unwrap())

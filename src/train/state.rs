@@ -43,6 +43,11 @@ pub struct StatePretrainConfig {
     pub feature_dim: usize,
     /// Mean loss logged, and a checkpoint written, every this many updates.
     pub log_every: u64,
+    /// ζ and srank of the encoder's features on a held batch of this many dataset states, at
+    /// every log line (the paper's effective dimension; pixels use the same measure).
+    pub zeta_batch: usize,
+    pub zeta_epsilon: f64,
+    pub srank_delta: f64,
     pub seed: u64,
     /// Where each default comes from.
     pub sources: BTreeMap<String, String>,
@@ -339,6 +344,9 @@ pub struct StatePretrainSummary {
 pub struct StatePretrainLine {
     pub step: u64,
     pub loss: f64,
+    /// The paper's ζ and Kumar et al.'s srank of the features on the held batch.
+    pub zeta: usize,
+    pub srank: usize,
     pub wall_s: f64,
 }
 
@@ -391,6 +399,13 @@ pub fn pretrain_state(
     let (mut sum, mut count) = (0.0, 0u64);
     let mut first_loss = None;
     let mut final_loss = None;
+    // The held batch ζ is measured on: fixed rows, from their own generator.
+    let held_rows = batch_rows(
+        ds.len(),
+        cfg.zeta_batch.max(1),
+        &mut rng_for(cfg.seed, stream::HELD_BATCH, 0),
+    );
+    let held = gather(&states, d, &held_rows);
     while folder.state.update < cfg.steps {
         let u = folder.state.update;
         let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, u);
@@ -407,10 +422,20 @@ pub fn pretrain_state(
         count += 1;
         folder.state.update += 1;
         if folder.state.update.is_multiple_of(cfg.log_every) || folder.state.update == cfg.steps {
+            let features = bpr.nets.encoder.features(&held, held_rows.len(), &device);
+            let r = crate::objective::rank(
+                &features,
+                held_rows.len(),
+                cfg.feature_dim,
+                cfg.zeta_epsilon,
+                cfg.srank_delta,
+            );
             folder.state.wall_s = folder.wall_s(wall0);
             let line = StatePretrainLine {
                 step: folder.state.update,
                 loss: sum / count as f64,
+                zeta: r.zeta,
+                srank: r.srank,
                 wall_s: folder.state.wall_s,
             };
             final_loss = Some(line.loss);
