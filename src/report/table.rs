@@ -272,8 +272,17 @@ fn compares_objectives(report: &Report) -> bool {
         })
 }
 
-/// (mean, std, n, updates) of pretraining seconds per objective tag, in sweep order.
-fn pretrain_seconds(report: &Report) -> Vec<(String, f64, f64, usize, u64)> {
+/// Pretraining wall-clock of one objective over a sweep's runs.
+struct PretrainSeconds {
+    objective: String,
+    mean: f64,
+    std: f64,
+    runs: usize,
+    updates: u64,
+}
+
+/// Pretraining seconds per objective tag, in sweep order.
+fn pretrain_seconds(report: &Report) -> Vec<PretrainSeconds> {
     let mut tags: Vec<&str> = Vec::new();
     for p in &report.pretraining {
         if !tags.contains(&p.objective.as_str()) {
@@ -288,8 +297,14 @@ fn pretrain_seconds(report: &Report) -> Vec<(String, f64, f64, usize, u64)> {
                 .filter(|p| p.objective == t)
                 .collect();
             let secs: Vec<f64> = runs.iter().map(|p| p.seconds).collect();
-            let (m, s) = mean_std(&secs);
-            (t.to_string(), m, s, runs.len(), runs[0].steps)
+            let (mean, std) = mean_std(&secs);
+            PretrainSeconds {
+                objective: t.to_string(),
+                mean,
+                std,
+                runs: runs.len(),
+                updates: runs[0].steps,
+            }
         })
         .collect()
 }
@@ -355,11 +370,12 @@ fn objectives_markdown(
     let secs = pretrain_seconds(report);
     if !secs.is_empty() {
         out.push_str("### Pretraining wall-clock per objective (this sweep, same machine)\n\n| objective | updates | seconds (mean ± std) | runs | relative to bpr |\n|---|---|---|---|---|\n");
-        let bpr = secs.iter().find(|s| s.0 == "bpr").map(|s| s.1);
-        for (tag, m, sd, n, steps) in &secs {
-            let rel = bpr.map_or("–".to_string(), |b| format!("{:.2}×", m / b));
+        let bpr = secs.iter().find(|s| s.objective == "bpr").map(|s| s.mean);
+        for s in &secs {
+            let rel = bpr.map_or("–".to_string(), |b| format!("{:.2}×", s.mean / b));
             out.push_str(&format!(
-                "| {tag} | {steps} | {m:.1} (± {sd:.1}) | {n} | {rel} |\n"
+                "| {} | {} | {:.1} (± {:.1}) | {} | {rel} |\n",
+                s.objective, s.updates, s.mean, s.std, s.runs
             ));
         }
         out.push('\n');
@@ -568,13 +584,13 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
     }
     let secs = pretrain_seconds(report);
     if compares_objectives(report) && !secs.is_empty() {
-        let steps: Vec<u64> = secs.iter().map(|s| s.4).collect();
+        let steps: Vec<u64> = secs.iter().map(|s| s.updates).collect();
         let updates = if steps.iter().all(|&u| u == steps[0]) {
             format!("{} updates each", steps[0])
         } else {
             "unequal updates: see the table".to_string()
         };
-        let n = secs.iter().map(|s| s.3).max().unwrap_or(0);
+        let n = secs.iter().map(|s| s.runs).max().unwrap_or(0);
         let title = format!(
             "Pretraining wall-clock per objective · {updates} · mean ± std over {}",
             seeds_phrase(n)
@@ -586,10 +602,10 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
                 title: title.clone(),
                 y_label: "seconds".into(),
                 // One bar per objective, named on the axis.
-                groups: secs.iter().map(|s| s.0.clone()).collect(),
+                groups: secs.iter().map(|s| s.objective.clone()).collect(),
                 series: vec![(
                     "pretraining seconds".into(),
-                    secs.iter().map(|s| Some((s.1, s.2))).collect(),
+                    secs.iter().map(|s| Some((s.mean, s.std))).collect(),
                 )],
             },
         )?;
