@@ -270,7 +270,14 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
             }
         }
     }
-    draw_legend(&mut c, SeriesLabelPosition::UpperLeft)?;
+    // With a dotted line (Figure 1: the BPR curve starts where pretraining ends) the space just
+    // before the line is where the curves are not; elsewhere the upper left.
+    let position = if chart.vlines.is_empty() {
+        SeriesLabelPosition::UpperLeft
+    } else {
+        SeriesLabelPosition::MiddleMiddle
+    };
+    draw_legend(&mut c, position)?;
     Ok(())
 }
 
