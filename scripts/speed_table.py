@@ -25,6 +25,8 @@ Rows (vbpr bench ↔ PyTorch bench):
                                                           the TD3_BC code's update, halfcheetah shapes)
   bpr_state                ↔ bpr_state                   (BPR on state: the authors' pretraining update)
   cql_state                ↔ cql_state                   (CQL on state: rlkit's CQL(H) + Lagrange update)
+  edac_state               ↔ edac_state                  (EDAC on state: N = 10 ensemble, η = 5, the
+                                                          diversity term by double backward in PyTorch)
 Machines like this one vary ±30% run to run; compare ratios measured side by side.
 
 On a GPU (`--device gpu`, torch on CUDA) `--cpu-batches-too` also times vbpr with batches
@@ -53,6 +55,7 @@ PAIRS = [
     ("td3bc_state", "td3bc_state"),
     ("bpr_state", "bpr_state"),
     ("cql_state", "cql_state"),
+    ("edac_state", "edac_state"),
 ]
 
 

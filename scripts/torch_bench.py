@@ -32,6 +32,8 @@ Benches:
   bc                          BC from scratch: conv stack + actor with trunk, MSE(sample, a); two Adams.
   batch                       batch assembly alone (DrQ+BC's: obs and next obs, n = 3, both shifted,
                               float, on the device).
+  td3bc_state, bpr_state,     (opt-in) the D4RL half's updates on 17-d states / 6-d actions; each
+  cql_state, edac_state       setup's docstring says what it runs.
 """
 
 import argparse
@@ -53,7 +55,8 @@ import torch.nn.functional as F
 DEFAULT_BENCHES = (
     "bpr,drqbc_scratch,drqbc_frozen_shift,drqbc_frozen_shift_release,drqbc_cached,drqcql,bc,batch"
 )
-ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once", "td3bc_state", "bpr_state", "cql_state"]
+ALL_BENCHES = DEFAULT_BENCHES.split(",") + ["drqcql_trunk_once", "td3bc_state", "bpr_state", "cql_state",
+                                          "edac_state"]
 
 FRAME_STACK = 3
 IMAGE = 84
@@ -732,9 +735,89 @@ def cql_state_setup(store, batcher, device, batch):
     return step
 
 
+def edac_state_setup(store, batcher, device, batch):
+    """EDAC on state as the BPR authors' lifelong_rl SACTrainer runs it (scripts/sac.py
+    defaults, halfcheetah-medium-expert's N = 10, eta = 5): tanh-Gaussian policy (3x256) and
+    N Q-functions (3x256) as one ensemble of batched (N, B, .) @ (N, ., .) products, the
+    ensemble-gradient diversity term by autograd.grad(create_graph=True) (PyTorch's double
+    backward), soft TD target with min over the ensemble, automatic entropy, Polyak 5e-3 every
+    update, Adam 3e-4 for all. Halfcheetah's shapes; batches from a synthetic table of 100k
+    transitions on the device."""
+    sd, ad, n, N, eta = 17, 6, 100_000, 10, 5.0
+    g = torch.Generator(device="cpu").manual_seed(0)
+    table = {k: torch.rand(n, d, generator=g).mul_(2).sub_(1).to(device)
+             for k, d in (("s", sd), ("a", ad), ("r", 1), ("s2", sd))}
+
+    class Ensemble(nn.Module):
+        def __init__(self):
+            super().__init__()
+            dims = [sd + ad, 256, 256, 256, 1]
+            self.w = nn.ParameterList([nn.Parameter(torch.randn(N, i, o, device=device) / math.sqrt(i))
+                                       for i, o in zip(dims[:-1], dims[1:])])
+            self.b = nn.ParameterList([nn.Parameter(torch.zeros(N, 1, o, device=device))
+                                       for o in dims[1:]])
+
+        def forward(self, s, a):
+            h = torch.cat([s, a], -1)
+            if h.dim() == 2:
+                h = h.unsqueeze(0).repeat(N, 1, 1)
+            for i, (w, b) in enumerate(zip(self.w, self.b)):
+                h = h @ w + b
+                if i < len(self.w) - 1:
+                    h = F.relu(h)
+            return h
+
+    policy = nn.Sequential(nn.Linear(sd, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+                           nn.Linear(256, 256), nn.ReLU(), nn.Linear(256, 2 * ad)).to(device)
+    qfs = Ensemble()
+    target = copy.deepcopy(qfs)
+    log_alpha = torch.zeros(1, requires_grad=True, device=device)
+    opt_pi = torch.optim.Adam(policy.parameters(), lr=3e-4)
+    opt_q = torch.optim.Adam(qfs.parameters(), lr=3e-4)
+    opt_a = torch.optim.Adam([log_alpha], lr=3e-4)
+
+    def sample(s):
+        out = policy(s)
+        mean, log_std = out[:, :ad], out[:, ad:].clamp(-5, 2)
+        eps = torch.randn_like(mean)
+        u = mean + log_std.exp() * eps
+        logp = (-0.5 * eps ** 2 - log_std - 0.5 * math.log(2 * math.pi)
+                - 2 * (math.log(2) - u - F.softplus(-2 * u))).sum(1, keepdim=True)
+        return torch.tanh(u), logp
+
+    def step():
+        idx = torch.randint(0, n, (batch,), device=device)
+        s, a, r, s2 = table["s"][idx], table["a"][idx], table["r"][idx], table["s2"][idx]
+        new_a, logp = sample(s)
+        alpha_loss = -(log_alpha * (logp + ad).detach()).mean()
+        alpha = log_alpha.exp()
+        policy_loss = (alpha * logp - qfs(s, new_a).min(0)[0]).mean()
+        with torch.no_grad():
+            na, nlp = sample(s2)
+            y = r + 0.99 * (target(s2, na).min(0)[0] - alpha * nlp)
+        a_tile = a.unsqueeze(0).repeat(N, 1, 1).requires_grad_(True)
+        q_pred = qfs(s.unsqueeze(0).repeat(N, 1, 1), a_tile)
+        td = ((q_pred - y.unsqueeze(0)) ** 2).mean(dim=(1, 2)).sum()
+        grads, = torch.autograd.grad(q_pred.sum(), a_tile, retain_graph=True, create_graph=True)
+        grads = grads / (torch.norm(grads, p=2, dim=2).unsqueeze(-1) + 1e-10)
+        grads = grads.transpose(0, 1)
+        cos = torch.einsum("bik,bjk->bij", grads, grads)
+        mask = 1 - torch.eye(N, device=device).unsqueeze(0)
+        diversity = (cos * mask).sum(dim=(1, 2)).mean() / (N - 1)
+        opt_a.zero_grad(); alpha_loss.backward(); opt_a.step()
+        opt_pi.zero_grad(); policy_loss.backward(); opt_pi.step()
+        opt_q.zero_grad(); (td + eta * diversity).backward(); opt_q.step()
+        with torch.no_grad():
+            for p, tp in zip(qfs.parameters(), target.parameters()):
+                tp.data.mul_(0.995).add_(0.005 * p.data)
+
+    return step
+
+
 SETUPS = {
     "td3bc_state": td3bc_state_setup,
     "cql_state": cql_state_setup,
+    "edac_state": edac_state_setup,
     "bpr_state": bpr_state_setup,
     "bpr": bpr_setup,
     "drqbc_scratch": drqbc_setup("scratch"),

@@ -52,9 +52,19 @@ pub enum Bench {
     BprState,
     /// CQL on state (the D4RL half), after its behaviour-cloning phase.
     CqlState,
+    /// EDAC on state (the D4RL half): N = 10 critics as one ensemble, η = 5.
+    EdacState,
 }
 
 impl Bench {
+    /// The D4RL half's benches (state MLPs, no pixels).
+    pub fn is_state(self) -> bool {
+        matches!(
+            self,
+            Bench::Td3bcState | Bench::BprState | Bench::CqlState | Bench::EdacState
+        )
+    }
+
     pub const UPDATES: [Bench; 7] = [
         Bench::Bpr,
         Bench::DrqbcScratch,
@@ -106,6 +116,7 @@ impl Bench {
             Bench::Td3bcState => "td3bc_state",
             Bench::BprState => "bpr_state",
             Bench::CqlState => "cql_state",
+            Bench::EdacState => "edac_state",
         }
     }
 }
@@ -202,7 +213,7 @@ pub fn measure(
     steps: u64,
     cpu_batches: bool,
 ) -> Result<BenchResult> {
-    if matches!(bench, Bench::Td3bcState | Bench::BprState | Bench::CqlState) {
+    if bench.is_state() {
         return measure_state(bench, device, batch, warmup, steps);
     }
     let compute = select_device(device)?;
@@ -426,6 +437,15 @@ fn measure_state(
         Box::new(move |u: u64| {
             let (b, mut rng) = draw(u, &dev);
             let noise = CqlNoise::draw(&mut rng, batch, ad, settings.num_random, &dev);
+            std::hint::black_box(agent.update(&b, noise).critic_loss);
+        })
+    } else if bench == Bench::EdacState {
+        use crate::agent::edac_state::{Edac, EdacNoise, EdacSettings};
+        let mut agent = Edac::new(sd, ad, EdacSettings::default(), &mut rng, &dev);
+        let dev = dev.clone();
+        Box::new(move |u: u64| {
+            let (b, mut rng) = draw(u, &dev);
+            let noise = EdacNoise::draw(&mut rng, batch, ad, &dev);
             std::hint::black_box(agent.update(&b, noise).critic_loss);
         })
     } else if bench == Bench::BprState {

@@ -324,6 +324,20 @@ pub fn config_differences(old: &serde_json::Value, new: &serde_json::Value) -> V
                     );
                 }
             }
+            (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+                for (i, (p, q)) in x.iter().zip(y).enumerate() {
+                    walk(&format!("{prefix}[{i}]"), p, q, out);
+                }
+            }
+            (Value::Number(x), Value::Number(y)) if x.is_f64() || y.is_f64() => {
+                // serde_json reads floats back to within an ulp, not exactly (its default
+                // parser): an f32 written and re-read may differ in the last bit. Four ulps of
+                // f64 are far below any setting's meaning.
+                let (p, q) = (x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN));
+                if (p - q).abs() > 4.0 * f64::EPSILON * p.abs().max(q.abs()) {
+                    out.push(format!("{prefix}: {a} → {b}"));
+                }
+            }
             _ if a != b => out.push(format!("{prefix}: {a} → {b}")),
             _ => {}
         }
@@ -430,5 +444,29 @@ mod name_tests {
             "cheetah_run_medium_expert"
         );
         assert_eq!(super::dataset_folder("my set.v2"), "my_set_v2");
+    }
+}
+
+#[cfg(test)]
+mod config_difference_tests {
+    use super::config_differences;
+
+    /// A run's config holds f32 arrays (a state encoder card's normaliser); written to
+    /// config.json and read back they must compare equal to the fresh config, or no run on a
+    /// pretrained state encoder could resume. A real change is still reported, by index.
+    #[test]
+    fn f32_arrays_survive_the_json_round_trip_and_changes_show() {
+        let mean: Vec<f32> = (0..64).map(|i| (i as f32 * 0.37).sin() * 0.0123).collect();
+        let fresh = serde_json::json!({ "card": { "state_mean": mean }, "lr": 3e-4 });
+        let text = serde_json::to_string_pretty(&fresh).unwrap();
+        let read: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(config_differences(&read, &fresh), Vec::<String>::new());
+        let mut moved = mean.clone();
+        moved[5] += 1e-3;
+        let changed = serde_json::json!({ "card": { "state_mean": moved }, "lr": 1e-3 });
+        let diff = config_differences(&read, &changed);
+        assert_eq!(diff.len(), 2, "{diff:?}");
+        assert!(diff[0].starts_with("card.state_mean[5]: "), "{diff:?}");
+        assert!(diff[1].starts_with("lr: 0.0003 → 0.001"), "{diff:?}");
     }
 }

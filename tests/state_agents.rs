@@ -2,7 +2,8 @@
 //! the critic's TD loss with target policy smoothing and done masking, the actor's loss with λ
 //! detached, their gradients against float64 central differences, and that the critic's loss
 //! reaches neither the actor nor the targets; one `Td3bc::update` steps the actor only every
-//! second time and moves the targets by τ.
+//! second time and moves the targets by τ. CQL (scripts/cql_state_golden.py) and EDAC
+//! (scripts/edac_state_golden.py) likewise, EDAC's diversity term against differences of differences.
 
 mod common;
 
@@ -387,5 +388,135 @@ fn cql_state_update_moves_every_part_and_clones_before_policy_eval_start() {
     assert_ne!(values(&agent.critic), c0);
     let st = agent.update(&b, CqlNoise::draw(&mut rng, 8, 2, s.num_random, &d));
     assert!(scalar(st.critic_loss).is_finite() && scalar(st.cql).is_finite());
+    assert_eq!(agent.updates, 2);
+}
+
+/// An ensemble layer from `{"w": (N, d_in, d_out), "b": (N, 1, d_out)}`.
+fn ensemble_critic(v: &Value, d: &Device) -> vbpr::agent::edac_state::EnsembleCritic {
+    use burn::tensor::TensorData;
+    use vbpr::agent::edac_state::{EnsembleCritic, EnsembleLinear};
+    let tensor3 = |v: &Value| {
+        let outer = v.as_array().unwrap();
+        let rows = outer[0].as_array().unwrap();
+        let shape = [outer.len(), rows.len(), rows[0].as_array().unwrap().len()];
+        let flat: Vec<f32> = outer.iter().flat_map(f32s).collect();
+        Param::from_tensor(Tensor::<3>::from_data(TensorData::new(flat, shape), d))
+    };
+    EnsembleCritic {
+        layers: v
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|l| EnsembleLinear {
+                weight: tensor3(&l["w"]),
+                bias: tensor3(&l["b"]),
+            })
+            .collect(),
+    }
+}
+
+#[test]
+fn edac_state_losses_and_gradients_match_numpy() {
+    use vbpr::agent::cql_state::{GaussianPolicy, LogScalar};
+    use vbpr::agent::edac_state::{edac_losses, EdacNoise, EdacSettings};
+    let d = Device::flex().autodiff();
+    for case in golden_cases("edac_state_golden.py") {
+        let st = &case["settings"];
+        let s = EdacSettings {
+            eta: st["eta"].as_f64().unwrap(),
+            num_critics: st["num_critics"].as_u64().unwrap() as usize,
+            hidden_layers: 2,
+            ..EdacSettings::default()
+        };
+        let policy = GaussianPolicy {
+            net: mlp(&case["policy"], &d),
+        };
+        let q = ensemble_critic(&case["critic"], &d);
+        let q_t = ensemble_critic(&case["critic_target"], &d);
+        let b = batch(&case["batch"], &d);
+        let noise = EdacNoise {
+            pi: matrix(&case["noise"]["pi"], &d),
+            next: matrix(&case["noise"]["next"], &d),
+        };
+        let log_alpha = LogScalar::new(case["log_alpha"].as_f64().unwrap().exp(), &d);
+        let l = edac_losses(&policy, &q, &q_t, &log_alpha, &b, &noise, &s);
+        let e = &case["expected"];
+        let close = |got: f64, key: &str| {
+            let want = e[key].as_f64().unwrap();
+            assert!(
+                (got - want).abs() < 2e-4 * want.abs().max(1.0),
+                "{key}: {got} vs {want}"
+            );
+        };
+        close(scalar(l.policy.clone()), "policy");
+        close(scalar(l.alpha.clone()), "alpha_loss");
+        close(scalar(l.td.clone()), "td");
+        close(scalar(l.diversity.clone().expect("η > 0")), "diversity");
+        close(scalar(l.critic.clone()), "critic");
+        // One backward of the sum, as the update does: the ensemble gets the TD + η·diversity
+        // gradient (through the closed-form ∇_a Q; numpy differentiates differences of
+        // differences), the policy only its loss's (critic held), log α only the α loss's.
+        let grads = (l.policy + l.critic + l.alpha).backward();
+        let g = &case["gradients"];
+        for (i, layer) in q.layers.iter().enumerate() {
+            let got = layer
+                .weight
+                .grad(&grads)
+                .map(|t| t.into_data().try_to_vec::<f32>().unwrap());
+            assert_grad(got, &g[format!("critic_w{i}")], &format!("ensemble W{i}"));
+        }
+        let got = q.layers[0]
+            .bias
+            .grad(&grads)
+            .map(|t| t.into_data().try_to_vec::<f32>().unwrap());
+        assert_grad(got, &g["critic_b0"], "ensemble b0");
+        assert_grad(
+            grad(&policy.net.layers[0].weight, &grads),
+            &g["policy_w0"],
+            "π W0",
+        );
+        let ga = log_alpha.log.grad(&grads).unwrap().into_data();
+        let ga = ga.try_to_vec::<f32>().unwrap()[0];
+        let want = f32s(&g["log_alpha"])[0];
+        assert!(
+            (ga - want).abs() < 2e-3 * want.abs().max(1e-3),
+            "log α: {ga} vs {want}"
+        );
+        for layer in &q_t.layers {
+            if let Some(gt) = layer.weight.grad(&grads) {
+                let gt = gt.into_data().try_to_vec::<f32>().unwrap();
+                assert!(gt.iter().all(|v| *v == 0.0), "the target gets a gradient");
+            }
+        }
+    }
+}
+
+#[test]
+fn edac_state_update_moves_policy_critic_and_alpha() {
+    use vbpr::agent::edac_state::{Edac, EdacNoise, EdacSettings};
+    let d = Device::flex().autodiff();
+    let mut rng = vbpr::rng::rng_for(0, vbpr::rng::stream::INIT, 0);
+    let s = EdacSettings {
+        num_critics: 4,
+        hidden_dim: 16,
+        ..EdacSettings::default()
+    };
+    let mut agent = Edac::new(5, 2, s, &mut rng, &d);
+    let b = StateBatch {
+        state: Tensor::<2>::ones([8, 5], &d).mul_scalar(0.3),
+        action: Tensor::<2>::ones([8, 2], &d).mul_scalar(0.5),
+        reward: Tensor::<2>::ones([8, 1], &d),
+        next_state: Tensor::<2>::ones([8, 5], &d).mul_scalar(-0.2),
+        not_done: Tensor::<2>::ones([8, 1], &d),
+    };
+    let (p0, c0) = (values(&agent.policy), values(&agent.critic));
+    let st = agent.update(&b, EdacNoise::draw(&mut rng, 8, 2, &d));
+    // The α reported is the one the losses used (log α starts at 0).
+    assert!((st.alpha.into_scalar::<f32>() - 1.0).abs() < 1e-6);
+    assert!(scalar(st.diversity.expect("η > 0")).is_finite());
+    assert_ne!(values(&agent.policy), p0);
+    assert_ne!(values(&agent.critic), c0);
+    let st = agent.update(&b, EdacNoise::draw(&mut rng, 8, 2, &d));
+    assert!((st.alpha.into_scalar::<f32>() - 1.0).abs() > 1e-5, "α stepped");
     assert_eq!(agent.updates, 2);
 }

@@ -1,7 +1,7 @@
 //! The D4RL half end to end through the binary: a D4RL file written by vbpr's writer reads back
 //! in h5py with D4RL's keys and dtypes and in vbpr's reader as `qlearning_dataset` would;
 //! `vbpr pretrain --obs state` and `vbpr train --obs state --algo td3bc` on raw state and on the
-//! pretrained encoder, and `--algo cql`, evaluated in Gymnasium's HalfCheetah-v5 with D4RL
+//! pretrained encoder, `--algo cql` and `--algo edac`, evaluated in Gymnasium's HalfCheetah-v5 with D4RL
 //! normalised scores; a run stopped and resumed gives the same losses and evaluations as one
 //! that was not; `vbpr report --obs state` draws and tabulates them.
 
@@ -266,6 +266,30 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     assert_eq!(m1.len(), 2);
     assert!(m1[1]["cql"].as_f64().unwrap().is_finite());
 
+    // EDAC on the frozen BPR encoder: its ensemble, α and three optimizers resume exactly, and
+    // the diversity term is logged.
+    let bpr_dir = bpr.to_str().unwrap();
+    let flags = [
+        "--algo",
+        "edac",
+        "--encoder",
+        bpr_dir,
+        "--batch-size",
+        "8",
+        "--eval-every",
+        "3",
+        "--eval-episodes",
+        "1",
+    ];
+    let x1 = straight_and_resumed(&dir, "edac-bpr", "6", "3", &flags, &ds);
+    let m1 = jsonl(&x1.join("metrics.jsonl"));
+    assert!(m1
+        .iter()
+        .all(|l| l["q_diversity"].as_f64().is_some_and(f64::is_finite)));
+    let cfg: Value = serde_json::from_str(&read_text(&x1.join("config.json"))).unwrap();
+    assert_eq!(cfg["agent"]["edac"]["num_critics"], 10);
+    assert!(cfg["agent"].get("cql").is_none() && cfg["agent"].get("td3bc").is_none());
+
     // Co-training (a fresh encoder trained by BPR in each update, the agent on its features):
     // its BPR loss is logged, and a resume continues it exactly.
     let flags = [
@@ -301,11 +325,14 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     let rows = rows.as_array().unwrap();
     assert_eq!(
         rows.len(),
-        4,
-        "td3bc raw, td3bc on BPR, td3bc co-trained, cql raw"
+        5,
+        "td3bc raw, td3bc on BPR, td3bc co-trained, cql raw, edac on BPR"
     );
     assert!(rows.iter().any(|r| r["encoder"] == "bpr-cotrain"));
-    let bpr_row = rows.iter().find(|r| r["encoder"] == "bpr").unwrap();
+    let bpr_row = rows
+        .iter()
+        .find(|r| r["encoder"] == "bpr" && r["algo"] == "td3bc")
+        .unwrap();
     assert_eq!(
         (
             bpr_row["seeds"].as_u64(),

@@ -79,6 +79,22 @@ impl Default for CqlSettings {
     }
 }
 
+/// Where a tanh-Gaussian policy clamps its log σ (rlkit −20..2, lifelong_rl −5..2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LogStdBounds {
+    pub min: f64,
+    pub max: f64,
+}
+
+impl From<&CqlSettings> for LogStdBounds {
+    fn from(s: &CqlSettings) -> Self {
+        LogStdBounds {
+            min: s.log_std_min,
+            max: s.log_std_max,
+        }
+    }
+}
+
 /// A tanh-Gaussian policy: one MLP giving (μ, log σ), log σ clamped.
 #[derive(Module, Debug)]
 pub struct GaussianPolicy {
@@ -87,11 +103,16 @@ pub struct GaussianPolicy {
 
 impl GaussianPolicy {
     /// (μ, log σ), each (B, A).
-    pub fn distribution(&self, state: Tensor<2>, s: &CqlSettings) -> (Tensor<2>, Tensor<2>) {
+    pub fn distribution(
+        &self,
+        state: Tensor<2>,
+        bounds: impl Into<LogStdBounds>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let bounds = bounds.into();
         let out = self.net.forward(state);
         let a = out.dims()[1] / 2;
         let mean = out.clone().narrow(1, 0, a);
-        let log_std = out.narrow(1, a, a).clamp(s.log_std_min, s.log_std_max);
+        let log_std = out.narrow(1, a, a).clamp(bounds.min, bounds.max);
         (mean, log_std)
     }
 
@@ -100,17 +121,22 @@ impl GaussianPolicy {
         &self,
         state: Tensor<2>,
         eps: Tensor<2>,
-        s: &CqlSettings,
+        bounds: impl Into<LogStdBounds>,
     ) -> (Tensor<2>, Tensor<2>) {
-        let (mean, log_std) = self.distribution(state, s);
+        let (mean, log_std) = self.distribution(state, bounds);
         let u = mean + log_std.clone().exp() * eps.clone();
         (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
     }
 
     /// log π(a|s) of given actions, as rlkit computes it: u = atanh(a) (both sides of the ratio
     /// clamped at 1e-6), Gaussian log-density of u minus log(1 − a² + 1e-6).
-    pub fn log_prob(&self, state: Tensor<2>, action: Tensor<2>, s: &CqlSettings) -> Tensor<2> {
-        let (mean, log_std) = self.distribution(state, s);
+    pub fn log_prob(
+        &self,
+        state: Tensor<2>,
+        action: Tensor<2>,
+        bounds: impl Into<LogStdBounds>,
+    ) -> Tensor<2> {
+        let (mean, log_std) = self.distribution(state, bounds);
         let u = (action.clone().add_scalar(1.0).clamp_min(1e-6)
             / action.clone().neg().add_scalar(1.0).clamp_min(1e-6))
         .log()

@@ -12,6 +12,7 @@ pub mod bc;
 pub mod config;
 pub mod cql_state;
 pub mod drqcql;
+pub mod edac_state;
 pub mod policy;
 pub mod td3bc_state;
 

@@ -19,6 +19,9 @@ pub enum TrainAlgo {
     Td3bc,
     /// CQL on state (`--obs state`; SAC-based, as the BPR authors' rlkit code).
     Cql,
+    /// EDAC on state (`--obs state`; SAC with N critics and ensemble-gradient diversity, as
+    /// the BPR authors' lifelong_rl code).
+    Edac,
 }
 
 impl TrainAlgo {
@@ -26,6 +29,7 @@ impl TrainAlgo {
         match self {
             Self::Td3bc => "td3bc",
             Self::Cql => "cql",
+            Self::Edac => "edac",
             other => other.pixel().expect("a pixel agent").name(),
         }
     }
@@ -35,7 +39,7 @@ impl TrainAlgo {
             Self::Drqbc => Some(Algo::Drqbc),
             Self::Drqcql => Some(Algo::Drqcql),
             Self::Bc => Some(Algo::Bc),
-            Self::Td3bc | Self::Cql => None,
+            Self::Td3bc | Self::Cql | Self::Edac => None,
         }
     }
     /// The state backbone, or None for a pixel agent.
@@ -43,6 +47,7 @@ impl TrainAlgo {
         match self {
             Self::Td3bc => Some(StateAlgo::Td3bc),
             Self::Cql => Some(StateAlgo::Cql),
+            Self::Edac => Some(StateAlgo::Edac),
             _ => None,
         }
     }
@@ -74,7 +79,7 @@ pub struct TrainCmd {
     pub algo: TrainAlgo,
     #[command(flatten)]
     pub data: DataArgs,
-    /// `state`: the BPR paper's D4RL half (a D4RL HDF5 file or a Minari dataset; `--algo td3bc|cql`,
+    /// `state`: the BPR paper's D4RL half (a D4RL HDF5 file or a Minari dataset; `--algo td3bc|cql|edac`,
     /// `--encoder raw` or a `vbpr pretrain --obs state` run).
     #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
     pub obs: ObsKind,

@@ -1,5 +1,5 @@
 //! The BPR paper's D4RL half: `vbpr pretrain --obs state` (BPR on state) and `vbpr train --obs
-//! state --algo td3bc|cql` (on raw normalised state or a frozen BPR encoder's features),
+//! state --algo td3bc|cql|edac` (on raw normalised state or a frozen BPR encoder's features),
 //! evaluated in Gymnasium MuJoCo with D4RL normalised scores.
 //!
 //! As the authors' `main.py` does: states normalised by the dataset's mean and std (+ 1e-3);
@@ -10,6 +10,7 @@
 //! evaluation point, so a resumed run equals an uninterrupted one.
 
 use crate::agent::cql_state::{Cql, CqlNoise, CqlSettings};
+use crate::agent::edac_state::{Edac, EdacNoise, EdacSettings};
 use crate::agent::td3bc_state::{StateBatch, Td3bc, Td3bcSettings};
 use crate::behaviour::mlp::{dense_layer, DenseLayer, MlpPolicyFile};
 use crate::checkpoint;
@@ -69,6 +70,7 @@ pub struct StateAgentConfig {
     pub log_every: u64,
     pub seed: u64,
     pub cql: CqlSettings,
+    pub edac: EdacSettings,
     pub td3bc: Td3bcSettings,
     pub sources: BTreeMap<String, String>,
 }
@@ -79,6 +81,7 @@ pub struct StateAgentConfig {
 pub enum StateAlgo {
     Td3bc,
     Cql,
+    Edac,
 }
 
 impl StateAlgo {
@@ -86,8 +89,11 @@ impl StateAlgo {
         match self {
             Self::Td3bc => "td3bc",
             Self::Cql => "cql",
+            Self::Edac => "edac",
         }
     }
+
+    pub const ALL: [StateAlgo; 3] = [Self::Td3bc, Self::Cql, Self::Edac];
 }
 
 /// One state agent of either backbone (one lives per run; the size difference does not matter).
@@ -95,6 +101,7 @@ impl StateAlgo {
 enum StateAgent {
     Td3bc(Td3bc),
     Cql(Cql),
+    Edac(Edac),
 }
 
 /// The scalars of one update.
@@ -102,6 +109,7 @@ struct StepValues {
     critic_loss: f64,
     actor_loss: Option<f64>,
     cql: Option<f64>,
+    diversity: Option<f64>,
 }
 
 impl StateAgent {
@@ -116,6 +124,7 @@ impl StateAgent {
         match algo {
             StateAlgo::Td3bc => Self::Td3bc(Td3bc::new(input_dim, a, cfg.td3bc, &mut rng, device)),
             StateAlgo::Cql => Self::Cql(Cql::new(input_dim, a, cfg.cql, &mut rng, device)),
+            StateAlgo::Edac => Self::Edac(Edac::new(input_dim, a, cfg.edac, &mut rng, device)),
         }
     }
 
@@ -130,6 +139,7 @@ impl StateAgent {
                     critic_loss: value(stats.critic_loss),
                     actor_loss: stats.actor_loss.map(value),
                     cql: None,
+                    diversity: None,
                 }
             }
             Self::Cql(agent) => {
@@ -139,17 +149,28 @@ impl StateAgent {
                     critic_loss: value(stats.critic_loss),
                     actor_loss: Some(value(stats.policy_loss)),
                     cql: Some(value(stats.cql)),
+                    diversity: None,
+                }
+            }
+            Self::Edac(agent) => {
+                let stats = agent.update(batch, EdacNoise::draw(rng, b, a, device));
+                StepValues {
+                    critic_loss: value(stats.critic_loss),
+                    actor_loss: Some(value(stats.policy_loss)),
+                    cql: None,
+                    diversity: stats.diversity.map(value),
                 }
             }
         }
     }
 
-    /// The deterministic policy's layers (TD3+BC's actor; CQL's tanh of the Gaussian's mean,
-    /// the first |A| outputs).
+    /// The deterministic policy's layers (TD3+BC's actor; CQL's and EDAC's tanh of the
+    /// Gaussian's mean, the first |A| outputs).
     fn policy_layers(&self) -> Vec<DenseLayer> {
         match self {
             Self::Td3bc(agent) => agent.actor.policy.layers.iter().map(dense_layer).collect(),
             Self::Cql(agent) => agent.policy.net.layers.iter().map(dense_layer).collect(),
+            Self::Edac(agent) => agent.policy.net.layers.iter().map(dense_layer).collect(),
         }
     }
 
@@ -157,6 +178,7 @@ impl StateAgent {
         match self {
             Self::Td3bc(agent) => agent.save(dir),
             Self::Cql(agent) => agent.save(dir),
+            Self::Edac(agent) => agent.save(dir),
         }
     }
 
@@ -171,6 +193,11 @@ impl StateAgent {
                 let mut agent = agent.load(dir)?;
                 agent.updates = updates;
                 Self::Cql(agent)
+            }
+            Self::Edac(agent) => {
+                let mut agent = agent.load(dir)?;
+                agent.updates = updates;
+                Self::Edac(agent)
             }
         })
     }
@@ -486,6 +513,9 @@ pub struct StateAgentLine {
     /// CQL's regulariser (mean of the two Qs'), before α'.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cql: Option<f64>,
+    /// EDAC's ensemble-gradient diversity term, before η.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_diversity: Option<f64>,
     /// Co-training: the encoder's BPR loss.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bpr_loss: Option<f64>,
@@ -619,15 +649,12 @@ pub fn train_state(
             )?;
         }
     }
-    // Only the chosen backbone's settings: the other's do not make this run another.
+    // Only the chosen backbone's settings: the others' do not make this run another.
     let mut agent_cfg = serde_json::to_value(cfg)?;
-    agent_cfg
-        .as_object_mut()
-        .expect("a config is an object")
-        .remove(match algo {
-            StateAlgo::Td3bc => "cql",
-            StateAlgo::Cql => "td3bc",
-        });
+    let sections = agent_cfg.as_object_mut().expect("a config is an object");
+    for other in StateAlgo::ALL.iter().filter(|o| **o != algo) {
+        sections.remove(other.name());
+    }
     folder.config(
         &serde_json::json!({ "obs": "state", "algo": algo.name(), "dataset": args.dataset,
             "dataset_path": ds.path, "env": env, "encoder": encoder.to_string(),
@@ -646,7 +673,7 @@ pub fn train_state(
     let start = folder.state.update;
     let t0 = Instant::now();
     let (mut critic_sum, mut actor_sum, mut count, mut actor_count) = (0.0, 0.0, 0u64, 0u64);
-    let mut cql_sum = 0.0;
+    let (mut cql_sum, mut diversity_sum) = (0.0, 0.0);
     let mut bpr_sum = 0.0;
     let mut last_eval = None;
     let b = cfg.batch_size;
@@ -687,6 +714,7 @@ pub fn train_state(
             actor_count += 1;
         }
         cql_sum += values.cql.unwrap_or(0.0);
+        diversity_sum += values.diversity.unwrap_or(0.0);
         folder.state.update += 1;
         let step = folder.state.update;
         let eval_due = step.is_multiple_of(cfg.eval_every) || step == cfg.steps;
@@ -698,11 +726,13 @@ pub fn train_state(
                 critic_loss: critic_sum / count as f64,
                 actor_loss: (actor_count > 0).then(|| actor_sum / actor_count as f64),
                 cql: (algo == StateAlgo::Cql).then(|| cql_sum / count as f64),
+                q_diversity: (algo == StateAlgo::Edac && cfg.edac.eta > 0.0)
+                    .then(|| diversity_sum / count as f64),
                 bpr_loss: cotrain.is_some().then(|| bpr_sum / count as f64),
                 wall_s: folder.wall_s(wall0),
             })?;
             (critic_sum, actor_sum, count, actor_count) = (0.0, 0.0, 0, 0);
-            (cql_sum, bpr_sum) = (0.0, 0.0);
+            (cql_sum, diversity_sum, bpr_sum) = (0.0, 0.0, 0.0);
         }
         if eval_due {
             let mut layers = match &cotrain {

@@ -71,17 +71,10 @@ impl Fixtures {
 }
 
 pub fn f32s(v: &Value) -> Vec<f32> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .flat_map(|x| match x.as_array() {
-            Some(row) => row
-                .iter()
-                .map(|y| y.as_f64().unwrap() as f32)
-                .collect::<Vec<_>>(),
-            None => vec![x.as_f64().unwrap() as f32],
-        })
-        .collect()
+    match v.as_array() {
+        Some(items) => items.iter().flat_map(f32s).collect(),
+        None => vec![v.as_f64().unwrap() as f32],
+    }
 }
 
 /// The `vbpr` binary built for these tests.

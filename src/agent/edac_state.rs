@@ -1,0 +1,465 @@
+//! EDAC on state (An et al. 2021), the BPR paper's third D4RL backbone, as the authors'
+//! lifelong_rl code runs it (`EDAC_BPR/lifelong_rl/trainers/q_learning/sac.py`, `scripts/sac.py`):
+//! SAC with a tanh-Gaussian policy (3×256 ReLU) and N Q-functions (3×256 ReLU each) held as one
+//! ensemble — every layer one batched product of (N, B, ·) by (N, ·, ·) weights — with
+//!
+//!   critic  Σ_i mean_b (Q_i(s, a) − y)² + η · mean_b Σ_{i≠j} ⟨ĝ_i, ĝ_j⟩ / (N − 1),
+//!           ĝ_i = ∇_a Q_i(s, a) / (‖∇_a Q_i(s, a)‖ + 1e-10) at the data's actions,
+//!   target  y = r + γ·(1 − done)·(min_i Q̄_i(s', a') − α·log π(a'|s')),  a' ~ π(·|s'),
+//!   policy  mean(α·log π(ã|s) − min_i Q_i(s, ã)),  ã ~ π(·|s) reparameterised,
+//!   α       −mean(log α · (log π(ã|s) − |A|)),  log α from 0,
+//!
+//! every loss from the parameters before this update (the trainer computes them all, then steps
+//! α, the policy and the Qs), targets Polyak-averaged (τ 0.005) every update, Adam 3e-4 for all.
+//! η ≤ 0 is SAC-N (no diversity term).
+//!
+//! The diversity term needs ∇_a Q inside a loss that is itself differentiated — PyTorch's
+//! double backward, which burn 0.22 does not have. For a ReLU network the gradient has a closed
+//! form that is differentiable in the weights: with m_l the ReLU masks of the forward pass
+//! (constants: ReLU's second derivative is zero wherever it is defined),
+//! ∇_a Q = W_0,aᵀ (m_0 ⊙ W_1ᵀ (m_1 ⊙ … (m_{L−1} ⊙ W_Lᵀ))), so autodiff of that expression gives
+//! exactly what PyTorch's `create_graph=True` gives. The pairwise sum uses
+//! Σ_{i≠j} ⟨ĝ_i, ĝ_j⟩ = ‖Σ_i ĝ_i‖² − Σ_i ‖ĝ_i‖² (the code's masked einsum, in O(N) not O(N²)).
+//!
+//! Initialisation as lifelong_rl's: hidden layers U(±1/√fan) with biases 0.1 (`fanin_init`,
+//! whose fan is `weight.size(0)`: the input width for the ensemble's (in, out) weights, the
+//! output width for the policy's `nn.Linear` (out, in) ones), output layers U(±3e-3) for the Qs
+//! and U(±1e-3) for the policy, log σ clamped to [−5, 2]. The policy's μ and log σ heads are one
+//! layer of 2|A| outputs (the same function as lifelong_rl's two). Differences on purpose: log π
+//! in the stable softplus form (`squashed_log_prob`) instead of TanhNormal's
+//! log(1 − tanh² + 1e-6); no behaviour-cloning warm-up (`policy_eval_start` is 0 in `sac.py`).
+
+use super::cql_state::{alpha_loss, GaussianPolicy, LogScalar, LogStdBounds};
+use super::td3bc_state::StateBatch;
+use crate::model::heads::{normal_noise, Mlp};
+use crate::model::params::{detached_copy, polyak};
+use crate::optim::{adam, step_in_place};
+use burn::module::{Module, Param};
+use burn::nn::Linear;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor, TensorData};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// EDAC's settings (lifelong_rl `scripts/sac.py` defaults; N and η per dataset from EDAC's
+/// hyperparameter table — see `configs/agent-state.json`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EdacSettings {
+    pub hidden_dim: usize,
+    pub hidden_layers: usize,
+    /// N: Q-functions in the ensemble.
+    pub num_critics: usize,
+    /// η: weight of the ensemble-gradient diversity term (≤ 0: SAC-N).
+    pub eta: f64,
+    pub policy_lr: f64,
+    pub qf_lr: f64,
+    pub gamma: f64,
+    pub tau: f64,
+    pub log_std_min: f64,
+    pub log_std_max: f64,
+}
+
+impl Default for EdacSettings {
+    fn default() -> Self {
+        EdacSettings {
+            hidden_dim: 256,
+            hidden_layers: 3,
+            num_critics: 10,
+            eta: 5.0,
+            policy_lr: 3e-4,
+            qf_lr: 3e-4,
+            gamma: 0.99,
+            tau: 5e-3,
+            log_std_min: -5.0,
+            log_std_max: 2.0,
+        }
+    }
+}
+
+impl From<&EdacSettings> for LogStdBounds {
+    fn from(s: &EdacSettings) -> Self {
+        LogStdBounds {
+            min: s.log_std_min,
+            max: s.log_std_max,
+        }
+    }
+}
+
+/// N linear layers as one: x (N, B, in) · W (N, in, out) + b (N, 1, out).
+#[derive(Module, Debug)]
+pub struct EnsembleLinear {
+    pub weight: Param<Tensor<3>>,
+    pub bias: Param<Tensor<3>>,
+}
+
+impl EnsembleLinear {
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        x.matmul(self.weight.val()) + self.bias.val()
+    }
+}
+
+/// N Q-functions on [s, a]: ReLU between the layers, none after the last.
+#[derive(Module, Debug)]
+pub struct EnsembleCritic {
+    pub layers: Vec<EnsembleLinear>,
+}
+
+/// A forward pass with what the action gradient needs: Q (N, B, 1) and each hidden layer's ReLU
+/// mask (N, B, H), 1 where the pre-activation is positive.
+pub struct EnsembleForward {
+    pub q: Tensor<3>,
+    pub masks: Vec<Tensor<3>>,
+}
+
+impl EnsembleCritic {
+    pub fn members(&self) -> usize {
+        self.layers[0].weight.dims()[0]
+    }
+
+    /// The same [s, a] rows for every member: (N, B, S + A).
+    fn input(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<3> {
+        Tensor::cat(vec![state, action], 1)
+            .unsqueeze::<3>()
+            .repeat_dim(0, self.members())
+    }
+
+    pub fn forward_masks(&self, state: Tensor<2>, action: Tensor<2>) -> EnsembleForward {
+        let last = self.layers.len() - 1;
+        let mut h = self.input(state, action);
+        let mut masks = Vec::with_capacity(last);
+        for layer in &self.layers[..last] {
+            let z = layer.forward(h);
+            masks.push(z.clone().greater_elem(0.0).float());
+            h = relu(z);
+        }
+        EnsembleForward {
+            q: self.layers[last].forward(h),
+            masks,
+        }
+    }
+
+    /// Q_i(s, a), (N, B, 1).
+    pub fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<3> {
+        self.forward_masks(state, action).q
+    }
+
+    /// min_i Q_i(s, a), (B, 1).
+    pub fn min(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        let b = state.dims()[0];
+        self.forward(state, action).min_dim(0).reshape([b, 1])
+    }
+
+    /// ∇_a Q_i(s, a) of every member at the forward pass whose masks are given, (N, B, A):
+    /// the backward pass written out, differentiable in the weights (module docs).
+    pub fn action_gradient(&self, masks: &[Tensor<3>], action_dim: usize) -> Tensor<3> {
+        let last = self.layers.len() - 1;
+        assert!(last >= 1 && masks.len() == last, "one mask per hidden layer");
+        let transposed = |l: usize| self.layers[l].weight.val().swap_dims(1, 2);
+        // ∂Q/∂z_{L−1} = m_{L−1} ⊙ W_Lᵀ, (N, B, H) by broadcasting the (N, 1, H) row.
+        let mut g = masks[last - 1].clone() * transposed(last);
+        for l in (1..last).rev() {
+            g = g.matmul(transposed(l)) * masks[l - 1].clone();
+        }
+        let w0 = self.layers[0].weight.val();
+        let d_in = w0.dims()[1];
+        g.matmul(w0.narrow(1, d_in - action_dim, action_dim).swap_dims(1, 2))
+    }
+}
+
+/// EDAC's diversity term: mean over the batch of Σ_{i≠j} ⟨ĝ_i, ĝ_j⟩ / (N − 1), ĝ the
+/// normalised action gradients (N, B, A).
+pub fn diversity_loss(grads: Tensor<3>) -> Tensor<1> {
+    let [n, b, _] = grads.dims();
+    // The clamp keeps a zero gradient's norm differentiable (PyTorch's norm backward gives 0
+    // there); it changes no norm above 1e-15.
+    let norm = grads
+        .clone()
+        .square()
+        .sum_dim(2)
+        .clamp_min(1e-30)
+        .sqrt()
+        .add_scalar(1e-10);
+    let unit = grads / norm;
+    let together = unit.clone().sum_dim(0).square().sum();
+    let own = unit.square().sum();
+    (together - own).div_scalar((b * (n - 1).max(1)) as f64)
+}
+
+/// The draws of one update: the policy's noise at s and at s'.
+pub struct EdacNoise {
+    pub pi: Tensor<2>,
+    pub next: Tensor<2>,
+}
+
+impl EdacNoise {
+    pub fn draw(rng: &mut impl Rng, b: usize, a: usize, device: &Device) -> Self {
+        EdacNoise {
+            pi: normal_noise(rng, b, a, device),
+            next: normal_noise(rng, b, a, device),
+        }
+    }
+}
+
+/// Every loss of one update, from the same parameters.
+pub struct EdacLosses {
+    pub policy: Tensor<1>,
+    pub alpha: Tensor<1>,
+    /// Σ_i of the members' TD losses.
+    pub td: Tensor<1>,
+    /// The diversity term before η (None for SAC-N).
+    pub diversity: Option<Tensor<1>>,
+    /// td + η·diversity: what the Qs descend.
+    pub critic: Tensor<1>,
+}
+
+pub fn edac_losses(
+    policy: &GaussianPolicy,
+    critic: &EnsembleCritic,
+    target: &EnsembleCritic,
+    log_alpha: &LogScalar,
+    b: &StateBatch,
+    noise: &EdacNoise,
+    s: &EdacSettings,
+) -> EdacLosses {
+    let [batch, a] = b.action.dims();
+    let alpha = log_alpha.value().detach();
+    let (new_actions, log_pi) = policy.sample(b.state.clone(), noise.pi.clone(), s);
+    let alpha_l = alpha_loss(log_alpha, log_pi.clone(), -(a as f64));
+    // The policy climbs min Q of an untracked copy: its loss trains no Q.
+    let held = detached_copy(critic);
+    let policy_l = (log_pi * alpha.clone() - held.min(b.state.clone(), new_actions)).mean();
+    // The soft TD target, a' drawn without a graph.
+    let (next_actions, next_log_pi) =
+        detached_copy(policy).sample(b.next_state.clone(), noise.next.clone(), s);
+    let soft = target.min(b.next_state.clone(), next_actions) - next_log_pi * alpha;
+    let y = (b.reward.clone() + b.not_done.clone() * soft.mul_scalar(s.gamma)).detach();
+    let fwd = critic.forward_masks(b.state.clone(), b.action.clone());
+    let td = (fwd.q - y.unsqueeze::<3>())
+        .square()
+        .sum()
+        .div_scalar(batch as f64);
+    let diversity = (s.eta > 0.0).then(|| diversity_loss(critic.action_gradient(&fwd.masks, a)));
+    let critic_l = match &diversity {
+        Some(d) => td.clone() + d.clone().mul_scalar(s.eta),
+        None => td.clone(),
+    };
+    EdacLosses {
+        policy: policy_l,
+        alpha: alpha_l,
+        td,
+        diversity,
+        critic: critic_l,
+    }
+}
+
+/// `n` draws from U(±bound).
+fn uniform(n: usize, bound: f64, rng: &mut impl Rng) -> Vec<f32> {
+    let bound = bound as f32;
+    (0..n).map(|_| rng.random_range(-bound..=bound)).collect()
+}
+
+/// lifelong_rl's layer initialisation: hidden weights U(±1/√fan), biases 0.1; output layers
+/// weights and biases U(±out_bound).
+fn lifelong_layer(
+    d_in: usize,
+    d_out: usize,
+    fan: usize,
+    output: Option<f64>,
+    rng: &mut impl Rng,
+) -> (Vec<f32>, Vec<f32>) {
+    match output {
+        None => (
+            uniform(d_in * d_out, 1.0 / (fan as f64).sqrt(), rng),
+            vec![0.1; d_out],
+        ),
+        Some(bound) => (uniform(d_in * d_out, bound, rng), uniform(d_out, bound, rng)),
+    }
+}
+
+impl EnsembleCritic {
+    /// N members `dims[0] → … → dims[last]`, initialised as lifelong_rl's
+    /// `ParallelizedEnsembleFlattenMLP`.
+    pub fn new(n: usize, dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
+        let last = dims.len() - 2;
+        let layers = dims
+            .windows(2)
+            .enumerate()
+            .map(|(l, w)| {
+                let (mut weight, mut bias) = (Vec::new(), Vec::new());
+                for _ in 0..n {
+                    let out = (l == last).then_some(3e-3);
+                    let (wm, bm) = lifelong_layer(w[0], w[1], w[0], out, rng);
+                    weight.extend(wm);
+                    bias.extend(bm);
+                }
+                EnsembleLinear {
+                    weight: Param::from_data(TensorData::new(weight, [n, w[0], w[1]]), device),
+                    bias: Param::from_data(TensorData::new(bias, [n, 1, w[1]]), device),
+                }
+            })
+            .collect();
+        EnsembleCritic { layers }
+    }
+
+    /// A stand-in with no parameters (holds the place while the critic is stepped).
+    fn empty() -> Self {
+        EnsembleCritic { layers: Vec::new() }
+    }
+}
+
+/// lifelong_rl's `TanhGaussianPolicy`: hidden `nn.Linear`s with `fanin_init` (fan = the output
+/// width, `weight.size(0)`), biases 0.1; μ and log σ heads U(±1e-3).
+fn lifelong_policy(dims: &[usize], rng: &mut impl Rng, device: &Device) -> GaussianPolicy {
+    let last = dims.len() - 2;
+    let layers = dims
+        .windows(2)
+        .enumerate()
+        .map(|(l, w)| {
+            let out = (l == last).then_some(1e-3);
+            let (weight, bias) = lifelong_layer(w[0], w[1], w[1], out, rng);
+            Linear {
+                weight: Param::from_data(TensorData::new(weight, [w[0], w[1]]), device),
+                bias: Some(Param::from_data(TensorData::new(bias, [w[1]]), device)),
+            }
+        })
+        .collect();
+    GaussianPolicy {
+        net: Mlp { layers },
+    }
+}
+
+/// Networks, targets, temperature, optimizers and settings: one EDAC agent.
+pub struct Edac {
+    pub policy: GaussianPolicy,
+    pub critic: EnsembleCritic,
+    target: EnsembleCritic,
+    log_alpha: LogScalar,
+    policy_opt: ModuleOptimizer,
+    critic_opt: ModuleOptimizer,
+    alpha_opt: ModuleOptimizer,
+    pub settings: EdacSettings,
+    pub updates: u64,
+}
+
+/// Per-update values for the metrics.
+pub struct EdacStats {
+    /// Σ_i TD / N: one member's TD loss on average (lifelong_rl's "QFs Loss").
+    pub critic_loss: Tensor<1>,
+    pub policy_loss: Tensor<1>,
+    pub diversity: Option<Tensor<1>>,
+    pub alpha: Tensor<2>,
+}
+
+impl Edac {
+    pub fn new(
+        state_dim: usize,
+        action_dim: usize,
+        settings: EdacSettings,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
+        let dims = |first: usize, last: usize| {
+            let mut d = vec![first];
+            d.extend(vec![settings.hidden_dim; settings.hidden_layers]);
+            d.push(last);
+            d
+        };
+        let policy = lifelong_policy(&dims(state_dim, 2 * action_dim), rng, device);
+        let critic = EnsembleCritic::new(
+            settings.num_critics,
+            &dims(state_dim + action_dim, 1),
+            rng,
+            device,
+        );
+        Edac {
+            target: detached_copy(&critic),
+            policy,
+            critic,
+            log_alpha: LogScalar::new(1.0, device),
+            policy_opt: adam(1e-8),
+            critic_opt: adam(1e-8),
+            alpha_opt: adam(1e-8),
+            settings,
+            updates: 0,
+        }
+    }
+
+    /// One update on `b` with the draws `noise`: every loss from the current parameters, one
+    /// backward (each parameter's gradient is its own loss's), then α, the policy and the Qs
+    /// step and the targets move by τ.
+    pub fn update(&mut self, b: &StateBatch, noise: EdacNoise) -> EdacStats {
+        let s = self.settings;
+        let alpha = self.log_alpha.value().detach();
+        let l = edac_losses(
+            &self.policy,
+            &self.critic,
+            &self.target,
+            &self.log_alpha,
+            b,
+            &noise,
+            &s,
+        );
+        let total = l.policy.clone() + l.critic.clone() + l.alpha.clone();
+        let mut grads = total.backward();
+        let g_policy = GradientsParams::from_module(&mut grads, &self.policy);
+        let g_critic = GradientsParams::from_module(&mut grads, &self.critic);
+        let g_alpha = GradientsParams::from_module(&mut grads, &self.log_alpha);
+        let device = b.action.device();
+        step_in_place(
+            &mut self.alpha_opt,
+            s.policy_lr,
+            &mut self.log_alpha,
+            LogScalar::new(1.0, &device),
+            g_alpha,
+        );
+        step_in_place(
+            &mut self.policy_opt,
+            s.policy_lr,
+            &mut self.policy,
+            GaussianPolicy {
+                net: Mlp { layers: Vec::new() },
+            },
+            g_policy,
+        );
+        step_in_place(
+            &mut self.critic_opt,
+            s.qf_lr,
+            &mut self.critic,
+            EnsembleCritic::empty(),
+            g_critic,
+        );
+        self.target = polyak(self.target.clone(), &self.critic, s.tau);
+        self.updates += 1;
+        EdacStats {
+            critic_loss: l.td.detach().div_scalar(s.num_critics as f64),
+            policy_loss: l.policy.detach(),
+            diversity: l.diversity.map(|d| d.detach()),
+            alpha,
+        }
+    }
+
+    pub fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        use crate::checkpoint::{save_module, save_optim};
+        save_module(&self.policy, dir, "policy")?;
+        save_module(&self.critic, dir, "critic")?;
+        save_module(&self.target, dir, "critic_target")?;
+        save_module(&self.log_alpha, dir, "log_alpha")?;
+        save_optim(&self.policy_opt, dir, "policy")?;
+        save_optim(&self.critic_opt, dir, "critic")?;
+        save_optim(&self.alpha_opt, dir, "log_alpha")
+    }
+
+    pub fn load(mut self, dir: &std::path::Path) -> anyhow::Result<Self> {
+        use crate::checkpoint::{load_module, load_optim};
+        self.policy = load_module(self.policy, dir, "policy")?;
+        self.critic = load_module(self.critic, dir, "critic")?;
+        self.target = detached_copy(&load_module(self.target, dir, "critic_target")?);
+        self.log_alpha = load_module(self.log_alpha, dir, "log_alpha")?;
+        self.policy_opt = load_optim(self.policy_opt, dir, "policy")?;
+        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
+        self.alpha_opt = load_optim(self.alpha_opt, dir, "log_alpha")?;
+        Ok(self)
+    }
+}
