@@ -4,12 +4,14 @@
 # medium-expert set BPR pretraining on state at the paper's 100k updates, TD3+BC on raw state and
 # on each frozen BPR encoder (3 seeds, AGENT_STEPS updates, evaluated every 5,000 over 10
 # episodes), CQL on raw state and on the BPR encoder of seed 0 at a smoke-test budget (CQL's
-# update is ~30x TD3+BC's: 14 GFLOP at batch 256), and the report (Figure 1, the table).
-# Two processes at a time, one thread each.
-# Usage: scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000]
+# update is ~30x TD3+BC's: 14 GFLOP at batch 256), EDAC (N = 10, eta = 5) on raw state and on
+# the BPR encoder of seed 0 at EDAC_STEPS updates (~6 GFLOP per update), and the report
+# (Figure 1, the table). Two processes at a time, one thread each.
+# Usage: scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000] [EDAC_STEPS=10000]
 set -euo pipefail
 OUT=${1:-runs/state}
 AGENT_STEPS=${2:-60000}
+EDAC_STEPS=${3:-10000}
 VBPR=${VBPR:-target/release/vbpr}
 DATA=$OUT/data
 DS=halfcheetah-medium-expert-v5
@@ -34,7 +36,7 @@ export -f job; export VBPR
   for s in 0 1 2; do echo "$RUNS/bpr-$s pretrain $common --seed $s"; done
   for s in 0 1 2; do echo "$RUNS/td3bc-raw-$s train --algo td3bc --encoder raw --steps $AGENT_STEPS $common --seed $s"; done
 } | xargs -P 2 -I{} bash -c 'job {}'
-# Phase 2: TD3+BC on each frozen encoder, and CQL's smoke runs.
+# Phase 2: TD3+BC on each frozen encoder, CQL's smoke runs, EDAC at its smaller budget.
 cat > "$OUT/cql-cpu.json" <<'JSON'
 {"cql": {"policy_eval_start": 1000}, "eval_every": 1000}
 JSON
@@ -42,5 +44,7 @@ JSON
   for s in 0 1 2; do echo "$RUNS/td3bc-bpr-$s train --algo td3bc --encoder $RUNS/bpr-$s --steps $AGENT_STEPS $common --seed $s"; done
   echo "$RUNS/cql-raw-0 train --algo cql --encoder raw --steps 2000 --config $OUT/cql-cpu.json $common --seed 0"
   echo "$RUNS/cql-bpr-0 train --algo cql --encoder $RUNS/bpr-0 --steps 2000 --config $OUT/cql-cpu.json $common --seed 0"
+  echo "$RUNS/edac-bpr-0 train --algo edac --encoder $RUNS/bpr-0 --steps $EDAC_STEPS $common --seed 0"
+  echo "$RUNS/edac-raw-0 train --algo edac --encoder raw --steps $EDAC_STEPS $common --seed 0"
 } | xargs -P 2 -I{} bash -c 'job {}'
 $VBPR report --obs state "$RUNS"

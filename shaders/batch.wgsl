@@ -11,15 +11,22 @@
 // Buffers (one binding each, all used, in this order):
 //   0 frames      u32 words of the uint8 frame store, frame r at byte r · 3 · size²
 //   1 stacks      per sample: frame_stack rows of the obs stack, then frame_stack of next obs
-//   2 picks       per batch row: sample, obs dx, obs dy, next dx, next dy
+//   2 picks       per batch row: sample, obs dx, obs dy, next dx, next dy ({{PICK_STRIDE}} words)
 //   3 out         f32, halves · batch · 3·frame_stack · size²
-//   4 params      size, pad, frame_stack, batch, halves, groups_x
+//   4 params      the Params struct
+//
+// The placeholders in double braces are filled in by src/data/gpu_batch.rs when it loads this: the
+// workgroup size, the picks stride and the Params struct are defined there, once.
+
+struct Params {
+{{PARAMS_FIELDS}}
+}
 
 @group(0) @binding(0) var<storage, read_write> frames: array<u32>;
 @group(0) @binding(1) var<storage, read_write> stacks: array<u32>;
 @group(0) @binding(2) var<storage, read_write> picks: array<u32>;
 @group(0) @binding(3) var<storage, read_write> out: array<f32>;
-@group(0) @binding(4) var<storage, read_write> params: array<u32>;
+@group(0) @binding(4) var<storage, read_write> params: Params;
 
 // The crop's source index along one axis.
 fn source(i: u32, shift: u32, pad: u32, size: u32) -> u32 {
@@ -30,18 +37,18 @@ fn source(i: u32, shift: u32, pad: u32, size: u32) -> u32 {
     return min(s - pad, size - 1u);
 }
 
-@compute @workgroup_size(256)
+@compute @workgroup_size({{WORKGROUP}})
 fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) lid: u32) {
-    let size = params[0];
-    let pad = params[1];
-    let fs = params[2];
-    let batch = params[3];
-    let halves = params[4];
-    let groups_x = params[5];
+    let size = params.size;
+    let pad = params.pad;
+    let fs = params.frame_stack;
+    let batch = params.batch;
+    let halves = params.halves;
+    let groups_x = params.groups_x;
     let plane = size * size;
     let channels = 3u * fs;
     let per_sample = channels * plane;
-    let i = (wid.y * groups_x + wid.x) * 256u + lid;
+    let i = (wid.y * groups_x + wid.x) * {{WORKGROUP}}u + lid;
     if (i >= halves * batch * per_sample) {
         return;
     }
@@ -50,9 +57,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_index) 
     let j = r / per_sample;
     let c = (r / plane) % channels;
     let p = r % plane;
-    let sample = picks[j * 5u];
-    let dx = picks[j * 5u + 1u + 2u * half];
-    let dy = picks[j * 5u + 2u + 2u * half];
+    let sample = picks[j * {{PICK_STRIDE}}u];
+    let dx = picks[j * {{PICK_STRIDE}}u + 1u + 2u * half];
+    let dy = picks[j * {{PICK_STRIDE}}u + 2u + 2u * half];
     let row = stacks[sample * 2u * fs + half * fs + c / 3u];
     let y = source(p / size, dy, pad, size);
     let x = source(p % size, dx, pad, size);

@@ -23,9 +23,47 @@ use cubecl_runtime::id::KernelId;
 use cubecl_runtime::kernel::{CubeKernel, KernelDefinition, KernelMetadata, PrecompiledSource};
 use cubecl_runtime::server::{CubeCount, KernelArguments};
 
-const SOURCE: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders/batch.wgsl"));
+/// The shader as written, with `{{NAME}}` placeholders for the layout facts defined below.
+const TEMPLATE: &str = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/shaders/batch.wgsl"));
 /// The shader's `@workgroup_size`.
 const WORKGROUP: u32 = 256;
+/// u32 words per batch row in `picks`: sample, obs dx, obs dy, next dx, next dy.
+const PICK_STRIDE: usize = 5;
+
+/// The shader's parameters as one `#[repr(C)]` struct and the list of its fields, from one
+/// list: the WGSL `Params` struct is written from `PARAM_FIELDS`, the bytes from `words()`, so
+/// the two sides cannot disagree on order or count.
+macro_rules! batch_params {
+    ($($field:ident),* $(,)?) => {
+        #[repr(C)]
+        #[derive(Clone, Copy, Debug)]
+        struct BatchParams {
+            $($field: u32),*
+        }
+        const PARAM_FIELDS: &[&str] = &[$(stringify!($field)),*];
+        impl BatchParams {
+            fn words(&self) -> Vec<u32> {
+                vec![$(self.$field),*]
+            }
+        }
+    };
+}
+
+batch_params!(size, pad, frame_stack, batch, halves, groups_x);
+
+/// The WGSL source with the layout facts substituted.
+fn shader_source() -> String {
+    let fields: Vec<String> = PARAM_FIELDS.iter().map(|f| format!("    {f}: u32,")).collect();
+    let source = TEMPLATE
+        .replace("{{WORKGROUP}}", &WORKGROUP.to_string())
+        .replace("{{PICK_STRIDE}}", &PICK_STRIDE.to_string())
+        .replace("{{PARAMS_FIELDS}}", &fields.join("\n"));
+    assert!(
+        !source.contains("{{"),
+        "shaders/batch.wgsl has a placeholder gpu_batch.rs does not fill"
+    );
+    source
+}
 /// Workgroups per row of the launch grid (each grid dimension must stay ≤ 65535).
 const GROUPS_X: u32 = 32768;
 
@@ -56,7 +94,7 @@ impl CubeKernel for BatchKernel {
     }
     fn source(&self) -> Option<PrecompiledSource> {
         Some(PrecompiledSource {
-            source: SOURCE.to_string(),
+            source: shader_source(),
             entrypoint_name: "main".to_string(),
             lang: "wgsl",
         })
@@ -172,10 +210,12 @@ impl GpuFrameStore {
     ) -> DeviceBatch {
         let b = ids.len();
         let none = Shift::identity(pad);
-        let mut picks = Vec::with_capacity(b * 5);
+        let mut picks = Vec::with_capacity(b * PICK_STRIDE);
         for (j, &k) in ids.iter().enumerate() {
             let (o, n) = shifts.map_or((none, none), |(o, n)| (o[j], n[j]));
-            picks.extend([k as u32, o.dx as u32, o.dy as u32, n.dx as u32, n.dy as u32]);
+            let pick: [u32; PICK_STRIDE] =
+                [k as u32, o.dx as u32, o.dy as u32, n.dx as u32, n.dy as u32];
+            picks.extend(pick);
         }
         let halves = if next { 2 } else { 1 };
         let channels = 3 * self.frame_stack;
@@ -183,14 +223,14 @@ impl GpuFrameStore {
         let total = halves * b * per_sample;
         let groups = (total as u32).div_ceil(WORKGROUP);
         let (gx, gy) = (groups.min(GROUPS_X), groups.div_ceil(GROUPS_X));
-        let params = [
-            self.size as u32,
-            pad as u32,
-            self.frame_stack as u32,
-            b as u32,
-            halves as u32,
-            gx,
-        ];
+        let params = BatchParams {
+            size: self.size as u32,
+            pad: pad as u32,
+            frame_stack: self.frame_stack as u32,
+            batch: b as u32,
+            halves: halves as u32,
+            groups_x: gx,
+        };
         let client = self.frames.client.clone();
         let out = client.empty(total * 4);
         client.launch(
@@ -201,7 +241,7 @@ impl GpuFrameStore {
                 self.stacks.handle.clone().binding(),
                 client.create_from_slice(&bytes_of(&picks)).binding(),
                 out.clone().binding(),
-                client.create_from_slice(&bytes_of(&params)).binding(),
+                client.create_from_slice(&bytes_of(&params.words())).binding(),
             ]),
         );
         let out = CubeTensor::new_contiguous(
@@ -227,5 +267,52 @@ impl GpuFrameStore {
             reward: rows(&self.reward),
             discount: rows(&self.discount),
         }
+    }
+}
+
+#[cfg(test)]
+mod layout_tests {
+    use super::*;
+
+    /// The shader vbpr loads parses and validates in naga (wgpu's own front end), with the
+    /// workgroup size, the Params struct (names, u32 each, 4-byte offsets in order, the Rust
+    /// struct's size) and the picks stride as defined here.
+    #[test]
+    fn the_loaded_shader_has_the_layout_gpu_batch_defines() {
+        let source = shader_source();
+        let module = naga::front::wgsl::parse_str(&source).expect("batch.wgsl parses");
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        )
+        .validate(&module)
+        .expect("batch.wgsl validates");
+        let entry = module.entry_points.iter().find(|e| e.name == "main").unwrap();
+        assert_eq!(entry.workgroup_size, [WORKGROUP, 1, 1]);
+        let params = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some("Params"))
+            .expect("a Params struct");
+        let naga::TypeInner::Struct { members, span } = &params.1.inner else {
+            panic!("Params is a struct");
+        };
+        let names: Vec<&str> = members.iter().map(|m| m.name.as_deref().unwrap()).collect();
+        assert_eq!(names, PARAM_FIELDS);
+        for (i, m) in members.iter().enumerate() {
+            assert_eq!(m.offset as usize, 4 * i, "{:?}", m.name);
+            assert!(matches!(
+                module.types[m.ty].inner,
+                naga::TypeInner::Scalar(naga::Scalar::U32)
+            ));
+        }
+        assert_eq!(*span as usize, std::mem::size_of::<BatchParams>());
+        assert_eq!(
+            std::mem::size_of::<BatchParams>(),
+            4 * PARAM_FIELDS.len(),
+            "no padding in the params bytes"
+        );
+        let stride = format!("picks[j * {PICK_STRIDE}u]");
+        assert!(source.contains(&stride), "the picks stride");
     }
 }
