@@ -288,7 +288,7 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
         augment: false,
         eval_every: (size.agent_steps / 2).max(1),
         eval_episodes: size.eval_episodes,
-        eval_distractions: vec!["none".into()],
+        eval_distractions: vec![Distraction::none()],
         eval_max_steps: size.episode_steps,
         log_every: 20,
         zeta_every: size.agent_steps.max(1),

@@ -227,8 +227,12 @@ fn sweep_commands_parse_back_through_the_real_cli() {
                 assert_eq!(run.kind, RunKind::Train);
                 assert_eq!(c.run.seed, Some(run.seed));
                 assert_eq!(c.algo, vbpr::cli::train::TrainAlgo::Drqbc);
-                let modes: Vec<String> = c.config().unwrap().eval_distractions;
-                assert_eq!(modes.len(), 3, "{modes:?}");
+                let modes = c.config().unwrap().eval_distractions;
+                // Typed in the config, each the dataset's own level.
+                let labels: Vec<String> = modes.iter().map(|d| d.label()).collect();
+                let level = if run.dataset.ends_with("_easy") { "easy" } else { "hard" };
+                let want = ["none".to_string(), format!("train:{level}"), format!("test:{level}")];
+                assert_eq!(labels, want, "{labels:?}");
                 c.argv()
             }
             other => panic!("unexpected command {other:?}"),

@@ -38,7 +38,7 @@ pub struct AgentConfig {
     pub eval_every: u64,
     pub eval_at_start: bool,
     pub eval_episodes: usize,
-    pub eval_distractions: Vec<String>,
+    pub eval_distractions: Vec<crate::data::names::Distraction>,
     pub eval_max_steps: usize,
     pub log_every: u64,
     pub zeta_every: u64,

@@ -129,7 +129,7 @@ impl TrainCmd {
         set(&mut cfg.eval_every, self.eval.eval_every);
         set(&mut cfg.eval_episodes, self.eval.eval_episodes);
         if let Some(ds) = &self.eval.eval_distraction {
-            cfg.eval_distractions = ds.iter().map(|d| d.label()).collect();
+            cfg.eval_distractions = ds.clone();
         }
         set(&mut cfg.eval_max_steps, self.eval.eval_max_steps);
         set(&mut cfg.seed, self.run.seed);

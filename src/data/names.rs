@@ -326,3 +326,182 @@ pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
     }
     ca.len().cmp(&cb.len())
 }
+
+// ---------------------------------------------------------------------------------------------
+// Distractions (V-D4RL's semantics; how the env server is asked for one: env/distraction.rs)
+// ---------------------------------------------------------------------------------------------
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DistractionKind {
+    Color,
+    Camera,
+    Background,
+}
+
+impl DistractionKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Color => "color",
+            Self::Camera => "camera",
+            Self::Background => "background",
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize)]
+pub enum DistractionMode {
+    None,
+    Train(DistractionLevel),
+    Test(DistractionLevel),
+}
+
+/// A parsed `--distraction` item: `none`, `train:<level>`, `test:<level>`, optionally
+/// `:<kinds>` with kinds joined by `+` (e.g. `train:easy:color+camera`). Without kinds, all three.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Distraction {
+    pub mode: DistractionMode,
+    pub kinds: Vec<DistractionKind>,
+}
+
+impl Distraction {
+    pub fn none() -> Self {
+        Distraction {
+            mode: DistractionMode::None,
+            kinds: Vec::new(),
+        }
+    }
+
+    pub fn parse(s: &str) -> Result<Self> {
+        let parts: Vec<&str> = s.split(':').collect();
+        let (mode, kinds) = match parts[..] {
+            ["none"] => return Ok(Self::none()),
+            [m, level] => (m, (m, level, None)),
+            [m, level, kinds] => (m, (m, level, Some(kinds))),
+            _ => bail!("distraction '{s}': expected none, train:<level> or test:<level>[:color+camera+background]"),
+        };
+        let (_, level, kinds) = kinds;
+        let level = DistractionLevel::parse(level)?;
+        let mode = match mode {
+            "train" => DistractionMode::Train(level),
+            "test" => DistractionMode::Test(level),
+            other => bail!("distraction '{s}': mode '{other}' is not none, train or test"),
+        };
+        let kinds = match kinds {
+            None => vec![
+                DistractionKind::Color,
+                DistractionKind::Camera,
+                DistractionKind::Background,
+            ],
+            Some(list) => {
+                let mut out = Vec::new();
+                for k in list.split('+') {
+                    out.push(match k {
+                        "color" | "colour" => DistractionKind::Color,
+                        "camera" => DistractionKind::Camera,
+                        "background" => DistractionKind::Background,
+                        other => bail!(
+                            "distraction '{s}': unknown kind '{other}' (color, camera, background)"
+                        ),
+                    });
+                }
+                out.sort();
+                out.dedup();
+                out
+            }
+        };
+        Ok(Distraction { mode, kinds })
+    }
+
+    /// A comma-separated list of distractions.
+    pub fn parse_list(s: &str) -> Result<Vec<Self>> {
+        s.split(',')
+            .filter(|p| !p.is_empty())
+            .map(Self::parse)
+            .collect()
+    }
+
+    pub fn level(&self) -> Option<DistractionLevel> {
+        match self.mode {
+            DistractionMode::None => None,
+            DistractionMode::Train(l) | DistractionMode::Test(l) => Some(l),
+        }
+    }
+
+    pub fn needs_backgrounds(&self) -> bool {
+        self.mode != DistractionMode::None && self.kinds.contains(&DistractionKind::Background)
+    }
+
+    /// `none`, `train`, `test` — the mode's name without the level.
+    pub fn mode_name(&self) -> &'static str {
+        match self.mode {
+            DistractionMode::None => "none",
+            DistractionMode::Train(_) => "train",
+            DistractionMode::Test(_) => "test",
+        }
+    }
+
+    /// The canonical label, e.g. `train:easy` or `test:hard:color+camera`.
+    pub fn label(&self) -> String {
+        match self.level() {
+            None => "none".into(),
+            Some(l) => {
+                let all = self.kinds.len() == 3;
+                let kinds: Vec<&str> = self.kinds.iter().map(|k| k.name()).collect();
+                if all {
+                    format!("{}:{}", self.mode_name(), l.name())
+                } else {
+                    format!("{}:{}:{}", self.mode_name(), l.name(), kinds.join("+"))
+                }
+            }
+        }
+    }
+}
+
+impl std::str::FromStr for Distraction {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        Self::parse(s)
+    }
+}
+
+impl std::fmt::Display for Distraction {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.label())
+    }
+}
+
+
+/// Configs and results hold a distraction as its label (`none`, `train:easy`, …).
+impl serde::Serialize for Distraction {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.serialize_str(&self.label())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Distraction {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let label = String::deserialize(d)?;
+        Self::parse(&label).map_err(serde::de::Error::custom)
+    }
+}
+
+#[cfg(test)]
+mod distraction_serde_tests {
+    use super::Distraction;
+
+    /// In a config a distraction is its label: read back typed (canonicalised), written as the
+    /// label, and a bad one is an error that names it.
+    #[test]
+    fn distractions_read_and_write_as_labels() {
+        let v: Vec<Distraction> =
+            serde_json::from_str(r#"["none", "train:easy:camera+colour", "test:hard"]"#).unwrap();
+        assert_eq!(v[1].label(), "train:easy:color+camera");
+        assert_eq!(
+            serde_json::to_string(&v).unwrap(),
+            r#"["none","train:easy:color+camera","test:hard"]"#
+        );
+        let err = serde_json::from_str::<Distraction>(r#""train:extreme""#).unwrap_err();
+        assert!(err.to_string().contains("extreme"), "{err}");
+    }
+}

@@ -252,11 +252,7 @@ impl Workspace {
     pub fn new(args: TrainArgs) -> Result<Self> {
         let cfg = args.config.clone();
         cfg.validate()?;
-        let distractions: Vec<Distraction> = cfg
-            .eval_distractions
-            .iter()
-            .map(|d| d.parse())
-            .collect::<Result<_>>()?;
+        let distractions: Vec<Distraction> = cfg.eval_distractions.clone();
         for d in &distractions {
             d.server_json(args.backgrounds.as_ref())?;
         }
