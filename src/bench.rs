@@ -594,62 +594,58 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
     Ok(results)
 }
 
-/// The BPR paper's Figure 4 (right) from pretraining benches: wall-clock hours of 100k
-/// pretraining updates per objective (from the measured ms per update), one bar group per
-/// batch size and device.
-pub fn objectives_figure(results: &[BenchResult], path: &std::path::Path) -> Result<()> {
-    use crate::report::plot::{bar_chart, BarChart};
-    let pretrain: Vec<&BenchResult> = results
+/// The pretraining benches' timings, for the BPR paper's Figure 4 (right)
+/// (`report::speed::objectives_figure`).
+pub fn objective_timings(results: &[BenchResult]) -> Vec<crate::report::speed::ObjectiveTiming> {
+    results
         .iter()
-        .filter(|r| {
-            Bench::OBJECTIVES
+        .filter(|r| r.implementation == "vbpr")
+        .filter_map(|r| {
+            let objective = Bench::OBJECTIVES
                 .iter()
-                .any(|b| b.name() == r.bench && r.implementation == "vbpr")
-        })
-        .collect();
-    if pretrain.is_empty() {
-        anyhow::bail!("{}: no pretraining benches to draw", path.display());
-    }
-    let mut groups: Vec<String> = Vec::new();
-    for r in &pretrain {
-        let g = format!("batch {} · {}", r.batch_size, r.device);
-        if !groups.contains(&g) {
-            groups.push(g);
-        }
-    }
-    let series = Bench::OBJECTIVES
-        .iter()
-        .filter_map(|b| {
-            let vals: Vec<Option<(f64, f64)>> = groups
-                .iter()
-                .map(|g| {
-                    pretrain
-                        .iter()
-                        .find(|r| {
-                            r.bench == b.name()
-                                && format!("batch {} · {}", r.batch_size, r.device) == *g
-                        })
-                        .map(|r| (r.ms_per_update * 1e5 / 3.6e6, 0.0))
-                })
-                .collect();
-            vals.iter().any(Option::is_some).then(|| {
-                (
-                    b.objective().expect("objective bench").name().to_string(),
-                    vals,
-                )
+                .find(|b| b.name() == r.bench)?
+                .objective()?;
+            Some(crate::report::speed::ObjectiveTiming {
+                objective,
+                batch_size: r.batch_size,
+                device: r.device.clone(),
+                ms_per_update: r.ms_per_update,
             })
         })
-        .collect();
-    bar_chart(
-        path,
-        &BarChart {
-            title: "Wall-clock of 100k pretraining updates per objective (measured ms × 100k)"
-                .into(),
-            y_label: "hours".into(),
-            groups,
-            series,
-        },
-    )
+        .collect()
+}
+
+/// The same timings from a stored `vbpr bench` JSONL (other lines — load, env — skipped), to
+/// redraw the figure without timing again.
+pub fn read_objective_timings(
+    path: &std::path::Path,
+) -> Result<Vec<crate::report::speed::ObjectiveTiming>> {
+    #[derive(serde::Deserialize)]
+    struct Line {
+        bench: String,
+        #[serde(rename = "impl")]
+        implementation: String,
+        device: String,
+        batch_size: usize,
+        ms_per_update: f64,
+    }
+    let mut out = Vec::new();
+    for v in crate::metrics::read_jsonl(path)? {
+        let Ok(l) = serde_json::from_value::<Line>(v) else {
+            continue;
+        };
+        let found = Bench::OBJECTIVES.iter().find(|b| b.name() == l.bench);
+        if let (Some(objective), "vbpr") = (found.and_then(|b| b.objective()), &*l.implementation)
+        {
+            out.push(crate::report::speed::ObjectiveTiming {
+                objective,
+                batch_size: l.batch_size,
+                device: l.device,
+                ms_per_update: l.ms_per_update,
+            });
+        }
+    }
+    Ok(out)
 }
 
 /// One GEMM shape of vbpr's updates, timed on one thread.

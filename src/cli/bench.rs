@@ -35,6 +35,9 @@ pub struct BenchCmd {
     /// Draw the pretraining benches as the BPR paper's Figure 4 (right): hours per 100k updates.
     #[arg(long)]
     pub plot: Option<std::path::PathBuf>,
+    /// With --plot: draw from this stored `vbpr bench --objectives` JSONL instead of timing.
+    #[arg(long, requires = "plot")]
+    pub plot_from: Option<std::path::PathBuf>,
     /// On gpu: assemble batches on the CPU and upload them (the path before the GPU-resident
     /// frame store), to measure what the store saves.
     #[arg(long)]
@@ -49,6 +52,12 @@ impl BenchCmd {
     pub fn run(&self) -> Result<()> {
         if self.gemm {
             crate::bench::run_gemm(0.5)?;
+            return Ok(());
+        }
+        if let (Some(path), Some(from)) = (&self.plot, &self.plot_from) {
+            let timings = crate::bench::read_objective_timings(from)?;
+            crate::report::speed::objectives_figure(&timings, path)?;
+            eprintln!("figure in {}", path.display());
             return Ok(());
         }
         let mut benches = match (self.objectives, &self.benches) {
@@ -69,7 +78,10 @@ impl BenchCmd {
             cpu_batches: self.cpu_batches,
         })?;
         if let Some(path) = &self.plot {
-            crate::bench::objectives_figure(&results, path)?;
+            crate::report::speed::objectives_figure(
+                &crate::bench::objective_timings(&results),
+                path,
+            )?;
             eprintln!("figure in {}", path.display());
         }
         Ok(())

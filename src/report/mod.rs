@@ -1,7 +1,9 @@
 //! Paper-style reporting: aggregate statistics with bootstrap confidence intervals, the
-//! distraction table, learning-curve plots, and the sweep that produces the runs.
+//! distraction table, learning-curve plots, the sweep that produces the runs, the D4RL half's
+//! Figure 1 (`state`) and the objectives' wall-clock figure (`speed`).
 
 pub mod plot;
+pub mod speed;
 pub mod run_plot;
 pub mod state;
 pub mod stats;

@@ -324,10 +324,13 @@ fn draw_bars(area: &DrawingArea<BitMapBackend, Shift>, chart: &BarChart) -> Resu
         }
     }
     let (y0, y1) = padded(y0, y1.max(y0 + 1e-6), true);
-    // Headroom for the legend above the tallest bar.
-    let y1 = y1 + 0.15 * (y1 - y0);
     let groups = chart.groups.len().max(1);
     let n = chart.series.len().max(1) as f64;
+    // Headroom for the legend (upper right) above the tallest bar: its box is ~20 px a series
+    // plus padding, out of the plot's height (the area less margins, caption and x labels).
+    let plot_px = (area.dim_in_pixel().1 as f64 - 2.0 * 12.0 - 30.0 - 40.0).max(100.0);
+    let share = ((20.0 * n + 24.0) / plot_px).min(0.6);
+    let y1 = (y1 - share * y0) / (1.0 - share);
     let labels = category_labels(chart.groups.clone());
     let mut c = ChartBuilder::on(area)
         .caption(&chart.title, (FONT, 20))
