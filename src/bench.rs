@@ -190,15 +190,11 @@ pub fn reset_peak_rss() {
 
 /// The bench's frame store: 8 synthetic episodes of 501 rows (V-D4RL's episode length) at 84 px,
 /// in memory (4008 frames, 85 MB).
-pub fn bench_store(nstep: usize) -> Result<FrameStore> {
+pub fn bench_store(options: StoreOptions) -> Result<FrameStore> {
     let spec = SyntheticSpec {
         shards: 2,
         episodes_per_shard: 4,
         rows_per_episode: 501,
-        ..Default::default()
-    };
-    let options = StoreOptions {
-        nstep,
         ..Default::default()
     };
     crate::synthetic::synthetic_store(&spec, options)
@@ -229,12 +225,16 @@ pub fn measure(
         augment: bench != Bench::DrqbcCached,
         ..AgentConfig::defaults(algo)
     };
-    let store = bench_store(agent_cfg.nstep)?;
+    let store = bench_store(StoreOptions {
+        frame_stack: agent_cfg.frame_stack,
+        nstep: agent_cfg.nstep,
+        ..Default::default()
+    })?;
     let enc_cfg = EncoderConfig {
         image_size: store.image_size(),
         in_channels: store.obs_channels(),
-        conv_channels: 32,
-        feature_dim: 256,
+        conv_channels: agent_cfg.conv_channels,
+        feature_dim: agent_cfg.feature_dim,
     };
     let mut init = rng_for(0, stream::INIT, 0);
     // On wgpu, batches come from the GPU-resident frame store (the default there) unless

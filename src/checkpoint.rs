@@ -297,6 +297,18 @@ pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<RunDir> {
 /// extend a finished run), vbpr's version, and the record of earlier forced resumes.
 const RESUMABLE_KEYS: [&str; 4] = ["steps", "iterations", "vbpr_version", "forced_resumes"];
 
+/// Settings added to the configs after runs were made, with the value those runs used
+/// implicitly: a checkpoint whose config lacks one resumes if the key has that value now.
+fn introduced_default(path: &str) -> Option<serde_json::Value> {
+    match path {
+        // Before 2026-12-17 a pixel agent's frame stack and fresh encoder's widths were fixed.
+        "agent.frame_stack" => Some(3.into()),
+        "agent.conv_channels" => Some(32.into()),
+        "agent.feature_dim" => Some(256.into()),
+        _ => None,
+    }
+}
+
 /// Leaf paths (`a.b.c`) whose values differ between two JSON values, as `key: old → new`.
 pub fn config_differences(old: &serde_json::Value, new: &serde_json::Value) -> Vec<String> {
     fn walk(prefix: &str, a: &serde_json::Value, b: &serde_json::Value, out: &mut Vec<String>) {
@@ -338,6 +350,7 @@ pub fn config_differences(old: &serde_json::Value, new: &serde_json::Value) -> V
                     out.push(format!("{prefix}: {a} → {b}"));
                 }
             }
+            (Value::Null, _) if introduced_default(prefix).is_some_and(|d| d == *b) => {}
             _ if a != b => out.push(format!("{prefix}: {a} → {b}")),
             _ => {}
         }
@@ -468,5 +481,19 @@ mod config_difference_tests {
         assert_eq!(diff.len(), 2, "{diff:?}");
         assert!(diff[0].starts_with("card.state_mean[5]: "), "{diff:?}");
         assert!(diff[1].starts_with("lr: 0.0003 → 0.001"), "{diff:?}");
+    }
+
+    /// A run checkpointed before the agent config had `frame_stack` resumes when the key holds
+    /// the value it used (3), and not when it changed.
+    #[test]
+    fn a_key_added_later_resumes_at_its_old_implicit_value() {
+        let old = serde_json::json!({ "agent": { "lr": 3e-4 } });
+        let same = serde_json::json!({ "agent": { "lr": 3e-4, "frame_stack": 3, "feature_dim": 256 } });
+        assert_eq!(config_differences(&old, &same), Vec::<String>::new());
+        let other = serde_json::json!({ "agent": { "lr": 3e-4, "frame_stack": 4 } });
+        assert_eq!(
+            config_differences(&old, &other),
+            ["agent.frame_stack: null → 4"]
+        );
     }
 }

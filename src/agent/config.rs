@@ -32,6 +32,12 @@ pub struct AgentConfig {
     pub trunk_dim: usize,
     pub augment: bool,
     pub pad: usize,
+    /// Frames stacked per observation (V-D4RL's 3).
+    pub frame_stack: usize,
+    /// A fresh encoder's conv width and feature width (DrQ-v2's 32 and 256; a pretrained
+    /// encoder brings its own from its card).
+    pub conv_channels: usize,
+    pub feature_dim: usize,
     pub cql: CqlSettings,
     /// Evaluate every K updates (0 = never); also at the end, and at update 0 when
     /// `eval_at_start` (a Table-2 run that reports final returns only can skip it).
@@ -82,6 +88,9 @@ impl AgentConfig {
             || self.zeta_every == 0
         {
             bail!("batch_size, log_every, checkpoint_every and zeta_every must be at least 1");
+        }
+        if self.frame_stack == 0 || self.conv_channels == 0 || self.feature_dim == 0 {
+            bail!("frame_stack, conv_channels and feature_dim must be at least 1");
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             bail!("lr must be a positive number, got {}", self.lr);

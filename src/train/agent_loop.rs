@@ -265,7 +265,7 @@ impl Workspace {
             ),
         };
         let options = StoreOptions {
-            frame_stack: 3,
+            frame_stack: cfg.frame_stack,
             nstep: cfg.nstep,
             gamma: cfg.gamma,
         };
@@ -403,8 +403,8 @@ impl Workspace {
                 let enc_cfg = EncoderConfig {
                     image_size: store.image_size(),
                     in_channels: store.obs_channels(),
-                    conv_channels: 32,
-                    feature_dim: 256,
+                    conv_channels: cfg.conv_channels,
+                    feature_dim: cfg.feature_dim,
                 };
                 let mut rng = rng_for(cfg.seed, stream::INIT, 0);
                 let encoder = Encoder::new(&enc_cfg, &mut rng, device);
