@@ -635,8 +635,7 @@ pub fn read_objective_timings(
             continue;
         };
         let found = Bench::OBJECTIVES.iter().find(|b| b.name() == l.bench);
-        if let (Some(objective), "vbpr") = (found.and_then(|b| b.objective()), &*l.implementation)
-        {
+        if let (Some(objective), "vbpr") = (found.and_then(|b| b.objective()), &*l.implementation) {
             out.push(crate::report::speed::ObjectiveTiming {
                 objective,
                 batch_size: l.batch_size,

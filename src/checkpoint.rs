@@ -345,7 +345,10 @@ pub fn config_differences(old: &serde_json::Value, new: &serde_json::Value) -> V
                 // serde_json reads floats back to within an ulp, not exactly (its default
                 // parser): an f32 written and re-read may differ in the last bit. Four ulps of
                 // f64 are far below any setting's meaning.
-                let (p, q) = (x.as_f64().unwrap_or(f64::NAN), y.as_f64().unwrap_or(f64::NAN));
+                let (p, q) = (
+                    x.as_f64().unwrap_or(f64::NAN),
+                    y.as_f64().unwrap_or(f64::NAN),
+                );
                 if (p - q).abs() > 4.0 * f64::EPSILON * p.abs().max(q.abs()) {
                     out.push(format!("{prefix}: {a} → {b}"));
                 }
@@ -488,7 +491,8 @@ mod config_difference_tests {
     #[test]
     fn a_key_added_later_resumes_at_its_old_implicit_value() {
         let old = serde_json::json!({ "agent": { "lr": 3e-4 } });
-        let same = serde_json::json!({ "agent": { "lr": 3e-4, "frame_stack": 3, "feature_dim": 256 } });
+        let same =
+            serde_json::json!({ "agent": { "lr": 3e-4, "frame_stack": 3, "feature_dim": 256 } });
         assert_eq!(config_differences(&old, &same), Vec::<String>::new());
         let other = serde_json::json!({ "agent": { "lr": 3e-4, "frame_stack": 4 } });
         assert_eq!(

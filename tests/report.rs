@@ -230,8 +230,16 @@ fn sweep_commands_parse_back_through_the_real_cli() {
                 let modes = c.config().unwrap().eval_distractions;
                 // Typed in the config, each the dataset's own level.
                 let labels: Vec<String> = modes.iter().map(|d| d.label()).collect();
-                let level = if run.dataset.ends_with("_easy") { "easy" } else { "hard" };
-                let want = ["none".to_string(), format!("train:{level}"), format!("test:{level}")];
+                let level = if run.dataset.ends_with("_easy") {
+                    "easy"
+                } else {
+                    "hard"
+                };
+                let want = [
+                    "none".to_string(),
+                    format!("train:{level}"),
+                    format!("test:{level}"),
+                ];
                 assert_eq!(labels, want, "{labels:?}");
                 c.argv()
             }

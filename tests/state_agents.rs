@@ -517,6 +517,9 @@ fn edac_state_update_moves_policy_critic_and_alpha() {
     assert_ne!(values(&agent.policy), p0);
     assert_ne!(values(&agent.critic), c0);
     let st = agent.update(&b, EdacNoise::draw(&mut rng, 8, 2, &d));
-    assert!((st.alpha.into_scalar::<f32>() - 1.0).abs() > 1e-5, "α stepped");
+    assert!(
+        (st.alpha.into_scalar::<f32>() - 1.0).abs() > 1e-5,
+        "α stepped"
+    );
     assert_eq!(agent.updates, 2);
 }

@@ -155,7 +155,10 @@ impl EnsembleCritic {
     /// the backward pass written out, differentiable in the weights (module docs).
     pub fn action_gradient(&self, masks: &[Tensor<3>], action_dim: usize) -> Tensor<3> {
         let last = self.layers.len() - 1;
-        assert!(last >= 1 && masks.len() == last, "one mask per hidden layer");
+        assert!(
+            last >= 1 && masks.len() == last,
+            "one mask per hidden layer"
+        );
         let transposed = |l: usize| self.layers[l].weight.val().swap_dims(1, 2);
         // ∂Q/∂z_{L−1} = m_{L−1} ⊙ W_Lᵀ, (N, B, H) by broadcasting the (N, 1, H) row.
         let mut g = masks[last - 1].clone() * transposed(last);
@@ -274,7 +277,10 @@ fn lifelong_layer(
             uniform(d_in * d_out, 1.0 / (fan as f64).sqrt(), rng),
             vec![0.1; d_out],
         ),
-        Some(bound) => (uniform(d_in * d_out, bound, rng), uniform(d_out, bound, rng)),
+        Some(bound) => (
+            uniform(d_in * d_out, bound, rng),
+            uniform(d_out, bound, rng),
+        ),
     }
 }
 

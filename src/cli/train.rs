@@ -287,8 +287,11 @@ fn print_summary(s: &TrainSummary) {
         fmt(s.final_actor_loss),
         fmt(s.final_critic_loss)
     );
-    for (label, m, sd) in &s.last_eval {
-        println!("  eval {label:<24} return {m:.1} ± {sd:.1}");
+    for e in &s.last_eval {
+        println!(
+            "  eval {:<24} return {:.1} ± {:.1}",
+            e.distraction, e.mean, e.std
+        );
     }
     println!("  results in {}", s.out_dir.display());
 }

@@ -53,7 +53,10 @@ batch_params!(size, pad, frame_stack, batch, halves, groups_x);
 
 /// The WGSL source with the layout facts substituted.
 fn shader_source() -> String {
-    let fields: Vec<String> = PARAM_FIELDS.iter().map(|f| format!("    {f}: u32,")).collect();
+    let fields: Vec<String> = PARAM_FIELDS
+        .iter()
+        .map(|f| format!("    {f}: u32,"))
+        .collect();
     let source = TEMPLATE
         .replace("{{WORKGROUP}}", &WORKGROUP.to_string())
         .replace("{{PICK_STRIDE}}", &PICK_STRIDE.to_string())
@@ -241,7 +244,9 @@ impl GpuFrameStore {
                 self.stacks.handle.clone().binding(),
                 client.create_from_slice(&bytes_of(&picks)).binding(),
                 out.clone().binding(),
-                client.create_from_slice(&bytes_of(&params.words())).binding(),
+                client
+                    .create_from_slice(&bytes_of(&params.words()))
+                    .binding(),
             ]),
         );
         let out = CubeTensor::new_contiguous(
@@ -287,7 +292,11 @@ mod layout_tests {
         )
         .validate(&module)
         .expect("batch.wgsl validates");
-        let entry = module.entry_points.iter().find(|e| e.name == "main").unwrap();
+        let entry = module
+            .entry_points
+            .iter()
+            .find(|e| e.name == "main")
+            .unwrap();
         assert_eq!(entry.workgroup_size, [WORKGROUP, 1, 1]);
         let params = module
             .types

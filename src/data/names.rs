@@ -471,7 +471,6 @@ impl std::fmt::Display for Distraction {
     }
 }
 
-
 /// Configs and results hold a distraction as its label (`none`, `train:easy`, …).
 impl serde::Serialize for Distraction {
     fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {

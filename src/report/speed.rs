@@ -75,7 +75,9 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let jsonl = dir.join("bench.jsonl");
         let line = |bench: &str, b: usize, ms: f64| {
-            format!(r#"{{"bench":"{bench}","impl":"vbpr","device":"cpu","batch_size":{b},"ms_per_update":{ms},"updates_per_s":1.0}}"#)
+            format!(
+                r#"{{"bench":"{bench}","impl":"vbpr","device":"cpu","batch_size":{b},"ms_per_update":{ms},"updates_per_s":1.0}}"#
+            )
         };
         let text = [
             line("bpr", 32, 100.0),
@@ -92,7 +94,10 @@ mod tests {
         objectives_figure(&t, &png).unwrap();
         assert!(std::fs::metadata(&png).unwrap().len() > 1000);
         let err = objectives_figure(&[], &png).unwrap_err().to_string();
-        assert!(err.contains("fig.png") && err.contains("no pretraining benches"), "{err}");
+        assert!(
+            err.contains("fig.png") && err.contains("no pretraining benches"),
+            "{err}"
+        );
         std::fs::remove_dir_all(&dir).ok();
     }
 }

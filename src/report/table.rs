@@ -8,7 +8,7 @@ use super::stats::{bootstrap, mean_std, Estimate, Statistic};
 use super::sweep::{dataset_level, Encoding, RunKind, SweepRun};
 use crate::model::Layout;
 use crate::objective::Objective;
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -67,21 +67,20 @@ fn read_run(run: &SweepRun, pretrain: Option<&SweepRun>) -> Result<Option<RunRes
         .iter()
         .map(|(m, c)| (m.clone(), c.last().unwrap().1))
         .collect();
-    let summary = |dir: &Path| -> Option<serde_json::Value> {
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).ok()?).ok()
+    let times: super::TrainTimes = super::read_summary(&run.out)?.unwrap_or_default();
+    let pretrain_s = match pretrain {
+        Some(p) => super::read_summary::<super::PretrainTimes>(&p.out)?.map(|t| t.seconds),
+        None => None,
     };
-    let s = summary(&run.out);
     Ok(Some(RunResult {
         dataset: run.dataset.clone(),
         method: run.method.clone(),
         seed: run.seed,
         final_returns,
         curves,
-        train_s: s.as_ref().and_then(|s| s["train_s"].as_f64()),
-        eval_s: s.as_ref().and_then(|s| s["eval_s"].as_f64()),
-        pretrain_s: pretrain
-            .and_then(|p| summary(&p.out))
-            .and_then(|s| s["seconds"].as_f64()),
+        train_s: times.train_s,
+        eval_s: times.eval_s,
+        pretrain_s,
     }))
 }
 
@@ -115,16 +114,8 @@ pub struct Report {
 }
 
 fn read_pretrain(run: &SweepRun) -> Result<Option<PretrainResult>> {
-    let path = run.out.join("summary.json");
-    if !path.is_file() {
+    let Some(super::PretrainTimes { steps, seconds }) = super::read_summary(&run.out)? else {
         return Ok(None);
-    }
-    let s: serde_json::Value = crate::config::load_json(&path)?;
-    let (Some(steps), Some(seconds)) = (s["steps"].as_u64(), s["seconds"].as_f64()) else {
-        bail!(
-            "{}: a pretraining summary lacks steps or seconds",
-            path.display()
-        );
     };
     Ok(Some(PretrainResult {
         dataset: run.dataset.clone(),

@@ -111,13 +111,22 @@ struct AgentState {
     update: u64,
 }
 
+/// The last evaluation's return under one eval mode: mean ± std over its episodes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModeReturn {
+    /// The eval mode's label (`none`, `train:easy`, …).
+    pub distraction: String,
+    pub mean: f64,
+    pub std: f64,
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainSummary {
     pub out_dir: PathBuf,
     pub updates: u64,
     pub final_actor_loss: Option<f64>,
     pub final_critic_loss: Option<f64>,
-    pub last_eval: Vec<(String, f64, f64)>,
+    pub last_eval: Vec<ModeReturn>,
     pub updates_per_s: f64,
     pub device: String,
     /// Seconds spent in gradient updates and in evaluation (this invocation).
@@ -195,7 +204,7 @@ pub struct Workspace {
     started: Instant,
     eval_s: f64,
     last_losses: (Option<f64>, Option<f64>),
-    last_eval: Vec<(String, f64, f64)>,
+    last_eval: Vec<ModeReturn>,
     /// Updates past the checkpoint resumed from whose evaluation finished before the run was
     /// stopped: replaying the same updates reproduces the same policy, so they are not run again.
     evaluated: BTreeMap<u64, Vec<EpisodeResult>>,
@@ -549,7 +558,7 @@ impl Workspace {
     }
 
     /// Mean ± std of the return per distraction.
-    fn summarise(&self, results: &[EpisodeResult]) -> Vec<(String, f64, f64)> {
+    fn summarise(&self, results: &[EpisodeResult]) -> Vec<ModeReturn> {
         self.distractions
             .iter()
             .map(|d| {
@@ -558,8 +567,12 @@ impl Workspace {
                     .filter(|r| r.distraction == d.label())
                     .map(|r| r.episode_return)
                     .collect();
-                let (m, s) = crate::report::stats::mean_std(&r);
-                (d.label(), m, s)
+                let (mean, std) = crate::report::stats::mean_std(&r);
+                ModeReturn {
+                    distraction: d.label(),
+                    mean,
+                    std,
+                }
             })
             .collect()
     }
@@ -600,7 +613,7 @@ impl Workspace {
         let line: Vec<String> = self
             .last_eval
             .iter()
-            .map(|(l, m, s)| format!("{l} {m:.1} ± {s:.1}"))
+            .map(|e| format!("{} {:.1} ± {:.1}", e.distraction, e.mean, e.std))
             .collect();
         let msg = format!("eval at update {u}: {}", line.join(", "));
         match &self.bar {
