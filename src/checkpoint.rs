@@ -294,8 +294,16 @@ pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<RunDir> {
 }
 
 /// Keys whose change does not make a resumed run a different run: how long it goes on (to
-/// extend a finished run), vbpr's version, and the record of earlier forced resumes.
-const RESUMABLE_KEYS: [&str; 4] = ["steps", "iterations", "vbpr_version", "forced_resumes"];
+/// extend a finished run), vbpr's version, the record of earlier forced resumes, and the
+/// configs' `sources` (where each default comes from: documentation, which grows when a
+/// backbone is added).
+const RESUMABLE_KEYS: [&str; 5] = [
+    "steps",
+    "iterations",
+    "vbpr_version",
+    "forced_resumes",
+    "sources",
+];
 
 /// Settings added to the configs after runs were made, with the value those runs used
 /// implicitly: a checkpoint whose config lacks one resumes if the key has that value now.
@@ -484,6 +492,15 @@ mod config_difference_tests {
         assert_eq!(diff.len(), 2, "{diff:?}");
         assert!(diff[0].starts_with("card.state_mean[5]: "), "{diff:?}");
         assert!(diff[1].starts_with("lr: 0.0003 → 0.001"), "{diff:?}");
+    }
+
+    /// The configs' `sources` are documentation: a new entry does not stop a resume.
+    #[test]
+    fn sources_do_not_make_another_run() {
+        let old = serde_json::json!({ "agent": { "lr": 3e-4, "sources": { "lr": "paper" } } });
+        let new = serde_json::json!({ "agent": { "lr": 3e-4,
+            "sources": { "lr": "paper", "edac.eta": "EDAC's table" } } });
+        assert_eq!(config_differences(&old, &new), Vec::<String>::new());
     }
 
     /// A run checkpointed before the agent config had `frame_stack` resumes when the key holds
