@@ -451,10 +451,11 @@ fn measure_state(
     } else if bench == Bench::BprState {
         let nets = BprStateNets::new(sd, ad, 256, 256, &mut rng, &dev);
         let mut bpr = BprState::new(nets, 3e-4);
+        let mut optim = crate::objective::bpr_state::state_adam();
         let dev = dev.clone();
         Box::new(move |u: u64| {
             let (b, _) = draw(u, &dev);
-            std::hint::black_box(bpr.update(b.state, b.action));
+            std::hint::black_box(bpr.step(b.state, b.action, &mut optim));
         })
     } else {
         let mut agent = Td3bc::new(sd, ad, Td3bcSettings::default(), &mut rng, &dev);

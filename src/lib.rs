@@ -6,8 +6,8 @@
 //! run-folder names); `data` (dataset names → frame store → batches → tensors; state datasets
 //! and their writer); `model` (encoders — pixel and state — heads, CPU kernels), `env` (the env
 //! server, distractions, episodes) and `synthetic`; `objective` (BPR and the baselines as one
-//! `PretrainObjective` trait, BPR on state, ζ); `report` (statistics, tables, figures, the typed
-//! results they read) and `agent` (DrQ+BC, DrQ+CQL, BC and the trained policy; TD3+BC and CQL on
+//! `PretrainObjective` trait, on pixels and on state, ζ); `report` (statistics, tables, figures, the typed
+//! results they read) and `agent` (DrQ+BC, DrQ+CQL, BC and the trained policy; TD3+BC, CQL and EDAC on
 //! state); `behaviour` (ARS, SAC on state, D4RL's dataset recipe); `eval` (policy kinds,
 //! evaluation, dataset collection); `train` (pretraining and agent loops, pixel and state);
 //! `demo`, `bench`; and `cli` on top. `device` is the one place a backend and a CPU kernel path

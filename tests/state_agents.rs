@@ -211,6 +211,49 @@ fn bpr_state_loss_and_gradients_match_numpy() {
     }
 }
 
+#[test]
+fn inverse_state_loss_and_gradients_match_numpy() {
+    use vbpr::model::state_encoder::StateEncoder;
+    use vbpr::objective::inverse_state::InverseStateNets;
+    let d = Device::flex().autodiff();
+    for case in golden_cases("inverse_state_golden.py") {
+        let nets = InverseStateNets {
+            encoder: StateEncoder {
+                net: mlp(&case["encoder"], &d),
+            },
+            head: mlp(&case["head"], &d),
+        };
+        let loss = nets.loss(
+            matrix(&case["state"], &d),
+            matrix(&case["next_state"], &d),
+            matrix(&case["action"], &d),
+        );
+        let want = case["expected"]["loss"].as_f64().unwrap();
+        let got = scalar(loss.clone());
+        assert!(
+            (got - want).abs() < 1e-5 * want.abs().max(1.0),
+            "loss {got} vs {want}"
+        );
+        let grads = loss.backward();
+        let g = &case["gradients"];
+        assert_grad(
+            grad(&nets.encoder.net.layers[0].weight, &grads),
+            &g["encoder_w0"],
+            "encoder W0 (both halves of the pair)",
+        );
+        assert_grad(
+            grad(&nets.encoder.net.layers[2].weight, &grads),
+            &g["encoder_w2"],
+            "encoder W2",
+        );
+        assert_grad(
+            grad(&nets.head.layers[0].weight, &grads),
+            &g["head_w0"],
+            "head W0",
+        );
+    }
+}
+
 /// The policy evaluation runs (plain numbers: normaliser, encoder layers, actor layers) acts as
 /// the trained networks do on tensors.
 #[test]

@@ -191,6 +191,57 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "BPR loss {losses:?} (2/|A| = 0.33 at chance)"
     );
 
+    // The inverse model on state: the same encoder, its own card; an objective that needs
+    // pixels is refused by name.
+    let inverse = dir.join("inverse");
+    let inverse_s = inverse.to_str().unwrap();
+    let flags = [
+        "pretrain",
+        "--obs",
+        "state",
+        "--objective",
+        "inverse",
+        "--steps",
+        "50",
+    ];
+    run(&[
+        &flags[..],
+        &["--batch-size", "32", "--out", inverse_s],
+        &ds[..],
+    ]
+    .concat());
+    let card: Value =
+        serde_json::from_str(&read_text(&inverse.join("state_encoder.json"))).unwrap();
+    assert_eq!(
+        (card["objective"].as_str(), card["feature_dim"].as_u64()),
+        (Some("inverse"), Some(256))
+    );
+    let loss = jsonl(&inverse.join("metrics.jsonl"))[0]["loss"]
+        .as_f64()
+        .unwrap();
+    assert!(loss.is_finite() && loss > 0.0, "{loss}");
+    let curl = dir.join("curl");
+    let out = vbpr()
+        .args([
+            "pretrain",
+            "--obs",
+            "state",
+            "--objective",
+            "curl",
+            "--steps",
+            "5",
+            "--out",
+        ])
+        .arg(&curl)
+        .args(ds)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("curl needs pixels"),
+        "{err}"
+    );
+
     // Raw state: 400 updates straight, and 200 then resumed to 400.
     let cfg = dir.join("log.json");
     std::fs::write(&cfg, r#"{"log_every": 100}"#).unwrap();

@@ -50,8 +50,8 @@ impl PretrainCmd {
 
     /// The resolved state-pretraining settings.
     pub fn state_config(&self) -> Result<StatePretrainConfig> {
-        if self.objective.is_some_and(|o| o != Objective::Bpr) || self.layout.is_some() {
-            bail!("on state, vbpr pretrains with BPR only (no --objective other than bpr, no --layout)");
+        if self.layout.is_some() {
+            bail!("--layout is for pixels (where BPR's predictor reads the encoder); on state there is one layout");
         }
         let mut cfg = StatePretrainConfig::load(self.size.config.as_deref())?;
         if let Some(b) = self.size.budget {
@@ -66,13 +66,19 @@ impl PretrainCmd {
 
     fn run_state(&self) -> Result<()> {
         let cfg = self.state_config()?;
+        let objective = self.objective.unwrap_or_default();
         let out = self.run.out.clone().unwrap_or_else(|| {
-            crate::train::state::default_out(&self.data.dataset, &["bpr"], cfg.seed)
+            crate::train::state::default_out(&self.data.dataset, &[objective.name()], cfg.seed)
         });
-        let s = crate::train::state::pretrain_state(&self.run.state_args(&self.data, out), &cfg)?;
+        let s = crate::train::state::pretrain_state(
+            &self.run.state_args(&self.data, out),
+            objective,
+            &cfg,
+        )?;
         let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
         println!(
-            "BPR on state: {} updates on {} ({:.1} updates/s), loss {} -> {}",
+            "{} on state: {} updates on {} ({:.1} updates/s), loss {} -> {}",
+            objective.name(),
             s.steps,
             s.device,
             s.updates_per_s,

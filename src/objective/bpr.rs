@@ -76,7 +76,7 @@ pub fn bpr_batch(
     (source.pixels(&batch.obs), source.actions(&batch.action))
 }
 
-impl super::PretrainObjective for BprObjective {
+impl<'s> super::PretrainObjective<super::BatchSource<'s>> for BprObjective {
     fn update(
         &mut self,
         source: &super::BatchSource,

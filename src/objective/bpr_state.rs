@@ -60,35 +60,59 @@ impl BprStateNets {
     }
 }
 
-/// BPR-on-state pretraining: the networks and their optimizer.
+/// BPR-on-state pretraining: the networks and their learning rate (the optimizer is the
+/// loop's).
 pub struct BprState {
     pub nets: BprStateNets,
-    pub optim: ModuleOptimizer,
     pub lr: f64,
 }
 
 impl BprState {
     pub fn new(nets: BprStateNets, lr: f64) -> Self {
-        BprState {
-            nets,
-            // PyTorch's Adam ε.
-            optim: adam(1e-8),
-            lr,
-        }
+        BprState { nets, lr }
     }
 
-    /// One update; returns the loss (detached).
-    pub fn update(&mut self, state: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
+    /// One update on a batch of normalised states and actions; returns the loss (detached).
+    /// Co-training calls it directly on the agent's batch.
+    pub fn step(
+        &mut self,
+        state: Tensor<2>,
+        action: Tensor<2>,
+        optim: &mut ModuleOptimizer,
+    ) -> Tensor<1> {
         let loss = self.nets.loss(state, action);
         let mut grads = loss.backward();
         let g = GradientsParams::from_module(&mut grads, &self.nets);
-        step_in_place(
-            &mut self.optim,
-            self.lr,
-            &mut self.nets,
-            BprStateNets::empty(),
-            g,
-        );
+        step_in_place(optim, self.lr, &mut self.nets, BprStateNets::empty(), g);
         loss.detach()
+    }
+}
+
+/// An optimizer for a state objective: Adam with PyTorch's ε, as the authors' code.
+pub fn state_adam() -> ModuleOptimizer {
+    adam(1e-8)
+}
+
+impl<'s> super::PretrainObjective<super::state_source::StateSource<'s>> for BprState {
+    type Encoder = StateEncoder;
+    fn update(
+        &mut self,
+        source: &super::state_source::StateSource<'s>,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        optim: &mut ModuleOptimizer,
+    ) -> Tensor<1> {
+        let (s, a) = source.states_actions(rng);
+        self.step(s, a, optim)
+    }
+    fn encoder(&self) -> &StateEncoder {
+        &self.nets.encoder
+    }
+    fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        crate::checkpoint::save_module(&self.nets, dir, "bpr_state")
+    }
+    fn load(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
+        let nets = std::mem::replace(&mut self.nets, BprStateNets::empty());
+        self.nets = crate::checkpoint::load_module(nets, dir, "bpr_state")?;
+        Ok(())
     }
 }

@@ -194,7 +194,7 @@ impl ContrastObjective {
     }
 }
 
-impl super::PretrainObjective for ContrastObjective {
+impl<'s> super::PretrainObjective<super::BatchSource<'s>> for ContrastObjective {
     fn update(
         &mut self,
         source: &super::BatchSource,

@@ -89,7 +89,7 @@ impl CurlObjective {
     }
 }
 
-impl super::PretrainObjective for CurlObjective {
+impl<'s> super::PretrainObjective<super::BatchSource<'s>> for CurlObjective {
     fn update(
         &mut self,
         source: &super::BatchSource,

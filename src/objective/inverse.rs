@@ -88,7 +88,7 @@ impl InverseObjective {
     }
 }
 
-impl super::PretrainObjective for InverseObjective {
+impl<'s> super::PretrainObjective<super::BatchSource<'s>> for InverseObjective {
     fn update(
         &mut self,
         source: &super::BatchSource,

@@ -2,12 +2,15 @@
 //! BPR paper does (its Figure 4), the baselines it pretrains the same encoder with: the
 //! time-contrastive HOMER (k = 1) and DRIML (k = 5) (`contrastive.rs`), CURL (`curl.rs`), an
 //! inverse model (`inverse.rs`) and SGI (`sgi.rs`, whose goal-conditioned RL trains with
-//! TD3+BC's losses, `td3bc.rs`, which DrQ+BC's agent uses too); BPR on state (`bpr_state.rs`).
+//! TD3+BC's losses, `td3bc.rs`, which DrQ+BC's agent uses too); on state, BPR
+//! (`bpr_state.rs`) and the inverse model (`inverse_state.rs`).
 //!
-//! Every pixel objective is one [`PretrainObjective`]: its file holds its networks, how it draws
-//! its batch from the frame store and its update, with its hyperparameters bound when it is
-//! built ([`Objective::build`]); `train::pretrain` only drives it. A new objective is one file
-//! and one arm of [`Objective`] and of `build`.
+//! Every objective is one [`PretrainObjective`]: its file holds its networks, how it draws its
+//! batch (from the frame store, [`BatchSource`], or the state table,
+//! [`state_source::StateSource`]) and its update, with its hyperparameters bound when it is
+//! built ([`Objective::build`], [`Objective::build_state`]); `train::pretrain` and
+//! `train::state` only drive it. A new objective is one file and one arm of [`Objective`] and
+//! of a build.
 
 pub mod bpr;
 pub mod bpr_state;
@@ -16,7 +19,9 @@ pub mod contrastive;
 pub mod curl;
 pub mod effective_dim;
 pub mod inverse;
+pub mod inverse_state;
 pub mod sgi;
+pub mod state_source;
 pub mod td3bc;
 
 pub use bpr::bpr_loss;
@@ -150,22 +155,28 @@ pub struct ObjectiveSettings {
     pub contrast_temperature: f64,
 }
 
-/// A pixel pretraining objective: the shared encoder and the objective's own networks.
-pub trait PretrainObjective {
+/// A pretraining objective: the encoder it trains and its own networks, drawing its batches
+/// from `S` — the frame store for pixels ([`BatchSource`]), the dataset's state table on state
+/// ([`state_source::StateSource`]). One file per objective implements it; the loops only drive it.
+pub trait PretrainObjective<S> {
+    /// The encoder it trains (what the agents later read).
+    type Encoder;
     /// One update: draw this objective's batch from `source` with `rng` (the update's
     /// generator), its loss, backward and one step of `optim`. Returns the loss (detached).
     fn update(
         &mut self,
-        source: &BatchSource,
+        source: &S,
         rng: &mut ChaCha8Rng,
         optim: &mut ModuleOptimizer,
     ) -> Tensor<1>;
-    /// The encoder being trained (what the agents later read).
-    fn encoder(&self) -> &Encoder;
+    fn encoder(&self) -> &Self::Encoder;
     /// Save every network into a checkpoint folder, and load them back.
     fn save(&self, dir: &Path) -> Result<()>;
     fn load(&mut self, dir: &Path) -> Result<()>;
 }
+
+/// A pixel objective, whatever the borrow of its frame store.
+pub type PixelObjective = dyn for<'a> PretrainObjective<BatchSource<'a>, Encoder = Encoder>;
 
 /// A module that moves through each update: a clone would share every parameter buffer with
 /// the one kept, and Adam could not update them in place. Always `Some` between updates.
@@ -211,6 +222,7 @@ pub fn adam_step<M: burn::module::Module>(
 /// with an `encoder` inside.
 macro_rules! moving_model_objective {
     () => {
+        type Encoder = crate::model::Encoder;
         fn encoder(&self) -> &crate::model::Encoder {
             &self.model.get().encoder
         }
@@ -233,7 +245,7 @@ impl Objective {
         action_dim: usize,
         rng: &mut impl rand::Rng,
         device: &Device,
-    ) -> Box<dyn PretrainObjective> {
+    ) -> Box<PixelObjective> {
         match self {
             Objective::Bpr => Box::new(bpr::BprObjective::new(s, enc, action_dim, rng, device)),
             Objective::Inverse => Box::new(inverse::InverseObjective::new(
@@ -246,4 +258,61 @@ impl Objective {
             Objective::Sgi => Box::new(sgi::SgiObjective::new(s, enc, action_dim, rng, device)),
         }
     }
+
+    /// The objectives that apply on state (`vbpr pretrain --obs state --objective`).
+    pub const ON_STATE: [Objective; 2] = [Objective::Bpr, Objective::Inverse];
+
+    /// The objective on state: its networks from `rng` (the state encoder first, `hidden`
+    /// wide with `feature_dim` features), or a one-line error for one that needs pixels.
+    pub fn build_state(
+        self,
+        shape: StateShape,
+        lr: f64,
+        rng: &mut impl rand::Rng,
+        device: &Device,
+    ) -> Result<Box<StateObjective>> {
+        let StateShape {
+            obs_dim,
+            action_dim,
+            hidden,
+            feature_dim,
+        } = shape;
+        Ok(match self {
+            Objective::Bpr => Box::new(bpr_state::BprState::new(
+                bpr_state::BprStateNets::new(obs_dim, action_dim, hidden, feature_dim, rng, device),
+                lr,
+            )),
+            Objective::Inverse => Box::new(inverse_state::InverseState {
+                nets: inverse_state::InverseStateNets::new(
+                    obs_dim,
+                    action_dim,
+                    hidden,
+                    feature_dim,
+                    rng,
+                    device,
+                ),
+                lr,
+            }),
+            other => anyhow::bail!(
+                "--objective {} needs pixels (image augmentation or episodes of frames); on state: {}",
+                other.name(),
+                Self::ON_STATE.map(Objective::name).join(", ")
+            ),
+        })
+    }
 }
+
+/// The widths a state objective is built with.
+#[derive(Clone, Copy, Debug)]
+pub struct StateShape {
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub hidden: usize,
+    pub feature_dim: usize,
+}
+
+/// A state objective, whatever the borrow of its state table.
+pub type StateObjective = dyn for<'a> PretrainObjective<
+    state_source::StateSource<'a>,
+    Encoder = crate::model::state_encoder::StateEncoder,
+>;

@@ -291,7 +291,7 @@ impl SgiObjective {
     }
 }
 
-impl super::PretrainObjective for SgiObjective {
+impl<'s> super::PretrainObjective<super::BatchSource<'s>> for SgiObjective {
     fn update(
         &mut self,
         source: &super::BatchSource,

@@ -14,7 +14,7 @@ use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
 use crate::model::{Encoder, EncoderConfig, Layout};
 use crate::objective::contrastive::ContrastScoring;
-use crate::objective::{rank, BatchSource, Objective, ObjectiveSettings, PretrainObjective, Rank};
+use crate::objective::{rank, BatchSource, Objective, ObjectiveSettings, PixelObjective, Rank};
 use crate::rng::{rng_for, stream};
 use crate::schedule::{due, RateWindow};
 use anyhow::{bail, Context, Result};
@@ -240,7 +240,7 @@ pub struct Workspace {
     out: PathBuf,
     device: Device,
     device_name: String,
-    objective: Box<dyn PretrainObjective>,
+    objective: Box<PixelObjective>,
     optim: ModuleOptimizer,
     state: TrainState,
     start_step: u64,

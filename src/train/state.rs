@@ -22,7 +22,9 @@ use crate::model::heads::normal_noise;
 use crate::model::state_encoder::{
     load_state_encoder, normalize_states, save_state_encoder, StateEncoderCard,
 };
-use crate::objective::bpr_state::{BprState, BprStateNets};
+use crate::objective::bpr_state::{state_adam, BprState, BprStateNets};
+use crate::objective::state_source::StateSource;
+use crate::objective::{Objective, StateShape};
 use crate::report::state::StateEvalLine;
 use crate::rng::{rng_for, stream};
 use anyhow::{bail, Context, Result};
@@ -377,9 +379,10 @@ pub struct StatePretrainLine {
     pub wall_s: f64,
 }
 
-/// Pretrain the state encoder with BPR.
+/// Pretrain the state encoder with `objective` (BPR, or the inverse model).
 pub fn pretrain_state(
     args: &StateRunArgs,
+    objective: Objective,
     cfg: &StatePretrainConfig,
 ) -> Result<StatePretrainSummary> {
     if cfg.batch_size == 0 || cfg.log_every == 0 {
@@ -394,21 +397,27 @@ pub fn pretrain_state(
     let mut states = ds.observations.clone();
     normalize_states(&mut states, &mean, &std);
     let (d, a) = (ds.obs_dim, ds.action_dim);
-    let nets = BprStateNets::new(
-        d,
-        a,
-        cfg.hidden_dim,
-        cfg.feature_dim,
+    let shape = StateShape {
+        obs_dim: d,
+        action_dim: a,
+        hidden: cfg.hidden_dim,
+        feature_dim: cfg.feature_dim,
+    };
+    let mut model = objective.build_state(
+        shape,
+        cfg.lr,
         &mut rng_for(cfg.seed, stream::INIT, 0),
         &device,
-    );
-    let mut bpr = BprState::new(nets, cfg.lr);
+    )?;
+    let mut optim = state_adam();
+    // The optimizer's checkpoint name is the objective's networks' (`bpr_state`, …).
+    let optim_name = format!("{}_state", objective.name());
     if let Some(dir) = &folder.resume_from {
-        bpr.nets = checkpoint::load_module(bpr.nets, dir, "bpr_state")?;
-        bpr.optim = checkpoint::load_optim(bpr.optim, dir, "bpr_state")?;
+        model.load(dir)?;
+        optim = checkpoint::load_optim(optim, dir, &optim_name)?;
     }
     folder.config(
-        &serde_json::json!({ "obs": "state", "objective": "bpr", "dataset": args.dataset,
+        &serde_json::json!({ "obs": "state", "objective": objective.name(), "dataset": args.dataset,
             "dataset_path": ds.path, "pretrain": cfg, "device": compute.description,
             "vbpr_version": crate::version() }),
         args.force,
@@ -433,23 +442,35 @@ pub fn pretrain_state(
         &mut rng_for(cfg.seed, stream::HELD_BATCH, 0),
     );
     let held = gather(&states, d, &held_rows);
+    let mut next_states = ds.next_observations.clone();
+    normalize_states(&mut next_states, &mean, &std);
+    let source = StateSource {
+        states: &states,
+        next_states: &next_states,
+        actions: &ds.actions,
+        obs_dim: d,
+        action_dim: a,
+        batch_size: cfg.batch_size,
+        device: &device,
+    };
     while folder.state.update < cfg.steps {
         let u = folder.state.update;
         let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, u);
-        let rows = batch_rows(ds.len(), cfg.batch_size, &mut rng);
-        let b = cfg.batch_size;
-        let state = matrix(&gather(&states, d, &rows), b, d, &device);
-        let action = matrix(&gather(&ds.actions, a, &rows), b, a, &device);
-        let loss = bpr.update(state, action).into_scalar::<f32>() as f64;
+        let loss = model
+            .update(&source, &mut rng, &mut optim)
+            .into_scalar::<f32>() as f64;
         if !loss.is_finite() {
-            bail!("BPR on state: the loss is not finite at update {u}");
+            bail!(
+                "{} on state: the loss is not finite at update {u}",
+                objective.name()
+            );
         }
         first_loss.get_or_insert(loss);
         sum += loss;
         count += 1;
         folder.state.update += 1;
         if folder.state.update.is_multiple_of(cfg.log_every) || folder.state.update == cfg.steps {
-            let features = bpr.nets.encoder.features(&held, held_rows.len(), &device);
+            let features = model.encoder().features(&held, held_rows.len(), &device);
             let r = crate::objective::rank(
                 &features,
                 held_rows.len(),
@@ -469,8 +490,8 @@ pub fn pretrain_state(
             log.write(&line)?;
             (sum, count) = (0.0, 0);
             folder.checkpoint(|tmp| {
-                checkpoint::save_module(&bpr.nets, tmp, "bpr_state")?;
-                checkpoint::save_optim(&bpr.optim, tmp, "bpr_state")
+                model.save(tmp)?;
+                checkpoint::save_optim(&optim, tmp, &optim_name)
             })?;
         }
         if let Some(bar) = &folder.bar {
@@ -481,7 +502,7 @@ pub fn pretrain_state(
         obs_dim: d,
         hidden_dim: cfg.hidden_dim,
         feature_dim: cfg.feature_dim,
-        objective: "bpr".into(),
+        objective: objective.name().into(),
         dataset: args.dataset.clone(),
         steps: cfg.steps,
         seed: cfg.seed,
@@ -489,7 +510,7 @@ pub fn pretrain_state(
         state_std: std,
         vbpr_version: crate::version().to_string(),
     };
-    save_state_encoder(&bpr.nets.encoder, &card, &args.out)?;
+    save_state_encoder(model.encoder(), &card, &args.out)?;
     if let Some(bar) = &folder.bar {
         bar.finish();
     }
@@ -593,7 +614,7 @@ pub fn train_state(
             &mut rng_for(cfg.seed, stream::INIT, 1),
             &device,
         );
-        BprState::new(nets, pretrain_cfg.lr)
+        (BprState::new(nets, pretrain_cfg.lr), state_adam())
     });
     let (mean, std, encoder_layers, input_dim, encoder_card) = match encoder {
         StateEncoderChoice::Cotrain => {
@@ -640,13 +661,10 @@ pub fn train_state(
     let mut agent = StateAgent::new(algo, input_dim, a, cfg, &device);
     if let Some(dir) = &folder.resume_from {
         agent = agent.load(dir, folder.state.update)?;
-        if let Some(bpr) = &mut cotrain {
+        if let Some((bpr, optim)) = &mut cotrain {
             bpr.nets = checkpoint::load_module(bpr.nets.clone(), dir, "bpr_state")?;
-            bpr.optim = checkpoint::load_optim(
-                std::mem::replace(&mut bpr.optim, crate::optim::adam(1e-8)),
-                dir,
-                "bpr_state",
-            )?;
+            *optim =
+                checkpoint::load_optim(std::mem::replace(optim, state_adam()), dir, "bpr_state")?;
         }
     }
     // Only the chosen backbone's settings: the others' do not make this run another.
@@ -692,9 +710,9 @@ pub fn train_state(
             next_state: matrix(&gather(&next_states, id, &rows), b, id, &device),
             not_done: matrix(&column(&not_done, &rows), b, 1, &device),
         };
-        if let Some(bpr) = &mut cotrain {
+        if let Some((bpr, optim)) = &mut cotrain {
             // The encoder's BPR step first, then the agent on its features, detached.
-            let bpr_loss = bpr.update(batch.state.clone(), batch.action.clone());
+            let bpr_loss = bpr.step(batch.state.clone(), batch.action.clone(), optim);
             bpr_sum += bpr_loss.into_scalar::<f32>() as f64;
             let encoder = crate::model::params::detached_copy(&bpr.nets.encoder);
             batch.state = encoder.forward(batch.state).detach();
@@ -736,7 +754,7 @@ pub fn train_state(
         }
         if eval_due {
             let mut layers = match &cotrain {
-                Some(bpr) => bpr
+                Some((bpr, _)) => bpr
                     .nets
                     .encoder
                     .net
@@ -795,9 +813,9 @@ pub fn train_state(
             )?;
             folder.checkpoint(|tmp| {
                 agent.save(tmp)?;
-                if let Some(bpr) = &cotrain {
+                if let Some((bpr, optim)) = &cotrain {
                     checkpoint::save_module(&bpr.nets, tmp, "bpr_state")?;
-                    checkpoint::save_optim(&bpr.optim, tmp, "bpr_state")?;
+                    checkpoint::save_optim(optim, tmp, "bpr_state")?;
                 }
                 Ok(())
             })?;
