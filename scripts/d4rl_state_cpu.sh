@@ -35,7 +35,8 @@ job() {  # run one job, resuming its checkpoint: a finished run returns at once,
 export -f job; export VBPR
 # Phase 1: the pretraining and the raw baselines.
 {
-  for s in 0 1 2; do echo "$RUNS/bpr-$s pretrain $common --seed $s"; done
+  # A finished pretraining (its encoder written) is not run again.
+  for s in 0 1 2; do [ -f "$RUNS/bpr-$s/state_encoder.json" ] || echo "$RUNS/bpr-$s pretrain $common --seed $s"; done
   for s in 0 1 2; do echo "$RUNS/td3bc-raw-$s train --algo td3bc --encoder raw --steps $AGENT_STEPS $common --seed $s"; done
 } | xargs -P 2 -I{} bash -c 'job {}'
 # Phase 2: TD3+BC on each frozen encoder, CQL's smoke runs, EDAC at its smaller budget.
