@@ -313,6 +313,9 @@ fn introduced_default(path: &str) -> Option<serde_json::Value> {
         "agent.frame_stack" => Some(3.into()),
         "agent.conv_channels" => Some(32.into()),
         "agent.feature_dim" => Some(256.into()),
+        // State pretraining measured no ζ before 2026-12-17 (the measure changes no update).
+        "pretrain.zeta_batch" => Some(4096.into()),
+        "pretrain.zeta_epsilon" | "pretrain.srank_delta" => Some(0.01.into()),
         _ => None,
     }
 }
