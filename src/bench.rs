@@ -595,23 +595,40 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
     Ok(results)
 }
 
+/// vbpr's timing of a pretraining bench (by its JSON name), for Figure 4 (right); None for
+/// another bench or implementation.
+fn objective_timing(
+    bench: &str,
+    implementation: &str,
+    batch_size: usize,
+    device: &str,
+    ms_per_update: f64,
+) -> Option<crate::report::speed::ObjectiveTiming> {
+    let objective = Bench::OBJECTIVES
+        .iter()
+        .find(|b| b.name() == bench)?
+        .objective()?;
+    (implementation == "vbpr").then(|| crate::report::speed::ObjectiveTiming {
+        objective,
+        batch_size,
+        device: device.to_string(),
+        ms_per_update,
+    })
+}
+
 /// The pretraining benches' timings, for the BPR paper's Figure 4 (right)
 /// (`report::speed::objectives_figure`).
 pub fn objective_timings(results: &[BenchResult]) -> Vec<crate::report::speed::ObjectiveTiming> {
     results
         .iter()
-        .filter(|r| r.implementation == "vbpr")
         .filter_map(|r| {
-            let objective = Bench::OBJECTIVES
-                .iter()
-                .find(|b| b.name() == r.bench)?
-                .objective()?;
-            Some(crate::report::speed::ObjectiveTiming {
-                objective,
-                batch_size: r.batch_size,
-                device: r.device.clone(),
-                ms_per_update: r.ms_per_update,
-            })
+            objective_timing(
+                &r.bench,
+                r.implementation,
+                r.batch_size,
+                &r.device,
+                r.ms_per_update,
+            )
         })
         .collect()
 }
@@ -630,22 +647,19 @@ pub fn read_objective_timings(
         batch_size: usize,
         ms_per_update: f64,
     }
-    let mut out = Vec::new();
-    for v in crate::metrics::read_jsonl(path)? {
-        let Ok(l) = serde_json::from_value::<Line>(v) else {
-            continue;
-        };
-        let found = Bench::OBJECTIVES.iter().find(|b| b.name() == l.bench);
-        if let (Some(objective), "vbpr") = (found.and_then(|b| b.objective()), &*l.implementation) {
-            out.push(crate::report::speed::ObjectiveTiming {
-                objective,
-                batch_size: l.batch_size,
-                device: l.device,
-                ms_per_update: l.ms_per_update,
-            });
-        }
-    }
-    Ok(out)
+    Ok(crate::metrics::read_jsonl(path)?
+        .into_iter()
+        .filter_map(|v| serde_json::from_value::<Line>(v).ok())
+        .filter_map(|l| {
+            objective_timing(
+                &l.bench,
+                &l.implementation,
+                l.batch_size,
+                &l.device,
+                l.ms_per_update,
+            )
+        })
+        .collect())
 }
 
 /// One GEMM shape of vbpr's updates, timed on one thread.

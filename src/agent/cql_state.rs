@@ -410,12 +410,7 @@ impl Cql {
         let mut grads = total.backward();
         let g_policy = GradientsParams::from_module(&mut grads, &self.policy);
         let g_critic = GradientsParams::from_module(&mut grads, &self.critic);
-        let policy = std::mem::replace(
-            &mut self.policy,
-            GaussianPolicy {
-                net: Mlp { layers: Vec::new() },
-            },
-        );
+        let policy = std::mem::replace(&mut self.policy, GaussianPolicy { net: Mlp::empty() });
         self.policy = self.policy_opt.step(s.policy_lr, policy, g_policy);
         let critic = std::mem::replace(&mut self.critic, Critic::empty());
         self.critic = self.critic_opt.step(s.qf_lr, critic, g_critic);

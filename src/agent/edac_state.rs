@@ -215,6 +215,8 @@ pub struct EdacLosses {
     pub diversity: Option<Tensor<1>>,
     /// td + η·diversity: what the Qs descend.
     pub critic: Tensor<1>,
+    /// The temperature α these losses used (detached).
+    pub temperature: Tensor<2>,
 }
 
 pub fn edac_losses(
@@ -236,7 +238,7 @@ pub fn edac_losses(
     // The soft TD target, a' drawn without a graph.
     let (next_actions, next_log_pi) =
         detached_copy(policy).sample(b.next_state.clone(), noise.next.clone(), s);
-    let soft = target.min(b.next_state.clone(), next_actions) - next_log_pi * alpha;
+    let soft = target.min(b.next_state.clone(), next_actions) - next_log_pi * alpha.clone();
     let y = (b.reward.clone() + b.not_done.clone() * soft.mul_scalar(s.gamma)).detach();
     let fwd = critic.forward_masks(b.state.clone(), b.action.clone());
     let td = (fwd.q - y.unsqueeze::<3>())
@@ -254,6 +256,7 @@ pub fn edac_losses(
         td,
         diversity,
         critic: critic_l,
+        temperature: alpha,
     }
 }
 
@@ -397,7 +400,6 @@ impl Edac {
     /// step and the targets move by τ.
     pub fn update(&mut self, b: &StateBatch, noise: EdacNoise) -> EdacStats {
         let s = self.settings;
-        let alpha = self.log_alpha.value().detach();
         let l = edac_losses(
             &self.policy,
             &self.critic,
@@ -424,9 +426,7 @@ impl Edac {
             &mut self.policy_opt,
             s.policy_lr,
             &mut self.policy,
-            GaussianPolicy {
-                net: Mlp { layers: Vec::new() },
-            },
+            GaussianPolicy { net: Mlp::empty() },
             g_policy,
         );
         step_in_place(
@@ -442,7 +442,7 @@ impl Edac {
             critic_loss: l.td.detach().div_scalar(s.num_critics as f64),
             policy_loss: l.policy.detach(),
             diversity: l.diversity.map(|d| d.detach()),
-            alpha,
+            alpha: l.temperature,
         }
     }
 

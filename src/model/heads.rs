@@ -75,6 +75,12 @@ impl Mlp {
             }
         })
     }
+    /// No layers: a stand-in that shares no buffer with a real network (holds a module's place
+    /// while `optim::step_in_place` steps it); never run.
+    pub fn empty() -> Self {
+        Mlp { layers: Vec::new() }
+    }
+
     /// Output of the last hidden layer (after its ReLU).
     pub fn penultimate(&self, x: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;

@@ -43,6 +43,11 @@ impl StateEncoder {
         relu(self.net.forward(state))
     }
 
+    /// A stand-in with no layers (see `Mlp::empty`).
+    pub fn empty() -> Self {
+        StateEncoder { net: Mlp::empty() }
+    }
+
     /// Features of `rows` normalised states (row-major), in chunks, without a graph.
     pub fn features(&self, states: &[f32], rows: usize, device: &Device) -> Vec<f32> {
         let d = states.len().checked_div(rows).unwrap_or(0);

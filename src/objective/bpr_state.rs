@@ -45,10 +45,8 @@ impl BprStateNets {
     /// `optim::step_in_place`); never run.
     pub fn empty() -> Self {
         BprStateNets {
-            encoder: StateEncoder {
-                net: Mlp { layers: Vec::new() },
-            },
-            predictor: Mlp { layers: Vec::new() },
+            encoder: StateEncoder::empty(),
+            predictor: Mlp::empty(),
         }
     }
 

@@ -47,10 +47,8 @@ impl InverseStateNets {
 
     fn empty() -> Self {
         InverseStateNets {
-            encoder: StateEncoder {
-                net: Mlp { layers: Vec::new() },
-            },
-            head: Mlp { layers: Vec::new() },
+            encoder: StateEncoder::empty(),
+            head: Mlp::empty(),
         }
     }
 

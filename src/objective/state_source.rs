@@ -8,6 +8,20 @@ use burn::tensor::{Device, Tensor};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+/// `size` row indices drawn uniformly from `0..n` (every state batch, pretraining or agent).
+pub fn batch_rows(n: usize, size: usize, rng: &mut impl Rng) -> Vec<usize> {
+    (0..size).map(|_| rng.random_range(0..n)).collect()
+}
+
+/// Rows `rows` of a row-major table of width `d`.
+pub fn gather(table: &[f32], d: usize, rows: &[usize]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(rows.len() * d);
+    for &r in rows {
+        out.extend_from_slice(&table[r * d..][..d]);
+    }
+    out
+}
+
 pub struct StateSource<'a> {
     pub states: &'a [f32],
     pub next_states: &'a [f32],
@@ -29,19 +43,12 @@ impl StateSource<'_> {
 
     /// A batch's row indices, uniform over the transitions.
     pub fn rows(&self, rng: &mut ChaCha8Rng) -> Vec<usize> {
-        let n = self.len();
-        (0..self.batch_size)
-            .map(|_| rng.random_range(0..n))
-            .collect()
+        batch_rows(self.len(), self.batch_size, rng)
     }
 
     /// Rows `rows` of a row-major table of width `d`, as a (B, d) tensor.
     fn gather(&self, table: &[f32], d: usize, rows: &[usize]) -> Tensor<2> {
-        let mut out = Vec::with_capacity(rows.len() * d);
-        for &r in rows {
-            out.extend_from_slice(&table[r * d..][..d]);
-        }
-        matrix(&out, rows.len(), d, self.device)
+        matrix(&gather(table, d, rows), rows.len(), d, self.device)
     }
 
     /// (s, a) of a batch (BPR's).

@@ -23,7 +23,7 @@ use crate::model::state_encoder::{
     load_state_encoder, normalize_states, save_state_encoder, StateEncoderCard,
 };
 use crate::objective::bpr_state::{state_adam, BprState, BprStateNets};
-use crate::objective::state_source::StateSource;
+use crate::objective::state_source::{batch_rows, gather, StateSource};
 use crate::objective::{Objective, StateShape};
 use crate::report::state::StateEvalLine;
 use crate::rng::{rng_for, stream};
@@ -272,20 +272,6 @@ pub fn default_out(dataset: &str, what: &[&str], seed: u64) -> PathBuf {
         .join("state")
         .join(checkpoint::dataset_folder(dataset))
         .join(checkpoint::run_name(what, seed))
-}
-
-/// Row indices of a batch of update `update`.
-fn batch_rows(n: usize, size: usize, rng: &mut impl Rng) -> Vec<usize> {
-    (0..size).map(|_| rng.random_range(0..n)).collect()
-}
-
-/// Gather `rows` of a row-major table of width `d`.
-fn gather(table: &[f32], d: usize, rows: &[usize]) -> Vec<f32> {
-    let mut out = Vec::with_capacity(rows.len() * d);
-    for &r in rows {
-        out.extend_from_slice(&table[r * d..][..d]);
-    }
-    out
 }
 
 fn load_dataset(args: &StateRunArgs) -> Result<StateDataset> {
