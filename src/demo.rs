@@ -25,7 +25,7 @@ use crate::eval::collect::{run_collect, run_collect_from_behaviour, CollectArgs,
 use crate::eval::eval::{run_eval, EvalArgs};
 use crate::eval::PolicySpec;
 use crate::report::plot::{line_and_bars, BarChart, Curve, LineChart};
-use crate::report::stats::mean_std;
+use crate::stats::mean_std;
 use crate::train::{pretrain, train, EncoderChoice, PretrainArgs, PretrainConfig, TrainArgs};
 use anyhow::Result;
 use serde::Serialize;

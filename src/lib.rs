@@ -2,16 +2,16 @@
 //! half on D4RL-format data.
 //!
 //! The modules follow the pipeline, each using only those below it: `device`, `rng`,
-//! `metrics`, `progress`, `schedule` at the bottom; `config` and `optim`; `checkpoint` (and the
-//! run-folder names); `data` (dataset names → frame store → batches → tensors; state datasets
-//! and their writer); `model` (encoders — pixel and state — heads, CPU kernels), `env` (the env
-//! server, distractions, episodes) and `synthetic`; `objective` (BPR and the baselines as one
-//! `PretrainObjective` trait, on pixels and on state, ζ); `report` (statistics, tables, figures, the typed
-//! results they read) and `agent` (DrQ+BC, DrQ+CQL, BC and the trained policy; TD3+BC, CQL and EDAC on
-//! state); `behaviour` (ARS, SAC on state, D4RL's dataset recipe); `eval` (policy kinds,
-//! evaluation, dataset collection); `train` (pretraining and agent loops, pixel and state);
-//! `demo`, `bench`; and `cli` on top. `device` is the one place a backend and a CPU kernel path
-//! are chosen.
+//! `metrics`, `progress`, `schedule`, `stats` at the bottom; `config` and `optim`; `checkpoint`
+//! (and the run-folder names); `data` (dataset names → frame store → batches → tensors; state
+//! datasets and their writer); `model` (encoders — pixel and state — heads, CPU kernels), `env`
+//! (the env server, distractions, episodes) and `synthetic`; `objective` (BPR and the baselines
+//! as one `PretrainObjective` trait, on pixels and on state, ζ); `agent` (DrQ+BC, DrQ+CQL, BC and
+//! the trained policy; TD3+BC, CQL and EDAC on state); `behaviour` (ARS, SAC on state, D4RL's
+//! dataset recipe); `eval` (policy kinds, evaluation, dataset collection); `train` (pretraining
+//! and agent loops, pixel and state); `sweep` (methods, the grid, its listing, the runners);
+//! `report` (the typed results, tables, figures); `demo`, `bench`; and `cli` on top. `device`
+//! is the one place a backend and a CPU kernel path are chosen.
 
 pub mod agent;
 pub mod behaviour;
@@ -32,6 +32,8 @@ pub mod progress;
 pub mod report;
 pub mod rng;
 pub mod schedule;
+pub mod stats;
+pub mod sweep;
 pub mod synthetic;
 pub mod train;
 

@@ -63,8 +63,8 @@ fn pretraining_lowers_the_loss_on_a_learnable_dataset() {
     let summary = pretrain(args(&out, cfg, false)).unwrap();
     let l = losses(&out);
     assert_eq!(l.len(), 60);
-    let first = vbpr::report::stats::mean(&l[..10]);
-    let last = vbpr::report::stats::mean(&l[50..]);
+    let first = vbpr::stats::mean(&l[..10]);
+    let last = vbpr::stats::mean(&l[50..]);
     assert!(
         last < 0.6 * first,
         "loss did not fall enough: first {first:.4}, last {last:.4}"
@@ -107,8 +107,8 @@ fn every_objective_lowers_its_loss_on_a_learnable_dataset() {
         pretrain(args(&out, cfg, false)).unwrap();
         let l = losses(&out);
         let q = l.len() / 4;
-        let first = vbpr::report::stats::mean(&l[..q]);
-        let last = vbpr::report::stats::mean(&l[3 * q..]);
+        let first = vbpr::stats::mean(&l[..q]);
+        let last = vbpr::stats::mean(&l[3 * q..]);
         assert!(
             last < factor * first,
             "{}: loss did not fall: first {first:.4}, last {last:.4} ({l:?})",

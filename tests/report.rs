@@ -5,10 +5,10 @@ mod common;
 
 use common::*;
 use std::path::Path;
-use vbpr::cli::sweep::{self, SweepConfig};
-use vbpr::report::stats::{bootstrap, bootstrap_from, iqm, mean, median, Statistic};
-use vbpr::report::sweep::RunKind;
+use vbpr::cli::sweep::expand;
 use vbpr::report::table;
+use vbpr::stats::{bootstrap, bootstrap_from, iqm, mean, median, Statistic};
+use vbpr::sweep::{command_line, emit_slurm, run_local, Method, RunKind, SweepConfig};
 
 #[test]
 fn statistics_match_numpy() {
@@ -97,22 +97,27 @@ fn config() -> SweepConfig {
 fn grid_expands_with_shared_pretraining() {
     let dir = temp_dir("sweep-grid");
     let out = dir.as_path();
-    let runs = sweep::expand(&config(), out).unwrap();
+    let runs = expand(&config(), out).unwrap();
     assert_eq!(
-        runs.iter().filter(|r| r.kind == RunKind::Pretrain).count(),
+        runs.iter()
+            .filter(|r| r.kind() == RunKind::Pretrain)
+            .count(),
         4
     );
-    assert_eq!(runs.iter().filter(|r| r.kind == RunKind::Train).count(), 8);
+    assert_eq!(
+        runs.iter().filter(|r| r.kind() == RunKind::Train).count(),
+        8
+    );
     let bpr = runs
         .iter()
-        .find(|r| r.method == "bpr+drqbc" && r.seed == 1 && r.dataset.ends_with("hard"))
+        .find(|r| r.name() == "bpr+drqbc" && r.seed == 1 && r.dataset.ends_with("hard"))
         .unwrap();
-    let pre = &runs[bpr.needs.unwrap()];
+    let pre = &runs[bpr.needs().unwrap()];
     assert_eq!(
-        (pre.kind, pre.seed, pre.dataset.as_str()),
+        (pre.kind(), pre.seed, pre.dataset.as_str()),
         (RunKind::Pretrain, 1, bpr.dataset.as_str())
     );
-    let line = sweep::command_line("vbpr", bpr);
+    let line = command_line("vbpr", bpr);
     assert!(
         line.contains(&format!("--encoder {}", pre.out.display())),
         "{line}"
@@ -133,14 +138,14 @@ fn grid_expands_with_shared_pretraining() {
             .steps,
         4
     );
-    let scratch = runs.iter().find(|r| r.method == "drqbc").unwrap();
-    assert!(sweep::command_line("vbpr", scratch).contains("--encoder scratch"));
-    assert!("ppo".parse::<sweep::Method>().is_err());
+    let scratch = runs.iter().find(|r| r.name() == "drqbc").unwrap();
+    assert!(command_line("vbpr", scratch).contains("--encoder scratch"));
+    assert!("ppo".parse::<Method>().is_err());
     let bad = SweepConfig {
         train: serde_json::json!({"stpes": 4}).as_object().unwrap().clone(),
         ..config()
     };
-    let err = format!("{:#}", sweep::expand(&bad, out).unwrap_err());
+    let err = format!("{:#}", expand(&bad, out).unwrap_err());
     assert!(err.contains("unknown key 'stpes'"), "{err}");
 }
 
@@ -172,24 +177,24 @@ fn objective_methods_expand_to_their_own_pretraining_and_cotraining() {
     let dir = temp_dir("sweep-objectives");
     let mut cfg = objectives_config();
     cfg.datasets.truncate(1);
-    let runs = sweep::expand(&cfg, &dir).unwrap();
-    let pre: Vec<&str> = runs
+    let runs = expand(&cfg, &dir).unwrap();
+    let pre: Vec<String> = runs
         .iter()
-        .filter(|r| r.kind == RunKind::Pretrain && r.seed == 0)
-        .map(|r| r.method.as_str())
+        .filter(|r| r.kind() == RunKind::Pretrain && r.seed == 0)
+        .map(|r| r.name())
         .collect();
     assert_eq!(pre, ["bpr", "driml", "homer", "curl", "inverse", "sgi"]);
-    for r in runs.iter().filter(|r| r.kind == RunKind::Train) {
-        let line = sweep::command_line("vbpr", r);
-        match r.method.split_once('+') {
+    for r in runs.iter().filter(|r| r.kind() == RunKind::Train) {
+        let line = command_line("vbpr", r);
+        match r.name().split_once('+') {
             Some(("bpr-cotrain", _)) => {
-                assert!(r.needs.is_none(), "{line}");
+                assert!(r.needs().is_none(), "{line}");
                 assert!(line.contains("--encoder scratch --cotrain bpr"), "{line}");
             }
             Some((objective, _)) => {
-                let p = &runs[r.needs.unwrap()];
-                assert_eq!((p.method.as_str(), p.seed), (objective, r.seed));
-                let pline = sweep::command_line("vbpr", p);
+                let p = &runs[r.needs().unwrap()];
+                assert_eq!((p.name().as_str(), p.seed), (objective, r.seed));
+                let pline = command_line("vbpr", p);
                 assert_eq!(
                     pline.contains(&format!("--objective {objective}")),
                     objective != "bpr",
@@ -201,9 +206,9 @@ fn objective_methods_expand_to_their_own_pretraining_and_cotraining() {
         }
     }
     for bad in ["foo+drqbc", "bpr-cotrain+bc", "sgi+ppo"] {
-        assert!(bad.parse::<sweep::Method>().is_err(), "{bad}");
+        assert!(bad.parse::<Method>().is_err(), "{bad}");
     }
-    let m: sweep::Method = "bpr-release+drqcql".parse().unwrap();
+    let m: Method = "bpr-release+drqcql".parse().unwrap();
     assert_eq!(m.name(), "bpr-release+drqcql");
 }
 
@@ -212,19 +217,19 @@ fn sweep_commands_parse_back_through_the_real_cli() {
     use clap::Parser;
     use vbpr::cli::{Cli, Command};
     let dir = temp_dir("sweep-argv");
-    let runs = sweep::expand(&config(), &dir).unwrap();
-    let objective_runs = sweep::expand(&objectives_config(), &dir.join("objectives")).unwrap();
+    let runs = expand(&config(), &dir).unwrap();
+    let objective_runs = expand(&objectives_config(), &dir.join("objectives")).unwrap();
     for run in runs.into_iter().chain(objective_runs) {
         let argv = std::iter::once("vbpr".to_string()).chain(run.args.iter().cloned());
         let cli = Cli::try_parse_from(argv).unwrap_or_else(|e| panic!("{:?}: {e}", run.args));
         let again = match &cli.command {
             Command::Pretrain(c) => {
-                assert_eq!(run.kind, RunKind::Pretrain);
+                assert_eq!(run.kind(), RunKind::Pretrain);
                 assert_eq!(c.run.out.as_ref(), Some(&run.out));
                 c.argv()
             }
             Command::Train(c) => {
-                assert_eq!(run.kind, RunKind::Train);
+                assert_eq!(run.kind(), RunKind::Train);
                 assert_eq!(c.run.seed, Some(run.seed));
                 assert_eq!(c.algo, vbpr::cli::train::TrainAlgo::Drqbc);
                 let modes = c.config().unwrap().eval_distractions;
@@ -261,16 +266,16 @@ fn interrupted_sweep_resumes_by_skipping_finished_runs() {
     .unwrap();
     use std::os::unix::fs::PermissionsExt;
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
-    let runs = sweep::expand(&config(), &dir.join("sweep")).unwrap();
-    assert_eq!(sweep::run_local(&runs, 2, &fake, true).unwrap(), (12, 0));
+    let runs = expand(&config(), &dir.join("sweep")).unwrap();
+    assert_eq!(run_local(&runs, 2, &fake, true).unwrap(), (12, 0));
     assert_eq!(read_text(&log).lines().count(), 12);
     // Interrupt: one run has no summary yet; the rerun does only that one.
     let victim = runs
         .iter()
-        .find(|r| r.kind == RunKind::Train && r.seed == 1)
+        .find(|r| r.kind() == RunKind::Train && r.seed == 1)
         .unwrap();
     std::fs::remove_file(victim.out.join("summary.json")).unwrap();
-    assert_eq!(sweep::run_local(&runs, 2, &fake, true).unwrap(), (1, 11));
+    assert_eq!(run_local(&runs, 2, &fake, true).unwrap(), (1, 11));
     let calls = read_text(&log);
     assert_eq!(calls.lines().count(), 13);
     assert!(calls
@@ -283,8 +288,8 @@ fn interrupted_sweep_resumes_by_skipping_finished_runs() {
 #[test]
 fn slurm_scripts_hold_the_same_commands() {
     let dir = temp_dir("slurm");
-    let runs = sweep::expand(&config(), &dir.join("sweep")).unwrap();
-    sweep::emit_slurm(&runs, &dir, "vbpr").unwrap();
+    let runs = expand(&config(), &dir.join("sweep")).unwrap();
+    emit_slurm(&runs, &dir, "vbpr").unwrap();
     let pre = read_text(&dir.join("pretrain.sbatch"));
     assert!(pre.contains("#SBATCH --array=0-3"), "{pre}");
     assert!(read_text(&dir.join("train.sbatch")).contains("#SBATCH --array=0-7"));
@@ -294,8 +299,8 @@ fn slurm_scripts_hold_the_same_commands() {
         .collect();
     let expected: Vec<String> = runs
         .iter()
-        .filter(|r| r.kind == RunKind::Train)
-        .map(|r| sweep::command_line("vbpr", r))
+        .filter(|r| r.kind() == RunKind::Train)
+        .map(|r| command_line("vbpr", r))
         .collect();
     assert_eq!(lines, expected);
     assert!(read_text(&dir.join("submit.sh")).contains("--dependency=afterok:$pre"));
@@ -306,16 +311,16 @@ fn report_on_a_synthetic_sweep() {
     let dir = temp_dir("report");
     let mut cfg = config();
     cfg.datasets.truncate(1);
-    let runs = sweep::expand(&cfg, &dir).unwrap();
+    let runs = expand(&cfg, &dir).unwrap();
     vbpr::config::write_json(&dir.join("sweep.json"), &runs).unwrap();
     // Baseline returns 100 + seed, BPR 200 + seed, at update 10 (and half of that at update 0);
     // seed 1 of BPR has not finished (no eval.jsonl).
-    for r in runs.iter().filter(|r| r.kind == RunKind::Train) {
-        if r.method == "bpr+drqbc" && r.seed == 1 {
+    for r in runs.iter().filter(|r| r.kind() == RunKind::Train) {
+        if r.name() == "bpr+drqbc" && r.seed == 1 {
             continue;
         }
         std::fs::create_dir_all(&r.out).unwrap();
-        let base = if r.method == "drqbc" { 100.0 } else { 200.0 } + r.seed as f64;
+        let base = if r.name() == "drqbc" { 100.0 } else { 200.0 } + r.seed as f64;
         let mut text = String::new();
         for (update, scale) in [(0, 0.5), (10, 1.0)] {
             for (mode, shift) in [("none", 0.0), ("train:easy", -10.0), ("test:easy", -20.0)] {
@@ -338,7 +343,7 @@ fn report_on_a_synthetic_sweep() {
     let bpr = report
         .aggregates
         .iter()
-        .find(|a| a.method == "bpr+drqbc")
+        .find(|a| a.method.name() == "bpr+drqbc")
         .unwrap();
     assert_eq!(bpr.runs, 3);
     assert!((bpr.mean.value - 19.0).abs() < 1e-9, "{:?}", bpr.mean);
@@ -500,7 +505,7 @@ fn shipped_sweep_configs_expand() {
     ] {
         let cfg: SweepConfig = vbpr::config::load_json(&repo().join(file)).unwrap();
         let dir = temp_dir("shipped-sweep");
-        assert_eq!(sweep::expand(&cfg, &dir).unwrap().len(), runs, "{file}");
+        assert_eq!(expand(&cfg, &dir).unwrap().len(), runs, "{file}");
     }
 }
 
@@ -514,14 +519,14 @@ fn report_compares_objectives_and_their_pretraining_wall_clock() {
     cfg.methods.retain(|m| {
         ["drqbc", "bpr+drqbc", "sgi+drqbc", "bpr-cotrain+drqbc"].contains(&m.name().as_str())
     });
-    let runs = sweep::expand(&cfg, &dir).unwrap();
+    let runs = expand(&cfg, &dir).unwrap();
     vbpr::config::write_json(&dir.join("sweep.json"), &runs).unwrap();
     for r in &runs {
         std::fs::create_dir_all(&r.out).unwrap();
-        match r.kind {
+        match r.kind() {
             RunKind::Pretrain => {
                 // BPR 10 s + seed, SGI 25 s + seed, 3 updates each.
-                let secs = if r.method == "sgi" { 25.0 } else { 10.0 } + r.seed as f64;
+                let secs = if r.name() == "sgi" { 25.0 } else { 10.0 } + r.seed as f64;
                 std::fs::write(
                     r.out.join("summary.json"),
                     format!("{{\"steps\": 3, \"seconds\": {secs}}}"),
@@ -529,7 +534,7 @@ fn report_compares_objectives_and_their_pretraining_wall_clock() {
                 .unwrap();
             }
             RunKind::Train => {
-                let base = match r.method.as_str() {
+                let base = match r.name().as_str() {
                     "drqbc" => 100.0,
                     "bpr+drqbc" => 300.0,
                     "sgi+drqbc" => 200.0,
@@ -575,7 +580,7 @@ fn report_compares_objectives_and_their_pretraining_wall_clock() {
     let mut plain = config();
     plain.datasets.truncate(1);
     let plain_dir = temp_dir("report-no-objectives");
-    let runs = sweep::expand(&plain, &plain_dir).unwrap();
+    let runs = expand(&plain, &plain_dir).unwrap();
     vbpr::config::write_json(&plain_dir.join("sweep.json"), &runs).unwrap();
     let report = table::collect(&plain_dir).unwrap();
     assert!(!table::markdown(&report).contains("Figure 4"));

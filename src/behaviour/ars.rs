@@ -304,7 +304,7 @@ impl<'a> Workspace<'a> {
             .iter()
             .flat_map(|&k| [returns[2 * k], returns[2 * k + 1]])
             .collect();
-        let (_, sigma_r) = crate::report::stats::mean_std(&used);
+        let (_, sigma_r) = crate::stats::mean_std(&used);
         if sigma_r > 1e-12 {
             let scale = cfg.step_size / (cfg.top as f64 * sigma_r);
             for &k in top {

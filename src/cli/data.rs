@@ -71,7 +71,7 @@ fn inspect_state(data: &DataArgs) -> Result<()> {
         ds.obs_dim,
         ds.action_dim
     );
-    let (mean, std) = crate::report::stats::mean_std(&ds.episode_returns);
+    let (mean, std) = crate::stats::mean_std(&ds.episode_returns);
     match ds.reference {
         Some(r) => println!(
             "episode return {mean:.1} ± {std:.1} (normalised score {:.1} ± {:.1}; reference random {:.1}, expert {:.1})",

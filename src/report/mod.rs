@@ -1,13 +1,11 @@
-//! Paper-style reporting: aggregate statistics with bootstrap confidence intervals, the
-//! distraction table, learning-curve plots, the sweep that produces the runs, the D4RL half's
-//! Figure 1 (`state`) and the objectives' wall-clock figure (`speed`).
+//! Paper-style reporting, reading what runs and sweeps wrote as types: the distraction table
+//! with aggregate statistics (`table`, over a sweep's listing), learning-curve plots, the D4RL
+//! half's Figure 1 (`state`) and the objectives' wall-clock figure (`speed`).
 
 pub mod plot;
 pub mod run_plot;
 pub mod speed;
 pub mod state;
-pub mod stats;
-pub mod sweep;
 pub mod table;
 
 /// What the reports read of one line of a pixel run's `eval.jsonl` (written by

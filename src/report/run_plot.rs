@@ -4,9 +4,9 @@
 //! RUN_DIR/plots/.
 
 use super::plot::{line_chart, line_charts, Curve, LineChart};
-use super::stats::mean_std;
 use super::table::Figure;
 use crate::metrics::read_jsonl;
+use crate::stats::mean_std;
 use anyhow::{bail, Result};
 use serde_json::Value;
 use std::collections::BTreeMap;

@@ -6,24 +6,12 @@
 //! seeds with its 95% bootstrap CI.
 
 use super::plot::{line_chart, Curve, LineChart};
-use super::stats::{bootstrap, mean_std, Estimate, Statistic};
+use crate::stats::{bootstrap, mean_std, Estimate, Statistic};
+use crate::train::state::StateEvalLine;
 use anyhow::{bail, Context, Result};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-
-/// One line of a state agent's `eval.jsonl`.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct StateEvalLine {
-    pub step: u64,
-    pub env: String,
-    pub returns: Vec<f64>,
-    pub return_mean: f64,
-    /// D4RL's normalised score of each episode's return, and their mean.
-    pub normalized_scores: Vec<f64>,
-    pub normalized_score: f64,
-    pub wall_s: f64,
-}
 
 /// One `vbpr train --obs state` run, read back.
 #[derive(Clone, Debug)]

@@ -4,10 +4,10 @@
 //! learning curves as PNG, and wall-clock per phase. Partial sweeps report what exists and list
 //! what is missing.
 
-use super::stats::{bootstrap, mean_std, Estimate, Statistic};
-use super::sweep::{dataset_level, Encoding, RunKind, SweepRun};
 use crate::model::Layout;
 use crate::objective::Objective;
+use crate::stats::{bootstrap, mean_std, Estimate, Statistic};
+use crate::sweep::{dataset_level, Encoding, Job, Method, Pretraining, SweepRun};
 use anyhow::{Context, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -22,7 +22,7 @@ pub fn normalised(ret: f64) -> f64 {
 #[derive(Clone, Debug, Serialize)]
 pub struct RunResult {
     pub dataset: String,
-    pub method: String,
+    pub method: Method,
     pub seed: u64,
     /// Mean return per eval mode at the last evaluated update.
     pub final_returns: BTreeMap<String, f64>,
@@ -33,7 +33,11 @@ pub struct RunResult {
     pub pretrain_s: Option<f64>,
 }
 
-fn read_run(run: &SweepRun, pretrain: Option<&SweepRun>) -> Result<Option<RunResult>> {
+fn read_run(
+    run: &SweepRun,
+    method: Method,
+    pretrain: Option<&SweepRun>,
+) -> Result<Option<RunResult>> {
     let path = run.out.join("eval.jsonl");
     if !path.is_file() {
         return Ok(None);
@@ -74,7 +78,7 @@ fn read_run(run: &SweepRun, pretrain: Option<&SweepRun>) -> Result<Option<RunRes
     };
     Ok(Some(RunResult {
         dataset: run.dataset.clone(),
-        method: run.method.clone(),
+        method,
         seed: run.seed,
         final_returns,
         curves,
@@ -86,7 +90,7 @@ fn read_run(run: &SweepRun, pretrain: Option<&SweepRun>) -> Result<Option<RunRes
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Aggregate {
-    pub method: String,
+    pub method: Method,
     pub runs: usize,
     pub iqm: Estimate,
     pub median: Estimate,
@@ -97,8 +101,9 @@ pub struct Aggregate {
 #[derive(Clone, Debug, Serialize)]
 pub struct PretrainResult {
     pub dataset: String,
-    /// The run's tag: the objective (`bpr`, `sgi`, …) or `bpr-release`.
-    pub objective: String,
+    /// The run's objective and layout, written as its tag (`bpr`, `sgi`, …, `bpr-release`).
+    #[serde(rename = "objective")]
+    pub pretraining: Pretraining,
     pub seed: u64,
     pub steps: u64,
     pub seconds: f64,
@@ -113,13 +118,13 @@ pub struct Report {
     pub aggregates: Vec<Aggregate>,
 }
 
-fn read_pretrain(run: &SweepRun) -> Result<Option<PretrainResult>> {
+fn read_pretrain(run: &SweepRun, pretraining: Pretraining) -> Result<Option<PretrainResult>> {
     let Some(super::PretrainTimes { steps, seconds }) = super::read_summary(&run.out)? else {
         return Ok(None);
     };
     Ok(Some(PretrainResult {
         dataset: run.dataset.clone(),
-        objective: run.method.clone(),
+        pretraining,
         seed: run.seed,
         steps,
         seconds,
@@ -140,19 +145,24 @@ pub fn collect(dir: &Path) -> Result<Report> {
     let mut results = Vec::new();
     let mut missing = Vec::new();
     let mut pretraining = Vec::new();
-    for run in runs.iter().filter(|r| r.kind == RunKind::Pretrain) {
-        pretraining.extend(read_pretrain(run)?);
-    }
-    for run in runs.iter().filter(|r| r.kind == RunKind::Train) {
-        match read_run(run, run.needs.map(|k| &runs[k]))? {
-            Some(r) => results.push(r),
-            None => missing.push(format!("{} {} seed {}", run.dataset, run.method, run.seed)),
+    for run in &runs {
+        if let Job::Pretrain { pretraining: p } = run.job {
+            pretraining.extend(read_pretrain(run, p)?);
         }
     }
-    let mut methods: Vec<String> = Vec::new();
+    for run in &runs {
+        let Job::Train { method, needs } = run.job else {
+            continue;
+        };
+        match read_run(run, method, needs.map(|k| &runs[k]))? {
+            Some(r) => results.push(r),
+            None => missing.push(format!("{} {method} seed {}", run.dataset, run.seed)),
+        }
+    }
+    let mut methods: Vec<Method> = Vec::new();
     for r in &results {
         if !methods.contains(&r.method) {
-            methods.push(r.method.clone());
+            methods.push(r.method);
         }
     }
     let aggregates = methods
@@ -164,7 +174,7 @@ pub fn collect(dir: &Path) -> Result<Report> {
                 .flat_map(|r| r.final_returns.values().map(|&v| normalised(v)))
                 .collect();
             Aggregate {
-                method: m.clone(),
+                method: *m,
                 runs: scores.len(),
                 iqm: bootstrap(&scores, Statistic::Iqm, 5000, 0),
                 median: bootstrap(&scores, Statistic::Median, 5000, 0),
@@ -202,7 +212,7 @@ fn cells(report: &Report) -> BTreeMap<(String, String, usize), (f64, f64, usize)
             .unwrap_or_else(|| r.dataset.clone());
         for (mode, &ret) in &r.final_returns {
             if let Some(c) = column(mode) {
-                acc.entry((row.clone(), r.method.clone(), c))
+                acc.entry((row.clone(), r.method.name(), c))
                     .or_default()
                     .push(ret);
             }
@@ -219,17 +229,20 @@ fn cells(report: &Report) -> BTreeMap<(String, String, usize), (f64, f64, usize)
 /// (baseline, BPR) method pairs present: `X` with `bpr+X` (paper layout) and with
 /// `bpr-release+X` (release layout).
 fn pairs(report: &Report) -> Vec<(String, String)> {
-    let methods: Vec<&str> = report
-        .aggregates
-        .iter()
-        .map(|a| a.method.as_str())
-        .collect();
+    let methods: Vec<Method> = report.aggregates.iter().map(|a| a.method).collect();
     let mut out = Vec::new();
-    for prefix in ["bpr+", "bpr-release+"] {
-        for m in &methods {
-            let with = format!("{prefix}{m}");
-            if methods.contains(&with.as_str()) {
-                out.push((m.to_string(), with));
+    for layout in [Layout::Paper, Layout::Release] {
+        let bpr = Encoding::Pretrained(Pretraining {
+            objective: Objective::Bpr,
+            layout,
+        });
+        for m in methods.iter().filter(|m| m.encoding == Encoding::Scratch) {
+            let with = Method {
+                encoding: bpr,
+                algo: m.algo,
+            };
+            if methods.contains(&with) {
+                out.push((m.name(), with.name()));
             }
         }
     }
@@ -238,34 +251,26 @@ fn pairs(report: &Report) -> Vec<(String, String)> {
 
 /// Whether a method belongs in the BPR paper's Figure-4 comparison: from scratch, on an
 /// encoder pretrained in the paper's layout by any objective, or co-trained.
-fn in_objective_comparison(method: &str) -> bool {
-    matches!(
-        Encoding::of_method(method),
-        Some(
-            Encoding::Scratch
-                | Encoding::Pretrained(_, Layout::Paper)
-                | Encoding::Cotrain
-                | Encoding::Random
-        )
-    )
+fn in_objective_comparison(method: &Method) -> bool {
+    match method.encoding {
+        Encoding::Pretrained(p) => p.layout == Layout::Paper,
+        Encoding::Scratch | Encoding::Cotrain | Encoding::Random => true,
+    }
 }
 
 /// The sweep compares objectives (the BPR paper's Figure 4) when a method uses one other than
 /// BPR's pretraining.
 fn compares_objectives(report: &Report) -> bool {
-    report
-        .aggregates
-        .iter()
-        .any(|a| match Encoding::of_method(&a.method) {
-            Some(Encoding::Cotrain) => true,
-            Some(Encoding::Pretrained(o, _)) => o != Objective::Bpr,
-            _ => false,
-        })
+    report.aggregates.iter().any(|a| match a.method.encoding {
+        Encoding::Cotrain => true,
+        Encoding::Pretrained(p) => p.objective != Objective::Bpr,
+        Encoding::Scratch | Encoding::Random => false,
+    })
 }
 
 /// Pretraining wall-clock of one objective over a sweep's runs.
 struct PretrainSeconds {
-    objective: String,
+    pretraining: Pretraining,
     mean: f64,
     std: f64,
     runs: usize,
@@ -274,10 +279,10 @@ struct PretrainSeconds {
 
 /// Pretraining seconds per objective tag, in sweep order.
 fn pretrain_seconds(report: &Report) -> Vec<PretrainSeconds> {
-    let mut tags: Vec<&str> = Vec::new();
+    let mut tags: Vec<Pretraining> = Vec::new();
     for p in &report.pretraining {
-        if !tags.contains(&p.objective.as_str()) {
-            tags.push(&p.objective);
+        if !tags.contains(&p.pretraining) {
+            tags.push(p.pretraining);
         }
     }
     tags.into_iter()
@@ -285,12 +290,12 @@ fn pretrain_seconds(report: &Report) -> Vec<PretrainSeconds> {
             let runs: Vec<&PretrainResult> = report
                 .pretraining
                 .iter()
-                .filter(|p| p.objective == t)
+                .filter(|p| p.pretraining == t)
                 .collect();
             let secs: Vec<f64> = runs.iter().map(|p| p.seconds).collect();
             let (mean, std) = mean_std(&secs);
             PretrainSeconds {
-                objective: t.to_string(),
+                pretraining: t,
                 mean,
                 std,
                 runs: runs.len(),
@@ -310,11 +315,11 @@ fn objectives_markdown(
     if !compares_objectives(report) {
         return String::new();
     }
-    let methods: Vec<&str> = report
+    let methods: Vec<String> = report
         .aggregates
         .iter()
-        .map(|a| a.method.as_str())
-        .filter(|m| in_objective_comparison(m))
+        .filter(|a| in_objective_comparison(&a.method))
+        .map(|a| a.method.name())
         .collect();
     let mut out = String::from("## Representation objectives (the BPR paper's Figure 4): final return, mean ± std over seeds; best in bold\n\n");
     for row in rows {
@@ -361,12 +366,25 @@ fn objectives_markdown(
     let secs = pretrain_seconds(report);
     if !secs.is_empty() {
         out.push_str("### Pretraining wall-clock per objective (this sweep, same machine)\n\n| objective | updates | seconds (mean ± std) | runs | relative to bpr |\n|---|---|---|---|---|\n");
-        let bpr = secs.iter().find(|s| s.objective == "bpr").map(|s| s.mean);
+        let bpr = secs
+            .iter()
+            .find(|s| {
+                s.pretraining
+                    == Pretraining {
+                        objective: Objective::Bpr,
+                        layout: Layout::Paper,
+                    }
+            })
+            .map(|s| s.mean);
         for s in &secs {
             let rel = bpr.map_or("–".to_string(), |b| format!("{:.2}×", s.mean / b));
             out.push_str(&format!(
                 "| {} | {} | {:.1} (± {:.1}) | {} | {rel} |\n",
-                s.objective, s.updates, s.mean, s.std, s.runs
+                s.pretraining.tag(),
+                s.updates,
+                s.mean,
+                s.std,
+                s.runs
             ));
         }
         out.push('\n');
@@ -420,7 +438,7 @@ pub fn markdown(report: &Report) -> String {
     out.push_str("\n## Wall-clock per phase (mean over runs, seconds)\n\n| method | pretraining | agent training | evaluation |\n|---|---|---|---|\n");
     for a in &report.aggregates {
         let fmt = |x: Option<f64>| x.map_or("–".to_string(), |v| format!("{v:.0}"));
-        let [p, t, e] = wall_clock(report, &a.method);
+        let [p, t, e] = wall_clock(report, a.method);
         out.push_str(&format!(
             "| {} | {} | {} | {} |\n",
             a.method,
@@ -484,7 +502,7 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
     let mut groups: BTreeMap<(String, String), Vec<&RunResult>> = BTreeMap::new();
     for r in &report.results {
         groups
-            .entry((r.dataset.clone(), r.method.clone()))
+            .entry((r.dataset.clone(), r.method.name()))
             .or_default()
             .push(r);
     }
@@ -593,7 +611,7 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
                 title: title.clone(),
                 y_label: "seconds".into(),
                 // One bar per objective, named on the axis.
-                groups: secs.iter().map(|s| s.objective.clone()).collect(),
+                groups: secs.iter().map(|s| s.pretraining.tag()).collect(),
                 series: vec![(
                     "pretraining seconds".into(),
                     secs.iter().map(|s| Some((s.mean, s.std))).collect(),
@@ -641,9 +659,9 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
                     .aggregates
                     .iter()
                     .map(|a| {
-                        let w = wall_clock(report, &a.method);
+                        let w = wall_clock(report, a.method);
                         (
-                            a.method.clone(),
+                            a.method.name(),
                             w.iter().map(|x| x.unwrap_or(0.0)).collect(),
                         )
                     })
@@ -656,7 +674,7 @@ pub fn plots(report: &Report, dir: &Path) -> Result<Vec<Figure>> {
 }
 
 /// Mean seconds over a method's runs of (pretraining, agent training, evaluation).
-fn wall_clock(report: &Report, method: &str) -> [Option<f64>; 3] {
+fn wall_clock(report: &Report, method: Method) -> [Option<f64>; 3] {
     let rs: Vec<&RunResult> = report
         .results
         .iter()

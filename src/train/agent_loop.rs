@@ -567,7 +567,7 @@ impl Workspace {
                     .filter(|r| r.distraction == d.label())
                     .map(|r| r.episode_return)
                     .collect();
-                let (mean, std) = crate::report::stats::mean_std(&r);
+                let (mean, std) = crate::stats::mean_std(&r);
                 ModeReturn {
                     distraction: d.label(),
                     mean,

@@ -25,7 +25,6 @@ use crate::model::state_encoder::{
 use crate::objective::bpr_state::{state_adam, BprState, BprStateNets};
 use crate::objective::state_source::{batch_rows, gather, StateSource};
 use crate::objective::{Objective, StateShape};
-use crate::report::state::StateEvalLine;
 use crate::rng::{rng_for, stream};
 use anyhow::{bail, Context, Result};
 use burn::tensor::{Device, Tensor};
@@ -34,6 +33,19 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// One line of a state agent's `eval.jsonl` (read back by `report::state`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct StateEvalLine {
+    pub step: u64,
+    pub env: String,
+    pub returns: Vec<f64>,
+    pub return_mean: f64,
+    /// D4RL's normalised score of each episode's return, and their mean.
+    pub normalized_scores: Vec<f64>,
+    pub normalized_score: f64,
+    pub wall_s: f64,
+}
 
 /// `vbpr pretrain --obs state` settings (defaults: `configs/pretrain-state.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

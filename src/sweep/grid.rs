@@ -1,0 +1,248 @@
+//! A sweep file (`configs/sweep-*.json`) expanded into runs: pretraining runs first, one per
+//! (pretraining, dataset, seed) the methods need, then the agent runs, each pointing at its
+//! pretraining. The engine decides what runs; how a run is spelled as `vbpr` arguments is the
+//! CLI's ([`Spelling`]), so no flag is written here.
+
+use super::listing::{dataset_level, Job, SweepRun};
+use super::method::{Encoding, Method, Pretraining};
+use crate::agent::AgentConfig;
+use crate::config::{write_json, BudgetName};
+use crate::device::DeviceChoice;
+use crate::env::Distraction;
+use crate::train::{EncoderChoice, PretrainConfig};
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+/// A sweep file (`configs/sweep-*.json`).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SweepConfig {
+    pub name: String,
+    pub datasets: Vec<String>,
+    #[serde(default)]
+    pub data_dir: Option<PathBuf>,
+    pub methods: Vec<Method>,
+    pub seeds: Vec<u64>,
+    /// Eval modes; `{level}` is replaced by the dataset's distraction level.
+    pub eval_modes: Vec<String>,
+    /// A budget preset for every run (pretraining and agent steps).
+    #[serde(default)]
+    pub budget: Option<BudgetName>,
+    #[serde(default)]
+    pub device: Option<DeviceChoice>,
+    /// Keys of `configs/pretrain.json` to override in every pretraining run.
+    #[serde(default)]
+    pub pretrain: Map<String, Value>,
+    /// Keys of `configs/<algo>.json` to override in every agent run.
+    #[serde(default)]
+    pub train: Map<String, Value>,
+    #[serde(default)]
+    pub eval_workers: Option<usize>,
+    #[serde(default)]
+    pub backgrounds: Option<PathBuf>,
+}
+
+/// What every run of the grid shares the shape of: its dataset, seed, folder and settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunPlace {
+    pub dataset: String,
+    pub data_dir: Option<PathBuf>,
+    pub seed: u64,
+    pub device: DeviceChoice,
+    pub out: PathBuf,
+    /// The override file of the run's config (under `<sweep>/configs/`), if the sweep has one.
+    pub config: Option<PathBuf>,
+    pub budget: Option<BudgetName>,
+    /// Resume under changed settings (`vbpr sweep --force`).
+    pub force: bool,
+}
+
+/// A pretraining run of the grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PretrainRun {
+    pub place: RunPlace,
+    pub pretraining: Pretraining,
+}
+
+/// An agent run of the grid.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainRun {
+    pub place: RunPlace,
+    pub method: Method,
+    pub encoder: EncoderChoice,
+    pub eval_modes: Vec<Distraction>,
+    pub eval_workers: usize,
+    pub backgrounds: Option<PathBuf>,
+}
+
+/// How a run is written as `vbpr` arguments (the CLI's typed commands render them, and parse
+/// back into the same values).
+pub trait Spelling {
+    fn pretrain(&self, run: &PretrainRun) -> Vec<String>;
+    fn train(&self, run: &TrainRun) -> Vec<String>;
+}
+
+/// Keys of a sweep config that only add or leave out runs; every other key changes the runs
+/// themselves.
+const GRID_KEYS: [&str; 4] = ["name", "datasets", "methods", "seeds"];
+
+/// The differences between the sweep config its runs were made under and `cfg` in the keys
+/// that change runs.
+pub fn changed_settings(old: &Value, cfg: &SweepConfig) -> Result<Vec<String>> {
+    let strip = |v: &Value| {
+        let mut v = v.clone();
+        if let Some(o) = v.as_object_mut() {
+            for k in GRID_KEYS {
+                o.remove(k);
+            }
+        }
+        v
+    };
+    let new = serde_json::to_value(cfg)?;
+    Ok(crate::checkpoint::config_differences(
+        &strip(old),
+        &strip(&new),
+    ))
+}
+
+/// Write an override file for `name`'s config and check it loads.
+fn override_file(
+    dir: &Path,
+    name: &str,
+    keys: &Map<String, Value>,
+    check: impl Fn(&Path) -> Result<()>,
+) -> Result<Option<PathBuf>> {
+    if keys.is_empty() {
+        return Ok(None);
+    }
+    std::fs::create_dir_all(dir)?;
+    let path = dir.join(format!("{name}.json"));
+    write_json(&path, keys)?;
+    check(&path)?;
+    Ok(Some(path))
+}
+
+/// The eval modes of `cfg` on `dataset`: `{level}` becomes the dataset's distraction level
+/// (a mode naming `{level}` is left out on an undistracted dataset).
+fn eval_modes(cfg: &SweepConfig, dataset: &str) -> Result<Vec<Distraction>> {
+    let level = dataset_level(dataset);
+    cfg.eval_modes
+        .iter()
+        .filter_map(|m| match (m.contains("{level}"), level) {
+            (true, Some(l)) => Some(m.replace("{level}", l.name())),
+            (true, None) => None,
+            (false, _) => Some(m.clone()),
+        })
+        .map(|m| {
+            m.parse()
+                .with_context(|| format!("sweep '{}': eval mode '{m}'", cfg.name))
+        })
+        .collect()
+}
+
+/// Expand the grid into runs (pretraining runs first, then agent runs), spelled by `spell`;
+/// `force` lets unfinished runs resume under changed settings.
+pub fn expand(
+    cfg: &SweepConfig,
+    out: &Path,
+    force: bool,
+    spell: &dyn Spelling,
+) -> Result<Vec<SweepRun>> {
+    if cfg.datasets.is_empty() || cfg.methods.is_empty() || cfg.seeds.is_empty() {
+        bail!(
+            "sweep '{}': datasets, methods and seeds must not be empty",
+            cfg.name
+        );
+    }
+    let configs = out.join("configs");
+    let pretrain_config = override_file(&configs, "pretrain", &cfg.pretrain, |p| {
+        PretrainConfig::load(Some(p)).map(|_| ())
+    })?;
+    let mut train_configs = HashMap::new();
+    for m in &cfg.methods {
+        let algo = m.algo;
+        let file = override_file(&configs, algo.name(), &cfg.train, |p| {
+            AgentConfig::load(algo, Some(p)).map(|_| ())
+        })?;
+        train_configs.insert(algo, file);
+    }
+    let place = |dataset: &str, seed: u64, dir: PathBuf, config: &Option<PathBuf>| RunPlace {
+        dataset: dataset.to_string(),
+        data_dir: cfg.data_dir.clone(),
+        seed,
+        device: cfg.device.unwrap_or(DeviceChoice::Auto),
+        out: dir,
+        config: config.clone(),
+        budget: cfg.budget,
+        force,
+    };
+    let mut runs = Vec::new();
+    let mut pretrain_index = HashMap::new();
+    // One pretraining run per pretraining the methods need, in the order methods name them,
+    // each shared by every agent on the same dataset and seed.
+    let mut pretrainings: Vec<Pretraining> = Vec::new();
+    for p in cfg.methods.iter().filter_map(Method::pretraining) {
+        if !pretrainings.contains(&p) {
+            pretrainings.push(p);
+        }
+    }
+    for &pretraining in &pretrainings {
+        for dataset in &cfg.datasets {
+            for &seed in &cfg.seeds {
+                let dir = out
+                    .join(dataset)
+                    .join(crate::checkpoint::run_name(&[&pretraining.tag()], seed));
+                let run = PretrainRun {
+                    place: place(dataset, seed, dir.clone(), &pretrain_config),
+                    pretraining,
+                };
+                pretrain_index.insert((dataset.clone(), seed, pretraining), runs.len());
+                runs.push(SweepRun {
+                    job: Job::Pretrain { pretraining },
+                    dataset: dataset.clone(),
+                    seed,
+                    out: dir,
+                    args: spell.pretrain(&run),
+                });
+            }
+        }
+    }
+    for dataset in &cfg.datasets {
+        let modes = eval_modes(cfg, dataset)?;
+        for &method in &cfg.methods {
+            for &seed in &cfg.seeds {
+                let dir = out.join(dataset).join(crate::checkpoint::run_name(
+                    &[&method.name().replace('+', "-")],
+                    seed,
+                ));
+                let needs = method
+                    .pretraining()
+                    .map(|p| pretrain_index[&(dataset.clone(), seed, p)]);
+                let encoder = match (needs, method.encoding) {
+                    (Some(k), _) => EncoderChoice::Pretrained(runs[k].out.clone()),
+                    (None, Encoding::Random) => EncoderChoice::Random,
+                    (None, _) => EncoderChoice::Scratch,
+                };
+                let run = TrainRun {
+                    place: place(dataset, seed, dir.clone(), &train_configs[&method.algo]),
+                    method,
+                    encoder,
+                    eval_modes: modes.clone(),
+                    eval_workers: cfg.eval_workers.unwrap_or(1),
+                    backgrounds: cfg.backgrounds.clone(),
+                };
+                runs.push(SweepRun {
+                    job: Job::Train { method, needs },
+                    dataset: dataset.clone(),
+                    seed,
+                    out: dir,
+                    args: spell.train(&run),
+                });
+            }
+        }
+    }
+    Ok(runs)
+}

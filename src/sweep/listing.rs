@@ -1,0 +1,139 @@
+//! A sweep's listing, `<sweep>/sweep.json`: one record per `vbpr` run of the grid (written by
+//! `vbpr sweep`, read by `vbpr report`).
+//!
+//! Layout: `<out>/sweep.json`; pretraining runs at `<out>/<dataset>/<pretraining tag>-<seed>/`
+//! (`bpr-0`, `bpr-release-0`, `curl-0`, …); agent runs at `<out>/<dataset>/<method>-<seed>/` with
+//! `+` written as `-` (`bpr-drqbc-0`, `random-drqbc-0`); `log.txt` beside each run's own files.
+
+use super::method::{Method, Pretraining};
+use crate::data::names::DistractionLevel;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// What a run of the sweep does. Written into the record as `"kind"` and `"method"` (a
+/// pretraining's tag or an agent's method name), as the listings before these types were.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq, Eq)]
+#[serde(tag = "kind", rename_all = "lowercase")]
+pub enum Job {
+    /// A pretraining run, shared by every method on its dataset and seed that needs it.
+    Pretrain {
+        #[serde(rename = "method")]
+        pretraining: Pretraining,
+    },
+    /// An agent run; `needs` is the index of its pretraining run in the listing.
+    Train {
+        method: Method,
+        #[serde(default)]
+        needs: Option<usize>,
+    },
+}
+
+/// Pretraining runs come first; agent runs may need one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum RunKind {
+    Pretrain,
+    Train,
+}
+
+/// One `vbpr` invocation of the sweep.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct SweepRun {
+    #[serde(flatten)]
+    pub job: Job,
+    pub dataset: String,
+    pub seed: u64,
+    pub out: PathBuf,
+    /// Arguments after `vbpr`.
+    pub args: Vec<String>,
+}
+
+impl SweepRun {
+    pub fn kind(&self) -> RunKind {
+        match self.job {
+            Job::Pretrain { .. } => RunKind::Pretrain,
+            Job::Train { .. } => RunKind::Train,
+        }
+    }
+
+    /// The agent's method (None for a pretraining run).
+    pub fn method(&self) -> Option<Method> {
+        match self.job {
+            Job::Train { method, .. } => Some(method),
+            Job::Pretrain { .. } => None,
+        }
+    }
+
+    /// The index of the pretraining run this one needs, if any.
+    pub fn needs(&self) -> Option<usize> {
+        match self.job {
+            Job::Train { needs, .. } => needs,
+            Job::Pretrain { .. } => None,
+        }
+    }
+
+    /// The method's name, or the pretraining's tag: what progress lines and errors call it.
+    pub fn name(&self) -> String {
+        match self.job {
+            Job::Pretrain { pretraining } => pretraining.tag(),
+            Job::Train { method, .. } => method.name(),
+        }
+    }
+
+    /// A run whose `summary.json` exists is finished.
+    pub fn is_done(&self) -> bool {
+        self.out.join("summary.json").is_file()
+    }
+}
+
+/// The distraction level a dataset name carries (`…_easy`, `…_medium`, `…_hard`).
+pub fn dataset_level(dataset: &str) -> Option<DistractionLevel> {
+    // Either resolution suffix (`…_hard_64px`, `…_hard_84px`; none means 84 px).
+    let stem = dataset
+        .strip_suffix("_64px")
+        .or_else(|| dataset.strip_suffix("_84px"))
+        .unwrap_or(dataset);
+    DistractionLevel::ALL
+        .into_iter()
+        .find(|l| stem.ends_with(&format!("_{}", l.name())) && stem.starts_with("distracting_"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_distracted_datasets_level_is_read_with_either_resolution_suffix() {
+        for name in [
+            "distracting_cheetah_run_medium_expert_hard",
+            "distracting_cheetah_run_medium_expert_hard_84px",
+            "distracting_cheetah_run_medium_expert_hard_64px",
+        ] {
+            assert_eq!(dataset_level(name), Some(DistractionLevel::Hard), "{name}");
+        }
+        assert_eq!(dataset_level("cheetah_run_medium_expert_84px"), None);
+        assert_eq!(dataset_level("walker_walk_medium"), None);
+    }
+
+    #[test]
+    fn a_listing_keeps_the_format_of_the_string_typed_one() {
+        // A record as `vbpr sweep` wrote it before the types (curves/ hold such listings).
+        let old = r#"[
+          {"kind":"pretrain","dataset":"d","method":"bpr-release","seed":1,"out":"o/bpr-release-1","args":[],"needs":null},
+          {"kind":"train","dataset":"d","method":"bpr-release+drqcql","seed":1,"out":"o/x","args":["train"],"needs":0}
+        ]"#;
+        let runs: Vec<SweepRun> = serde_json::from_str(old).unwrap();
+        assert_eq!(runs[0].kind(), RunKind::Pretrain);
+        assert_eq!(runs[0].name(), "bpr-release");
+        assert_eq!(runs[1].needs(), Some(0));
+        assert_eq!(runs[1].method().unwrap().name(), "bpr-release+drqcql");
+        let again: Vec<SweepRun> =
+            serde_json::from_str(&serde_json::to_string(&runs).unwrap()).unwrap();
+        assert_eq!(again, runs);
+        let text = serde_json::to_value(&runs[1]).unwrap();
+        assert_eq!(text["kind"], "train");
+        assert_eq!(text["method"], "bpr-release+drqcql");
+        // A misspelt method is refused when the listing is read, not later.
+        let bad = old.replace("bpr-release+drqcql", "bpr-relase+drqcql");
+        assert!(serde_json::from_str::<Vec<SweepRun>>(&bad).is_err());
+    }
+}

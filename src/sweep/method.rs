@@ -1,0 +1,167 @@
+//! A sweep's methods by name: `bpr+drqbc` is an encoder ([`Encoding`]) and an agent
+//! ([`Algo`]); a shared pretraining run is named by its [`Pretraining`] tag (`bpr`,
+//! `bpr-release`, `curl`, …). Every name parses back into the value that wrote it.
+
+use crate::agent::Algo;
+use crate::model::Layout;
+use crate::objective::Objective;
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+/// A pretraining run's objective and layout, named by its tag: the objective's name, or
+/// `bpr-release` for BPR in the release code's layout (the baselines run in the paper's).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Pretraining {
+    pub objective: Objective,
+    pub layout: Layout,
+}
+
+impl Pretraining {
+    pub fn tag(self) -> String {
+        match (self.objective, self.layout) {
+            (Objective::Bpr, Layout::Release) => "bpr-release".into(),
+            (o, _) => o.name().into(),
+        }
+    }
+
+    /// The pretraining a tag names (`None`: unknown).
+    pub fn parse(tag: &str) -> Option<Self> {
+        if tag == "bpr-release" {
+            return Some(Self {
+                objective: Objective::Bpr,
+                layout: Layout::Release,
+            });
+        }
+        <Objective as clap::ValueEnum>::from_str(tag, false)
+            .ok()
+            .map(|objective| Self {
+                objective,
+                layout: Layout::Paper,
+            })
+    }
+}
+
+impl TryFrom<String> for Pretraining {
+    type Error = anyhow::Error;
+    fn try_from(s: String) -> Result<Self> {
+        Self::parse(&s).ok_or_else(|| anyhow::anyhow!("unknown pretraining '{s}'"))
+    }
+}
+
+impl From<Pretraining> for String {
+    fn from(p: Pretraining) -> String {
+        p.tag()
+    }
+}
+
+/// Where a method's encoder comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Encoding {
+    /// Trained from scratch by the agent (`drqbc`).
+    Scratch,
+    /// Pretrained by an objective, then frozen: `bpr+drqbc` (the paper's layout),
+    /// `bpr-release+drqbc` (the release code's), `driml+`, `homer+`, `curl+`, `inverse+`,
+    /// `sgi+drqbc` (the BPR paper's Figure 4 baselines, all in the paper's layout).
+    Pretrained(Pretraining),
+    /// A fresh encoder trained by the BPR loss alongside the agent (`bpr-cotrain+drqbc`).
+    Cotrain,
+    /// A fresh encoder, frozen and never trained (`random+drqbc`): the control for what any
+    /// pretraining adds.
+    Random,
+}
+
+impl Encoding {
+    /// The method-name prefix (before `+`), or `None` from scratch.
+    pub fn prefix(self) -> Option<String> {
+        match self {
+            Encoding::Scratch => None,
+            Encoding::Pretrained(p) => Some(p.tag()),
+            Encoding::Cotrain => Some("bpr-cotrain".into()),
+            Encoding::Random => Some("random".into()),
+        }
+    }
+
+    /// The encoding a method-name prefix names (`None`: unknown).
+    pub fn parse(prefix: &str) -> Option<Self> {
+        match prefix {
+            "bpr-cotrain" => Some(Encoding::Cotrain),
+            "random" => Some(Encoding::Random),
+            _ => Pretraining::parse(prefix).map(Encoding::Pretrained),
+        }
+    }
+}
+
+/// A method of the grid: an encoder and an agent, named `prefix+agent` (the agent alone from
+/// scratch).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Method {
+    pub encoding: Encoding,
+    pub algo: Algo,
+}
+
+impl std::str::FromStr for Method {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let prefixes = "bpr, bpr-release, bpr-cotrain, driml, homer, curl, inverse or sgi";
+        let (encoding, algo) = match s.split_once('+') {
+            Some((p, a)) => match Encoding::parse(p) {
+                Some(e) => (e, a),
+                None => {
+                    bail!("sweep method '{s}': unknown encoder prefix '{p}' (expected {prefixes})")
+                }
+            },
+            None => (Encoding::Scratch, s),
+        };
+        let algo = match algo {
+            "drqbc" => Algo::Drqbc,
+            "drqcql" => Algo::Drqcql,
+            "bc" => Algo::Bc,
+            _ => bail!(
+                "sweep method '{s}': expected drqbc, drqcql or bc, optionally after an encoder \
+                 prefix ({prefixes}) and a +"
+            ),
+        };
+        if encoding == Encoding::Cotrain && algo == Algo::Bc {
+            bail!("sweep method '{s}': co-training needs an agent with a critic (drqbc or drqcql)");
+        }
+        Ok(Method { encoding, algo })
+    }
+}
+
+impl TryFrom<String> for Method {
+    type Error = anyhow::Error;
+    fn try_from(s: String) -> Result<Self> {
+        s.parse()
+    }
+}
+
+impl From<Method> for String {
+    fn from(m: Method) -> String {
+        m.name()
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name())
+    }
+}
+
+impl Method {
+    pub fn name(&self) -> String {
+        match self.encoding.prefix() {
+            Some(p) => format!("{p}+{}", self.algo.name()),
+            None => self.algo.name().to_string(),
+        }
+    }
+
+    /// The pretraining run this method's agent needs.
+    pub fn pretraining(&self) -> Option<Pretraining> {
+        match self.encoding {
+            Encoding::Pretrained(p) => Some(p),
+            Encoding::Scratch | Encoding::Cotrain | Encoding::Random => None,
+        }
+    }
+}
