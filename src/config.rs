@@ -6,9 +6,44 @@
 //! `"_base"` and hold only what differs from it (the agents' `drqbc`/`drqcql`/`bc` over `agent`).
 
 use anyhow::{bail, Context, Result};
-use serde::{de::DeserializeOwned, Serialize};
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use serde_json::Value;
 use std::path::Path;
+
+/// How a run measures its features' effective dimension on a held batch (the BPR paper's ζ and
+/// Kumar et al.'s srank): the same keys in every config that measures it, pixel or state.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RankSettings {
+    /// Rows of the held batch (fixed for the run, from their own generator).
+    pub zeta_batch: usize,
+    /// The paper's ζ counts eigenvalues of (Ψ/√n)ᵀ(Ψ/√n) above `zeta_epsilon`.
+    pub zeta_epsilon: f64,
+    /// Kumar et al.'s srank leaves out a `srank_delta` share of the singular-value mass.
+    pub srank_delta: f64,
+}
+
+/// When a pixel run, pretraining or agent, logs, measures ζ and checkpoints. Flattened into
+/// its config: the keys stay top-level in the JSON files (and in sweep overrides).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Cadence {
+    /// Metrics line every `log_every` updates (mean loss over the window).
+    pub log_every: u64,
+    /// ζ and srank of the features on the held batch every `zeta_every` updates (at a log line).
+    pub zeta_every: u64,
+    /// Atomic checkpoint every `checkpoint_every` updates.
+    pub checkpoint_every: u64,
+    #[serde(flatten)]
+    pub rank: RankSettings,
+}
+
+impl Cadence {
+    pub fn validate(&self) -> Result<()> {
+        if self.log_every == 0 || self.checkpoint_every == 0 || self.zeta_every == 0 {
+            bail!("log_every, checkpoint_every and zeta_every must be at least 1");
+        }
+        Ok(())
+    }
+}
 
 /// The shipped defaults, by name.
 pub fn shipped(name: &str) -> Result<&'static str> {

@@ -260,10 +260,7 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
         config: PretrainConfig {
             steps: size.bpr_steps,
             batch_size: size.batch_size,
-            log_every: 10,
-            zeta_every: (size.bpr_steps / 2).max(1),
-            zeta_batch: 64,
-            checkpoint_every: size.bpr_steps,
+            cadence: demo_cadence(10, (size.bpr_steps / 2).max(1), size.bpr_steps),
             ..PretrainConfig::default()
         },
         device: args.device,
@@ -290,10 +287,7 @@ pub fn run(args: &DemoArgs) -> Result<DemoSummary> {
         eval_episodes: size.eval_episodes,
         eval_distractions: vec![Distraction::none()],
         eval_max_steps: size.episode_steps,
-        log_every: 20,
-        zeta_every: size.agent_steps.max(1),
-        zeta_batch: 64,
-        checkpoint_every: size.agent_steps.max(1),
+        cadence: demo_cadence(20, size.agent_steps.max(1), size.agent_steps.max(1)),
         ..AgentConfig::defaults(Algo::Drqbc)
     };
     let agent = train(TrainArgs {
@@ -476,4 +470,18 @@ fn figure(s: &DemoSummary, path: &Path) -> Result<()> {
         ],
     };
     line_and_bars(path, &lines, &bars)
+}
+
+/// The demo's log, ζ and checkpoint intervals; ζ on 64 held rows (its dataset is small).
+fn demo_cadence(log_every: u64, zeta_every: u64, checkpoint_every: u64) -> crate::config::Cadence {
+    let shipped = PretrainConfig::default().cadence;
+    crate::config::Cadence {
+        log_every,
+        zeta_every,
+        checkpoint_every,
+        rank: crate::config::RankSettings {
+            zeta_batch: 64,
+            ..shipped.rank
+        },
+    }
 }

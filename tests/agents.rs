@@ -252,7 +252,10 @@ fn pretrained() -> &'static Path {
         let cfg = vbpr::train::PretrainConfig {
             steps: 2,
             batch_size: 4,
-            zeta_batch: 8,
+            cadence: vbpr::config::Cadence {
+                rank: held_rows(8),
+                ..vbpr::train::PretrainConfig::default().cadence
+            },
             ..Default::default()
         };
         vbpr::train::pretrain(vbpr::train::PretrainArgs {
@@ -278,10 +281,7 @@ fn small(algo: Algo, steps: u64) -> AgentConfig {
         steps,
         batch_size: 8,
         hidden_dim: 32,
-        log_every: 1,
-        zeta_every: 2,
-        zeta_batch: 16,
-        checkpoint_every: 2,
+        cadence: cadence(1, 2, 2, 16),
         eval_every: 0,
         seed: 4,
         ..AgentConfig::defaults(algo)
@@ -628,7 +628,10 @@ fn release_layout_pretrains_the_convs_and_agents_follow_it() {
     let cfg = vbpr::train::PretrainConfig {
         steps: 3,
         batch_size: 4,
-        zeta_batch: 8,
+        cadence: vbpr::config::Cadence {
+            rank: held_rows(8),
+            ..vbpr::train::PretrainConfig::default().cadence
+        },
         layout: vbpr::model::Layout::Release,
         ..Default::default()
     };
@@ -996,9 +999,13 @@ fn cotrain_run_logs_the_bpr_loss_and_resumes_exactly() {
 #[test]
 fn corrupt_checkpoint_and_mismatched_encoder_are_clear_errors() {
     let out = temp_dir("corrupt-ckpt");
+    let base = small(Algo::Bc, 2);
     let cfg = AgentConfig {
-        checkpoint_every: 1,
-        ..small(Algo::Bc, 2)
+        cadence: vbpr::config::Cadence {
+            checkpoint_every: 1,
+            ..base.cadence
+        },
+        ..base
     };
     vbpr::train::train(train_args(&out, EncoderChoice::Scratch, cfg.clone(), false)).unwrap();
     let state = vbpr::checkpoint::latest(&out).unwrap().join("state.json");

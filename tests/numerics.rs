@@ -118,7 +118,16 @@ fn paper_zeta_counts_eigenvalues_of_the_scaled_gram_matrix_like_numpy() {
     let (n, d) = (256, 1024);
     assert_eq!(g["rows"].as_u64(), Some(n as u64));
     assert_eq!(psi.len(), n * d);
-    let r = rank(&psi, n, d, 0.01, 0.01);
+    let r = rank(
+        &psi,
+        n,
+        d,
+        &vbpr::config::RankSettings {
+            zeta_batch: n,
+            zeta_epsilon: 0.01,
+            srank_delta: 0.01,
+        },
+    );
     assert_eq!(r.zeta as u64, g["zeta_001"].as_u64().unwrap());
     assert_eq!(r.srank as u64, g["srank_001"].as_u64().unwrap());
     assert_eq!(

@@ -38,10 +38,7 @@ fn small(steps: u64) -> BprConfig {
     BprConfig {
         steps,
         batch_size: 8,
-        log_every: 1,
-        zeta_every: 2,
-        zeta_batch: 16,
-        checkpoint_every: 3,
+        cadence: cadence(1, 2, 3, 16),
         seed: 5,
         ..BprConfig::default()
     }
@@ -54,10 +51,7 @@ fn pretraining_lowers_the_loss_on_a_learnable_dataset() {
         steps: 60,
         batch_size: 16,
         lr: 1e-3,
-        log_every: 1,
-        zeta_every: 20,
-        zeta_batch: 32,
-        checkpoint_every: 60,
+        cadence: cadence(1, 20, 60, 32),
         ..BprConfig::default()
     };
     let summary = pretrain(args(&out, cfg, false)).unwrap();
@@ -98,10 +92,7 @@ fn every_objective_lowers_its_loss_on_a_learnable_dataset() {
             steps,
             batch_size: 16,
             lr: 1e-3,
-            log_every: 1,
-            zeta_every: steps,
-            zeta_batch: 16,
-            checkpoint_every: steps,
+            cadence: cadence(1, steps, steps, 16),
             ..BprConfig::default()
         };
         pretrain(args(&out, cfg, false)).unwrap();

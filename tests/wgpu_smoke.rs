@@ -30,8 +30,11 @@ fn wgpu_pretrains_and_matches_flex() {
         feature_dim: 16,
         predictor_hidden: 16,
         conv_channels: 8,
-        zeta_batch: 4,
-        log_every: 1,
+        cadence: vbpr::config::Cadence {
+            log_every: 1,
+            rank: held_rows(4),
+            ..BprConfig::default().cadence
+        },
         ..BprConfig::default()
     };
     let summary = pretrain(PretrainArgs {

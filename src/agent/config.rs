@@ -9,7 +9,8 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+// No `deny_unknown_fields` (serde refuses it beside `flatten`): `config::load` refuses a key
+// the shipped config lacks, and a test holds the shipped keys to the struct's.
 pub struct AgentConfig {
     pub algo: Algo,
     /// Gradient updates (V-D4RL counts loop steps: 1.1M steps = 550k updates).
@@ -46,14 +47,9 @@ pub struct AgentConfig {
     pub eval_episodes: usize,
     pub eval_distractions: Vec<crate::data::names::Distraction>,
     pub eval_max_steps: usize,
-    pub log_every: u64,
-    pub zeta_every: u64,
-    pub zeta_batch: usize,
-    /// The paper's ζ counts eigenvalues of (Ψ/√n)ᵀ(Ψ/√n) above `zeta_epsilon`.
-    pub zeta_epsilon: f64,
-    /// Kumar et al.'s srank leaves out a `srank_delta` share of the singular-value mass.
-    pub srank_delta: f64,
-    pub checkpoint_every: u64,
+    /// Logging, ζ and checkpoint intervals (top-level keys in the JSON).
+    #[serde(flatten)]
+    pub cadence: crate::config::Cadence,
     /// Cache frozen 256-d features when there is no augmentation.
     pub cache_features: bool,
     /// On wgpu: keep the frame store on the device and assemble batches there with the WGSL
@@ -82,13 +78,10 @@ impl AgentConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        if self.batch_size == 0
-            || self.log_every == 0
-            || self.checkpoint_every == 0
-            || self.zeta_every == 0
-        {
-            bail!("batch_size, log_every, checkpoint_every and zeta_every must be at least 1");
+        if self.batch_size == 0 {
+            bail!("batch_size must be at least 1");
         }
+        self.cadence.validate()?;
         if self.frame_stack == 0 || self.conv_channels == 0 || self.feature_dim == 0 {
             bail!("frame_stack, conv_channels and feature_dim must be at least 1");
         }

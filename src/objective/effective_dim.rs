@@ -57,13 +57,14 @@ pub struct Rank {
     pub srank: usize,
 }
 
-/// The paper's ζ (threshold `epsilon` on the eigenvalues of (Ψ/√n)ᵀ(Ψ/√n)) and Kumar et al.'s
-/// srank (fraction `delta` of the singular-value mass left out) of a row-major (n × d) matrix.
-pub fn rank(z: &[f32], rows: usize, cols: usize, epsilon: f64, delta: f64) -> Rank {
+/// The paper's ζ (threshold `zeta_epsilon` on the eigenvalues of (Ψ/√n)ᵀ(Ψ/√n)) and Kumar et
+/// al.'s srank (fraction `srank_delta` of the singular-value mass left out) of a row-major
+/// (n × d) matrix.
+pub fn rank(z: &[f32], rows: usize, cols: usize, settings: &crate::config::RankSettings) -> Rank {
     let s = singular_values(z, rows, cols);
     Rank {
-        zeta: paper_zeta_of(&s, rows, epsilon),
-        srank: srank_of(&s, delta),
+        zeta: paper_zeta_of(&s, rows, settings.zeta_epsilon),
+        srank: srank_of(&s, settings.srank_delta),
     }
 }
 

@@ -331,7 +331,7 @@ impl Workspace {
         let gpu = gpu_frame_store(&store, &device, cfg.gpu_batches && cache.is_none())?;
         let held_ids = store.sample_ids(
             &mut rng_for(cfg.seed, stream::HELD_BATCH, 0),
-            cfg.zeta_batch.max(1),
+            cfg.cadence.rank.zeta_batch.max(1),
         );
         let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "updates"));
         if let Some(b) = &bar {
@@ -456,8 +456,8 @@ impl Workspace {
             self.state.update += 1;
             self.window.tick();
             let (u, last) = (self.state.update, self.cfg.steps);
-            if due(u, self.cfg.log_every, last) {
-                self.log(&stats, due(u, self.cfg.zeta_every, last))?;
+            if due(u, self.cfg.cadence.log_every, last) {
+                self.log(&stats, due(u, self.cfg.cadence.zeta_every, last))?;
             }
             if due(u, self.cfg.eval_every, last) {
                 match self.evaluated.remove(&u) {
@@ -465,7 +465,7 @@ impl Workspace {
                     None => self.evaluate()?,
                 }
             }
-            if due(u, self.cfg.checkpoint_every, last) {
+            if due(u, self.cfg.cadence.checkpoint_every, last) {
                 self.snapshot()?;
             }
             if let Some(b) = &self.bar {
@@ -537,13 +537,7 @@ impl Workspace {
             values.extend(tensors::to_vec(z));
         }
         let rows = self.held_ids.len();
-        rank(
-            &values,
-            rows,
-            cols,
-            self.cfg.zeta_epsilon,
-            self.cfg.srank_delta,
-        )
+        rank(&values, rows, cols, &self.cfg.cadence.rank)
     }
 
     fn policy_card(&self) -> PolicyCard {

@@ -31,7 +31,8 @@ pub use crate::objective::card::{
 
 /// Pretraining settings (defaults: `configs/pretrain.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+// No `deny_unknown_fields` (serde refuses it beside `flatten`): `config::load` refuses a key
+// the shipped config lacks, and a test holds the shipped keys to the struct's.
 pub struct PretrainConfig {
     /// Gradient updates.
     pub steps: u64,
@@ -65,17 +66,9 @@ pub struct PretrainConfig {
     /// Random-shift augmentation (DrQ); `pad` pixels of replicate padding.
     pub augment: bool,
     pub pad: usize,
-    /// Metrics line every `log_every` updates (mean loss over the window).
-    pub log_every: u64,
-    /// Effective dimension of the features on the held batch every `zeta_every` updates.
-    pub zeta_every: u64,
-    pub zeta_batch: usize,
-    /// The paper's ζ counts eigenvalues of (Ψ/√n)ᵀ(Ψ/√n) above `zeta_epsilon`.
-    pub zeta_epsilon: f64,
-    /// Kumar et al.'s srank leaves out a `srank_delta` share of the singular-value mass.
-    pub srank_delta: f64,
-    /// Atomic checkpoint every `checkpoint_every` updates.
-    pub checkpoint_every: u64,
+    /// Logging, ζ and checkpoint intervals (top-level keys in the JSON).
+    #[serde(flatten)]
+    pub cadence: crate::config::Cadence,
     /// On wgpu: keep the frame store on the device and assemble BPR's batches there with the
     /// WGSL shader (`shaders/batch.wgsl`); false (and the other objectives) take the CPU path.
     pub gpu_batches: bool,
@@ -113,9 +106,7 @@ impl PretrainConfig {
         if !(self.lr.is_finite() && self.lr > 0.0) {
             bail!("lr must be a positive number, got {}", self.lr);
         }
-        if self.log_every == 0 || self.checkpoint_every == 0 || self.zeta_every == 0 {
-            bail!("log_every, checkpoint_every and zeta_every must be at least 1");
-        }
+        self.cadence.validate()?;
         Ok(())
     }
 }
@@ -221,7 +212,7 @@ fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> (
         }
         Layout::Release => 0.0,
     };
-    let r = rank(&values, rows, cols, cfg.zeta_epsilon, cfg.srank_delta);
+    let r = rank(&values, rows, cols, &cfg.cadence.rank);
     (r, saturated)
 }
 
@@ -357,7 +348,7 @@ impl Workspace {
         let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
         let held = {
             let mut rng = rng_for(cfg.seed, stream::HELD_BATCH, 0);
-            let ids = store.sample_ids(&mut rng, cfg.zeta_batch.max(1));
+            let ids = store.sample_ids(&mut rng, cfg.cadence.rank.zeta_batch.max(1));
             let batch = store.batch(&ids, None, cfg.pad, Frames::Obs);
             tensors::obs(&batch, store.obs_channels(), store.image_size(), &device)
         };
@@ -423,14 +414,14 @@ impl Workspace {
             self.window_loss += value;
             self.window.tick();
             let (s, last) = (self.state.step, cfg.steps);
-            let with_zeta = due(s, cfg.zeta_every, last);
+            let with_zeta = due(s, cfg.cadence.zeta_every, last);
             if with_zeta {
                 self.last_rank = Some(features_rank(self.objective.encoder(), &self.held, &cfg));
             }
-            if due(s, cfg.log_every, last) {
+            if due(s, cfg.cadence.log_every, last) {
                 self.log(value, with_zeta)?;
             }
-            if due(s, cfg.checkpoint_every, last) {
+            if due(s, cfg.cadence.checkpoint_every, last) {
                 self.snapshot()?;
             }
             if let Some(bar) = &self.bar {

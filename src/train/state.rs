@@ -49,7 +49,8 @@ pub struct StateEvalLine {
 
 /// `vbpr pretrain --obs state` settings (defaults: `configs/pretrain-state.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+// No `deny_unknown_fields` (serde refuses it beside `flatten`): `config::load` refuses a key
+// the shipped config lacks, and a test holds the shipped keys to the struct's.
 pub struct StatePretrainConfig {
     pub steps: u64,
     pub batch_size: usize,
@@ -58,11 +59,10 @@ pub struct StatePretrainConfig {
     pub feature_dim: usize,
     /// Mean loss logged, and a checkpoint written, every this many updates.
     pub log_every: u64,
-    /// ζ and srank of the encoder's features on a held batch of this many dataset states, at
-    /// every log line (the paper's effective dimension; pixels use the same measure).
-    pub zeta_batch: usize,
-    pub zeta_epsilon: f64,
-    pub srank_delta: f64,
+    /// ζ and srank of the encoder's features on a held batch of dataset states, at every log
+    /// line (the paper's effective dimension, measured as on pixels; top-level keys in the JSON).
+    #[serde(flatten)]
+    pub rank: crate::config::RankSettings,
     pub seed: u64,
     /// Where each default comes from.
     pub sources: BTreeMap<String, String>,
@@ -436,7 +436,7 @@ pub fn pretrain_state(
     // The held batch ζ is measured on: fixed rows, from their own generator.
     let held_rows = batch_rows(
         ds.len(),
-        cfg.zeta_batch.max(1),
+        cfg.rank.zeta_batch.max(1),
         &mut rng_for(cfg.seed, stream::HELD_BATCH, 0),
     );
     let held = gather(&states, d, &held_rows);
@@ -469,13 +469,7 @@ pub fn pretrain_state(
         folder.state.update += 1;
         if folder.state.update.is_multiple_of(cfg.log_every) || folder.state.update == cfg.steps {
             let features = model.encoder().features(&held, held_rows.len(), &device);
-            let r = crate::objective::rank(
-                &features,
-                held_rows.len(),
-                cfg.feature_dim,
-                cfg.zeta_epsilon,
-                cfg.srank_delta,
-            );
+            let r = crate::objective::rank(&features, held_rows.len(), cfg.feature_dim, &cfg.rank);
             folder.state.wall_s = folder.wall_s(wall0);
             let line = StatePretrainLine {
                 step: folder.state.update,

@@ -219,3 +219,27 @@ pub fn mlp(v: &Value, d: &Device) -> Mlp {
         layers: v.as_array().unwrap().iter().map(|l| linear(l, d)).collect(),
     }
 }
+
+/// A pixel run's cadence for a small test: log, ζ and checkpoint intervals and the held batch's
+/// rows; ζ's ε and srank's δ as shipped.
+pub fn cadence(
+    log_every: u64,
+    zeta_every: u64,
+    checkpoint_every: u64,
+    zeta_batch: usize,
+) -> vbpr::config::Cadence {
+    vbpr::config::Cadence {
+        log_every,
+        zeta_every,
+        checkpoint_every,
+        rank: held_rows(zeta_batch),
+    }
+}
+
+/// The shipped ζ settings with a held batch of `zeta_batch` rows.
+pub fn held_rows(zeta_batch: usize) -> vbpr::config::RankSettings {
+    vbpr::config::RankSettings {
+        zeta_batch,
+        ..vbpr::train::PretrainConfig::default().cadence.rank
+    }
+}
