@@ -254,6 +254,57 @@ fn inverse_state_loss_and_gradients_match_numpy() {
     }
 }
 
+#[test]
+fn homer_state_loss_and_gradients_match_numpy() {
+    use vbpr::model::state_encoder::StateEncoder;
+    use vbpr::objective::contrastive::{Film, Residual};
+    use vbpr::objective::homer_state::HomerStateNets;
+    let d = Device::flex().autodiff();
+    for case in golden_cases("homer_state_golden.py") {
+        let nets = HomerStateNets {
+            encoder: StateEncoder {
+                net: mlp(&case["encoder"], &d),
+            },
+            film: Film {
+                scale: linear(&case["film_scale"], &d),
+                shift: linear(&case["film_shift"], &d),
+            },
+            residual: Residual {
+                inner: linear(&case["residual_inner"], &d),
+                outer: linear(&case["residual_outer"], &d),
+            },
+        };
+        let loss = nets.loss(
+            matrix(&case["state"], &d),
+            matrix(&case["next_state"], &d),
+            matrix(&case["action"], &d),
+        );
+        let want = case["expected"]["loss"].as_f64().unwrap();
+        let got = scalar(loss.clone());
+        assert!(
+            (got - want).abs() < 1e-5 * want.abs().max(1.0),
+            "loss {got} vs {want}"
+        );
+        let grads = loss.backward();
+        let g = &case["gradients"];
+        assert_grad(
+            grad(&nets.encoder.net.layers[0].weight, &grads),
+            &g["encoder_w0"],
+            "encoder W0 (both halves of the pair)",
+        );
+        assert_grad(
+            grad(&nets.film.scale.weight, &grads),
+            &g["film_scale_w"],
+            "FiLM scale W",
+        );
+        assert_grad(
+            grad(&nets.residual.inner.weight, &grads),
+            &g["residual_inner_w"],
+            "residual inner W",
+        );
+    }
+}
+
 /// The policy evaluation runs (plain numbers: normaliser, encoder layers, actor layers) acts as
 /// the trained networks do on tensors.
 #[test]

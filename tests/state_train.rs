@@ -191,35 +191,35 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "BPR loss {losses:?} (2/|A| = 0.33 at chance)"
     );
 
-    // The inverse model on state: the same encoder, its own card; an objective that needs
-    // pixels is refused by name.
-    let inverse = dir.join("inverse");
-    let inverse_s = inverse.to_str().unwrap();
-    let flags = [
-        "pretrain",
-        "--obs",
-        "state",
-        "--objective",
-        "inverse",
-        "--steps",
-        "50",
-    ];
-    run(&[
-        &flags[..],
-        &["--batch-size", "32", "--out", inverse_s],
-        &ds[..],
-    ]
-    .concat());
-    let card: Value =
-        serde_json::from_str(&read_text(&inverse.join("state_encoder.json"))).unwrap();
-    assert_eq!(
-        (card["objective"].as_str(), card["feature_dim"].as_u64()),
-        (Some("inverse"), Some(256))
-    );
-    let loss = jsonl(&inverse.join("metrics.jsonl"))[0]["loss"]
-        .as_f64()
-        .unwrap();
-    assert!(loss.is_finite() && loss > 0.0, "{loss}");
+    // The inverse model and HOMER on state: the same encoder, each its own card; an objective
+    // that needs pixels is refused by name.
+    for objective in ["inverse", "homer"] {
+        let out = dir.join(objective);
+        let flags = [
+            "pretrain",
+            "--obs",
+            "state",
+            "--objective",
+            objective,
+            "--steps",
+            "50",
+            "--batch-size",
+            "32",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        run(&[&flags[..], &ds[..]].concat());
+        let card: Value =
+            serde_json::from_str(&read_text(&out.join("state_encoder.json"))).unwrap();
+        assert_eq!(
+            (card["objective"].as_str(), card["feature_dim"].as_u64()),
+            (Some(objective), Some(256))
+        );
+        let loss = jsonl(&out.join("metrics.jsonl"))[0]["loss"]
+            .as_f64()
+            .unwrap();
+        assert!(loss.is_finite() && loss > 0.0, "{objective}: {loss}");
+    }
     let curl = dir.join("curl");
     let out = vbpr()
         .args([

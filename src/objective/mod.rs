@@ -3,7 +3,7 @@
 //! time-contrastive HOMER (k = 1) and DRIML (k = 5) (`contrastive.rs`), CURL (`curl.rs`), an
 //! inverse model (`inverse.rs`) and SGI (`sgi.rs`, whose goal-conditioned RL trains with
 //! TD3+BC's losses, `td3bc.rs`, which DrQ+BC's agent uses too); on state, BPR
-//! (`bpr_state.rs`) and the inverse model (`inverse_state.rs`).
+//! (`bpr_state.rs`), the inverse model (`inverse_state.rs`) and HOMER (`homer_state.rs`).
 //!
 //! Every objective is one [`PretrainObjective`]: its file holds its networks, how it draws its
 //! batch (from the frame store, [`BatchSource`], or the state table,
@@ -18,6 +18,7 @@ pub mod card;
 pub mod contrastive;
 pub mod curl;
 pub mod effective_dim;
+pub mod homer_state;
 pub mod inverse;
 pub mod inverse_state;
 pub mod sgi;
@@ -260,7 +261,7 @@ impl Objective {
     }
 
     /// The objectives that apply on state (`vbpr pretrain --obs state --objective`).
-    pub const ON_STATE: [Objective; 2] = [Objective::Bpr, Objective::Inverse];
+    pub const ON_STATE: [Objective; 3] = [Objective::Bpr, Objective::Inverse, Objective::Homer];
 
     /// The objective on state: its networks from `rng` (the state encoder first, `hidden`
     /// wide with `feature_dim` features), or a one-line error for one that needs pixels.
@@ -291,6 +292,17 @@ impl Objective {
                     rng,
                     device,
                 ),
+                lr,
+            }),
+            Objective::Homer => Box::new(homer_state::HomerState {
+                nets: Moving::new(homer_state::HomerStateNets::new(
+                    obs_dim,
+                    action_dim,
+                    hidden,
+                    feature_dim,
+                    rng,
+                    device,
+                )),
                 lr,
             }),
             other => anyhow::bail!(

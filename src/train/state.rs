@@ -377,7 +377,7 @@ pub struct StatePretrainLine {
     pub wall_s: f64,
 }
 
-/// Pretrain the state encoder with `objective` (BPR, or the inverse model).
+/// Pretrain the state encoder with `objective` (BPR, the inverse model or HOMER: `Objective::ON_STATE`).
 pub fn pretrain_state(
     args: &StateRunArgs,
     objective: Objective,
