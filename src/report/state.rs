@@ -199,9 +199,12 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
                     ((b1 as u16 + b2 as u16) / 2) as u8,
                 )
             };
+            // The BPR paper's baselines on state in hues of their own, whatever the backbone.
             c.color = Some(match encoder.as_str() {
                 "raw" => light,
                 "bpr-cotrain" => mid(light, dark),
+                "inverse" => (117, 107, 177),
+                "homer" => (82, 82, 82),
                 _ => dark,
             });
             if offset > 0 && !vlines.contains(&(offset as f64)) {
