@@ -9,7 +9,7 @@
 # update) and one co-training run; then the report (Figure 1, the table). Two processes at a
 # time, one thread each.
 # Usage: [TASK=HalfCheetah-v5] [SEEDS="0 1 2"] [BACKBONES="td3bc cql edac cotrain"] \
-#        scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000] [EDAC_STEPS=10000]
+#        [EXPERT=final|best] scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000] [EDAC_STEPS=10000]
 # Rerun with larger step counts to extend every run: each resumes its checkpoint.
 set -euo pipefail
 OUT=${1:-runs/state}
@@ -19,6 +19,7 @@ VBPR=${VBPR:-target/release/vbpr}
 TASK=${TASK:-HalfCheetah-v5}
 SEEDS=${SEEDS:-0 1 2}
 BACKBONES=${BACKBONES:-td3bc cql edac cotrain}
+EXPERT=${EXPERT:-final}   # the expert policy: SAC's final one, or its best evaluated checkpoint
 ENV=$(echo "${TASK%-v5}" | tr '[:upper:]' '[:lower:]')   # HalfCheetah-v5 -> halfcheetah
 FIRST=${SEEDS%% *}
 DATA=$OUT/data
@@ -28,7 +29,7 @@ export RAYON_NUM_THREADS=1
 [ -f "$OUT/sac-$ENV/sac_policy.json" ] || $VBPR behaviour train --algo sac --task "$TASK" \
   --config "configs/sac-$ENV.json" --seed 0 --out "$OUT/sac-$ENV" --quiet
 [ -f "$DATA/${ENV}_medium_expert-v5.hdf5" ] || $VBPR behaviour d4rl --run "$OUT/sac-$ENV" \
-  --out "$DATA" --episodes 100 --quiet
+  --out "$DATA" --episodes 100 --expert "$EXPERT" --quiet
 has() { [[ " $BACKBONES " == *" $1 "* ]]; }
 common="--obs state --dataset $DS --data-dir $DATA --device cpu --quiet"
 job() {  # run one job, resuming its checkpoint: a finished run returns at once, and a larger

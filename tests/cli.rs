@@ -46,6 +46,19 @@ fn typed_flags_reject_bad_values_at_parse_time() {
     rejected(&["sweep", "--config", "c.json", "--emit", "pbs"], "pbs");
     rejected(
         &[
+            "behaviour",
+            "d4rl",
+            "--run",
+            "r",
+            "--out",
+            "o",
+            "--expert",
+            "worst",
+        ],
+        "worst",
+    );
+    rejected(
+        &[
             "collect",
             "--task",
             "cheetah_run",

@@ -4,9 +4,11 @@
 //! D4RL (Fu et al. 2020, §5 and its `scripts/generation`): SAC trained online; **expert** = the
 //! final policy's rollouts; **medium** = the rollouts of a policy stopped early at about one third
 //! of expert's return; **medium-expert** = medium then expert, concatenated; **medium-replay** =
-//! the replay buffer up to the medium policy. Here: expert = the run's final policy, medium = the
-//! evaluated checkpoint whose return is nearest a third of the final one (ties: the earlier),
-//! medium-replay = the first `step(medium)` transitions of the run's replay buffer (which holds
+//! the replay buffer up to the medium policy. Here: expert = the run's final policy (or, with
+//! [`ExpertPolicy::Best`], its best evaluated checkpoint: a SAC run whose last evaluation fell
+//! into one of SAC's dips on Hopper would otherwise give an "expert" below its medium), medium =
+//! the evaluated checkpoint before the expert's step whose return is nearest a third of the
+//! expert's (ties: the earlier), medium-replay = the first `step(medium)` transitions of the run's replay buffer (which holds
 //! every transition in order). Rollouts act with the policy's mean action plus Gaussian noise
 //! (`noise`, clipped to [−1, 1]) — D4RL sampled from SAC's own Gaussian; a policy file keeps only
 //! the mean. Each dataset is a D4RL HDF5 file named as D4RL names them, with `-v5` for the
@@ -24,6 +26,16 @@ use std::path::{Path, PathBuf};
 /// The datasets of the recipe, in the order they are written.
 pub const LEVELS: [&str; 4] = ["expert", "medium", "medium-expert", "medium-replay"];
 
+/// Which policy of the SAC run is the expert.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExpertPolicy {
+    /// The final policy (D4RL's: a policy trained to completion).
+    #[default]
+    Final,
+    /// The evaluated checkpoint with the highest evaluation return (ties: the earlier).
+    Best,
+}
+
 #[derive(Clone, Debug)]
 pub struct D4rlArgs {
     /// A finished `vbpr behaviour train --algo sac` run in a Gymnasium environment.
@@ -32,6 +44,7 @@ pub struct D4rlArgs {
     /// Episodes of each of expert and medium (1000 steps each in HalfCheetah).
     pub episodes: usize,
     pub noise: f64,
+    pub expert: ExpertPolicy,
     pub seed: u64,
     pub workers: usize,
     pub quiet: bool,
@@ -70,16 +83,31 @@ pub fn dataset_name(gym_id: &str, level: &str) -> String {
     format!("{}-{level}-v5", crate::env::d4rl_env_name(gym_id))
 }
 
-/// The medium checkpoint: the evaluated line whose return is nearest a third of `expert`'s.
-pub fn pick_medium(lines: &[ReturnsLine], expert_return: f64) -> Option<&ReturnsLine> {
-    let target = expert_return / 3.0;
+/// The evaluated lines with a checkpoint and a finite return.
+fn evaluated(lines: &[ReturnsLine]) -> impl Iterator<Item = &ReturnsLine> {
     lines
         .iter()
         .filter(|l| l.checkpoint.is_some() && l.eval_return.is_some_and(f64::is_finite))
+}
+
+/// The medium checkpoint: the evaluated line before step `before` (the expert's) whose return
+/// is nearest a third of `expert_return`.
+pub fn pick_medium(lines: &[ReturnsLine], expert_return: f64, before: u64) -> Option<&ReturnsLine> {
+    let target = expert_return / 3.0;
+    evaluated(lines)
+        .filter(|l| l.iteration < before)
         .min_by(|a, b| {
             let d = |l: &ReturnsLine| (l.eval_return.unwrap() - target).abs();
             d(a).total_cmp(&d(b)).then(a.iteration.cmp(&b.iteration))
         })
+}
+
+/// The best checkpoint: the evaluated line with the highest return (ties: the earlier).
+pub fn pick_best(lines: &[ReturnsLine]) -> Option<&ReturnsLine> {
+    evaluated(lines).min_by(|a, b| {
+        let r = |l: &ReturnsLine| l.eval_return.unwrap();
+        r(b).total_cmp(&r(a)).then(a.iteration.cmp(&b.iteration))
+    })
 }
 
 /// Roll `policy` out for `episodes` episodes (environment seeds `(seed, outer, e)`).
@@ -184,24 +212,25 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
         .collect::<std::result::Result<_, _>>()
         .with_context(|| format!("{}: unreadable returns.jsonl", run.display()))?;
     let load_policy = |path: &Path| -> Result<MlpPolicyFile> { crate::config::load_json(path) };
-    let expert = load_policy(&run.join(super::sac::POLICY_FILE))?;
-    let medium_line = pick_medium(&lines, expert.eval_return).with_context(|| {
+    let expert = match args.expert {
+        ExpertPolicy::Final => load_policy(&run.join(super::sac::POLICY_FILE))?,
+        ExpertPolicy::Best => {
+            let best = pick_best(&lines)
+                .with_context(|| format!("{}: no evaluated checkpoint", run.display()))?;
+            load_policy(&checkpoint_file(run, best.checkpoint.as_deref().unwrap()))?
+        }
+    };
+    let medium_line = pick_medium(&lines, expert.eval_return, expert.step).with_context(|| {
         format!(
-            "{}: no evaluated checkpoint to use as medium",
-            run.display()
+            "{}: no evaluated checkpoint before the expert's step {} to use as medium: train longer",
+            run.display(),
+            expert.step
         )
     })?;
     let medium = load_policy(&checkpoint_file(
         run,
         medium_line.checkpoint.as_deref().unwrap(),
     ))?;
-    if medium.step >= expert.step {
-        bail!(
-            "{}: the medium policy (step {}) is the final one: train longer",
-            run.display(),
-            medium.step
-        );
-    }
     let replay =
         super::sac::StateReplay::read(&crate::checkpoint::dir(run).join(super::sac::REPLAY_FILE))?;
     if args.episodes == 0 {
@@ -230,13 +259,16 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
             LEVELS[0],
             &expert_rows,
             vec![used(&expert)],
-            "the final policy's rollouts",
+            match args.expert {
+                ExpertPolicy::Final => "the final policy's rollouts",
+                ExpertPolicy::Best => "the best evaluated checkpoint's rollouts",
+            },
         ),
         (
             LEVELS[1],
             &medium_rows,
             vec![used(&medium)],
-            "the rollouts of the checkpoint nearest a third of the final return",
+            "the rollouts of the checkpoint before the expert's nearest a third of its return",
         ),
         (
             LEVELS[2],
@@ -313,9 +345,29 @@ mod tests {
             line(40, 6000.0),
         ];
         // A third of 6000 is 2000: 1900 and 2100 are as near; the earlier wins.
-        assert_eq!(pick_medium(&lines, 6000.0).unwrap().iteration, 20);
-        assert_eq!(pick_medium(&lines, 300.0).unwrap().iteration, 10);
-        assert!(pick_medium(&[], 10.0).is_none());
+        assert_eq!(pick_medium(&lines, 6000.0, 40).unwrap().iteration, 20);
+        assert_eq!(pick_medium(&lines, 300.0, 40).unwrap().iteration, 10);
+        // Only checkpoints before the expert's step.
+        assert_eq!(pick_medium(&lines, 6300.0, 30).unwrap().iteration, 20);
+        assert!(pick_medium(&lines, 6000.0, 10).is_none());
+        assert!(pick_medium(&[], 10.0, 10).is_none());
+    }
+
+    #[test]
+    fn the_best_expert_is_the_highest_evaluated_checkpoint() {
+        // SAC on Hopper: a dip at the end.
+        let mut lines = vec![
+            line(10, 100.0),
+            line(20, 3100.0),
+            line(30, 3100.0),
+            line(40, 500.0),
+        ];
+        assert_eq!(pick_best(&lines).unwrap().iteration, 20);
+        lines[1].eval_return = Some(f64::NAN);
+        assert_eq!(pick_best(&lines).unwrap().iteration, 30);
+        lines[2].checkpoint = None;
+        assert_eq!(pick_best(&lines).unwrap().iteration, 40);
+        assert!(pick_best(&[]).is_none());
     }
 
     #[test]

@@ -30,6 +30,10 @@ pub struct BehaviourD4rlCmd {
     /// Gaussian noise on the policy's mean action (D4RL sampled from SAC's own Gaussian).
     #[arg(long, default_value_t = 0.1)]
     pub noise: f64,
+    /// The expert: the run's final policy (D4RL's) or its best evaluated checkpoint (for a run
+    /// whose last evaluation fell into a dip).
+    #[arg(long, value_enum, default_value_t = crate::behaviour::d4rl::ExpertPolicy::Final)]
+    pub expert: crate::behaviour::d4rl::ExpertPolicy,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, default_value_t = 2)]
@@ -45,6 +49,7 @@ impl BehaviourD4rlCmd {
             out: self.out.clone(),
             episodes: self.episodes,
             noise: self.noise,
+            expert: self.expert,
             seed: self.seed,
             workers: self.workers,
             quiet: self.quiet,
