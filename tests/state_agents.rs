@@ -11,7 +11,9 @@ use burn::module::{Module, Param};
 use burn::tensor::{Device, Tensor};
 use common::*;
 use serde_json::Value;
-use vbpr::agent::td3bc_state::{actor_loss, critic_loss, StateBatch, Td3bc, Td3bcSettings};
+use vbpr::agent::td3bc_state::{
+    actor_loss, critic_loss, critic_loss_and_grads, StateBatch, Td3bc, Td3bcSettings,
+};
 use vbpr::agent::{Actor, Critic};
 
 fn actor(v: &Value, d: &Device) -> Actor {
@@ -114,6 +116,46 @@ fn td3bc_state_losses_and_gradients_match_numpy() {
             &g["actor_w2"],
             "π W2 (λ fixed)",
         );
+    }
+}
+
+/// The update's critic step runs the two heads' passes on two threads: its loss and every
+/// gradient equal the single-graph `critic_loss(..).backward()` bit for bit.
+#[test]
+fn td3bc_state_threaded_critic_step_equals_the_single_graph_one() {
+    let d = Device::flex().autodiff();
+    let s = Td3bcSettings::default();
+    for case in golden_cases("td3bc_state_golden.py") {
+        let pi_t = actor(&case["actor_target"], &d);
+        let (q, q_t) = (
+            critic(&case["critic"], &d),
+            critic(&case["critic_target"], &d),
+        );
+        let b = batch(&case["batch"], &d);
+        let noise = || matrix(&case["noise"], &d);
+        let loss = critic_loss(&q, &q_t, &pi_t, &b, &s, noise());
+        let want_loss = scalar(loss.clone());
+        let mut grads = loss.backward();
+        let want = burn::optim::GradientsParams::from_module(&mut grads, &q);
+        let (got_loss, got) = critic_loss_and_grads(&q, &q_t, &pi_t, &b, &s, noise());
+        assert_eq!(scalar(got_loss).to_bits(), want_loss.to_bits());
+        assert_eq!(got.len(), want.len(), "one gradient per critic parameter");
+        let values = |g: Option<Tensor<2>>| g.unwrap().into_data().try_to_vec::<f32>().unwrap();
+        for (i, layer) in q.q1.layers.iter().chain(&q.q2.layers).enumerate() {
+            let id = layer.weight.id;
+            assert_eq!(
+                values(got.get(id)),
+                values(want.get(id)),
+                "layer {i} weight"
+            );
+            let id = layer.bias.as_ref().unwrap().id;
+            let (g, w) = (got.get::<1>(id).unwrap(), want.get::<1>(id).unwrap());
+            assert_eq!(
+                g.into_data().try_to_vec::<f32>().unwrap(),
+                w.into_data().try_to_vec::<f32>().unwrap(),
+                "layer {i} bias"
+            );
+        }
     }
 }
 

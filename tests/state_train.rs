@@ -423,4 +423,56 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         .output()
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("add --obs state"));
+
+    // A dataset whose widths are not its environment's is refused before training (it used to
+    // train, then panic at the first evaluation).
+    let narrow = dir.join("narrow");
+    let mut rows = D4rlRows::new(3, 2);
+    for t in 0..40 {
+        let x = t as f32 / 40.0;
+        rows.push(
+            &[x, -x, 0.5],
+            &[0.1, -0.1],
+            1.0,
+            &[x, x, 0.5],
+            false,
+            t == 39,
+        );
+    }
+    let file = narrow.join("halfcheetah_medium-v5.hdf5");
+    std::fs::create_dir_all(&narrow).unwrap();
+    write_d4rl_hdf5(&file, &rows).unwrap();
+    let out = vbpr()
+        .args([
+            "train",
+            "--obs",
+            "state",
+            "--algo",
+            "td3bc",
+            "--encoder",
+            "raw",
+        ])
+        .args([
+            "--dataset",
+            "halfcheetah-medium-v5",
+            "--steps",
+            "10",
+            "--quiet",
+        ])
+        .arg("--data-dir")
+        .arg(&narrow)
+        .arg("--out")
+        .arg(dir.join("narrow-run"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains(&*file.to_string_lossy())
+            && err.contains("3-d states and 2-d actions")
+            && err.contains("HalfCheetah-v5")
+            && err.contains("17-d observations and 6-d actions")
+            && !err.contains("panicked"),
+        "{err}"
+    );
 }

@@ -66,7 +66,28 @@ pub struct Td3bcStats {
     pub actor_loss: Option<Tensor<1>>,
 }
 
-/// The critic's TD loss (y computed without a graph).
+/// The TD target y = r + γ·(1 − done)·min(Q̄1, Q̄2)(s', a') with the smoothed target action
+/// a' = clip(π̄(s') + clip(σ·ε, ±c), ±1); untracked. The two target heads run side by side.
+pub fn td_target(
+    critic_target: &Critic,
+    actor_target: &Actor,
+    b: &StateBatch,
+    s: &Td3bcSettings,
+    noise: Tensor<2>,
+) -> Tensor<2> {
+    let smoothing = noise
+        .mul_scalar(s.policy_noise)
+        .clamp(-s.noise_clip, s.noise_clip);
+    let next_action = (actor_target.mean(b.next_state.clone()) + smoothing).clamp(-1.0, 1.0);
+    let x = critic_target.input(b.next_state.clone(), next_action);
+    let (t1, t2) = rayon::join(
+        || critic_target.q1.forward(x.clone()),
+        || critic_target.q2.forward(x.clone()),
+    );
+    (b.reward.clone() + b.not_done.clone() * t1.min_pair(t2).mul_scalar(s.gamma)).detach()
+}
+
+/// The critic's TD loss: MSE(Q1(s, a), y) + MSE(Q2(s, a), y), y from [`td_target`] (no graph).
 pub fn critic_loss(
     critic: &Critic,
     critic_target: &Critic,
@@ -75,14 +96,51 @@ pub fn critic_loss(
     s: &Td3bcSettings,
     noise: Tensor<2>,
 ) -> Tensor<1> {
-    let smoothing = noise
-        .mul_scalar(s.policy_noise)
-        .clamp(-s.noise_clip, s.noise_clip);
-    let next_action = (actor_target.mean(b.next_state.clone()) + smoothing).clamp(-1.0, 1.0);
-    let (t1, t2) = critic_target.forward(b.next_state.clone(), next_action);
-    let y = (b.reward.clone() + b.not_done.clone() * t1.min_pair(t2).mul_scalar(s.gamma)).detach();
+    let y = td_target(critic_target, actor_target, b, s, noise);
     let (q1, q2) = critic.forward(b.state.clone(), b.action.clone());
     mse(q1, y.clone()) + mse(q2, y)
+}
+
+/// [`critic_loss`] and its gradients, the two heads' forward and backward passes on two
+/// threads. Same numbers bit for bit as `critic_loss(..).backward()`: the heads share no
+/// parameter and read an untracked input, so each head's loss has a graph of its own, and the
+/// gradient of the sum reaching each head is 1.
+pub fn critic_loss_and_grads(
+    critic: &Critic,
+    critic_target: &Critic,
+    actor_target: &Actor,
+    b: &StateBatch,
+    s: &Td3bcSettings,
+    noise: Tensor<2>,
+) -> (Tensor<1>, GradientsParams) {
+    assert!(critic.trunk.is_none(), "TD3+BC on state has no trunk");
+    let y = td_target(critic_target, actor_target, b, s, noise);
+    let x = critic.input(b.state.clone(), b.action.clone());
+    let head = |q: &Mlp| {
+        let loss = mse(q.forward(x.clone()), y.clone());
+        let mut grads = loss.backward();
+        (loss.detach(), GradientsParams::from_module(&mut grads, q))
+    };
+    let ((l1, mut g1), (l2, mut g2)) = rayon::join(|| head(&critic.q1), || head(&critic.q2));
+    move_grads(&critic.q2, &mut g2, &mut g1);
+    (l1 + l2, g1)
+}
+
+/// Moves `module`'s parameters' gradients from `from` into `into`.
+fn move_grads<M: burn::module::Module>(
+    module: &M,
+    from: &mut GradientsParams,
+    into: &mut GradientsParams,
+) {
+    struct Move<'a>(&'a mut GradientsParams, &'a mut GradientsParams);
+    impl burn::module::ModuleVisitor for Move<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            if let Some(g) = self.0.remove::<D>(p.id) {
+                self.1.register::<D>(p.id, g);
+            }
+        }
+    }
+    module.visit(&mut Move(from, into));
 }
 
 /// The actor's TD3+BC loss; λ is detached.
@@ -184,7 +242,7 @@ impl Td3bc {
     /// `noise` is ε ~ N(0, 1) of the target policy smoothing, (B, A).
     pub fn update(&mut self, b: &StateBatch, noise: Tensor<2>) -> Td3bcStats {
         let s = self.settings;
-        let loss = critic_loss(
+        let (loss, g) = critic_loss_and_grads(
             &self.critic,
             &self.critic_target,
             &self.actor_target,
@@ -192,8 +250,6 @@ impl Td3bc {
             &s,
             noise,
         );
-        let mut grads = loss.backward();
-        let g = GradientsParams::from_module(&mut grads, &self.critic);
         step_in_place(
             &mut self.critic_opt,
             s.lr,
@@ -204,11 +260,21 @@ impl Td3bc {
         self.updates += 1;
         let mut actor_loss_value = None;
         if self.updates.is_multiple_of(s.policy_freq) {
-            // The critic as just stepped, untracked: the actor's loss builds no graph for it.
+            // The critic's target moves while the actor steps (they share nothing: the actor's
+            // loss reads the online critic, as just stepped, untracked).
             let critic = detached_copy(&self.critic);
-            let loss = actor_loss(&self.actor, &critic, b, &s);
-            let mut grads = loss.backward();
-            let g = GradientsParams::from_module(&mut grads, &self.actor);
+            let critic_target = std::mem::replace(&mut self.critic_target, Critic::empty());
+            let (actor_loss, critic_target) = rayon::join(
+                || {
+                    let loss = actor_loss(&self.actor, &critic, b, &s);
+                    let mut grads = loss.backward();
+                    let g = GradientsParams::from_module(&mut grads, &self.actor);
+                    (loss.detach(), g)
+                },
+                || polyak(critic_target, &self.critic, s.tau),
+            );
+            let (loss, g) = actor_loss;
+            self.critic_target = critic_target;
             step_in_place(
                 &mut self.actor_opt,
                 s.lr,
@@ -216,12 +282,12 @@ impl Td3bc {
                 Actor::empty(),
                 g,
             );
-            self.critic_target = polyak(self.critic_target.clone(), &self.critic, s.tau);
-            self.actor_target = polyak(self.actor_target.clone(), &self.actor, s.tau);
-            actor_loss_value = Some(loss.detach());
+            let actor_target = std::mem::replace(&mut self.actor_target, Actor::empty());
+            self.actor_target = polyak(actor_target, &self.actor, s.tau);
+            actor_loss_value = Some(loss);
         }
         Td3bcStats {
-            critic_loss: loss.detach(),
+            critic_loss: loss,
             actor_loss: actor_loss_value,
         }
     }

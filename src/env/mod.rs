@@ -14,6 +14,17 @@ pub use server::{EnvServer, EnvSpec, Observation, StepResult};
 /// The Gymnasium MuJoCo environments the env server hosts (the BPR paper's D4RL half).
 pub const GYMNASIUM_ENVS: [&str; 3] = ["HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"];
 
+/// (observation, action) widths of a hosted Gymnasium environment, as Gymnasium 1.x documents
+/// its v5 MuJoCo envs with their default arguments (the x position left out of the
+/// observation): HalfCheetah 17/6, Hopper 11/3, Walker2d 17/6 — D4RL's v2 datasets have the same.
+pub fn gymnasium_dims(env: &str) -> Option<(usize, usize)> {
+    match env {
+        "HalfCheetah-v5" | "Walker2d-v5" => Some((17, 6)),
+        "Hopper-v5" => Some((11, 3)),
+        _ => None,
+    }
+}
+
 /// Whether a task names a Gymnasium environment (`HalfCheetah-v5`) rather than a dm_control
 /// one (`cheetah_run`).
 pub fn is_gymnasium(task: &str) -> bool {

@@ -167,7 +167,8 @@ impl Critic {
             q2: Mlp { layers: Vec::new() },
         }
     }
-    fn input(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+    /// The Q heads' input: embedded features and actions side by side.
+    pub fn input(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         Tensor::cat(vec![self.embed(features), action], 1)
     }
     /// The features the Q heads see: the trunk's output, or the features themselves.

@@ -583,6 +583,18 @@ pub fn train_state(
                 crate::env::GYMNASIUM_ENVS.join(", ")
             )
         })?;
+    // Checked before training, not at the first evaluation an hour later.
+    if let Some((obs, act)) = crate::env::gymnasium_dims(env) {
+        if (ds.obs_dim, ds.action_dim) != (obs, act) {
+            bail!(
+                "{}: {}-d states and {}-d actions, but {env} (where the agent is evaluated) has \
+                 {obs}-d observations and {act}-d actions",
+                ds.path.display(),
+                ds.obs_dim,
+                ds.action_dim
+            );
+        }
+    }
     let reference = ds
         .reference
         .or_else(|| crate::data::state::d4rl_reference(env))

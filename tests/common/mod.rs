@@ -6,9 +6,10 @@ use burn::module::Param;
 use burn::nn::Linear;
 use burn::tensor::{Device, Tensor, TensorData};
 use serde_json::Value;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
+use std::sync::{Mutex, OnceLock};
 use vbpr::model::heads::Mlp;
 
 pub struct Fixtures {
@@ -183,8 +184,18 @@ pub fn read_text(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
-/// The cases a golden-value script in scripts/ writes (run once per call).
+/// The cases a golden-value script in scripts/ writes, run once per test process: tests
+/// running side by side that read the same script share one run (each run would write the same
+/// temporary file).
 pub fn golden_cases(script: &str) -> Vec<Value> {
+    static RUNS: Mutex<BTreeMap<String, Vec<Value>>> = Mutex::new(BTreeMap::new());
+    let mut runs = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    runs.entry(script.to_string())
+        .or_insert_with(|| run_golden_script(script))
+        .clone()
+}
+
+fn run_golden_script(script: &str) -> Vec<Value> {
     let dir = temp_dir(script.trim_end_matches(".py"));
     let out = dir.join("golden.json");
     let st = Command::new(python())
