@@ -101,10 +101,10 @@ pub fn critic_loss(
     mse(q1, y.clone()) + mse(q2, y)
 }
 
-/// [`critic_loss`] and its gradients, the two heads' forward and backward passes on two
-/// threads. Same numbers bit for bit as `critic_loss(..).backward()`: the heads share no
-/// parameter and read an untracked input, so each head's loss has a graph of its own, and the
-/// gradient of the sum reaching each head is 1.
+/// [`critic_loss`] and its gradients on two threads: the TD target beside the online heads'
+/// forward passes, then each head's backward pass on its own. Same numbers bit for bit as
+/// `critic_loss(..).backward()`: the heads share no parameter and read an untracked input, so
+/// each head's loss has a graph of its own, and the gradient of the sum reaching each is 1.
 pub fn critic_loss_and_grads(
     critic: &Critic,
     critic_target: &Critic,
@@ -114,14 +114,23 @@ pub fn critic_loss_and_grads(
     noise: Tensor<2>,
 ) -> (Tensor<1>, GradientsParams) {
     assert!(critic.trunk.is_none(), "TD3+BC on state has no trunk");
-    let y = td_target(critic_target, actor_target, b, s, noise);
     let x = critic.input(b.state.clone(), b.action.clone());
-    let head = |q: &Mlp| {
-        let loss = mse(q.forward(x.clone()), y.clone());
+    let (y, (q1, q2)) = rayon::join(
+        || td_target(critic_target, actor_target, b, s, noise),
+        || {
+            rayon::join(
+                || critic.q1.forward(x.clone()),
+                || critic.q2.forward(x.clone()),
+            )
+        },
+    );
+    let head = |q: Tensor<2>, net: &Mlp| {
+        let loss = mse(q, y.clone());
         let mut grads = loss.backward();
-        (loss.detach(), GradientsParams::from_module(&mut grads, q))
+        (loss.detach(), GradientsParams::from_module(&mut grads, net))
     };
-    let ((l1, mut g1), (l2, mut g2)) = rayon::join(|| head(&critic.q1), || head(&critic.q2));
+    let ((l1, mut g1), (l2, mut g2)) =
+        rayon::join(|| head(q1, &critic.q1), || head(q2, &critic.q2));
     move_grads(&critic.q2, &mut g2, &mut g1);
     (l1 + l2, g1)
 }
