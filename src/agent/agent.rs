@@ -10,7 +10,9 @@ use super::config::AgentConfig;
 use super::drqcql::{self, CqlNoise, CqlSettings};
 use super::{bc, Actor, Algo, Critic, HeadsConfig};
 use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
-use crate::model::heads::{detached_copy, normal_noise, polyak, uniform_noise, SigmaSchedule};
+use crate::model::heads::{
+    detached_copy, mse, normal_noise, polyak, twin_head_grads, uniform_noise, SigmaSchedule,
+};
 use crate::model::{Encoder, EncoderConfig, Predictor};
 use crate::objective::td3bc::{self, CriticLoss, FeatureBatch};
 use crate::optim::step_in_place;
@@ -421,6 +423,15 @@ impl Agent {
                     bpr_loss: None,
                 }
             }
+            // Heads with no trunk on untracked features (a frozen or cached encoder): the two
+            // Q heads' passes and the target's Polyak step run beside each other.
+            Algo::Drqbc
+                if !train_encoder
+                    && self.critic.trunk.is_none()
+                    && !batch.features.is_require_grad() =>
+            {
+                self.update_untracked_drqbc(batch, sigma, lr, noise)
+            }
             Algo::Drqbc | Algo::Drqcql => {
                 let c = self.critic_loss(batch, sigma, noise.next, noise.cql);
                 let mut grads = c.loss.backward();
@@ -450,6 +461,61 @@ impl Agent {
                     bpr_loss: None,
                 }
             }
+        }
+    }
+
+    /// DrQ+BC's update of heads with no trunk on untracked features, on two threads: the TD
+    /// target beside the online heads' forward passes, each head's backward pass on its own
+    /// (`heads::twin_head_grads`), then the actor's step beside the target's Polyak step (the
+    /// actor reads the stepped critic, untracked). The same numbers bit for bit as the
+    /// single-graph update in `update_heads`.
+    fn update_untracked_drqbc(
+        &mut self,
+        batch: &FeatureBatch,
+        sigma: f64,
+        lr: f64,
+        noise: UpdateNoise,
+    ) -> UpdateStats {
+        let clip = self.settings.sigma_clip;
+        let actor = detached_copy(&self.actor);
+        let (y, (q1, q2)) = rayon::join(
+            || td3bc::td_target(&self.target, &actor, batch, sigma, clip, noise.next),
+            || {
+                self.critic
+                    .forward(batch.features.clone(), batch.action.clone())
+            },
+        );
+        let q_mean = q1.clone().mean().detach();
+        let (l1, l2) = (mse(q1, y.clone()), mse(q2, y));
+        let critic_loss = l1.clone().detach() + l2.clone().detach();
+        let grads = twin_head_grads(&self.critic, l1, l2);
+        step_in_place(
+            &mut self.critic_opt,
+            lr,
+            &mut self.critic,
+            Critic::empty(),
+            grads,
+        );
+        let target = std::mem::replace(&mut self.target, Critic::empty());
+        let this = &*self;
+        let ((actor_loss, lambda, actor_grads), target) = rayon::join(
+            || {
+                let (loss, lambda) = this.actor_loss(batch, sigma, noise.actor);
+                let mut grads = loss.backward();
+                let g = GradientsParams::from_module(&mut grads, &this.actor);
+                (loss.detach(), lambda, g)
+            },
+            || polyak(target, &this.critic, this.settings.tau),
+        );
+        self.target = target;
+        self.step_actor(lr, actor_grads);
+        UpdateStats {
+            critic_loss: Some(critic_loss),
+            actor_loss,
+            q_mean: Some(q_mean),
+            lambda,
+            sigma,
+            bpr_loss: None,
         }
     }
 

@@ -9,7 +9,7 @@
 //! targets ← τ·online + (1 − τ)·target. The states are the (normalised) dataset states, or the
 //! features of a frozen state encoder.
 
-use crate::model::heads::{detached_copy, mse, polyak, Actor, Critic, Mlp};
+use crate::model::heads::{detached_copy, mse, polyak, twin_head_grads, Actor, Critic, Mlp};
 use crate::model::init::fan_in_uniform_linear;
 use crate::optim::{adam, step_in_place};
 use burn::optim::{GradientsParams, ModuleOptimizer};
@@ -79,11 +79,7 @@ pub fn td_target(
         .mul_scalar(s.policy_noise)
         .clamp(-s.noise_clip, s.noise_clip);
     let next_action = (actor_target.mean(b.next_state.clone()) + smoothing).clamp(-1.0, 1.0);
-    let x = critic_target.input(b.next_state.clone(), next_action);
-    let (t1, t2) = rayon::join(
-        || critic_target.q1.forward(x.clone()),
-        || critic_target.q2.forward(x.clone()),
-    );
+    let (t1, t2) = critic_target.forward(b.next_state.clone(), next_action);
     (b.reward.clone() + b.not_done.clone() * t1.min_pair(t2).mul_scalar(s.gamma)).detach()
 }
 
@@ -102,9 +98,9 @@ pub fn critic_loss(
 }
 
 /// [`critic_loss`] and its gradients on two threads: the TD target beside the online heads'
-/// forward passes, then each head's backward pass on its own. Same numbers bit for bit as
-/// `critic_loss(..).backward()`: the heads share no parameter and read an untracked input, so
-/// each head's loss has a graph of its own, and the gradient of the sum reaching each is 1.
+/// forward passes (`Critic::forward` runs the heads side by side), then each head's backward
+/// pass on its own ([`twin_head_grads`]): the same numbers bit for bit as
+/// `critic_loss(..).backward()`.
 pub fn critic_loss_and_grads(
     critic: &Critic,
     critic_target: &Critic,
@@ -113,49 +109,20 @@ pub fn critic_loss_and_grads(
     s: &Td3bcSettings,
     noise: Tensor<2>,
 ) -> (Tensor<1>, GradientsParams) {
-    assert!(critic.trunk.is_none(), "TD3+BC on state has no trunk");
-    let x = critic.input(b.state.clone(), b.action.clone());
     let (y, (q1, q2)) = rayon::join(
         || td_target(critic_target, actor_target, b, s, noise),
-        || {
-            rayon::join(
-                || critic.q1.forward(x.clone()),
-                || critic.q2.forward(x.clone()),
-            )
-        },
+        || critic.forward(b.state.clone(), b.action.clone()),
     );
-    let head = |q: Tensor<2>, net: &Mlp| {
-        let loss = mse(q, y.clone());
-        let mut grads = loss.backward();
-        (loss.detach(), GradientsParams::from_module(&mut grads, net))
-    };
-    let ((l1, mut g1), (l2, mut g2)) =
-        rayon::join(|| head(q1, &critic.q1), || head(q2, &critic.q2));
-    move_grads(&critic.q2, &mut g2, &mut g1);
-    (l1 + l2, g1)
-}
-
-/// Moves `module`'s parameters' gradients from `from` into `into`.
-fn move_grads<M: burn::module::Module>(
-    module: &M,
-    from: &mut GradientsParams,
-    into: &mut GradientsParams,
-) {
-    struct Move<'a>(&'a mut GradientsParams, &'a mut GradientsParams);
-    impl burn::module::ModuleVisitor for Move<'_> {
-        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-            if let Some(g) = self.0.remove::<D>(p.id) {
-                self.1.register::<D>(p.id, g);
-            }
-        }
-    }
-    module.visit(&mut Move(from, into));
+    let (l1, l2) = (mse(q1, y.clone()), mse(q2, y));
+    let loss = l1.clone().detach() + l2.clone().detach();
+    (loss, twin_head_grads(critic, l1, l2))
 }
 
 /// The actor's TD3+BC loss; λ is detached.
 pub fn actor_loss(actor: &Actor, critic: &Critic, b: &StateBatch, s: &Td3bcSettings) -> Tensor<1> {
     let pi = actor.mean(b.state.clone());
-    let q = critic.forward(b.state.clone(), pi.clone()).0;
+    // Q1 alone (TD3's actor climbs Q1; Q2's output would be thrown away).
+    let q = critic.q1.forward(critic.input(b.state.clone(), pi.clone()));
     let lambda = q.clone().abs().mean().detach().recip().mul_scalar(s.alpha);
     -(lambda * q.mean()) + mse(pi, b.action.clone())
 }

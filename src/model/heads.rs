@@ -9,6 +9,7 @@ use crate::model::encoder::linear;
 use crate::model::linear::forward_rows;
 use burn::module::Module;
 use burn::nn::{LayerNorm, LayerNormConfig, Linear};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::{relu, tanh};
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
@@ -178,7 +179,8 @@ impl Critic {
     /// (Q1, Q2) of embedded features (`embed`) and actions.
     pub fn heads(&self, embedded: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let x = Tensor::cat(vec![embedded, action], 1);
-        (self.q1.forward(x.clone()), self.q2.forward(x))
+        // Side by side: the heads share nothing but their input.
+        rayon::join(|| self.q1.forward(x.clone()), || self.q2.forward(x.clone()))
     }
     /// (Q1, Q2), each (B, 1).
     pub fn forward(&self, features: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
@@ -188,6 +190,33 @@ impl Critic {
     pub fn penultimate(&self, features: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         self.q1.penultimate(self.input(features, action))
     }
+}
+
+/// The gradients of `l1 + l2`, where `l1` is a loss of Q1's output only and `l2` of Q2's, as
+/// two backward passes on two threads. For a critic with no trunk on an untracked input, the
+/// heads share no parameter and no tracked input, so each loss has a graph of its own and the
+/// result equals one backward of the sum bit for bit (the gradient of a sum reaching each term
+/// is 1). `l1 + l2` must not have been built on the tracked losses (that joins the graphs).
+pub fn twin_head_grads(critic: &Critic, l1: Tensor<1>, l2: Tensor<1>) -> GradientsParams {
+    assert!(
+        critic.trunk.is_none(),
+        "heads behind a shared trunk share one graph"
+    );
+    let head = |l: Tensor<1>, q: &Mlp| {
+        let mut grads = l.backward();
+        GradientsParams::from_module(&mut grads, q)
+    };
+    let (mut g1, mut g2) = rayon::join(|| head(l1, &critic.q1), || head(l2, &critic.q2));
+    struct Move<'a>(&'a mut GradientsParams, &'a mut GradientsParams);
+    impl burn::module::ModuleVisitor for Move<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            if let Some(g) = self.0.remove::<D>(p.id) {
+                self.1.register::<D>(p.id, g);
+            }
+        }
+    }
+    critic.q2.visit(&mut Move(&mut g2, &mut g1));
+    g1
 }
 
 /// DrQ-v2's truncated-normal sample: μ + clip(σ·ε, ±clip), clamped to ±(1 − 1e-6) with a
