@@ -83,7 +83,25 @@ pub fn td_target(
     (b.reward.clone() + b.not_done.clone() * t1.min_pair(t2).mul_scalar(s.gamma)).detach()
 }
 
-/// The critic's TD loss: MSE(Q1(s, a), y) + MSE(Q2(s, a), y), y from [`td_target`] (no graph).
+/// Each head's TD loss, (MSE(Q1(s, a), y), MSE(Q2(s, a), y)), y from [`td_target`] (no graph),
+/// computed beside the online heads' forward passes (`Critic::forward` runs the heads side by
+/// side). With no trunk and an untracked input, each loss has a graph of its own.
+pub fn head_losses(
+    critic: &Critic,
+    critic_target: &Critic,
+    actor_target: &Actor,
+    b: &StateBatch,
+    s: &Td3bcSettings,
+    noise: Tensor<2>,
+) -> (Tensor<1>, Tensor<1>) {
+    let (y, (q1, q2)) = rayon::join(
+        || td_target(critic_target, actor_target, b, s, noise),
+        || critic.forward(b.state.clone(), b.action.clone()),
+    );
+    (mse(q1, y.clone()), mse(q2, y))
+}
+
+/// The critic's TD loss, the sum of [`head_losses`] as one graph.
 pub fn critic_loss(
     critic: &Critic,
     critic_target: &Critic,
@@ -92,15 +110,12 @@ pub fn critic_loss(
     s: &Td3bcSettings,
     noise: Tensor<2>,
 ) -> Tensor<1> {
-    let y = td_target(critic_target, actor_target, b, s, noise);
-    let (q1, q2) = critic.forward(b.state.clone(), b.action.clone());
-    mse(q1, y.clone()) + mse(q2, y)
+    let (l1, l2) = head_losses(critic, critic_target, actor_target, b, s, noise);
+    l1 + l2
 }
 
-/// [`critic_loss`] and its gradients on two threads: the TD target beside the online heads'
-/// forward passes (`Critic::forward` runs the heads side by side), then each head's backward
-/// pass on its own ([`twin_head_grads`]): the same numbers bit for bit as
-/// `critic_loss(..).backward()`.
+/// [`critic_loss`]'s value and its gradients, each head's backward pass on its own thread
+/// ([`twin_head_grads`]): the same numbers bit for bit as `critic_loss(..).backward()`.
 pub fn critic_loss_and_grads(
     critic: &Critic,
     critic_target: &Critic,
@@ -109,11 +124,7 @@ pub fn critic_loss_and_grads(
     s: &Td3bcSettings,
     noise: Tensor<2>,
 ) -> (Tensor<1>, GradientsParams) {
-    let (y, (q1, q2)) = rayon::join(
-        || td_target(critic_target, actor_target, b, s, noise),
-        || critic.forward(b.state.clone(), b.action.clone()),
-    );
-    let (l1, l2) = (mse(q1, y.clone()), mse(q2, y));
+    let (l1, l2) = head_losses(critic, critic_target, actor_target, b, s, noise);
     let loss = l1.clone().detach() + l2.clone().detach();
     (loss, twin_head_grads(critic, l1, l2))
 }
