@@ -92,7 +92,8 @@ def main():
                     help="also time vbpr with CPU-assembled batches (vbpr bench --cpu-batches)")
     ap.add_argument("--kernels", default=None, choices=["avx512", "avx2", "neon", "portable"],
                     help="force vbpr's CPU kernel path (VBPR_CPU_KERNELS); with avx2, PyTorch is held "
-                         "to AVX2 too (ONEDNN_MAX_CPU_ISA=AVX2, MKL_ENABLE_INSTRUCTIONS=AVX2)")
+                         "to AVX2 too (ATEN_CPU_CAPABILITY=avx2 for its own kernels, "
+                         "ONEDNN_MAX_CPU_ISA=AVX2 for oneDNN, MKL_ENABLE_INSTRUCTIONS=AVX2 for MKL)")
     ap.add_argument("--allow-missing-torch", action="store_true",
                     help="report NaN for PyTorch when its side fails instead of stopping")
     args = ap.parse_args()
@@ -102,7 +103,8 @@ def main():
     if args.kernels:
         env["VBPR_CPU_KERNELS"] = args.kernels
     if args.kernels == "avx2":
-        env.update(ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
+        # ATen's own dispatch (get_cpu_capability) ignores the oneDNN and MKL caps: it has its own.
+        env.update(ATEN_CPU_CAPABILITY="avx2", ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
     raw, rows = [], []
     for vb, tb in PAIRS:
         if vb not in wanted:
@@ -150,6 +152,8 @@ def main():
     kernels = sorted({d.get("kernels", "?") for d in vb_lines})
     cpu = next((d.get("cpu") for d in vb_lines if d.get("cpu")), "?")
     capability = sorted({str(d.get("cpu_capability", "?")) for d in pt_lines})
+    caps = sorted({f"oneDNN max ISA {d.get('onednn_max_cpu_isa', '?')}, MKL {d.get('mkl_enable_instructions', '?')}"
+                   for d in pt_lines})
     peak = next((r[9] for r in rows if r[9]), None)
     lines = [
         f"vbpr vs PyTorch, {args.device}, {os.cpu_count()} cores, {args.threads} torch threads, "
@@ -157,7 +161,7 @@ def main():
         f"{time.strftime('%Y-%m-%d %H:%M')}",
         "",
         f"CPU: {cpu}; vbpr kernel path: {', '.join(kernels)}; PyTorch CPU capability: "
-        f"{', '.join(capability)}" + (f"; FP32 peak {peak:.0f} GFLOP/s (threads × 2 FMA × lanes × 2 × clock)"
+        f"{', '.join(capability)} ({'; '.join(caps)})" + (f"; FP32 peak {peak:.0f} GFLOP/s (threads × 2 FMA × lanes × 2 × clock)"
                                       if peak else ""),
         "",
         "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | GFLOP/update | vbpr % of peak | PyTorch peak RSS MB | vbpr peak RSS MB |"

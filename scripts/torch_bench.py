@@ -887,8 +887,11 @@ def run_one(name, batch, args, store, device, aug):
         "torch": torch.__version__,
         "device": device_name(device),
         "threads": torch.get_num_threads(),
-        # The ISA PyTorch's CPU kernels run (ONEDNN_MAX_CPU_ISA / MKL_ENABLE_INSTRUCTIONS cap it).
+        # The ISA ATen's own CPU kernels run (ATEN_CPU_CAPABILITY caps it), and the caps set on
+        # the libraries under it (oneDNN for convolutions, MKL for GEMM), which ATen's ignores.
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "onednn_max_cpu_isa": os.environ.get("ONEDNN_MAX_CPU_ISA", "default"),
+        "mkl_enable_instructions": os.environ.get("MKL_ENABLE_INSTRUCTIONS", "default"),
         "batch_size": batch,
         "updates_per_s": args.steps / dt,
         "ms_per_update": dt / args.steps * 1e3,

@@ -150,24 +150,55 @@ pub struct BenchResult {
 
 /// The CPU's FP32 peak in GFLOP/s on the process's kernel path: threads × 2 FMA units × lanes
 /// × 2 FLOPs × clock (the clock `/proc/cpuinfo` reports; 2 FMA pipes per core, as on every
-/// recent x86 server core and Apple/Neoverse cores). None when the clock is not reported.
+/// recent x86 server core and Apple/Neoverse cores). AMD Zen 4 (family 25) runs AVX-512 on its
+/// 256-bit pipes, two halves per instruction, so there an AVX-512 FMA retires 8 lanes per pipe
+/// per cycle, as AVX2 does. None when the clock is not reported.
 pub fn cpu_peak_gflops() -> Option<f64> {
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+    let field = |name: &str| -> Option<String> {
+        let line = cpuinfo.lines().find(|l| l.starts_with(name))?;
+        Some(line.split_once(':')?.1.trim().to_string())
+    };
+    let mhz: f64 = field("cpu MHz")?.parse().ok()?;
+    let lanes = fma_lanes(
+        crate::device::cpu_kernels(),
+        field("vendor_id").as_deref(),
+        field("cpu family").as_deref(),
+    );
+    Some(rayon::current_num_threads() as f64 * 2.0 * lanes * 2.0 * mhz / 1e3)
+}
+
+/// FP32 lanes one FMA pipe retires per cycle on `path`, given `/proc/cpuinfo`'s vendor and
+/// family (AMD family 25, Zen 4, splits each AVX-512 instruction over its 256-bit pipes).
+fn fma_lanes(path: crate::device::CpuKernels, vendor: Option<&str>, family: Option<&str>) -> f64 {
     use crate::device::CpuKernels;
-    let mhz: f64 = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()?
-        .lines()
-        .find(|l| l.starts_with("cpu MHz"))?
-        .split_once(':')?
-        .1
-        .trim()
-        .parse()
-        .ok()?;
-    let lanes = match crate::device::cpu_kernels() {
+    let double_pumped_avx512 = vendor == Some("AuthenticAMD") && family == Some("25");
+    match path {
+        CpuKernels::Avx512 if double_pumped_avx512 => 8.0,
         CpuKernels::Avx512 => 16.0,
         CpuKernels::Avx2 => 8.0,
         CpuKernels::Neon | CpuKernels::Portable => 4.0,
-    };
-    Some(rayon::current_num_threads() as f64 * 2.0 * lanes * 2.0 * mhz / 1e3)
+    }
+}
+
+#[cfg(test)]
+mod peak_tests {
+    use super::fma_lanes;
+    use crate::device::CpuKernels;
+
+    #[test]
+    fn zen4_counts_avx512_at_its_256_bit_pipes_width() {
+        let amd = Some("AuthenticAMD");
+        assert_eq!(fma_lanes(CpuKernels::Avx512, amd, Some("25")), 8.0);
+        // Zen 5 (family 26) and Intel run AVX-512 at full width.
+        assert_eq!(fma_lanes(CpuKernels::Avx512, amd, Some("26")), 16.0);
+        assert_eq!(
+            fma_lanes(CpuKernels::Avx512, Some("GenuineIntel"), Some("6")),
+            16.0
+        );
+        assert_eq!(fma_lanes(CpuKernels::Avx2, amd, Some("25")), 8.0);
+        assert_eq!(fma_lanes(CpuKernels::Portable, None, None), 4.0);
+    }
 }
 
 /// Peak RSS so far, in MB (`VmHWM`); `reset_peak_rss` starts a new peak.

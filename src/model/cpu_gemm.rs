@@ -6,8 +6,8 @@
 //! The kernel path is chosen once per process (`device::cpu_kernels`, `$VBPR_CPU_KERNELS`):
 //! - **avx512**: vbpr's own kernel, an R×48 tile of C in registers (R ≤ 8 rows, three zmm per
 //!   row); per k, three loads of B and R broadcasts of A feed 3R FMAs; tails masked. Kept
-//!   because it put every CPU row of curves/bench ahead of PyTorch on an AVX-512 machine;
-//!   it has not been benched against the crate there (no AVX-512 machine in this session).
+//!   because whole updates are faster with it than with the crate's AVX-512 kernels (the
+//!   second table below).
 //! - **avx2**: the `gemm` crate's AVX2+FMA microkernels and driver, called by name (through
 //!   `gemm-common`) so that a forced `avx2` runs the same kernel on an AVX-512 CPU, where the
 //!   crate's own dispatch would pick its AVX-512 kernels.
@@ -35,6 +35,27 @@
 //!
 //! The crate wins at every shape (1.3–2.1×, its microkernel near the core's 78 GFLOP/s FP32
 //! peak at 2.45 GHz), so the hand-written AVX2 kernel was dropped.
+//!
+//! Why vbpr's own kernel on AVX-512: the same bench on an AMD EPYC Zen 4 (family 25, AVX-512
+//! on 256-bit pipes: 83 GFLOP/s FP32 peak per core at 2.6 GHz), 2026-12-19, median of 4 runs
+//! (`curves/bench/gemm/avx512-epyc-zen4.jsonl`), GFLOP/s:
+//!
+//! | product | shape (rows×n×k) | avx512 (this kernel) | `gemm` crate, its AVX-512 kernels | crate forced to AVX2 |
+//! |---|---|---|---|---|
+//! | conv0 output row | 41×32×27 | 58.2 | 46.0 | 36.4 |
+//! | conv output row | 37×32×96 | 55.7 | 54.5 | 40.0 |
+//! | conv weight grad | 96×32×37 | 57.8 | 47.9 | 40.0 |
+//! | encoder Linear, b32 | 32×256×39200 | 35.5 | 36.4 | 20.6 |
+//! | encoder Linear dW, b32 | 39200×256×32 | 22.6 | 31.9 | 21.4 |
+//! | head layer, b256 | 256×1024×1024 | 55.3 | 65.1 | 38.7 |
+//! | head layer, b32 | 32×1024×1024 | 36.7 | 51.5 | 18.7 |
+//!
+//! This kernel wins at the convolutions' 32 columns (1.02–1.27×), the crate at the wide Linear
+//! products taken alone (1.18–1.41×). Routing every product wider than one 48-column panel to
+//! the crate (and a Linear's dx through `matmul_strided_b`) was tried and lost inside whole
+//! updates on two threads, `vbpr bench`, median of 4 alternating runs
+//! (`curves/bench/gemm/avx512-crate-routing-ab.jsonl`): cached DrQ+BC b32 26.5 → 9.9 upd/s,
+//! b256 6.0 → 5.1; BC b32 6.9 → 6.4, b256 1.09 → 1.16. So every product keeps this kernel here.
 
 use crate::device::{cpu_kernels, CpuKernels};
 
