@@ -154,16 +154,13 @@ pub struct BenchResult {
 /// 256-bit pipes, two halves per instruction, so there an AVX-512 FMA retires 8 lanes per pipe
 /// per cycle, as AVX2 does. None when the clock is not reported.
 pub fn cpu_peak_gflops() -> Option<f64> {
-    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").ok()?;
-    let field = |name: &str| -> Option<String> {
-        let line = cpuinfo.lines().find(|l| l.starts_with(name))?;
-        Some(line.split_once(':')?.1.trim().to_string())
-    };
-    let mhz: f64 = field("cpu MHz")?.parse().ok()?;
+    use crate::device::cpuinfo_field;
+    let cpuinfo = crate::device::cpuinfo()?;
+    let mhz: f64 = cpuinfo_field(&cpuinfo, "cpu MHz")?.parse().ok()?;
     let lanes = fma_lanes(
         crate::device::cpu_kernels(),
-        field("vendor_id").as_deref(),
-        field("cpu family").as_deref(),
+        cpuinfo_field(&cpuinfo, "vendor_id"),
+        cpuinfo_field(&cpuinfo, "cpu family"),
     );
     Some(rayon::current_num_threads() as f64 * 2.0 * lanes * 2.0 * mhz / 1e3)
 }

@@ -247,15 +247,25 @@ pub fn cpu_kernels() -> CpuKernels {
     *PATH.get_or_init(|| requested_cpu_kernels().unwrap_or_else(|e| panic!("{e:#}")))
 }
 
-/// The CPU's model name (`/proc/cpuinfo`), for bench lines and error messages.
+/// `/proc/cpuinfo` (its first CPU's fields are the ones read), or None where there is none.
+pub fn cpuinfo() -> Option<String> {
+    std::fs::read_to_string("/proc/cpuinfo").ok()
+}
+
+/// The value of the first `name : value` line of a `/proc/cpuinfo` text.
+pub fn cpuinfo_field<'a>(cpuinfo: &'a str, name: &str) -> Option<&'a str> {
+    let line = cpuinfo.lines().find(|l| l.starts_with(name))?;
+    Some(line.split_once(':')?.1.trim())
+}
+
+/// The CPU's model name (`/proc/cpuinfo`: `model name` on x86, `Model` on ARM), for bench lines
+/// and error messages.
 pub fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
+    cpuinfo()
         .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name") || l.starts_with("Model"))
-                .and_then(|l| l.split_once(':'))
-                .map(|(_, v)| v.trim().to_string())
+            cpuinfo_field(&s, "model name")
+                .or_else(|| cpuinfo_field(&s, "Model"))
+                .map(str::to_string)
         })
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
 }
