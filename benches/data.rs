@@ -5,16 +5,19 @@ mod common;
 
 fn main() -> anyhow::Result<()> {
     let f = common::flags();
-    vbpr::bench::run(&vbpr::bench::BenchArgs {
-        benches: vec![vbpr::bench::Bench::Batch],
-        devices: f.devices,
-        batch_sizes: f.batch_sizes,
-        warmup: f.warmup,
-        steps: f.steps,
-        load_shards: 8,
-        env_tasks: Vec::new(),
-        env_steps: 0,
-        cpu_batches: f.cpu_batches,
+    // On the compute pool's threads, as the binary runs (`device::on_compute_threads`).
+    vbpr::device::on_compute_threads(|| {
+        vbpr::bench::run(&vbpr::bench::BenchArgs {
+            benches: vec![vbpr::bench::Bench::Batch],
+            devices: f.devices,
+            batch_sizes: f.batch_sizes,
+            warmup: f.warmup,
+            steps: f.steps,
+            load_shards: 8,
+            env_tasks: Vec::new(),
+            env_steps: 0,
+            cpu_batches: f.cpu_batches,
+        })
     })?;
     Ok(())
 }

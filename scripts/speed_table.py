@@ -39,9 +39,10 @@ import argparse
 import json
 import os
 import statistics
-import subprocess
 import sys
 import time
+
+import cpu_steal
 
 PAIRS = [
     ("bpr", "bpr"),
@@ -70,10 +71,12 @@ def last_json(text, key="bench"):
 
 
 def run(cmd, env):
-    p = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    p, steal = cpu_steal.run(cmd, capture_output=True, text=True, env=env)
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{p.stderr[-3000:]}")
-    return last_json(p.stdout)
+    d = last_json(p.stdout)
+    d["steal"] = steal
+    return d
 
 
 def main():
@@ -163,6 +166,8 @@ def main():
         f"CPU: {cpu}; vbpr kernel path: {', '.join(kernels)}; PyTorch CPU capability: "
         f"{', '.join(capability)} ({'; '.join(caps)})" + (f"; FP32 peak {peak:.0f} GFLOP/s (threads × 2 FMA × lanes × 2 × clock)"
                                       if peak else ""),
+        "",
+        cpu_steal.summary([d.get("steal") for d in raw]),
         "",
         "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | GFLOP/update | vbpr % of peak | PyTorch peak RSS MB | vbpr peak RSS MB |"
         + (" vbpr upd/s, CPU-assembled batches |" if args.cpu_batches_too else ""),

@@ -124,6 +124,59 @@ fn block_on<F: std::future::Future>(future: F) -> F::Output {
     }
 }
 
+/// Runs `f` on a worker thread of rayon's pool and returns what it returns (a panic in `f`
+/// propagates). vbpr's CPU kernels split every product, convolution and optimizer step over
+/// that pool; called from a thread outside it, each split is a hand-off — the job injected, a
+/// worker woken, the caller put to sleep until the job is done, hundreds of times per update
+/// — and the caller is a third thread competing for two cores with the two workers. Called
+/// from a worker, the caller does its share itself and idle workers are woken only to steal
+/// the rest. The binary and the benches run everything inside this (measured on CQL, TD3+BC
+/// and BPR on state: curves/bench/README.md, "updates on the pool's threads").
+/// A thread that runs on the pool must not block waiting for threads that use rayon
+/// themselves: [`recv_helping_pool`] waits while running the pool's work.
+pub fn on_compute_threads<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_thread_index().is_some() {
+        return f();
+    }
+    // The workers get the main thread's 8 MiB stack (rayon's default is 2 MiB); the thread
+    // count stays rayon's (`$RAYON_NUM_THREADS`, else one per core). An error only means that
+    // the pool already exists.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .stack_size(8 << 20)
+        .thread_name(|i| format!("vbpr-compute-{i}"))
+        .build_global();
+    // `join` called from outside the pool runs both closures on its workers and blocks this
+    // thread until they finish.
+    let (result, ()) = rayon::join(f, || ());
+    result
+}
+
+/// The next message on `rx` (None once every sender is gone), run from a pool worker without
+/// blocking it: while nothing has arrived, the pool's pending jobs run on this thread — such as
+/// the rayon work of the threads this one waits for (with one pool thread, blocking here would
+/// leave nobody to run it).
+pub fn recv_helping_pool<T>(rx: &std::sync::mpsc::Receiver<T>) -> Option<T> {
+    use std::sync::mpsc::RecvTimeoutError;
+    if rayon::current_thread_index().is_none() {
+        return rx.recv().ok();
+    }
+    loop {
+        match rx.try_recv() {
+            Ok(message) => return Some(message),
+            Err(std::sync::mpsc::TryRecvError::Disconnected) => return None,
+            Err(std::sync::mpsc::TryRecvError::Empty) => {}
+        }
+        if rayon::yield_now() == Some(rayon::Yield::Executed) {
+            continue;
+        }
+        match rx.recv_timeout(std::time::Duration::from_micros(200)) {
+            Ok(message) => return Some(message),
+            Err(RecvTimeoutError::Disconnected) => return None,
+            Err(RecvTimeoutError::Timeout) => {}
+        }
+    }
+}
+
 /// True when `device` (autodiff or not) is the flex CPU backend: the kernels written for it
 /// (conv stack, linear layers, fused Adam) check this before taking over from burn's ops.
 pub fn is_flex(device: &Device) -> bool {
@@ -268,4 +321,57 @@ pub fn cpu_model() -> String {
                 .map(str::to_string)
         })
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The rollout pool's shape with one pool thread: the pool's only worker waits for a
+    /// thread whose rayon work must run on that same worker. A blocking `recv` never returns
+    /// here; the test gives it 60 s.
+    #[test]
+    fn a_pool_worker_waiting_for_threads_that_use_rayon_runs_their_work() {
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(1)
+                .build()
+                .unwrap();
+            let total = pool.install(|| {
+                let (tx, rx) = std::sync::mpsc::channel();
+                std::thread::scope(|scope| {
+                    for k in 0..3u64 {
+                        let tx = tx.clone();
+                        let pool = &pool;
+                        scope.spawn(move || {
+                            // From outside the pool: injected, run by its one worker.
+                            let (a, b) = pool.install(|| rayon::join(|| k * 10, || k + 1));
+                            tx.send(a + b).unwrap();
+                        });
+                    }
+                    drop(tx);
+                    let mut total = 0;
+                    while let Some(v) = recv_helping_pool(&rx) {
+                        total += v;
+                    }
+                    total
+                })
+            });
+            done_tx.send(total).unwrap();
+        });
+        let total = done_rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("the pool's worker blocked: the threads' rayon work never ran");
+        assert_eq!(total, (0..3u64).map(|k| k * 10 + k + 1).sum::<u64>());
+    }
+
+    #[test]
+    fn work_on_compute_threads_runs_on_a_pool_worker_and_returns_its_value() {
+        let (index, value) = on_compute_threads(|| (rayon::current_thread_index(), 7));
+        assert!(index.is_some(), "not on a pool worker");
+        assert_eq!(value, 7);
+        // Nested: already on a worker, it runs in place.
+        assert_eq!(on_compute_threads(|| on_compute_threads(|| 3)), 3);
+    }
 }

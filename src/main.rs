@@ -3,7 +3,9 @@
 use clap::Parser;
 
 fn main() {
-    if let Err(e) = vbpr::cli::run(vbpr::cli::Cli::parse()) {
+    let cli = vbpr::cli::Cli::parse();
+    // Everything runs on the compute pool's threads (why: `device::on_compute_threads`).
+    if let Err(e) = vbpr::device::on_compute_threads(|| vbpr::cli::run(cli)) {
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

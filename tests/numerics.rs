@@ -499,7 +499,15 @@ fn flex_linear_matches_burn_linear_forward_and_gradients() {
     use burn::module::Module;
     use burn::nn::LinearConfig;
     let d = cpu().autodiff();
-    for (m, k, n) in [(5, 7, 3), (32, 262, 1024), (9, 1203, 50), (40, 64, 1)] {
+    // The last two: CQL's sampled-action rows (thousands: split by rows; dx with Wᵀ copied).
+    for (m, k, n) in [
+        (5, 7, 3),
+        (32, 262, 1024),
+        (9, 1203, 50),
+        (40, 64, 1),
+        (3000, 23, 256),
+        (2500, 256, 256),
+    ] {
         let layer = LinearConfig::new(k, n).init(&d);
         let layer = layer.map(&mut BiasShift);
         let xs: Vec<f32> = (0..m * k)

@@ -145,7 +145,9 @@ pub fn run_jobs<J: Sync, S, T: Send>(
         }
         drop(tx);
         let mut first_error = None;
-        for (i, result) in rx {
+        // This thread may be a pool worker (`on_compute_threads`), and the workers' policies
+        // use rayon: wait without blocking the pool.
+        while let Some((i, result)) = crate::device::recv_helping_pool(&rx) {
             match result {
                 Ok(value) if first_error.is_none() => {
                     if let Err(e) = done(i, value) {

@@ -2,8 +2,9 @@
 //! `cpu_gemm` kernel split across threads. burn's flex matmul reaches ~60 GFLOP/s on 2 cores at
 //! the agents' shapes (batch 32 × 1024 × 1024); this ~140. Other backends use `Linear::forward`.
 //!
-//! Backward: dW = xᵀ·dy (x read transposed in place), db = Σ dy, and dx = dy·Wᵀ computed as
-//! (W·dyᵀ)ᵀ so that W is read row by row; dx only when x needs a gradient.
+//! Backward: dW = xᵀ·dy (x read transposed in place), db = Σ dy, and dx = dy·Wᵀ — computed as
+//! (W·dyᵀ)ᵀ so that W is read row by row, or, when the rows outnumber W's size, with Wᵀ
+//! materialised (the smaller copy); dx only when x needs a gradient.
 
 use super::cpu_gemm::{gemm_into, Strided, PANEL};
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
@@ -54,7 +55,7 @@ fn dims2(t: &FlexTensor) -> [usize; 2] {
 }
 
 /// C (rows × n, row-major) = A·B, split over threads by whole column panels when there are
-/// several, else by row blocks — each element is computed by one thread in one order, so the
+/// several and not many rows (`ROW_SPLIT_ROWS`), else by row blocks — each element is computed by one thread in one order, so the
 /// result does not depend on the split. C is written straight into an uninitialised buffer
 /// (`gemm_into`): no zeroing pass.
 pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: usize) -> Vec<f32> {
@@ -68,7 +69,7 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
     let panels = n.div_ceil(PANEL);
     if work < 1 << 18 || threads == 1 {
         gemm_into(&mut c, n, a, b, ldb, rows, n, k);
-    } else if panels >= threads {
+    } else if panels >= threads && (rows < ROW_SPLIT_ROWS * threads || a.cs != 1) {
         // Column blocks of whole panels, written straight into C: threads write disjoint
         // columns of the same rows.
         let per = panels.div_ceil(threads) * PANEL;
@@ -101,6 +102,15 @@ pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: u
     // element of its block.
     unsafe { c.assume_init() }.into_vec()
 }
+
+/// Rows per thread from which `par_matmul` splits C by rows even when it has a column panel
+/// per thread: whole panels rarely divide evenly (256 columns are 5⅓ panels of 48: a 144/112
+/// split leaves one thread idle for a fifth of the product), while thousands of rows do. Below
+/// it, the column split keeps each thread's B panels to itself (the wide heads' 1024×1024 B).
+/// Only for A read by rows (`cs == 1`: CQL's 3·B·N-row forward and dx, +13% per CQL update on
+/// state at b256): the pixel encoder's dW = xᵀ·dy (39200 rows of a transposed A) keeps the
+/// column split, where the row split measured no better (BPR b32 0.84–0.88×, noisy runs).
+const ROW_SPLIT_ROWS: usize = 1024;
 
 /// A raw pointer that threads writing disjoint parts of one buffer may share.
 struct SharedPtr(*mut std::mem::MaybeUninit<f32>);
@@ -199,6 +209,14 @@ impl Backward<Flex, 3> for LinearBackward {
                 grads.register::<Flex>(node.id, tensor(dx, [m, k]));
                 return;
             }
+            if m * (n + k) > 2 * k * n {
+                // Many rows (CQL's 3·B·N sampled actions): transposing W (k × n) costs far
+                // less than transposing dy and dx (m × n and k × m), so dx = dy·(Wᵀ).
+                let wt = transpose(values(&w), k, n);
+                let dx = par_matmul(dy, &wt, k, m, k, n);
+                grads.register::<Flex>(node.id, tensor(dx, [m, k]));
+                return;
+            }
             let dyt = transpose(g, m, n);
             let a = Strided {
                 data: values(&w),
@@ -245,4 +263,71 @@ pub fn forward_rows(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
         bias: bias.val().into_dispatch(),
     });
     Tensor::from_dispatch(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every split `par_matmul` picks — one thread, column panels, row blocks (many rows read
+    /// by rows, or A transposed) — computes each element in the same order: bit for bit the
+    /// same C on one thread and on three.
+    #[test]
+    fn products_do_not_depend_on_the_thread_count_or_the_split() {
+        let (rows, n, k) = (3100, 200, 37);
+        let a: Vec<f32> = (0..rows * k)
+            .map(|i| ((i * 31 % 97) as f32 - 48.0) / 48.0)
+            .collect();
+        let b: Vec<f32> = (0..k * n)
+            .map(|i| ((i * 17 % 89) as f32 - 44.0) / 44.0)
+            .collect();
+        let run = |threads: usize, transposed: bool| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            // The same A either way: `a` holds A row-major, `at` its transpose, read in place.
+            let at = transpose(&a, rows, k);
+            pool.install(|| {
+                let view = if transposed {
+                    Strided::matrix(&at, rows, k, true)
+                } else {
+                    Strided::matrix(&a, rows, k, false)
+                };
+                par_matmul(view, &b, n, rows, n, k)
+            })
+        };
+        let one = run(1, false);
+        assert_eq!(one, run(3, false), "row split");
+        assert_eq!(one, run(3, true), "column split, A transposed");
+        let few = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                par_matmul(
+                    Strided::matrix(&a[..300 * k], 300, k, false),
+                    &b,
+                    n,
+                    300,
+                    n,
+                    k,
+                )
+            })
+        };
+        assert_eq!(few(1), few(3), "column split, few rows");
+        // And the product itself, against a float64 reference.
+        for (i, row) in one.chunks_exact(n).enumerate().step_by(97) {
+            for (j, &v) in row.iter().enumerate() {
+                let want: f64 = (0..k)
+                    .map(|q| a[i * k + q] as f64 * b[q * n + j] as f64)
+                    .sum();
+                assert!(
+                    (v as f64 - want).abs() < 1e-4,
+                    "C[{i}, {j}] = {v}, want {want}"
+                );
+            }
+        }
+    }
 }
