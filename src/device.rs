@@ -156,15 +156,15 @@ pub fn on_compute_threads<R: Send>(f: impl FnOnce() -> R + Send) -> R {
 /// the rayon work of the threads this one waits for (with one pool thread, blocking here would
 /// leave nobody to run it).
 pub fn recv_helping_pool<T>(rx: &std::sync::mpsc::Receiver<T>) -> Option<T> {
-    use std::sync::mpsc::RecvTimeoutError;
+    use std::sync::mpsc::{RecvTimeoutError, TryRecvError};
     if rayon::current_thread_index().is_none() {
         return rx.recv().ok();
     }
     loop {
         match rx.try_recv() {
             Ok(message) => return Some(message),
-            Err(std::sync::mpsc::TryRecvError::Disconnected) => return None,
-            Err(std::sync::mpsc::TryRecvError::Empty) => {}
+            Err(TryRecvError::Disconnected) => return None,
+            Err(TryRecvError::Empty) => {}
         }
         if rayon::yield_now() == Some(rayon::Yield::Executed) {
             continue;

@@ -55,8 +55,8 @@ fn dims2(t: &FlexTensor) -> [usize; 2] {
 }
 
 /// C (rows × n, row-major) = A·B, split over threads by whole column panels when there are
-/// several and not many rows (`ROW_SPLIT_ROWS`), else by row blocks — each element is computed by one thread in one order, so the
-/// result does not depend on the split. C is written straight into an uninitialised buffer
+/// several and not many rows (`ROW_SPLIT_ROWS`), else by row blocks — each element is computed
+/// by one thread in one order, so the result does not depend on the split. C is written straight into an uninitialised buffer
 /// (`gemm_into`): no zeroing pass.
 pub fn par_matmul(a: Strided, b: &[f32], ldb: usize, rows: usize, n: usize, k: usize) -> Vec<f32> {
     use std::mem::MaybeUninit;
@@ -200,33 +200,33 @@ impl Backward<Flex, 3> for LinearBackward {
             grads.register::<Flex>(node.id, db);
         }
         if let Some(node) = node_x {
-            // dx (M × K) = dy·Wᵀ: on the library paths with Wᵀ read in place (B(q, j) =
-            // W[j, q]); elsewhere as dxᵀ = W·dyᵀ, then transposed, so that vbpr's kernel reads
-            // W row by row.
-            let dy = Strided::matrix(g, m, n, false);
-            let wt = Strided::matrix(values(&w), n, k, true);
-            if let Some(dx) = super::cpu_gemm::matmul_strided_b(dy, wt, m, k, n) {
-                grads.register::<Flex>(node.id, tensor(dx, [m, k]));
-                return;
-            }
-            if m * (n + k) > 2 * k * n {
-                // Many rows (CQL's 3·B·N sampled actions): transposing W (k × n) costs far
-                // less than transposing dy and dx (m × n and k × m), so dx = dy·(Wᵀ).
-                let wt = transpose(values(&w), k, n);
-                let dx = par_matmul(dy, &wt, k, m, k, n);
-                grads.register::<Flex>(node.id, tensor(dx, [m, k]));
-                return;
-            }
-            let dyt = transpose(g, m, n);
-            let a = Strided {
-                data: values(&w),
-                rs: n,
-                cs: 1,
-            };
-            let dxt = par_matmul(a, &dyt, m, k, m, n);
-            grads.register::<Flex>(node.id, tensor(transpose(&dxt, k, m), [m, k]));
+            grads.register::<Flex>(node.id, tensor(input_grad(g, values(&w), m, k, n), [m, k]));
         }
     }
+}
+
+/// dx (M × K) = dy·Wᵀ for dy (M × N) and W (K × N): on the library paths with Wᵀ read in place
+/// (B(q, j) = W[j, q]); elsewhere with one transposed copy, the smaller one — of W when the rows
+/// outnumber it (CQL's 3·B·N sampled actions: W is 65k floats, dy and dx 2M each), else of dy
+/// and dx as dxᵀ = W·dyᵀ, so that vbpr's kernel reads W row by row.
+fn input_grad(g: &[f32], w: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
+    let dy = Strided::matrix(g, m, n, false);
+    if let Some(dx) = super::cpu_gemm::matmul_strided_b(dy, Strided::matrix(w, n, k, true), m, k, n)
+    {
+        return dx;
+    }
+    if m * (n + k) > 2 * k * n {
+        return par_matmul(dy, &transpose(w, k, n), k, m, k, n);
+    }
+    let dxt = par_matmul(
+        Strided::matrix(w, k, n, false),
+        &transpose(g, m, n),
+        m,
+        k,
+        m,
+        n,
+    );
+    transpose(&dxt, k, m)
 }
 
 impl<C: CheckpointStrategy> LinearOps for Autodiff<Flex, C> {
@@ -281,42 +281,28 @@ mod tests {
         let b: Vec<f32> = (0..k * n)
             .map(|i| ((i * 17 % 89) as f32 - 44.0) / 44.0)
             .collect();
-        let run = |threads: usize, transposed: bool| {
+        // The same A either way: `a` holds A row-major, `at` its transpose, read in place.
+        let at = transpose(&a, rows, k);
+        let product = |threads: usize, rows: usize, transposed: bool| {
             let pool = rayon::ThreadPoolBuilder::new()
                 .num_threads(threads)
                 .build()
                 .unwrap();
-            // The same A either way: `a` holds A row-major, `at` its transpose, read in place.
-            let at = transpose(&a, rows, k);
-            pool.install(|| {
-                let view = if transposed {
-                    Strided::matrix(&at, rows, k, true)
-                } else {
-                    Strided::matrix(&a, rows, k, false)
-                };
-                par_matmul(view, &b, n, rows, n, k)
-            })
+            let view = if transposed {
+                Strided::matrix(&at, rows, k, true)
+            } else {
+                Strided::matrix(&a[..rows * k], rows, k, false)
+            };
+            pool.install(|| par_matmul(view, &b, n, rows, n, k))
         };
-        let one = run(1, false);
-        assert_eq!(one, run(3, false), "row split");
-        assert_eq!(one, run(3, true), "column split, A transposed");
-        let few = |threads| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
-                par_matmul(
-                    Strided::matrix(&a[..300 * k], 300, k, false),
-                    &b,
-                    n,
-                    300,
-                    n,
-                    k,
-                )
-            })
-        };
-        assert_eq!(few(1), few(3), "column split, few rows");
+        let one = product(1, rows, false);
+        assert_eq!(one, product(3, rows, false), "row split");
+        assert_eq!(one, product(3, rows, true), "column split, A transposed");
+        assert_eq!(
+            product(1, 300, false),
+            product(3, 300, false),
+            "column split, few rows"
+        );
         // And the product itself, against a float64 reference.
         for (i, row) in one.chunks_exact(n).enumerate().step_by(97) {
             for (j, &v) in row.iter().enumerate() {
