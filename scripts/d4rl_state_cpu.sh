@@ -26,8 +26,12 @@ DATA=$OUT/data
 DS=$ENV-medium-expert-v5
 RUNS=$OUT/$DS
 export RAYON_NUM_THREADS=1
-[ -f "$OUT/sac-$ENV/sac_policy.json" ] || $VBPR behaviour train --algo sac --task "$TASK" \
-  --config "configs/sac-$ENV.json" --seed 0 --out "$OUT/sac-$ENV" --quiet
+# SAC writes sac_policy.json at every evaluation, so its presence does not mean the run ended:
+# resume the checkpoint whenever there is one (a finished run returns at once).
+sac_resume=""
+[ -d "$OUT/sac-$ENV/checkpoint" ] && sac_resume="--resume"
+$VBPR behaviour train --algo sac --task "$TASK" --config "configs/sac-$ENV.json" --seed 0 \
+  --out "$OUT/sac-$ENV" --quiet $sac_resume
 [ -f "$DATA/${ENV}_medium_expert-v5.hdf5" ] || $VBPR behaviour d4rl --run "$OUT/sac-$ENV" \
   --out "$DATA" --episodes 100 --expert "$EXPERT" --quiet
 has() { [[ " $BACKBONES " == *" $1 "* ]]; }

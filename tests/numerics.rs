@@ -540,3 +540,69 @@ fn flex_linear_matches_burn_linear_forward_and_gradients() {
         );
     }
 }
+
+/// An ensemble's members as one op (EDAC's N critics, `model::ensemble`): the same output, dx
+/// and dW as burn's batched matmul differentiated by burn, and every product's FLOPs counted —
+/// also for a weight view that is not contiguous (the action gradient's transposed weights).
+#[test]
+fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
+    use vbpr::model::cpu_gemm::flops_counted;
+    let d = cpu().autodiff();
+    let values = |len: usize, mul: usize, modulo: usize| -> Vec<f32> {
+        let half = (modulo / 2) as f32;
+        (0..len)
+            .map(|i| ((i * mul % modulo) as f32 - half) / half)
+            .collect()
+    };
+    for (e, m, k, n, transposed) in [
+        (10, 32, 23, 256, false),
+        (10, 256, 256, 256, false),
+        (3, 7, 5, 1, false),
+        (10, 32, 256, 256, true),
+        (4, 9, 12, 6, true),
+    ] {
+        let leaf = |v: Vec<f32>, shape: [usize; 3]| {
+            Tensor::<3>::from_data(TensorData::new(v, shape), &d).require_grad()
+        };
+        let (xs, ws) = (values(e * m * k, 37, 101), values(e * k * n, 17, 89));
+        let r = Tensor::<3>::from_data(TensorData::new(values(e * m * n, 13, 29), [e, m, n]), &d);
+        let run = |counted: bool| {
+            let x = leaf(xs.clone(), [e, m, k]);
+            // A transposed weight: the (E, N, K) leaf seen as (E, K, N).
+            let (w, wv) = if transposed {
+                let w = leaf(ws.clone(), [e, n, k]);
+                (w.clone(), w.swap_dims(1, 2))
+            } else {
+                let w = leaf(ws.clone(), [e, k, n]);
+                (w.clone(), w)
+            };
+            let before = flops_counted();
+            let y = if counted {
+                vbpr::model::ensemble::members_matmul(x.clone(), wv)
+            } else {
+                x.clone().matmul(wv)
+            };
+            let out = to_vec(y.clone());
+            let g = (y * r.clone()).sum().backward();
+            let flops = flops_counted() - before;
+            (
+                out,
+                to_vec_n(x.grad(&g).unwrap()),
+                to_vec_n(w.grad(&g).unwrap()),
+                flops,
+            )
+        };
+        let (fast, slow) = (run(true), run(false));
+        let what = format!("{e}x{m}x{k}x{n} transposed {transposed}");
+        assert_close(&fast.0, &slow.0, 1e-5, &format!("{what} output"));
+        assert_close(&fast.1, &slow.1, 1e-5, &format!("{what} dx"));
+        assert_close(&fast.2, &slow.2, 1e-5, &format!("{what} dW"));
+        // Forward, dx and dW: three products of 2·E·M·K·N each (other tests may count
+        // alongside on other threads, never less).
+        assert!(
+            fast.3 >= 6 * (e * m * k * n) as u64,
+            "{what}: {} FLOPs counted",
+            fast.3
+        );
+    }
+}

@@ -31,6 +31,7 @@
 
 use super::cql_state::{alpha_loss, GaussianPolicy, LogScalar, LogStdBounds};
 use super::td3bc_state::StateBatch;
+use crate::model::ensemble::members_matmul;
 use crate::model::heads::{normal_noise, Mlp};
 use crate::model::params::{detached_copy, polyak};
 use crate::optim::{adam, step_in_place};
@@ -96,7 +97,7 @@ pub struct EnsembleLinear {
 
 impl EnsembleLinear {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        x.matmul(self.weight.val()) + self.bias.val()
+        members_matmul(x, self.weight.val()) + self.bias.val()
     }
 }
 
@@ -163,11 +164,14 @@ impl EnsembleCritic {
         // ∂Q/∂z_{L−1} = m_{L−1} ⊙ W_Lᵀ, (N, B, H) by broadcasting the (N, 1, H) row.
         let mut g = masks[last - 1].clone() * transposed(last);
         for l in (1..last).rev() {
-            g = g.matmul(transposed(l)) * masks[l - 1].clone();
+            g = members_matmul(g, transposed(l)) * masks[l - 1].clone();
         }
         let w0 = self.layers[0].weight.val();
         let d_in = w0.dims()[1];
-        g.matmul(w0.narrow(1, d_in - action_dim, action_dim).swap_dims(1, 2))
+        members_matmul(
+            g,
+            w0.narrow(1, d_in - action_dim, action_dim).swap_dims(1, 2),
+        )
     }
 }
 

@@ -119,7 +119,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 static FLOP_COUNTERS: std::sync::Mutex<Vec<std::sync::Arc<AtomicU64>>> =
     std::sync::Mutex::new(Vec::new());
 
-fn count_flops(rows: usize, n: usize, k: usize) {
+pub(crate) fn count_flops(rows: usize, n: usize, k: usize) {
     thread_local! {
         static MINE: std::sync::Arc<AtomicU64> = {
             let c = std::sync::Arc::new(AtomicU64::new(0));

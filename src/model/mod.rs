@@ -5,6 +5,7 @@ pub mod conv_stack;
 pub mod cpu_conv;
 pub mod cpu_gemm;
 pub mod encoder;
+pub mod ensemble;
 pub mod heads;
 pub mod init;
 pub mod linear;
