@@ -5,7 +5,7 @@
 //! summary: the final evaluation's normalised score, mean ± std over seeds and the IQM over
 //! seeds with its 95% bootstrap CI.
 
-use super::plot::{line_chart, Curve, LineChart};
+use super::plot::{line_chart, line_charts, Curve, LineChart};
 use crate::stats::{bootstrap, mean_std, Estimate, Statistic};
 use crate::train::state::StateEvalLine;
 use anyhow::{bail, Context, Result};
@@ -161,7 +161,21 @@ const SHADES: [(Rgb, Rgb); 3] = [
     ((161, 217, 155), (0, 109, 44)),
 ];
 
-/// Figure 1: one PNG per (dataset, algo) in `dir`; returns (title, path).
+/// The backbone's hue, the same in every panel: TD3+BC blue, CQL orange, EDAC green (others
+/// cycle through them).
+fn shades(algo: &str) -> (Rgb, Rgb) {
+    let k = match algo {
+        "td3bc" => 0,
+        "cql" => 1,
+        "edac" => 2,
+        other => other.bytes().map(usize::from).sum::<usize>(),
+    };
+    SHADES[k % SHADES.len()]
+}
+
+/// Figure 1: one PNG per (dataset, algo) in `dir` and, for a backbone run on several datasets,
+/// the paper's layout — one panel per dataset side by side, `figure1-<algo>.png`, listed first;
+/// returns (title, path).
 pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let g = groups(runs);
@@ -173,11 +187,12 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
             .or_default()
             .push((encoder, rs));
     }
+    let mut by_algo: BTreeMap<String, Vec<LineChart>> = BTreeMap::new();
     let mut out = Vec::new();
-    for (k, ((dataset, algo), mut series)) in panels.into_iter().enumerate() {
+    for ((dataset, algo), mut series) in panels {
         // The baseline first (light), then the encoders (dark).
         series.sort_by_key(|(e, _)| (e != "raw", e.clone()));
-        let (light, dark) = SHADES[k % SHADES.len()];
+        let (light, dark) = shades(&algo);
         let mut curves = Vec::new();
         let mut vlines = Vec::new();
         for (encoder, rs) in &series {
@@ -214,19 +229,31 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
         }
         let title = format!("{dataset} · {algo}");
         let path = dir.join(format!("{dataset}-{algo}.png"));
-        line_chart(
-            &path,
-            &LineChart {
-                title: title.clone(),
-                x_label: "gradient updates (pretraining, then agent)".into(),
-                y_label: "D4RL normalised score".into(),
-                curves,
-                vlines,
-            },
-        )?;
+        let chart = LineChart {
+            title: title.clone(),
+            x_label: "gradient updates (pretraining, then agent)".into(),
+            y_label: "D4RL normalised score".into(),
+            curves,
+            vlines,
+        };
+        line_chart(&path, &chart)?;
         out.push((title, path));
+        by_algo.entry(algo).or_default().push(LineChart {
+            title: dataset,
+            ..chart
+        });
     }
-    Ok(out)
+    let mut combined = Vec::new();
+    for (algo, charts) in by_algo.into_iter().filter(|(_, c)| c.len() > 1) {
+        let path = dir.join(format!("figure1-{algo}.png"));
+        line_charts(&path, &charts)?;
+        combined.push((
+            format!("Figure 1 · {algo} on {} datasets", charts.len()),
+            path,
+        ));
+    }
+    combined.extend(out);
+    Ok(combined)
 }
 
 /// The summary as Markdown, with the figures embedded (paths relative to `root`).
@@ -284,4 +311,64 @@ pub fn report(root: &Path) -> Result<String> {
         (serde_json::to_string_pretty(&rows)? + "\n").as_bytes(),
     )?;
     Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(dataset: &str, algo: &str, encoder: &str, seed: u64) -> StateRun {
+        StateRun {
+            dir: PathBuf::from(format!("{dataset}/{algo}-{encoder}-{seed}")),
+            dataset: dataset.into(),
+            algo: algo.into(),
+            encoder: encoder.into(),
+            pretrain_steps: if encoder == "raw" { 0 } else { 100 },
+            seed,
+            evals: (1..=3)
+                .map(|k| StateEvalLine {
+                    step: 50 * k,
+                    env: "Hopper-v5".into(),
+                    returns: vec![k as f64],
+                    return_mean: k as f64,
+                    normalized_scores: vec![10.0 * k as f64 + seed as f64],
+                    normalized_score: 10.0 * k as f64 + seed as f64,
+                    wall_s: 1.0,
+                })
+                .collect(),
+        }
+    }
+
+    /// A backbone on two datasets gets the combined Figure 1 (listed first) besides one PNG
+    /// per panel; a backbone on one dataset only its panel.
+    #[test]
+    fn a_backbone_on_several_datasets_gets_the_combined_figure() {
+        let runs = vec![
+            run("hopper-medium-expert-v5", "td3bc", "raw", 0),
+            run("hopper-medium-expert-v5", "td3bc", "bpr", 0),
+            run("walker2d-medium-expert-v5", "td3bc", "raw", 0),
+            run("walker2d-medium-expert-v5", "td3bc", "bpr", 1),
+            run("walker2d-medium-expert-v5", "cql", "raw", 0),
+        ];
+        let dir = std::env::temp_dir().join(format!("vbpr-fig1-{}", std::process::id()));
+        let figs = figures(&runs, &dir).unwrap();
+        let names: Vec<String> = figs
+            .iter()
+            .map(|(_, p)| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "figure1-td3bc.png",
+                "hopper-medium-expert-v5-td3bc.png",
+                "walker2d-medium-expert-v5-cql.png",
+                "walker2d-medium-expert-v5-td3bc.png",
+            ]
+        );
+        assert!(figs.iter().all(|(_, p)| p.is_file()));
+        // One hue per backbone, whichever panel it is drawn in.
+        assert_eq!(shades("td3bc"), SHADES[0]);
+        assert_ne!(shades("td3bc"), shades("cql"));
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }
