@@ -390,6 +390,60 @@ fn run_with_fault(args: &[&str], fault: Fault, bytes: usize, dir: &Path) -> Stri
     stderr
 }
 
+/// A run suspended and continued (Ctrl-Z then `fg`, `kill -STOP` / `-CONT`, a laptop asleep)
+/// while a request is in flight does not find the request late: the deadline counts only time
+/// vbpr ran. vbpr alone is stopped, for longer than the 2 s step deadline, again and again
+/// while it evaluates (the server answers meanwhile); before, the first stop that landed in a
+/// step killed the server.
+#[test]
+fn a_suspended_and_continued_run_keeps_its_env_server() {
+    let dir = temp_dir("suspended");
+    let out = dir.join("eval.jsonl");
+    let mut child = vbpr()
+        .args([
+            "eval",
+            "--task",
+            "cheetah_run",
+            "--policy",
+            "zero",
+            "--episodes",
+            "2",
+            "--max-steps",
+            "40",
+            "--workers",
+            "1",
+            "--quiet",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env("VBPR_ENV_TIMEOUT", "2")
+        .env("VBPR_ENV_INIT_TIMEOUT", "120")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id().to_string();
+    let signal = |sig: &str| {
+        std::process::Command::new("kill")
+            .args([sig, &pid])
+            .status()
+            .unwrap();
+    };
+    let mut stops = 0;
+    while child.try_wait().unwrap().is_none() && stops < 40 {
+        std::thread::sleep(std::time::Duration::from_millis(1000));
+        signal("-STOP");
+        std::thread::sleep(std::time::Duration::from_millis(2500));
+        signal("-CONT");
+        stops += 1;
+    }
+    let r = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr);
+    assert!(stops >= 2, "stopped {stops} times only");
+    assert_eq!(r.status.code(), Some(0), "{stderr}");
+    assert!(!stderr.contains("restarting"), "{stderr}");
+    assert_eq!(vbpr::metrics::read_jsonl(&out).unwrap().len(), 2);
+}
+
 #[test]
 fn a_lost_eval_server_is_restarted_once_then_a_clear_error_and_results_so_far_stay() {
     for fault in [Fault::Dies, Fault::Hangs] {

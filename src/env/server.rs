@@ -9,7 +9,8 @@
 //! found in seconds, not minutes). A watchdog thread per server kills the server's whole
 //! process group when a request outlives its deadline, so a hung server becomes the same clear
 //! error as a dead one ([`ServerLost`]); the rollout pool restarts a lost server once and
-//! replays the episode.
+//! replays the episode. The deadline counts only time this process ran: a run suspended
+//! (Ctrl-Z, `kill -STOP`, a laptop asleep) and continued later does not find its request late.
 
 use super::distraction::Distraction;
 use anyhow::{anyhow, bail, Context, Result};
@@ -160,10 +161,17 @@ pub fn init_timeout() -> Duration {
     seconds_from_env("VBPR_ENV_INIT_TIMEOUT", 300.0)
 }
 
+/// The part of one watchdog tick that counts toward a deadline: the time it took, up to twice
+/// its length — a longer tick is a process that was suspended (its threads all stopped), not a
+/// server that was slow, so a continued run does not kill a server that answered meanwhile.
+fn counted_wait(elapsed: Duration, tick: Duration) -> Duration {
+    elapsed.min(2 * tick)
+}
+
 /// Kills the server's process group when a request outlives its deadline.
 struct Watchdog {
-    /// When the request in flight was sent, and its deadline.
-    busy_since: Mutex<Option<(Instant, Duration)>>,
+    /// The request in flight: how long it has waited so far, and its deadline.
+    busy: Mutex<Option<(Duration, Duration)>>,
     fired: AtomicBool,
     closed: AtomicBool,
     /// The deadline of the request that outlived it (for the message).
@@ -173,7 +181,7 @@ struct Watchdog {
 impl Watchdog {
     fn start(pgid: u32, shortest: Duration) -> Arc<Self> {
         let dog = Arc::new(Watchdog {
-            busy_since: Mutex::new(None),
+            busy: Mutex::new(None),
             fired: AtomicBool::new(false),
             closed: AtomicBool::new(false),
             fired_after: Mutex::new(Duration::ZERO),
@@ -181,14 +189,15 @@ impl Watchdog {
         let d = dog.clone();
         std::thread::spawn(move || {
             let tick = (shortest / 10).clamp(Duration::from_millis(10), Duration::from_millis(500));
+            let mut last = Instant::now();
             while !d.closed.load(Ordering::Relaxed) {
                 std::thread::sleep(tick);
-                let late = d
-                    .busy_since
-                    .lock()
-                    .unwrap()
-                    .filter(|(t, limit)| t.elapsed() > *limit)
-                    .map(|(_, limit)| limit);
+                let waited = counted_wait(last.elapsed(), tick);
+                last = Instant::now();
+                let late = d.busy.lock().unwrap().as_mut().and_then(|(so_far, limit)| {
+                    *so_far += waited;
+                    (*so_far > *limit).then_some(*limit)
+                });
                 if let Some(limit) = late {
                     *d.fired_after.lock().unwrap() = limit;
                     d.fired.store(true, Ordering::Relaxed);
@@ -323,9 +332,9 @@ impl EnvServer {
 
     /// Run one request–reply exchange under a deadline.
     fn timed<T>(&mut self, limit: Duration, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
-        *self.watchdog.busy_since.lock().unwrap() = Some((Instant::now(), limit));
+        *self.watchdog.busy.lock().unwrap() = Some((Duration::ZERO, limit));
         let out = f(self);
-        *self.watchdog.busy_since.lock().unwrap() = None;
+        *self.watchdog.busy.lock().unwrap() = None;
         out
     }
 
