@@ -104,6 +104,8 @@ const TILE_ROWS: usize = 8;
 /// Columns per panel: three AVX-512 vectors, six AVX2 ones.
 pub const PANEL: usize = 48;
 const KC: usize = 384;
+/// See `pack_a` in `gemm_raw`: 512 floats, 2 KB.
+const UNPACKED_A_STRIDE: usize = 512;
 
 /// FLOPs (2 per multiply-add) of every product this process ran through these kernels: one
 /// uncontended counter per thread, summed on demand (a shared atomic would bounce between cores
@@ -215,7 +217,7 @@ pub fn gemm_into_on(
 ///
 /// Goto-style blocking over k (`KC`), with packing where it pays: A's rows are packed tile by
 /// tile (8 rows interleaved, one cache line per step) when more than one 48-column panel will
-/// reuse them, and a block of B is packed contiguously when several row tiles will reuse it and
+/// reuse them and its rows or columns are far apart (more than `UNPACKED_A_STRIDE`), and a block of B is packed contiguously when several row tiles will reuse it and
 /// its rows are far apart (a Linear weight's rows are 4 KB apart: unpacked, every step would
 /// cost a TLB miss and 4K aliasing). Otherwise the microkernel reads the operands in place.
 #[allow(clippy::too_many_arguments)]
@@ -476,7 +478,11 @@ unsafe fn gemm_raw(
         return;
     }
     let tiles = rows.div_ceil(TILE_ROWS);
-    let pack_a = n > PANEL;
+    // A's tiles are packed when several panels reuse them, unless A is small-strided (rows or
+    // columns at most `UNPACKED_A_STRIDE` apart: the state nets' 17–256 features), where the
+    // kernel's strided reads stay in cache and packing would only add a copy.
+    let small_strided = a.rs.min(a.cs) == 1 && a.rs.max(a.cs) <= UNPACKED_A_STRIDE;
+    let pack_a = n > PANEL && !small_strided;
     let pack_b = tiles > 1 && ldb > 2 * PANEL;
     PACK.with(|cell| {
         let mut pack = cell.borrow_mut();
@@ -894,6 +900,8 @@ mod tests {
             (13, 17, 5),
             (3, 50, 777),
             (32, 64, 100),
+            // A packed (rows 600 apart) and, transposed (20 apart), read in place.
+            (20, 100, 600),
         ] {
             check(rows, n, k, false);
             check(rows, n, k, true);

@@ -117,21 +117,112 @@ struct SharedPtr(*mut std::mem::MaybeUninit<f32>);
 // SAFETY: only used by `par_matmul`, whose tasks write disjoint columns.
 unsafe impl Sync for SharedPtr {}
 
-/// The transpose of a row-major (rows × cols) matrix, in 16×16 blocks (both sides stay in
-/// cache).
+/// The transpose of a row-major (rows × cols) matrix. On the x86 kernel paths in 8×8 register
+/// blocks (AVX shuffles: eight loads and eight stores per 64 values), elsewhere and at the
+/// edges element by element in 16×16 blocks (both sides stay in cache). Every element is
+/// written once, so the buffer is not zeroed first.
 fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    use std::mem::MaybeUninit;
+    assert_eq!(
+        x.len(),
+        rows * cols,
+        "transpose: {rows} × {cols} from {} values",
+        x.len()
+    );
+    let mut t: Box<[MaybeUninit<f32>]> = Box::new_uninit_slice(rows * cols);
+    // The 8×8 blocks cover rows and columns up to these; the scalar loops do the rest.
+    let (mut rows8, mut cols8) = (0, 0);
+    #[cfg(target_arch = "x86_64")]
+    if matches!(
+        crate::device::cpu_kernels(),
+        crate::device::CpuKernels::Avx512 | crate::device::CpuKernels::Avx2
+    ) {
+        (rows8, cols8) = (rows / 8 * 8, cols / 8 * 8);
+        // SAFETY: both paths imply AVX (detected when the path was chosen); the blocks read
+        // rows·cols values of `x` (length asserted) and write inside `t` (same length).
+        unsafe { transpose_blocks_avx(x, t.as_mut_ptr().cast::<f32>(), rows, cols, rows8, cols8) };
+    }
     const B: usize = 16;
-    let mut t = vec![0f32; rows * cols];
-    for i0 in (0..rows).step_by(B) {
-        for j0 in (0..cols).step_by(B) {
-            for i in i0..(i0 + B).min(rows) {
-                for j in j0..(j0 + B).min(cols) {
-                    t[j * rows + i] = x[i * cols + j];
+    let mut scalar = |i_range: std::ops::Range<usize>, j_range: std::ops::Range<usize>| {
+        for i0 in i_range.clone().step_by(B) {
+            for j0 in j_range.clone().step_by(B) {
+                for i in i0..(i0 + B).min(i_range.end) {
+                    for j in j0..(j0 + B).min(j_range.end) {
+                        t[j * rows + i].write(x[i * cols + j]);
+                    }
                 }
             }
         }
+    };
+    // The columns right of the blocks (all rows), then the rows below them.
+    scalar(0..rows, cols8..cols);
+    scalar(rows8..rows, 0..cols8);
+    // SAFETY: the blocks wrote rows8 × cols8, the scalar loops the rest.
+    unsafe { t.assume_init() }.into_vec()
+}
+
+/// The 8×8 blocks of `transpose` over rows 0..rows8 and columns 0..cols8 (multiples of 8):
+/// t[j·rows + i] = x[i·cols + j].
+///
+/// # Safety
+/// The CPU has AVX; `x` holds rows × cols values and `t` room for as many.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn transpose_blocks_avx(
+    x: &[f32],
+    t: *mut f32,
+    rows: usize,
+    cols: usize,
+    rows8: usize,
+    cols8: usize,
+) {
+    use std::arch::x86_64::*;
+    let src = x.as_ptr();
+    for i0 in (0..rows8).step_by(8) {
+        for j0 in (0..cols8).step_by(8) {
+            let row = |r: usize| src.add((i0 + r) * cols + j0);
+            let r = [
+                _mm256_loadu_ps(row(0)),
+                _mm256_loadu_ps(row(1)),
+                _mm256_loadu_ps(row(2)),
+                _mm256_loadu_ps(row(3)),
+                _mm256_loadu_ps(row(4)),
+                _mm256_loadu_ps(row(5)),
+                _mm256_loadu_ps(row(6)),
+                _mm256_loadu_ps(row(7)),
+            ];
+            // Pairs of rows interleaved, then pairs of those: s[c] (c < 4) holds, per 128-bit
+            // lane, columns c and c + 4 of rows 0..4, and s[c + 4] the same of rows 4..8.
+            let u = [
+                _mm256_unpacklo_ps(r[0], r[1]),
+                _mm256_unpackhi_ps(r[0], r[1]),
+                _mm256_unpacklo_ps(r[2], r[3]),
+                _mm256_unpackhi_ps(r[2], r[3]),
+                _mm256_unpacklo_ps(r[4], r[5]),
+                _mm256_unpackhi_ps(r[4], r[5]),
+                _mm256_unpacklo_ps(r[6], r[7]),
+                _mm256_unpackhi_ps(r[6], r[7]),
+            ];
+            let s = [
+                _mm256_shuffle_ps::<0x44>(u[0], u[2]),
+                _mm256_shuffle_ps::<0xEE>(u[0], u[2]),
+                _mm256_shuffle_ps::<0x44>(u[1], u[3]),
+                _mm256_shuffle_ps::<0xEE>(u[1], u[3]),
+                _mm256_shuffle_ps::<0x44>(u[4], u[6]),
+                _mm256_shuffle_ps::<0xEE>(u[4], u[6]),
+                _mm256_shuffle_ps::<0x44>(u[5], u[7]),
+                _mm256_shuffle_ps::<0xEE>(u[5], u[7]),
+            ];
+            let column = |j: usize| t.add((j0 + j) * rows + i0);
+            for c in 0..4 {
+                _mm256_storeu_ps(column(c), _mm256_permute2f128_ps::<0x20>(s[c], s[c + 4]));
+                _mm256_storeu_ps(
+                    column(c + 4),
+                    _mm256_permute2f128_ps::<0x31>(s[c], s[c + 4]),
+                );
+            }
+        }
     }
-    t
 }
 
 /// y = x·W + b.
@@ -206,16 +297,19 @@ impl Backward<Flex, 3> for LinearBackward {
 }
 
 /// dx (M × K) = dy·Wᵀ for dy (M × N) and W (K × N): on the library paths with Wᵀ read in place
-/// (B(q, j) = W[j, q]); elsewhere with one transposed copy, the smaller one — of W when the rows
-/// outnumber it (CQL's 3·B·N sampled actions: W is 65k floats, dy and dx 2M each), else of dy
-/// and dx as dxᵀ = W·dyᵀ, so that vbpr's kernel reads W row by row.
+/// (B(q, j) = W[j, q]); elsewhere with the transposed copies that move fewer values — one of W
+/// when dy and dx together are larger (CQL's 3·B·N sampled actions: W is 65k floats, dy and dx
+/// 2M each; a 256×256 layer at batch 256: 65k against 131k), else two, of dy and of dx as
+/// dxᵀ = W·dyᵀ (batch 32), so that vbpr's kernel reads W row by row. Either way each element
+/// is the same sum in the same order (a product's operands swap inside each FMA), so the
+/// choice changes no bits.
 fn input_grad(g: &[f32], w: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
     let dy = Strided::matrix(g, m, n, false);
     if let Some(dx) = super::cpu_gemm::matmul_strided_b(dy, Strided::matrix(w, n, k, true), m, k, n)
     {
         return dx;
     }
-    if m * (n + k) > 2 * k * n {
+    if m * (n + k) > k * n {
         return par_matmul(dy, &transpose(w, k, n), k, m, k, n);
     }
     let dxt = par_matmul(
@@ -268,6 +362,74 @@ pub fn forward_rows(layer: &Linear, x: Tensor<2>) -> Tensor<2> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The register-block transpose (on this machine's kernel path) and its scalar edges give
+    /// every element where it belongs, for shapes with and without whole 8×8 blocks.
+    #[test]
+    fn transpose_puts_every_element_in_its_place() {
+        for (rows, cols) in [
+            (1, 1),
+            (8, 8),
+            (16, 24),
+            (256, 256),
+            (37, 29),
+            (9, 64),
+            (64, 7),
+            (3, 300),
+        ] {
+            let x: Vec<f32> = (0..rows * cols).map(|i| i as f32).collect();
+            let t = transpose(&x, rows, cols);
+            for i in 0..rows {
+                for j in 0..cols {
+                    assert_eq!(
+                        t[j * rows + i],
+                        x[i * cols + j],
+                        "({rows} × {cols}) at ({i}, {j})"
+                    );
+                }
+            }
+        }
+    }
+
+    /// `input_grad`'s two layouts — Wᵀ copied, or dy and dx transposed around W·dyᵀ — give dx
+    /// bit for bit the same (so where the threshold sits changes speed only), at a 256×256
+    /// layer's shapes and at ragged ones, on vbpr's kernel paths.
+    #[test]
+    fn both_input_grad_layouts_give_the_same_bits() {
+        for (m, k, n) in [
+            (256, 256, 256),
+            (32, 256, 256),
+            (37, 29, 51),
+            (300, 17, 400),
+        ] {
+            let g: Vec<f32> = (0..m * n)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 50.0)
+                .collect();
+            let w: Vec<f32> = (0..k * n)
+                .map(|i| ((i * 13 % 89) as f32 - 44.0) / 44.0)
+                .collect();
+            let dy = Strided::matrix(&g, m, n, false);
+            let via_wt = par_matmul(dy, &transpose(&w, k, n), k, m, k, n);
+            let dxt = par_matmul(
+                Strided::matrix(&w, k, n, false),
+                &transpose(&g, m, n),
+                m,
+                k,
+                m,
+                n,
+            );
+            let via_dyt = transpose(&dxt, k, m);
+            assert_eq!(via_wt, via_dyt, "dx at m {m}, k {k}, n {n}");
+            // (The library paths read Wᵀ in place through the `gemm` crate: other sums.)
+            if !crate::device::cpu_kernels().library() {
+                assert_eq!(
+                    input_grad(&g, &w, m, k, n),
+                    via_wt,
+                    "input_grad at m {m}, k {k}, n {n}"
+                );
+            }
+        }
+    }
 
     /// Every split `par_matmul` picks — one thread, column panels, row blocks (many rows read
     /// by rows, or A transposed) — computes each element in the same order: bit for bit the
