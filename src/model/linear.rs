@@ -131,17 +131,7 @@ fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     );
     let mut t: Box<[MaybeUninit<f32>]> = Box::new_uninit_slice(rows * cols);
     // The 8×8 blocks cover rows and columns up to these; the scalar loops do the rest.
-    let (mut rows8, mut cols8) = (0, 0);
-    #[cfg(target_arch = "x86_64")]
-    if matches!(
-        crate::device::cpu_kernels(),
-        crate::device::CpuKernels::Avx512 | crate::device::CpuKernels::Avx2
-    ) {
-        (rows8, cols8) = (rows / 8 * 8, cols / 8 * 8);
-        // SAFETY: both paths imply AVX (detected when the path was chosen); the blocks read
-        // rows·cols values of `x` (length asserted) and write inside `t` (same length).
-        unsafe { transpose_blocks_avx(x, t.as_mut_ptr().cast::<f32>(), rows, cols, rows8, cols8) };
-    }
+    let (rows8, cols8) = transpose_blocks(x, &mut t, rows, cols);
     const B: usize = 16;
     let mut scalar = |i_range: std::ops::Range<usize>, j_range: std::ops::Range<usize>| {
         for i0 in i_range.clone().step_by(B) {
@@ -159,6 +149,30 @@ fn transpose(x: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     scalar(rows8..rows, 0..cols8);
     // SAFETY: the blocks wrote rows8 × cols8, the scalar loops the rest.
     unsafe { t.assume_init() }.into_vec()
+}
+
+/// `transpose`'s 8×8 register blocks where the kernel path has AVX (both x86 paths): writes
+/// t[j·rows + i] for i < rows8, j < cols8 and returns (rows8, cols8) — (0, 0) elsewhere.
+fn transpose_blocks(
+    x: &[f32],
+    t: &mut [std::mem::MaybeUninit<f32>],
+    rows: usize,
+    cols: usize,
+) -> (usize, usize) {
+    #[cfg(target_arch = "x86_64")]
+    if matches!(
+        crate::device::cpu_kernels(),
+        crate::device::CpuKernels::Avx512 | crate::device::CpuKernels::Avx2
+    ) {
+        let (rows8, cols8) = (rows / 8 * 8, cols / 8 * 8);
+        assert!(x.len() >= rows * cols && t.len() >= rows * cols);
+        // SAFETY: both paths imply AVX (detected when the path was chosen); the blocks read
+        // rows·cols values of `x` and write inside `t` (lengths asserted).
+        unsafe { transpose_blocks_avx(x, t.as_mut_ptr().cast::<f32>(), rows, cols, rows8, cols8) };
+        return (rows8, cols8);
+    }
+    let _ = (x, t, rows, cols);
+    (0, 0)
 }
 
 /// The 8×8 blocks of `transpose` over rows 0..rows8 and columns 0..cols8 (multiples of 8):
@@ -310,8 +324,26 @@ fn input_grad(g: &[f32], w: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
         return dx;
     }
     if m * (n + k) > k * n {
-        return par_matmul(dy, &transpose(w, k, n), k, m, k, n);
+        dx_with_weight_transposed(g, w, m, k, n)
+    } else {
+        dx_with_dy_transposed(g, w, m, k, n)
     }
+}
+
+/// dx = dy·Wᵀ with one copy, Wᵀ.
+fn dx_with_weight_transposed(g: &[f32], w: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
+    par_matmul(
+        Strided::matrix(g, m, n, false),
+        &transpose(w, k, n),
+        k,
+        m,
+        k,
+        n,
+    )
+}
+
+/// dx = (W·dyᵀ)ᵀ with two copies, dyᵀ and the result's transpose.
+fn dx_with_dy_transposed(g: &[f32], w: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
     let dxt = par_matmul(
         Strided::matrix(w, k, n, false),
         &transpose(g, m, n),
@@ -408,17 +440,8 @@ mod tests {
             let w: Vec<f32> = (0..k * n)
                 .map(|i| ((i * 13 % 89) as f32 - 44.0) / 44.0)
                 .collect();
-            let dy = Strided::matrix(&g, m, n, false);
-            let via_wt = par_matmul(dy, &transpose(&w, k, n), k, m, k, n);
-            let dxt = par_matmul(
-                Strided::matrix(&w, k, n, false),
-                &transpose(&g, m, n),
-                m,
-                k,
-                m,
-                n,
-            );
-            let via_dyt = transpose(&dxt, k, m);
+            let via_wt = dx_with_weight_transposed(&g, &w, m, k, n);
+            let via_dyt = dx_with_dy_transposed(&g, &w, m, k, n);
             assert_eq!(via_wt, via_dyt, "dx at m {m}, k {k}, n {n}");
             // (The library paths read Wᵀ in place through the `gemm` crate: other sums.)
             if !crate::device::cpu_kernels().library() {
