@@ -1,15 +1,16 @@
 #!/usr/bin/env bash
 # The BPR paper's D4RL figure (Figure 1) at the budget a 2-core CPU fits in a session: D4RL's
 # recipe on a vbpr SAC run in a Gymnasium MuJoCo env (200k SAC steps, configs/sac-<env>.json),
-# then on its medium-expert set BPR pretraining on state at the paper's 100k updates, TD3+BC on
-# raw state and on each frozen BPR encoder (SEEDS, AGENT_STEPS updates, evaluated every 5,000
+# then on one of its sets (DATASET, medium-expert by default) BPR pretraining on state at the
+# paper's 100k updates, TD3+BC on raw state and on each frozen BPR encoder (SEEDS, AGENT_STEPS updates, evaluated every 5,000
 # over 10 episodes) and, with the default BACKBONES, CQL on raw state and on the BPR encoder of
 # the first seed at a smoke-test budget (CQL's update is ~30x TD3+BC's: 14 GFLOP at batch 256),
 # EDAC (N = 10, eta = 5) on raw state and on that encoder at EDAC_STEPS updates (~6 GFLOP per
 # update) and one co-training run; then the report (Figure 1, the table). Two processes at a
 # time, one thread each.
 # Usage: [TASK=HalfCheetah-v5] [SEEDS="0 1 2"] [BACKBONES="td3bc cql edac cotrain"] \
-#        [EXPERT=final|best] scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000] [EDAC_STEPS=10000]
+#        [EXPERT=final|best] [DATASET=medium-expert|expert|medium|medium-replay] \
+#        scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000] [EDAC_STEPS=10000]
 # Rerun with larger step counts to extend every run: each resumes its checkpoint.
 set -euo pipefail
 OUT=${1:-runs/state}
@@ -20,10 +21,11 @@ TASK=${TASK:-HalfCheetah-v5}
 SEEDS=${SEEDS:-0 1 2}
 BACKBONES=${BACKBONES:-td3bc cql edac cotrain}
 EXPERT=${EXPERT:-final}   # the expert policy: SAC's final one, or its best evaluated checkpoint
+DATASET=${DATASET:-medium-expert}   # which of the four generated sets the runs train on
 ENV=$(echo "${TASK%-v5}" | tr '[:upper:]' '[:lower:]')   # HalfCheetah-v5 -> halfcheetah
 FIRST=${SEEDS%% *}
 DATA=$OUT/data
-DS=$ENV-medium-expert-v5
+DS=$ENV-$DATASET-v5
 RUNS=$OUT/$DS
 export RAYON_NUM_THREADS=1
 # SAC writes sac_policy.json at every evaluation, so its presence does not mean the run ended:
@@ -32,6 +34,7 @@ sac_resume=""
 [ -d "$OUT/sac-$ENV/checkpoint" ] && sac_resume="--resume"
 $VBPR behaviour train --algo sac --task "$TASK" --config "configs/sac-$ENV.json" --seed 0 \
   --out "$OUT/sac-$ENV" --quiet $sac_resume
+# `behaviour d4rl` writes all four sets at once.
 [ -f "$DATA/${ENV}_medium_expert-v5.hdf5" ] || $VBPR behaviour d4rl --run "$OUT/sac-$ENV" \
   --out "$DATA" --episodes 100 --expert "$EXPERT" --quiet
 has() { [[ " $BACKBONES " == *" $1 "* ]]; }

@@ -440,6 +440,79 @@ fn check_figure(path: &Path, size: (u32, u32), series: usize, legend: Legend) {
     }
 }
 
+/// The legend sits in a strip kept above the curves: curves that fill the whole y range (as
+/// Figure 1's hopper and walker2d panels do), with the pretraining's dotted line, leave no pixel
+/// of their colours in the legend box's rows except its swatches.
+#[test]
+fn the_legend_covers_no_curve() {
+    use vbpr::report::plot::{line_chart, Curve, LineChart};
+    let dir = temp_dir("legend-strip");
+    let wave = |phase: f64| -> Vec<(f64, f64)> {
+        (0..=40)
+            .map(|i| {
+                (
+                    i as f64 * 5000.0,
+                    50.0 + 40.0 * (i as f64 * 0.7 + phase).sin(),
+                )
+            })
+            .collect()
+    };
+    for vlines in [vec![], vec![100_000.0]] {
+        let chart = LineChart {
+            title: "hopper-medium-expert-v5 · td3bc".into(),
+            x_label: "gradient updates".into(),
+            y_label: "D4RL normalised score".into(),
+            curves: vec![
+                Curve::line("raw", &wave(0.0)),
+                Curve::line("bpr", &wave(1.5)),
+            ],
+            vlines,
+        };
+        let path = dir.join("figure.png");
+        line_chart(&path, &chart).unwrap();
+        check_legend_strip(&path);
+    }
+}
+
+/// No pixel of the first two series' colours in the legend box's rows except its swatches,
+/// and the curves drawn below them.
+fn check_legend_strip(path: &Path) {
+    use vbpr::report::plot::PALETTE;
+    let img = image::open(path).unwrap().to_rgb8();
+    let (w, h) = img.dimensions();
+    // Each series' swatch: a 12 × 8 block of exactly its colour in the upper left.
+    let mut swatches = Vec::new();
+    for &(r, g, b) in &PALETTE[..2] {
+        let solid = |x: u32, y: u32| {
+            (0..8).all(|dy| (0..12).all(|dx| img.get_pixel(x + dx, y + dy).0 == [r, g, b]))
+        };
+        let at = (30..h / 2)
+            .flat_map(|y| (60..w / 2).map(move |x| (x, y)))
+            .find(|&(x, y)| solid(x, y))
+            .expect("a legend swatch");
+        swatches.push(at);
+    }
+    let left = swatches.iter().map(|s| s.0).min().unwrap();
+    let bottom = swatches.iter().map(|s| s.1).max().unwrap() + 10 + 8;
+    for &(r, g, b) in &PALETTE[..2] {
+        for y in 30..bottom {
+            for x in 0..w {
+                let swatch = (left.saturating_sub(4)..left + 24).contains(&x);
+                assert!(
+                    swatch || img.get_pixel(x, y).0 != [r, g, b],
+                    "a curve at ({x}, {y}) in the legend's rows (above {bottom})"
+                );
+            }
+        }
+    }
+    // And the curves are drawn: their colour below the strip.
+    let below = (bottom..h)
+        .flat_map(|y| (0..w).map(move |x| (x, y)))
+        .filter(|&(x, y)| img.get_pixel(x, y).0 == [PALETTE[0].0, PALETTE[0].1, PALETTE[0].2])
+        .count();
+    assert!(below > 300, "{below} curve pixels");
+}
+
 /// `vbpr plot RUN_DIR` draws a train run's curves from its metrics and eval lines.
 #[test]
 fn plot_command_draws_a_runs_curves() {

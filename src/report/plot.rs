@@ -93,7 +93,9 @@ fn padded(lo: f64, hi: f64, include_zero: bool) -> (f64, f64) {
 }
 
 /// Tick labels with the decimals the tick spacing needs (plotters picks ~10 ticks per axis):
-/// 0, 50, 100 for a range of 400; 0.05, 0.10 for a range of 0.4.
+/// 0, 50, 100 for a range of 400; 0.05, 0.10 for a range of 0.4; and in thousands or millions
+/// once the spacing is ≥ 1,000 — 20k, 100k, 1.5M — so that update counts side by side in a
+/// 520-px panel do not run into each other ("100000120000").
 fn ticks(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
     let step = ((hi - lo).abs() / 10.0).max(1e-12);
     // The spacing plotters uses is 1, 2 or 5 × 10^k ≤ step; decimals to show its last digit.
@@ -104,7 +106,18 @@ fn ticks(lo: f64, hi: f64) -> impl Fn(&f64) -> String {
         } else {
             *v
         };
-        format!("{v:.decimals$}")
+        if step < 1000.0 || v == 0.0 {
+            return format!("{v:.decimals$}");
+        }
+        let (scaled, unit) = if v.abs() >= 1e6 {
+            (v / 1e6, "M")
+        } else {
+            (v / 1e3, "k")
+        };
+        // Multiples of ≥ 1,000: three decimals of a thousand or a million say every tick.
+        let text = format!("{scaled:.3}");
+        let text = text.trim_end_matches('0').trim_end_matches('.');
+        format!("{text}{unit}")
     }
 }
 
@@ -208,6 +221,7 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
         (x0, x1)
     };
     let (y0, y1) = padded(y0, y1, false);
+    let y1 = y1 + (y1 - y0) * legend_headroom(area.dim_in_pixel().1, chart.curves.len());
     let mut c = ChartBuilder::on(area)
         .caption(&chart.title, (FONT, 20))
         .margin(12)
@@ -270,15 +284,22 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
             }
         }
     }
-    // With a dotted line (Figure 1: the BPR curve starts where pretraining ends) the space just
-    // before the line is where the curves are not; elsewhere the upper left.
-    let position = if chart.vlines.is_empty() {
-        SeriesLabelPosition::UpperLeft
-    } else {
-        SeriesLabelPosition::MiddleMiddle
-    };
-    draw_legend(&mut c, position)?;
+    // In the strip `legend_headroom` kept free above the curves.
+    draw_legend(&mut c, SeriesLabelPosition::UpperLeft)?;
     Ok(())
+}
+
+/// How far to raise a line chart's y range, as a fraction of the curves' span, so that a strip
+/// as tall as the legend box (~20 px an entry, its border and margins) sits above every curve:
+/// placed anywhere inside the curves' range, the legend covered some curve in some figure (Figure
+/// 1's hopper and walker2d panels, whose curves fill the whole height, or a loss starting high
+/// at the upper left). `height` is the drawing area's in pixels, `entries` the curves.
+fn legend_headroom(height: u32, entries: usize) -> f64 {
+    // The plot area: the height less the caption (~30 px), the x-label area (45) and margins.
+    let plot = (f64::from(height) - 30.0 - 45.0 - 2.0 * 12.0).max(120.0);
+    let legend = 20.0 * entries as f64 + 18.0;
+    // Curves span plot − legend pixels; the strip is legend pixels of the raised range.
+    legend / (plot - legend).max(legend)
 }
 
 pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
@@ -538,4 +559,49 @@ pub fn stacked_chart(path: &Path, chart: &StackedChart) -> Result<()> {
         draw_legend(&mut c, SeriesLabelPosition::UpperRight)?;
         Ok(())
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn tick_labels_say_large_counts_in_thousands_and_millions() {
+        let updates = ticks(0.0, 200_000.0);
+        assert_eq!(updates(&100_000.0), "100k");
+        assert_eq!(updates(&20_000.0), "20k");
+        assert_eq!(updates(&0.0), "0");
+        let million = ticks(0.0, 2_000_000.0);
+        assert_eq!(million(&1_500_000.0), "1.5M");
+        assert_eq!(million(&200_000.0), "200k");
+        assert_eq!(ticks(0.0, 12_000.0)(&2_000.0), "2k");
+        assert_eq!(ticks(0.0, 400.0)(&50.0), "50");
+        assert_eq!(ticks(0.0, 0.4)(&0.05), "0.05");
+        assert_eq!(ticks(-8_000.0, 8_000.0)(&-4_000.0), "-4k");
+    }
+
+    /// The raised y range puts the curves' top at least a legend box's height below the plot
+    /// area's top, for the single charts (500 px), the side-by-side panels (420 px) and 1–6
+    /// curves — and not much more than that (the curves keep most of the height).
+    #[test]
+    fn the_legend_strip_is_as_tall_as_the_legend() {
+        for height in [420u32, 500] {
+            for entries in 1..=6 {
+                let f = legend_headroom(height, entries);
+                let plot = f64::from(height) - 30.0 - 45.0 - 24.0;
+                // The curves span [y0, y1]; the axis [y0, y1 + f·(y1 − y0)]: the strip above y1
+                // takes f / (1 + f) of the plot's pixels.
+                let strip = plot * f / (1.0 + f);
+                let legend = 20.0 * entries as f64 + 18.0;
+                assert!(
+                    strip >= legend - 1e-9,
+                    "{height} px, {entries}: {strip} < {legend}"
+                );
+                assert!(
+                    strip <= legend + 1.0,
+                    "{height} px, {entries}: {strip} ≫ {legend}"
+                );
+            }
+        }
+    }
 }
