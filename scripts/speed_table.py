@@ -96,7 +96,9 @@ def main():
     ap.add_argument("--kernels", default=None, choices=["avx512", "avx2", "neon", "portable"],
                     help="force vbpr's CPU kernel path (VBPR_CPU_KERNELS); with avx2, PyTorch is held "
                          "to AVX2 too (ATEN_CPU_CAPABILITY=avx2 for its own kernels, "
-                         "ONEDNN_MAX_CPU_ISA=AVX2 for oneDNN, MKL_ENABLE_INSTRUCTIONS=AVX2 for MKL)")
+                         "ONEDNN_MAX_CPU_ISA=AVX2 for oneDNN, MKL_ENABLE_INSTRUCTIONS=AVX2 for MKL); "
+                         "with portable, to what a CPU without AVX has (ATEN_CPU_CAPABILITY=default, "
+                         "ONEDNN_MAX_CPU_ISA=SSE41, MKL_ENABLE_INSTRUCTIONS=SSE4_2)")
     ap.add_argument("--allow-missing-torch", action="store_true",
                     help="report NaN for PyTorch when its side fails instead of stopping")
     args = ap.parse_args()
@@ -108,6 +110,11 @@ def main():
     if args.kernels == "avx2":
         # ATen's own dispatch (get_cpu_capability) ignores the oneDNN and MKL caps: it has its own.
         env.update(ATEN_CPU_CAPABILITY="avx2", ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
+    if args.kernels == "portable":
+        # vbpr's portable loops compile for the target's baseline (SSE2 on x86-64): PyTorch held
+        # below AVX as well, so that the ratio compares like with like.
+        env.update(ATEN_CPU_CAPABILITY="default", ONEDNN_MAX_CPU_ISA="SSE41",
+                   MKL_ENABLE_INSTRUCTIONS="SSE4_2")
     raw, rows = [], []
     for vb, tb in PAIRS:
         if vb not in wanted:
