@@ -96,9 +96,7 @@ def main():
     ap.add_argument("--kernels", default=None, choices=["avx512", "avx2", "neon", "portable"],
                     help="force vbpr's CPU kernel path (VBPR_CPU_KERNELS); with avx2, PyTorch is held "
                          "to AVX2 too (ATEN_CPU_CAPABILITY=avx2 for its own kernels, "
-                         "ONEDNN_MAX_CPU_ISA=AVX2 for oneDNN, MKL_ENABLE_INSTRUCTIONS=AVX2 for MKL); "
-                         "with portable, to what a CPU without AVX has (ATEN_CPU_CAPABILITY=default, "
-                         "ONEDNN_MAX_CPU_ISA=SSE41, MKL_ENABLE_INSTRUCTIONS=SSE4_2)")
+                         "ONEDNN_MAX_CPU_ISA=AVX2 for oneDNN, MKL_ENABLE_INSTRUCTIONS=AVX2 for MKL)")
     ap.add_argument("--allow-missing-torch", action="store_true",
                     help="report NaN for PyTorch when its side fails instead of stopping")
     args = ap.parse_args()
@@ -107,14 +105,12 @@ def main():
     env = dict(os.environ, BURN_DEVICE="flex" if args.device == "cpu" else "wgpu")
     if args.kernels:
         env["VBPR_CPU_KERNELS"] = args.kernels
+    # No such cap for `portable`: this PyTorch's GEMM ignores MKL_ENABLE_INSTRUCTIONS=SSE4_2
+    # (a 256×256 product on one thread ran at 83.6 GFLOP/s with it, 84.6 without — the AVX-512
+    # peak), so a portable row compares vbpr's SSE2 loops with PyTorch's AVX-512 GEMM.
     if args.kernels == "avx2":
         # ATen's own dispatch (get_cpu_capability) ignores the oneDNN and MKL caps: it has its own.
         env.update(ATEN_CPU_CAPABILITY="avx2", ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
-    if args.kernels == "portable":
-        # vbpr's portable loops compile for the target's baseline (SSE2 on x86-64): PyTorch held
-        # below AVX as well, so that the ratio compares like with like.
-        env.update(ATEN_CPU_CAPABILITY="default", ONEDNN_MAX_CPU_ISA="SSE41",
-                   MKL_ENABLE_INSTRUCTIONS="SSE4_2")
     raw, rows = [], []
     for vb, tb in PAIRS:
         if vb not in wanted:
