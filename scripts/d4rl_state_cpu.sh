@@ -2,8 +2,8 @@
 # The BPR paper's D4RL figure (Figure 1) at the budget a 2-core CPU fits in a session: D4RL's
 # recipe on a vbpr SAC run in a Gymnasium MuJoCo env (200k SAC steps, configs/sac-<env>.json),
 # then on one of its sets (DATASET, medium-expert by default) BPR pretraining on state at the
-# paper's 100k updates, TD3+BC on raw state and on each frozen BPR encoder (SEEDS, AGENT_STEPS updates, evaluated every 5,000
-# over 10 episodes) and, with the default BACKBONES, CQL on raw state and on the BPR encoder of
+# paper's 100k updates, TD3+BC on raw state and on each frozen BPR encoder (SEEDS, AGENT_STEPS
+# updates, evaluated every 5,000 over 10 episodes) and, with the default BACKBONES, CQL on raw state and on the BPR encoder of
 # the first seed at a smoke-test budget (CQL's update is ~30x TD3+BC's: 14 GFLOP at batch 256),
 # EDAC (N = 10, eta = 5) on raw state and on that encoder at EDAC_STEPS updates (~6 GFLOP per
 # update) and one co-training run; then the report (Figure 1, the table). Two processes at a

@@ -426,18 +426,24 @@ fn check_figure(path: &Path, size: (u32, u32), series: usize, legend: Legend) {
         Legend::UpperRight => (w / 2, w),
     };
     for k in 0..series {
-        let (r, g, b) = vbpr::report::plot::PALETTE[k];
-        // A 12 × 8 block of exactly this colour: a legend swatch (lines are 2 px wide).
-        let solid = |x: u32, y: u32| {
-            (0..8).all(|dy| (0..12).all(|dx| img.get_pixel(x + dx, y + dy).0 == [r, g, b]))
-        };
-        let found = (30..h / 2).any(|y| (x0..x1 - 12).any(|x| solid(x, y)));
         assert!(
-            found,
+            swatch(&img, k, x0..x1).is_some(),
             "no legend swatch for series {k} in {}",
             path.display()
         );
     }
+}
+
+/// Where series `k`'s legend swatch is — the first 12 × 8 block of exactly its colour (lines
+/// are 2 px wide) in the upper half, its left edge in `columns`.
+fn swatch(img: &image::RgbImage, k: usize, columns: std::ops::Range<u32>) -> Option<(u32, u32)> {
+    let (r, g, b) = vbpr::report::plot::PALETTE[k];
+    let solid = |x: u32, y: u32| {
+        (0..8).all(|dy| (0..12).all(|dx| img.get_pixel(x + dx, y + dy).0 == [r, g, b]))
+    };
+    (30..img.height() / 2)
+        .flat_map(|y| (columns.start..columns.end - 12).map(move |x| (x, y)))
+        .find(|&(x, y)| solid(x, y))
 }
 
 /// The legend sits in a strip kept above the curves: curves that fill the whole y range (as
@@ -480,18 +486,10 @@ fn check_legend_strip(path: &Path) {
     use vbpr::report::plot::PALETTE;
     let img = image::open(path).unwrap().to_rgb8();
     let (w, h) = img.dimensions();
-    // Each series' swatch: a 12 × 8 block of exactly its colour in the upper left.
-    let mut swatches = Vec::new();
-    for &(r, g, b) in &PALETTE[..2] {
-        let solid = |x: u32, y: u32| {
-            (0..8).all(|dy| (0..12).all(|dx| img.get_pixel(x + dx, y + dy).0 == [r, g, b]))
-        };
-        let at = (30..h / 2)
-            .flat_map(|y| (60..w / 2).map(move |x| (x, y)))
-            .find(|&(x, y)| solid(x, y))
-            .expect("a legend swatch");
-        swatches.push(at);
-    }
+    // Each series' swatch, in the upper left.
+    let swatches: Vec<(u32, u32)> = (0..2)
+        .map(|k| swatch(&img, k, 60..w / 2).expect("a legend swatch"))
+        .collect();
     let left = swatches.iter().map(|s| s.0).min().unwrap();
     let bottom = swatches.iter().map(|s| s.1).max().unwrap() + 10 + 8;
     for &(r, g, b) in &PALETTE[..2] {

@@ -219,8 +219,8 @@ pub fn gemm_into_on(
 /// tile (8 rows interleaved, one cache line per step) when more than one 48-column panel will
 /// reuse them and its rows or columns are far apart (more than `UNPACKED_A_STRIDE`), and a
 /// block of B is packed contiguously when several row tiles will reuse it and its rows are far
-/// apart (a Linear weight's rows are 4 KB apart: unpacked, every step would
-/// cost a TLB miss and 4K aliasing). Otherwise the microkernel reads the operands in place.
+/// apart (a Linear weight's rows are 4 KB apart: unpacked, every step would cost a TLB miss and
+/// 4K aliasing). Otherwise the microkernel reads the operands in place.
 #[allow(clippy::too_many_arguments)]
 pub fn gemm_acc_on(
     path: CpuKernels,

@@ -224,8 +224,8 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
     let y1 = y1 + (y1 - y0) * legend_headroom(area.dim_in_pixel().1, chart.curves.len());
     let mut c = ChartBuilder::on(area)
         .caption(&chart.title, (FONT, 20))
-        .margin(12)
-        .x_label_area_size(45)
+        .margin(LINE_MARGIN)
+        .x_label_area_size(LINE_X_LABEL_AREA)
         .y_label_area_size(70)
         .build_cartesian_2d(x0..x1, y0..y1)
         .map_err(draw_err)?;
@@ -295,11 +295,26 @@ fn draw_lines(area: &DrawingArea<BitMapBackend, Shift>, chart: &LineChart) -> Re
 /// 1's hopper and walker2d panels, whose curves fill the whole height, or a loss starting high
 /// at the upper left). `height` is the drawing area's in pixels, `entries` the curves.
 fn legend_headroom(height: u32, entries: usize) -> f64 {
-    // The plot area: the height less the caption (~30 px), the x-label area (45) and margins.
-    let plot = (f64::from(height) - 30.0 - 45.0 - 2.0 * 12.0).max(120.0);
-    let legend = 20.0 * entries as f64 + 18.0;
+    let plot = line_plot_height(height);
+    let legend = legend_height(entries);
     // Curves span plot − legend pixels; the strip is legend pixels of the raised range.
     legend / (plot - legend).max(legend)
+}
+
+/// A line chart's margin and x-label area, in pixels (`draw_lines`).
+const LINE_MARGIN: u32 = 12;
+const LINE_X_LABEL_AREA: u32 = 45;
+
+/// The plot area's height in a line chart drawn `height` pixels tall: less the caption (~30
+/// px at its 20-pt font), the x-label area and the margins (at least 120).
+fn line_plot_height(height: u32) -> f64 {
+    let taken = 30 + LINE_X_LABEL_AREA + 2 * LINE_MARGIN;
+    (f64::from(height) - f64::from(taken)).max(120.0)
+}
+
+/// The legend box's height for `entries` series: ~20 px an entry, its border and margins.
+fn legend_height(entries: usize) -> f64 {
+    20.0 * entries as f64 + 18.0
 }
 
 pub fn line_chart(path: &Path, chart: &LineChart) -> Result<()> {
@@ -588,11 +603,10 @@ mod tests {
         for height in [420u32, 500] {
             for entries in 1..=6 {
                 let f = legend_headroom(height, entries);
-                let plot = f64::from(height) - 30.0 - 45.0 - 24.0;
                 // The curves span [y0, y1]; the axis [y0, y1 + f·(y1 − y0)]: the strip above y1
                 // takes f / (1 + f) of the plot's pixels.
-                let strip = plot * f / (1.0 + f);
-                let legend = 20.0 * entries as f64 + 18.0;
+                let strip = line_plot_height(height) * f / (1.0 + f);
+                let legend = legend_height(entries);
                 assert!(
                     strip >= legend - 1e-9,
                     "{height} px, {entries}: {strip} < {legend}"
