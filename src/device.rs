@@ -204,8 +204,8 @@ pub fn is_cube(device: &Device) -> bool {
 pub enum CpuKernels {
     /// x86-64 with AVX-512F: vbpr's hand-written 8×48 GEMM microkernel, 16-wide loops.
     Avx512,
-    /// x86-64 with AVX2 and FMA: GEMM by the `gemm` crate's AVX2+FMA microkernels (faster than a
-    /// hand-written 4×24 one at every shape: `cpu_gemm`'s first table), 8-wide loops.
+    /// x86-64 with AVX2 and FMA: GEMM by the `gemm` crate's AVX2+FMA microkernels (no slower in
+    /// whole updates than a hand-written 4×24 one: `cpu_gemm`'s header), 8-wide loops.
     Avx2,
     /// aarch64 (Advanced SIMD is part of its baseline): GEMM by the `gemm` crate, which tests its
     /// own NEON kernels; the loops compile to NEON as they are.
