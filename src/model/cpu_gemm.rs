@@ -34,13 +34,15 @@
 //! | head layer, b32 | 32×1024×1024 | 35.1 | 46.9 | 16.8 |
 //!
 //! The crate wins at every shape (1.3–2.1×, its microkernel near the core's 78 GFLOP/s FP32
-//! peak at 2.45 GHz), so the hand-written AVX2 kernel was dropped. Its slowness was LLVM's, not
-//! the design's (2026-12-22, same kind of CPU): 4 × 3 accumulators + 3 vectors of B + one
-//! broadcast need all 16 ymm registers, and LLVM kept one accumulator on the stack — a store
-//! and reload on the loop-carried chain, ~1 FMA per cycle. With that loop in `asm!` the kernel
-//! ran at 0.82–1.04× the crate at these shapes, and inside whole updates it was +1–10% at batch
-//! 32 and −5–15% at 256 (the crate kept for products over 64 rows: within the noise, 0.87–1.09×),
-//! so the crate stays; the patch and the numbers are in `curves/bench/cpu-avx2-epyc-native/`.
+//! peak at 2.45 GHz), so the hand-written AVX2 kernel was dropped. A rewrite of it (2026-12-22,
+//! same kind of CPU) ran as slowly, 31–44 GFLOP/s, and its assembly showed why: 4 × 3
+//! accumulators + 3 vectors of B + one broadcast need all 16 ymm registers, and LLVM kept one
+//! accumulator on the stack — a store and reload on the loop-carried chain, ~1 FMA per cycle
+//! (the 2026-12-17 kernel was not kept, so whether it had the same spill is not known). With
+//! that loop in `asm!` the kernel ran at 0.82–1.04× the crate at these shapes, and inside whole
+//! updates it was +1–10% at batch 32 and −5–15% at 256 (the crate kept for products over 64
+//! rows: within the noise, 0.87–1.09×), so the crate stays; the patch and the numbers are in
+//! `curves/bench/cpu-avx2-epyc-native/`.
 //!
 //! Why vbpr's own kernel on AVX-512: the same bench on an AMD EPYC Zen 4 (family 25, AVX-512
 //! on 256-bit pipes: 83 GFLOP/s FP32 peak per core at 2.6 GHz), 2026-12-19, median of 4 runs
