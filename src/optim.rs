@@ -260,13 +260,22 @@ pub fn mix_in_place<const D: usize>(
     let (keep, take) = ((1.0 - tau) as f32, tau as f32);
     let src = o.as_slice::<f32>().expect("contiguous f32");
     if !t.is_unique() {
-        // Shared with the caller's copy: write the mix into a fresh buffer in one pass.
+        // Shared with the caller's copy (as `polyak`'s targets are): write the mix into a
+        // fresh buffer, in the same parallel pass and arithmetic as in place.
         let old = t.as_slice::<f32>().expect("contiguous f32");
-        let mixed: Vec<f32> = old
-            .iter()
-            .zip(src)
-            .map(|(&t, &s)| t * keep + s * take)
-            .collect();
+        let mut mixed: Box<[std::mem::MaybeUninit<f32>]> = Box::new_uninit_slice(old.len());
+        mixed
+            .par_chunks_mut(1 << 14)
+            .zip(old.par_chunks(1 << 14).zip(src.par_chunks(1 << 14)))
+            .for_each(|(out, (t, s))| {
+                on_kernel_path(|| {
+                    for (o, (&t, &s)) in out.iter_mut().zip(t.iter().zip(s)) {
+                        o.write(t * keep + s * take);
+                    }
+                })
+            });
+        // SAFETY: the chunks cover the buffer and every element was written.
+        let mixed = unsafe { mixed.assume_init() }.into_vec();
         t = FlexTensor::new(
             burn::tensor::Bytes::from_elems(mixed),
             burn::backend::flex::Layout::contiguous(t.layout().shape().clone()),

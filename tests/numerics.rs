@@ -541,9 +541,81 @@ fn flex_linear_matches_burn_linear_forward_and_gradients() {
     }
 }
 
+/// An ensemble's hidden layer as one op (`members_linear_relu`: the bias and ReLU fused into
+/// each member's product, the backward's mask, db and both products in the same tasks): the
+/// same bits as burn's matmul + bias + relu differentiated by burn for the output, dx and dW
+/// (the same `gemm` calls on the same masked dy), db within float rounding (summed in another
+/// order), at EDAC's shapes and at a ragged one below the threading threshold, with about half
+/// the pre-activations negative so that the mask matters; three products' FLOPs counted.
+#[test]
+fn ensemble_hidden_layer_matches_burn_matmul_bias_relu() {
+    use burn::tensor::activation::relu;
+    use vbpr::model::cpu_gemm::flops_counted;
+    use vbpr::model::ensemble::members_linear_relu;
+    let d = cpu().autodiff();
+    let values = |len: usize, mul: usize, modulo: usize| -> Vec<f32> {
+        let half = (modulo / 2) as f32;
+        (0..len)
+            .map(|i| ((i * mul % modulo) as f32 - half) / half)
+            .collect()
+    };
+    for (e, m, k, n) in [(10, 32, 23, 256), (10, 256, 256, 256), (3, 7, 5, 4)] {
+        let leaf = |v: Vec<f32>, shape: [usize; 3]| {
+            Tensor::<3>::from_data(TensorData::new(v, shape), &d).require_grad()
+        };
+        let (xs, ws, bs) = (
+            values(e * m * k, 37, 101),
+            values(e * k * n, 17, 89),
+            values(e * n, 7, 23),
+        );
+        let r = Tensor::<3>::from_data(TensorData::new(values(e * m * n, 13, 29), [e, m, n]), &d);
+        let run = |fused: bool| {
+            let (x, w, b) = (
+                leaf(xs.clone(), [e, m, k]),
+                leaf(ws.clone(), [e, k, n]),
+                leaf(bs.clone(), [e, 1, n]),
+            );
+            let before = flops_counted();
+            let y = if fused {
+                members_linear_relu(x.clone(), w.clone(), b.clone())
+            } else {
+                relu(x.clone().matmul(w.clone()) + b.clone())
+            };
+            let out = to_vec(y.clone());
+            let g = (y * r.clone()).sum().backward();
+            let flops = flops_counted() - before;
+            (
+                out,
+                to_vec_n(x.grad(&g).unwrap()),
+                to_vec_n(w.grad(&g).unwrap()),
+                to_vec_n(b.grad(&g).unwrap()),
+                flops,
+            )
+        };
+        let (fused, burn_ops) = (run(true), run(false));
+        let what = format!("{e}x{m}x{k}x{n}");
+        let zeros = fused.0.iter().filter(|&&v| v == 0.0).count();
+        assert!(
+            zeros > fused.0.len() / 5 && zeros < fused.0.len() * 4 / 5,
+            "{what}: {zeros} of {} outputs clipped: the mask is not exercised",
+            fused.0.len()
+        );
+        assert_eq!(fused.0, burn_ops.0, "{what} output");
+        assert_eq!(fused.1, burn_ops.1, "{what} dx");
+        assert_eq!(fused.2, burn_ops.2, "{what} dW");
+        assert_close(&fused.3, &burn_ops.3, 1e-5, &format!("{what} db"));
+        assert!(
+            fused.4 >= 6 * (e * m * k * n) as u64,
+            "{what}: {} FLOPs counted",
+            fused.4
+        );
+    }
+}
+
 /// An ensemble's members as one op (EDAC's N critics, `model::ensemble`): the same output, dx
 /// and dW as burn's batched matmul differentiated by burn, and every product's FLOPs counted —
-/// also for a weight view that is not contiguous (the action gradient's transposed weights).
+/// also for a weight view that is not contiguous, and for `members_matmul_transposed` on the
+/// untransposed weight (the action gradient's two ways to read Wᵀ).
 #[test]
 fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
     use vbpr::model::cpu_gemm::flops_counted;
@@ -566,7 +638,9 @@ fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
         };
         let (xs, ws) = (values(e * m * k, 37, 101), values(e * k * n, 17, 89));
         let r = Tensor::<3>::from_data(TensorData::new(values(e * m * n, 13, 29), [e, m, n]), &d);
-        let run = |counted: bool| {
+        // 0: burn's matmul; 1: members_matmul; 2: members_matmul_transposed on the (E, N, K)
+        // leaf itself (its gradient computed in the leaf's layout).
+        let run = |how: usize| {
             let x = leaf(xs.clone(), [e, m, k]);
             // A transposed weight: the (E, N, K) leaf seen as (E, K, N).
             let (w, wv) = if transposed {
@@ -577,10 +651,10 @@ fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
                 (w.clone(), w)
             };
             let before = flops_counted();
-            let y = if counted {
-                vbpr::model::ensemble::members_matmul(x.clone(), wv)
-            } else {
-                x.clone().matmul(wv)
+            let y = match how {
+                0 => x.clone().matmul(wv),
+                1 => vbpr::model::ensemble::members_matmul(x.clone(), wv),
+                _ => vbpr::model::ensemble::members_matmul_transposed(x.clone(), w.clone()),
             };
             let out = to_vec(y.clone());
             let g = (y * r.clone()).sum().backward();
@@ -592,11 +666,23 @@ fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
                 flops,
             )
         };
-        let (fast, slow) = (run(true), run(false));
+        let slow = run(0);
+        let fast = run(1);
         let what = format!("{e}x{m}x{k}x{n} transposed {transposed}");
         assert_close(&fast.0, &slow.0, 1e-5, &format!("{what} output"));
         assert_close(&fast.1, &slow.1, 1e-5, &format!("{what} dx"));
         assert_close(&fast.2, &slow.2, 1e-5, &format!("{what} dW"));
+        if transposed {
+            let t = run(2);
+            assert_close(&t.0, &slow.0, 1e-5, &format!("{what} x·Wᵀ output"));
+            assert_close(&t.1, &slow.1, 1e-5, &format!("{what} x·Wᵀ dx"));
+            assert_close(&t.2, &slow.2, 1e-5, &format!("{what} x·Wᵀ dW"));
+            assert!(
+                t.3 >= 6 * (e * m * k * n) as u64,
+                "{what} x·Wᵀ: {} FLOPs",
+                t.3
+            );
+        }
         // Forward, dx and dW: three products of 2·E·M·K·N each (other tests may count
         // alongside on other threads, never less).
         assert!(

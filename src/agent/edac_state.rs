@@ -31,14 +31,13 @@
 
 use super::cql_state::{alpha_loss, GaussianPolicy, LogScalar, LogStdBounds};
 use super::td3bc_state::StateBatch;
-use crate::model::ensemble::members_matmul;
+use crate::model::ensemble::{members_linear_relu, members_matmul, members_matmul_transposed};
 use crate::model::heads::{normal_noise, Mlp};
 use crate::model::params::{detached_copy, polyak};
 use crate::optim::{adam, step_in_place};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -99,6 +98,11 @@ impl EnsembleLinear {
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         members_matmul(x, self.weight.val()) + self.bias.val()
     }
+
+    /// relu(forward(x)), as one op on the CPU.
+    pub fn forward_relu(&self, x: Tensor<3>) -> Tensor<3> {
+        members_linear_relu(x, self.weight.val(), self.bias.val())
+    }
 }
 
 /// N Q-functions on [s, a]: ReLU between the layers, none after the last.
@@ -126,24 +130,34 @@ impl EnsembleCritic {
             .repeat_dim(0, self.members())
     }
 
-    pub fn forward_masks(&self, state: Tensor<2>, action: Tensor<2>) -> EnsembleForward {
+    /// Q (N, B, 1), each hidden layer's output handed to `hidden` on the way.
+    fn run(
+        &self,
+        state: Tensor<2>,
+        action: Tensor<2>,
+        mut hidden: impl FnMut(&Tensor<3>),
+    ) -> Tensor<3> {
         let last = self.layers.len() - 1;
         let mut h = self.input(state, action);
-        let mut masks = Vec::with_capacity(last);
         for layer in &self.layers[..last] {
-            let z = layer.forward(h);
-            masks.push(z.clone().greater_elem(0.0).float());
-            h = relu(z);
+            h = layer.forward_relu(h);
+            hidden(&h);
         }
-        EnsembleForward {
-            q: self.layers[last].forward(h),
-            masks,
-        }
+        self.layers[last].forward(h)
+    }
+
+    pub fn forward_masks(&self, state: Tensor<2>, action: Tensor<2>) -> EnsembleForward {
+        let mut masks = Vec::with_capacity(self.layers.len() - 1);
+        // relu(z) > 0 exactly where z > 0.
+        let q = self.run(state, action, |h| {
+            masks.push(h.clone().greater_elem(0.0).float())
+        });
+        EnsembleForward { q, masks }
     }
 
     /// Q_i(s, a), (N, B, 1).
     pub fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<3> {
-        self.forward_masks(state, action).q
+        self.run(state, action, |_| {})
     }
 
     /// min_i Q_i(s, a), (B, 1).
@@ -160,18 +174,15 @@ impl EnsembleCritic {
             last >= 1 && masks.len() == last,
             "one mask per hidden layer"
         );
-        let transposed = |l: usize| self.layers[l].weight.val().swap_dims(1, 2);
+        let weight = |l: usize| self.layers[l].weight.val();
         // ∂Q/∂z_{L−1} = m_{L−1} ⊙ W_Lᵀ, (N, B, H) by broadcasting the (N, 1, H) row.
-        let mut g = masks[last - 1].clone() * transposed(last);
+        let mut g = masks[last - 1].clone() * weight(last).swap_dims(1, 2);
         for l in (1..last).rev() {
-            g = members_matmul(g, transposed(l)) * masks[l - 1].clone();
+            g = members_matmul_transposed(g, weight(l)) * masks[l - 1].clone();
         }
-        let w0 = self.layers[0].weight.val();
+        let w0 = weight(0);
         let d_in = w0.dims()[1];
-        members_matmul(
-            g,
-            w0.narrow(1, d_in - action_dim, action_dim).swap_dims(1, 2),
-        )
+        members_matmul_transposed(g, w0.narrow(1, d_in - action_dim, action_dim))
     }
 }
 
