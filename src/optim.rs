@@ -57,7 +57,7 @@ struct Step {
 
 impl Step {
     #[inline(always)]
-    fn body(self, p: &mut [f32], src: Option<&[f32]>, m: &mut [f32], v: &mut [f32], g: &[f32]) {
+    fn body(self, params: Params, m: &mut [f32], v: &mut [f32], g: &[f32]) {
         let (c, e, lr) = (self.combined, self.eps, self.lr);
         let moments = |m: &mut f32, v: &mut f32, g: f32| {
             if self.first {
@@ -68,25 +68,23 @@ impl Step {
                 *v = *v * BETA_2 + (g * g) * (1.0 - BETA_2);
             }
         };
-        match src {
-            // In place.
-            None => {
+        match params {
+            Params::InPlace(p) => {
                 for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
                     moments(m, v, g);
                     *p -= (*m * c) / (v.sqrt() + e) * lr;
                 }
             }
-            // Into a fresh buffer, reading the shared old values.
-            Some(src) => {
-                for ((((p, &old), m), v), &g) in p
+            Params::Fresh { out, old } => {
+                for ((((p, &old), m), v), &g) in out
                     .iter_mut()
-                    .zip(src)
+                    .zip(old)
                     .zip(m.iter_mut())
                     .zip(v.iter_mut())
                     .zip(g)
                 {
                     moments(m, v, g);
-                    *p = old - (*m * c) / (v.sqrt() + e) * lr;
+                    p.write(old - (*m * c) / (v.sqrt() + e) * lr);
                 }
             }
         }
@@ -96,9 +94,20 @@ impl Step {
     /// vectorise 16 wide on AVX-512, 8 wide on AVX2, 4 wide on NEON and SSE2. No FMA
     /// contraction happens (Rust does not fuse `a * b + c`), and IEEE sqrt and division are
     /// exact, so every path gives the same bits as the scalar code.
-    fn run(self, p: &mut [f32], src: Option<&[f32]>, m: &mut [f32], v: &mut [f32], g: &[f32]) {
-        on_kernel_path(|| self.body(p, src, m, v, g))
+    fn run(self, params: Params, m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        on_kernel_path(|| self.body(params, m, v, g))
     }
+}
+
+/// Where one chunk of a parameter's new values goes.
+enum Params<'a> {
+    /// Updated in place.
+    InPlace(&'a mut [f32]),
+    /// Written into a fresh (uninitialised) buffer, reading the shared old values.
+    Fresh {
+        out: &'a mut [std::mem::MaybeUninit<f32>],
+        old: &'a [f32],
+    },
 }
 
 /// Run `f` compiled for the process's kernel path: `f` is inlined into a function with that
@@ -215,17 +224,22 @@ impl Optimizer for FusedAdam {
                 .zip(ms.par_chunks_mut(CHUNK))
                 .zip(vs.par_chunks_mut(CHUNK))
                 .zip(g.par_chunks(CHUNK))
-                .for_each(|(((p, m), v), g)| step.run(p, None, m, v, g));
+                .for_each(|(((p, m), v), g)| step.run(Params::InPlace(p), m, v, g));
             param
         } else {
             let src = param.as_slice::<f32>().expect("contiguous f32");
-            let mut out = vec![0f32; n];
+            // Not zeroed first: `body` writes every element of its chunk.
+            let mut out: Box<[std::mem::MaybeUninit<f32>]> = Box::new_uninit_slice(n);
             out.par_chunks_mut(CHUNK)
                 .zip(src.par_chunks(CHUNK))
                 .zip(ms.par_chunks_mut(CHUNK))
                 .zip(vs.par_chunks_mut(CHUNK))
                 .zip(g.par_chunks(CHUNK))
-                .for_each(|((((p, s), m), v), g)| step.run(p, Some(s), m, v, g));
+                .for_each(|((((out, old), m), v), g)| {
+                    step.run(Params::Fresh { out, old }, m, v, g)
+                });
+            // SAFETY: the chunks cover `out` and `body` wrote each element.
+            let out = unsafe { out.assume_init() }.into_vec();
             FlexTensor::new(
                 burn::tensor::Bytes::from_elems(out),
                 burn::backend::flex::Layout::contiguous(shape.clone()),
@@ -299,4 +313,92 @@ pub fn mix_in_place<const D: usize>(
     } else {
         mixed
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    fn values(n: usize, mul: usize, modulo: usize, scale: f32) -> Vec<f32> {
+        let half = (modulo / 2) as f32;
+        (0..n)
+            .map(|i| ((i * mul % modulo) as f32 - half) / half * scale)
+            .collect()
+    }
+
+    fn data(t: &Tensor<1>) -> Vec<f32> {
+        t.to_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// Both ways a step writes its parameter — in place when the buffer is held once, into a
+    /// fresh buffer when the caller still shares it — give the same bits, step after step (the
+    /// moments too), and burn's own Adam's values; over several parallel chunks.
+    #[test]
+    fn fused_adam_in_place_and_into_a_fresh_buffer_agree_with_burn() {
+        let d = Device::flex();
+        let n = 3 * (1 << 14) + 123;
+        let t = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [n]), &d);
+        let fused = FusedAdam {
+            epsilon: 1e-8,
+            fallback: AdamConfig::new().with_epsilon(1e-8).build(),
+        };
+        let (mut own, mut shared, mut burn_p) = (
+            t(values(n, 37, 101, 1.0)),
+            t(values(n, 37, 101, 1.0)),
+            t(values(n, 37, 101, 1.0)),
+        );
+        let (mut s_own, mut s_shared, mut s_burn) = (None, None, None);
+        for step in 0..3 {
+            let g = t(values(n, 13 + step, 97, 1e-3));
+            // (The first path needs a buffer held once.)
+            let p = flex_primitive(own);
+            assert!(p.is_unique(), "step {step}: the parameter is held once");
+            own = Tensor::from_primitive::<Flex>(p);
+            (own, s_own) = fused.step(3e-4, own, g.clone(), s_own);
+            let keep = shared.clone();
+            (shared, s_shared) = fused.step(3e-4, shared, g.clone(), s_shared);
+            assert_ne!(
+                data(&keep),
+                data(&shared),
+                "step {step} moved the parameter"
+            );
+            (burn_p, s_burn) = fused.fallback.step(3e-4, burn_p, g, s_burn);
+            assert_eq!(data(&own), data(&shared), "step {step}: in place vs fresh");
+            for (a, b) in data(&own).iter().zip(data(&burn_p)) {
+                assert!((a - b).abs() <= 1e-6, "step {step}: {a} vs burn's {b}");
+            }
+        }
+        let moments = |s: &Option<AdamState<1>>| {
+            let m = &s.as_ref().unwrap().momentum;
+            (
+                m.moment_1.to_data().try_to_vec::<f32>().unwrap(),
+                m.moment_2.to_data().try_to_vec::<f32>().unwrap(),
+            )
+        };
+        assert_eq!(moments(&s_own), moments(&s_shared));
+    }
+
+    /// Polyak's mix gives the same bits in place and into a fresh buffer (a target still
+    /// shared), and both are t·(1 − τ) + s·τ in f32.
+    #[test]
+    fn mix_in_place_and_into_a_fresh_buffer_agree() {
+        let d = Device::flex();
+        let n = 2 * (1 << 14) + 7;
+        let t = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [n]), &d);
+        let (target, online) = (values(n, 37, 101, 1.0), values(n, 13, 97, 2.0));
+        let tau = 5e-3;
+        let own = mix_in_place(t(target.clone()), t(online.clone()), tau).unwrap();
+        let shared_target = t(target.clone());
+        let keep = shared_target.clone();
+        let fresh = mix_in_place(shared_target, t(online.clone()), tau).unwrap();
+        assert_eq!(data(&keep), target, "the shared copy is left as it was");
+        let want: Vec<f32> = target
+            .iter()
+            .zip(&online)
+            .map(|(&a, &b)| a * (1.0 - tau) as f32 + b * tau as f32)
+            .collect();
+        assert_eq!(data(&own), want);
+        assert_eq!(data(&fresh), want);
+    }
 }
