@@ -541,6 +541,19 @@ fn flex_linear_matches_burn_linear_forward_and_gradients() {
     }
 }
 
+/// `len` values in [−1, 1) from a fixed pattern (the ensemble tests' operands).
+fn patterned(len: usize, mul: usize, modulo: usize) -> Vec<f32> {
+    let half = (modulo / 2) as f32;
+    (0..len)
+        .map(|i| ((i * mul % modulo) as f32 - half) / half)
+        .collect()
+}
+
+/// A (E, M, K) leaf that requires grad.
+fn ensemble_leaf(v: Vec<f32>, shape: [usize; 3], d: &Device) -> Tensor<3> {
+    Tensor::<3>::from_data(TensorData::new(v, shape), d).require_grad()
+}
+
 /// An ensemble's hidden layer as one op (`members_linear_relu`: the bias and ReLU fused into
 /// each member's product, the backward's mask, db and both products in the same tasks): the
 /// same bits as burn's matmul + bias + relu differentiated by burn for the output, dx and dW
@@ -553,22 +566,15 @@ fn ensemble_hidden_layer_matches_burn_matmul_bias_relu() {
     use vbpr::model::cpu_gemm::flops_counted;
     use vbpr::model::ensemble::members_linear_relu;
     let d = cpu().autodiff();
-    let values = |len: usize, mul: usize, modulo: usize| -> Vec<f32> {
-        let half = (modulo / 2) as f32;
-        (0..len)
-            .map(|i| ((i * mul % modulo) as f32 - half) / half)
-            .collect()
-    };
     for (e, m, k, n) in [(10, 32, 23, 256), (10, 256, 256, 256), (3, 7, 5, 4)] {
-        let leaf = |v: Vec<f32>, shape: [usize; 3]| {
-            Tensor::<3>::from_data(TensorData::new(v, shape), &d).require_grad()
-        };
+        let leaf = |v: Vec<f32>, shape: [usize; 3]| ensemble_leaf(v, shape, &d);
         let (xs, ws, bs) = (
-            values(e * m * k, 37, 101),
-            values(e * k * n, 17, 89),
-            values(e * n, 7, 23),
+            patterned(e * m * k, 37, 101),
+            patterned(e * k * n, 17, 89),
+            patterned(e * n, 7, 23),
         );
-        let r = Tensor::<3>::from_data(TensorData::new(values(e * m * n, 13, 29), [e, m, n]), &d);
+        let r =
+            Tensor::<3>::from_data(TensorData::new(patterned(e * m * n, 13, 29), [e, m, n]), &d);
         let run = |fused: bool| {
             let (x, w, b) = (
                 leaf(xs.clone(), [e, m, k]),
@@ -620,12 +626,6 @@ fn ensemble_hidden_layer_matches_burn_matmul_bias_relu() {
 fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
     use vbpr::model::cpu_gemm::flops_counted;
     let d = cpu().autodiff();
-    let values = |len: usize, mul: usize, modulo: usize| -> Vec<f32> {
-        let half = (modulo / 2) as f32;
-        (0..len)
-            .map(|i| ((i * mul % modulo) as f32 - half) / half)
-            .collect()
-    };
     for (e, m, k, n, transposed) in [
         (10, 32, 23, 256, false),
         (10, 256, 256, 256, false),
@@ -633,11 +633,10 @@ fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
         (10, 32, 256, 256, true),
         (4, 9, 12, 6, true),
     ] {
-        let leaf = |v: Vec<f32>, shape: [usize; 3]| {
-            Tensor::<3>::from_data(TensorData::new(v, shape), &d).require_grad()
-        };
-        let (xs, ws) = (values(e * m * k, 37, 101), values(e * k * n, 17, 89));
-        let r = Tensor::<3>::from_data(TensorData::new(values(e * m * n, 13, 29), [e, m, n]), &d);
+        let leaf = |v: Vec<f32>, shape: [usize; 3]| ensemble_leaf(v, shape, &d);
+        let (xs, ws) = (patterned(e * m * k, 37, 101), patterned(e * k * n, 17, 89));
+        let r =
+            Tensor::<3>::from_data(TensorData::new(patterned(e * m * n, 13, 29), [e, m, n]), &d);
         // 0: burn's matmul; 1: members_matmul; 2: members_matmul_transposed on the (E, N, K)
         // leaf itself (its gradient computed in the leaf's layout).
         let run = |how: usize| {

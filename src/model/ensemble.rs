@@ -226,31 +226,15 @@ impl EnsembleOps for Flex {
     }
 }
 
+/// x·W or, with `weight_transposed`, x·Wᵀ (W as stored: its gradient comes back in W's own
+/// layout).
 #[derive(Debug)]
-struct MembersBackward;
-
-impl Backward<Flex, 2> for MembersBackward {
-    /// x and W as the forward pass read them.
-    type State = (FlexTensor, FlexTensor);
-
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let dy = grads.consume::<Flex>(&ops.node);
-        let (x, w) = ops.state;
-        let [node_x, node_w] = ops.parents;
-        if let Some(node) = node_w {
-            grads.register::<Flex>(node.id, members_product(&transposed(x), &dy, plain));
-        }
-        if let Some(node) = node_x {
-            grads.register::<Flex>(node.id, members_product(&dy, &transposed(w), plain));
-        }
-    }
+struct ProductBackward {
+    weight_transposed: bool,
 }
 
-#[derive(Debug)]
-struct TransposedBackward;
-
-impl Backward<Flex, 2> for TransposedBackward {
-    /// x and W (untransposed) as the forward pass read them.
+impl Backward<Flex, 2> for ProductBackward {
+    /// x and W (as stored) as the forward pass read them.
     type State = (FlexTensor, FlexTensor);
 
     fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
@@ -258,12 +242,22 @@ impl Backward<Flex, 2> for TransposedBackward {
         let (x, w) = ops.state;
         let [node_x, node_w] = ops.parents;
         if let Some(node) = node_w {
-            // dW = dyᵀ·x, (E, K, N) contiguous: burn's swap_dims backward would hand back
-            // (xᵀ·dy) transposed, a strided view that the autodiff graph then adds to W's
+            // x·Wᵀ: dW = dyᵀ·x, (E, K, N) contiguous — burn's swap_dims backward would hand
+            // back (xᵀ·dy) transposed, a strided view that the autodiff graph then adds to W's
             // other gradient element by element on one thread.
-            grads.register::<Flex>(node.id, members_product(&transposed(dy.clone()), &x, plain));
+            let dw = if self.weight_transposed {
+                members_product(&transposed(dy.clone()), &x, plain)
+            } else {
+                members_product(&transposed(x), &dy, plain)
+            };
+            grads.register::<Flex>(node.id, dw);
         }
         if let Some(node) = node_x {
+            let w = if self.weight_transposed {
+                w
+            } else {
+                transposed(w)
+            };
             grads.register::<Flex>(node.id, members_product(&dy, &w, plain));
         }
     }
@@ -333,33 +327,35 @@ impl Backward<Flex, 3> for LayerBackward {
     }
 }
 
+/// x·W or x·Wᵀ, tracked when x or W is.
+fn tracked_product<C: CheckpointStrategy>(
+    i: MembersInputs<Autodiff<Flex, C>>,
+    weight_transposed: bool,
+) -> FloatTensor<Autodiff<Flex, C>> {
+    let nodes = [i.x.node(), i.weight.node()];
+    let (x, w) = (i.x.primitive().clone(), i.weight.primitive().clone());
+    let y = if weight_transposed {
+        members_product(&x, &transposed(w.clone()), plain)
+    } else {
+        members_product(&x, &w, plain)
+    };
+    match (ProductBackward { weight_transposed })
+        .prepare::<C>(nodes)
+        .compute_bound()
+        .stateful()
+    {
+        OpsKind::Tracked(prep) => prep.finish((x, w), y),
+        OpsKind::UnTracked(prep) => prep.finish(y),
+    }
+}
+
 impl<C: CheckpointStrategy> EnsembleOps for Autodiff<Flex, C> {
     fn members_matmul(i: MembersInputs<Self>) -> FloatTensor<Self> {
-        let nodes = [i.x.node(), i.weight.node()];
-        let (x, w) = (i.x.primitive().clone(), i.weight.primitive().clone());
-        let y = members_product(&x, &w, plain);
-        match MembersBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish((x, w), y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        tracked_product(i, false)
     }
 
     fn members_matmul_transposed(i: MembersInputs<Self>) -> FloatTensor<Self> {
-        let nodes = [i.x.node(), i.weight.node()];
-        let (x, w) = (i.x.primitive().clone(), i.weight.primitive().clone());
-        let y = members_product(&x, &transposed(w.clone()), plain);
-        match TransposedBackward
-            .prepare::<C>(nodes)
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => prep.finish((x, w), y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
-        }
+        tracked_product(i, true)
     }
 
     fn members_linear_relu(i: MembersLayerInputs<Self>) -> FloatTensor<Self> {
