@@ -25,6 +25,16 @@ pub struct ComputeDevice {
     pub description: String,
 }
 
+/// A contiguous float32 tensor on flex holding `values` (row-major, `shape`): how the CPU
+/// kernels hand their results back to burn.
+pub fn flex_tensor(values: Vec<f32>, shape: &[usize]) -> burn::backend::flex::FlexTensor {
+    burn::backend::flex::FlexTensor::new(
+        burn::tensor::Bytes::from_elems(values),
+        burn::backend::flex::Layout::contiguous(burn::tensor::Shape::from(shape.to_vec())),
+        burn::tensor::DType::F32,
+    )
+}
+
 /// The device policies run on while they act in the env server: the CPU backend, one
 /// observation at a time (a GPU round trip per step would cost more than the small forward).
 pub fn inference_device() -> Device {

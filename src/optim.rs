@@ -7,6 +7,7 @@
 //! parallel pass that updates the moments in place. On other backends it is burn's Adam. The
 //! state is burn's `AdamState`, so checkpoints have the same records either way.
 
+use crate::device::flex_tensor;
 use burn::backend::flex::FlexTensor;
 use burn::backend::Flex;
 use burn::optim::{
@@ -164,11 +165,7 @@ fn flex_primitive<const D: usize>(t: Tensor<D>) -> FlexTensor {
         .expect("contiguous f32 after to_contiguous")
         .to_vec();
     let shape = p.layout().shape().clone();
-    FlexTensor::new(
-        burn::tensor::Bytes::from_elems(values),
-        burn::backend::flex::Layout::contiguous(shape),
-        burn::tensor::DType::F32,
-    )
+    flex_tensor(values, &shape.to_vec())
 }
 
 impl Optimizer for FusedAdam {
@@ -240,11 +237,7 @@ impl Optimizer for FusedAdam {
                 });
             // SAFETY: the chunks cover `out` and `body` wrote each element.
             let out = unsafe { out.assume_init() }.into_vec();
-            FlexTensor::new(
-                burn::tensor::Bytes::from_elems(out),
-                burn::backend::flex::Layout::contiguous(shape.clone()),
-                burn::tensor::DType::F32,
-            )
+            flex_tensor(out, &shape.to_vec())
         };
         let wrap = |t: FlexTensor| Tensor::<D>::from_primitive::<Flex>(t);
         let state = AdamState::new(AdaptiveMomentumState::new(time, wrap(m), wrap(v)));
@@ -290,11 +283,7 @@ pub fn mix_in_place<const D: usize>(
             });
         // SAFETY: the chunks cover the buffer and every element was written.
         let mixed = unsafe { mixed.assume_init() }.into_vec();
-        t = FlexTensor::new(
-            burn::tensor::Bytes::from_elems(mixed),
-            burn::backend::flex::Layout::contiguous(t.layout().shape().clone()),
-            burn::tensor::DType::F32,
-        );
+        t = flex_tensor(mixed, &t.layout().shape().to_vec());
     } else {
         t.storage_mut::<f32>()
             .par_chunks_mut(1 << 14)

@@ -549,6 +549,28 @@ fn patterned(len: usize, mul: usize, modulo: usize) -> Vec<f32> {
         .collect()
 }
 
+/// What an ensemble op gives under the loss Σ y ⊙ r: its output, each leaf's gradient, and the
+/// FLOPs counted while `op` and the backward ran.
+struct Traced {
+    out: Vec<f32>,
+    grads: Vec<Vec<f32>>,
+    flops: u64,
+}
+
+fn traced(op: impl FnOnce() -> Tensor<3>, r: &Tensor<3>, leaves: &[&Tensor<3>]) -> Traced {
+    use vbpr::model::cpu_gemm::flops_counted;
+    let before = flops_counted();
+    let y = op();
+    let out = to_vec(y.clone());
+    let g = (y * r.clone()).sum().backward();
+    let flops = flops_counted() - before;
+    let grads = leaves
+        .iter()
+        .map(|l| to_vec_n(l.grad(&g).unwrap()))
+        .collect();
+    Traced { out, grads, flops }
+}
+
 /// A (E, M, K) leaf that requires grad.
 fn ensemble_leaf(v: Vec<f32>, shape: [usize; 3], d: &Device) -> Tensor<3> {
     Tensor::<3>::from_data(TensorData::new(v, shape), d).require_grad()
@@ -563,7 +585,6 @@ fn ensemble_leaf(v: Vec<f32>, shape: [usize; 3], d: &Device) -> Tensor<3> {
 #[test]
 fn ensemble_hidden_layer_matches_burn_matmul_bias_relu() {
     use burn::tensor::activation::relu;
-    use vbpr::model::cpu_gemm::flops_counted;
     use vbpr::model::ensemble::members_linear_relu;
     let d = cpu().autodiff();
     for (e, m, k, n) in [(10, 32, 23, 256), (10, 256, 256, 256), (3, 7, 5, 4)] {
@@ -581,39 +602,36 @@ fn ensemble_hidden_layer_matches_burn_matmul_bias_relu() {
                 leaf(ws.clone(), [e, k, n]),
                 leaf(bs.clone(), [e, 1, n]),
             );
-            let before = flops_counted();
-            let y = if fused {
-                members_linear_relu(x.clone(), w.clone(), b.clone())
-            } else {
-                relu(x.clone().matmul(w.clone()) + b.clone())
+            let op = || {
+                if fused {
+                    members_linear_relu(x.clone(), w.clone(), b.clone())
+                } else {
+                    relu(x.clone().matmul(w.clone()) + b.clone())
+                }
             };
-            let out = to_vec(y.clone());
-            let g = (y * r.clone()).sum().backward();
-            let flops = flops_counted() - before;
-            (
-                out,
-                to_vec_n(x.grad(&g).unwrap()),
-                to_vec_n(w.grad(&g).unwrap()),
-                to_vec_n(b.grad(&g).unwrap()),
-                flops,
-            )
+            traced(op, &r, &[&x, &w, &b])
         };
         let (fused, burn_ops) = (run(true), run(false));
         let what = format!("{e}x{m}x{k}x{n}");
-        let zeros = fused.0.iter().filter(|&&v| v == 0.0).count();
+        let zeros = fused.out.iter().filter(|&&v| v == 0.0).count();
         assert!(
-            zeros > fused.0.len() / 5 && zeros < fused.0.len() * 4 / 5,
+            zeros > fused.out.len() / 5 && zeros < fused.out.len() * 4 / 5,
             "{what}: {zeros} of {} outputs clipped: the mask is not exercised",
-            fused.0.len()
+            fused.out.len()
         );
-        assert_eq!(fused.0, burn_ops.0, "{what} output");
-        assert_eq!(fused.1, burn_ops.1, "{what} dx");
-        assert_eq!(fused.2, burn_ops.2, "{what} dW");
-        assert_close(&fused.3, &burn_ops.3, 1e-5, &format!("{what} db"));
+        assert_eq!(fused.out, burn_ops.out, "{what} output");
+        assert_eq!(fused.grads[0], burn_ops.grads[0], "{what} dx");
+        assert_eq!(fused.grads[1], burn_ops.grads[1], "{what} dW");
+        assert_close(
+            &fused.grads[2],
+            &burn_ops.grads[2],
+            1e-5,
+            &format!("{what} db"),
+        );
         assert!(
-            fused.4 >= 6 * (e * m * k * n) as u64,
+            fused.flops >= 6 * (e * m * k * n) as u64,
             "{what}: {} FLOPs counted",
-            fused.4
+            fused.flops
         );
     }
 }
@@ -624,7 +642,6 @@ fn ensemble_hidden_layer_matches_burn_matmul_bias_relu() {
 /// untransposed weight (the action gradient's two ways to read Wᵀ).
 #[test]
 fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
-    use vbpr::model::cpu_gemm::flops_counted;
     let d = cpu().autodiff();
     for (e, m, k, n, transposed) in [
         (10, 32, 23, 256, false),
@@ -649,45 +666,47 @@ fn ensemble_products_match_burn_batched_matmul_and_count_their_flops() {
                 let w = leaf(ws.clone(), [e, k, n]);
                 (w.clone(), w)
             };
-            let before = flops_counted();
-            let y = match how {
-                0 => x.clone().matmul(wv),
-                1 => vbpr::model::ensemble::members_matmul(x.clone(), wv),
+            let op = || match how {
+                0 => x.clone().matmul(wv.clone()),
+                1 => vbpr::model::ensemble::members_matmul(x.clone(), wv.clone()),
                 _ => vbpr::model::ensemble::members_matmul_transposed(x.clone(), w.clone()),
             };
-            let out = to_vec(y.clone());
-            let g = (y * r.clone()).sum().backward();
-            let flops = flops_counted() - before;
-            (
-                out,
-                to_vec_n(x.grad(&g).unwrap()),
-                to_vec_n(w.grad(&g).unwrap()),
-                flops,
-            )
+            traced(op, &r, &[&x, &w])
         };
         let slow = run(0);
-        let fast = run(1);
         let what = format!("{e}x{m}x{k}x{n} transposed {transposed}");
-        assert_close(&fast.0, &slow.0, 1e-5, &format!("{what} output"));
-        assert_close(&fast.1, &slow.1, 1e-5, &format!("{what} dx"));
-        assert_close(&fast.2, &slow.2, 1e-5, &format!("{what} dW"));
+        let matches_burn = |t: &Traced, op: &str| {
+            assert_close(&t.out, &slow.out, 1e-5, &format!("{what} {op} output"));
+            assert_close(
+                &t.grads[0],
+                &slow.grads[0],
+                1e-5,
+                &format!("{what} {op} dx"),
+            );
+            assert_close(
+                &t.grads[1],
+                &slow.grads[1],
+                1e-5,
+                &format!("{what} {op} dW"),
+            );
+        };
+        let fast = run(1);
+        matches_burn(&fast, "x·W");
         if transposed {
             let t = run(2);
-            assert_close(&t.0, &slow.0, 1e-5, &format!("{what} x·Wᵀ output"));
-            assert_close(&t.1, &slow.1, 1e-5, &format!("{what} x·Wᵀ dx"));
-            assert_close(&t.2, &slow.2, 1e-5, &format!("{what} x·Wᵀ dW"));
+            matches_burn(&t, "x·Wᵀ");
             assert!(
-                t.3 >= 6 * (e * m * k * n) as u64,
+                t.flops >= 6 * (e * m * k * n) as u64,
                 "{what} x·Wᵀ: {} FLOPs",
-                t.3
+                t.flops
             );
         }
         // Forward, dx and dW: three products of 2·E·M·K·N each (other tests may count
         // alongside on other threads, never less).
         assert!(
-            fast.3 >= 6 * (e * m * k * n) as u64,
+            fast.flops >= 6 * (e * m * k * n) as u64,
             "{what}: {} FLOPs counted",
-            fast.3
+            fast.flops
         );
     }
 }

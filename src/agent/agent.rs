@@ -11,7 +11,8 @@ use super::drqcql::{self, CqlNoise, CqlSettings};
 use super::{bc, Actor, Algo, Critic, HeadsConfig};
 use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
 use crate::model::heads::{
-    detached_copy, mse, normal_noise, polyak, twin_head_grads, uniform_noise, SigmaSchedule,
+    detached_copy, mse, normal_noise, polyak, polyak_in_place, twin_head_grads, uniform_noise,
+    SigmaSchedule,
 };
 use crate::model::{Encoder, EncoderConfig, Predictor};
 use crate::objective::td3bc::{self, CriticLoss, FeatureBatch};
@@ -451,7 +452,8 @@ impl Agent {
                 let mut grads = actor_loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
                 self.step_actor(lr, actor_grads);
-                self.target = polyak(self.target.clone(), &self.critic, self.settings.tau);
+                let tau = self.settings.tau;
+                polyak_in_place(&mut self.target, &self.critic, tau, Critic::empty());
                 UpdateStats {
                     critic_loss: Some(c.loss.detach()),
                     actor_loss: actor_loss.detach(),

@@ -24,7 +24,7 @@
 //! (`squashed_log_prob`) instead of log(1 − tanh² + 1e-6) — except log π(a_data|s), which needs
 //! atanh of the data's action and keeps rlkit's form (clamped at 1e-6).
 
-use crate::model::heads::{detached_copy, mse, polyak, squashed_log_prob, Critic, Mlp};
+use crate::model::heads::{detached_copy, mse, polyak_in_place, squashed_log_prob, Critic, Mlp};
 use crate::model::heads::{normal_noise, uniform_noise};
 use crate::model::init::fan_in_uniform_linear;
 use crate::optim::adam;
@@ -422,7 +422,7 @@ impl Cql {
             );
             self.log_alpha_prime = self.alpha_prime_opt.step(s.qf_lr, module, g);
         }
-        self.target = polyak(self.target.clone(), &self.critic, s.tau);
+        polyak_in_place(&mut self.target, &self.critic, s.tau, Critic::empty());
         self.updates += 1;
         CqlStats {
             critic_loss: critic_loss.detach(),

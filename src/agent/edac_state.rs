@@ -33,7 +33,7 @@ use super::cql_state::{alpha_loss, GaussianPolicy, LogScalar, LogStdBounds};
 use super::td3bc_state::StateBatch;
 use crate::model::ensemble::{members_linear_relu, members_matmul, members_matmul_transposed};
 use crate::model::heads::{normal_noise, Mlp};
-use crate::model::params::{detached_copy, polyak};
+use crate::model::params::{detached_copy, polyak_in_place};
 use crate::optim::{adam, step_in_place};
 use burn::module::{Module, Param};
 use burn::nn::Linear;
@@ -451,7 +451,12 @@ impl Edac {
             EnsembleCritic::empty(),
             g_critic,
         );
-        self.target = polyak(self.target.clone(), &self.critic, s.tau);
+        polyak_in_place(
+            &mut self.target,
+            &self.critic,
+            s.tau,
+            EnsembleCritic::empty(),
+        );
         self.updates += 1;
         EdacStats {
             critic_loss: l.td.detach().div_scalar(s.num_critics as f64),

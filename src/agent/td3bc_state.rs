@@ -9,7 +9,9 @@
 //! targets ← τ·online + (1 − τ)·target. The states are the (normalised) dataset states, or the
 //! features of a frozen state encoder.
 
-use crate::model::heads::{detached_copy, mse, polyak, twin_head_grads, Actor, Critic, Mlp};
+use crate::model::heads::{
+    detached_copy, mse, polyak, polyak_in_place, twin_head_grads, Actor, Critic, Mlp,
+};
 use crate::model::init::fan_in_uniform_linear;
 use crate::optim::{adam, step_in_place};
 use burn::optim::{GradientsParams, ModuleOptimizer};
@@ -269,8 +271,7 @@ impl Td3bc {
                 Actor::empty(),
                 g,
             );
-            let actor_target = std::mem::replace(&mut self.actor_target, Actor::empty());
-            self.actor_target = polyak(actor_target, &self.actor, s.tau);
+            polyak_in_place(&mut self.actor_target, &self.actor, s.tau, Actor::empty());
             actor_loss_value = Some(loss);
         }
         Td3bcStats {

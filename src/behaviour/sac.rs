@@ -26,7 +26,7 @@ use crate::data::tensors::{matrix, to_vec};
 use crate::device::{select_device, DeviceChoice};
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
-use crate::model::heads::{detached_copy, mse, normal_noise, polyak, Mlp};
+use crate::model::heads::{detached_copy, mse, normal_noise, polyak_in_place, Mlp};
 use crate::model::init::fan_in_uniform_linear;
 use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};
@@ -345,7 +345,11 @@ impl Sac {
         self.temperature = self
             .temperature_opt
             .step(cfg.lr, self.temperature.clone(), grads);
-        self.target = polyak(self.target.clone(), &self.critic, cfg.tau);
+        let stand_in = SacCritic {
+            q1: Mlp::empty(),
+            q2: Mlp::empty(),
+        };
+        polyak_in_place(&mut self.target, &self.critic, cfg.tau, stand_in);
 
         totals.add([
             critic_loss.detach(),

@@ -7,16 +7,17 @@
 //! is tested against.
 
 use super::cpu_conv::{self, StackForward, StackShape};
+use crate::device::flex_tensor;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::Autodiff;
-use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Dispatch, ExtensionType, Flex};
 use burn::nn::conv::Conv2d;
 use burn::tensor::activation::relu;
-use burn::tensor::{DType, Shape, Tensor, TensorData};
+use burn::tensor::{Tensor, TensorData};
 use std::sync::Arc;
 
 /// The stack's inputs: raw pixels (B, C, S, S) and each layer's weight and bias.
@@ -53,14 +54,6 @@ fn contiguous_f32(t: &FlexTensor) -> FlexTensor {
 
 fn slice(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().expect("contiguous float32")
-}
-
-fn flex_tensor(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
-    FlexTensor::new(
-        burn::tensor::Bytes::from_elems(values),
-        Layout::contiguous(Shape::from(shape)),
-        DType::F32,
-    )
 }
 
 /// Everything the backward pass needs, shared (not copied) with the graph.
@@ -109,7 +102,7 @@ fn run_forward(p: &Prepared) -> StackForward {
 }
 
 fn features_tensor(p: &Prepared, fwd: &StackForward) -> FlexTensor {
-    flex_tensor(fwd.features.clone(), vec![p.batch, p.shape.feature_len()])
+    flex_tensor(fwd.features.clone(), &[p.batch, p.shape.feature_len()])
 }
 
 impl ConvStackOps for Flex {
@@ -119,7 +112,7 @@ impl ConvStackOps for Flex {
             [&i.w0, &i.b0, &i.w1, &i.b1, &i.w2, &i.b2, &i.w3, &i.b3],
         );
         let fwd = run_forward(&p);
-        flex_tensor(fwd.features, vec![p.batch, p.shape.feature_len()])
+        flex_tensor(fwd.features, &[p.batch, p.shape.feature_len()])
     }
 }
 
@@ -138,11 +131,11 @@ impl Backward<Flex, 9> for StackBackward {
         for (l, (w, b)) in dw.into_iter().zip(db).enumerate() {
             if let Some(node) = &ops.parents[1 + 2 * l] {
                 let dims = params[2 * l].layout().shape().to_vec();
-                grads.register::<Flex>(node.id, flex_tensor(w, dims));
+                grads.register::<Flex>(node.id, flex_tensor(w, &dims));
             }
             if let Some(node) = &ops.parents[2 + 2 * l] {
                 let n = b.len();
-                grads.register::<Flex>(node.id, flex_tensor(b, vec![n]));
+                grads.register::<Flex>(node.id, flex_tensor(b, &[n]));
             }
         }
     }
@@ -188,10 +181,7 @@ impl<C: CheckpointStrategy> ConvStackOps for Autodiff<Flex, C> {
             }
             OpsKind::UnTracked(prep) => {
                 let fwd = run_forward(&p);
-                prep.finish(flex_tensor(
-                    fwd.features,
-                    vec![p.batch, p.shape.feature_len()],
-                ))
+                prep.finish(flex_tensor(fwd.features, &[p.batch, p.shape.feature_len()]))
             }
         }
     }

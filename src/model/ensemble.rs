@@ -21,16 +21,17 @@
 //! writes it. Other backends use burn's ops.
 
 use super::cpu_gemm::count_flops;
+use crate::device::flex_tensor;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::Autodiff;
-use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::flex::FlexTensor;
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Dispatch, ExtensionType, Flex};
 use burn::tensor::activation::relu;
-use burn::tensor::{Bytes, DType, Shape, Tensor};
+use burn::tensor::{DType, Tensor};
 use rayon::prelude::*;
 use std::mem::MaybeUninit;
 
@@ -168,7 +169,7 @@ fn members_product(
     }
     // SAFETY: `one` wrote every member's block, and the blocks cover the buffer.
     let values = unsafe { out.assume_init() }.into_vec();
-    tensor(values, [e, m, n])
+    flex_tensor(values, &[e, m, n])
 }
 
 /// A block every element of which has been written, as values.
@@ -177,14 +178,6 @@ fn members_product(
 /// Every element of `c` must be initialised.
 unsafe fn written(c: &mut [MaybeUninit<f32>]) -> &mut [f32] {
     unsafe { std::slice::from_raw_parts_mut(c.as_mut_ptr().cast(), c.len()) }
-}
-
-fn tensor(values: Vec<f32>, shape: [usize; 3]) -> FlexTensor {
-    FlexTensor::new(
-        Bytes::from_elems(values),
-        Layout::contiguous(Shape::from(shape.to_vec())),
-        DType::F32,
-    )
 }
 
 fn plain(_: usize, _: &mut [f32]) {}
@@ -314,9 +307,9 @@ impl Backward<Flex, 3> for LayerBackward {
                 .for_each(mask);
         }
         // SAFETY: `mask` wrote every element (n > 0), and there are none when n = 0.
-        let dz = tensor(unsafe { dz.assume_init() }.into_vec(), [e, m, n]);
+        let dz = flex_tensor(unsafe { dz.assume_init() }.into_vec(), &[e, m, n]);
         if let Some(node) = node_b {
-            grads.register::<Flex>(node.id, tensor(db, [e, 1, n]));
+            grads.register::<Flex>(node.id, flex_tensor(db, &[e, 1, n]));
         }
         if let Some(node) = node_w {
             grads.register::<Flex>(node.id, members_product(&transposed(x), &dz, plain));

@@ -245,7 +245,7 @@ impl SigmaSchedule {
     }
 }
 
-pub use crate::model::params::{detached_copy, polyak};
+pub use crate::model::params::{detached_copy, polyak, polyak_in_place};
 
 /// Standard normal noise of a given shape from the run's generator.
 pub fn normal_noise(rng: &mut impl Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {

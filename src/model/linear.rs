@@ -7,15 +7,16 @@
 //! materialised (the smaller copy); dx only when x needs a gradient.
 
 use super::cpu_gemm::{gemm_into, Strided, PANEL};
+use crate::device::flex_tensor;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::Autodiff;
-use burn::backend::flex::{FlexTensor, Layout};
+use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Dispatch, ExtensionType, Flex};
 use burn::nn::Linear;
-use burn::tensor::{DType, Shape, Tensor};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
 
 #[derive(ExtensionType)]
@@ -39,14 +40,6 @@ fn contiguous(t: &FlexTensor) -> FlexTensor {
 
 fn values(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>().expect("contiguous float32")
-}
-
-fn tensor(values: Vec<f32>, shape: [usize; 2]) -> FlexTensor {
-    FlexTensor::new(
-        burn::tensor::Bytes::from_elems(values),
-        Layout::contiguous(Shape::from(shape.to_vec())),
-        DType::F32,
-    )
 }
 
 fn dims2(t: &FlexTensor) -> [usize; 2] {
@@ -255,7 +248,7 @@ fn forward(x: &FlexTensor, w: &FlexTensor, b: &FlexTensor) -> FlexTensor {
             *v += bv;
         }
     }
-    tensor(y, [m, n])
+    flex_tensor(y, &[m, n])
 }
 
 impl LinearOps for Flex {
@@ -288,7 +281,7 @@ impl Backward<Flex, 3> for LinearBackward {
                 rs: 1,
                 cs: k,
             };
-            grads.register::<Flex>(node.id, tensor(par_matmul(a, g, n, k, n, m), [k, n]));
+            grads.register::<Flex>(node.id, flex_tensor(par_matmul(a, g, n, k, n, m), &[k, n]));
         }
         if let Some(node) = node_b {
             let mut db = vec![0f32; n];
@@ -297,15 +290,13 @@ impl Backward<Flex, 3> for LinearBackward {
                     *d += v;
                 }
             }
-            let db = FlexTensor::new(
-                burn::tensor::Bytes::from_elems(db),
-                Layout::contiguous(Shape::from(vec![n])),
-                DType::F32,
-            );
-            grads.register::<Flex>(node.id, db);
+            grads.register::<Flex>(node.id, flex_tensor(db, &[n]));
         }
         if let Some(node) = node_x {
-            grads.register::<Flex>(node.id, tensor(input_grad(g, values(&w), m, k, n), [m, k]));
+            grads.register::<Flex>(
+                node.id,
+                flex_tensor(input_grad(g, values(&w), m, k, n), &[m, k]),
+            );
         }
     }
 }

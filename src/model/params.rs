@@ -20,6 +20,15 @@ pub fn detached_copy<M: Module>(module: &M) -> M {
     module.clone().map(&mut Untracked)
 }
 
+/// `polyak` on the target in `slot`, moved out of it for the mix (`stand_in`, a module sharing
+/// none of its buffers, holds the place meanwhile), as `optim::step_in_place` does for a step:
+/// moved, its parameters are held once and mixed in place; a clone would leave every buffer
+/// shared, and the mix would then write each one afresh.
+pub fn polyak_in_place<M: Module>(slot: &mut M, online: &M, tau: f64, stand_in: M) {
+    let target = std::mem::replace(slot, stand_in);
+    *slot = polyak(target, online, tau);
+}
+
 /// Polyak averaging: `target ← τ·online + (1 − τ)·target`, parameter by parameter.
 pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
     struct Collect(Vec<Tensor<1>>);
@@ -42,10 +51,13 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
                 .expect("target and online modules have the same parameters");
             let tau = self.tau;
             param.map(|t| {
-                let dims = t.dims();
-                let src = src.reshape(dims);
-                crate::optim::mix_in_place(t.clone(), src.clone(), tau)
-                    .unwrap_or_else(|| (t.mul_scalar(1.0 - tau) + src.mul_scalar(tau)).detach())
+                let src = src.reshape(t.dims());
+                // `t` handed over whole: held once, the mix runs in place.
+                if crate::device::is_flex(&t.device()) && crate::device::is_flex(&src.device()) {
+                    crate::optim::mix_in_place(t, src, tau).expect("both on flex")
+                } else {
+                    (t.mul_scalar(1.0 - tau) + src.mul_scalar(tau)).detach()
+                }
             })
         }
     }
