@@ -96,7 +96,29 @@ impl Step {
     /// contraction happens (Rust does not fuse `a * b + c`), and IEEE sqrt and division are
     /// exact, so every path gives the same bits as the scalar code.
     fn run(self, params: Params, m: &mut [f32], v: &mut [f32], g: &[f32]) {
-        on_kernel_path(|| self.body(params, m, v, g))
+        on_kernel_path(AdamChunk {
+            step: self,
+            params,
+            m,
+            v,
+            g,
+        })
+    }
+}
+
+/// One chunk of one Adam step, as a loop for `on_kernel_path`.
+struct AdamChunk<'a> {
+    step: Step,
+    params: Params<'a>,
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+    g: &'a [f32],
+}
+
+impl KernelLoop for AdamChunk<'_> {
+    #[inline(always)]
+    fn run(self) {
+        self.step.body(self.params, self.m, self.v, self.g)
     }
 }
 
@@ -111,31 +133,74 @@ enum Params<'a> {
     },
 }
 
-/// Run `f` compiled for the process's kernel path: `f` is inlined into a function with that
+/// A loop body for `on_kernel_path`. Its `run` must be `#[inline(always)]`: that is what puts
+/// the loop inside the path's `#[target_feature]` function. A closure in its place is not
+/// inlined there (it stays a function of its own compiled for the baseline target — 4-wide SSE,
+/// measured: the fused Adam ran `sqrtps`/`divps` on xmm registers on an AVX2 machine).
+trait KernelLoop {
+    fn run(self);
+}
+
+/// Run `body` compiled for the process's kernel path: it is inlined into a function with that
 /// path's target features, so plain loops in it vectorise at that width.
 #[inline(always)]
-fn on_kernel_path<R>(f: impl FnOnce() -> R) -> R {
+fn on_kernel_path(body: impl KernelLoop) {
     #[cfg(target_arch = "x86_64")]
     {
         use crate::device::CpuKernels;
         #[target_feature(enable = "avx512f")]
-        unsafe fn avx512<R>(f: impl FnOnce() -> R) -> R {
-            f()
+        unsafe fn avx512(body: impl KernelLoop) {
+            body.run()
         }
         #[target_feature(enable = "avx2,fma")]
-        unsafe fn avx2<R>(f: impl FnOnce() -> R) -> R {
-            f()
+        unsafe fn avx2(body: impl KernelLoop) {
+            body.run()
         }
         match crate::device::cpu_kernels() {
             // SAFETY: the path's features were detected at run time (`cpu_kernels` only returns
             // a path the CPU has).
-            CpuKernels::Avx512 => return unsafe { avx512(f) },
+            CpuKernels::Avx512 => return unsafe { avx512(body) },
             // SAFETY: as above.
-            CpuKernels::Avx2 => return unsafe { avx2(f) },
+            CpuKernels::Avx2 => return unsafe { avx2(body) },
             _ => {}
         }
     }
-    f()
+    body.run()
+}
+
+/// Polyak's mix `t·keep + s·take` of one chunk, into a fresh buffer or in place.
+struct MixChunk<'a> {
+    out: Mixed<'a>,
+    src: &'a [f32],
+    keep: f32,
+    take: f32,
+}
+
+enum Mixed<'a> {
+    InPlace(&'a mut [f32]),
+    Fresh {
+        out: &'a mut [std::mem::MaybeUninit<f32>],
+        old: &'a [f32],
+    },
+}
+
+impl KernelLoop for MixChunk<'_> {
+    #[inline(always)]
+    fn run(self) {
+        let (keep, take) = (self.keep, self.take);
+        match self.out {
+            Mixed::InPlace(t) => {
+                for (t, &s) in t.iter_mut().zip(self.src) {
+                    *t = *t * keep + s * take;
+                }
+            }
+            Mixed::Fresh { out, old } => {
+                for (o, (&t, &s)) in out.iter_mut().zip(old.iter().zip(self.src)) {
+                    o.write(t * keep + s * take);
+                }
+            }
+        }
+    }
 }
 
 #[derive(Clone)]
@@ -274,11 +339,12 @@ pub fn mix_in_place<const D: usize>(
         mixed
             .par_chunks_mut(1 << 14)
             .zip(old.par_chunks(1 << 14).zip(src.par_chunks(1 << 14)))
-            .for_each(|(out, (t, s))| {
-                on_kernel_path(|| {
-                    for (o, (&t, &s)) in out.iter_mut().zip(t.iter().zip(s)) {
-                        o.write(t * keep + s * take);
-                    }
+            .for_each(|(out, (old, src))| {
+                on_kernel_path(MixChunk {
+                    out: Mixed::Fresh { out, old },
+                    src,
+                    keep,
+                    take,
                 })
             });
         // SAFETY: the chunks cover the buffer and every element was written.
@@ -288,11 +354,12 @@ pub fn mix_in_place<const D: usize>(
         t.storage_mut::<f32>()
             .par_chunks_mut(1 << 14)
             .zip(src.par_chunks(1 << 14))
-            .for_each(|(t, s)| {
-                on_kernel_path(|| {
-                    for (t, &s) in t.iter_mut().zip(s) {
-                        *t = *t * keep + s * take;
-                    }
+            .for_each(|(t, src)| {
+                on_kernel_path(MixChunk {
+                    out: Mixed::InPlace(t),
+                    src,
+                    keep,
+                    take,
                 })
             });
     }
