@@ -573,6 +573,10 @@ fn shipped_sweep_configs_expand() {
     for (file, runs) in [
         ("configs/sweep-distractions.json", 3 * 6 + 3 * 2 * 6),
         ("configs/sweep-small.json", 2 + 2 * 2),
+        // Figure 1 at the CPU budget: BPR per dataset and seed, TD3+BC raw and on it.
+        ("configs/sweep-d4rl-state-cpu.json", 5 * 3 + 5 * 2 * 3),
+        // The paper's D4RL grid: 3 envs × 2 sets, 6 seeds, three backbones ± BPR.
+        ("configs/sweep-d4rl-state-paper.json", 6 * 6 + 6 * 6 * 6),
     ] {
         let cfg: SweepConfig = vbpr::config::load_json(&repo().join(file)).unwrap();
         let dir = temp_dir("shipped-sweep");
@@ -655,4 +659,114 @@ fn report_compares_objectives_and_their_pretraining_wall_clock() {
     vbpr::config::write_json(&plain_dir.join("sweep.json"), &runs).unwrap();
     let report = table::collect(&plain_dir).unwrap();
     assert!(!table::markdown(&report).contains("Figure 4"));
+}
+
+/// A sweep of the D4RL half: the methods name state backbones, so every run is spelled with
+/// `--obs state` (the baseline on `--encoder raw`, co-training from raw state too), a Minari
+/// id lives in its folder name, the overrides are checked against the state configs, and
+/// every command parses back through the real CLI into the settings the sweep asked for.
+#[test]
+fn a_state_sweep_spells_state_runs_that_parse_back() {
+    use clap::Parser;
+    use vbpr::cli::{Cli, Command};
+    let dir = temp_dir("sweep-state");
+    let methods = [
+        "td3bc",
+        "bpr+td3bc",
+        "bpr+cql",
+        "homer+edac",
+        "bpr-cotrain+td3bc",
+    ];
+    let cfg = SweepConfig {
+        name: "state".into(),
+        datasets: vec![
+            "halfcheetah-medium-expert-v5".into(),
+            "mujoco/hopper/expert-v0".into(),
+        ],
+        data_dir: Some("data/d4rl".into()),
+        methods: methods.iter().map(|m| m.parse().unwrap()).collect(),
+        seeds: vec![0, 1],
+        eval_modes: vec![],
+        budget: None,
+        device: None,
+        pretrain: serde_json::from_str(r#"{"steps": 50}"#).unwrap(),
+        train: serde_json::from_str(r#"{"steps": 100, "td3bc": {"alpha": 3.0}}"#).unwrap(),
+        eval_workers: None,
+        backgrounds: None,
+    };
+    let runs = expand(&cfg, &dir).unwrap();
+    // bpr and homer pretrainings per dataset and seed, then 5 methods per dataset and seed.
+    assert_eq!(runs.len(), 2 * 2 * 2 + 5 * 2 * 2);
+    assert!(runs
+        .iter()
+        .filter(|r| r.dataset.starts_with("mujoco/"))
+        .all(|r| r.out.starts_with(dir.join("expert-v0"))));
+    for run in &runs {
+        let argv = std::iter::once("vbpr".to_string()).chain(run.args.iter().cloned());
+        let cli = Cli::try_parse_from(argv).unwrap_or_else(|e| panic!("{:?}: {e}", run.args));
+        let again = match &cli.command {
+            Command::Pretrain(c) => {
+                assert_eq!(c.obs, vbpr::cli::data::ObsKind::State, "{:?}", run.args);
+                assert_eq!(c.state_config().unwrap().steps, 50);
+                assert_eq!(
+                    c.objective.map(|o| o.name()).unwrap_or("bpr"),
+                    run.name(),
+                    "{:?}",
+                    run.args
+                );
+                c.argv()
+            }
+            Command::Train(c) => {
+                assert_eq!(c.obs, vbpr::cli::data::ObsKind::State, "{:?}", run.args);
+                let m = run.method().unwrap();
+                assert_eq!(c.algo.name(), m.algo.name());
+                let s = c.state_config().unwrap();
+                assert_eq!((s.steps, s.td3bc.alpha, s.seed), (100, 3.0, run.seed));
+                match run.needs() {
+                    Some(k) => {
+                        assert_eq!(c.encoder.to_string(), runs[k].out.display().to_string());
+                        assert_eq!(runs[k].dataset, run.dataset);
+                    }
+                    None => assert_eq!(c.encoder.to_string(), "raw", "{:?}", run.args),
+                }
+                assert_eq!(c.cotrain.is_some(), m.name() == "bpr-cotrain+td3bc");
+                c.argv()
+            }
+            other => panic!("unexpected command {other:?}"),
+        };
+        assert_eq!(again, run.args);
+    }
+
+    // What cannot run on state is refused when the sweep is read, by name.
+    for (bad, says) in [
+        ("random+td3bc", "raw state"),
+        ("bpr-release+cql", "release layout"),
+        ("curl+edac", "curl needs pixels"),
+        ("sgi+td3bc", "sgi needs pixels"),
+        ("bpr+ppo", "td3bc, cql or edac"),
+    ] {
+        let err = format!("{:#}", bad.parse::<Method>().unwrap_err());
+        assert!(err.contains(says), "{bad}: {err}");
+    }
+    let mixed = SweepConfig {
+        methods: vec!["td3bc".parse().unwrap(), "drqbc".parse().unwrap()],
+        ..cfg.clone()
+    };
+    let err = format!("{:#}", expand(&mixed, &dir.join("mixed")).unwrap_err());
+    assert!(err.contains("one sweep holds one kind"), "{err}");
+    let distracted = SweepConfig {
+        eval_modes: vec!["none".into()],
+        ..cfg.clone()
+    };
+    let err = format!("{:#}", expand(&distracted, &dir.join("modes")).unwrap_err());
+    assert!(err.contains("eval_modes"), "{err}");
+    let misspelt = SweepConfig {
+        train: serde_json::from_str(r#"{"td3bc": {"alpah": 3.0}}"#).unwrap(),
+        ..cfg
+    };
+    let err = format!(
+        "{:#}",
+        expand(&misspelt, &dir.join("misspelt")).unwrap_err()
+    );
+    assert!(err.contains("alpah"), "{err}");
 }

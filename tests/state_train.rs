@@ -3,7 +3,8 @@
 //! `vbpr pretrain --obs state` and `vbpr train --obs state --algo td3bc` on raw state and on the
 //! pretrained encoder, `--algo cql` and `--algo edac`, evaluated in Gymnasium's HalfCheetah-v5 with D4RL
 //! normalised scores; a run stopped and resumed gives the same losses and evaluations as one
-//! that was not; `vbpr report --obs state` draws and tabulates them.
+//! that was not; `vbpr report --obs state` draws and tabulates them; `vbpr sweep` runs a grid
+//! of them, skips what finished and hands it to the report.
 
 mod common;
 
@@ -475,4 +476,91 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
             && !err.contains("panicked"),
         "{err}"
     );
+}
+
+/// `vbpr sweep` on state: BPR pretraining, TD3+BC on raw state and on the encoder, each run
+/// finished with its summary; a second sweep runs nothing; `vbpr report` on the folder (no
+/// `--obs`: the listing says state) tabulates both methods.
+#[test]
+fn a_state_sweep_runs_skips_what_finished_and_reports() {
+    let dir = temp_dir("state-sweep");
+    let data = dir.join("data");
+    write_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    let cfg = dir.join("sweep.json");
+    let text = serde_json::json!({
+        "name": "state-smoke",
+        "datasets": ["halfcheetah-medium-v5"],
+        "data_dir": data,
+        "methods": ["td3bc", "bpr+td3bc"],
+        "seeds": [3],
+        "device": "cpu",
+        "pretrain": {"steps": 20, "batch_size": 32},
+        "train": {"steps": 40, "batch_size": 32, "eval_every": 20, "eval_episodes": 1, "log_every": 20}
+    });
+    std::fs::write(&cfg, text.to_string()).unwrap();
+    let sweep_dir = dir.join("sweep");
+    let sweep = || {
+        let out = vbpr()
+            .args(["sweep", "--quiet", "--config"])
+            .arg(&cfg)
+            .arg("--out")
+            .arg(&sweep_dir)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(
+            out.status.success(),
+            "{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        text
+    };
+    let first = sweep();
+    assert!(
+        first.contains("3 runs done now, 0 already finished"),
+        "{first}"
+    );
+    assert!(first.contains("vbpr report --obs state"), "{first}");
+    let runs = sweep_dir.join("halfcheetah-medium-v5");
+    let pre: Value = serde_json::from_str(&read_text(&runs.join("bpr-3/summary.json"))).unwrap();
+    assert_eq!(pre["steps"], 20);
+    for (run, encoder) in [("td3bc-3", "raw"), ("bpr-td3bc-3", "bpr-3")] {
+        let s: Value =
+            serde_json::from_str(&read_text(&runs.join(run).join("summary.json"))).unwrap();
+        assert_eq!(
+            (s["updates"].as_u64(), s["last_eval"]["step"].as_u64()),
+            (Some(40), Some(40)),
+            "{run}"
+        );
+        let c: Value =
+            serde_json::from_str(&read_text(&runs.join(run).join("config.json"))).unwrap();
+        assert!(
+            c["encoder"].as_str().unwrap().ends_with(encoder),
+            "{run}: {}",
+            c["encoder"]
+        );
+        assert_eq!(c["agent"]["seed"], 3);
+        assert_eq!(jsonl(&runs.join(run).join("eval.jsonl")).len(), 2, "{run}");
+    }
+    let again = sweep();
+    assert!(
+        again.contains("0 runs done now, 3 already finished"),
+        "{again}"
+    );
+
+    run(&["report", sweep_dir.to_str().unwrap()]);
+    let rows: Value = serde_json::from_str(&read_text(&sweep_dir.join("report.json"))).unwrap();
+    let mut got: Vec<(String, u64)> = rows
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (
+                r["encoder"].as_str().unwrap().to_string(),
+                r["pretrain_updates"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    got.sort();
+    assert_eq!(got, [("bpr".to_string(), 20), ("raw".to_string(), 0)]);
 }

@@ -10,15 +10,7 @@ use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
 
-/// What a dataset's observations are.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
-pub enum ObsKind {
-    /// V-D4RL frames (HDF5 shards or npz episodes).
-    #[default]
-    Pixels,
-    /// Proprioceptive state: a D4RL HDF5 file or a Minari dataset.
-    State,
-}
+pub use crate::data::ObsKind;
 
 /// Load a dataset and print what it holds.
 #[derive(Args, Clone, Debug, PartialEq)]

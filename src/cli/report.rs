@@ -21,9 +21,10 @@ pub enum ReportFormat {
 pub struct ReportCmd {
     pub sweep_dir: PathBuf,
     /// `state`: the D4RL half's runs under SWEEP_DIR (any depth) — Figure 1 and the summary
-    /// table, as report.md, report.json and figures/.
-    #[arg(long, value_enum, default_value_t = super::data::ObsKind::Pixels)]
-    pub obs: super::data::ObsKind,
+    /// table, as report.md, report.json and figures/. Default: state when SWEEP_DIR is a
+    /// `vbpr sweep` of state backbones, else pixels.
+    #[arg(long, value_enum)]
+    pub obs: Option<super::data::ObsKind>,
     /// Printed, and written as report.<format> in the sweep directory.
     #[arg(long, value_enum, default_value_t = ReportFormat::Md)]
     pub format: ReportFormat,
@@ -35,7 +36,11 @@ pub struct ReportCmd {
 
 impl ReportCmd {
     pub fn run(&self) -> Result<()> {
-        if self.obs == super::data::ObsKind::State {
+        let obs = match self.obs {
+            Some(o) => o,
+            None => crate::sweep::listing::sweep_obs(&self.sweep_dir)?,
+        };
+        if obs == super::data::ObsKind::State {
             print!("{}", crate::report::state::report(&self.sweep_dir)?);
             return Ok(());
         }

@@ -76,7 +76,7 @@ impl Spelling for Commands {
         let p = run.pretraining;
         PretrainCmd {
             data: data_args(&run.place),
-            obs: Default::default(),
+            obs: run.place.obs,
             size: size_args(&run.place),
             lr: None,
             layout: (p.layout != Layout::Paper).then_some(p.layout),
@@ -89,7 +89,7 @@ impl Spelling for Commands {
     fn train(&self, run: &TrainRun) -> Vec<String> {
         TrainCmd {
             algo: run.method.algo.into(),
-            obs: Default::default(),
+            obs: run.place.obs,
             data: data_args(&run.place),
             encoder: run.encoder.clone(),
             freeze: None,
@@ -138,8 +138,12 @@ impl SweepCmd {
             None => {
                 let exe = std::env::current_exe()?;
                 let (done, skipped) = crate::sweep::run_local(&runs, self.jobs, &exe, self.quiet)?;
+                let obs = match crate::sweep::grid::sweep_obs(&cfg)? {
+                    crate::data::ObsKind::Pixels => "",
+                    crate::data::ObsKind::State => "--obs state ",
+                };
                 println!(
-                    "sweep {}: {done} runs done now, {skipped} already finished; report with: vbpr report {}",
+                    "sweep {}: {done} runs done now, {skipped} already finished; report with: vbpr report {obs}{}",
                     cfg.name,
                     out.display()
                 );

@@ -63,6 +63,25 @@ impl From<Algo> for TrainAlgo {
     }
 }
 
+impl From<StateAlgo> for TrainAlgo {
+    fn from(a: StateAlgo) -> Self {
+        match a {
+            StateAlgo::Td3bc => Self::Td3bc,
+            StateAlgo::Cql => Self::Cql,
+            StateAlgo::Edac => Self::Edac,
+        }
+    }
+}
+
+impl From<crate::sweep::Backbone> for TrainAlgo {
+    fn from(b: crate::sweep::Backbone) -> Self {
+        match b {
+            crate::sweep::Backbone::Pixels(a) => a.into(),
+            crate::sweep::Backbone::State(a) => a.into(),
+        }
+    }
+}
+
 /// How much of a pretrained encoder stays fixed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Freeze {
@@ -171,7 +190,7 @@ impl TrainCmd {
     pub fn state_config(&self) -> Result<StateAgentConfig> {
         if self.algo.state().is_none() {
             bail!(
-                "--algo {} is a pixel agent; on state: td3bc or cql",
+                "--algo {} is a pixel agent; on state: td3bc, cql or edac",
                 self.algo.name()
             );
         }

@@ -17,6 +17,16 @@ pub mod state_writer;
 pub mod tensors;
 pub mod writer;
 
+/// What a dataset's observations are: V-D4RL frames or D4RL/Minari proprioceptive state.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum ObsKind {
+    /// V-D4RL frames (HDF5 shards or npz episodes).
+    #[default]
+    Pixels,
+    /// Proprioceptive state: a D4RL HDF5 file or a Minari dataset.
+    State,
+}
+
 pub use augment::{random_shift_cpu, random_shift_tensor, sample_shifts, Shift};
 pub use frame_store::{Batch, FrameStore, Frames, StoreOptions};
 pub use memory::parse_bytes;

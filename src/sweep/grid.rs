@@ -1,14 +1,18 @@
 //! A sweep file (`configs/sweep-*.json`) expanded into runs: pretraining runs first, one per
 //! (pretraining, dataset, seed) the methods need, then the agent runs, each pointing at its
 //! pretraining. The engine decides what runs; how a run is spelled as `vbpr` arguments is the
-//! CLI's ([`Spelling`]), so no flag is written here.
+//! CLI's ([`Spelling`]), so no flag is written here. The methods say what the datasets hold:
+//! pixel agents (`drqbc`, `bpr+drqcql`) run on V-D4RL, the state backbones (`td3bc`,
+//! `bpr+edac`) on D4RL/Minari files, one kind per sweep.
 
 use super::listing::{dataset_level, Job, SweepRun};
-use super::method::{Encoding, Method, Pretraining};
+use super::method::{Backbone, Encoding, Method, Pretraining};
 use crate::agent::AgentConfig;
 use crate::config::{write_json, BudgetName};
+use crate::data::ObsKind;
 use crate::device::DeviceChoice;
 use crate::env::Distraction;
+use crate::train::state::{StateAgentConfig, StatePretrainConfig};
 use crate::train::{EncoderChoice, PretrainConfig};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -26,17 +30,23 @@ pub struct SweepConfig {
     pub data_dir: Option<PathBuf>,
     pub methods: Vec<Method>,
     pub seeds: Vec<u64>,
-    /// Eval modes; `{level}` is replaced by the dataset's distraction level.
+    /// Eval modes of the pixel agents; `{level}` is replaced by the dataset's distraction
+    /// level (none given: the agent config's). State backbones evaluate in Gymnasium, without
+    /// distractions.
+    #[serde(default)]
     pub eval_modes: Vec<String>,
     /// A budget preset for every run (pretraining and agent steps).
     #[serde(default)]
     pub budget: Option<BudgetName>,
     #[serde(default)]
     pub device: Option<DeviceChoice>,
-    /// Keys of `configs/pretrain.json` to override in every pretraining run.
+    /// Keys of `configs/pretrain.json` (on state: `configs/pretrain-state.json`) to override in
+    /// every pretraining run.
     #[serde(default)]
     pub pretrain: Map<String, Value>,
-    /// Keys of `configs/<algo>.json` to override in every agent run.
+    /// Keys of `configs/<algo>.json` (on state: `configs/agent-state.json`, whose backbones
+    /// keep their settings in sections: `{"steps": 100000, "td3bc": {"alpha": 2.5}}`) to
+    /// override in every agent run.
     #[serde(default)]
     pub train: Map<String, Value>,
     #[serde(default)]
@@ -48,6 +58,7 @@ pub struct SweepConfig {
 /// What every run of the grid shares the shape of: its dataset, seed, folder and settings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunPlace {
+    pub obs: ObsKind,
     pub dataset: String,
     pub data_dir: Option<PathBuf>,
     pub seed: u64,
@@ -143,6 +154,32 @@ fn eval_modes(cfg: &SweepConfig, dataset: &str) -> Result<Vec<Distraction>> {
         .collect()
 }
 
+/// What the sweep's datasets hold, as its methods say: one kind per sweep (a V-D4RL name is no
+/// D4RL file), and on state no distraction modes (Gymnasium evaluates clean).
+pub fn sweep_obs(cfg: &SweepConfig) -> Result<ObsKind> {
+    let first = cfg
+        .methods
+        .first()
+        .map_or(ObsKind::Pixels, |m| m.algo.obs());
+    if let Some(other) = cfg.methods.iter().find(|m| m.algo.obs() != first) {
+        bail!(
+            "sweep '{}': methods '{}' and '{}' train on different data (pixels and state); \
+             one sweep holds one kind",
+            cfg.name,
+            cfg.methods[0],
+            other
+        );
+    }
+    if first == ObsKind::State && !cfg.eval_modes.is_empty() {
+        bail!(
+            "sweep '{}': eval_modes are distractions for the pixel agents; the state backbones \
+             evaluate in Gymnasium MuJoCo without them (leave eval_modes out)",
+            cfg.name
+        );
+    }
+    Ok(first)
+}
+
 /// Expand the grid into runs (pretraining runs first, then agent runs), spelled by `spell`;
 /// `force` lets unfinished runs resume under changed settings.
 pub fn expand(
@@ -157,19 +194,37 @@ pub fn expand(
             cfg.name
         );
     }
+    let obs = sweep_obs(cfg)?;
     let configs = out.join("configs");
-    let pretrain_config = override_file(&configs, "pretrain", &cfg.pretrain, |p| {
-        PretrainConfig::load(Some(p)).map(|_| ())
-    })?;
+    let pretrain_config = match obs {
+        ObsKind::Pixels => override_file(&configs, "pretrain", &cfg.pretrain, |p| {
+            PretrainConfig::load(Some(p)).map(|_| ())
+        })?,
+        ObsKind::State => override_file(&configs, "pretrain-state", &cfg.pretrain, |p| {
+            StatePretrainConfig::load(Some(p)).map(|_| ())
+        })?,
+    };
     let mut train_configs = HashMap::new();
     for m in &cfg.methods {
-        let algo = m.algo;
-        let file = override_file(&configs, algo.name(), &cfg.train, |p| {
-            AgentConfig::load(algo, Some(p)).map(|_| ())
-        })?;
-        train_configs.insert(algo, file);
+        let file = match m.algo {
+            Backbone::Pixels(algo) => override_file(&configs, algo.name(), &cfg.train, |p| {
+                AgentConfig::load(algo, Some(p)).map(|_| ())
+            })?,
+            // One file for every backbone on state (each reads its own section).
+            Backbone::State(_) => override_file(&configs, "agent-state", &cfg.train, |p| {
+                StateAgentConfig::load(Some(p)).map(|_| ())
+            })?,
+        };
+        train_configs.insert(m.algo, file);
     }
+    // Runs live under the dataset's folder name (a Minari id `mujoco/hopper/expert-v0` is one
+    // folder, `expert-v0`, as `vbpr train --obs state` names it); V-D4RL names are their own.
+    let folder = |dataset: &str| match obs {
+        ObsKind::Pixels => out.join(dataset),
+        ObsKind::State => out.join(crate::checkpoint::dataset_folder(dataset)),
+    };
     let place = |dataset: &str, seed: u64, dir: PathBuf, config: &Option<PathBuf>| RunPlace {
+        obs,
         dataset: dataset.to_string(),
         data_dir: cfg.data_dir.clone(),
         seed,
@@ -192,9 +247,8 @@ pub fn expand(
     for &pretraining in &pretrainings {
         for dataset in &cfg.datasets {
             for &seed in &cfg.seeds {
-                let dir = out
-                    .join(dataset)
-                    .join(crate::checkpoint::run_name(&[&pretraining.tag()], seed));
+                let dir =
+                    folder(dataset).join(crate::checkpoint::run_name(&[&pretraining.tag()], seed));
                 let run = PretrainRun {
                     place: place(dataset, seed, dir.clone(), &pretrain_config),
                     pretraining,
@@ -214,17 +268,20 @@ pub fn expand(
         let modes = eval_modes(cfg, dataset)?;
         for &method in &cfg.methods {
             for &seed in &cfg.seeds {
-                let dir = out.join(dataset).join(crate::checkpoint::run_name(
+                let dir = folder(dataset).join(crate::checkpoint::run_name(
                     &[&method.name().replace('+', "-")],
                     seed,
                 ));
                 let needs = method
                     .pretraining()
                     .map(|p| pretrain_index[&(dataset.clone(), seed, p)]);
-                let encoder = match (needs, method.encoding) {
-                    (Some(k), _) => EncoderChoice::Pretrained(runs[k].out.clone()),
-                    (None, Encoding::Random) => EncoderChoice::Random,
-                    (None, _) => EncoderChoice::Scratch,
+                let encoder = match (needs, method.encoding, obs) {
+                    (Some(k), _, _) => EncoderChoice::Pretrained(runs[k].out.clone()),
+                    (None, Encoding::Random, _) => EncoderChoice::Random,
+                    // On state the baseline reads the raw (normalised) state, and co-training
+                    // starts from it too.
+                    (None, _, ObsKind::State) => EncoderChoice::Pretrained("raw".into()),
+                    (None, _, ObsKind::Pixels) => EncoderChoice::Scratch,
                 };
                 let run = TrainRun {
                     place: place(dataset, seed, dir.clone(), &train_configs[&method.algo]),

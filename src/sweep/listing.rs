@@ -7,6 +7,7 @@
 
 use super::method::{Method, Pretraining};
 use crate::data::names::DistractionLevel;
+use crate::data::ObsKind;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -83,6 +84,20 @@ impl SweepRun {
     pub fn is_done(&self) -> bool {
         self.out.join("summary.json").is_file()
     }
+}
+
+/// What the runs of the sweep in `dir` train on, read from its `sweep.json` (pixels when there
+/// is none: a folder of pixel runs has no listing either way).
+pub fn sweep_obs(dir: &std::path::Path) -> anyhow::Result<ObsKind> {
+    let listing = dir.join("sweep.json");
+    if !listing.is_file() {
+        return Ok(ObsKind::Pixels);
+    }
+    let runs: Vec<SweepRun> = crate::config::load_json(&listing)?;
+    Ok(runs
+        .iter()
+        .find_map(SweepRun::method)
+        .map_or(ObsKind::Pixels, |m| m.algo.obs()))
 }
 
 /// The distraction level a dataset name carries (`…_easy`, `…_medium`, `…_hard`).

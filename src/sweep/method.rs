@@ -1,10 +1,13 @@
 //! A sweep's methods by name: `bpr+drqbc` is an encoder ([`Encoding`]) and an agent
-//! ([`Algo`]); a shared pretraining run is named by its [`Pretraining`] tag (`bpr`,
-//! `bpr-release`, `curl`, …). Every name parses back into the value that wrote it.
+//! ([`Backbone`]: a pixel agent, or on state `td3bc`, `cql`, `edac`); a shared pretraining run
+//! is named by its [`Pretraining`] tag (`bpr`, `bpr-release`, `curl`, …). Every name parses
+//! back into the value that wrote it.
 
 use crate::agent::Algo;
+use crate::data::ObsKind;
 use crate::model::Layout;
 use crate::objective::Objective;
+use crate::train::state::StateAlgo;
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
@@ -92,13 +95,47 @@ impl Encoding {
     }
 }
 
+/// A method's agent: a pixel agent on V-D4RL frames, or one of the BPR paper's D4RL backbones
+/// on state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Backbone {
+    Pixels(Algo),
+    State(StateAlgo),
+}
+
+impl Backbone {
+    pub const ALL: [Backbone; 6] = [
+        Backbone::Pixels(Algo::Drqbc),
+        Backbone::Pixels(Algo::Drqcql),
+        Backbone::Pixels(Algo::Bc),
+        Backbone::State(StateAlgo::Td3bc),
+        Backbone::State(StateAlgo::Cql),
+        Backbone::State(StateAlgo::Edac),
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Backbone::Pixels(a) => a.name(),
+            Backbone::State(a) => a.name(),
+        }
+    }
+
+    /// What its datasets hold.
+    pub fn obs(self) -> ObsKind {
+        match self {
+            Backbone::Pixels(_) => ObsKind::Pixels,
+            Backbone::State(_) => ObsKind::State,
+        }
+    }
+}
+
 /// A method of the grid: an encoder and an agent, named `prefix+agent` (the agent alone from
 /// scratch).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Method {
     pub encoding: Encoding,
-    pub algo: Algo,
+    pub algo: Backbone,
 }
 
 impl std::str::FromStr for Method {
@@ -114,17 +151,34 @@ impl std::str::FromStr for Method {
             },
             None => (Encoding::Scratch, s),
         };
-        let algo = match algo {
-            "drqbc" => Algo::Drqbc,
-            "drqcql" => Algo::Drqcql,
-            "bc" => Algo::Bc,
-            _ => bail!(
-                "sweep method '{s}': expected drqbc, drqcql or bc, optionally after an encoder \
-                 prefix ({prefixes}) and a +"
-            ),
+        let Some(algo) = Backbone::ALL.into_iter().find(|b| b.name() == algo) else {
+            bail!(
+                "sweep method '{s}': expected drqbc, drqcql or bc (pixels) or td3bc, cql or edac \
+                 (state), optionally after an encoder prefix ({prefixes}) and a +"
+            )
         };
-        if encoding == Encoding::Cotrain && algo == Algo::Bc {
+        if encoding == Encoding::Cotrain && algo == Backbone::Pixels(Algo::Bc) {
             bail!("sweep method '{s}': co-training needs an agent with a critic (drqbc or drqcql)");
+        }
+        if algo.obs() == ObsKind::State {
+            match encoding {
+                Encoding::Random => bail!(
+                    "sweep method '{s}': a random frozen encoder is the pixel agents' control; \
+                     on state the baseline is the raw state ('{}')",
+                    algo.name()
+                ),
+                Encoding::Pretrained(p) if p.layout != Layout::Paper => bail!(
+                    "sweep method '{s}': the release layout is the pixel encoder's; on state \
+                     use bpr+{}",
+                    algo.name()
+                ),
+                Encoding::Pretrained(p) if !Objective::ON_STATE.contains(&p.objective) => bail!(
+                    "sweep method '{s}': {} needs pixels; on state: {}",
+                    p.objective.name(),
+                    Objective::ON_STATE.map(Objective::name).join(", ")
+                ),
+                _ => {}
+            }
         }
         Ok(Method { encoding, algo })
     }

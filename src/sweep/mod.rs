@@ -1,5 +1,6 @@
 //! Sweeps: a grid of datasets × methods × seeds (each run evaluated on its eval modes), run as
-//! separate `vbpr` processes. Pretraining is shared by every method on the same dataset and
+//! separate `vbpr` processes — the pixel agents on V-D4RL, or the D4RL half's backbones on
+//! state (`td3bc`, `bpr+td3bc`, `cql`, …; `vbpr report --obs state` draws them). Pretraining is shared by every method on the same dataset and
 //! seed that uses the same objective. A run whose `summary.json` exists is finished and
 //! skipped, so an interrupted sweep resumes where it stopped (unfinished runs resume from their
 //! own checkpoints); the same runs can be written as sbatch arrays instead.
@@ -19,7 +20,7 @@ pub mod slurm;
 pub use grid::{expand, PretrainRun, RunPlace, Spelling, SweepConfig, TrainRun};
 pub use listing::{dataset_level, Job, RunKind, SweepRun};
 pub use local::run_local;
-pub use method::{Encoding, Method, Pretraining};
+pub use method::{Backbone, Encoding, Method, Pretraining};
 pub use slurm::{command_line, emit_slurm};
 
 use anyhow::{bail, Result};

@@ -90,7 +90,7 @@ pub struct StateAgentConfig {
 }
 
 /// The offline backbones on state.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum StateAlgo {
     Td3bc,
@@ -507,14 +507,17 @@ pub fn pretrain_state(
         bar.finish();
     }
     let done = folder.state.update - start;
-    Ok(StatePretrainSummary {
+    let summary = StatePretrainSummary {
         steps: cfg.steps,
         first_loss,
         final_loss,
         updates_per_s: done as f64 / t0.elapsed().as_secs_f64().max(1e-9),
         device: compute.description,
         out_dir: args.out.clone(),
-    })
+    };
+    // Written last: a run with a summary is finished (what `vbpr sweep` skips).
+    crate::config::write_json(&args.out.join("summary.json"), &summary)?;
+    Ok(summary)
 }
 
 /// One line of a state agent's `metrics.jsonl`: means over the updates since the last line.
@@ -832,11 +835,24 @@ pub fn train_state(
     if let Some(bar) = &folder.bar {
         bar.finish();
     }
-    Ok(StateTrainSummary {
+    // A resumed run that had already reached its steps evaluated nothing now: its last
+    // evaluation is the log's.
+    if last_eval.is_none() {
+        let lines = crate::metrics::read_jsonl(&args.out.join("eval.jsonl"))?;
+        last_eval = lines
+            .last()
+            .cloned()
+            .map(serde_json::from_value)
+            .transpose()?;
+    }
+    let summary = StateTrainSummary {
         updates: folder.state.update,
         updates_per_s: (folder.state.update - start) as f64 / t0.elapsed().as_secs_f64().max(1e-9),
         last_eval,
         device: compute.description,
         out_dir: args.out.clone(),
-    })
+    };
+    // Written last: a run with a summary is finished (what `vbpr sweep` skips).
+    crate::config::write_json(&args.out.join("summary.json"), &summary)?;
+    Ok(summary)
 }
