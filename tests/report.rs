@@ -261,7 +261,7 @@ fn interrupted_sweep_resumes_by_skipping_finished_runs() {
     let fake = dir.join("fake-vbpr");
     std::fs::write(
         &fake,
-        format!("#!/bin/bash\necho \"$*\" >> {}\nwhile [ $# -gt 0 ]; do if [ \"$1\" = --out ]; then mkdir -p \"$2\"; echo '{{}}' > \"$2/summary.json\"; fi; shift; done\n", log.display()),
+        format!("#!/bin/bash\necho \"$*\" >> {}\necho \"threads=${{RAYON_NUM_THREADS:-unset}}\"\nwhile [ $# -gt 0 ]; do if [ \"$1\" = --out ]; then mkdir -p \"$2\"; echo '{{}}' > \"$2/summary.json\"; fi; shift; done\n", log.display()),
     )
     .unwrap();
     use std::os::unix::fs::PermissionsExt;
@@ -283,6 +283,32 @@ fn interrupted_sweep_resumes_by_skipping_finished_runs() {
         .last()
         .unwrap()
         .contains(&victim.out.display().to_string()));
+    // Two jobs at once share the cores (unless the user set the count), and the rerun's
+    // output is appended to the run's log after the first attempt's.
+    let want = match std::env::var("RAYON_NUM_THREADS") {
+        Ok(n) => n,
+        Err(_) => {
+            let cores = std::thread::available_parallelism().unwrap().get();
+            (cores / 2).max(1).to_string()
+        }
+    };
+    let victim_log = read_text(&victim.out.join("log.txt"));
+    let attempts: Vec<&str> = victim_log
+        .lines()
+        .filter(|l| l.starts_with("== "))
+        .collect();
+    assert_eq!(attempts.len(), 2, "{victim_log}");
+    assert!(
+        attempts.iter().all(|l| l.contains("vbpr train")),
+        "{victim_log}"
+    );
+    assert_eq!(
+        victim_log.matches(&format!("threads={want}\n")).count(),
+        2,
+        "{victim_log}"
+    );
+    assert_eq!(vbpr::sweep::local::threads_per_run(1, false), None);
+    assert_eq!(vbpr::sweep::local::threads_per_run(4, true), None);
 }
 
 #[test]

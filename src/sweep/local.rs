@@ -1,5 +1,8 @@
 //! Running a sweep on this machine: separate `vbpr` processes, `jobs` at once, pretraining
-//! before the runs that need it; a finished run (its `summary.json` written) is skipped.
+//! before the runs that need it; a finished run (its `summary.json` written) is skipped. The
+//! cores are shared out: each of `jobs` runs gets cores / jobs compute threads (unless
+//! `$RAYON_NUM_THREADS` says otherwise), not every core each. A run's output is appended to its
+//! `log.txt`, so a failed attempt's error is still there after the retry.
 
 use super::listing::{RunKind, SweepRun};
 use anyhow::{bail, Context, Result};
@@ -21,6 +24,7 @@ pub fn run_local(
         b.set_message(format!("sweep ({skipped} already finished)"));
     }
     let failures = Mutex::new(Vec::new());
+    let threads = threads_per_run(jobs, std::env::var_os("RAYON_NUM_THREADS").is_some());
     let mut done_now = 0;
     for kind in [RunKind::Pretrain, RunKind::Train] {
         let todo: Vec<&SweepRun> = runs
@@ -41,7 +45,7 @@ pub fn run_local(
                         ));
                         continue;
                     }
-                    let result = run_one(run, program);
+                    let result = run_one(run, program, threads);
                     if let Err(e) = result {
                         failures.lock().unwrap().push(format!("{e:#}"));
                     } else {
@@ -70,12 +74,36 @@ pub fn run_local(
     Ok((done_now, skipped))
 }
 
-fn run_one(run: &SweepRun, program: &Path) -> Result<()> {
+/// Compute threads for each of `jobs` runs at once: the cores shared out (at least one each),
+/// or None — the runs' own default — for one job at a time or when the user set
+/// `$RAYON_NUM_THREADS` (which the runs then inherit).
+pub fn threads_per_run(jobs: usize, user_set: bool) -> Option<usize> {
+    if jobs <= 1 || user_set {
+        return None;
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    Some((cores / jobs).max(1))
+}
+
+fn run_one(run: &SweepRun, program: &Path, threads: Option<usize>) -> Result<()> {
+    use std::io::Write;
     std::fs::create_dir_all(&run.out)?;
     let log_path = run.out.join("log.txt");
-    let log = std::fs::File::create(&log_path)
-        .with_context(|| format!("{}: cannot create", log_path.display()))?;
-    let status = std::process::Command::new(program)
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("{}: cannot open", log_path.display()))?;
+    let unix_s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    writeln!(log, "== unix time {unix_s}: vbpr {}", run.args.join(" "))
+        .with_context(|| format!("{}: cannot write", log_path.display()))?;
+    let mut command = std::process::Command::new(program);
+    if let Some(n) = threads {
+        command.env("RAYON_NUM_THREADS", n.to_string());
+    }
+    let status = command
         .args(&run.args)
         .stdout(log.try_clone()?)
         .stderr(log)
