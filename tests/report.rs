@@ -88,6 +88,8 @@ fn config() -> SweepConfig {
         device: None,
         pretrain: serde_json::json!({"steps": 3}).as_object().unwrap().clone(),
         train: serde_json::json!({"steps": 4}).as_object().unwrap().clone(),
+        train_by_dataset: Default::default(),
+        sources: Default::default(),
         eval_workers: None,
         backgrounds: None,
     }
@@ -717,6 +719,12 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
         device: None,
         pretrain: serde_json::from_str(r#"{"steps": 50}"#).unwrap(),
         train: serde_json::from_str(r#"{"steps": 100, "td3bc": {"alpha": 3.0}}"#).unwrap(),
+        // EDAC's N and η per dataset, laid over `train`.
+        train_by_dataset: serde_json::from_str(
+            r#"{"mujoco/hopper/expert-v0": {"edac": {"num_critics": 50, "eta": 1.0}}}"#,
+        )
+        .unwrap(),
+        sources: Default::default(),
         eval_workers: None,
         backgrounds: None,
     };
@@ -748,6 +756,13 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
                 assert_eq!(c.algo.name(), m.algo.name());
                 let s = c.state_config().unwrap();
                 assert_eq!((s.steps, s.td3bc.alpha, s.seed), (100, 3.0, run.seed));
+                let hopper = run.dataset.starts_with("mujoco/hopper");
+                assert_eq!(
+                    (s.edac.num_critics, s.edac.eta),
+                    if hopper { (50, 1.0) } else { (10, 5.0) },
+                    "{:?}",
+                    run.args
+                );
                 match run.needs() {
                     Some(k) => {
                         assert_eq!(c.encoder.to_string(), runs[k].out.display().to_string());
@@ -788,11 +803,48 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
     assert!(err.contains("eval_modes"), "{err}");
     let misspelt = SweepConfig {
         train: serde_json::from_str(r#"{"td3bc": {"alpah": 3.0}}"#).unwrap(),
-        ..cfg
+        ..cfg.clone()
     };
     let err = format!(
         "{:#}",
         expand(&misspelt, &dir.join("misspelt")).unwrap_err()
     );
     assert!(err.contains("alpah"), "{err}");
+    let elsewhere = SweepConfig {
+        train_by_dataset: serde_json::from_str(r#"{"hopper-expert-v5": {}}"#).unwrap(),
+        ..cfg
+    };
+    let err = format!(
+        "{:#}",
+        expand(&elsewhere, &dir.join("elsewhere")).unwrap_err()
+    );
+    assert!(
+        err.contains("'hopper-expert-v5', which is not one of its datasets"),
+        "{err}"
+    );
+}
+
+/// The sweeps shipped in curves/ still resume: their saved settings, read into today's sweep
+/// config, show no change (a field added since must not count as one).
+#[test]
+fn shipped_sweeps_settings_read_back_unchanged() {
+    for dir in ["objectives-cpu", "objectives-cpu-fidelity", "table2-cpu"] {
+        let path = repo().join("curves").join(dir).join("sweep-config.json");
+        let saved: serde_json::Value = vbpr::config::load_json(&path).unwrap();
+        let cfg: SweepConfig = serde_json::from_value(saved.clone()).unwrap();
+        let diff = vbpr::sweep::grid::changed_settings(&saved, &cfg).unwrap();
+        assert!(diff.is_empty(), "{dir}: {diff:?}");
+    }
+    // Documentation is not a setting: adding sources changes no run.
+    let mut cfg = config();
+    let saved = serde_json::to_value(&cfg).unwrap();
+    cfg.sources.insert("seeds".into(), "why two".into());
+    assert!(vbpr::sweep::grid::changed_settings(&saved, &cfg)
+        .unwrap()
+        .is_empty());
+    cfg.train_by_dataset
+        .insert(cfg.datasets[0].clone(), Default::default());
+    assert!(!vbpr::sweep::grid::changed_settings(&saved, &cfg)
+        .unwrap()
+        .is_empty());
 }

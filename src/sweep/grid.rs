@@ -17,7 +17,7 @@ use crate::train::{EncoderChoice, PretrainConfig};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 /// A sweep file (`configs/sweep-*.json`).
@@ -49,6 +49,14 @@ pub struct SweepConfig {
     /// override in every agent run.
     #[serde(default)]
     pub train: Map<String, Value>,
+    /// Per dataset, keys to override on top of `train` in that dataset's agent runs (EDAC's
+    /// N and η are chosen per dataset: `{"hopper-medium-expert-v2": {"edac": {"num_critics":
+    /// 50, "eta": 1.0}}}`). Every key names a dataset of the sweep.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub train_by_dataset: BTreeMap<String, Map<String, Value>>,
+    /// Where the sweep's settings come from (free text per setting; no run reads it).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub sources: BTreeMap<String, String>,
     #[serde(default)]
     pub eval_workers: Option<usize>,
     #[serde(default)]
@@ -96,9 +104,9 @@ pub trait Spelling {
     fn train(&self, run: &TrainRun) -> Vec<String>;
 }
 
-/// Keys of a sweep config that only add or leave out runs; every other key changes the runs
-/// themselves.
-const GRID_KEYS: [&str; 4] = ["name", "datasets", "methods", "seeds"];
+/// Keys of a sweep config that only add or leave out runs (or, `sources`, document them);
+/// every other key changes the runs themselves.
+const GRID_KEYS: [&str; 5] = ["name", "datasets", "methods", "seeds", "sources"];
 
 /// The differences between the sweep config its runs were made under and `cfg` in the keys
 /// that change runs.
@@ -117,6 +125,23 @@ pub fn changed_settings(old: &Value, cfg: &SweepConfig) -> Result<Vec<String>> {
         &strip(old),
         &strip(&new),
     ))
+}
+
+/// `over` laid onto `base`, key by key into nested objects.
+fn merged(base: &Map<String, Value>, over: &Map<String, Value>) -> Map<String, Value> {
+    let mut out = base.clone();
+    for (key, v) in over {
+        match (out.get(key), v) {
+            (Some(Value::Object(b)), Value::Object(o)) => {
+                let inner = merged(b, o);
+                out.insert(key.clone(), Value::Object(inner));
+            }
+            _ => {
+                out.insert(key.clone(), v.clone());
+            }
+        }
+    }
+    out
 }
 
 /// Write an override file for `name`'s config and check it loads.
@@ -204,18 +229,43 @@ pub fn expand(
             StatePretrainConfig::load(Some(p)).map(|_| ())
         })?,
     };
+    if let Some(d) = cfg
+        .train_by_dataset
+        .keys()
+        .find(|d| !cfg.datasets.contains(d))
+    {
+        bail!(
+            "sweep '{}': train_by_dataset names '{d}', which is not one of its datasets ({})",
+            cfg.name,
+            cfg.datasets.join(", ")
+        );
+    }
+    // One override file per agent config and dataset with settings of its own.
     let mut train_configs = HashMap::new();
     for m in &cfg.methods {
-        let file = match m.algo {
-            Backbone::Pixels(algo) => override_file(&configs, algo.name(), &cfg.train, |p| {
-                AgentConfig::load(algo, Some(p)).map(|_| ())
-            })?,
-            // One file for every backbone on state (each reads its own section).
-            Backbone::State(_) => override_file(&configs, "agent-state", &cfg.train, |p| {
-                StateAgentConfig::load(Some(p)).map(|_| ())
-            })?,
-        };
-        train_configs.insert(m.algo, file);
+        for dataset in &cfg.datasets {
+            let (keys, suffix) = match cfg.train_by_dataset.get(dataset) {
+                Some(own) => (
+                    merged(&cfg.train, own),
+                    format!("@{}", crate::checkpoint::dataset_folder(dataset)),
+                ),
+                None => (cfg.train.clone(), String::new()),
+            };
+            let file = match m.algo {
+                Backbone::Pixels(algo) => {
+                    override_file(&configs, &format!("{}{suffix}", algo.name()), &keys, |p| {
+                        AgentConfig::load(algo, Some(p)).map(|_| ())
+                    })?
+                }
+                // One file for every backbone on state (each reads its own section).
+                Backbone::State(_) => {
+                    override_file(&configs, &format!("agent-state{suffix}"), &keys, |p| {
+                        StateAgentConfig::load(Some(p)).map(|_| ())
+                    })?
+                }
+            };
+            train_configs.insert((m.algo, dataset.clone()), file);
+        }
     }
     // Runs live under the dataset's folder name (a Minari id `mujoco/hopper/expert-v0` is one
     // folder, `expert-v0`, as `vbpr train --obs state` names it); V-D4RL names are their own.
@@ -284,7 +334,12 @@ pub fn expand(
                     (None, _, ObsKind::Pixels) => EncoderChoice::Scratch,
                 };
                 let run = TrainRun {
-                    place: place(dataset, seed, dir.clone(), &train_configs[&method.algo]),
+                    place: place(
+                        dataset,
+                        seed,
+                        dir.clone(),
+                        &train_configs[&(method.algo, dataset.clone())],
+                    ),
                     method,
                     encoder,
                     eval_modes: modes.clone(),
