@@ -44,17 +44,25 @@ pub fn read_run(dir: &Path) -> Result<Option<StateRun>> {
         .with_context(|| format!("{}: unreadable evaluation lines", eval_path.display()))?;
     let card = &cfg["encoder_card"];
     let text = |v: &serde_json::Value| v.as_str().unwrap_or("?").to_string();
+    let dataset = text(&cfg["dataset"]);
     Ok(Some(StateRun {
         dir: dir.to_path_buf(),
-        dataset: text(&cfg["dataset"]),
         algo: text(&cfg["algo"]),
         encoder: if !cfg["cotrain"].is_null() {
             "bpr-cotrain".into()
         } else if card.is_null() {
             "raw".into()
+        } else if text(&card["dataset"]) != dataset {
+            // An encoder pretrained on another dataset is another method, not one more seed.
+            format!(
+                "{}@{}",
+                text(&card["objective"]),
+                crate::checkpoint::dataset_folder(&text(&card["dataset"]))
+            )
         } else {
             text(&card["objective"])
         },
+        dataset,
         pretrain_steps: card["steps"].as_u64().unwrap_or(0),
         seed: cfg["agent"]["seed"].as_u64().unwrap_or(0),
         evals,
@@ -96,37 +104,55 @@ pub struct StateRow {
     pub final_iqm: Estimate,
 }
 
-/// Runs grouped by (dataset, algo, encoder).
-fn groups(runs: &[StateRun]) -> BTreeMap<(String, String, String), Vec<&StateRun>> {
+/// What the runs of one row share: dataset, algo, encoder and the encoder's pretraining
+/// updates (encoders pretrained for different budgets are different methods).
+type GroupKey = (String, String, String, u64);
+
+/// Runs grouped by [`GroupKey`].
+fn groups(runs: &[StateRun]) -> BTreeMap<GroupKey, Vec<&StateRun>> {
     let mut g: BTreeMap<_, Vec<&StateRun>> = BTreeMap::new();
     for r in runs.iter().filter(|r| !r.evals.is_empty()) {
-        g.entry((r.dataset.clone(), r.algo.clone(), r.encoder.clone()))
-            .or_default()
-            .push(r);
+        g.entry((
+            r.dataset.clone(),
+            r.algo.clone(),
+            r.encoder.clone(),
+            r.pretrain_steps,
+        ))
+        .or_default()
+        .push(r);
     }
     g
+}
+
+/// The last evaluation step every run of a group reached, and each run's score there (its
+/// last evaluation at or before it): a seed that trained longer is compared at the same step.
+fn finals_at_common_step(rs: &[&StateRun]) -> (u64, Vec<f64>) {
+    let common = rs
+        .iter()
+        .map(|r| r.evals.last().map_or(0, |e| e.step))
+        .min()
+        .unwrap_or(0);
+    let scores = rs
+        .iter()
+        .filter_map(|r| r.evals.iter().rev().find(|e| e.step <= common))
+        .map(|e| e.normalized_score)
+        .collect();
+    (common, scores)
 }
 
 pub fn rows(runs: &[StateRun]) -> Vec<StateRow> {
     groups(runs)
         .into_iter()
-        .map(|((dataset, algo, encoder), rs)| {
-            let finals: Vec<f64> = rs
-                .iter()
-                .map(|r| r.evals.last().unwrap().normalized_score)
-                .collect();
+        .map(|((dataset, algo, encoder, pretrain_updates), rs)| {
+            let (agent_updates, finals) = finals_at_common_step(&rs);
             let (m, s) = mean_std(&finals);
             StateRow {
                 dataset,
                 algo,
                 encoder,
-                seeds: rs.len(),
-                agent_updates: rs
-                    .iter()
-                    .map(|r| r.evals.last().unwrap().step)
-                    .min()
-                    .unwrap_or(0),
-                pretrain_updates: rs[0].pretrain_steps,
+                seeds: finals.len(),
+                agent_updates,
+                pretrain_updates,
                 final_mean: m,
                 final_std: s,
                 final_iqm: bootstrap(&finals, Statistic::Iqm, 5000, 0),
@@ -181,7 +207,7 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
     let g = groups(runs);
     type Series<'a> = Vec<(String, Vec<&'a StateRun>)>;
     let mut panels: BTreeMap<(String, String), Series> = BTreeMap::new();
-    for ((dataset, algo, encoder), rs) in g {
+    for ((dataset, algo, encoder, _), rs) in g {
         panels
             .entry((dataset, algo))
             .or_default()
@@ -199,6 +225,8 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
             let offset = rs[0].pretrain_steps;
             let label = if encoder == "raw" {
                 format!("{algo} (raw state)")
+            } else if series.iter().filter(|(e, _)| e == encoder).count() > 1 {
+                format!("{encoder}+{algo} ({offset} pretraining updates)")
             } else {
                 format!("{encoder}+{algo}")
             };
@@ -260,8 +288,8 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
 pub fn markdown(rows: &[StateRow], figures: &[(String, PathBuf)], root: &Path) -> String {
     let mut s = String::from(
         "# D4RL half: normalised scores\n\n\
-         Final evaluation (10 episodes, deterministic policy), D4RL normalised score; mean ± std \
-         over seeds (ddof 0) and the IQM over seeds with its 95% percentile-bootstrap CI (5000 \
+         Final evaluation (10 episodes, deterministic policy) at the last step every seed of the \
+         row reached (`agent updates`), D4RL normalised score; mean ± std over seeds (ddof 0) and the IQM over seeds with its 95% percentile-bootstrap CI (5000 \
          resamples).\n\n\
          | dataset | algo | state | seeds | agent updates | pretraining | final score | IQM [95% CI] |\n\
          |---|---|---|---|---|---|---|---|\n",
@@ -337,6 +365,48 @@ mod tests {
                 })
                 .collect(),
         }
+    }
+
+    /// Seeds that trained for different lengths are compared at the step all reached, and
+    /// encoders pretrained for different budgets (or on another dataset) are rows of their own.
+    #[test]
+    fn a_row_compares_its_seeds_at_one_step_and_keeps_encoders_apart() {
+        let mut short = run("d", "td3bc", "raw", 1);
+        short.evals.truncate(2);
+        let mut longer_pretraining = run("d", "td3bc", "bpr", 0);
+        longer_pretraining.pretrain_steps = 200;
+        let runs = vec![
+            run("d", "td3bc", "raw", 0),
+            short,
+            run("d", "td3bc", "bpr", 0),
+            longer_pretraining,
+        ];
+        let rows = rows(&runs);
+        assert_eq!(rows.len(), 3);
+        let raw = rows.iter().find(|r| r.encoder == "raw").unwrap();
+        // Seed 0 at step 100 scores 20, seed 1 (its last evaluation) 21.
+        assert_eq!(
+            (raw.seeds, raw.agent_updates, raw.final_mean),
+            (2, 100, 20.5)
+        );
+        let budgets: Vec<u64> = rows
+            .iter()
+            .filter(|r| r.encoder == "bpr")
+            .map(|r| r.pretrain_updates)
+            .collect();
+        assert_eq!(budgets, [100, 200]);
+
+        let dir = std::env::temp_dir().join(format!("vbpr-state-run-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let cfg = serde_json::json!({"obs": "state", "algo": "td3bc", "dataset": "hopper-medium-v5",
+            "encoder_card": {"objective": "bpr", "dataset": "hopper-expert-v5", "steps": 5},
+            "agent": {"seed": 0}});
+        std::fs::write(dir.join("config.json"), cfg.to_string()).unwrap();
+        let line = serde_json::to_string(&runs[0].evals[0]).unwrap();
+        std::fs::write(dir.join("eval.jsonl"), line + "\n").unwrap();
+        let r = read_run(&dir).unwrap().unwrap();
+        assert_eq!(r.encoder, "bpr@hopper-expert-v5");
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     /// A backbone on two datasets gets the combined Figure 1 (listed first) besides one PNG

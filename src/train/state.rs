@@ -646,6 +646,16 @@ pub fn train_state(
                     ds.path.display()
                 );
             }
+            if card.dataset != args.dataset {
+                // Allowed (transfer is a question of its own), but said: the report keeps such
+                // runs apart (`bpr@<dataset>`) rather than pooling them with the paper's.
+                eprintln!(
+                    "warning: {}: the encoder was pretrained on '{}', this run trains on '{}'",
+                    run.display(),
+                    card.dataset,
+                    args.dataset
+                );
+            }
             let layers = enc.net.layers.iter().map(dense_layer).collect();
             normalize_states(&mut states, &card.state_mean, &card.state_std);
             normalize_states(&mut next_states, &card.state_mean, &card.state_std);
