@@ -12,6 +12,8 @@
 #        [EXPERT=final|best] [DATASET=medium-expert|expert|medium|medium-replay] \
 #        scripts/d4rl_state_cpu.sh [OUT=runs/state] [AGENT_STEPS=60000] [EDAC_STEPS=10000]
 # Rerun with larger step counts to extend every run: each resumes its checkpoint.
+# (It made curves/d4rl-state-cpu. Grids of runs on data already generated are `vbpr sweep`'s:
+# configs/sweep-d4rl-state-cpu.json is this script's Figure-1 grid.)
 set -euo pipefail
 OUT=${1:-runs/state}
 AGENT_STEPS=${2:-60000}

@@ -38,7 +38,7 @@ impl ReportCmd {
     pub fn run(&self) -> Result<()> {
         let obs = match self.obs {
             Some(o) => o,
-            None => crate::sweep::listing::sweep_obs(&self.sweep_dir)?,
+            None => crate::sweep::listing::listed_obs(&self.sweep_dir)?,
         };
         if obs == super::data::ObsKind::State {
             print!("{}", crate::report::state::report(&self.sweep_dir)?);

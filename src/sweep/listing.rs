@@ -88,7 +88,7 @@ impl SweepRun {
 
 /// What the runs of the sweep in `dir` train on, read from its `sweep.json` (pixels when there
 /// is none: a folder of pixel runs has no listing either way).
-pub fn sweep_obs(dir: &std::path::Path) -> anyhow::Result<ObsKind> {
+pub fn listed_obs(dir: &std::path::Path) -> anyhow::Result<ObsKind> {
     let listing = dir.join("sweep.json");
     if !listing.is_file() {
         return Ok(ObsKind::Pixels);
