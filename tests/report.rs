@@ -848,3 +848,75 @@ fn shipped_sweeps_settings_read_back_unchanged() {
         .unwrap()
         .is_empty());
 }
+
+/// The local runner keeps its workers busy: agent runs that need no pretraining start while
+/// pretrainings run, a run needing one starts only after it finished, and a run whose
+/// pretraining failed is reported as skipped while the rest go on.
+#[test]
+fn a_local_sweep_starts_what_is_ready_and_waits_for_pretraining() {
+    let dir = temp_dir("sweep-schedule");
+    let log = dir.join("calls.log");
+    let fake = dir.join("fake-vbpr");
+    // Pretraining takes 0.6 s; the pretraining of dataset "…hard", seed 1 fails.
+    std::fs::write(
+        &fake,
+        format!(
+            "#!/bin/bash\nout=''; args=\"$*\"\nwhile [ $# -gt 0 ]; do [ \"$1\" = --out ] && out=\"$2\"; shift; done\n\
+             echo \"start $out $(date +%s.%N)\" >> {log}\n\
+             case \"$args\" in pretrain*) sleep 0.6;; esac\n\
+             case \"$out\" in *hard/bpr-1) echo 'error: boom'; exit 3;; esac\n\
+             mkdir -p \"$out\"; echo '{{}}' > \"$out/summary.json\"\n\
+             echo \"end $out $(date +%s.%N)\" >> {log}\n",
+            log = log.display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    // One dataset, three seeds: three pretrainings on two workers leave one free for a round.
+    let mut cfg = config();
+    cfg.datasets.remove(0);
+    cfg.seeds = vec![0, 1, 2];
+    let runs = expand(&cfg, &dir.join("sweep")).unwrap();
+    let err = format!("{:#}", run_local(&runs, 2, &fake, true).unwrap_err());
+    assert!(err.contains("2 sweep run(s) failed"), "{err}");
+    assert!(
+        err.contains("hard/bpr-drqbc-1: skipped, its pretraining did not finish"),
+        "{err}"
+    );
+    let text = read_text(&log);
+    let time = |what: &str, run: &std::path::Path| -> Option<f64> {
+        text.lines()
+            .find(|l| l.starts_with(what) && l.contains(&format!(" {} ", run.display())))
+            .map(|l| l.rsplit(' ').next().unwrap().parse().unwrap())
+    };
+    let last_pretrain_end = runs
+        .iter()
+        .filter(|r| r.kind() == RunKind::Pretrain)
+        .filter_map(|r| time("end", &r.out))
+        .fold(0.0, f64::max);
+    let scratch = runs
+        .iter()
+        .filter(|r| r.needs().is_none() && r.kind() == RunKind::Train);
+    assert!(
+        scratch
+            .filter_map(|r| time("start", &r.out))
+            .any(|t| t < last_pretrain_end),
+        "no agent run on raw input started while pretraining ran:\n{text}"
+    );
+    for r in runs.iter().filter(|r| r.needs().is_some()) {
+        let pre = &runs[r.needs().unwrap()];
+        match (time("start", &r.out), time("end", &pre.out)) {
+            (Some(start), Some(end)) => assert!(start >= end, "{}:\n{text}", r.out.display()),
+            (None, None) => assert!(
+                pre.out.to_string_lossy().ends_with("hard/bpr-1"),
+                "{}",
+                r.out.display()
+            ),
+            other => panic!("{}: {other:?}\n{text}", r.out.display()),
+        }
+    }
+    // 8 of 9 started (the failed pretraining's agent did not), 7 finished.
+    assert_eq!(text.lines().filter(|l| l.starts_with("start")).count(), 8);
+    assert_eq!(runs.iter().filter(|r| r.is_done()).count(), 7);
+}

@@ -4,13 +4,16 @@
 //! `$RAYON_NUM_THREADS` says otherwise), not every core each. A run's output is appended to its
 //! `log.txt`, so a failed attempt's error is still there after the retry.
 
-use super::listing::{RunKind, SweepRun};
+use super::listing::SweepRun;
 use anyhow::{bail, Context, Result};
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::{Condvar, Mutex};
 
 /// Run the sweep locally. Returns (runs done now, runs skipped as finished).
+///
+/// One queue in the listing's order: each of `jobs` workers takes the first run that is ready
+/// (no pretraining needed, or it has finished), so agent runs on raw inputs start while
+/// pretrainings still run, and a worker waits only when every run left waits on one.
 pub fn run_local(
     runs: &[SweepRun],
     jobs: usize,
@@ -23,55 +26,111 @@ pub fn run_local(
         b.set_position(skipped as u64);
         b.set_message(format!("sweep ({skipped} already finished)"));
     }
-    let failures = Mutex::new(Vec::new());
     let threads = threads_per_run(jobs, std::env::var_os("RAYON_NUM_THREADS").is_some());
-    let mut done_now = 0;
-    for kind in [RunKind::Pretrain, RunKind::Train] {
-        let todo: Vec<&SweepRun> = runs
-            .iter()
-            .filter(|r| r.kind() == kind && !r.is_done())
-            .collect();
-        let next = AtomicUsize::new(0);
-        let finished = AtomicUsize::new(0);
-        std::thread::scope(|scope| {
-            for _ in 0..jobs.max(1).min(todo.len().max(1)) {
-                scope.spawn(|| loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(run) = todo.get(i) else { break };
-                    if run.needs().is_some_and(|k| !runs[k].is_done()) {
-                        failures.lock().unwrap().push(format!(
-                            "{}: skipped, its pretraining did not finish",
-                            run.out.display()
-                        ));
-                        continue;
+    let queue = Mutex::new(Queue {
+        pending: (0..runs.len()).filter(|&i| !runs[i].is_done()).collect(),
+        started: Vec::new(),
+        ended: Vec::new(),
+        failures: Vec::new(),
+        done_now: 0,
+    });
+    let changed = Condvar::new();
+    let workers = jobs.max(1).min(runs.len().max(1));
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let mut q = queue.lock().unwrap();
+                let i = loop {
+                    match q.take_ready(runs) {
+                        Take::Run(i) => break Some(i),
+                        Take::Wait => q = changed.wait(q).unwrap(),
+                        Take::Empty => break None,
                     }
-                    let result = run_one(run, program, threads);
-                    if let Err(e) = result {
-                        failures.lock().unwrap().push(format!("{e:#}"));
-                    } else {
-                        finished.fetch_add(1, Ordering::Relaxed);
-                    }
-                    if let Some(b) = &bar {
-                        b.inc(1);
-                        b.set_message(format!("{} {}-{}", run.dataset, run.name(), run.seed));
-                    }
-                });
-            }
-        });
-        done_now += finished.load(Ordering::Relaxed);
-    }
+                };
+                let Some(i) = i else { break };
+                drop(q);
+                let run = &runs[i];
+                let result = run_one(run, program, threads);
+                let mut q = queue.lock().unwrap();
+                q.ended.push(i);
+                match result {
+                    Ok(()) => q.done_now += 1,
+                    Err(e) => q.failures.push(format!("{e:#}")),
+                }
+                drop(q);
+                changed.notify_all();
+                if let Some(b) = &bar {
+                    b.inc(1);
+                    b.set_message(format!("{} {}-{}", run.dataset, run.name(), run.seed));
+                }
+            });
+        }
+    });
     if let Some(b) = bar {
         b.finish();
     }
-    let failures = failures.into_inner().unwrap();
-    if !failures.is_empty() {
+    let q = queue.into_inner().unwrap();
+    if !q.failures.is_empty() {
         bail!(
             "{} sweep run(s) failed (finished runs are kept; rerun to resume): {}",
-            failures.len(),
-            failures.join("; ")
+            q.failures.len(),
+            q.failures.join("; ")
         );
     }
-    Ok((done_now, skipped))
+    Ok((q.done_now, skipped))
+}
+
+/// The runs of a local sweep not yet taken, and what became of the taken ones.
+struct Queue {
+    /// Listing indices, in order.
+    pending: Vec<usize>,
+    started: Vec<usize>,
+    /// Started runs whose process has exited (successfully or not).
+    ended: Vec<usize>,
+    failures: Vec<String>,
+    done_now: usize,
+}
+
+enum Take {
+    Run(usize),
+    /// Every run left needs a pretraining still running.
+    Wait,
+    Empty,
+}
+
+impl Queue {
+    /// The first pending run whose pretraining (if any) has finished. A run whose
+    /// pretraining failed, or ended without its summary, is dropped as a failure.
+    fn take_ready(&mut self, runs: &[SweepRun]) -> Take {
+        let mut k = 0;
+        while k < self.pending.len() {
+            let i = self.pending[k];
+            let need = runs[i].needs();
+            let waiting = need.is_some_and(|n| !runs[n].is_done());
+            let running = need.is_some_and(|n| {
+                self.pending.contains(&n) || (self.started.contains(&n) && !self.ended.contains(&n))
+            });
+            if !waiting {
+                self.pending.remove(k);
+                self.started.push(i);
+                return Take::Run(i);
+            }
+            if !running {
+                self.pending.remove(k);
+                self.failures.push(format!(
+                    "{}: skipped, its pretraining did not finish",
+                    runs[i].out.display()
+                ));
+                continue;
+            }
+            k += 1;
+        }
+        if self.pending.is_empty() {
+            Take::Empty
+        } else {
+            Take::Wait
+        }
+    }
 }
 
 /// Compute threads for each of `jobs` runs at once: the cores shared out (at least one each),
