@@ -18,7 +18,8 @@ pub enum Emit {
     Slurm,
 }
 
-/// Run a grid of datasets × methods × seeds (e.g. configs/sweep-distractions.json), resumable.
+/// Run a grid of datasets × methods × seeds (e.g. configs/sweep-distractions.json; the D4RL
+/// half on state: configs/sweep-d4rl-state-paper.json), resumable.
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct SweepCmd {
     #[arg(long)]
