@@ -848,12 +848,14 @@ pub fn train_state(
     // A resumed run that had already reached its steps evaluated nothing now: its last
     // evaluation is the log's.
     if last_eval.is_none() {
-        let lines = crate::metrics::read_jsonl(&args.out.join("eval.jsonl"))?;
+        let path = args.out.join("eval.jsonl");
+        let lines = crate::metrics::read_jsonl(&path)?;
         last_eval = lines
             .last()
             .cloned()
             .map(serde_json::from_value)
-            .transpose()?;
+            .transpose()
+            .with_context(|| format!("{}: unreadable last evaluation", path.display()))?;
     }
     let summary = StateTrainSummary {
         updates: folder.state.update,
