@@ -122,7 +122,7 @@ impl KernelLoop for AdamChunk<'_> {
     }
 }
 
-/// Where one chunk of a parameter's new values goes.
+/// Where one chunk of a parameter's new values goes (Adam's step and Polyak's mix alike).
 enum Params<'a> {
     /// Updated in place.
     InPlace(&'a mut [f32]),
@@ -170,18 +170,10 @@ fn on_kernel_path(body: impl KernelLoop) {
 
 /// Polyak's mix `t·keep + s·take` of one chunk, into a fresh buffer or in place.
 struct MixChunk<'a> {
-    out: Mixed<'a>,
+    out: Params<'a>,
     src: &'a [f32],
     keep: f32,
     take: f32,
-}
-
-enum Mixed<'a> {
-    InPlace(&'a mut [f32]),
-    Fresh {
-        out: &'a mut [std::mem::MaybeUninit<f32>],
-        old: &'a [f32],
-    },
 }
 
 impl KernelLoop for MixChunk<'_> {
@@ -189,12 +181,12 @@ impl KernelLoop for MixChunk<'_> {
     fn run(self) {
         let (keep, take) = (self.keep, self.take);
         match self.out {
-            Mixed::InPlace(t) => {
+            Params::InPlace(t) => {
                 for (t, &s) in t.iter_mut().zip(self.src) {
                     *t = *t * keep + s * take;
                 }
             }
-            Mixed::Fresh { out, old } => {
+            Params::Fresh { out, old } => {
                 for (o, (&t, &s)) in out.iter_mut().zip(old.iter().zip(self.src)) {
                     o.write(t * keep + s * take);
                 }
@@ -341,7 +333,7 @@ pub fn mix_in_place<const D: usize>(
             .zip(old.par_chunks(1 << 14).zip(src.par_chunks(1 << 14)))
             .for_each(|(out, (old, src))| {
                 on_kernel_path(MixChunk {
-                    out: Mixed::Fresh { out, old },
+                    out: Params::Fresh { out, old },
                     src,
                     keep,
                     take,
@@ -356,7 +348,7 @@ pub fn mix_in_place<const D: usize>(
             .zip(src.par_chunks(1 << 14))
             .for_each(|(t, src)| {
                 on_kernel_path(MixChunk {
-                    out: Mixed::InPlace(t),
+                    out: Params::InPlace(t),
                     src,
                     keep,
                     take,

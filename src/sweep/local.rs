@@ -29,7 +29,6 @@ pub fn run_local(
     let threads = threads_per_run(jobs, std::env::var_os("RAYON_NUM_THREADS").is_some());
     let queue = Mutex::new(Queue {
         pending: (0..runs.len()).filter(|&i| !runs[i].is_done()).collect(),
-        started: Vec::new(),
         ended: Vec::new(),
         failures: Vec::new(),
         done_now: 0,
@@ -82,10 +81,10 @@ pub fn run_local(
 
 /// The runs of a local sweep not yet taken, and what became of the taken ones.
 struct Queue {
-    /// Listing indices, in order.
+    /// Listing indices, in order (every run not finished when the sweep started).
     pending: Vec<usize>,
-    started: Vec<usize>,
-    /// Started runs whose process has exited (successfully or not).
+    /// Taken runs whose process has exited (successfully or not); a taken run in neither list
+    /// is running.
     ended: Vec<usize>,
     failures: Vec<String>,
     done_now: usize,
@@ -107,15 +106,15 @@ impl Queue {
             let i = self.pending[k];
             let need = runs[i].needs();
             let waiting = need.is_some_and(|n| !runs[n].is_done());
-            let running = need.is_some_and(|n| {
-                self.pending.contains(&n) || (self.started.contains(&n) && !self.ended.contains(&n))
-            });
             if !waiting {
                 self.pending.remove(k);
-                self.started.push(i);
                 return Take::Run(i);
             }
-            if !running {
+            // Unfinished, so pending when the sweep started: still to come unless it ended.
+            if self
+                .ended
+                .contains(&need.expect("waiting on a pretraining"))
+            {
                 self.pending.remove(k);
                 self.failures.push(format!(
                     "{}: skipped, its pretraining did not finish",
