@@ -8,6 +8,9 @@
 //! - A run directory has one writer: `prepare_run_dir` takes an exclusive advisory lock
 //!   (`flock` on `.vbpr.lock`, holding the pid), released by the kernel when the process ends, so
 //!   a crashed run leaves no stale lock; a second process is refused with the holder's pid.
+//! - `run-status.json` says what the run's last process is doing or how it ended (running, with
+//!   host and pid; interrupted, with the resume command; failed, with the error line; finished),
+//!   so `vbpr sweep --status` can tell every run's state from its folder alone, on a cluster too.
 //! - `write_run_config` writes the resolved configuration, and on a resume first compares it
 //!   with the one the checkpoint was made under (a copy travels in every checkpoint): a changed
 //!   learning rate or dataset is an error naming the keys, unless `--force`, which is recorded.
@@ -287,10 +290,122 @@ pub fn prepare_run_dir(out: &Path, resume: bool, log: &str) -> Result<RunDir> {
     if let Some(dir) = &resume_from {
         verify(dir)?;
     }
+    begin_run(out)?;
     Ok(RunDir {
         resume_from,
         _lock: lock,
     })
+}
+
+/// A run folder's `run-status.json`.
+pub const STATUS_FILE: &str = "run-status.json";
+
+/// What a run's last process said of itself, in `run-status.json`.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "state", rename_all = "lowercase")]
+pub enum RunRecord {
+    /// Written when the process took the run folder.
+    Running {
+        host: String,
+        pid: u32,
+        unix_time: u64,
+    },
+    /// Stopped by a signal after writing its checkpoint.
+    Interrupted {
+        message: String,
+        resume: String,
+        unix_time: u64,
+    },
+    Failed {
+        error: String,
+        unix_time: u64,
+    },
+    Finished {
+        unix_time: u64,
+    },
+}
+
+pub fn unix_time() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// This machine's host name (what a run record and a sweep's status name).
+pub fn host_name() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most `buf.len()` bytes into a buffer this function owns.
+    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if rc != 0 {
+        return "unknown".into();
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
+}
+
+/// The run folder this process works in now (the last one it prepared): where `main` records
+/// how the process ended.
+static CURRENT_RUN: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
+
+pub fn write_record(dir: &Path, record: &RunRecord) -> Result<()> {
+    let text = serde_json::to_string_pretty(record)?;
+    crate::metrics::write_atomic(&dir.join(STATUS_FILE), text.as_bytes())
+}
+
+pub fn read_record(dir: &Path) -> Option<RunRecord> {
+    let text = std::fs::read_to_string(dir.join(STATUS_FILE)).ok()?;
+    serde_json::from_str(&text).ok()
+}
+
+/// Record that this process took `out`. A process that prepared another run folder before
+/// (the demo runs its stages in turn) got past that run, which is then finished.
+fn begin_run(out: &Path) -> Result<()> {
+    let mut current = CURRENT_RUN.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(previous) = current.take().filter(|p| p != out) {
+        write_record(
+            &previous,
+            &RunRecord::Finished {
+                unix_time: unix_time(),
+            },
+        )
+        .ok();
+    }
+    write_record(
+        out,
+        &RunRecord::Running {
+            host: host_name(),
+            pid: std::process::id(),
+            unix_time: unix_time(),
+        },
+    )?;
+    *current = Some(out.to_path_buf());
+    Ok(())
+}
+
+/// Record how this process ended in the run folder it worked in (if it prepared one): `Ok`
+/// finished, an [`crate::interrupt::Interrupted`] stop, or the error's line.
+pub fn record_end(result: &Result<()>) {
+    let current = CURRENT_RUN.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(dir) = current.as_ref() else {
+        return;
+    };
+    let unix_time = unix_time();
+    let record = match result {
+        Ok(()) => RunRecord::Finished { unix_time },
+        Err(e) => match e.downcast_ref::<crate::interrupt::Interrupted>() {
+            Some(stop) => RunRecord::Interrupted {
+                message: stop.to_string(),
+                resume: crate::interrupt::resume_command(),
+                unix_time,
+            },
+            None => RunRecord::Failed {
+                error: format!("{e:#}"),
+                unix_time,
+            },
+        },
+    };
+    // Best effort: the process is ending, and its own error line says more than this one.
+    write_record(dir, &record).ok();
 }
 
 /// Keys whose change does not make a resumed run a different run: how long it goes on (to

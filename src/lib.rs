@@ -2,7 +2,7 @@
 //! half on D4RL-format data.
 //!
 //! The modules follow the pipeline, each using only those below it: `device`, `rng`,
-//! `metrics`, `progress`, `schedule`, `stats` at the bottom; `config` and `optim`; `checkpoint`
+//! `metrics`, `progress`, `schedule`, `stats`, `interrupt` (signals → a clean stop) at the bottom; `config` and `optim`; `checkpoint`
 //! (and the run-folder names); `data` (dataset names → frame store → batches → tensors; state
 //! datasets and their writer); `model` (encoders — pixel and state — heads, CPU kernels), `env`
 //! (the env server, distractions, episodes) and `synthetic`; `objective` (BPR and the baselines
@@ -24,6 +24,7 @@ pub mod demo;
 pub mod device;
 pub mod env;
 pub mod eval;
+pub mod interrupt;
 pub mod metrics;
 pub mod model;
 pub mod objective;

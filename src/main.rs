@@ -1,11 +1,21 @@
-//! `vbpr`: parse the command line, run it, and turn any error into one line and exit status 1.
+//! `vbpr`: parse the command line, run it, and turn any error into one line and exit status 1
+//! — or, for a run stopped by a signal after its checkpoint, a line with the command that
+//! resumes it and exit status 75 (`interrupt::EXIT_INTERRUPTED`).
 
 use clap::Parser;
+use vbpr::interrupt::{resume_command, Interrupted, EXIT_INTERRUPTED};
 
 fn main() {
     let cli = vbpr::cli::Cli::parse();
+    vbpr::interrupt::install();
     // Everything runs on the compute pool's threads (why: `device::on_compute_threads`).
-    if let Err(e) = vbpr::device::on_compute_threads(|| vbpr::cli::run(cli)) {
+    let result = vbpr::device::on_compute_threads(|| vbpr::cli::run(cli));
+    vbpr::checkpoint::record_end(&result);
+    if let Err(e) = result {
+        if let Some(stop) = e.downcast_ref::<Interrupted>() {
+            eprintln!("interrupted: {stop}; resume with: {}", resume_command());
+            std::process::exit(EXIT_INTERRUPTED);
+        }
         eprintln!("error: {e:#}");
         std::process::exit(1);
     }

@@ -8,7 +8,9 @@ use std::path::Path;
 use vbpr::cli::sweep::expand;
 use vbpr::report::table;
 use vbpr::stats::{bootstrap, bootstrap_from, iqm, mean, median, Statistic};
-use vbpr::sweep::{command_line, emit_slurm, run_local, Method, RunKind, SweepConfig};
+use vbpr::sweep::{
+    command_line, emit_slurm, run_local, Method, RunKind, SlurmProfile, SlurmTarget, SweepConfig,
+};
 
 #[test]
 fn statistics_match_numpy() {
@@ -297,8 +299,13 @@ fn interrupted_sweep_resumes_by_skipping_finished_runs() {
     let victim_log = read_text(&victim.out.join("log.txt"));
     let attempts: Vec<&str> = victim_log
         .lines()
-        .filter(|l| l.starts_with("== "))
+        .filter(|l| l.starts_with("== ") && !l.contains("exit status"))
         .collect();
+    let ends = victim_log
+        .lines()
+        .filter(|l| l.starts_with("== ") && l.ends_with(": exit status 0"))
+        .count();
+    assert_eq!(ends, 2, "{victim_log}");
     assert_eq!(attempts.len(), 2, "{victim_log}");
     assert!(
         attempts.iter().all(|l| l.contains("vbpr train")),
@@ -313,25 +320,178 @@ fn interrupted_sweep_resumes_by_skipping_finished_runs() {
     assert_eq!(vbpr::sweep::local::threads_per_run(4, true), None);
 }
 
+/// The sbatch scripts name the binary and every path absolutely, carry the profile's
+/// resources per job kind, requeue on the interrupted exit status, and submit.sh makes each
+/// agent run wait for its own pretraining task only (the runs that need none start at once).
 #[test]
-fn slurm_scripts_hold_the_same_commands() {
+fn slurm_scripts_carry_resources_absolute_commands_and_per_run_dependencies() {
     let dir = temp_dir("slurm");
     let runs = expand(&config(), &dir.join("sweep")).unwrap();
-    emit_slurm(&runs, &dir, "vbpr").unwrap();
-    let pre = read_text(&dir.join("pretrain.sbatch"));
-    assert!(pre.contains("#SBATCH --array=0-3"), "{pre}");
-    assert!(read_text(&dir.join("train.sbatch")).contains("#SBATCH --array=0-7"));
-    let lines: Vec<String> = read_text(&dir.join("train.txt"))
+    let profile: SlurmProfile = serde_json::from_value(serde_json::json!({
+        "all": {"partition": "gpu", "account": "lab", "time": "12:00:00", "mem": "32G",
+                "extra": ["--constraint=a100"]},
+        "pretrain": {"cpus_per_task": 8, "gres": "gpu:1"},
+        "train": {"cpus_per_task": 4, "time": "1-00:00:00"},
+        "warn_seconds": 120
+    }))
+    .unwrap();
+    let program = Path::new("/opt/vbpr/bin/vbpr");
+    let out = dir.join("slurm");
+    emit_slurm(
+        &runs,
+        &out,
+        &SlurmTarget {
+            program,
+            workdir: &dir,
+            profile: &profile,
+            name: "t",
+        },
+    )
+    .unwrap();
+    let pre = read_text(&out.join("pretrain.sbatch"));
+    let train = read_text(&out.join("train.sbatch"));
+    for line in [
+        "#SBATCH --array=0-3",
+        "#SBATCH --partition=gpu",
+        "#SBATCH --account=lab",
+        "#SBATCH --time=12:00:00",
+        "#SBATCH --cpus-per-task=8",
+        "#SBATCH --mem=32G",
+        "#SBATCH --gres=gpu:1",
+        "#SBATCH --constraint=a100",
+        "#SBATCH --requeue",
+        "#SBATCH --signal=B:USR1@120",
+        "#SBATCH --open-mode=append",
+    ] {
+        assert!(pre.lines().any(|l| l == line), "{line} not in:\n{pre}");
+    }
+    assert!(
+        pre.contains(&format!("#SBATCH --chdir={}", dir.display())),
+        "{pre}"
+    );
+    for line in [
+        "#SBATCH --array=0-7",
+        "#SBATCH --cpus-per-task=4",
+        "#SBATCH --time=1-00:00:00",
+        "#SBATCH --partition=gpu",
+    ] {
+        assert!(train.lines().any(|l| l == line), "{line} not in:\n{train}");
+    }
+    assert!(!train.contains("--gres"), "{train}");
+    assert!(train.contains("RAYON_NUM_THREADS=\"$SLURM_CPUS_PER_TASK\""));
+    assert!(
+        train.contains("-eq 75 ]") && train.contains("scontrol requeue"),
+        "{train}"
+    );
+    // One command per line, the binary named absolutely, every path argument absolute.
+    let train_runs: Vec<&vbpr::sweep::SweepRun> =
+        runs.iter().filter(|r| r.kind() == RunKind::Train).collect();
+    let lines: Vec<String> = read_text(&out.join("train.txt"))
         .lines()
         .map(str::to_string)
         .collect();
-    let expected: Vec<String> = runs
+    let expected: Vec<String> = train_runs
         .iter()
-        .filter(|r| r.kind() == RunKind::Train)
-        .map(|r| command_line("vbpr", r))
+        .map(|r| command_line("/opt/vbpr/bin/vbpr", r))
         .collect();
     assert_eq!(lines, expected);
-    assert!(read_text(&dir.join("submit.sh")).contains("--dependency=afterok:$pre"));
+    for r in &runs {
+        for w in r.args.windows(2) {
+            let named = ["scratch", "random", "raw"].contains(&w[1].as_str());
+            if ["--out", "--encoder", "--config", "--data-dir"].contains(&w[0].as_str()) && !named {
+                assert!(Path::new(&w[1]).is_absolute(), "{} {}", w[0], w[1]);
+            }
+        }
+    }
+    let dirs: Vec<String> = read_text(&out.join("train.dirs"))
+        .lines()
+        .map(str::to_string)
+        .collect();
+    let want: Vec<String> = train_runs
+        .iter()
+        .map(|r| r.out.display().to_string())
+        .collect();
+    assert_eq!(dirs, want);
+    // submit.sh: each array of agent runs and the pretraining task it waits for.
+    let pre_task = |k: usize| {
+        runs[..k]
+            .iter()
+            .filter(|r| r.kind() == RunKind::Pretrain)
+            .count()
+    };
+    let submit = read_text(&out.join("submit.sh"));
+    let mut waits = std::collections::BTreeMap::new();
+    for line in submit.lines().filter(|l| l.contains("/train.sbatch")) {
+        let array = line
+            .split("--array=")
+            .nth(1)
+            .unwrap()
+            .split(' ')
+            .next()
+            .unwrap();
+        let dep = line
+            .split("afterok:${pre}_")
+            .nth(1)
+            .map(|d| d.split(' ').next().unwrap().parse::<usize>().unwrap());
+        if dep.is_some() {
+            assert!(line.contains("--kill-on-invalid-dep=yes"), "{line}");
+        }
+        for t in array.split(',') {
+            assert!(
+                waits.insert(t.parse::<usize>().unwrap(), dep).is_none(),
+                "{submit}"
+            );
+        }
+    }
+    assert_eq!(waits.len(), train_runs.len(), "{submit}");
+    for (task, r) in train_runs.iter().enumerate() {
+        assert_eq!(
+            waits[&task],
+            r.needs().map(pre_task),
+            "{}: {submit}",
+            r.out.display()
+        );
+    }
+    // Both kinds of need occur: runs on raw pixels and on a pretraining.
+    assert!(waits.values().any(Option::is_none) && waits.values().any(Option::is_some));
+    // Relative paths are refused, and so is a profile value that would break the script.
+    let relative = SlurmTarget {
+        program: Path::new("vbpr"),
+        workdir: &dir,
+        profile: &profile,
+        name: "t",
+    };
+    let err = format!("{:#}", emit_slurm(&runs, &out, &relative).unwrap_err());
+    assert!(err.contains("absolute paths"), "{err}");
+    let bad = dir.join("bad-profile.json");
+    std::fs::write(&bad, r#"{"train": {"partition": "gpu\n#SBATCH --x"}}"#).unwrap();
+    let err = format!("{:#}", SlurmProfile::load(&bad).unwrap_err());
+    assert!(
+        err.contains("bad-profile.json") && err.contains("spans lines"),
+        "{err}"
+    );
+    std::fs::write(&bad, r#"{"train": {"cpus": 4}}"#).unwrap();
+    let err = format!("{:#}", SlurmProfile::load(&bad).unwrap_err());
+    assert!(
+        err.contains("bad-profile.json") && err.contains("cpus"),
+        "{err}"
+    );
+    // The shipped examples load, and ask for a GPU only in the GPU one.
+    let cpu = SlurmProfile::load(&repo().join("configs/slurm-cpu.json")).unwrap();
+    let gpu = SlurmProfile::load(&repo().join("configs/slurm-gpu.json")).unwrap();
+    assert_eq!(cpu.resources(RunKind::Train).gres, None);
+    assert_eq!(
+        gpu.resources(RunKind::Pretrain).gres.as_deref(),
+        Some("gpu:1")
+    );
+    assert_eq!(
+        cpu.resources(RunKind::Pretrain).time.as_deref(),
+        Some("12:00:00")
+    );
+    assert_eq!(
+        cpu.resources(RunKind::Train).time.as_deref(),
+        Some("2-00:00:00")
+    );
 }
 
 #[test]
@@ -919,4 +1079,55 @@ fn a_local_sweep_starts_what_is_ready_and_waits_for_pretraining() {
     // 8 of 9 started (the failed pretraining's agent did not), 7 finished.
     assert_eq!(text.lines().filter(|l| l.starts_with("start")).count(), 8);
     assert_eq!(runs.iter().filter(|r| r.is_done()).count(), 7);
+
+    // `vbpr sweep --status` from the folders alone: the failed pretraining with its error
+    // line (the fake wrote no run-status.json: the runner's log says it), its dependant not
+    // started, everything else finished.
+    vbpr::config::write_json(&dir.join("sweep/sweep.json"), &runs).unwrap();
+    let out = vbpr()
+        .args(["sweep", "--status"])
+        .arg(dir.join("sweep"))
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "{table}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        table.starts_with("9 runs: 7 finished, 0 running, 0 interrupted, 1 failed, 1 not started"),
+        "{table}"
+    );
+    let row = |name: &str| {
+        table
+            .lines()
+            .find(|l| l.contains(&format!("_hard {name}")))
+            .unwrap_or_else(|| panic!("{name}:\n{table}"))
+            .to_string()
+    };
+    assert!(row("bpr-1").starts_with("failed"), "{table}");
+    assert!(
+        row("bpr-1").contains("exit status 3: error: boom"),
+        "{table}"
+    );
+    assert!(row("bpr+drqbc-1").starts_with("not started"), "{table}");
+    assert!(row("bpr+drqbc-2").starts_with("finished"), "{table}");
+    let json = vbpr()
+        .args(["sweep", "--format", "json", "--status"])
+        .arg(dir.join("sweep"))
+        .output()
+        .unwrap();
+    let states: Vec<String> = String::from_utf8_lossy(&json.stdout)
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<serde_json::Value>(l).unwrap()["state"]
+                .as_str()
+                .unwrap()
+                .to_string()
+        })
+        .collect();
+    assert_eq!(states.len(), 9);
+    assert_eq!(states.iter().filter(|s| *s == "finished").count(), 7);
+    assert_eq!(states.iter().filter(|s| *s == "not_started").count(), 1);
 }

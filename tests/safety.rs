@@ -7,32 +7,8 @@
 mod common;
 
 use common::*;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Output;
-
-/// A small synthetic 84px dataset (2 episodes of 30 rows) made by the binary.
-fn dataset(dir: &Path) -> PathBuf {
-    let data = dir.join("data");
-    let out = vbpr()
-        .args(["synth", "--out"])
-        .arg(&data)
-        .args([
-            "--shards",
-            "1",
-            "--episodes-per-shard",
-            "2",
-            "--rows-per-episode",
-            "30",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    data
-}
 
 /// `vbpr pretrain` on `data` into `out` with a tiny config (checkpoints every 2 updates).
 fn pretrain(data: &Path, out: &Path, extra: &[&str]) -> Output {
@@ -79,7 +55,7 @@ fn loss_lines(out: &Path) -> Vec<String> {
 #[test]
 fn resume_under_a_changed_configuration_is_refused_naming_the_keys_unless_forced() {
     let dir = temp_dir("safety-config");
-    let data = dataset(&dir);
+    let data = synth_pixel_dataset(&dir);
     let out = dir.join("run");
     let first = pretrain(&data, &out, &["--steps", "2"]);
     assert!(first.status.success(), "{}", stderr(&first));
@@ -143,7 +119,7 @@ fn resume_under_a_changed_configuration_is_refused_naming_the_keys_unless_forced
 #[test]
 fn a_second_writer_on_a_run_directory_is_refused_with_the_holders_pid() {
     let dir = temp_dir("safety-lock");
-    let data = dataset(&dir);
+    let data = synth_pixel_dataset(&dir);
     let out = dir.join("run");
     {
         let _held = vbpr::checkpoint::lock_dir(&out).unwrap();
@@ -166,7 +142,7 @@ fn a_second_writer_on_a_run_directory_is_refused_with_the_holders_pid() {
 #[test]
 fn a_dataset_larger_than_the_memory_limit_stops_before_loading() {
     let dir = temp_dir("safety-memory");
-    let data = dataset(&dir);
+    let data = synth_pixel_dataset(&dir);
     let out = dir.join("run");
     // 60 rows of 3×84×84 frames: 21 kB each, ~1.3 MB in all.
     let small = pretrain(&data, &out, &["--steps", "2", "--max-memory", "256k"]);
@@ -193,7 +169,7 @@ fn a_dataset_larger_than_the_memory_limit_stops_before_loading() {
 #[test]
 fn a_failed_checkpoint_write_keeps_the_previous_one_and_a_truncated_file_is_named() {
     let dir = temp_dir("safety-durable");
-    let data = dataset(&dir);
+    let data = synth_pixel_dataset(&dir);
     // The uninterrupted run.
     let whole = dir.join("whole");
     assert!(pretrain(&data, &whole, &["--steps", "6"]).status.success());
@@ -244,7 +220,7 @@ fn a_failed_checkpoint_write_keeps_the_previous_one_and_a_truncated_file_is_name
 #[test]
 fn a_dataset_directory_with_both_hdf5_and_npz_files_is_an_error() {
     let dir = temp_dir("safety-mixed");
-    let data = dataset(&dir);
+    let data = synth_pixel_dataset(&dir);
     std::fs::write(data.join("episode_0.npz"), b"PK").unwrap();
     let o = vbpr()
         .args(["inspect", "--dataset"])

@@ -14,36 +14,11 @@ use std::path::Path;
 use vbpr::data::state::StateDataset;
 use vbpr::data::state_writer::{write_d4rl_hdf5, D4rlRows};
 
-/// Random HalfCheetah-shaped (17-d state, 6-d action) episodes: two of `len` steps cut by the
-/// time limit, one ended by a terminal at step 7.
-fn write_dataset(path: &Path, len: usize) -> D4rlRows {
-    use rand::Rng;
-    let mut rng = vbpr::rng::rng_for(9, vbpr::rng::stream::SYNTHETIC, 0);
-    let mut rows = D4rlRows::new(17, 6);
-    for (e, steps) in [len, 8, len].into_iter().enumerate() {
-        let mut s: Vec<f32> = (0..17).map(|_| rng.random_range(-1.0..1.0)).collect();
-        for t in 0..steps {
-            let a: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
-            let next: Vec<f32> = s
-                .iter()
-                .zip(a.iter().cycle())
-                .map(|(x, u)| 0.9 * x + 0.1 * u)
-                .collect();
-            let r = a.iter().map(|&u| u as f64).sum::<f64>();
-            let last = t + 1 == steps;
-            rows.push(&s, &a, r, &next, last && e == 1, last);
-            s = next;
-        }
-    }
-    write_d4rl_hdf5(path, &rows).unwrap();
-    rows
-}
-
 #[test]
 fn d4rl_files_written_by_vbpr_read_back_in_h5py_and_as_qlearning_dataset() {
     let dir = temp_dir("state-writer");
     let path = dir.join("halfcheetah_medium-v5.hdf5");
-    let rows = write_dataset(&path, 20);
+    let rows = write_state_dataset(&path, 20);
     let ds = StateDataset::load(&path).unwrap();
     // Two timeout rows are dropped; the terminal row is kept with done = 1.
     assert_eq!(ds.len(), rows.len() - 2);
@@ -145,7 +120,7 @@ fn straight_and_resumed(
 fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     let dir = temp_dir("state-train");
     let data = dir.join("data");
-    write_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
     let data = data.to_str().unwrap().to_string();
     let ds = [
         "--dataset",
@@ -485,7 +460,7 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
 fn a_state_sweep_runs_skips_what_finished_and_reports() {
     let dir = temp_dir("state-sweep");
     let data = dir.join("data");
-    write_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
     let cfg = dir.join("sweep.json");
     let text = serde_json::json!({
         "name": "state-smoke",

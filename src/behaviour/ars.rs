@@ -129,6 +129,17 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
     let mut lines = Vec::new();
     while ws.state.iteration < ws.cfg.iterations {
         lines.push(ws.iteration()?);
+        // Everything an iteration carries on with is in the state (each iteration draws from
+        // its own generator), so a checkpoint between two resumes exactly.
+        if crate::interrupt::requested().is_some() {
+            ws.state.wall_s = ws.wall0 + ws.started.elapsed().as_secs_f64();
+            let at = ws.state.iteration;
+            crate::interrupt::stop_here(
+                &ws.args.out,
+                || format!("iteration {at}"),
+                || ws.snapshot(),
+            )?;
+        }
     }
     if let Some(b) = &ws.bar {
         b.finish();
@@ -343,7 +354,11 @@ impl<'a> Workspace<'a> {
         crate::config::write_json(&out.join(POLICY_FILE), &file)?;
         line.checkpoint = Some(name);
         self.state.wall_s = line.wall_s;
-        checkpoint::save(out, |tmp| {
+        self.snapshot()
+    }
+
+    fn snapshot(&self) -> Result<()> {
+        checkpoint::save(&self.args.out, |tmp| {
             crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
         })
     }

@@ -239,7 +239,36 @@ struct UpdateTotals {
     sums: Option<[Tensor<1>; 5]>,
 }
 
+/// [`UpdateTotals`] in a checkpoint written at a stop between two evaluations: the sums' f32
+/// bit patterns, so that the resumed interval's means are the uninterrupted run's.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct SavedTotals {
+    updates: u64,
+    sum_bits: Option<[u32; 5]>,
+}
+
 impl UpdateTotals {
+    fn saved(&self) -> SavedTotals {
+        SavedTotals {
+            updates: self.updates,
+            sum_bits: self.sums.as_ref().map(|sums| {
+                sums.clone()
+                    .map(|t| to_vec(t.unsqueeze::<2>())[0].to_bits())
+            }),
+        }
+    }
+
+    fn restore(saved: &SavedTotals, device: &Device) -> Self {
+        UpdateTotals {
+            updates: saved.updates,
+            sums: saved.sum_bits.map(|bits| {
+                bits.map(|b| {
+                    Tensor::<1>::from_data(TensorData::new(vec![f32::from_bits(b)], [1]), device)
+                })
+            }),
+        }
+    }
+
     fn add(&mut self, values: [Tensor<1>; 5]) {
         self.updates += 1;
         self.sums = Some(match self.sums.take() {
@@ -528,6 +557,10 @@ struct SacState {
     next_eval: u64,
     /// Returns of the episodes finished since the last evaluation.
     recent_returns: Vec<f64>,
+    /// The interval's update sums, in a checkpoint written at a stop (periodic checkpoints
+    /// follow an evaluation, where the interval ends).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    totals: Option<SavedTotals>,
     wall_s: f64,
 }
 
@@ -542,6 +575,10 @@ pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
         ws.episode()?;
         if ws.state.step >= ws.state.next_eval || ws.state.step >= ws.cfg.steps {
             lines.push(ws.evaluate()?);
+        }
+        // At an episode's end (the env server's state cannot be saved mid-episode).
+        if crate::interrupt::requested().is_some() {
+            ws.stop()?;
         }
     }
     if let Some(b) = &ws.bar {
@@ -624,6 +661,7 @@ impl<'a> Workspace<'a> {
                     episode: 0,
                     next_eval: cfg.eval_every,
                     recent_returns: Vec::new(),
+                    totals: None,
                     wall_s: 0.0,
                 },
                 StateReplay::new(s, a),
@@ -643,6 +681,10 @@ impl<'a> Workspace<'a> {
         if let Some(b) = &bar {
             b.set_position(state.step);
         }
+        let mut state = state;
+        let totals = state.totals.take().map_or_else(UpdateTotals::default, |t| {
+            UpdateTotals::restore(&t, &device)
+        });
         Ok(Workspace {
             wall0: state.wall_s,
             args,
@@ -656,7 +698,7 @@ impl<'a> Workspace<'a> {
             replay,
             log,
             metrics,
-            totals: UpdateTotals::default(),
+            totals,
             bar,
             started: Instant::now(),
             _run_dir: run_dir,
@@ -715,6 +757,30 @@ impl<'a> Workspace<'a> {
         Ok(())
     }
 
+    /// Networks, optimisers, replay buffer and counters.
+    fn snapshot(&self) -> Result<()> {
+        checkpoint::save(&self.args.out, |tmp| {
+            self.sac.save(tmp)?;
+            self.replay.write(&tmp.join(REPLAY_FILE))?;
+            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
+        })
+    }
+
+    /// A stop asked for by a signal, between two episodes: the checkpoint (with the interval's
+    /// sums so far), then [`crate::interrupt::Interrupted`].
+    fn stop(&mut self) -> Result<()> {
+        self.state.wall_s = self.wall0 + self.started.elapsed().as_secs_f64();
+        self.state.totals = Some(self.totals.saved());
+        let at = self.state.step;
+        let result = crate::interrupt::stop_here(
+            &self.args.out,
+            || format!("step {at}"),
+            || self.snapshot(),
+        );
+        self.state.totals = None;
+        result
+    }
+
     /// Evaluate the current actor, write its policy file, the interval's metrics and a
     /// checkpoint (with the replay buffer).
     fn evaluate(&mut self) -> Result<ReturnsLine> {
@@ -766,11 +832,7 @@ impl<'a> Workspace<'a> {
         self.state.wall_s = line.wall_s;
         // The log first: a resume from an older checkpoint drops lines past it.
         self.log.write(&line)?;
-        checkpoint::save(out, |tmp| {
-            self.sac.save(tmp)?;
-            self.replay.write(&tmp.join(REPLAY_FILE))?;
-            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
-        })?;
+        self.snapshot()?;
         if let Some(b) = &self.bar {
             b.set_message(format!("SAC {} eval {eval_return:.1}", self.args.task));
         }

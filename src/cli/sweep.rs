@@ -6,8 +6,11 @@ use super::pretrain::PretrainCmd;
 use super::train::{Cotrain, TrainCmd};
 use crate::model::Layout;
 use crate::objective::Objective;
-use crate::sweep::{Encoding, PretrainRun, RunPlace, Spelling, SweepConfig, SweepRun, TrainRun};
-use anyhow::Result;
+use crate::sweep::{
+    Encoding, PretrainRun, RunPlace, SlurmProfile, SlurmTarget, Spelling, SweepConfig, SweepRun,
+    TrainRun,
+};
+use anyhow::{Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
 
@@ -18,12 +21,22 @@ pub enum Emit {
     Slurm,
 }
 
+/// How `--status` prints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StatusFormat {
+    /// A count per state, then one line per run.
+    Text,
+    /// One JSON object per run (dataset, run, out, state, detail, checkpoint).
+    Json,
+}
+
 /// Run a grid of datasets × methods × seeds (e.g. configs/sweep-distractions.json; the D4RL
-/// half on state: configs/sweep-d4rl-state-paper.json), resumable.
+/// half on state: configs/sweep-d4rl-state-paper.json), resumable; or emit it as SLURM arrays
+/// (`--emit slurm`), or say what became of each run (`--status DIR`).
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct SweepCmd {
-    #[arg(long)]
-    pub config: PathBuf,
+    #[arg(long, required_unless_present = "status")]
+    pub config: Option<PathBuf>,
     /// Runs at once.
     #[arg(long, default_value_t = 1)]
     pub jobs: usize,
@@ -32,6 +45,20 @@ pub struct SweepCmd {
     pub out: Option<PathBuf>,
     #[arg(long, value_enum)]
     pub emit: Option<Emit>,
+    /// With --emit slurm: what each job asks for (partition, account, qos, time, CPUs, memory,
+    /// GRES, extra #SBATCH lines; pretraining and agent runs apart), e.g.
+    /// configs/slurm-cpu.json or configs/slurm-gpu.json.
+    #[arg(long, requires = "emit")]
+    pub slurm_profile: Option<PathBuf>,
+    /// With --emit slurm: the vbpr binary the jobs run (default: this one).
+    #[arg(long, requires = "emit")]
+    pub program: Option<PathBuf>,
+    /// Say what became of every run of the sweep in DIR (finished, running, interrupted,
+    /// failed with its error line, not started), read from the run folders.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "emit"])]
+    pub status: Option<PathBuf>,
+    #[arg(long, value_enum, default_value_t = StatusFormat::Text, requires = "status")]
+    pub format: StatusFormat,
     /// Go on although the sweep's run settings changed since its runs were made (finished runs
     /// keep their results; unfinished ones resume under the new settings); recorded in
     /// forced.jsonl.
@@ -117,23 +144,55 @@ pub fn expand(cfg: &SweepConfig, out: &Path) -> Result<Vec<SweepRun>> {
     crate::sweep::expand(cfg, out, false, &Commands)
 }
 
+/// `path` made absolute against the current folder.
+fn absolute(path: &Path) -> Result<PathBuf> {
+    std::path::absolute(path).with_context(|| format!("{}: cannot make absolute", path.display()))
+}
+
 impl SweepCmd {
     pub fn run(&self) -> Result<()> {
-        let cfg: SweepConfig = crate::config::load_json(&self.config)?;
-        let out = self
+        if let Some(dir) = &self.status {
+            return self.print_status(dir);
+        }
+        let config = self.config.as_ref().expect("clap: --config or --status");
+        let mut cfg: SweepConfig = crate::config::load_json(config)?;
+        let mut out = self
             .out
             .clone()
             .unwrap_or_else(|| PathBuf::from("runs/sweeps").join(&cfg.name));
+        if self.emit.is_some() {
+            // The jobs run elsewhere: every path they are given is absolute.
+            out = absolute(&out)?;
+            cfg.data_dir = cfg.data_dir.as_deref().map(absolute).transpose()?;
+            cfg.backgrounds = cfg.backgrounds.as_deref().map(absolute).transpose()?;
+        }
         // One sweep process per output folder (each run also locks its own folder).
         let _lock = crate::checkpoint::lock_dir(&out)?;
         let runs = crate::sweep::plan(&cfg, &out, self.force, &Commands)?;
         match self.emit {
             Some(Emit::Slurm) => {
-                let files = crate::sweep::emit_slurm(&runs, &out.join("slurm"), "vbpr")?;
+                let profile = match &self.slurm_profile {
+                    Some(p) => SlurmProfile::load(p)?,
+                    None => SlurmProfile::default(),
+                };
+                let program = match &self.program {
+                    Some(p) => absolute(p)?,
+                    None => std::env::current_exe()?,
+                };
+                let workdir = std::env::current_dir()?;
+                let target = SlurmTarget {
+                    program: &program,
+                    workdir: &workdir,
+                    profile: &profile,
+                    name: &cfg.name,
+                };
+                let files = crate::sweep::emit_slurm(&runs, &out.join("slurm"), &target)?;
                 println!(
-                    "{} runs; submit with: bash {}",
+                    "{} runs; submit with: bash {}; then: {} sweep --status {}",
                     runs.len(),
-                    files.last().expect("submit.sh").display()
+                    files.last().expect("submit.sh").display(),
+                    program.display(),
+                    out.display()
                 );
             }
             None => {
@@ -148,6 +207,20 @@ impl SweepCmd {
                     cfg.name,
                     out.display()
                 );
+            }
+        }
+        Ok(())
+    }
+
+    fn print_status(&self, dir: &Path) -> Result<()> {
+        let runs = crate::sweep::listing::read_listing(dir)?;
+        let statuses = crate::sweep::status::statuses(&runs);
+        match self.format {
+            StatusFormat::Text => print!("{}", crate::sweep::status::table(&statuses)),
+            StatusFormat::Json => {
+                for s in &statuses {
+                    println!("{}", serde_json::to_string(s)?);
+                }
             }
         }
         Ok(())

@@ -133,15 +133,7 @@ fn read_pretrain(run: &SweepRun, pretraining: Pretraining) -> Result<Option<Pret
 
 /// Read every run of the sweep at `dir` (its `sweep.json`).
 pub fn collect(dir: &Path) -> Result<Report> {
-    let listing = dir.join("sweep.json");
-    let text = std::fs::read_to_string(&listing).with_context(|| {
-        format!(
-            "{}: not a sweep directory (no sweep.json; run `vbpr sweep` first)",
-            dir.display()
-        )
-    })?;
-    let runs: Vec<SweepRun> = serde_json::from_str(&text)
-        .with_context(|| format!("{}: corrupt sweep.json", dir.display()))?;
+    let runs = crate::sweep::listing::read_listing(dir)?;
     let mut results = Vec::new();
     let mut missing = Vec::new();
     let mut pretraining = Vec::new();

@@ -86,14 +86,40 @@ impl SweepRun {
     }
 }
 
+/// The runs of the sweep in `dir`, from its `sweep.json`. A run folder the listing names that
+/// is not there but is in `dir` (a cluster's sweep folder copied elsewhere: its listing holds
+/// the cluster's absolute paths) is read from `dir`: runs live at `<sweep>/<dataset>/<run>`.
+pub fn read_listing(dir: &std::path::Path) -> anyhow::Result<Vec<SweepRun>> {
+    use anyhow::Context;
+    let listing = dir.join("sweep.json");
+    let text = std::fs::read_to_string(&listing).with_context(|| {
+        format!(
+            "{}: not a sweep directory (no sweep.json; run `vbpr sweep` first)",
+            dir.display()
+        )
+    })?;
+    let mut runs: Vec<SweepRun> = serde_json::from_str(&text)
+        .with_context(|| format!("{}: corrupt sweep.json", dir.display()))?;
+    for run in &mut runs {
+        let parts: Vec<_> = run.out.components().rev().take(2).collect();
+        if run.out.exists() || parts.len() < 2 {
+            continue;
+        }
+        let moved = dir.join(parts[1]).join(parts[0]);
+        if moved.exists() {
+            run.out = moved;
+        }
+    }
+    Ok(runs)
+}
+
 /// What the runs of the sweep in `dir` train on, read from its `sweep.json` (pixels when there
 /// is none: a folder of pixel runs has no listing either way).
 pub fn listed_obs(dir: &std::path::Path) -> anyhow::Result<ObsKind> {
-    let listing = dir.join("sweep.json");
-    if !listing.is_file() {
+    if !dir.join("sweep.json").is_file() {
         return Ok(ObsKind::Pixels);
     }
-    let runs: Vec<SweepRun> = crate::config::load_json(&listing)?;
+    let runs = read_listing(dir)?;
     Ok(runs
         .iter()
         .find_map(SweepRun::method)

@@ -2,7 +2,11 @@
 //! before the runs that need it; a finished run (its `summary.json` written) is skipped. The
 //! cores are shared out: each of `jobs` runs gets cores / jobs compute threads (unless
 //! `$RAYON_NUM_THREADS` says otherwise), not every core each. A run's output is appended to its
-//! `log.txt`, so a failed attempt's error is still there after the retry.
+//! `log.txt` between `== unix time …` lines (the last one gives the exit status), so a failed
+//! attempt's error is still there after the retry and `vbpr sweep --status` can read it.
+//!
+//! Ctrl-C or SIGTERM to the sweep: no run is started after it, each running run is passed
+//! SIGTERM (it checkpoints and exits 75), and the sweep exits 75 too; running it again resumes.
 
 use super::listing::SweepRun;
 use anyhow::{bail, Context, Result};
@@ -31,6 +35,7 @@ pub fn run_local(
         pending: (0..runs.len()).filter(|&i| !runs[i].is_done()).collect(),
         ended: Vec::new(),
         failures: Vec::new(),
+        interrupted: Vec::new(),
         done_now: 0,
     });
     let changed = Condvar::new();
@@ -53,7 +58,8 @@ pub fn run_local(
                 let mut q = queue.lock().unwrap();
                 q.ended.push(i);
                 match result {
-                    Ok(()) => q.done_now += 1,
+                    Ok(Ended::Finished) => q.done_now += 1,
+                    Ok(Ended::Interrupted) => q.interrupted.push(run.out.display().to_string()),
                     Err(e) => q.failures.push(format!("{e:#}")),
                 }
                 drop(q);
@@ -69,6 +75,31 @@ pub fn run_local(
         b.finish();
     }
     let q = queue.into_inner().unwrap();
+    if let Some(signal) = crate::interrupt::requested()
+        .or_else(|| (!q.interrupted.is_empty()).then_some(libc::SIGTERM))
+    {
+        let left = runs.iter().filter(|r| !r.is_done()).count();
+        let dir = runs[0]
+            .out
+            .parent()
+            .and_then(Path::parent)
+            .unwrap_or(Path::new("."));
+        return Err(crate::interrupt::Interrupted {
+            signal,
+            out: dir.to_path_buf(),
+            at: format!(
+                "with {} runs done now, {left} left ({} interrupted with a checkpoint{})",
+                q.done_now,
+                q.interrupted.len(),
+                if q.failures.is_empty() {
+                    String::new()
+                } else {
+                    format!(", {} failed: {}", q.failures.len(), q.failures.join("; "))
+                }
+            ),
+        }
+        .into());
+    }
     if !q.failures.is_empty() {
         bail!(
             "{} sweep run(s) failed (finished runs are kept; rerun to resume): {}",
@@ -87,6 +118,8 @@ struct Queue {
     /// is running.
     ended: Vec<usize>,
     failures: Vec<String>,
+    /// Runs that stopped with a checkpoint (exit 75).
+    interrupted: Vec<String>,
     done_now: usize,
 }
 
@@ -101,6 +134,10 @@ impl Queue {
     /// The first pending run whose pretraining (if any) has finished. A run whose
     /// pretraining failed, or ended without its summary, is dropped as a failure.
     fn take_ready(&mut self, runs: &[SweepRun]) -> Take {
+        // Asked to stop: start nothing more (the pending runs stay for the next sweep).
+        if crate::interrupt::requested().is_some() {
+            return Take::Empty;
+        }
         let mut k = 0;
         while k < self.pending.len() {
             let i = self.pending[k];
@@ -143,7 +180,14 @@ pub fn threads_per_run(jobs: usize, user_set: bool) -> Option<usize> {
     Some((cores / jobs).max(1))
 }
 
-fn run_one(run: &SweepRun, program: &Path, threads: Option<usize>) -> Result<()> {
+/// How a run's process ended, when not with an error.
+enum Ended {
+    Finished,
+    /// Exit 75: stopped by a signal after its checkpoint.
+    Interrupted,
+}
+
+fn run_one(run: &SweepRun, program: &Path, threads: Option<usize>) -> Result<Ended> {
     use std::io::Write;
     std::fs::create_dir_all(&run.out)?;
     let log_path = run.out.join("log.txt");
@@ -152,21 +196,46 @@ fn run_one(run: &SweepRun, program: &Path, threads: Option<usize>) -> Result<()>
         .append(true)
         .open(&log_path)
         .with_context(|| format!("{}: cannot open", log_path.display()))?;
-    let unix_s = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
+    let unix_s = crate::checkpoint::unix_time();
     writeln!(log, "== unix time {unix_s}: vbpr {}", run.args.join(" "))
         .with_context(|| format!("{}: cannot write", log_path.display()))?;
     let mut command = std::process::Command::new(program);
     if let Some(n) = threads {
         command.env("RAYON_NUM_THREADS", n.to_string());
     }
-    let status = command
+    let mut child = command
         .args(&run.args)
         .stdout(log.try_clone()?)
-        .stderr(log)
-        .status()
+        .stderr(log.try_clone()?)
+        .spawn()
         .with_context(|| format!("cannot start {}", program.display()))?;
+    // Wait, passing a stop asked of the sweep on to the run (once): a SIGTERM sent to the sweep
+    // alone reaches no child otherwise.
+    let mut passed_on = false;
+    let status = loop {
+        if let Some(status) = child.try_wait()? {
+            break status;
+        }
+        if !passed_on && crate::interrupt::requested().is_some() {
+            // SAFETY: kill(2) on our own child's pid.
+            unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+            passed_on = true;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let code = status.code().unwrap_or_else(|| {
+        use std::os::unix::process::ExitStatusExt;
+        128 + status.signal().unwrap_or(0)
+    });
+    writeln!(
+        log,
+        "== unix time {}: exit status {code}",
+        crate::checkpoint::unix_time()
+    )
+    .with_context(|| format!("{}: cannot write", log_path.display()))?;
+    if code == crate::interrupt::EXIT_INTERRUPTED {
+        return Ok(Ended::Interrupted);
+    }
     if !status.success() {
         let text = std::fs::read_to_string(&log_path).unwrap_or_default();
         let last = text
@@ -176,5 +245,5 @@ fn run_one(run: &SweepRun, program: &Path, threads: Option<usize>) -> Result<()>
             .unwrap_or("see log.txt");
         bail!("{}: {status}: {last}", run.out.display());
     }
-    Ok(())
+    Ok(Ended::Finished)
 }

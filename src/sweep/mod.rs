@@ -6,7 +6,8 @@
 //! own checkpoints); the same runs can be written as sbatch arrays instead.
 //!
 //! `method` names the methods, `grid` expands a sweep file into runs, `listing` is what
-//! `sweep.json` records (read by `report`), `local` and `slurm` run them. Runs are spelled as
+//! `sweep.json` records (read by `report`), `local` and `slurm` run them, `status` tells what
+//! became of each from its folder. Runs are spelled as
 //! arguments by the CLI's typed commands (`cli::sweep`), which parse back into the same values
 //! (tested), so a renamed flag cannot silently break a sweep; config overrides are validated
 //! against the shipped configs when the grid is expanded.
@@ -16,12 +17,13 @@ pub mod listing;
 pub mod local;
 pub mod method;
 pub mod slurm;
+pub mod status;
 
 pub use grid::{expand, PretrainRun, RunPlace, Spelling, SweepConfig, TrainRun};
 pub use listing::{dataset_level, Job, RunKind, SweepRun};
 pub use local::run_local;
 pub use method::{Backbone, Encoding, Method, Pretraining};
-pub use slurm::{command_line, emit_slurm};
+pub use slurm::{command_line, emit_slurm, SlurmProfile, SlurmTarget};
 
 use anyhow::{bail, Result};
 use std::path::Path;

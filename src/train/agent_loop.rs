@@ -471,6 +471,9 @@ impl Workspace {
             if let Some(b) = &self.bar {
                 b.set_position(u);
             }
+            // Every update reads its own generator and logs only its own values, so a
+            // checkpoint here resumes exactly.
+            crate::interrupt::stop_here(&self.out, || format!("update {u}"), || self.snapshot())?;
         }
         Ok(())
     }

@@ -150,6 +150,12 @@ pub struct PretrainSummary {
 struct TrainState {
     step: u64,
     first_loss: Option<f64>,
+    /// The loss sum and update count since the last metrics line: nonzero only in a checkpoint
+    /// written at a stop between two lines.
+    #[serde(default, with = "crate::schedule::exact_f64")]
+    window_loss: f64,
+    #[serde(default)]
+    window_updates: u64,
 }
 
 /// One line of `metrics.jsonl`.
@@ -314,6 +320,8 @@ impl Workspace {
         let mut state = TrainState {
             step: 0,
             first_loss: None,
+            window_loss: 0.0,
+            window_updates: 0,
         };
         if let Some(dir) = &resume_from {
             state = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))
@@ -361,6 +369,7 @@ impl Workspace {
         if let Some(bar) = &bar {
             bar.set_position(state.step);
         }
+        let (window_loss, window_updates) = (state.window_loss, state.window_updates);
         Ok(Workspace {
             start_step: state.step,
             cfg,
@@ -375,8 +384,8 @@ impl Workspace {
             held,
             metrics,
             bar,
-            window: RateWindow::default(),
-            window_loss: 0.0,
+            window: RateWindow::resumed(window_updates),
+            window_loss,
             started: Instant::now(),
             last_loss: None,
             last_rank: None,
@@ -428,6 +437,7 @@ impl Workspace {
                 bar.set_position(s);
                 bar.set_message(format!("{} loss {value:.4}", cfg.objective.name()));
             }
+            crate::interrupt::stop_here(&self.out, || format!("update {s}"), || self.snapshot())?;
         }
         Ok(())
     }
@@ -456,10 +466,15 @@ impl Workspace {
     }
 
     fn snapshot(&self) -> Result<()> {
+        let state = TrainState {
+            window_loss: self.window_loss,
+            window_updates: self.window.count(),
+            ..self.state.clone()
+        };
         checkpoint::save(&self.out, |tmp| {
             self.objective.save(tmp)?;
             checkpoint::save_optim(&self.optim, tmp, "model")?;
-            write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
+            write_json(&tmp.join(checkpoint::STATE_FILE), &state)
         })
         .with_context(|| format!("{}: writing checkpoint", self.out.display()))
     }

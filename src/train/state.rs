@@ -299,6 +299,31 @@ fn load_dataset(args: &StateRunArgs) -> Result<StateDataset> {
 struct RunState {
     update: u64,
     wall_s: f64,
+    /// The sums since the last metrics line: nonzero only in a checkpoint written at a stop
+    /// between two lines (periodic checkpoints follow a line).
+    #[serde(default)]
+    interval: IntervalSums,
+}
+
+/// Sums over the updates since the last metrics line (the line writes their means), kept bit
+/// for bit by a checkpoint so that a run stopped between two lines writes the same line after
+/// its resume.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct IntervalSums {
+    updates: u64,
+    /// Updates that stepped the actor (TD3+BC's is delayed).
+    actor_updates: u64,
+    /// The critic loss (on state pretraining: the objective's loss).
+    #[serde(with = "crate::schedule::exact_f64")]
+    critic: f64,
+    #[serde(with = "crate::schedule::exact_f64")]
+    actor: f64,
+    #[serde(with = "crate::schedule::exact_f64")]
+    cql: f64,
+    #[serde(with = "crate::schedule::exact_f64")]
+    diversity: f64,
+    #[serde(with = "crate::schedule::exact_f64")]
+    bpr: f64,
 }
 
 /// One run folder: lock, config, logs, checkpoint, progress.
@@ -352,6 +377,16 @@ impl RunFolder {
             fill(tmp)?;
             crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
         })
+    }
+
+    /// A stop asked for by a signal: the checkpoint, then [`crate::interrupt::Interrupted`].
+    fn stop(&self, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+        let at = self.state.update;
+        crate::interrupt::stop_here(
+            &self.out,
+            || format!("update {at}"),
+            || self.checkpoint(fill),
+        )
     }
 }
 
@@ -430,7 +465,7 @@ pub fn pretrain_state(
     let wall0 = folder.state.wall_s;
     let start = folder.state.update;
     let t0 = Instant::now();
-    let (mut sum, mut count) = (0.0, 0u64);
+    let mut interval = folder.state.interval.clone();
     let mut first_loss = None;
     let mut final_loss = None;
     // The held batch ζ is measured on: fixed rows, from their own generator.
@@ -464,8 +499,8 @@ pub fn pretrain_state(
             );
         }
         first_loss.get_or_insert(loss);
-        sum += loss;
-        count += 1;
+        interval.critic += loss;
+        interval.updates += 1;
         folder.state.update += 1;
         if folder.state.update.is_multiple_of(cfg.log_every) || folder.state.update == cfg.steps {
             let features = model.encoder().features(&held, held_rows.len(), &device);
@@ -473,14 +508,15 @@ pub fn pretrain_state(
             folder.state.wall_s = folder.wall_s(wall0);
             let line = StatePretrainLine {
                 step: folder.state.update,
-                loss: sum / count as f64,
+                loss: interval.critic / interval.updates as f64,
                 zeta: r.zeta,
                 srank: r.srank,
                 wall_s: folder.state.wall_s,
             };
             final_loss = Some(line.loss);
             log.write(&line)?;
-            (sum, count) = (0.0, 0);
+            interval = IntervalSums::default();
+            folder.state.interval = IntervalSums::default();
             folder.checkpoint(|tmp| {
                 model.save(tmp)?;
                 checkpoint::save_optim(&optim, tmp, &optim_name)
@@ -488,6 +524,14 @@ pub fn pretrain_state(
         }
         if let Some(bar) = &folder.bar {
             bar.set_position(folder.state.update);
+        }
+        if crate::interrupt::requested().is_some() {
+            folder.state.interval = interval.clone();
+            folder.state.wall_s = folder.wall_s(wall0);
+            folder.stop(|tmp| {
+                model.save(tmp)?;
+                checkpoint::save_optim(&optim, tmp, &optim_name)
+            })?;
         }
     }
     let card = StateEncoderCard {
@@ -562,6 +606,20 @@ impl StatePolicyFile {
         normalize_states(&mut x, &self.state_mean, &self.state_std);
         self.mlp.act(&x)
     }
+}
+
+/// A state agent's checkpoint files: its networks and optimisers, and a co-trained encoder's.
+fn save_agent(
+    agent: &StateAgent,
+    cotrain: Option<&(BprState, burn::optim::ModuleOptimizer)>,
+    tmp: &Path,
+) -> Result<()> {
+    agent.save(tmp)?;
+    if let Some((bpr, optim)) = cotrain {
+        checkpoint::save_module(&bpr.nets, tmp, "bpr_state")?;
+        checkpoint::save_optim(optim, tmp, "bpr_state")?;
+    }
+    Ok(())
 }
 
 /// Train a state backbone on a state dataset, raw or on a frozen state encoder.
@@ -707,9 +765,7 @@ pub fn train_state(
     let wall0 = folder.state.wall_s;
     let start = folder.state.update;
     let t0 = Instant::now();
-    let (mut critic_sum, mut actor_sum, mut count, mut actor_count) = (0.0, 0.0, 0u64, 0u64);
-    let (mut cql_sum, mut diversity_sum) = (0.0, 0.0);
-    let mut bpr_sum = 0.0;
+    let mut interval = folder.state.interval.clone();
     let mut last_eval = None;
     let b = cfg.batch_size;
     // Co-training draws raw (normalised) states; the agent reads the encoder's features.
@@ -730,7 +786,7 @@ pub fn train_state(
         if let Some((bpr, optim)) = &mut cotrain {
             // The encoder's BPR step first, then the agent on its features, detached.
             let bpr_loss = bpr.step(batch.state.clone(), batch.action.clone(), optim);
-            bpr_sum += bpr_loss.into_scalar::<f32>() as f64;
+            interval.bpr += bpr_loss.into_scalar::<f32>() as f64;
             let encoder = crate::model::params::detached_copy(&bpr.nets.encoder);
             batch.state = encoder.forward(batch.state).detach();
             batch.next_state = encoder.forward(batch.next_state).detach();
@@ -742,32 +798,33 @@ pub fn train_state(
                 algo.name()
             );
         }
-        critic_sum += values.critic_loss;
-        count += 1;
+        interval.critic += values.critic_loss;
+        interval.updates += 1;
         if let Some(l) = values.actor_loss {
-            actor_sum += l;
-            actor_count += 1;
+            interval.actor += l;
+            interval.actor_updates += 1;
         }
-        cql_sum += values.cql.unwrap_or(0.0);
-        diversity_sum += values.diversity.unwrap_or(0.0);
+        interval.cql += values.cql.unwrap_or(0.0);
+        interval.diversity += values.diversity.unwrap_or(0.0);
         folder.state.update += 1;
         let step = folder.state.update;
         let eval_due = step.is_multiple_of(cfg.eval_every) || step == cfg.steps;
         // A log line at every evaluation too: checkpoints are taken there, so no log interval
         // straddles one and a resumed run's lines equal an uninterrupted run's.
         if step.is_multiple_of(cfg.log_every) || eval_due {
+            let n = interval.updates as f64;
             metrics.write(&StateAgentLine {
                 step,
-                critic_loss: critic_sum / count as f64,
-                actor_loss: (actor_count > 0).then(|| actor_sum / actor_count as f64),
-                cql: (algo == StateAlgo::Cql).then(|| cql_sum / count as f64),
+                critic_loss: interval.critic / n,
+                actor_loss: (interval.actor_updates > 0)
+                    .then(|| interval.actor / interval.actor_updates as f64),
+                cql: (algo == StateAlgo::Cql).then(|| interval.cql / n),
                 q_diversity: (algo == StateAlgo::Edac && cfg.edac.eta > 0.0)
-                    .then(|| diversity_sum / count as f64),
-                bpr_loss: cotrain.is_some().then(|| bpr_sum / count as f64),
+                    .then(|| interval.diversity / n),
+                bpr_loss: cotrain.is_some().then(|| interval.bpr / n),
                 wall_s: folder.wall_s(wall0),
             })?;
-            (critic_sum, actor_sum, count, actor_count) = (0.0, 0.0, 0, 0);
-            (cql_sum, diversity_sum, bpr_sum) = (0.0, 0.0, 0.0);
+            interval = IntervalSums::default();
         }
         if eval_due {
             let mut layers = match &cotrain {
@@ -828,18 +885,17 @@ pub fn train_state(
                     ..policy
                 },
             )?;
-            folder.checkpoint(|tmp| {
-                agent.save(tmp)?;
-                if let Some((bpr, optim)) = &cotrain {
-                    checkpoint::save_module(&bpr.nets, tmp, "bpr_state")?;
-                    checkpoint::save_optim(optim, tmp, "bpr_state")?;
-                }
-                Ok(())
-            })?;
+            folder.state.interval = IntervalSums::default();
+            folder.checkpoint(|tmp| save_agent(&agent, cotrain.as_ref(), tmp))?;
             last_eval = Some(line);
         }
         if let Some(bar) = &folder.bar {
             bar.set_position(folder.state.update);
+        }
+        if crate::interrupt::requested().is_some() {
+            folder.state.interval = interval.clone();
+            folder.state.wall_s = folder.wall_s(wall0);
+            folder.stop(|tmp| save_agent(&agent, cotrain.as_ref(), tmp))?;
         }
     }
     if let Some(bar) = &folder.bar {

@@ -254,3 +254,52 @@ pub fn held_rows(zeta_batch: usize) -> vbpr::config::RankSettings {
         ..vbpr::train::PretrainConfig::default().cadence.rank
     }
 }
+
+/// Random HalfCheetah-shaped (17-d state, 6-d action) episodes: two of `len` steps cut by the
+/// time limit, one ended by a terminal at step 7.
+pub fn write_state_dataset(path: &Path, len: usize) -> vbpr::data::state_writer::D4rlRows {
+    use rand::Rng;
+    let mut rng = vbpr::rng::rng_for(9, vbpr::rng::stream::SYNTHETIC, 0);
+    let mut rows = vbpr::data::state_writer::D4rlRows::new(17, 6);
+    for (e, steps) in [len, 8, len].into_iter().enumerate() {
+        let mut s: Vec<f32> = (0..17).map(|_| rng.random_range(-1.0..1.0)).collect();
+        for t in 0..steps {
+            let a: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let next: Vec<f32> = s
+                .iter()
+                .zip(a.iter().cycle())
+                .map(|(x, u)| 0.9 * x + 0.1 * u)
+                .collect();
+            let r = a.iter().map(|&u| u as f64).sum::<f64>();
+            let last = t + 1 == steps;
+            rows.push(&s, &a, r, &next, last && e == 1, last);
+            s = next;
+        }
+    }
+    vbpr::data::state_writer::write_d4rl_hdf5(path, &rows).unwrap();
+    rows
+}
+
+/// A small synthetic 84px dataset (2 episodes of 30 rows) made by the binary (`vbpr synth`).
+pub fn synth_pixel_dataset(dir: &Path) -> PathBuf {
+    let data = dir.join("data");
+    let out = vbpr()
+        .args(["synth", "--out"])
+        .arg(&data)
+        .args([
+            "--shards",
+            "1",
+            "--episodes-per-shard",
+            "2",
+            "--rows-per-episode",
+            "30",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    data
+}

@@ -1,0 +1,285 @@
+//! Runs stopped by a signal lose nothing: SIGTERM during `vbpr train --obs state` and during
+//! `vbpr pretrain` checkpoints at the next update boundary, exits 75 with the resume command,
+//! records `interrupted` in the run folder, and `--resume` continues loss for loss (the files
+//! equal an uninterrupted run's); a local sweep asked to stop passes SIGTERM on to its running
+//! runs and starts no other. Its own test binary: the sweep test sets this process's stop flag.
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Start `cmd`, wait until `file` has `lines` lines, send SIGTERM, and return the output.
+fn sigterm_after(mut cmd: Command, file: &Path, lines: usize) -> Output {
+    let mut child: Child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    loop {
+        let n = std::fs::read_to_string(file).map_or(0, |t| t.lines().count());
+        if n >= lines {
+            break;
+        }
+        if let Some(status) = child.try_wait().unwrap() {
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "ended ({status}) before {lines} lines of {}: {}",
+                file.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        assert!(start.elapsed() < Duration::from_secs(120), "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    child.wait_with_output().unwrap()
+}
+
+/// The update a stopped run names in its `interrupted:` line, after checking the line, the
+/// exit status and the run's own record.
+fn stopped_at(out: &Output, run: &Path) -> u64 {
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(75), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("interrupted: "))
+        .unwrap_or_else(|| panic!("no interrupted line: {err}"));
+    assert!(
+        line.contains("stopped by SIGTERM at update ") && line.ends_with(" --resume"),
+        "{line}"
+    );
+    let at: u64 = line
+        .split("at update ")
+        .nth(1)
+        .unwrap()
+        .split(';')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let record: Value = serde_json::from_str(&read_text(&run.join("run-status.json"))).unwrap();
+    assert_eq!(record["state"], "interrupted", "{record}");
+    let state: Value =
+        serde_json::from_str(&read_text(&run.join("checkpoint/state.json"))).unwrap();
+    let saved = state["update"].as_u64().or(state["step"].as_u64());
+    assert_eq!(saved, Some(at), "{state}");
+    at
+}
+
+/// A JSONL file without its wall-clock fields.
+fn lines_without_times(path: &Path) -> Vec<Value> {
+    read_text(path)
+        .lines()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            let o = v.as_object_mut().unwrap();
+            for k in ["wall_s", "elapsed_s", "updates_per_s"] {
+                o.remove(k);
+            }
+            v
+        })
+        .collect()
+}
+
+fn ok(out: Output) -> String {
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{err}");
+    err
+}
+
+/// `vbpr ARGS --steps N --out DIR` for a run folder, as the tests build it.
+fn run_command(args: &[String], out: &Path, steps: u64) -> Command {
+    let mut c = vbpr();
+    c.args(args)
+        .args([
+            "--device",
+            "cpu",
+            "--quiet",
+            "--steps",
+            &steps.to_string(),
+            "--out",
+        ])
+        .arg(out);
+    c
+}
+
+/// Run `args` until `wait_lines` lines of metrics.jsonl, stop it with SIGTERM, resume it to
+/// `total(at)` updates (a longer --steps is a resumable change), run the same to that length
+/// without a stop, and check that the stopped run's files equal the straight run's and that
+/// the lines written before the stop stayed as they were. Returns the resume's stderr and
+/// where it stopped.
+fn stop_resume_and_compare(
+    dir: &Path,
+    args: &[String],
+    wait_lines: usize,
+    total: impl Fn(u64) -> u64,
+    files: &[&str],
+) -> (String, u64) {
+    let stopped = dir.join("stopped");
+    let out = sigterm_after(
+        run_command(args, &stopped, 10_000_000),
+        &stopped.join("metrics.jsonl"),
+        wait_lines,
+    );
+    let at = stopped_at(&out, &stopped);
+    let before = lines_without_times(&stopped.join("metrics.jsonl"));
+    let mut resume = run_command(args, &stopped, total(at));
+    resume.arg("--resume");
+    let err = ok(resume.output().unwrap());
+    let straight = dir.join("straight");
+    ok(run_command(args, &straight, total(at)).output().unwrap());
+    let after = lines_without_times(&stopped.join("metrics.jsonl"));
+    assert_eq!(
+        &after[..before.len()],
+        &before[..],
+        "the lines before the stop changed"
+    );
+    for file in files {
+        assert_eq!(
+            lines_without_times(&stopped.join(file)),
+            lines_without_times(&straight.join(file)),
+            "{file} after the stop and resume"
+        );
+    }
+    let record: Value = serde_json::from_str(&read_text(&stopped.join("run-status.json"))).unwrap();
+    assert_eq!(record["state"], "finished");
+    (err, at)
+}
+
+fn words(parts: &[&str], paths: &[(&str, &Path)]) -> Vec<String> {
+    let mut v: Vec<String> = parts.iter().map(|s| s.to_string()).collect();
+    for (flag, p) in paths {
+        v.push(flag.to_string());
+        v.push(p.display().to_string());
+    }
+    v
+}
+
+#[test]
+fn sigterm_during_state_training_checkpoints_and_resume_continues_loss_for_loss() {
+    let dir = temp_dir("interrupt-state");
+    let data = dir.join("data");
+    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    let cfg = dir.join("agent.json");
+    // Metric lines every 250 updates are means over their interval: a stop between two lines
+    // must carry the sums so far in its checkpoint.
+    std::fs::write(
+        &cfg,
+        r#"{"batch_size": 32, "log_every": 250, "eval_every": 2000, "eval_episodes": 1}"#,
+    )
+    .unwrap();
+    let args = words(
+        &[
+            "train",
+            "--obs",
+            "state",
+            "--algo",
+            "td3bc",
+            "--dataset",
+            "halfcheetah-medium-v5",
+        ],
+        &[("--data-dir", &data), ("--config", &cfg)],
+    );
+    // On past the next two evaluations.
+    stop_resume_and_compare(
+        &dir,
+        &args,
+        2,
+        |at| (at / 2000 + 2) * 2000,
+        &["metrics.jsonl", "eval.jsonl"],
+    );
+}
+
+#[test]
+fn sigterm_during_pixel_pretraining_checkpoints_and_resume_continues_loss_for_loss() {
+    let dir = temp_dir("interrupt-pretrain");
+    let data = synth_pixel_dataset(&dir);
+    let cfg = dir.join("pretrain.json");
+    // Lines every 2 updates (means over both), periodic checkpoints never: only the stop's.
+    std::fs::write(
+        &cfg,
+        r#"{"batch_size": 4, "zeta_batch": 8, "zeta_every": 4, "log_every": 2, "checkpoint_every": 100000}"#,
+    )
+    .unwrap();
+    let args = words(&["pretrain"], &[("--dataset", &data), ("--config", &cfg)]);
+    let (err, at) = stop_resume_and_compare(&dir, &args, 3, |at| at + 7, &["metrics.jsonl"]);
+    assert!(err.contains(&format!("resuming at update {at}")), "{err}");
+    let lines = lines_without_times(&dir.join("stopped/metrics.jsonl")).len() as u64;
+    let total = at + 7;
+    assert_eq!(lines, total / 2 + total % 2);
+}
+
+/// `run_local` asked to stop (as the sweep's SIGTERM handler would) passes SIGTERM to each
+/// running run, starts none of the pending ones, and returns the interrupted error naming the
+/// runs left; each run's log ends with its exit status 75.
+#[test]
+fn a_local_sweep_asked_to_stop_passes_sigterm_on_and_starts_nothing_more() {
+    use vbpr::sweep::RunKind;
+    let dir = temp_dir("interrupt-sweep");
+    let fake = dir.join("fake-vbpr");
+    let log = dir.join("calls.log");
+    // Each fake run works until SIGTERM, then "checkpoints" and exits 75.
+    std::fs::write(
+        &fake,
+        format!(
+            "#!/bin/bash\nout=''; for a in \"$@\"; do [ \"$prev\" = --out ] && out=\"$a\"; prev=\"$a\"; done\n\
+             echo \"start $out\" >> {log}\n\
+             trap 'echo \"term $out\" >> {log}; exit 75' TERM\n\
+             while :; do sleep 0.05; done\n",
+            log = log.display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let cfg: vbpr::sweep::SweepConfig = serde_json::from_value(serde_json::json!({
+        "name": "stop", "datasets": ["cheetah_run_medium"], "methods": ["drqbc"],
+        "seeds": [0, 1, 2, 3], "eval_modes": ["none"]
+    }))
+    .unwrap();
+    let runs = vbpr::cli::sweep::expand(&cfg, &dir.join("sweep")).unwrap();
+    assert_eq!(
+        runs.iter().filter(|r| r.kind() == RunKind::Train).count(),
+        4
+    );
+    let stopper = std::thread::spawn({
+        let log = log.clone();
+        move || {
+            let start = Instant::now();
+            while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 2 {
+                assert!(start.elapsed() < Duration::from_secs(30));
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            vbpr::interrupt::request(libc::SIGTERM);
+        }
+    });
+    let err = vbpr::sweep::run_local(&runs, 2, &fake, true).unwrap_err();
+    stopper.join().unwrap();
+    let stop = err
+        .downcast_ref::<vbpr::interrupt::Interrupted>()
+        .unwrap_or_else(|| panic!("not an interrupted stop: {err:#}"));
+    assert!(
+        stop.at
+            .contains("with 0 runs done now, 4 left (2 interrupted"),
+        "{stop}"
+    );
+    let calls = read_text(&log);
+    assert_eq!(calls.matches("start ").count(), 2, "{calls}");
+    assert_eq!(calls.matches("term ").count(), 2, "{calls}");
+    for r in &runs {
+        let path = r.out.join("log.txt");
+        if path.exists() {
+            assert!(
+                read_text(&path).trim_end().ends_with("exit status 75"),
+                "{}",
+                path.display()
+            );
+        }
+    }
+}
