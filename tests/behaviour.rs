@@ -589,3 +589,105 @@ fn sac_defaults_are_v_d4rl_generators_and_shipped_configs_parse() {
         (d.log_std_min, d.batch_size, d.tau)
     );
 }
+
+/// `vbpr behaviour d4rl` through the binary on a tiny SAC run in HalfCheetah-v5: `--samples N`
+/// gives expert and medium N transitions each as D4RL counts them (episodes until N, the last
+/// one cut and marked a timeout), medium-expert both, medium-replay the replay buffer up to the
+/// medium checkpoint; the files read back in h5py with those sizes, and `--episodes 1` gives
+/// the first episode of the same rollouts (the seeds do not depend on the budget).
+#[test]
+fn behaviour_d4rl_writes_d4rl_sized_sets_through_the_binary() {
+    let run = temp_dir("d4rl-sac");
+    behaviour::sac::train(&behaviour::sac::SacArgs {
+        task: "HalfCheetah-v5".into(),
+        config: behaviour::sac::SacConfig {
+            steps: 180,
+            ..tiny_sac(180)
+        },
+        device: vbpr::device::DeviceChoice::Cpu,
+        out: run.to_path_buf(),
+        resume: false,
+        force: false,
+        quiet: true,
+    })
+    .unwrap();
+    let d4rl = |out: &std::path::Path, budget: &[&str]| {
+        let o = vbpr()
+            .args(["behaviour", "d4rl", "--workers", "1", "--quiet", "--run"])
+            .arg(&*run)
+            .arg("--out")
+            .arg(out)
+            .args(budget)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let samples = temp_dir("d4rl-samples");
+    d4rl(&samples, &["--samples", "1500"]);
+    let episode = temp_dir("d4rl-episode");
+    d4rl(&episode, &["--episodes", "1"]);
+    let card = |dir: &std::path::Path, level: &str| -> serde_json::Value {
+        serde_json::from_str(&read_text(
+            &dir.join(format!("halfcheetah_{level}-v5.card.json")),
+        ))
+        .unwrap()
+    };
+    let medium_step = card(&samples, "medium")["policies"][0]["step"]
+        .as_u64()
+        .unwrap();
+    assert!(medium_step > 0 && medium_step < 180, "{medium_step}");
+    assert_eq!(
+        card(&samples, "expert")["budget"],
+        serde_json::json!({"samples": 1500})
+    );
+    assert_eq!(
+        card(&episode, "expert")["budget"],
+        serde_json::json!({"episodes": 1})
+    );
+    let script = r#"
+import h5py, json, sys
+out = {}
+for p in sys.argv[1:]:
+    f = h5py.File(p, "r")
+    out[p] = [int(f["rewards"].shape[0]), [int(i) for i in f["timeouts"][:].nonzero()[0]],
+              int(f["terminals"][:].sum()), f["observations"][:1000].tobytes().hex()]
+print(json.dumps(out))
+"#;
+    let files: Vec<std::path::PathBuf> = ["expert", "medium", "medium_expert", "medium_replay"]
+        .iter()
+        .map(|l| samples.join(format!("halfcheetah_{l}-v5.hdf5")))
+        .chain([episode.join("halfcheetah_expert-v5.hdf5")])
+        .collect();
+    let out = std::process::Command::new(python())
+        .args(["-c", script])
+        .args(&files)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let at = |i: usize| &got[files[i].to_str().unwrap()];
+    // Gymnasium's HalfCheetah never terminates and cuts episodes at 1000 steps.
+    for i in [0, 1] {
+        assert_eq!(at(i)[0], 1500, "{}", files[i].display());
+        assert_eq!(
+            at(i)[1],
+            serde_json::json!([999, 1499]),
+            "{}",
+            files[i].display()
+        );
+        assert_eq!(at(i)[2], 0);
+    }
+    assert_eq!(at(2)[0], 3000);
+    assert_eq!(at(2)[1], serde_json::json!([999, 1499, 2499, 2999]));
+    assert_eq!(at(3)[0].as_u64(), Some(medium_step));
+    assert_eq!(at(4)[0], 1000);
+    assert_eq!(
+        at(4)[3],
+        at(0)[3],
+        "--episodes 1 is the first episode of --samples' rollouts"
+    );
+}

@@ -194,6 +194,18 @@ fn sigterm_during_state_training_checkpoints_and_resume_continues_loss_for_loss(
         |at| (at / 2000 + 2) * 2000,
         &["metrics.jsonl", "eval.jsonl"],
     );
+    // TD3+BC's lines carry the actor loss's terms (checked through the stop with the rest),
+    // and each evaluation its episodes' lengths (HalfCheetah never ends early: 1000 steps).
+    let line = &lines_without_times(&dir.join("stopped/metrics.jsonl"))[0];
+    for key in ["q_mean", "q_max", "bc"] {
+        assert!(
+            line[key].as_f64().is_some_and(f64::is_finite),
+            "{key}: {line}"
+        );
+    }
+    assert!(line["q_max"].as_f64() >= line["q_mean"].as_f64(), "{line}");
+    let eval = &lines_without_times(&dir.join("stopped/eval.jsonl"))[0];
+    assert_eq!(eval["lengths"], serde_json::json!([1000]), "{eval}");
 }
 
 #[test]

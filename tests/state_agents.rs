@@ -12,7 +12,8 @@ use burn::tensor::{Device, Tensor};
 use common::*;
 use serde_json::Value;
 use vbpr::agent::td3bc_state::{
-    actor_loss, critic_loss, critic_loss_and_grads, StateBatch, Td3bc, Td3bcSettings,
+    actor_loss, actor_loss_and_terms, critic_loss, critic_loss_and_grads, StateBatch, Td3bc,
+    Td3bcSettings,
 };
 use vbpr::agent::{Actor, Critic};
 
@@ -104,6 +105,36 @@ fn td3bc_state_losses_and_gradients_match_numpy() {
         assert!(
             (got - want).abs() < 1e-4 * want.abs().max(1.0),
             "actor {got} vs {want}"
+        );
+        // The logged terms: the same loss bit for bit, and its parts recombine into it, with
+        // the BC error as computed here from the policy's actions and the batch's.
+        let (same, terms) = actor_loss_and_terms(&pi, &q, &b, &s);
+        assert_eq!(scalar(same).to_bits(), got.to_bits());
+        let (q_mean, q_max, bc) = (scalar(terms.q_mean), scalar(terms.q_max), scalar(terms.bc));
+        let pi_a = pi
+            .mean(b.state.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let a = b.action.clone().into_data().try_to_vec::<f32>().unwrap();
+        let mse: f64 = pi_a
+            .iter()
+            .zip(&a)
+            .map(|(x, y)| ((x - y) as f64).powi(2))
+            .sum::<f64>()
+            / a.len() as f64;
+        assert!((bc - mse).abs() < 1e-6, "bc {bc} vs {mse}");
+        assert!(q_max >= q_mean, "{q_max} < {q_mean}");
+        let q_pi =
+            q.q1.forward(q.input(b.state.clone(), pi.mean(b.state.clone())))
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+        let abs_mean = q_pi.iter().map(|v| v.abs() as f64).sum::<f64>() / q_pi.len() as f64;
+        let recombined = -(s.alpha / abs_mean) * q_mean + bc;
+        assert!(
+            (recombined - got).abs() < 1e-4 * got.abs().max(1.0),
+            "{recombined} vs {got}"
         );
         let grads = loss.backward();
         assert_grad(

@@ -66,6 +66,18 @@ pub struct StateBatch {
 pub struct Td3bcStats {
     pub critic_loss: Tensor<1>,
     pub actor_loss: Option<Tensor<1>>,
+    /// On the actor's updates: the actor loss's terms, detached.
+    pub actor_terms: Option<ActorTerms>,
+}
+
+/// What TD3+BC's actor loss −λ·mean Q1(s, π(s)) + mse(π(s), a) is made of: the Q scale λ
+/// normalises by, and the behaviour-cloning error, apart.
+pub struct ActorTerms {
+    /// mean and max of Q1(s, π(s)) over the batch.
+    pub q_mean: Tensor<1>,
+    pub q_max: Tensor<1>,
+    /// mse(π(s), a).
+    pub bc: Tensor<1>,
 }
 
 /// The TD target y = r + γ·(1 − done)·min(Q̄1, Q̄2)(s', a') with the smoothed target action
@@ -133,11 +145,29 @@ pub fn critic_loss_and_grads(
 
 /// The actor's TD3+BC loss; λ is detached.
 pub fn actor_loss(actor: &Actor, critic: &Critic, b: &StateBatch, s: &Td3bcSettings) -> Tensor<1> {
+    actor_loss_and_terms(actor, critic, b, s).0
+}
+
+/// The actor's TD3+BC loss and its terms (the same operations: the loss is bit for bit
+/// [`actor_loss`]'s).
+pub fn actor_loss_and_terms(
+    actor: &Actor,
+    critic: &Critic,
+    b: &StateBatch,
+    s: &Td3bcSettings,
+) -> (Tensor<1>, ActorTerms) {
     let pi = actor.mean(b.state.clone());
     // Q1 alone (TD3's actor climbs Q1; Q2's output would be thrown away).
     let q = critic.q1.forward(critic.input(b.state.clone(), pi.clone()));
     let lambda = q.clone().abs().mean().detach().recip().mul_scalar(s.alpha);
-    -(lambda * q.mean()) + mse(pi, b.action.clone())
+    let q_mean = q.clone().mean();
+    let bc = mse(pi, b.action.clone());
+    let terms = ActorTerms {
+        q_mean: q_mean.clone().detach(),
+        q_max: q.detach().max(),
+        bc: bc.clone().detach(),
+    };
+    (-(lambda * q_mean) + bc, terms)
 }
 
 /// A 2×`hidden` ReLU MLP with PyTorch's default init.
@@ -248,6 +278,7 @@ impl Td3bc {
         );
         self.updates += 1;
         let mut actor_loss_value = None;
+        let mut actor_terms = None;
         if self.updates.is_multiple_of(s.policy_freq) {
             // The critic's target moves while the actor steps (they share nothing: the actor's
             // loss reads the online critic, as just stepped, untracked).
@@ -255,14 +286,15 @@ impl Td3bc {
             let critic_target = std::mem::replace(&mut self.critic_target, Critic::empty());
             let (actor_loss, critic_target) = rayon::join(
                 || {
-                    let loss = actor_loss(&self.actor, &critic, b, &s);
+                    let (loss, terms) = actor_loss_and_terms(&self.actor, &critic, b, &s);
                     let mut grads = loss.backward();
                     let g = GradientsParams::from_module(&mut grads, &self.actor);
-                    (loss.detach(), g)
+                    (loss.detach(), terms, g)
                 },
                 || polyak(critic_target, &self.critic, s.tau),
             );
-            let (loss, g) = actor_loss;
+            let (loss, terms, g) = actor_loss;
+            actor_terms = Some(terms);
             self.critic_target = critic_target;
             step_in_place(
                 &mut self.actor_opt,
@@ -277,6 +309,7 @@ impl Td3bc {
         Td3bcStats {
             critic_loss: loss,
             actor_loss: actor_loss_value,
+            actor_terms,
         }
     }
 }

@@ -9,7 +9,8 @@
 //! into one of SAC's dips on Hopper would otherwise give an "expert" below its medium), medium =
 //! the evaluated checkpoint before the expert's step whose return is nearest a third of the
 //! expert's (ties: the earlier), medium-replay = the first `step(medium)` transitions of the run's replay buffer (which holds
-//! every transition in order). Rollouts act with the policy's mean action plus Gaussian noise
+//! every transition in order). Expert and medium hold D4RL's 1M transitions each by default
+//! ([`DatasetBudget::Samples`]: episodes until that many, the last one cut), medium-expert 2M. Rollouts act with the policy's mean action plus Gaussian noise
 //! (`noise`, clipped to [−1, 1]) — D4RL sampled from SAC's own Gaussian; a policy file keeps only
 //! the mean. Each dataset is a D4RL HDF5 file named as D4RL names them, with `-v5` for the
 //! Gymnasium env it came from (`halfcheetah_medium_expert-v5.hdf5`), and a card beside it.
@@ -36,13 +37,27 @@ pub enum ExpertPolicy {
     Best,
 }
 
+/// How much each of expert and medium holds (medium-expert: both; medium-replay: the replay
+/// buffer up to medium).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DatasetBudget {
+    /// D4RL's: episodes until this many transitions, the last episode cut there (early
+    /// terminations count as they come: a policy that falls plays more episodes).
+    Samples(usize),
+    /// Whole episodes.
+    Episodes(usize),
+}
+
+/// D4RL's size for expert and medium (its `generation` scripts' `num_samples`).
+pub const D4RL_SAMPLES: usize = 1_000_000;
+
 #[derive(Clone, Debug)]
 pub struct D4rlArgs {
     /// A finished `vbpr behaviour train --algo sac` run in a Gymnasium environment.
     pub run: PathBuf,
     pub out: PathBuf,
-    /// Episodes of each of expert and medium (1000 steps each in HalfCheetah).
-    pub episodes: usize,
+    pub budget: DatasetBudget,
     pub noise: f64,
     pub expert: ExpertPolicy,
     pub seed: u64,
@@ -67,6 +82,9 @@ pub struct StateDatasetCard {
     pub return_max: f64,
     pub normalized_score_mean: Option<f64>,
     pub action_noise: f64,
+    /// What expert and medium were rolled out to (cards written before it: 100 episodes).
+    #[serde(default)]
+    pub budget: Option<DatasetBudget>,
     pub seed: u64,
     pub recipe: String,
     pub vbpr_version: String,
@@ -110,61 +128,109 @@ pub fn pick_best(lines: &[ReturnsLine]) -> Option<&ReturnsLine> {
     })
 }
 
-/// Roll `policy` out for `episodes` episodes (environment seeds `(seed, outer, e)`).
-fn rollouts(task: &str, policy: &MlpPolicyFile, args: &D4rlArgs, outer: u64) -> Result<D4rlRows> {
-    let jobs: Vec<u64> = (0..args.episodes as u64).collect();
-    let mut episodes: Vec<Option<D4rlRows>> = vec![None; jobs.len()];
-    let bar = (!args.quiet).then(|| crate::progress::bar(jobs.len() as u64, "episodes"));
-    run_jobs(
-        &jobs,
-        args.workers,
-        |&e| {
-            state_only(
-                task,
-                env_seed(EnvPurpose::StateDataset, args.seed, outer, e).expect("checked"),
-            )
-        },
-        |&e| format!("{task} dataset episode {e}"),
-        || (),
-        |_, server, &e| {
-            let mut rng = rng_for(args.seed, stream::POLICY, (outer << 32) | e);
-            let mut rows = D4rlRows::new(policy.state_dim, policy.action_dim);
-            let mut obs = server.reset()?;
-            // Gymnasium's time limit ends every episode (1000 steps); this bounds a broken one.
-            for _ in 0..100_000 {
-                let mut a = policy.act(&obs.state);
-                super::add_action_noise(&mut a, args.noise, &mut rng);
-                let step = server.step(&a)?;
-                let terminal = step.discount == 0.0;
-                rows.push(
-                    &obs.state,
-                    &a,
-                    step.reward,
-                    &step.obs.state,
-                    terminal,
-                    step.last,
-                );
-                obs = step.obs;
-                if step.last {
-                    return Ok(rows);
+/// Episode `e`'s environment seed for policy `level` (1 expert, 2 medium). The seed's episode
+/// field holds 4096 episodes; later ones go in blocks of their own (`level + 4·block`), so the
+/// first 4096 keep the seeds every earlier dataset was rolled out with.
+fn episode_env_seed(seed: u64, level: u64, e: u64) -> Result<u64> {
+    env_seed(
+        EnvPurpose::StateDataset,
+        seed,
+        level + 4 * (e >> 12),
+        e & 0xfff,
+    )
+}
+
+/// Roll `policy` out to the budget: episodes `0, 1, 2, …` in order (each from its own
+/// environment seed and noise generator, so the result does not depend on how many run at
+/// once), until the episodes or the samples are reached; samples cut the last episode.
+fn rollouts(task: &str, policy: &MlpPolicyFile, args: &D4rlArgs, level: u64) -> Result<D4rlRows> {
+    let (total, unit) = match args.budget {
+        DatasetBudget::Samples(n) => (n, "transitions"),
+        DatasetBudget::Episodes(n) => (n, "episodes"),
+    };
+    let bar = (!args.quiet).then(|| crate::progress::bar(total as u64, unit));
+    let mut all = D4rlRows::new(policy.state_dim, policy.action_dim);
+    let mut played = 0u64;
+    let done = |all: &D4rlRows, played: u64| match args.budget {
+        DatasetBudget::Samples(n) => all.len() >= n,
+        DatasetBudget::Episodes(n) => played >= n as u64,
+    };
+    while !done(&all, played) {
+        // Enough episodes for what is left at the mean length so far (a few per worker to
+        // start), then the rest in order; episodes past the budget are dropped.
+        let count = match args.budget {
+            DatasetBudget::Episodes(n) => n as u64 - played,
+            DatasetBudget::Samples(_) if played == 0 => (4 * args.workers.max(1)) as u64,
+            DatasetBudget::Samples(n) => {
+                let mean = all.len() as f64 / played as f64;
+                (((n - all.len()) as f64 / mean.max(1.0)).ceil() as u64).max(args.workers as u64)
+            }
+        };
+        let jobs: Vec<u64> = (played..played + count).collect();
+        for &e in &jobs {
+            episode_env_seed(args.seed, level, e)?;
+        }
+        let mut episodes: Vec<Option<D4rlRows>> = vec![None; jobs.len()];
+        run_jobs(
+            &jobs,
+            args.workers,
+            |&e| {
+                state_only(
+                    task,
+                    episode_env_seed(args.seed, level, e).expect("checked"),
+                )
+            },
+            |&e| format!("{task} dataset episode {e}"),
+            || (),
+            |_, server, &e| {
+                let mut rng = rng_for(args.seed, stream::POLICY, (level << 32) | e);
+                let mut rows = D4rlRows::new(policy.state_dim, policy.action_dim);
+                let mut obs = server.reset()?;
+                // Gymnasium's time limit ends every episode (1000 steps); this bounds a broken one.
+                for _ in 0..100_000 {
+                    let mut a = policy.act(&obs.state);
+                    super::add_action_noise(&mut a, args.noise, &mut rng);
+                    let step = server.step(&a)?;
+                    let terminal = step.discount == 0.0;
+                    rows.push(
+                        &obs.state,
+                        &a,
+                        step.reward,
+                        &step.obs.state,
+                        terminal,
+                        step.last,
+                    );
+                    obs = step.obs;
+                    if step.last {
+                        return Ok(rows);
+                    }
                 }
+                bail!("{task}: episode {e} did not end in 100,000 steps")
+            },
+            |i, rows| {
+                episodes[i] = Some(rows);
+                Ok(())
+            },
+        )?;
+        for rows in episodes.into_iter().flatten() {
+            if done(&all, played) {
+                break;
             }
-            bail!("{task}: episode {e} did not end in 100,000 steps")
-        },
-        |i, rows| {
-            episodes[i] = Some(rows);
-            if let Some(b) = &bar {
-                b.inc(1);
-            }
-            Ok(())
-        },
-    )?;
+            all.extend(&rows);
+            played += 1;
+        }
+        if let Some(b) = &bar {
+            b.set_position(match args.budget {
+                DatasetBudget::Samples(_) => all.len() as u64,
+                DatasetBudget::Episodes(_) => played,
+            });
+        }
+    }
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    let mut all = D4rlRows::new(policy.state_dim, policy.action_dim);
-    for rows in episodes.into_iter().flatten() {
-        all.extend(&rows);
+    if let DatasetBudget::Samples(n) = args.budget {
+        all.truncate(n);
     }
     Ok(all)
 }
@@ -233,15 +299,11 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
     ))?;
     let replay =
         super::sac::StateReplay::read(&crate::checkpoint::dir(run).join(super::sac::REPLAY_FILE))?;
-    if args.episodes == 0 {
-        bail!("--episodes must be at least 1");
-    }
-    env_seed(
-        EnvPurpose::StateDataset,
-        args.seed,
-        2,
-        args.episodes as u64 - 1,
-    )?;
+    match args.budget {
+        DatasetBudget::Samples(0) => bail!("--samples must be at least 1"),
+        DatasetBudget::Episodes(0) => bail!("--episodes must be at least 1"),
+        _ => episode_env_seed(args.seed, 2, 0)?,
+    };
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("{}: cannot create", args.out.display()))?;
 
@@ -310,6 +372,7 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
             } else {
                 args.noise
             },
+            budget: Some(args.budget),
             seed: args.seed,
             recipe: recipe.to_string(),
             vbpr_version: crate::version().to_string(),

@@ -50,7 +50,22 @@ pub(crate) fn evaluate(
     steps: usize,
     act: impl Fn(&[f32]) -> Vec<f32> + Sync,
 ) -> Result<Vec<f64>> {
-    let mut returns = vec![0.0; seeds.len()];
+    Ok(evaluate_episodes(task, seeds, workers, steps, act)?
+        .into_iter()
+        .map(|(r, _)| r)
+        .collect())
+}
+
+/// Return and length (steps played) of state-only episodes of the deterministic policy `act`,
+/// one per environment seed: a return of −4 over 12 steps reads as "falls at once".
+pub(crate) fn evaluate_episodes(
+    task: &str,
+    seeds: &[u64],
+    workers: usize,
+    steps: usize,
+    act: impl Fn(&[f32]) -> Vec<f32> + Sync,
+) -> Result<Vec<(f64, u64)>> {
+    let mut episodes = vec![(0.0, 0); seeds.len()];
     run_jobs(
         seeds,
         workers,
@@ -59,23 +74,24 @@ pub(crate) fn evaluate(
         || (),
         |_, server, _| {
             let mut obs = server.reset()?;
-            let mut ret = 0.0;
+            let (mut ret, mut len) = (0.0, 0u64);
             for _ in 0..steps {
                 let step = server.step(&act(&obs.state))?;
                 ret += step.reward;
+                len += 1;
                 obs = step.obs;
                 if step.last {
                     break;
                 }
             }
-            Ok(ret)
+            Ok((ret, len))
         },
         |i, r| {
-            returns[i] = r;
+            episodes[i] = r;
             Ok(())
         },
     )?;
-    Ok(returns)
+    Ok(episodes)
 }
 
 /// Gaussian exploration noise on an action (`vbpr collect --noise`), kept inside [−1, 1].

@@ -24,9 +24,14 @@ pub struct BehaviourD4rlCmd {
     /// Where the HDF5 files go (e.g. the data root, where `--dataset` names resolve).
     #[arg(long)]
     pub out: PathBuf,
-    /// Episodes of each of expert and medium (1000 transitions each in HalfCheetah; D4RL: 1000).
-    #[arg(long, default_value_t = 100)]
-    pub episodes: usize,
+    /// Transitions in each of expert and medium, as D4RL counts them: episodes until this many,
+    /// the last one cut (medium-expert holds both).
+    #[arg(long, default_value_t = crate::behaviour::d4rl::D4RL_SAMPLES)]
+    pub samples: usize,
+    /// Whole episodes of each of expert and medium instead of --samples (HalfCheetah: 1000
+    /// transitions each).
+    #[arg(long)]
+    pub episodes: Option<usize>,
     /// Gaussian noise on the policy's mean action (D4RL sampled from SAC's own Gaussian).
     #[arg(long, default_value_t = 0.1)]
     pub noise: f64,
@@ -47,7 +52,10 @@ impl BehaviourD4rlCmd {
         let cards = crate::behaviour::d4rl::generate(&crate::behaviour::d4rl::D4rlArgs {
             run: self.run.clone(),
             out: self.out.clone(),
-            episodes: self.episodes,
+            budget: match self.episodes {
+                Some(e) => crate::behaviour::d4rl::DatasetBudget::Episodes(e),
+                None => crate::behaviour::d4rl::DatasetBudget::Samples(self.samples),
+            },
             noise: self.noise,
             expert: self.expert,
             seed: self.seed,

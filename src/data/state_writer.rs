@@ -57,6 +57,23 @@ impl D4rlRows {
         self.timeouts.push(u8::from(timeout && !terminal));
     }
 
+    /// Keep the first `n` rows. A last row that ended no episode is then marked a timeout: the
+    /// cut ends its episode as a time limit would (no transition may cross it).
+    pub fn truncate(&mut self, n: usize) {
+        if n >= self.len() {
+            return;
+        }
+        self.observations.truncate(n * self.obs_dim);
+        self.actions.truncate(n * self.action_dim);
+        self.rewards.truncate(n);
+        self.next_observations.truncate(n * self.obs_dim);
+        self.terminals.truncate(n);
+        self.timeouts.truncate(n);
+        if let (Some(&0), Some(t)) = (self.terminals.last(), self.timeouts.last_mut()) {
+            *t = 1;
+        }
+    }
+
     /// The rows of `other` after these (datasets of the same dimensions).
     pub fn extend(&mut self, other: &D4rlRows) {
         self.observations.extend_from_slice(&other.observations);

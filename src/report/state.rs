@@ -2,8 +2,10 @@
 //! dataset and backbone, D4RL normalised score against gradient updates, the baseline on raw
 //! state light, the backbone on the frozen BPR encoder dark and shifted by its pretraining
 //! updates, a dotted line where pretraining ends, mean ± std over seeds — and a Table-2-style
-//! summary: the final evaluation's normalised score, mean ± std over seeds and the IQM over
-//! seeds with its 95% bootstrap CI.
+//! summary. Its headline is what TD3+BC's paper and most D4RL papers since report: per run the
+//! mean normalised score of its **last 10 evaluations**, then mean ± std and the IQM with its
+//! 95% bootstrap CI over seeds; the last evaluation alone stays as a column of its own (one
+//! evaluation swings far on hopper: 38–91 between consecutive ones for raw TD3+BC).
 
 use super::plot::{line_chart, line_charts, Curve, LineChart};
 use crate::stats::{bootstrap, mean_std, Estimate, Statistic};
@@ -102,7 +104,19 @@ pub struct StateRow {
     pub final_mean: f64,
     pub final_std: f64,
     pub final_iqm: Estimate,
+    /// Per run, the mean score of its last [`LAST_EVALS`] evaluations (at or before
+    /// `agent_updates`); over seeds, their mean ± std and IQM.
+    pub last10_mean: f64,
+    pub last10_std: f64,
+    pub last10_iqm: Estimate,
+    /// The evaluations each run's mean covers: 10, or fewer where a run has fewer.
+    pub last10_evals: usize,
+    /// Episodes per evaluation (the fewest of the row's runs).
+    pub eval_episodes: usize,
 }
+
+/// How many final evaluations the headline averages (TD3+BC's paper's convention).
+pub const LAST_EVALS: usize = 10;
 
 /// What the runs of one row share: dataset, algo, encoder and the encoder's pretraining
 /// updates (encoders pretrained for different budgets are different methods).
@@ -140,12 +154,40 @@ fn finals_at_common_step(rs: &[&StateRun]) -> (u64, Vec<f64>) {
     (common, scores)
 }
 
+/// Each run's mean score over its last `LAST_EVALS` evaluations at or before `step`, and the
+/// fewest evaluations any run's mean covers.
+fn last_evals_means(rs: &[&StateRun], step: u64) -> (Vec<f64>, usize) {
+    let mut covered = LAST_EVALS;
+    let means = rs
+        .iter()
+        .map(|r| {
+            let upto: Vec<f64> = r
+                .evals
+                .iter()
+                .filter(|e| e.step <= step)
+                .map(|e| e.normalized_score)
+                .collect();
+            let last = &upto[upto.len().saturating_sub(LAST_EVALS)..];
+            covered = covered.min(last.len());
+            last.iter().sum::<f64>() / last.len().max(1) as f64
+        })
+        .collect();
+    (means, covered)
+}
+
 pub fn rows(runs: &[StateRun]) -> Vec<StateRow> {
     groups(runs)
         .into_iter()
         .map(|((dataset, algo, encoder, pretrain_updates), rs)| {
             let (agent_updates, finals) = finals_at_common_step(&rs);
             let (m, s) = mean_std(&finals);
+            let (last10, last10_evals) = last_evals_means(&rs, agent_updates);
+            let (m10, s10) = mean_std(&last10);
+            let eval_episodes = rs
+                .iter()
+                .flat_map(|r| r.evals.iter().map(|e| e.returns.len()))
+                .min()
+                .unwrap_or(0);
             StateRow {
                 dataset,
                 algo,
@@ -156,6 +198,11 @@ pub fn rows(runs: &[StateRun]) -> Vec<StateRow> {
                 final_mean: m,
                 final_std: s,
                 final_iqm: bootstrap(&finals, Statistic::Iqm, 5000, 0),
+                last10_mean: m10,
+                last10_std: s10,
+                last10_iqm: bootstrap(&last10, Statistic::Iqm, 5000, 0),
+                last10_evals,
+                eval_episodes,
             }
         })
         .collect()
@@ -286,17 +333,21 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
 
 /// The summary as Markdown, with the figures embedded (paths relative to `root`).
 pub fn markdown(rows: &[StateRow], figures: &[(String, PathBuf)], root: &Path) -> String {
-    let mut s = String::from(
+    let episodes = rows.iter().map(|r| r.eval_episodes).min().unwrap_or(0);
+    let mut s = format!(
         "# D4RL half: normalised scores\n\n\
-         Final evaluation (10 episodes, deterministic policy) at the last step every seed of the \
-         row reached (`agent updates`), D4RL normalised score; mean ± std over seeds (ddof 0) and the IQM over seeds with its 95% percentile-bootstrap CI (5000 \
-         resamples).\n\n\
-         | dataset | algo | state | seeds | agent updates | pretraining | final score | IQM [95% CI] |\n\
-         |---|---|---|---|---|---|---|---|\n",
+         D4RL normalised scores of the deterministic policy ({episodes} episodes per evaluation), \
+         compared at the last step every seed of the row reached (`agent updates`). **last-10 \
+         mean**: per run, the mean over its last {LAST_EVALS} evaluations (fewer where `evals` \
+         says so), then mean ± std over seeds (ddof 0) and the IQM over seeds with its 95% \
+         percentile-bootstrap CI (5000 resamples); **last eval**: the last evaluation alone, mean \
+         ± std over seeds.\n\n\
+         | dataset | algo | state | seeds | agent updates | pretraining | last-10 mean | IQM [95% CI] | evals | last eval |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} [{:.1}, {:.1}] |\n",
+            "| {} | {} | {} | {} | {} | {} | {:.1} ± {:.1} | {:.1} [{:.1}, {:.1}] | {} | {:.1} ± {:.1} |\n",
             r.dataset,
             r.algo,
             if r.encoder == "raw" {
@@ -307,11 +358,14 @@ pub fn markdown(rows: &[StateRow], figures: &[(String, PathBuf)], root: &Path) -
             r.seeds,
             r.agent_updates,
             r.pretrain_updates,
+            r.last10_mean,
+            r.last10_std,
+            r.last10_iqm.value,
+            r.last10_iqm.lo,
+            r.last10_iqm.hi,
+            r.last10_evals,
             r.final_mean,
             r.final_std,
-            r.final_iqm.value,
-            r.final_iqm.lo,
-            r.final_iqm.hi
         );
     }
     for (title, path) in figures {
@@ -358,6 +412,7 @@ mod tests {
                     step: 50 * k,
                     env: "Hopper-v5".into(),
                     returns: vec![k as f64],
+                    lengths: vec![1000],
                     return_mean: k as f64,
                     normalized_scores: vec![10.0 * k as f64 + seed as f64],
                     normalized_score: 10.0 * k as f64 + seed as f64,
@@ -407,6 +462,40 @@ mod tests {
         let r = read_run(&dir).unwrap().unwrap();
         assert_eq!(r.encoder, "bpr@hopper-expert-v5");
         std::fs::remove_dir_all(&dir).ok();
+    }
+
+    /// The headline by hand: two seeds with 12 evaluations each, scores 1..12 and 2·(1..12);
+    /// the last 10 are 3..12 (mean 7.5) and 6..24 (mean 15), so over seeds 11.25 ± 3.75; the
+    /// last evaluation alone 12 and 24. A run with 3 evaluations averages those 3.
+    #[test]
+    fn the_headline_is_the_mean_of_the_last_ten_evaluations_then_over_seeds() {
+        let mut runs = vec![run("d", "td3bc", "raw", 0), run("d", "td3bc", "raw", 1)];
+        for (k, r) in runs.iter_mut().enumerate() {
+            r.evals = (1..=12)
+                .map(|i| StateEvalLine {
+                    step: 10 * i,
+                    normalized_score: (k as f64 + 1.0) * i as f64,
+                    returns: vec![0.0; 4],
+                    ..r.evals[0].clone()
+                })
+                .collect();
+        }
+        let row = &rows(&runs)[0];
+        assert_eq!((row.last10_mean, row.last10_std), (11.25, 3.75));
+        assert_eq!(row.last10_evals, 10);
+        assert_eq!((row.final_mean, row.final_std), (18.0, 6.0));
+        assert_eq!(row.eval_episodes, 4);
+        let md = markdown(&rows(&runs), &[], Path::new("."));
+        assert!(md.contains("| last-10 mean |"), "{md}");
+        assert!(
+            md.contains("| 11.2 ± 3.8 |") && md.contains("| 18.0 ± 6.0 |"),
+            "{md}"
+        );
+        assert!(md.contains("(4 episodes per evaluation)"), "{md}");
+        // Three evaluations (10, 20, 30 after the seeds are cut to step 30): their mean.
+        let short = vec![run("d", "td3bc", "raw", 0)];
+        let row = &rows(&short)[0];
+        assert_eq!((row.last10_mean, row.last10_evals), (20.0, 3));
     }
 
     /// A backbone on two datasets gets the combined Figure 1 (listed first) besides one PNG

@@ -40,6 +40,10 @@ pub struct StateEvalLine {
     pub step: u64,
     pub env: String,
     pub returns: Vec<f64>,
+    /// Each episode's steps (a return of −4 over 12 steps: the agent fell at once). Lines
+    /// written before it have none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lengths: Vec<u64>,
     pub return_mean: f64,
     /// D4RL's normalised score of each episode's return, and their mean.
     pub normalized_scores: Vec<f64>,
@@ -122,6 +126,8 @@ enum StateAgent {
 struct StepValues {
     critic_loss: f64,
     actor_loss: Option<f64>,
+    /// TD3+BC's actor updates: mean Q1(s, π(s)), its max, and the BC error.
+    actor_terms: Option<[f64; 3]>,
     cql: Option<f64>,
     diversity: Option<f64>,
 }
@@ -152,6 +158,9 @@ impl StateAgent {
                 StepValues {
                     critic_loss: value(stats.critic_loss),
                     actor_loss: stats.actor_loss.map(value),
+                    actor_terms: stats
+                        .actor_terms
+                        .map(|t| [value(t.q_mean), value(t.q_max), value(t.bc)]),
                     cql: None,
                     diversity: None,
                 }
@@ -162,6 +171,7 @@ impl StateAgent {
                 StepValues {
                     critic_loss: value(stats.critic_loss),
                     actor_loss: Some(value(stats.policy_loss)),
+                    actor_terms: None,
                     cql: Some(value(stats.cql)),
                     diversity: None,
                 }
@@ -171,6 +181,7 @@ impl StateAgent {
                 StepValues {
                     critic_loss: value(stats.critic_loss),
                     actor_loss: Some(value(stats.policy_loss)),
+                    actor_terms: None,
                     cql: None,
                     diversity: stats.diversity.map(value),
                 }
@@ -324,6 +335,14 @@ struct IntervalSums {
     diversity: f64,
     #[serde(with = "crate::schedule::exact_f64")]
     bpr: f64,
+    /// TD3+BC's actor terms, over its actor updates: the sums of mean Q and of the BC error,
+    /// and the largest Q (meaningful once `actor_updates` > 0).
+    #[serde(default, with = "crate::schedule::exact_f64")]
+    q_mean: f64,
+    #[serde(default, with = "crate::schedule::exact_f64")]
+    q_max: f64,
+    #[serde(default, with = "crate::schedule::exact_f64")]
+    bc: f64,
 }
 
 /// One run folder: lock, config, logs, checkpoint, progress.
@@ -579,6 +598,14 @@ pub struct StateAgentLine {
     /// Co-training: the encoder's BPR loss.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub bpr_loss: Option<f64>,
+    /// TD3+BC, over the line's actor updates: the mean of Q1(s, π(s)) (the scale λ = α/mean|Q|
+    /// divides by), its largest value, and the behaviour-cloning error mse(π(s), a).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_mean: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub q_max: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bc: Option<f64>,
     pub wall_s: f64,
 }
 
@@ -804,6 +831,15 @@ pub fn train_state(
             interval.actor += l;
             interval.actor_updates += 1;
         }
+        if let Some([q_mean, q_max, bc]) = values.actor_terms {
+            interval.q_max = if interval.actor_updates == 1 {
+                q_max
+            } else {
+                interval.q_max.max(q_max)
+            };
+            interval.q_mean += q_mean;
+            interval.bc += bc;
+        }
         interval.cql += values.cql.unwrap_or(0.0);
         interval.diversity += values.diversity.unwrap_or(0.0);
         folder.state.update += 1;
@@ -822,6 +858,12 @@ pub fn train_state(
                 q_diversity: (algo == StateAlgo::Edac && cfg.edac.eta > 0.0)
                     .then(|| interval.diversity / n),
                 bpr_loss: cotrain.is_some().then(|| interval.bpr / n),
+                q_mean: (algo == StateAlgo::Td3bc && interval.actor_updates > 0)
+                    .then(|| interval.q_mean / interval.actor_updates as f64),
+                q_max: (algo == StateAlgo::Td3bc && interval.actor_updates > 0)
+                    .then_some(interval.q_max),
+                bc: (algo == StateAlgo::Td3bc && interval.actor_updates > 0)
+                    .then(|| interval.bc / interval.actor_updates as f64),
                 wall_s: folder.wall_s(wall0),
             })?;
             interval = IntervalSums::default();
@@ -854,8 +896,12 @@ pub fn train_state(
             let seeds: Vec<u64> = (0..cfg.eval_episodes as u64)
                 .map(|e| crate::rng::env_seed(crate::rng::EnvPurpose::Episode, cfg.seed, 0, e))
                 .collect::<Result<_>>()?;
-            let returns =
-                crate::behaviour::evaluate(env, &seeds, args.workers, 100_000, |s| policy.act(s))?;
+            let (returns, lengths): (Vec<f64>, Vec<u64>) =
+                crate::behaviour::evaluate_episodes(env, &seeds, args.workers, 100_000, |s| {
+                    policy.act(s)
+                })?
+                .into_iter()
+                .unzip();
             let scores: Vec<f64> = returns
                 .iter()
                 .map(|&r| normalized_score(r, reference))
@@ -867,6 +913,7 @@ pub fn train_state(
                 return_mean: returns.iter().sum::<f64>() / returns.len().max(1) as f64,
                 normalized_score: scores.iter().sum::<f64>() / scores.len().max(1) as f64,
                 returns,
+                lengths,
                 normalized_scores: scores,
                 wall_s: folder.state.wall_s,
             };
