@@ -396,7 +396,8 @@ def state_fixtures(root):
     man = dict(d4rl_root=os.path.join(root, "d4rl"), bad=[])
     # A D4RL file: an episode cut by a timeout (row 9), one ended by a terminal (row 16), and a
     # last one running to the end of the file. Bools as h5py writes them, next_observations
-    # present (qlearning_dataset ignores it).
+    # present but unlike the next row (qlearning_dataset ignores it: a reader that took it
+    # would fail the transitions).
     n, d, a = 25, 3, 2
     obs = rng.randn(n, d).astype(np.float32)
     act = rng.uniform(-1, 1, (n, a)).astype(np.float32)
@@ -410,7 +411,7 @@ def state_fixtures(root):
     with h5py.File(path, "w") as f:
         f["observations"], f["actions"], f["rewards"] = obs, act, rew
         f["terminals"], f["timeouts"] = terminals, timeouts
-        f["next_observations"] = np.roll(obs, -1, axis=0)
+        f["next_observations"] = np.roll(obs, -1, axis=0) + 1000.0
         f["infos/qpos"] = rng.randn(n, 2)
     man["d4rl"] = dict(name="halfcheetah-medium-expert-v2", path=path, obs_dim=d, action_dim=a,
                        expected=qlearning_transitions(obs, act, rew, terminals, timeouts),
@@ -428,39 +429,67 @@ def state_fixtures(root):
     path2 = os.path.join(man["d4rl_root"], "hopper_medium-v2.hdf5")
     with h5py.File(path2, "w") as f:
         f["observations"], f["actions"], f["rewards"], f["terminals"] = obs2, act2, rew2, term2
+        f["next_observations"] = np.roll(obs2, -1, axis=0) - 1000.0
     exp2 = qlearning_transitions(obs2, act2, rew2, term2)
     man["d4rl_no_timeouts"] = dict(path=path2, transitions=len(exp2["rewards"]), dropped=exp2["dropped"],
+                                   expected=exp2,
                                    first_next=exp2["next_observations"][0])
-    # Minari: two episodes with T+1 observations each, and its metadata.
+    # Minari, as Minari 0.5 writes it: a root group that tracks creation order, 11 episodes
+    # (so that episode_10 sorts before episode_2 by name and after episode_9 by number), each
+    # array chunked with an unlimited first axis, an infos group per episode, the episode
+    # attributes and the whole metadata.json.
     mdir = os.path.join(root, "minari", "mujoco", "halfcheetah", "expert-v0")
     mfile = os.path.join(mdir, "data", "main_data.hdf5")
     os.makedirs(os.path.dirname(mfile), exist_ok=True)
     expected = dict(observations=[], actions=[], rewards=[], next_observations=[], terminals=[])
     returns = []
-    with h5py.File(mfile, "w") as f:
-        for e, t in enumerate([5, 7]):
+    lengths = [5, 7, 3, 4, 6, 2, 5, 3, 4, 2, 6]
+
+    def growable(g, key, values):
+        g.create_dataset(key, data=values, maxshape=(None,) + values.shape[1:], chunks=True)
+
+    with h5py.File(mfile, "w", track_order=True) as f:
+        for e, t in enumerate(lengths):
             o = rng.randn(t + 1, d).astype(np.float64)
             ac = rng.uniform(-1, 1, (t, a)).astype(np.float32)
             r = rng.randn(t).astype(np.float64)
             term = np.zeros(t, dtype=bool)
             trunc = np.zeros(t, dtype=bool)
-            (term if e == 0 else trunc)[-1] = True
-            g = f.create_group(f"episode_{e}")
-            g["observations"], g["actions"], g["rewards"] = o, ac, r
-            g["terminations"], g["truncations"] = term, trunc
+            (term if e % 2 == 0 else trunc)[-1] = True
+            g = f.create_group(f"episode_{e}", track_order=True)
+            for key, values in [("observations", o), ("actions", ac), ("rewards", r),
+                                ("terminations", term), ("truncations", trunc)]:
+                growable(g, key, values)
+            infos = g.create_group("infos")
+            growable(infos, "x_position", rng.randn(t + 1))
+            growable(infos, "reward_run", rng.randn(t + 1))
             g.attrs["id"] = e
+            g.attrs["total_steps"] = t
+            g.attrs["seed"] = 1000 + e
             expected["observations"] += o[:-1].astype(np.float32).tolist()
             expected["next_observations"] += o[1:].astype(np.float32).tolist()
             expected["actions"] += ac.tolist()
             expected["rewards"] += r.astype(np.float32).tolist()
             expected["terminals"] += term.astype(np.float64).tolist()
             returns.append(float(r.sum()))
+        f.attrs["total_episodes"] = len(lengths)
+        f.attrs["total_steps"] = sum(lengths)
+    env_spec = dict(id="HalfCheetah-v5", entry_point="gymnasium.envs.mujoco.half_cheetah_v5:HalfCheetahEnv",
+                    reward_threshold=4800.0, nondeterministic=False, max_episode_steps=1000,
+                    order_enforce=True, disable_env_checker=False, kwargs={}, additional_wrappers=[],
+                    vector_entry_point=None)
+    box = lambda n: json.dumps(dict(type="Box", dtype="float64", shape=[n], low=[-1e308] * n, high=[1e308] * n))
     with open(os.path.join(mdir, "data", "metadata.json"), "w") as f:
-        json.dump(dict(dataset_id="mujoco/halfcheetah/expert-v0", ref_min_score=-100.0,
-                       ref_max_score=900.0, env_spec=json.dumps(dict(id="HalfCheetah-v5"))), f)
+        json.dump(dict(dataset_id="mujoco/halfcheetah/expert-v0", total_episodes=len(lengths),
+                       total_steps=sum(lengths), data_format="hdf5", env_spec=json.dumps(env_spec),
+                       eval_env_spec=json.dumps(env_spec), algorithm_name="SAC", author=["vbpr fixtures"],
+                       author_email=["none"], code_permalink="none", minari_version="0.5.4",
+                       ref_min_score=-100.0, ref_max_score=900.0, num_episodes_average_score=100,
+                       dataset_size=0.1, description="a fixture", requirements=["mujoco>=3"],
+                       observation_space=box(d), action_space=box(a)), f)
     man["minari"] = dict(root=os.path.join(root, "minari"), id="mujoco/halfcheetah/expert-v0",
                          expected=expected, episode_returns=returns, env="HalfCheetah-v5",
-                         reference=[-100.0, 900.0])
+                         reference=[-100.0, 900.0], transitions=sum(lengths), episodes=len(lengths))
     # Bad D4RL files, each with the text its error must contain.
     def bad(case, expect, fill):
         p = os.path.join(root, "bad", case, "walker2d_medium-v2.hdf5")

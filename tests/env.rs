@@ -1252,4 +1252,20 @@ fn eval_on_gymnasium_tasks_reports_d4rl_normalised_scores() {
     }
     let hop = run("Hopper-v5", "zero", &dir.join("h.jsonl"), "1000");
     assert!(hop[0]["length"].as_u64().unwrap() < 1000, "{hop:?}");
+    // Hopper and Walker2d through the binary, scored with D4RL's reference returns
+    // (`infos.py`: hopper random −20.272305, expert 3234.3; walker2d 1.629008, 4592.3); a
+    // random walker falls long before the time limit.
+    let walk = run("Walker2d-v5", "random", &dir.join("w.jsonl"), "1000");
+    for (lines, (lo, hi)) in [(&hop, (-20.272305, 3234.3)), (&walk, (1.629008, 4592.3))] {
+        for x in lines.iter() {
+            let ret = x["return"].as_f64().unwrap();
+            let want = 100.0 * (ret - lo) / (hi - lo);
+            let got = x["normalized_score"].as_f64().unwrap();
+            assert!((got - want).abs() < 1e-9, "{got} vs {want}: {x}");
+        }
+    }
+    assert!(
+        walk.iter().all(|x| x["length"].as_u64().unwrap() < 1000),
+        "{walk:?}"
+    );
 }

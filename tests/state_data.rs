@@ -61,6 +61,9 @@ fn d4rl_files_give_qlearning_dataset_transitions() {
     assert_eq!(ds.len() as u64, no["transitions"].as_u64().unwrap());
     assert_eq!(no["dropped"], serde_json::json!([1002]));
     assert_rows(&ds.next_observations[..2], &no["first_next"], "first next");
+    // Transition by transition, as qlearning_dataset gives them (the file's
+    // next_observations differ from the next rows, so reading them would fail here).
+    assert_transitions(&ds, &no["expected"]);
 }
 
 #[test]
@@ -70,12 +73,22 @@ fn minari_datasets_give_every_step_with_terminations_as_done() {
     let root = std::path::Path::new(m["root"].as_str().unwrap());
     let ds = StateDataset::load(&root.join(m["id"].as_str().unwrap())).unwrap();
     assert_eq!(ds.format, StateFormat::Minari);
-    assert_eq!(ds.len(), 12);
+    // 11 episodes (episode_10 after episode_9, not after episode_1), chunked growable arrays,
+    // infos groups: every step, in episode order.
+    assert_eq!(ds.len() as u64, m["transitions"].as_u64().unwrap());
+    assert_eq!(m["episodes"], 11);
     assert_transitions(&ds, &m["expected"]);
     assert_eq!(ds.env, "HalfCheetah-v5");
     // The dataset's own reference scores win over D4RL's.
     assert_eq!(ds.reference, Some((-100.0, 900.0)));
-    assert_eq!(ds.episode_returns.len(), 2);
+    let returns: Vec<f64> = f32s(&m["episode_returns"])
+        .iter()
+        .map(|&r| r as f64)
+        .collect();
+    assert_eq!(ds.episode_returns.len(), returns.len());
+    for (g, w) in ds.episode_returns.iter().zip(&returns) {
+        assert!((g - w).abs() < 1e-5 * w.abs().max(1.0), "{g} vs {w}");
+    }
 }
 
 #[test]
@@ -118,10 +131,11 @@ fn names_resolve_under_the_data_root_and_the_tools_own_folders() {
     );
     let out = run(&["--dataset", "mujoco/halfcheetah/expert-v0"]);
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        text.contains("Minari, env HalfCheetah-v5, 12 transitions"),
-        "{text}"
+    let minari = format!(
+        "Minari, env HalfCheetah-v5, {} transitions",
+        s["minari"]["transitions"]
     );
+    assert!(text.contains(&minari), "{text}");
     // Missing: one line naming where it looked.
     let out = run(&["--dataset", "walker2d-expert-v2"]);
     let err = String::from_utf8_lossy(&out.stderr);
@@ -166,4 +180,52 @@ fn normalised_scores_use_d4rls_reference_returns() {
         Some((-20.272305, 3234.3))
     );
     assert_eq!(d4rl_reference("cheetah_run"), None);
+}
+
+/// `vbpr inspect --obs state --max-memory` is honoured for D4RL files and Minari datasets: a
+/// limit below what the transitions take stops before reading, in one line naming the file, the
+/// size needed and the limit; a limit above it loads.
+#[test]
+fn a_state_dataset_larger_than_the_memory_limit_stops_before_loading() {
+    let s = state();
+    let minari = std::path::Path::new(s["minari"]["root"].as_str().unwrap())
+        .join(s["minari"]["id"].as_str().unwrap());
+    for (path, file) in [
+        (
+            std::path::PathBuf::from(s["d4rl"]["path"].as_str().unwrap()),
+            s["d4rl"]["path"].as_str().unwrap().to_string(),
+        ),
+        (minari.clone(), "main_data.hdf5".to_string()),
+    ] {
+        let inspect = |limit: &str| {
+            vbpr()
+                .args([
+                    "inspect",
+                    "--obs",
+                    "state",
+                    "--max-memory",
+                    limit,
+                    "--dataset",
+                ])
+                .arg(&path)
+                .output()
+                .unwrap()
+        };
+        let out = inspect("100");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{err}");
+        assert_eq!(err.lines().count(), 1, "{err}");
+        assert!(
+            err.contains(&file)
+                && err.contains("loading needs about")
+                && err.contains("--max-memory"),
+            "{err}"
+        );
+        let out = inspect("1G");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
 }

@@ -69,13 +69,12 @@ fn jsonl(path: &Path) -> Vec<Value> {
         .collect()
 }
 
-fn run(args: &[&str]) {
+/// Run the binary; returns its stderr.
+fn run(args: &[&str]) -> String {
     let out = vbpr().args(args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "vbpr {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "vbpr {args:?}: {err}");
+    err
 }
 
 /// `vbpr train --obs state FLAGS` for `total` updates straight into `<dir>/<name>-straight`, and
@@ -97,7 +96,7 @@ fn straight_and_resumed(
         if resume {
             a.push("--resume");
         }
-        run(&a);
+        run(&a)
     };
     let (straight, resumed) = (
         dir.join(format!("{name}-straight")),
@@ -105,7 +104,25 @@ fn straight_and_resumed(
     );
     train(&straight, total, false);
     train(&resumed, half, false);
-    train(&resumed, total, true);
+    let first_half: Vec<Vec<Value>> = ["metrics.jsonl", "eval.jsonl"]
+        .iter()
+        .map(|f| jsonl(&resumed.join(f)))
+        .collect();
+    // A resume, not a restart from update 0 (which fixed seeds would make look the same).
+    let err = train(&resumed, total, true);
+    assert!(
+        err.contains(&format!("resuming at update {half}")),
+        "{name}: no resume at {half}: {err}"
+    );
+    for (file, before) in ["metrics.jsonl", "eval.jsonl"].iter().zip(&first_half) {
+        let after = jsonl(&resumed.join(file));
+        assert_eq!(
+            &after[..before.len()],
+            &before[..],
+            "{name}: {file}'s first half changed"
+        );
+        assert!(after.len() > before.len(), "{name}: {file} did not grow");
+    }
     for file in ["metrics.jsonl", "eval.jsonl"] {
         assert_eq!(
             jsonl(&straight.join(file)),
@@ -133,15 +150,19 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     ];
     let bpr = dir.join("bpr");
     let bpr_s = bpr.to_str().unwrap();
+    let every_250 = dir.join("pretrain-every-250.json");
+    std::fs::write(&every_250, r#"{"log_every": 250}"#).unwrap();
     run(&[
         &[
             "pretrain",
             "--obs",
             "state",
             "--steps",
-            "200",
+            "1000",
             "--batch-size",
             "32",
+            "--config",
+            every_250.to_str().unwrap(),
             "--out",
             bpr_s,
         ],
@@ -161,11 +182,15 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         .iter()
         .map(|l| l["loss"].as_f64().unwrap())
         .collect();
-    assert_eq!(losses.len(), 1);
+    // The fixture's actions are a function of the state: BPR's loss must fall well below
+    // chance (2/|A| = 0.33 for a prediction unrelated to the action's direction).
+    assert_eq!(losses.len(), 4);
+    assert!(losses.iter().all(|l| l.is_finite()), "{losses:?}");
     assert!(
-        losses[0].is_finite() && losses[0] < 0.34,
-        "BPR loss {losses:?} (2/|A| = 0.33 at chance)"
+        losses[3] < 0.2 && losses[3] < 0.6 * losses[0],
+        "BPR loss {losses:?} did not fall well below chance (0.33)"
     );
+    eprintln!("BPR on state, the fixture's loss every 250 updates: {losses:?}");
 
     // The inverse model and HOMER on state: the same encoder, each its own card; an objective
     // that needs pixels is refused by name.
@@ -365,7 +390,7 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
             bpr_row["seeds"].as_u64(),
             bpr_row["pretrain_updates"].as_u64()
         ),
-        (Some(1), Some(200))
+        (Some(1), Some(1000))
     );
     let raw_row = rows
         .iter()

@@ -25,6 +25,7 @@ pub struct InspectCmd {
 
 impl InspectCmd {
     pub fn run(&self) -> Result<()> {
+        self.data.apply_memory_limit();
         if self.obs == ObsKind::State {
             return inspect_state(&self.data);
         }

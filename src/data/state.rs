@@ -147,6 +147,36 @@ fn matrix(
     Ok((v.into_iter().map(|x| x as f32).collect(), n, width))
 }
 
+/// A dataset's shape, read from its header (no data).
+fn shape_of(path: &Path, file: &File, key: &str) -> Result<Vec<usize>> {
+    let ds = file.dataset(key).map_err(|e| {
+        anyhow!(
+            "{}: missing or unreadable dataset '{key}' ({e})",
+            path.display()
+        )
+    })?;
+    Ok(ds
+        .shape()
+        .map_err(|e| anyhow!("{}: cannot read the shape of '{key}' ({e})", path.display()))?
+        .into_iter()
+        .map(|d| d as usize)
+        .collect())
+}
+
+/// Stop before reading `rows` transitions of `obs_dim`-d states and `action_dim`-d actions if
+/// they need more memory than the limit (`--max-memory`, else what is available): the loaded
+/// states, next states, actions and three per-row columns as f32, plus the f64 copy of the
+/// largest array that the reader goes through.
+fn check_memory(path: &Path, rows: usize, obs_dim: usize, action_dim: usize) -> Result<()> {
+    let kept = rows * (2 * obs_dim + action_dim + 3) * 4;
+    let read_buffer = rows * obs_dim.max(action_dim) * 8;
+    super::memory::check(
+        &path.display().to_string(),
+        (kept + read_buffer) as u64,
+        &format!("{rows} transitions of {obs_dim}-d states and {action_dim}-d actions"),
+    )
+}
+
 /// A per-row column, shape (N,) or (N, 1).
 fn column(path: &Path, file: &File, key: &str, rows: usize) -> Result<Vec<f64>> {
     let (v, shape) = read(path, file.dataset(key), key)?;
@@ -206,6 +236,13 @@ impl StateDataset {
     /// `d4rl.qlearning_dataset`'s transitions of a D4RL file.
     pub fn load_d4rl(path: &Path) -> Result<Self> {
         let file = open(path)?;
+        let (obs_shape, act_shape) = (
+            shape_of(path, &file, "observations")?,
+            shape_of(path, &file, "actions")?,
+        );
+        if let ([n, d], [_, a]) = (&obs_shape[..], &act_shape[..]) {
+            check_memory(path, *n, *d, *a)?;
+        }
         let (obs, n, d) = matrix(path, &file, "observations", None)?;
         let (act, _, a) = matrix(path, &file, "actions", Some(n))?;
         let rewards = column(path, &file, "rewards", n)?;
@@ -287,6 +324,17 @@ impl StateDataset {
                 file_path.display()
             );
         }
+        // The whole dataset's size from the episodes' headers, before reading any of it.
+        let (mut rows, mut dims) = (0usize, (0usize, 0usize));
+        for (_, g) in &episodes {
+            let obs = shape_of(file_path, &file, &format!("{g}/observations"))?;
+            let act = shape_of(file_path, &file, &format!("{g}/actions"))?;
+            if let ([n, d], [_, a]) = (&obs[..], &act[..]) {
+                rows += n.saturating_sub(1);
+                dims = (*d, *a);
+            }
+        }
+        check_memory(file_path, rows, dims.0, dims.1)?;
         let mut out: Option<Self> = None;
         for (_, g) in &episodes {
             let key = |k: &str| format!("{g}/{k}");

@@ -359,10 +359,17 @@ impl RunFolder {
     fn open(args: &StateRunArgs, log: &str, total: u64) -> Result<Self> {
         let dir = checkpoint::prepare_run_dir(&args.out, args.resume, log)?;
         let resume_from = dir.resume_from.clone();
-        let state = match &resume_from {
+        let state: RunState = match &resume_from {
             Some(c) => crate::config::load_json(&c.join(checkpoint::STATE_FILE))?,
             None => RunState::default(),
         };
+        if resume_from.is_some() {
+            eprintln!(
+                "{}: resuming at update {}",
+                args.out.display(),
+                state.update
+            );
+        }
         let bar = (!args.quiet).then(|| crate::progress::bar(total, "updates"));
         if let Some(b) = &bar {
             b.set_position(state.update);

@@ -255,8 +255,10 @@ pub fn held_rows(zeta_batch: usize) -> vbpr::config::RankSettings {
     }
 }
 
-/// Random HalfCheetah-shaped (17-d state, 6-d action) episodes: two of `len` steps cut by the
-/// time limit, one ended by a terminal at step 7.
+/// HalfCheetah-shaped (17-d state, 6-d action) episodes: two of `len` steps cut by the time
+/// limit, one ended by a terminal at step 7. The behaviour policy is a function of the state
+/// (tanh of a difference of two coordinates, a little noise), so that a behaviour prior has
+/// something to learn: BPR's loss falls well below its chance level.
 pub fn write_state_dataset(path: &Path, len: usize) -> vbpr::data::state_writer::D4rlRows {
     use rand::Rng;
     let mut rng = vbpr::rng::rng_for(9, vbpr::rng::stream::SYNTHETIC, 0);
@@ -264,11 +266,18 @@ pub fn write_state_dataset(path: &Path, len: usize) -> vbpr::data::state_writer:
     for (e, steps) in [len, 8, len].into_iter().enumerate() {
         let mut s: Vec<f32> = (0..17).map(|_| rng.random_range(-1.0..1.0)).collect();
         for t in 0..steps {
-            let a: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let a: Vec<f32> = (0..6)
+                .map(|j| {
+                    let noise: f32 = rng.random_range(-0.05..0.05);
+                    ((3.0 * (s[j] - s[j + 6])).tanh() + noise).clamp(-1.0, 1.0)
+                })
+                .collect();
+            // Half the next state is fresh noise: the states (and so the actions) stay spread
+            // instead of settling where the policy's actions are all noise.
             let next: Vec<f32> = s
                 .iter()
                 .zip(a.iter().cycle())
-                .map(|(x, u)| 0.9 * x + 0.1 * u)
+                .map(|(x, u)| 0.4 * x + 0.1 * u + 0.5 * rng.random_range(-1.0f32..1.0))
                 .collect();
             let r = a.iter().map(|&u| u as f64).sum::<f64>();
             let last = t + 1 == steps;
