@@ -53,6 +53,9 @@ $marker
 ClusterName=vbprcheck
 SlurmctldHost=$host
 AuthType=auth/munge
+# A requeued job waits cred_expire seconds before it may start again (SLURM's default 120 s, so
+# that the old instance's credential has run out); 10 s keeps the check short.
+AuthInfo=cred_expire=10
 CredType=cred/munge
 MpiDefault=none
 ProctrackType=proctrack/linuxproc
@@ -147,8 +150,8 @@ echo "not json" > "$runs/bpr-1/checkpoint/state.json"
 bash "$sweep/slurm/submit.sh" | tee "$WORK/submit-1.txt"
 
 # The victim: td3bc-0 (starts at once). Warn it as SLURM would before its time limit once its
-# first metrics are written, then let its requeued task start without the 2-minute hold
-# SLURM puts on requeued jobs (a test convenience; on a cluster it simply waits).
+# first metrics are written; its requeued task starts again once SLURM's hold (cred_expire)
+# has passed.
 victim="$runs/td3bc-0"
 for _ in $(seq 600); do
   [ -s "$victim/metrics.jsonl" ] && break
@@ -165,10 +168,12 @@ for _ in $(seq 300); do
 done
 grep -q "exit status 75" "$victim/log.txt" || fail "td3bc-0 did not stop with 75: $(tail -3 "$victim/log.txt")"
 for _ in $(seq 100); do
+  grep -q "restart 1" "$victim/log.txt" && break
   squeue -h -j "$job" -o %T 2>/dev/null | grep -q PENDING && break
   sleep 0.1
 done
-scontrol update JobId="$job" StartTime=now || fail "job $job was not requeued"
+grep -q "restart 1" "$victim/log.txt" || squeue -h -j "$job" -o %T | grep -q PENDING \
+  || fail "job $job was not requeued: $(scontrol show job "$job" | grep -o 'JobState=[A-Z]*')"
 
 # Wait for the queue to drain.
 for _ in $(seq 900); do

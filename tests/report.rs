@@ -900,7 +900,12 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
         let cli = Cli::try_parse_from(argv).unwrap_or_else(|e| panic!("{:?}: {e}", run.args));
         let again = match &cli.command {
             Command::Pretrain(c) => {
-                assert_eq!(c.obs, vbpr::cli::data::ObsKind::State, "{:?}", run.args);
+                assert_eq!(
+                    c.obs,
+                    Some(vbpr::cli::data::ObsKind::State),
+                    "{:?}",
+                    run.args
+                );
                 assert_eq!(c.state_config().unwrap().steps, 50);
                 assert_eq!(
                     c.objective.map(|o| o.name()).unwrap_or("bpr"),
@@ -911,7 +916,12 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
                 c.argv()
             }
             Command::Train(c) => {
-                assert_eq!(c.obs, vbpr::cli::data::ObsKind::State, "{:?}", run.args);
+                assert_eq!(
+                    c.obs,
+                    Some(vbpr::cli::data::ObsKind::State),
+                    "{:?}",
+                    run.args
+                );
                 let m = run.method().unwrap();
                 assert_eq!(c.algo.name(), m.algo.name());
                 let s = c.state_config().unwrap();

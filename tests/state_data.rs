@@ -136,6 +136,55 @@ fn names_resolve_under_the_data_root_and_the_tools_own_folders() {
         s["minari"]["transitions"]
     );
     assert!(text.contains(&minari), "{text}");
+    // The name says it is state: no --obs needed, and --obs pixels contradicts it.
+    let bare = |args: &[&str]| {
+        vbpr()
+            .arg("inspect")
+            .args(args)
+            .env("D4RL_DATASET_DIR", d4rl_root)
+            .env(
+                "MINARI_DATASETS_PATH",
+                s["minari"]["root"].as_str().unwrap(),
+            )
+            .output()
+            .unwrap()
+    };
+    let out = bare(&["--dataset", "halfcheetah-medium-expert-v2"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(text.contains("23 transitions (1 terminal)"), "{text}");
+    let out = bare(&["--dataset", "mujoco/halfcheetah/expert-v0"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = bare(&[
+        "--dataset",
+        "halfcheetah-medium-expert-v2",
+        "--obs",
+        "pixels",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("holds state") && err.contains("--obs pixels"),
+        "{err}"
+    );
+    // A name that is neither lists both kinds of names.
+    let out = bare(&["--dataset", "cheetah_sprint_medium"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("cheetah_run")
+            && err.contains("halfcheetah-medium-expert-v2")
+            && err.contains("mujoco/halfcheetah/expert-v0"),
+        "{err}"
+    );
     // Missing: one line naming where it looked.
     let out = run(&["--dataset", "walker2d-expert-v2"]);
     let err = String::from_utf8_lossy(&out.stderr);

@@ -19,14 +19,15 @@ pub struct InspectCmd {
     pub data: DataArgs,
     /// `state`: a D4RL name (`halfcheetah-medium-expert-v2`), a Minari id
     /// (`mujoco/halfcheetah/expert-v0`) or a path to either (see datasets.md).
-    #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
-    pub obs: ObsKind,
+    /// Default: what the dataset's name says (a D4RL name or Minari id is state), else pixels.
+    #[arg(long, value_enum)]
+    pub obs: Option<ObsKind>,
 }
 
 impl InspectCmd {
     pub fn run(&self) -> Result<()> {
         self.data.apply_memory_limit();
-        if self.obs == ObsKind::State {
+        if ObsKind::resolve(self.obs, &self.data.dataset)? == ObsKind::State {
             return inspect_state(&self.data);
         }
         let spec = crate::data::resolve_dataset(&self.data.dataset, self.data.data_dir.as_deref())?;

@@ -15,8 +15,9 @@ pub struct PretrainCmd {
     #[command(flatten)]
     pub data: DataArgs,
     /// `state`: BPR on a D4RL/Minari state dataset (configs/pretrain-state.json).
-    #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
-    pub obs: ObsKind,
+    /// Default: what the dataset's name says (a D4RL name or Minari id is state), else pixels.
+    #[arg(long, value_enum)]
+    pub obs: Option<ObsKind>,
     #[command(flatten)]
     pub size: SizeArgs,
     #[arg(long)]
@@ -91,7 +92,7 @@ impl PretrainCmd {
 
     pub fn run(&self) -> Result<()> {
         self.data.apply_memory_limit();
-        if self.obs == ObsKind::State {
+        if ObsKind::resolve(self.obs, &self.data.dataset)? == ObsKind::State {
             return self.run_state();
         }
         let summary = pretrain(PretrainArgs {
@@ -112,8 +113,8 @@ impl PretrainCmd {
     pub fn argv(&self) -> Vec<String> {
         let mut v = vec!["pretrain".to_string()];
         v.extend(self.data.argv());
-        if self.obs == ObsKind::State {
-            v.extend(["--obs".into(), "state".into()]);
+        if let Some(obs) = self.obs {
+            v.extend(["--obs".into(), obs.name().into()]);
         }
         v.extend(self.size.argv());
         for (flag, value) in [

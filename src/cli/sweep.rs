@@ -104,7 +104,7 @@ impl Spelling for Commands {
         let p = run.pretraining;
         PretrainCmd {
             data: data_args(&run.place),
-            obs: run.place.obs,
+            obs: (run.place.obs == crate::data::ObsKind::State).then_some(run.place.obs),
             size: size_args(&run.place),
             lr: None,
             layout: (p.layout != Layout::Paper).then_some(p.layout),
@@ -117,7 +117,7 @@ impl Spelling for Commands {
     fn train(&self, run: &TrainRun) -> Vec<String> {
         TrainCmd {
             algo: run.method.algo.into(),
-            obs: run.place.obs,
+            obs: (run.place.obs == crate::data::ObsKind::State).then_some(run.place.obs),
             data: data_args(&run.place),
             encoder: run.encoder.clone(),
             freeze: None,

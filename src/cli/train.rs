@@ -100,8 +100,9 @@ pub struct TrainCmd {
     pub data: DataArgs,
     /// `state`: the BPR paper's D4RL half (a D4RL HDF5 file or a Minari dataset; `--algo td3bc|cql|edac`,
     /// `--encoder raw` or a `vbpr pretrain --obs state` run).
-    #[arg(long, value_enum, default_value_t = ObsKind::Pixels)]
-    pub obs: ObsKind,
+    /// Default: what the dataset's name says (a D4RL name or Minari id is state), else pixels.
+    #[arg(long, value_enum)]
+    pub obs: Option<ObsKind>,
     /// A `vbpr pretrain` run directory, or `scratch` (on state: `raw`).
     #[arg(long, default_value = "scratch")]
     pub encoder: EncoderChoice,
@@ -179,7 +180,7 @@ impl TrainCmd {
 
     pub fn run(&self) -> Result<()> {
         self.data.apply_memory_limit();
-        if self.obs == ObsKind::State {
+        if ObsKind::resolve(self.obs, &self.data.dataset)? == ObsKind::State {
             return self.run_state();
         }
         print_summary(&train(self.args()?)?);
@@ -263,8 +264,8 @@ impl TrainCmd {
             self.algo.name().into(),
         ];
         v.extend(self.data.argv());
-        if self.obs == ObsKind::State {
-            v.extend(["--obs".into(), "state".into()]);
+        if let Some(obs) = self.obs {
+            v.extend(["--obs".into(), obs.name().into()]);
         }
         v.extend(["--encoder".into(), self.encoder.to_string()]);
         if let Some(Cotrain::Bpr) = self.cotrain {

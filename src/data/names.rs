@@ -185,7 +185,9 @@ pub fn name_to_relative(name: &str) -> Result<(PathBuf, ShardFormat, String)> {
     }
     bail!(
         "unknown dataset '{name}': expected <task>_<level>[_64px] with task one of {} \
-         and level one of {}, distracting_<set>_<level>, or a directory path",
+         and level one of {}, distracting_<set>_<level>, or a directory path (V-D4RL pixels); \
+         or on state a D4RL name like halfcheetah-medium-expert-v2 or a Minari id like \
+         mujoco/halfcheetah/expert-v0 (see datasets.md)",
         TASKS.join(", "),
         level_names()
     )
