@@ -2,7 +2,7 @@
 //! half on D4RL-format data.
 //!
 //! The modules follow the pipeline, each using only those below it: `device`, `rng`,
-//! `metrics`, `progress`, `schedule`, `stats`, `interrupt` (signals → a clean stop) at the bottom; `config` and `optim`; `checkpoint`
+//! `metrics` (JSONL, mirrored into TensorBoard event files by `tensorboard`), `progress`, `schedule`, `stats`, `interrupt` (signals → a clean stop) at the bottom; `config` and `optim`; `checkpoint`
 //! (and the run-folder names); `data` (dataset names → frame store → batches → tensors; state
 //! datasets and their writer); `model` (encoders — pixel and state — heads, CPU kernels), `env`
 //! (the env server, distractions, episodes) and `synthetic`; `objective` (BPR and the baselines
@@ -36,6 +36,7 @@ pub mod schedule;
 pub mod stats;
 pub mod sweep;
 pub mod synthetic;
+pub mod tensorboard;
 pub mod train;
 
 /// vbpr's version, recorded in configs and dataset cards.

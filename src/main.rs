@@ -7,6 +7,10 @@ use vbpr::interrupt::{resume_command, Interrupted, EXIT_INTERRUPTED};
 
 fn main() {
     let cli = vbpr::cli::Cli::parse();
+    if cli.no_tensorboard {
+        // Set before any thread exists; the processes a sweep starts inherit it.
+        std::env::set_var("VBPR_NO_TENSORBOARD", "1");
+    }
     vbpr::interrupt::install();
     // Everything runs on the compute pool's threads (why: `device::on_compute_threads`).
     let result = vbpr::device::on_compute_threads(|| vbpr::cli::run(cli));

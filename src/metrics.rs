@@ -23,10 +23,25 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .with_context(|| format!("{}: cannot move into place", path.display()))
 }
 
-/// An append-only JSONL file.
+/// This machine's host name (what a run record, a sweep's status and event file names say).
+pub fn host_name() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most `buf.len()` bytes into a buffer this function owns.
+    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if rc != 0 {
+        return "unknown".into();
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
+}
+
+/// An append-only JSONL file, mirrored line for line into a TensorBoard event file beside it
+/// (`crate::tensorboard`) unless `--no-tensorboard`.
 pub struct JsonlWriter {
     path: PathBuf,
     file: std::fs::File,
+    /// None until a line with a step and a number is written (or without TensorBoard).
+    events: Option<crate::tensorboard::EventFile>,
 }
 
 impl JsonlWriter {
@@ -59,19 +74,53 @@ impl JsonlWriter {
             .append(true)
             .open(path)
             .with_context(|| format!("{}: cannot open for appending", path.display()))?;
+        // The event file starts again from the lines kept (a cut last line left out).
+        let mut events = None;
+        if crate::tensorboard::enabled() {
+            let text = std::fs::read_to_string(path).unwrap_or_default();
+            let lines: Vec<serde_json::Value> = text
+                .lines()
+                .filter_map(|l| serde_json::from_str(l).ok())
+                .collect();
+            let stem = path
+                .file_stem()
+                .map_or(String::new(), |s| s.to_string_lossy().into_owned());
+            if lines
+                .iter()
+                .any(|l| crate::tensorboard::has_scalars(&stem, l))
+            {
+                events = Some(crate::tensorboard::EventFile::mirror(path, &lines)?);
+            }
+        }
         Ok(JsonlWriter {
             path: path.to_path_buf(),
             file,
+            events,
         })
     }
 
     pub fn write<T: Serialize>(&mut self, record: &T) -> Result<()> {
-        let mut line = serde_json::to_string(record)?;
+        let value = serde_json::to_value(record)?;
+        let mut line = serde_json::to_string(&value)?;
         line.push('\n');
         self.file
             .write_all(line.as_bytes())
             .and_then(|_| self.file.flush())
-            .with_context(|| format!("{}: cannot write", self.path.display()))
+            .with_context(|| format!("{}: cannot write", self.path.display()))?;
+        if !crate::tensorboard::enabled() {
+            return Ok(());
+        }
+        if self.events.is_none() {
+            let stem = self
+                .path
+                .file_stem()
+                .map_or(String::new(), |s| s.to_string_lossy().into_owned());
+            if !crate::tensorboard::has_scalars(&stem, &value) {
+                return Ok(());
+            }
+            self.events = Some(crate::tensorboard::EventFile::mirror(&self.path, &[])?);
+        }
+        self.events.as_mut().expect("just made").line(&value)
     }
 }
 

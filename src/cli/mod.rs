@@ -24,6 +24,10 @@ use clap::{Parser, Subcommand};
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// Write no TensorBoard event files beside the JSONL results (same as
+    /// $VBPR_NO_TENSORBOARD=1, which the runs a sweep starts inherit).
+    #[arg(long, global = true)]
+    pub no_tensorboard: bool,
 }
 
 #[derive(Subcommand, Clone, Debug, PartialEq)]

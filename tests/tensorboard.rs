@@ -1,0 +1,190 @@
+//! TensorBoard event files beside every run's JSONL, read back by the real `tensorboard`
+//! package (its `EventAccumulator`, what `tensorboard --logdir` loads): every scalar of
+//! `metrics.jsonl`, `eval.jsonl` and `returns.jsonl` at its step, in state pretraining, state
+//! training (stopped and resumed: the event file then mirrors the JSONL the resume kept), pixel
+//! pretraining and SAC; `--no-tensorboard` writes none.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+
+/// For each run folder: every (tag, step, value) of its JSONL files equals what TensorBoard's
+/// reader gives for that folder, as f32 (event files hold float32 values), and the count of
+/// values per tag is the same (nothing extra, nothing missing).
+const CHECK: &str = r#"
+import json, math, os, sys
+from collections import defaultdict
+from tensorboard.backend.event_processing import event_accumulator
+
+STEP_KEYS = ["update", "step", "iteration"]
+
+def expected(run):
+    want = defaultdict(list)
+    for name in ["metrics.jsonl", "eval.jsonl", "returns.jsonl"]:
+        path = os.path.join(run, name)
+        if not os.path.exists(path):
+            continue
+        stem = name[:-len(".jsonl")]
+        for text in open(path):
+            line = json.loads(text)
+            key = next((k for k in STEP_KEYS if isinstance(line.get(k), int)), None)
+            if key is None:
+                continue
+            for k, v in line.items():
+                if k == key or isinstance(v, bool) or not isinstance(v, (int, float)):
+                    continue
+                parts = ([] if stem == "metrics" else [stem])
+                if isinstance(line.get("distraction"), str):
+                    parts.append(line["distraction"])
+                want["/".join(parts + [k])].append((line[key], v))
+    return want
+
+out = {}
+for run in sys.argv[1:]:
+    acc = event_accumulator.EventAccumulator(run, size_guidance={"scalars": 0})
+    acc.Reload()
+    want = expected(run)
+    got_tags = sorted(acc.Tags()["scalars"])
+    assert got_tags == sorted(want), (run, got_tags, sorted(want))
+    n = 0
+    for tag, pairs in want.items():
+        got = sorted((e.step, e.value) for e in acc.Scalars(tag))
+        exp = sorted((s, float(__import__("numpy").float32(v))) for s, v in pairs)
+        assert len(got) == len(exp), (run, tag, len(got), len(exp))
+        for (gs, gv), (es, ev) in zip(got, exp):
+            assert gs == es and (gv == ev or (math.isnan(gv) and math.isnan(ev))), (run, tag, gs, gv, es, ev)
+        n += len(got)
+    out[run] = dict(tags=len(want), values=n)
+print(json.dumps(out))
+"#;
+
+fn ok(cmd: &mut std::process::Command) -> String {
+    let out = cmd.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{err}");
+    err
+}
+
+fn event_files(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("events.out.tfevents."))
+        .collect()
+}
+
+#[test]
+fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
+    let dir = temp_dir("tensorboard");
+    let data = dir.join("data");
+    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    let state = |args: &[&str], out: &Path| {
+        let mut c = vbpr();
+        c.args(args)
+            .args(["--dataset", "halfcheetah-medium-v5", "--data-dir"])
+            .arg(&data)
+            .args(["--device", "cpu", "--quiet", "--out"])
+            .arg(out);
+        c
+    };
+    let bpr = dir.join("bpr");
+    ok(&mut state(
+        &["pretrain", "--steps", "300", "--batch-size", "32"],
+        &bpr,
+    ));
+    // A run whose second checkpoint (at 1200) fails, as on a full disk, after it logged 800,
+    // 1000 and 1200 and evaluated at 1200: the resume from 600 drops those lines from the JSONL
+    // and writes them again, and the event file must follow (not hold them twice).
+    let agent = dir.join("agent.json");
+    std::fs::write(
+        &agent,
+        r#"{"batch_size": 32, "log_every": 200, "eval_every": 600, "eval_episodes": 1}"#,
+    )
+    .unwrap();
+    let td3bc = dir.join("td3bc");
+    let train = |steps: &str| {
+        let mut c = state(&["train", "--algo", "td3bc", "--steps", steps], &td3bc);
+        c.arg("--config").arg(&agent).arg("--encoder").arg(&bpr);
+        c
+    };
+    let failed = train("1200")
+        .env("VBPR_FAIL_CHECKPOINT_AFTER", "1")
+        .output()
+        .unwrap();
+    assert_eq!(failed.status.code(), Some(1));
+    assert!(read_text(&td3bc.join("metrics.jsonl")).contains("\"step\":1200"));
+    ok(train("1200").arg("--resume"));
+    assert_eq!(
+        event_files(&td3bc).len(),
+        2,
+        "one per JSONL: {:?}",
+        event_files(&td3bc)
+    );
+    let pixels = dir.join("pixels");
+    let synth = synth_pixel_dataset(&dir.join("pixel-data"));
+    let cfg = dir.join("pretrain.json");
+    std::fs::write(
+        &cfg,
+        r#"{"batch_size": 4, "zeta_batch": 8, "zeta_every": 2, "log_every": 1}"#,
+    )
+    .unwrap();
+    ok(vbpr()
+        .arg("pretrain")
+        .arg("--dataset")
+        .arg(&synth)
+        .arg("--config")
+        .arg(&cfg)
+        .args(["--device", "cpu", "--quiet", "--steps", "4", "--out"])
+        .arg(&pixels));
+    let sac = dir.join("sac");
+    let sac_cfg = dir.join("sac.json");
+    std::fs::write(
+        &sac_cfg,
+        r#"{"steps": 120, "seed_steps": 40, "batch_size": 16, "hidden_dim": 16, "hidden_layers": 2,
+            "episode_steps": 30, "eval_every": 60, "eval_episodes": 1, "workers": 1}"#,
+    )
+    .unwrap();
+    ok(vbpr()
+        .args([
+            "behaviour",
+            "train",
+            "--algo",
+            "sac",
+            "--task",
+            "HalfCheetah-v5",
+        ])
+        .arg("--config")
+        .arg(&sac_cfg)
+        .args(["--device", "cpu", "--out"])
+        .arg(&sac));
+    let runs = [&bpr, &td3bc, &pixels, &sac];
+    let out = std::process::Command::new(python())
+        .args(["-c", CHECK])
+        .args(runs)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let counts: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for run in runs {
+        let c = &counts[run.to_str().unwrap()];
+        assert!(c["values"].as_u64().unwrap() > 0, "{run:?}: {c}");
+    }
+    // The evaluations are there as return and normalised score per step.
+    let td3bc_tags = read_text(&td3bc.join("eval.jsonl"));
+    assert!(td3bc_tags.contains("normalized_score"));
+
+    // --no-tensorboard: no event file.
+    let quiet = dir.join("no-tb");
+    ok(&mut state(
+        &["pretrain", "--steps", "20", "--no-tensorboard"],
+        &quiet,
+    ));
+    assert!(quiet.join("metrics.jsonl").is_file());
+    assert!(event_files(&quiet).is_empty(), "{:?}", event_files(&quiet));
+}
