@@ -1,9 +1,9 @@
 #!/bin/bash
 #SBATCH --job-name=vbpr-slurm-check-pretrain
 #SBATCH --array=0-1
-#SBATCH --output=/tmp/sc5/sweep/slurm/logs/pretrain-%A_%a.out
+#SBATCH --output=/tmp/sc7/sweep/slurm/logs/pretrain-%A_%a.out
 #SBATCH --open-mode=append
-#SBATCH --chdir=/tmp/sc5
+#SBATCH --chdir=/tmp/sc7
 #SBATCH --requeue
 #SBATCH --signal=B:USR1@60
 #SBATCH --partition=check
@@ -16,8 +16,8 @@
 # 75, and the task requeues itself; the command carries --resume.
 set -uo pipefail
 line=$((SLURM_ARRAY_TASK_ID + 1))
-cmd=$(sed -n "${line}p" /tmp/sc5/sweep/slurm/pretrain.txt)
-run=$(sed -n "${line}p" /tmp/sc5/sweep/slurm/pretrain.dirs)
+cmd=$(sed -n "${line}p" /tmp/sc7/sweep/slurm/pretrain.txt)
+run=$(sed -n "${line}p" /tmp/sc7/sweep/slurm/pretrain.dirs)
 mkdir -p "$run"
 log="$run/log.txt"
 if [ -f "$run/summary.json" ]; then
