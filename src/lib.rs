@@ -10,7 +10,7 @@
 //! the trained policy; TD3+BC, CQL and EDAC on state); `behaviour` (ARS, SAC on state, D4RL's
 //! dataset recipe); `eval` (policy kinds, evaluation, dataset collection); `train` (pretraining
 //! and agent loops, pixel and state); `sweep` (methods, the grid, its listing, the runners);
-//! `report` (the typed results, tables, figures); `demo`, `bench`; and `cli` on top. `device`
+//! `report` (the typed results, tables, figures); `demo`, `bench`, `export` (encoders and policies as safetensors for PyTorch); and `cli` on top. `device`
 //! is the one place a backend and a CPU kernel path are chosen.
 
 pub mod agent;
@@ -24,6 +24,7 @@ pub mod demo;
 pub mod device;
 pub mod env;
 pub mod eval;
+pub mod export;
 pub mod interrupt;
 pub mod metrics;
 pub mod model;

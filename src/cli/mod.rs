@@ -7,6 +7,7 @@ pub mod bench;
 pub mod data;
 pub mod demo;
 pub mod eval;
+pub mod export;
 pub mod pretrain;
 pub mod report;
 pub mod sweep;
@@ -47,6 +48,7 @@ pub enum Command {
         command: behaviour::BehaviourCommand,
     },
     Eval(eval::EvalCmd),
+    Export(export::ExportCmd),
     Bench(bench::BenchCmd),
 }
 
@@ -65,6 +67,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Collect(c) => c.run(),
         Command::Behaviour { command } => command.run(),
         Command::Eval(c) => c.run(),
+        Command::Export(c) => c.run(),
         Command::Bench(c) => c.run(),
     }
 }
