@@ -22,9 +22,10 @@ fi
 
 # gymnasium (with the imageio and packaging its MuJoCo envs import) hosts HalfCheetah/Hopper/
 # Walker2d-v5 for the state-based half; it runs on the same mujoco.
-# tensorboard: its own event-file reader checks the event files vbpr writes (tests/tensorboard.rs).
-PY_PACKAGES=(mujoco==4.0.1 dm-control==1.0.52 h5py numpy pillow==13.0.0 gymnasium==1.4.0 imageio==2.38.2 packaging==26.4 tensorboard==2.22.0)
-if ! "$VENV/bin/python" -c "import dm_control, mujoco, h5py, numpy, PIL, gymnasium, imageio, packaging, tensorboard; assert mujoco.__version__ == '4.0.1' and PIL.__version__ == '13.0.0' and gymnasium.__version__ == '1.4.0' and tensorboard.__version__ == '2.22.0'" 2>/dev/null; then
+# tensorboard and minari (without its `create` extra): their own readers check the event files
+# and Minari datasets vbpr writes (tests/tensorboard.rs, tests/state_data.rs).
+PY_PACKAGES=(mujoco==4.0.1 dm-control==1.0.52 h5py numpy pillow==13.0.0 gymnasium==1.4.0 imageio==2.38.2 packaging==26.4 tensorboard==2.22.0 minari==0.5.4)
+if ! "$VENV/bin/python" -c "import dm_control, mujoco, h5py, numpy, PIL, gymnasium, imageio, packaging, tensorboard, minari; assert mujoco.__version__ == '4.0.1' and PIL.__version__ == '13.0.0' and gymnasium.__version__ == '1.4.0' and tensorboard.__version__ == '2.22.0' and minari.__version__ == '0.5.4'" 2>/dev/null; then
   echo "setup: creating Python env at $VENV"
   python3 -m venv "$VENV"
   "$VENV/bin/pip" install -q --upgrade pip

@@ -690,4 +690,17 @@ print(json.dumps(out))
         at(0)[3],
         "--episodes 1 is the first episode of --samples' rollouts"
     );
+
+    // --format minari: the same sets as Minari datasets vbpr/halfcheetah/<level>-v5 under the
+    // root, read back with every step, each card in its dataset's folder.
+    let root = temp_dir("d4rl-minari");
+    d4rl(&root, &["--episodes", "1", "--format", "minari"]);
+    for (level, steps) in [("expert", 1000), ("medium-expert", 2000)] {
+        let dir = root.join(format!("vbpr/halfcheetah/{level}-v5"));
+        let ds = vbpr::data::state::StateDataset::load(&dir).unwrap();
+        assert_eq!(ds.len(), steps, "{level}");
+        let card: serde_json::Value =
+            serde_json::from_str(&read_text(&dir.join("card.json"))).unwrap();
+        assert_eq!(card["transitions"], steps, "{level}");
+    }
 }

@@ -278,3 +278,77 @@ fn a_state_dataset_larger_than_the_memory_limit_stops_before_loading() {
         );
     }
 }
+
+/// Minari out: `vbpr convert --to minari` of a D4RL file vbpr wrote gives a dataset the real
+/// `minari` package (0.5.4, in the test venv) loads with the file's episodes — count, steps,
+/// per-episode returns, terminations and the T+1 observations — and vbpr reads it back with
+/// every step and the same returns.
+#[test]
+fn a_converted_minari_dataset_loads_in_minari_with_the_same_episodes() {
+    let dir = temp_dir("minari-out");
+    let file = dir.join("halfcheetah_medium-v5.hdf5");
+    let rows = write_state_dataset(&file, 20);
+    let root = dir.join("minari");
+    let out = vbpr()
+        .args(["convert", "--to", "minari"])
+        .arg(&file)
+        .arg("--out")
+        .arg(&root)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let id = "vbpr/halfcheetah/medium-v5";
+    assert!(root.join(id).join("data/metadata.json").is_file());
+    assert!(root.join("vbpr/namespace_metadata.json").is_file());
+    let script = r#"
+import json, sys, os
+import minari
+ds = minari.load_dataset(sys.argv[1])
+eps = list(ds.iterate_episodes())
+print(json.dumps(dict(
+    total_episodes=ds.total_episodes, total_steps=ds.total_steps,
+    returns=[float(e.rewards.sum()) for e in eps],
+    lengths=[int(len(e.rewards)) for e in eps],
+    obs_rows=[int(e.observations.shape[0]) for e in eps],
+    terminations=[int(e.terminations.sum()) for e in eps],
+    first_obs=[float(x) for x in eps[0].observations[0]],
+    env_id=ds.spec.env_spec.id if ds.spec.env_spec else None)))
+"#;
+    let out = std::process::Command::new(python())
+        .args(["-c", script, id])
+        .env("MINARI_DATASETS_PATH", &root)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let returns = rows.episode_returns();
+    assert_eq!(got["total_episodes"], 3);
+    assert_eq!(got["total_steps"].as_u64(), Some(rows.len() as u64));
+    assert_eq!(got["lengths"], serde_json::json!([20, 8, 20]));
+    assert_eq!(got["obs_rows"], serde_json::json!([21, 9, 21]));
+    assert_eq!(got["terminations"], serde_json::json!([0, 1, 0]));
+    assert_eq!(got["env_id"], "HalfCheetah-v5");
+    for (g, w) in got["returns"].as_array().unwrap().iter().zip(&returns) {
+        assert!((g.as_f64().unwrap() - w).abs() < 1e-4, "{g} vs {w}");
+    }
+    assert_rows(
+        &rows.observations[..17],
+        &got["first_obs"],
+        "the first observation",
+    );
+    // vbpr reads its own output: every step, the same returns.
+    let ds = StateDataset::load(&root.join(id)).unwrap();
+    assert_eq!(ds.format, StateFormat::Minari);
+    assert_eq!(ds.len(), rows.len());
+    for (g, w) in ds.episode_returns.iter().zip(&returns) {
+        assert!((g - w).abs() < 1e-4, "{g} vs {w}");
+    }
+}

@@ -52,11 +52,24 @@ pub enum DatasetBudget {
 /// D4RL's size for expert and medium (its `generation` scripts' `num_samples`).
 pub const D4RL_SAMPLES: usize = 1_000_000;
 
+/// The files a dataset is written as.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum DatasetFormat {
+    /// D4RL's HDF5 file (`halfcheetah_medium_expert-v5.hdf5`) with a card beside it.
+    #[default]
+    D4rl,
+    /// A Minari 0.5 dataset `vbpr/<env>/<level>-v5` under the output folder (a Minari root),
+    /// its card in the dataset's folder.
+    Minari,
+}
+
 #[derive(Clone, Debug)]
 pub struct D4rlArgs {
     /// A finished `vbpr behaviour train --algo sac` run in a Gymnasium environment.
     pub run: PathBuf,
+    /// The folder the D4RL files go in, or with [`DatasetFormat::Minari`] the Minari root.
     pub out: PathBuf,
+    pub format: DatasetFormat,
     pub budget: DatasetBudget,
     pub noise: f64,
     pub expert: ExpertPolicy,
@@ -349,9 +362,31 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
     let mut cards = Vec::new();
     for (level, rows, policies, recipe) in datasets {
         let name = dataset_name(&task, level);
-        let file = crate::data::state::d4rl_file_name(&name);
-        let path = args.out.join(&file);
-        write_d4rl_hdf5(&path, rows)?;
+        let (file, path) = match args.format {
+            DatasetFormat::D4rl => {
+                let file = crate::data::state::d4rl_file_name(&name);
+                let path = args.out.join(&file);
+                write_d4rl_hdf5(&path, rows)?;
+                (file, path.with_extension("card.json"))
+            }
+            DatasetFormat::Minari => {
+                let id = format!("vbpr/{}/{level}-v5", crate::env::d4rl_env_name(&task));
+                let dir = crate::data::minari_writer::write_minari(
+                    &args.out,
+                    rows,
+                    &crate::data::minari_writer::MinariInfo {
+                        dataset_id: &id,
+                        env: Some(&task),
+                        reference: crate::data::state::d4rl_reference(&task),
+                        description: format!(
+                            "D4RL's recipe ({level}) on vbpr's SAC run {}",
+                            run.display()
+                        ),
+                    },
+                )?;
+                (id, dir.join("card.json"))
+            }
+        };
         let returns = rows.episode_returns();
         let mean = returns.iter().sum::<f64>() / returns.len().max(1) as f64;
         let card = StateDatasetCard {
@@ -377,7 +412,7 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
             recipe: recipe.to_string(),
             vbpr_version: crate::version().to_string(),
         };
-        crate::config::write_json(&path.with_extension("card.json"), &card)?;
+        crate::config::write_json(&path, &card)?;
         cards.push(card);
     }
     Ok(cards)

@@ -21,9 +21,13 @@ pub struct BehaviourD4rlCmd {
     /// A finished `vbpr behaviour train --algo sac --task HalfCheetah-v5` run.
     #[arg(long)]
     pub run: PathBuf,
-    /// Where the HDF5 files go (e.g. the data root, where `--dataset` names resolve).
+    /// Where the HDF5 files go (e.g. the data root, where `--dataset` names resolve); with
+    /// `--format minari` the Minari root (e.g. $MINARI_DATASETS_PATH).
     #[arg(long)]
     pub out: PathBuf,
+    /// D4RL HDF5 files, or Minari datasets `vbpr/<env>/<level>-v5`.
+    #[arg(long, value_enum, default_value_t = crate::behaviour::d4rl::DatasetFormat::D4rl)]
+    pub format: crate::behaviour::d4rl::DatasetFormat,
     /// Transitions in each of expert and medium, as D4RL counts them: episodes until this many,
     /// the last one cut (medium-expert holds both).
     #[arg(long, default_value_t = crate::behaviour::d4rl::D4RL_SAMPLES)]
@@ -52,6 +56,7 @@ impl BehaviourD4rlCmd {
         let cards = crate::behaviour::d4rl::generate(&crate::behaviour::d4rl::D4rlArgs {
             run: self.run.clone(),
             out: self.out.clone(),
+            format: self.format,
             budget: match self.episodes {
                 Some(e) => crate::behaviour::d4rl::DatasetBudget::Episodes(e),
                 None => crate::behaviour::d4rl::DatasetBudget::Samples(self.samples),

@@ -6,7 +6,7 @@ use crate::env::distraction::backgrounds_dir;
 use crate::env::Distraction;
 use crate::eval::collect::{self, CollectArgs};
 use crate::eval::PolicySpec;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -186,6 +186,80 @@ impl CollectCmd {
         );
         let dir = collect::dataset_dir(&args.out, &self.task, args.level, &args.distraction)?;
         println!("shards in {}", dir.display());
+        Ok(())
+    }
+}
+
+/// What `vbpr convert` writes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ConvertTo {
+    /// The Minari 0.5 layout (`minari.load_dataset` reads it).
+    Minari,
+}
+
+/// Convert a D4RL HDF5 file (D4RL's own or one `vbpr behaviour d4rl` wrote) to a Minari dataset.
+#[derive(Args, Clone, Debug, PartialEq)]
+pub struct ConvertCmd {
+    #[arg(long, value_enum)]
+    pub to: ConvertTo,
+    /// The D4RL HDF5 file.
+    pub file: PathBuf,
+    /// The Minari dataset id (default: vbpr/<env>/<level>-v<k> from the file's name, e.g.
+    /// halfcheetah_medium_expert-v5.hdf5 → vbpr/halfcheetah/medium-expert-v5).
+    #[arg(long)]
+    pub id: Option<String>,
+    /// The Minari root (default $MINARI_DATASETS_PATH, else ~/.minari/datasets).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// `vbpr/<env>/<level>-v<k>` of a D4RL file name (`hopper_medium_replay-v2.hdf5`).
+pub fn minari_id_of(file: &std::path::Path) -> Option<String> {
+    let stem = file.file_stem()?.to_str()?;
+    let (name, version) = stem.rsplit_once("-v")?;
+    let (env, level) = name.split_once('_')?;
+    Some(format!("vbpr/{env}/{}-v{version}", level.replace('_', "-")))
+}
+
+impl ConvertCmd {
+    pub fn run(&self) -> Result<()> {
+        let ConvertTo::Minari = self.to;
+        let id = match &self.id {
+            Some(id) => id.clone(),
+            None => minari_id_of(&self.file).with_context(|| {
+                format!(
+                    "{}: cannot tell a Minari id from the file's name; pass --id namespace/env/name-vN",
+                    self.file.display()
+                )
+            })?,
+        };
+        let rows = crate::data::state::read_d4rl_rows(&self.file)?;
+        let env = crate::env::gymnasium_env_for(&self.file.to_string_lossy());
+        let root = self
+            .out
+            .clone()
+            .unwrap_or_else(crate::data::minari_writer::minari_root);
+        let dir = crate::data::minari_writer::write_minari(
+            &root,
+            &rows,
+            &crate::data::minari_writer::MinariInfo {
+                dataset_id: &id,
+                env,
+                reference: env.and_then(crate::data::state::d4rl_reference),
+                description: format!(
+                    "{} converted by vbpr {} (env_spec: the Gymnasium env vbpr evaluates it in)",
+                    self.file.display(),
+                    crate::version()
+                ),
+            },
+        )?;
+        println!(
+            "{}: {} transitions as Minari dataset {id} in {} (minari.load_dataset(\"{id}\") with MINARI_DATASETS_PATH={})",
+            self.file.display(),
+            rows.len(),
+            dir.display(),
+            root.display()
+        );
         Ok(())
     }
 }

@@ -40,6 +40,7 @@ pub enum Command {
     Plot(report::PlotCmd),
     Inspect(data::InspectCmd),
     Synth(data::SynthCmd),
+    Convert(data::ConvertCmd),
     Demo(demo::DemoCmd),
     Collect(data::CollectCmd),
     /// Behaviour policies on proprioceptive state, for generating datasets.
@@ -63,6 +64,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Plot(c) => c.run(),
         Command::Inspect(c) => c.run(),
         Command::Synth(c) => c.run(),
+        Command::Convert(c) => c.run(),
         Command::Demo(c) => c.run(),
         Command::Collect(c) => c.run(),
         Command::Behaviour { command } => command.run(),

@@ -9,6 +9,7 @@ pub mod gpu_batch;
 pub mod gpu_batch;
 pub mod hdf5_shard;
 pub mod memory;
+pub mod minari_writer;
 pub mod names;
 pub mod npz_episode;
 pub mod shard;

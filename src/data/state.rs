@@ -466,6 +466,50 @@ pub fn d4rl_file_name(name: &str) -> String {
     }
 }
 
+/// A D4RL file's rows as written (not `qlearning_dataset`'s transitions): what `vbpr convert`
+/// turns into a Minari dataset. Needs `next_observations` (an episode's last next state is in
+/// no other row) and reads `timeouts` where present.
+pub fn read_d4rl_rows(path: &Path) -> Result<super::state_writer::D4rlRows> {
+    let file = open(path)?;
+    let (obs_shape, act_shape) = (
+        shape_of(path, &file, "observations")?,
+        shape_of(path, &file, "actions")?,
+    );
+    if let ([n, d], [_, a]) = (&obs_shape[..], &act_shape[..]) {
+        check_memory(path, *n, *d, *a)?;
+    }
+    let (obs, n, d) = matrix(path, &file, "observations", None)?;
+    let names = file.root().datasets().unwrap_or_default();
+    if !names.iter().any(|k| k == "next_observations") {
+        bail!(
+            "{}: no 'next_observations': the last state of each episode is in no row, so it \
+             cannot be converted",
+            path.display()
+        );
+    }
+    let (next, _, _) = matrix(path, &file, "next_observations", Some(n))?;
+    let (act, _, a) = matrix(path, &file, "actions", Some(n))?;
+    let rewards = column(path, &file, "rewards", n)?;
+    let terminals = column(path, &file, "terminals", n)?;
+    let timeouts = if names.iter().any(|k| k == "timeouts") {
+        column(path, &file, "timeouts", n)?
+    } else {
+        vec![0.0; n]
+    };
+    let mut rows = super::state_writer::D4rlRows::new(d, a);
+    for i in 0..n {
+        rows.push(
+            &obs[i * d..][..d],
+            &act[i * a..][..a],
+            rewards[i],
+            &next[i * d..][..d],
+            terminals[i] != 0.0,
+            timeouts[i] != 0.0,
+        );
+    }
+    Ok(rows)
+}
+
 /// Where a state dataset named `name` is looked for, in order: a path given directly; under
 /// the data root (`--data-dir`, `$VBPR_DATA_DIR`); then where D4RL's and Minari's own tools keep
 /// them — `$D4RL_DATASET_DIR` (else `~/.d4rl/datasets`) for D4RL names, `$MINARI_DATASETS_PATH`
