@@ -222,6 +222,11 @@ fn td3bc_state_update_delays_the_actor_and_moves_the_targets_by_tau() {
     };
     let noise = || Tensor::<2>::zeros([8, 2], &d);
     let (actor0, critic0) = (values(&agent.actor), values(&agent.critic));
+    let critic_target0 = agent.critic_target_values();
+    assert_eq!(
+        critic_target0, critic0,
+        "the target critic starts as a copy"
+    );
     let stats = agent.update(&b, noise());
     assert!(
         stats.actor_loss.is_none(),
@@ -229,10 +234,26 @@ fn td3bc_state_update_delays_the_actor_and_moves_the_targets_by_tau() {
     );
     assert_eq!(values(&agent.actor), actor0);
     assert_ne!(values(&agent.critic), critic0);
+    // The target critic stays put on an update that does not step the actor.
+    assert_eq!(agent.critic_target_values(), critic_target0);
     let actor1 = values(&agent.actor);
     let stats = agent.update(&b, noise());
     assert!(stats.actor_loss.is_some());
     assert_ne!(values(&agent.actor), actor1);
+    // On the actor's update it moves by τ toward the critic as just stepped.
+    let critic2 = values(&agent.critic);
+    for ((t, o), t0) in agent
+        .critic_target_values()
+        .iter()
+        .zip(&critic2)
+        .zip(&critic_target0)
+    {
+        let want = 0.005 * o + 0.995 * t0;
+        assert!(
+            (t - want).abs() <= 1e-6 * want.abs().max(1.0),
+            "critic target {t} vs {want}"
+        );
+    }
     // τ·online + (1 − τ)·target on the actor (its target started as a copy of actor0 = actor1).
     let online = values(&agent.actor);
     let target = agent.actor_target_values();

@@ -170,6 +170,21 @@ pub fn actor_loss_and_terms(
     (-(lambda * q_mean) + bc, terms)
 }
 
+/// Every float parameter of `m`, in visiting order.
+fn param_values<M: burn::module::Module>(m: &M) -> Vec<f32> {
+    struct Collect(Vec<f32>);
+    impl burn::module::ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+            let data = p.val().into_data().convert::<f32>();
+            self.0
+                .extend(data.try_to_vec::<f32>().expect("f32 after convert"));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    m.visit(&mut c);
+    c.0
+}
+
 /// A 2×`hidden` ReLU MLP with PyTorch's default init.
 fn mlp(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Mlp {
     Mlp::from_dims(dims, |i, o| fan_in_uniform_linear(i, o, rng, device))
@@ -244,17 +259,12 @@ impl Td3bc {
 
     /// The target actor's parameters, flattened in visit order (for tests and diagnostics).
     pub fn actor_target_values(&self) -> Vec<f32> {
-        struct Collect(Vec<f32>);
-        impl burn::module::ModuleVisitor for Collect {
-            fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-                let data = p.val().into_data().convert::<f32>();
-                self.0
-                    .extend(data.try_to_vec::<f32>().expect("f32 after convert"));
-            }
-        }
-        let mut c = Collect(Vec::new());
-        burn::module::Module::visit(&self.actor_target, &mut c);
-        c.0
+        param_values(&self.actor_target)
+    }
+
+    /// The target critic's parameters, in visiting order (for tests of its Polyak mix).
+    pub fn critic_target_values(&self) -> Vec<f32> {
+        param_values(&self.critic_target)
     }
 
     /// One update: the critic, and every `policy_freq`-th time the actor and both targets.
