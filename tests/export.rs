@@ -8,15 +8,6 @@ use burn::tensor::{Tensor, TensorData};
 use common::*;
 use std::path::Path;
 
-fn ok(cmd: &mut std::process::Command) {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 /// `numpy_forward(file, x)` of python/vbpr_torch.py on `x` (rows of `shape`), flattened.
 fn numpy_forward(file: &Path, x: &[f32], shape: &[usize]) -> Vec<f64> {
     let input = file.with_extension("input.json");
@@ -50,11 +41,13 @@ print(json.dumps(vbpr_torch.numpy_forward(sys.argv[2], x).reshape(-1).tolist()))
 }
 
 fn export(run: &Path, file: &Path) {
-    ok(vbpr()
-        .arg("export")
-        .arg(run)
-        .args(["--format", "safetensors", "--out"])
-        .arg(file));
+    run_ok(
+        vbpr()
+            .arg("export")
+            .arg(run)
+            .args(["--format", "safetensors", "--out"])
+            .arg(file),
+    );
 }
 
 fn close(got: &[f64], want: &[f32], tol: f64, what: &str) {
@@ -78,38 +71,32 @@ fn exported_state_encoder_and_policy_compute_what_vbpr_computes() {
     let dir = temp_dir("export-state");
     let data = dir.join("data");
     write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
-    let state = |args: &[&str], out: &Path| {
-        let mut c = vbpr();
-        c.args(args)
-            .args(["--dataset", "halfcheetah-medium-v5", "--data-dir"])
-            .arg(&data)
-            .args(["--device", "cpu", "--quiet", "--out"])
-            .arg(out);
-        c
-    };
+    let state = |args: &[&str], out: &Path| state_run(args, &data, out);
     let bpr = dir.join("bpr");
-    ok(&mut state(
+    run_ok(&mut state(
         &["pretrain", "--steps", "100", "--batch-size", "32"],
         &bpr,
     ));
     let td3bc = dir.join("td3bc");
-    ok(state(
-        &[
-            "train",
-            "--algo",
-            "td3bc",
-            "--steps",
-            "60",
-            "--eval-every",
-            "60",
-            "--eval-episodes",
-            "1",
-        ],
-        &td3bc,
-    )
-    .arg("--encoder")
-    .arg(&bpr)
-    .args(["--batch-size", "32"]));
+    run_ok(
+        state(
+            &[
+                "train",
+                "--algo",
+                "td3bc",
+                "--steps",
+                "60",
+                "--eval-every",
+                "60",
+                "--eval-episodes",
+                "1",
+            ],
+            &td3bc,
+        )
+        .arg("--encoder")
+        .arg(&bpr)
+        .args(["--batch-size", "32"]),
+    );
     let device = vbpr::device::select_device(vbpr::device::DeviceChoice::Cpu)
         .unwrap()
         .device;
@@ -173,14 +160,16 @@ fn exported_pixel_encoder_computes_what_vbpr_computes() {
     )
     .unwrap();
     let run = dir.join("bpr");
-    ok(vbpr()
-        .arg("pretrain")
-        .arg("--dataset")
-        .arg(&data)
-        .arg("--config")
-        .arg(&cfg)
-        .args(["--device", "cpu", "--quiet", "--steps", "3", "--out"])
-        .arg(&run));
+    run_ok(
+        vbpr()
+            .arg("pretrain")
+            .arg("--dataset")
+            .arg(&data)
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--device", "cpu", "--quiet", "--steps", "3", "--out"])
+            .arg(&run),
+    );
     let file = dir.join("bpr.safetensors");
     export(&run, &file);
     let device = vbpr::device::select_device(vbpr::device::DeviceChoice::Cpu)

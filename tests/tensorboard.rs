@@ -59,13 +59,6 @@ for run in sys.argv[1:]:
 print(json.dumps(out))
 "#;
 
-fn ok(cmd: &mut std::process::Command) -> String {
-    let out = cmd.output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "{err}");
-    err
-}
-
 fn event_files(dir: &Path) -> Vec<String> {
     std::fs::read_dir(dir)
         .unwrap()
@@ -80,17 +73,9 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
     let dir = temp_dir("tensorboard");
     let data = dir.join("data");
     write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
-    let state = |args: &[&str], out: &Path| {
-        let mut c = vbpr();
-        c.args(args)
-            .args(["--dataset", "halfcheetah-medium-v5", "--data-dir"])
-            .arg(&data)
-            .args(["--device", "cpu", "--quiet", "--out"])
-            .arg(out);
-        c
-    };
+    let state = |args: &[&str], out: &Path| state_run(args, &data, out);
     let bpr = dir.join("bpr");
-    ok(&mut state(
+    run_ok(&mut state(
         &["pretrain", "--steps", "300", "--batch-size", "32"],
         &bpr,
     ));
@@ -115,7 +100,7 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
         .unwrap();
     assert_eq!(failed.status.code(), Some(1));
     assert!(read_text(&td3bc.join("metrics.jsonl")).contains("\"step\":1200"));
-    ok(train("1200").arg("--resume"));
+    run_ok(train("1200").arg("--resume"));
     assert_eq!(
         event_files(&td3bc).len(),
         2,
@@ -130,14 +115,16 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
         r#"{"batch_size": 4, "zeta_batch": 8, "zeta_every": 2, "log_every": 1}"#,
     )
     .unwrap();
-    ok(vbpr()
-        .arg("pretrain")
-        .arg("--dataset")
-        .arg(&synth)
-        .arg("--config")
-        .arg(&cfg)
-        .args(["--device", "cpu", "--quiet", "--steps", "4", "--out"])
-        .arg(&pixels));
+    run_ok(
+        vbpr()
+            .arg("pretrain")
+            .arg("--dataset")
+            .arg(&synth)
+            .arg("--config")
+            .arg(&cfg)
+            .args(["--device", "cpu", "--quiet", "--steps", "4", "--out"])
+            .arg(&pixels),
+    );
     let sac = dir.join("sac");
     let sac_cfg = dir.join("sac.json");
     std::fs::write(
@@ -146,19 +133,21 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
             "episode_steps": 30, "eval_every": 60, "eval_episodes": 1, "workers": 1}"#,
     )
     .unwrap();
-    ok(vbpr()
-        .args([
-            "behaviour",
-            "train",
-            "--algo",
-            "sac",
-            "--task",
-            "HalfCheetah-v5",
-        ])
-        .arg("--config")
-        .arg(&sac_cfg)
-        .args(["--device", "cpu", "--out"])
-        .arg(&sac));
+    run_ok(
+        vbpr()
+            .args([
+                "behaviour",
+                "train",
+                "--algo",
+                "sac",
+                "--task",
+                "HalfCheetah-v5",
+            ])
+            .arg("--config")
+            .arg(&sac_cfg)
+            .args(["--device", "cpu", "--out"])
+            .arg(&sac),
+    );
     let runs = [&bpr, &td3bc, &pixels, &sac];
     let out = std::process::Command::new(python())
         .args(["-c", CHECK])
@@ -181,7 +170,7 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
 
     // --no-tensorboard: no event file.
     let quiet = dir.join("no-tb");
-    ok(&mut state(
+    run_ok(&mut state(
         &["pretrain", "--steps", "20", "--no-tensorboard"],
         &quiet,
     ));

@@ -312,3 +312,24 @@ pub fn synth_pixel_dataset(dir: &Path) -> PathBuf {
     );
     data
 }
+
+/// `vbpr ARGS --dataset halfcheetah-medium-v5 --data-dir DATA --device cpu --quiet --out OUT`:
+/// a run on the state fixture of [`write_state_dataset`] (flags after ARGS take their values
+/// from ARGS' last word, so give value flags in ARGS complete).
+pub fn state_run(args: &[&str], data: &Path, out: &Path) -> Command {
+    let mut c = vbpr();
+    c.args(args)
+        .args(["--dataset", "halfcheetah-medium-v5", "--data-dir"])
+        .arg(data)
+        .args(["--device", "cpu", "--quiet", "--out"])
+        .arg(out);
+    c
+}
+
+/// Run `cmd`, which must succeed; returns its stderr.
+pub fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{err}");
+    err
+}
