@@ -331,8 +331,6 @@ pub fn unix_time() -> u64 {
         .map_or(0, |d| d.as_secs())
 }
 
-pub use crate::metrics::host_name;
-
 /// The run folder this process works in now (the last one it prepared): where `main` records
 /// how the process ended.
 static CURRENT_RUN: std::sync::Mutex<Option<PathBuf>> = std::sync::Mutex::new(None);
@@ -363,7 +361,7 @@ fn begin_run(out: &Path) -> Result<()> {
     write_record(
         out,
         &RunRecord::Running {
-            host: host_name(),
+            host: crate::metrics::host_name(),
             pid: std::process::id(),
             unix_time: unix_time(),
         },

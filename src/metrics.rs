@@ -3,7 +3,7 @@
 
 use anyhow::{Context, Result};
 use serde::Serialize;
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// Write `bytes` to `path` through a temporary file in the same directory and a rename.
@@ -39,6 +39,8 @@ pub fn host_name() -> String {
 /// (`crate::tensorboard`) unless `--no-tensorboard`.
 pub struct JsonlWriter {
     path: PathBuf,
+    /// The file's name without `.jsonl` (what the event file's tags are prefixed with).
+    stem: String,
     file: std::fs::File,
     /// None until a line with a step and a number is written (or without TensorBoard).
     events: Option<crate::tensorboard::EventFile>,
@@ -48,25 +50,32 @@ impl JsonlWriter {
     /// Open for appending; with `keep_until = Some(step)`, first drop lines whose `"step"` is
     /// beyond `step` (what a resumed run will write again).
     pub fn open(path: &Path, keep_until: Option<(&str, u64)>) -> Result<Self> {
+        // The file's lines, read once: for the cut to `keep_until` and for the event file.
+        let needed = keep_until.is_some() || crate::tensorboard::enabled();
+        let text = match std::fs::read_to_string(path) {
+            _ if !needed => String::new(),
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(e).with_context(|| format!("{}: cannot read", path.display())),
+        };
+        // A line that does not parse (one cut by a crash) is dropped by a cut and left out of
+        // the event file.
+        let mut lines: Vec<(&str, Option<serde_json::Value>)> = text
+            .lines()
+            .map(|l| (l, serde_json::from_str(l).ok()))
+            .collect();
         if let Some((key, last)) = keep_until {
             if path.exists() {
-                let f = std::fs::File::open(path)
-                    .with_context(|| format!("{}: cannot read", path.display()))?;
-                let kept: Vec<String> = std::io::BufReader::new(f)
-                    .lines()
-                    .map_while(Result::ok)
-                    .filter(|line| {
-                        serde_json::from_str::<serde_json::Value>(line)
-                            .ok()
-                            .and_then(|v| v.get(key).and_then(|s| s.as_u64()))
-                            .is_some_and(|s| s <= last)
-                    })
-                    .collect();
-                let mut text = kept.join("\n");
-                if !text.is_empty() {
-                    text.push('\n');
+                lines.retain(|(_, v)| {
+                    v.as_ref()
+                        .and_then(|v| v.get(key).and_then(|s| s.as_u64()))
+                        .is_some_and(|s| s <= last)
+                });
+                let mut kept = lines.iter().map(|(l, _)| *l).collect::<Vec<_>>().join("\n");
+                if !kept.is_empty() {
+                    kept.push('\n');
                 }
-                write_atomic(path, text.as_bytes())?;
+                write_atomic(path, kept.as_bytes())?;
             }
         }
         let file = std::fs::OpenOptions::new()
@@ -74,26 +83,27 @@ impl JsonlWriter {
             .append(true)
             .open(path)
             .with_context(|| format!("{}: cannot open for appending", path.display()))?;
-        // The event file starts again from the lines kept (a cut last line left out).
+        let stem = path
+            .file_stem()
+            .map_or(String::new(), |s| s.to_string_lossy().into_owned());
+        // The event file starts again from the lines kept.
         let mut events = None;
         if crate::tensorboard::enabled() {
-            let text = std::fs::read_to_string(path).unwrap_or_default();
-            let lines: Vec<serde_json::Value> = text
-                .lines()
-                .filter_map(|l| serde_json::from_str(l).ok())
-                .collect();
-            let stem = path
-                .file_stem()
-                .map_or(String::new(), |s| s.to_string_lossy().into_owned());
-            if lines
+            let values: Vec<serde_json::Value> = lines.into_iter().filter_map(|(_, v)| v).collect();
+            if values
                 .iter()
                 .any(|l| crate::tensorboard::has_scalars(&stem, l))
             {
-                events = Some(crate::tensorboard::EventFile::mirror(path, &lines)?);
+                events = Some(crate::tensorboard::EventFile::mirror(
+                    path,
+                    &values,
+                    &host_name(),
+                )?);
             }
         }
         Ok(JsonlWriter {
             path: path.to_path_buf(),
+            stem,
             file,
             events,
         })
@@ -111,14 +121,14 @@ impl JsonlWriter {
             return Ok(());
         }
         if self.events.is_none() {
-            let stem = self
-                .path
-                .file_stem()
-                .map_or(String::new(), |s| s.to_string_lossy().into_owned());
-            if !crate::tensorboard::has_scalars(&stem, &value) {
+            if !crate::tensorboard::has_scalars(&self.stem, &value) {
                 return Ok(());
             }
-            self.events = Some(crate::tensorboard::EventFile::mirror(&self.path, &[])?);
+            self.events = Some(crate::tensorboard::EventFile::mirror(
+                &self.path,
+                &[],
+                &host_name(),
+            )?);
         }
         self.events.as_mut().expect("just made").line(&value)
     }

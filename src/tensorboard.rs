@@ -143,8 +143,8 @@ impl EventFile {
     }
 
     /// Start the event file of `jsonl` afresh (removing the one written before) from the lines
-    /// it holds now.
-    pub fn mirror(jsonl: &Path, lines: &[serde_json::Value]) -> Result<EventFile> {
+    /// it holds now; `host` goes in the file's name, as TensorBoard's writers put it.
+    pub fn mirror(jsonl: &Path, lines: &[serde_json::Value], host: &str) -> Result<EventFile> {
         let dir = jsonl.parent().unwrap_or(Path::new("."));
         let (suffix, stem) = Self::suffix(jsonl);
         if let Ok(entries) = std::fs::read_dir(dir) {
@@ -158,7 +158,7 @@ impl EventFile {
         let name = format!(
             "events.out.tfevents.{}.{}{suffix}",
             wall_time() as u64,
-            crate::metrics::host_name()
+            host
         );
         let path = dir.join(name);
         let file = std::fs::File::create(&path)

@@ -79,9 +79,9 @@ pub fn run_local(
         .or_else(|| (!q.interrupted.is_empty()).then_some(libc::SIGTERM))
     {
         let left = runs.iter().filter(|r| !r.is_done()).count();
-        let dir = runs[0]
-            .out
-            .parent()
+        let dir = runs
+            .first()
+            .and_then(|r| r.out.parent())
             .and_then(Path::parent)
             .unwrap_or(Path::new("."));
         return Err(crate::interrupt::Interrupted {

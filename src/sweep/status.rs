@@ -110,7 +110,7 @@ pub fn run_state(dir: &Path) -> (RunState, String) {
     match read_record(dir) {
         Some(RunRecord::Finished { .. }) => (RunState::Finished, String::new()),
         Some(RunRecord::Running { host, pid, .. }) => {
-            if host == crate::checkpoint::host_name() && !alive(pid) {
+            if host == crate::metrics::host_name() && !alive(pid) {
                 (
                     RunState::Interrupted,
                     format!("killed: process {pid} ended without a word (resume to continue)"),

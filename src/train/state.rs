@@ -405,8 +405,13 @@ impl RunFolder {
         })
     }
 
-    /// A stop asked for by a signal: the checkpoint, then [`crate::interrupt::Interrupted`].
-    fn stop(&self, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    /// At an update boundary: if a signal asked to stop, the checkpoint (with the interval's
+    /// sums so far and the wall time), then [`crate::interrupt::Interrupted`].
+    fn stop_if_asked(&mut self, wall0: f64, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+        if crate::interrupt::requested().is_none() {
+            return Ok(());
+        }
+        self.state.wall_s = self.wall_s(wall0);
         let at = self.state.update;
         crate::interrupt::stop_here(
             &self.out,
@@ -491,7 +496,6 @@ pub fn pretrain_state(
     let wall0 = folder.state.wall_s;
     let start = folder.state.update;
     let t0 = Instant::now();
-    let mut interval = folder.state.interval.clone();
     let mut first_loss = None;
     let mut final_loss = None;
     // The held batch ζ is measured on: fixed rows, from their own generator.
@@ -525,8 +529,8 @@ pub fn pretrain_state(
             );
         }
         first_loss.get_or_insert(loss);
-        interval.critic += loss;
-        interval.updates += 1;
+        folder.state.interval.critic += loss;
+        folder.state.interval.updates += 1;
         folder.state.update += 1;
         if folder.state.update.is_multiple_of(cfg.log_every) || folder.state.update == cfg.steps {
             let features = model.encoder().features(&held, held_rows.len(), &device);
@@ -534,14 +538,13 @@ pub fn pretrain_state(
             folder.state.wall_s = folder.wall_s(wall0);
             let line = StatePretrainLine {
                 step: folder.state.update,
-                loss: interval.critic / interval.updates as f64,
+                loss: folder.state.interval.critic / folder.state.interval.updates as f64,
                 zeta: r.zeta,
                 srank: r.srank,
                 wall_s: folder.state.wall_s,
             };
             final_loss = Some(line.loss);
             log.write(&line)?;
-            interval = IntervalSums::default();
             folder.state.interval = IntervalSums::default();
             folder.checkpoint(|tmp| {
                 model.save(tmp)?;
@@ -551,14 +554,10 @@ pub fn pretrain_state(
         if let Some(bar) = &folder.bar {
             bar.set_position(folder.state.update);
         }
-        if crate::interrupt::requested().is_some() {
-            folder.state.interval = interval.clone();
-            folder.state.wall_s = folder.wall_s(wall0);
-            folder.stop(|tmp| {
-                model.save(tmp)?;
-                checkpoint::save_optim(&optim, tmp, &optim_name)
-            })?;
-        }
+        folder.stop_if_asked(wall0, |tmp| {
+            model.save(tmp)?;
+            checkpoint::save_optim(&optim, tmp, &optim_name)
+        })?;
     }
     let card = StateEncoderCard {
         obs_dim: d,
@@ -799,7 +798,6 @@ pub fn train_state(
     let wall0 = folder.state.wall_s;
     let start = folder.state.update;
     let t0 = Instant::now();
-    let mut interval = folder.state.interval.clone();
     let mut last_eval = None;
     let b = cfg.batch_size;
     // Co-training draws raw (normalised) states; the agent reads the encoder's features.
@@ -820,7 +818,7 @@ pub fn train_state(
         if let Some((bpr, optim)) = &mut cotrain {
             // The encoder's BPR step first, then the agent on its features, detached.
             let bpr_loss = bpr.step(batch.state.clone(), batch.action.clone(), optim);
-            interval.bpr += bpr_loss.into_scalar::<f32>() as f64;
+            folder.state.interval.bpr += bpr_loss.into_scalar::<f32>() as f64;
             let encoder = crate::model::params::detached_copy(&bpr.nets.encoder);
             batch.state = encoder.forward(batch.state).detach();
             batch.next_state = encoder.forward(batch.next_state).detach();
@@ -832,6 +830,7 @@ pub fn train_state(
                 algo.name()
             );
         }
+        let interval = &mut folder.state.interval;
         interval.critic += values.critic_loss;
         interval.updates += 1;
         if let Some(l) = values.actor_loss {
@@ -855,6 +854,8 @@ pub fn train_state(
         // A log line at every evaluation too: checkpoints are taken there, so no log interval
         // straddles one and a resumed run's lines equal an uninterrupted run's.
         if step.is_multiple_of(cfg.log_every) || eval_due {
+            let wall_s = folder.wall_s(wall0);
+            let interval = &folder.state.interval;
             let n = interval.updates as f64;
             metrics.write(&StateAgentLine {
                 step,
@@ -871,9 +872,9 @@ pub fn train_state(
                     .then_some(interval.q_max),
                 bc: (algo == StateAlgo::Td3bc && interval.actor_updates > 0)
                     .then(|| interval.bc / interval.actor_updates as f64),
-                wall_s: folder.wall_s(wall0),
+                wall_s,
             })?;
-            interval = IntervalSums::default();
+            folder.state.interval = IntervalSums::default();
         }
         if eval_due {
             let mut layers = match &cotrain {
@@ -939,18 +940,13 @@ pub fn train_state(
                     ..policy
                 },
             )?;
-            folder.state.interval = IntervalSums::default();
             folder.checkpoint(|tmp| save_agent(&agent, cotrain.as_ref(), tmp))?;
             last_eval = Some(line);
         }
         if let Some(bar) = &folder.bar {
             bar.set_position(folder.state.update);
         }
-        if crate::interrupt::requested().is_some() {
-            folder.state.interval = interval.clone();
-            folder.state.wall_s = folder.wall_s(wall0);
-            folder.stop(|tmp| save_agent(&agent, cotrain.as_ref(), tmp))?;
-        }
+        folder.stop_if_asked(wall0, |tmp| save_agent(&agent, cotrain.as_ref(), tmp))?;
     }
     if let Some(bar) = &folder.bar {
         bar.finish();
