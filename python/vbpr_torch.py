@@ -46,6 +46,11 @@ def _conv2d(x, w, b, stride):
     return np.einsum("nchwij,ocij->nohw", cols, w, optimize=True) + b[None, :, None, None]
 
 
+def _final_relu(meta):
+    """TD3+BC's state encoder ends in a ReLU; the rlkit one (CQL's, EDAC's) is linear there."""
+    return meta.get("architecture", "td3bc") == "td3bc"
+
+
 def numpy_forward(path, x):
     """The exported module's forward pass on `x` (float64 numpy), from the file alone."""
     t, meta = read_safetensors(path)
@@ -64,7 +69,7 @@ def numpy_forward(path, x):
     count = len([k for k in t if k.startswith(prefix + ".") and k.endswith(".weight")])
     for i in range(count):
         h = h @ t[f"{prefix}.{i}.weight"].T + t[f"{prefix}.{i}.bias"]
-        if kind == "state_encoder" or i + 1 < count:
+        if i + 1 < count or (kind == "state_encoder" and _final_relu(meta)):
             h = _relu(h)
     if kind == "state_policy":
         return np.tanh(h[:, : int(meta["action_dim"])])
@@ -96,18 +101,22 @@ def _torch_modules():
             return torch.tanh(self.norm(self.trunk(h.flatten(1))))
 
     class StateEncoder(nn.Module):
-        """vbpr's state encoder: the dataset's normaliser, then Linear-ReLU after every layer."""
+        """vbpr's state encoder: the dataset's normaliser, then Linear layers with ReLU between
+        them, and after the last for TD3+BC's architecture (not for the rlkit one)."""
 
-        def __init__(self, dims):
+        def __init__(self, dims, final_relu=True):
             super().__init__()
+            self.final_relu = final_relu
             self.register_buffer("state_mean", torch.zeros(dims[0]))
             self.register_buffer("state_std", torch.ones(dims[0]))
             self.net = nn.ModuleList([nn.Linear(a, b) for a, b in zip(dims, dims[1:])])
 
         def forward(self, state):
             h = (state - self.state_mean) / self.state_std
-            for layer in self.net:
-                h = torch.relu(layer(h))
+            for i, layer in enumerate(self.net):
+                h = layer(h)
+                if i + 1 < len(self.net) or self.final_relu:
+                    h = torch.relu(h)
             return h
 
     class StatePolicy(nn.Module):
@@ -144,6 +153,6 @@ def load(path):
         prefix = "net" if kind == "state_encoder" else "layers"
         count = len([k for k in tensors if k.startswith(prefix + ".") and k.endswith(".weight")])
         dims = [tensors[f"{prefix}.0.weight"].shape[1]] + [tensors[f"{prefix}.{i}.weight"].shape[0] for i in range(count)]
-        m = StateEncoder(dims) if kind == "state_encoder" else StatePolicy(dims, int(meta["action_dim"]))
+        m = StateEncoder(dims, _final_relu(meta)) if kind == "state_encoder" else StatePolicy(dims, int(meta["action_dim"]))
     m.load_state_dict({k: torch.from_numpy(v.copy()) for k, v in tensors.items()})
     return m.eval()

@@ -455,11 +455,8 @@ fn measure_state(
     reset_peak_rss();
     let step: Box<dyn FnMut(u64)> = if bench == Bench::CqlState {
         use crate::agent::cql_state::{Cql, CqlNoise, CqlSettings};
-        // Past the behaviour-cloning phase: the update the run spends most of its time in.
-        let settings = CqlSettings {
-            policy_eval_start: 0,
-            ..CqlSettings::default()
-        };
+        // The authors' update: no behaviour-cloning phase.
+        let settings = CqlSettings::default();
         let mut agent = Cql::new(sd, ad, settings, &mut rng, &dev);
         let dev = dev.clone();
         Box::new(move |u: u64| {
@@ -477,7 +474,14 @@ fn measure_state(
             std::hint::black_box(agent.update(&b, noise).critic_loss);
         })
     } else if bench == Bench::BprState {
-        let nets = BprStateNets::new(sd, ad, 256, 256, &mut rng, &dev);
+        let shape = crate::objective::StateShape {
+            obs_dim: sd,
+            action_dim: ad,
+            hidden: 256,
+            feature_dim: 256,
+            arch: crate::model::state_encoder::StateEncoderArch::Td3bc,
+        };
+        let nets = BprStateNets::new(shape, &mut rng, &dev);
         let mut bpr = BprState::new(nets, 3e-4);
         let mut optim = crate::objective::bpr_state::state_adam();
         let dev = dev.clone();

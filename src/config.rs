@@ -56,6 +56,8 @@ pub fn shipped(name: &str) -> Result<&'static str> {
         "ars" => include_str!("../configs/ars.json"),
         "sac" => include_str!("../configs/sac.json"),
         "pretrain-state" => include_str!("../configs/pretrain-state.json"),
+        "pretrain-state-cql" => include_str!("../configs/pretrain-state-cql.json"),
+        "pretrain-state-edac" => include_str!("../configs/pretrain-state-edac.json"),
         "agent-state" => include_str!("../configs/agent-state.json"),
         "budgets" => include_str!("../configs/budgets.json"),
         other => bail!("no shipped config named '{other}'"),
@@ -88,7 +90,15 @@ pub fn defaults<T: DeserializeOwned>(name: &str) -> T {
 
 /// The shipped default `name`, overridden by the keys of `file` when given.
 pub fn load<T: DeserializeOwned>(name: &str, file: Option<&Path>) -> Result<T> {
-    let mut value = shipped_value(name)?;
+    load_over(name, shipped_value(name)?, file)
+}
+
+/// `value` (the shipped default `name`, possibly adjusted), overridden by the keys of `file`.
+pub fn load_over<T: DeserializeOwned>(
+    name: &str,
+    mut value: Value,
+    file: Option<&Path>,
+) -> Result<T> {
     if let Some(path) = file {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("{}: cannot read config", path.display()))?;

@@ -14,7 +14,8 @@
 //!   as x/255 − 0.5, conv 3×3 stride 2 then three stride 1, ReLU after each, flatten, Linear,
 //!   LayerNorm (ε in the metadata), tanh.
 //! - `state_encoder` (a `vbpr pretrain --obs state` run): `state_mean`, `state_std`,
-//!   `net.{i}.{weight,bias}`; (x − mean)/std, then Linear–ReLU after every layer.
+//!   `net.{i}.{weight,bias}`, `architecture`; (x − mean)/std, then Linear layers with ReLU
+//!   between them and, for `td3bc`, after the last (the `rlkit` encoder ends linear).
 //! - `state_policy` (a `vbpr train --obs state` run, its `state_policy.json`): `state_mean`,
 //!   `state_std`, `layers.{i}.{weight,bias}` (a frozen encoder's layers first); ReLU between
 //!   layers, tanh of the first `action_dim` outputs.
@@ -125,6 +126,7 @@ pub fn run_tensors(run: &Path) -> Result<(Vec<Named>, BTreeMap<String, String>)>
     {
         let (enc, card) = crate::model::state_encoder::load_state_encoder(run, &device)?;
         meta.insert("kind".into(), "state_encoder".into());
+        meta.insert("architecture".into(), card.architecture.name().into());
         meta.insert("obs_dim".into(), card.obs_dim.to_string());
         meta.insert("feature_dim".into(), card.feature_dim.to_string());
         meta.insert("objective".into(), card.objective.clone());

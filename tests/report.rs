@@ -763,8 +763,11 @@ fn shipped_sweep_configs_expand() {
         ("configs/sweep-small.json", 2 + 2 * 2),
         // Figure 1 at the CPU budget: BPR per dataset and seed, TD3+BC raw and on it.
         ("configs/sweep-d4rl-state-cpu.json", 5 * 3 + 5 * 2 * 3),
-        // The paper's D4RL grid: 3 envs × 2 sets, 6 seeds, three backbones ± BPR.
-        ("configs/sweep-d4rl-state-paper.json", 6 * 6 + 6 * 6 * 6),
+        // Figure 1 on D4RL-sized data: one dataset so far, 3 seeds.
+        ("configs/sweep-figure1-cpu.json", 3 + 2 * 3),
+        // The paper's D4RL grid: 3 envs × 2 sets, 6 seeds, three backbones ± BPR, each
+        // backbone's BPR encoder its authors' (three pretrainings per dataset and seed).
+        ("configs/sweep-d4rl-state-paper.json", 3 * 6 * 6 + 6 * 6 * 6),
     ] {
         let cfg: SweepConfig = vbpr::config::load_json(&repo().join(file)).unwrap();
         let dir = temp_dir("shipped-sweep");
@@ -879,9 +882,9 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
         device: None,
         pretrain: serde_json::from_str(r#"{"steps": 50}"#).unwrap(),
         train: serde_json::from_str(r#"{"steps": 100, "td3bc": {"alpha": 3.0}}"#).unwrap(),
-        // EDAC's N and η per dataset, laid over `train`.
+        // Settings per dataset, laid over `train` (and over agent-state.json's EDAC table).
         train_by_dataset: serde_json::from_str(
-            r#"{"mujoco/hopper/expert-v0": {"edac": {"num_critics": 50, "eta": 1.0}}}"#,
+            r#"{"mujoco/hopper/expert-v0": {"edac": {"num_critics": 20, "eta": 2.0}}}"#,
         )
         .unwrap(),
         sources: Default::default(),
@@ -889,8 +892,18 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
         backgrounds: None,
     };
     let runs = expand(&cfg, &dir).unwrap();
-    // bpr and homer pretrainings per dataset and seed, then 5 methods per dataset and seed.
-    assert_eq!(runs.len(), 2 * 2 * 2 + 5 * 2 * 2);
+    // Per dataset and seed: TD3+BC's bpr pretraining, the rlkit encoders CQL's and EDAC's
+    // authors pair with them (bpr-for-cql, homer-for-edac), then the 5 methods.
+    assert_eq!(runs.len(), 3 * 2 * 2 + 5 * 2 * 2);
+    let tags: std::collections::BTreeSet<String> = runs
+        .iter()
+        .filter(|r| r.needs().is_none() && r.method().is_none())
+        .map(|r| r.name())
+        .collect();
+    assert_eq!(
+        tags.into_iter().collect::<Vec<_>>(),
+        ["bpr", "bpr-for-cql", "homer-for-edac"]
+    );
     assert!(runs
         .iter()
         .filter(|r| r.dataset.starts_with("mujoco/"))
@@ -906,10 +919,24 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
                     "{:?}",
                     run.args
                 );
-                assert_eq!(c.state_config().unwrap().steps, 50);
+                let s = c.state_config().unwrap();
+                assert_eq!(s.steps, 50);
+                let objective = c.objective.map(|o| o.name()).unwrap_or("bpr");
+                let tag = match c.for_backbone {
+                    Some(b) => format!("{objective}-for-{}", b.name()),
+                    None => objective.to_string(),
+                };
+                assert_eq!(tag, run.name(), "{:?}", run.args);
+                // The encoder each backbone's authors pretrain: TD3+BC's on normalised states,
+                // CQL's and EDAC's rlkit one on raw states at their policy's rate.
+                let (arch, lr, normalized) = match c.for_backbone.map(|b| b.name()) {
+                    None => ("td3bc", 3e-4, true),
+                    Some("cql") => ("rlkit", 1e-4, false),
+                    Some(_) => ("rlkit", 3e-4, false),
+                };
                 assert_eq!(
-                    c.objective.map(|o| o.name()).unwrap_or("bpr"),
-                    run.name(),
+                    (s.architecture.name(), s.lr, s.normalize_states),
+                    (arch, lr, normalized),
                     "{:?}",
                     run.args
                 );
@@ -929,7 +956,8 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
                 let hopper = run.dataset.starts_with("mujoco/hopper");
                 assert_eq!(
                     (s.edac.num_critics, s.edac.eta),
-                    if hopper { (50, 1.0) } else { (10, 5.0) },
+                    // The sweep's own value for hopper; EDAC's table for halfcheetah-ME.
+                    if hopper { (20, 2.0) } else { (10, 5.0) },
                     "{:?}",
                     run.args
                 );

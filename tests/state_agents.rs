@@ -275,6 +275,7 @@ fn bpr_state_loss_and_gradients_match_numpy() {
         let nets = BprStateNets {
             encoder: StateEncoder {
                 net: mlp(&case["encoder"], &d),
+                arch: Default::default(),
             },
             predictor: mlp(&case["predictor"], &d),
         };
@@ -314,6 +315,7 @@ fn inverse_state_loss_and_gradients_match_numpy() {
         let nets = InverseStateNets {
             encoder: StateEncoder {
                 net: mlp(&case["encoder"], &d),
+                arch: Default::default(),
             },
             head: mlp(&case["head"], &d),
         };
@@ -358,6 +360,7 @@ fn homer_state_loss_and_gradients_match_numpy() {
         let nets = HomerStateNets {
             encoder: StateEncoder {
                 net: mlp(&case["encoder"], &d),
+                arch: Default::default(),
             },
             film: Film {
                 scale: linear(&case["film_scale"], &d),
@@ -408,7 +411,7 @@ fn state_policy_file_acts_as_encoder_then_actor() {
     use vbpr::train::state::StatePolicyFile;
     let d = Device::flex();
     let mut rng = vbpr::rng::rng_for(3, vbpr::rng::stream::INIT, 0);
-    let enc = StateEncoder::new(5, 16, 8, &mut rng, &d);
+    let enc = StateEncoder::new(5, 16, 8, Default::default(), &mut rng, &d);
     let agent = Td3bc::new(8, 2, Td3bcSettings::default(), &mut rng, &d);
     let mean = vec![0.5f32, -1.0, 0.0, 2.0, 0.1];
     let std = vec![1.5f32, 0.5, 1.0, 3.0, 0.2];
@@ -443,7 +446,7 @@ fn state_policy_file_acts_as_encoder_then_actor() {
 #[test]
 fn cql_state_losses_and_gradients_match_numpy() {
     use vbpr::agent::cql_state::{
-        alpha_loss, cql_losses, CqlNoise, CqlSettings, GaussianPolicy, LogScalar,
+        alpha_loss, cql_losses, cql_policy_loss, CqlNoise, CqlSettings, GaussianPolicy, LogScalar,
     };
     let d = Device::flex().autodiff();
     for case in golden_cases("cql_state_golden.py") {
@@ -484,25 +487,14 @@ fn cql_state_losses_and_gradients_match_numpy() {
         for bc in [false, true] {
             // A fresh forward per backward (burn keeps no graph after one).
             let (new_a, log_pi) = policy.sample(b.state.clone(), noise.pi.clone(), &s);
-            let l = cql_losses(
-                &policy,
-                &q,
-                &q_t,
-                Some(&log_ap),
-                &b,
-                &noise,
-                alpha.clone(),
-                log_pi,
-                new_a,
-                bc,
-                &s,
-            );
+            let policy_loss =
+                cql_policy_loss(&policy, &q, &b, alpha.clone(), log_pi, new_a, bc, &s);
             close(
-                scalar(l.policy.clone()),
+                scalar(policy_loss.clone()),
                 if bc { "policy_bc" } else { "policy" },
             );
             if bc {
-                let grads = l.policy.backward();
+                let grads = policy_loss.backward();
                 assert_grad(
                     grad(&policy.net.layers[0].weight, &grads),
                     &case["gradients"]["policy_bc_w0"],
@@ -510,6 +502,7 @@ fn cql_state_losses_and_gradients_match_numpy() {
                 );
                 continue;
             }
+            let l = cql_losses(&policy, &q, &q_t, Some(&log_ap), &b, &noise, &s);
             close(scalar(l.qf1.clone()), "qf1");
             close(scalar(l.qf2.clone()), "qf2");
             close(scalar(l.cql1.clone()), "cql1");
@@ -519,7 +512,7 @@ fn cql_state_losses_and_gradients_match_numpy() {
             // One backward of the sum, as the update does: each parameter gets its own loss's
             // gradient — Q1 only the Q1 loss's (α' held), π only the policy loss's (critic
             // held), log α' only the α' loss's.
-            let total = l.policy + l.qf1 + l.qf2 + ap;
+            let total = policy_loss + l.qf1 + l.qf2 + ap;
             let grads = total.backward();
             let g = &case["gradients"];
             assert_grad(grad(&q.q1.layers[0].weight, &grads), &g["qf1_w0"], "Q1 W0");
@@ -577,6 +570,113 @@ fn cql_state_update_moves_every_part_and_clones_before_policy_eval_start() {
     let st = agent.update(&b, CqlNoise::draw(&mut rng, 8, 2, s.num_random, &d));
     assert!(scalar(st.critic_loss).is_finite() && scalar(st.cql).is_finite());
     assert_eq!(agent.updates, 2);
+}
+
+/// rlkit's order, as the authors' CQL trainer runs it: α steps at the policy's rate, the Qs
+/// step, and the policy's loss is mean(α·log π − min Q) on the Qs *after* their step, from the
+/// first update (no behaviour cloning). Recomputed here from the policy before the update, the
+/// stepped critic and the stepped α; the critic before the step, or the cloning loss, would
+/// give other numbers.
+#[test]
+fn cql_state_policy_steps_last_on_the_stepped_qs_without_cloning() {
+    use vbpr::agent::cql_state::{cql_policy_loss, Cql, CqlNoise, CqlSettings};
+    let d = Device::flex().autodiff();
+    d.seed(7);
+    let s = CqlSettings {
+        hidden_dim: 32,
+        ..CqlSettings::default()
+    };
+    assert_eq!(s.policy_eval_start, 0, "the authors' runs never clone");
+    let mut agent = Cql::new(5, 2, s, &mut vbpr::rng::rng_for(1, 0, 0), &d);
+    let b = StateBatch {
+        state: Tensor::<2>::random([16, 5], burn::tensor::Distribution::Normal(0.0, 1.0), &d),
+        action: Tensor::<2>::random([16, 2], burn::tensor::Distribution::Uniform(-0.9, 0.9), &d),
+        reward: Tensor::<2>::ones([16, 1], &d),
+        next_state: Tensor::<2>::random([16, 5], burn::tensor::Distribution::Normal(0.0, 1.0), &d),
+        not_done: Tensor::<2>::ones([16, 1], &d),
+    };
+    let draw = || CqlNoise::draw(&mut vbpr::rng::rng_for(2, 0, 0), 16, 2, s.num_random, &d);
+    let (policy0, critic0) = (agent.policy.clone(), agent.critic.clone());
+    let stats = agent.update(&b, draw());
+    let alpha = stats.alpha.clone();
+    // log α starts at 0; Adam's first step moves it by its learning rate: the policy's 1e-4,
+    // not the Q's 3e-4.
+    let step = (alpha.clone().into_scalar::<f32>() as f64).ln().abs();
+    assert!((step - s.policy_lr).abs() < 1e-6, "log α moved by {step}");
+    let noise = draw();
+    let policy_loss = |critic: &vbpr::agent::Critic, bc: bool| {
+        let (new_a, log_pi) = policy0.sample(b.state.clone(), noise.pi.clone(), &s);
+        scalar(cql_policy_loss(
+            &policy0,
+            critic,
+            &b,
+            alpha.clone(),
+            log_pi,
+            new_a,
+            bc,
+            &s,
+        ))
+    };
+    let got = scalar(stats.policy_loss);
+    let on_stepped = policy_loss(&agent.critic, false);
+    assert!(
+        (got - on_stepped).abs() < 1e-5 * on_stepped.abs().max(1.0),
+        "{got} vs {on_stepped}"
+    );
+    for (other, what) in [
+        (policy_loss(&critic0, false), "the critic before its step"),
+        (policy_loss(&agent.critic, true), "the cloning loss"),
+    ] {
+        assert!(
+            (got - other).abs() > 1e-4,
+            "the policy loss is {what}'s: {got} vs {other}"
+        );
+    }
+}
+
+/// CQL's and EDAC's BPR encoder is rlkit's `Mlp([256], 256, obs_dim)`: one hidden layer
+/// (fanin_init from the output width, biases 0.1), a linear output layer U(±3e-3), no ReLU after
+/// it; TD3+BC's keeps its two hidden layers and final ReLU. Its predictor has three hidden layers.
+#[test]
+fn rlkit_state_encoder_is_built_as_rlkit_and_ends_linear() {
+    use vbpr::model::state_encoder::{StateEncoder, StateEncoderArch};
+    let d = Device::flex();
+    d.seed(8);
+    let mut rng = vbpr::rng::rng_for(4, 0, 0);
+    let enc = StateEncoder::new(11, 64, 32, StateEncoderArch::Rlkit, &mut rng, &d);
+    assert_eq!(enc.net.layers.len(), 2);
+    let w = |l: &burn::nn::Linear| l.weight.val().into_data().try_to_vec::<f32>().unwrap();
+    let bias = |l: &burn::nn::Linear| {
+        l.bias
+            .as_ref()
+            .unwrap()
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    };
+    let (hidden, out) = (&enc.net.layers[0], &enc.net.layers[1]);
+    assert!(bias(hidden).iter().all(|b| *b == 0.1));
+    let bound = 1.0 / (64f32).sqrt();
+    let hw = w(hidden);
+    assert!(hw.iter().all(|x| x.abs() <= bound) && hw.iter().any(|x| x.abs() > 0.8 * bound));
+    assert!(w(out).iter().chain(&bias(out)).all(|x| x.abs() <= 3e-3));
+    let x = Tensor::<2>::random([64, 11], burn::tensor::Distribution::Normal(0.0, 3.0), &d);
+    let y = enc.forward(x).into_data().try_to_vec::<f32>().unwrap();
+    assert!(y.iter().any(|v| *v < 0.0), "a ReLU after the output layer");
+    let td3bc = StateEncoder::new(11, 64, 32, StateEncoderArch::Td3bc, &mut rng, &d);
+    assert_eq!(td3bc.net.layers.len(), 3);
+    let x = Tensor::<2>::random([64, 11], burn::tensor::Distribution::Normal(0.0, 3.0), &d);
+    assert!(td3bc
+        .forward(x)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap()
+        .iter()
+        .all(|v| *v >= 0.0));
+    let p = StateEncoderArch::Rlkit.predictor(32, 64, 3, &mut rng, &d);
+    assert_eq!(p.layers.len(), 4);
+    assert!(bias(&p.layers[2]).iter().all(|b| *b == 0.1));
 }
 
 /// An ensemble layer from `{"w": (N, d_in, d_out), "b": (N, 1, d_out)}`.

@@ -478,6 +478,153 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     );
 }
 
+/// CQL and EDAC as their authors run them: `vbpr pretrain --for cql` trains the rlkit encoder
+/// on raw states at CQL's policy rate (the card says so), a CQL run on it folds the encoder's
+/// linear output into the actor's first layer (one layer fewer in the policy file) and reads
+/// raw states, TD3+BC on it is warned; raw CQL and EDAC runs do not normalise states while raw
+/// TD3+BC does; EDAC takes N and η from its per-dataset table (halfcheetah-medium: η 1, not the
+/// shipped 5), and a config file's η wins.
+#[test]
+fn cql_and_edac_runs_read_their_authors_encoder_and_raw_states() {
+    let dir = temp_dir("state-authors");
+    let data = dir.join("data");
+    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    let data = data.to_str().unwrap().to_string();
+    let ds = [
+        "--dataset",
+        "halfcheetah-medium-v5",
+        "--data-dir",
+        &data,
+        "--quiet",
+        "--device",
+        "cpu",
+    ];
+    let enc = dir.join("bpr-for-cql");
+    let every_250 = dir.join("every-250.json");
+    std::fs::write(&every_250, r#"{"log_every": 250}"#).unwrap();
+    let pretrain = [
+        "pretrain",
+        "--obs",
+        "state",
+        "--for",
+        "cql",
+        "--steps",
+        "1000",
+        "--batch-size",
+        "32",
+        "--config",
+        every_250.to_str().unwrap(),
+        "--out",
+        enc.to_str().unwrap(),
+    ];
+    run(&[&pretrain[..], &ds[..]].concat());
+    let card: Value = serde_json::from_str(&read_text(&enc.join("state_encoder.json"))).unwrap();
+    assert_eq!(
+        (card["architecture"].as_str(), card["paired_with"].as_str()),
+        (Some("rlkit"), Some("cql"))
+    );
+    assert!(card["state_mean"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|v| v == 0.0));
+    assert!(card["state_std"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|v| v == 1.0));
+    let cfg: Value = serde_json::from_str(&read_text(&enc.join("config.json"))).unwrap();
+    assert_eq!(cfg["pretrain"]["lr"], 1e-4);
+    let losses: Vec<f64> = jsonl(&enc.join("metrics.jsonl"))
+        .iter()
+        .map(|l| l["loss"].as_f64().unwrap())
+        .collect();
+    assert!(
+        losses[3] < 0.8 * losses[0],
+        "BPR on the rlkit encoder did not learn: {losses:?}"
+    );
+
+    let short = [
+        "--steps",
+        "2",
+        "--batch-size",
+        "8",
+        "--eval-every",
+        "2",
+        "--eval-episodes",
+        "1",
+    ];
+    let train = |name: &str, algo: &str, encoder: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        let flags = [
+            &[
+                "train",
+                "--obs",
+                "state",
+                "--algo",
+                algo,
+                "--encoder",
+                encoder,
+                "--out",
+                out.to_str().unwrap(),
+            ][..],
+            &short[..],
+            extra,
+            &ds[..],
+        ]
+        .concat();
+        let err = run(&flags);
+        (out, err)
+    };
+    let policy = |out: &Path| -> Value {
+        serde_json::from_str(&read_text(&out.join("state_policy.json"))).unwrap()
+    };
+    let (on_enc, err) = train("cql-on-bpr", "cql", enc.to_str().unwrap(), &[]);
+    assert!(!err.contains("warning"), "{err}");
+    let p = policy(&on_enc);
+    // Encoder 2 layers + actor 4 (3 hidden, 1 out), the encoder's linear output folded in.
+    assert_eq!(p["mlp"]["layers"].as_array().unwrap().len(), 5);
+    assert!(p["state_mean"].as_array().unwrap().iter().all(|v| v == 0.0));
+    let (_, err) = train("td3bc-on-cql-encoder", "td3bc", enc.to_str().unwrap(), &[]);
+    assert!(
+        err.contains("warning") && err.contains("--for td3bc"),
+        "{err}"
+    );
+
+    let normalised = |out: &Path| {
+        !policy(out)["state_mean"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|v| v == 0.0)
+    };
+    let (cql, _) = train("cql-raw", "cql", "raw", &[]);
+    let (edac, _) = train("edac-raw", "edac", "raw", &[]);
+    let (td3bc, _) = train("td3bc-raw", "td3bc", "raw", &[]);
+    assert_eq!(
+        (normalised(&cql), normalised(&edac), normalised(&td3bc)),
+        (false, false, true)
+    );
+    let cfg: Value = serde_json::from_str(&read_text(&edac.join("config.json"))).unwrap();
+    assert_eq!(
+        (
+            cfg["agent"]["edac"]["num_critics"].as_u64(),
+            cfg["agent"]["edac"]["eta"].as_f64()
+        ),
+        (Some(10), Some(1.0))
+    );
+    let own = dir.join("eta.json");
+    std::fs::write(&own, r#"{"edac": {"eta": 2.0}}"#).unwrap();
+    let (edac_own, _) = train(
+        "edac-own",
+        "edac",
+        "raw",
+        &["--config", own.to_str().unwrap()],
+    );
+    let cfg: Value = serde_json::from_str(&read_text(&edac_own.join("config.json"))).unwrap();
+    assert_eq!(cfg["agent"]["edac"]["eta"], 2.0);
+}
+
 /// `vbpr sweep` on state: BPR pretraining, TD3+BC on raw state and on the encoder, each run
 /// finished with its summary; a second sweep runs nothing; `vbpr report` on the folder (no
 /// `--obs`: the listing says state) tabulates both methods.

@@ -11,14 +11,19 @@
 //! default, threshold 5): each term is α'·(term − threshold), α' = clamp(exp(log α'), 0, 1e6),
 //! and log α' climbs (−term1 − term2)/2. The TD target is deterministic (no entropy backup:
 //! `--deterministic_backup True`), y = r + γ·(1 − done)·min Q̄(s', a'), targets Polyak-averaged
-//! (τ 0.005) every update. The policy's loss is mean(α·log π − min Q(s, π(s))), except during
-//! the first `policy_eval_start` = 40k updates, where it is mean(α·log π − log π(a_data|s))
-//! (behaviour cloning by likelihood). Learning rates: policy 1e-4, Q 3e-4, α and α' 3e-4.
+//! (τ 0.005) every update. The policy's loss is mean(α·log π − min Q(s, π(s))) from the first
+//! update: the authors' trainer computes a behaviour-cloning loss for its first
+//! `policy_eval_start` updates and then overwrites it with that one before the step, so their
+//! runs never clone (`policy_eval_start` > 0 here clones by likelihood, mean(α·log π −
+//! log π(a_data|s)), for that many updates: Kumar et al.'s stated intent, off by default).
+//! Learning rates: policy 1e-4, α 1e-4 (rlkit gives α the policy's rate), Q 3e-4, α' 3e-4.
 //!
-//! As rlkit orders one update: α steps first and the new α enters the policy loss; every other
-//! loss uses the parameters from before this update. All of them go through one backward: the
-//! policy loss reads an untracked copy of the critic, α' reads the regulariser detached, and the
-//! regulariser reads α' detached, so each parameter's gradient is its own loss's.
+//! One update in rlkit's order: α steps first (log π of the policy before the update) and its
+//! new value enters the policy loss; then α' and the Qs step, on losses of the parameters before
+//! the update (one backward: the regulariser reads α' detached and α' reads the regulariser
+//! detached, so each gets its own loss's gradient); then the policy steps on min Q of the Qs
+//! *just stepped* (rlkit recomputes `q_new_actions` after the Q step), read through an
+//! untracked copy.
 //! Differences from rlkit, on purpose: PyTorch's default layer init instead of rlkit's fan-in
 //! init with 0.1 biases and ±1e-3 output layer; log π in the stable softplus form
 //! (`squashed_log_prob`) instead of log(1 − tanh² + 1e-6) — except log π(a_data|s), which needs
@@ -52,7 +57,8 @@ pub struct CqlSettings {
     /// Lagrange version (α' tuned to keep the regulariser near `lagrange_thresh`).
     pub lagrange: bool,
     pub lagrange_thresh: f64,
-    /// Updates of behaviour cloning by likelihood before the policy climbs Q.
+    /// Updates of behaviour cloning by likelihood before the policy climbs Q (0, the authors'
+    /// effective value: their trainer overwrites the cloning loss).
     pub policy_eval_start: u64,
     pub log_std_min: f64,
     pub log_std_max: f64,
@@ -72,7 +78,7 @@ impl Default for CqlSettings {
             temp: 1.0,
             lagrange: true,
             lagrange_thresh: 5.0,
-            policy_eval_start: 40_000,
+            policy_eval_start: 0,
             log_std_min: -20.0,
             log_std_max: 2.0,
         }
@@ -193,9 +199,8 @@ impl CqlNoise {
     }
 }
 
-/// Every loss of one update, from the same parameters.
+/// The Q and α' losses of one update, from the parameters before it.
 pub struct CqlLosses {
-    pub policy: Tensor<1>,
     /// TD + regulariser, per Q.
     pub qf1: Tensor<1>,
     pub qf2: Tensor<1>,
@@ -217,9 +222,30 @@ pub fn alpha_loss(log_alpha: &LogScalar, log_pi: Tensor<2>, target_entropy: f64)
     -(log_alpha.log.val().unsqueeze::<2>() * log_pi.detach().add_scalar(target_entropy)).mean()
 }
 
-/// Every loss but α's, with `alpha` the temperature after its step (detached) and `bc` whether
-/// the policy still clones the data.
+/// The policy's loss: mean(α·log π(ã|s) − min Q(s, ã)) through an untracked copy of `critic`
+/// (the Qs after their step, in the update), or with `bc` the likelihood of the data's actions
+/// in place of Q. `alpha` is the temperature after its step (detached).
 #[allow(clippy::too_many_arguments)]
+pub fn cql_policy_loss(
+    policy: &GaussianPolicy,
+    critic: &Critic,
+    b: &StateBatch,
+    alpha: Tensor<2>,
+    log_pi: Tensor<2>,
+    new_actions: Tensor<2>,
+    bc: bool,
+    s: &CqlSettings,
+) -> Tensor<1> {
+    if bc {
+        (log_pi * alpha - policy.log_prob(b.state.clone(), b.action.clone(), s)).mean()
+    } else {
+        let frozen = detached_copy(critic);
+        let (q1, q2) = frozen.forward(b.state.clone(), new_actions);
+        (log_pi * alpha - q1.min_pair(q2)).mean()
+    }
+}
+
+/// The Q losses (TD + regulariser) and α''s, from the same parameters.
 pub fn cql_losses(
     policy: &GaussianPolicy,
     critic: &Critic,
@@ -227,23 +253,10 @@ pub fn cql_losses(
     alpha_prime: Option<&LogScalar>,
     b: &StateBatch,
     noise: &CqlNoise,
-    alpha: Tensor<2>,
-    log_pi: Tensor<2>,
-    new_actions: Tensor<2>,
-    bc: bool,
     s: &CqlSettings,
 ) -> CqlLosses {
     let [batch, a] = b.action.dims();
     let n = s.num_random;
-    // The policy: climb min Q of an untracked critic copy, or clone the data's actions.
-    let policy_loss = if bc {
-        (log_pi.clone() * alpha.clone() - policy.log_prob(b.state.clone(), b.action.clone(), s))
-            .mean()
-    } else {
-        let frozen = detached_copy(critic);
-        let (q1, q2) = frozen.forward(b.state.clone(), new_actions);
-        (log_pi * alpha - q1.min_pair(q2)).mean()
-    };
     // The TD target (deterministic backup).
     let (next_actions, _) = policy.sample(b.next_state.clone(), noise.next.clone(), s);
     let (t1, t2) = target.forward(b.next_state.clone(), next_actions.detach());
@@ -293,7 +306,6 @@ pub fn cql_losses(
         None => (cql1.clone(), cql2.clone(), None),
     };
     CqlLosses {
-        policy: policy_loss,
         q1_mean: q1.clone().mean().detach(),
         qf1: mse(q1, y.clone()) + reg1,
         qf2: mse(q2, y) + reg2,
@@ -376,19 +388,18 @@ impl Cql {
         }
     }
 
-    /// One update on `b` with the draws `noise`.
+    /// One update on `b` with the draws `noise`, in rlkit's order: α, then α' and the Qs, then
+    /// the policy on the stepped Qs.
     pub fn update(&mut self, b: &StateBatch, noise: CqlNoise) -> CqlStats {
         let s = self.settings;
-        // α first: its new value enters the policy loss.
+        let device = b.action.device();
         let (new_actions, log_pi) = self.policy.sample(b.state.clone(), noise.pi.clone(), &s);
         let loss = alpha_loss(&self.log_alpha, log_pi.clone(), -(self.action_dim as f64));
         let grads = GradientsParams::from_grads(loss.backward(), &self.log_alpha);
-        let module =
-            std::mem::replace(&mut self.log_alpha, LogScalar::new(1.0, &b.action.device()));
-        self.log_alpha = self.alpha_opt.step(s.qf_lr, module, grads);
+        let module = std::mem::replace(&mut self.log_alpha, LogScalar::new(1.0, &device));
+        self.log_alpha = self.alpha_opt.step(s.policy_lr, module, grads);
         let alpha = self.log_alpha.value().detach();
 
-        let bc = self.updates < s.policy_eval_start;
         let losses = cql_losses(
             &self.policy,
             &self.critic,
@@ -396,37 +407,43 @@ impl Cql {
             s.lagrange.then_some(&self.log_alpha_prime),
             b,
             &noise,
+            &s,
+        );
+        let critic_loss = losses.qf1.clone() + losses.qf2.clone();
+        let total = match &losses.alpha_prime {
+            Some(ap) => critic_loss.clone() + ap.clone(),
+            None => critic_loss.clone(),
+        };
+        let mut grads = total.backward();
+        let g_critic = GradientsParams::from_module(&mut grads, &self.critic);
+        let critic = std::mem::replace(&mut self.critic, Critic::empty());
+        self.critic = self.critic_opt.step(s.qf_lr, critic, g_critic);
+        if s.lagrange {
+            let g = GradientsParams::from_module(&mut grads, &self.log_alpha_prime);
+            let module = std::mem::replace(&mut self.log_alpha_prime, LogScalar::new(1.0, &device));
+            self.log_alpha_prime = self.alpha_prime_opt.step(s.qf_lr, module, g);
+        }
+
+        let bc = self.updates < s.policy_eval_start;
+        let policy_loss = cql_policy_loss(
+            &self.policy,
+            &self.critic,
+            b,
             alpha.clone(),
             log_pi,
             new_actions,
             bc,
             &s,
         );
-        let critic_loss = losses.qf1.clone() + losses.qf2.clone();
-        let mut total = losses.policy.clone() + critic_loss.clone();
-        if let Some(ap) = &losses.alpha_prime {
-            total = total + ap.clone();
-        }
-        let mut grads = total.backward();
+        let mut grads = policy_loss.backward();
         let g_policy = GradientsParams::from_module(&mut grads, &self.policy);
-        let g_critic = GradientsParams::from_module(&mut grads, &self.critic);
         let policy = std::mem::replace(&mut self.policy, GaussianPolicy { net: Mlp::empty() });
         self.policy = self.policy_opt.step(s.policy_lr, policy, g_policy);
-        let critic = std::mem::replace(&mut self.critic, Critic::empty());
-        self.critic = self.critic_opt.step(s.qf_lr, critic, g_critic);
-        if s.lagrange {
-            let g = GradientsParams::from_module(&mut grads, &self.log_alpha_prime);
-            let module = std::mem::replace(
-                &mut self.log_alpha_prime,
-                LogScalar::new(1.0, &b.action.device()),
-            );
-            self.log_alpha_prime = self.alpha_prime_opt.step(s.qf_lr, module, g);
-        }
         polyak_in_place(&mut self.target, &self.critic, s.tau, Critic::empty());
         self.updates += 1;
         CqlStats {
             critic_loss: critic_loss.detach(),
-            policy_loss: losses.policy.detach(),
+            policy_loss: policy_loss.detach(),
             cql: ((losses.cql1 + losses.cql2).mul_scalar(0.5)).detach(),
             alpha,
         }

@@ -33,10 +33,10 @@ use super::cql_state::{alpha_loss, GaussianPolicy, LogScalar, LogStdBounds};
 use super::td3bc_state::StateBatch;
 use crate::model::ensemble::{members_linear_relu, members_matmul, members_matmul_transposed};
 use crate::model::heads::{normal_noise, Mlp};
+use crate::model::init::{rlkit_layer, rlkit_mlp};
 use crate::model::params::{detached_copy, polyak_in_place};
 use crate::optim::{adam, step_in_place};
 use burn::module::{Module, Param};
-use burn::nn::Linear;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
@@ -275,33 +275,6 @@ pub fn edac_losses(
     }
 }
 
-/// `n` draws from U(±bound).
-fn uniform(n: usize, bound: f64, rng: &mut impl Rng) -> Vec<f32> {
-    let bound = bound as f32;
-    (0..n).map(|_| rng.random_range(-bound..=bound)).collect()
-}
-
-/// lifelong_rl's layer initialisation: hidden weights U(±1/√fan), biases 0.1; output layers
-/// weights and biases U(±out_bound).
-fn lifelong_layer(
-    d_in: usize,
-    d_out: usize,
-    fan: usize,
-    output: Option<f64>,
-    rng: &mut impl Rng,
-) -> (Vec<f32>, Vec<f32>) {
-    match output {
-        None => (
-            uniform(d_in * d_out, 1.0 / (fan as f64).sqrt(), rng),
-            vec![0.1; d_out],
-        ),
-        Some(bound) => (
-            uniform(d_in * d_out, bound, rng),
-            uniform(d_out, bound, rng),
-        ),
-    }
-}
-
 impl EnsembleCritic {
     /// N members `dims[0] → … → dims[last]`, initialised as lifelong_rl's
     /// `ParallelizedEnsembleFlattenMLP`.
@@ -314,7 +287,7 @@ impl EnsembleCritic {
                 let (mut weight, mut bias) = (Vec::new(), Vec::new());
                 for _ in 0..n {
                     let out = (l == last).then_some(3e-3);
-                    let (wm, bm) = lifelong_layer(w[0], w[1], w[0], out, rng);
+                    let (wm, bm) = rlkit_layer(w[0], w[1], w[0], out, rng);
                     weight.extend(wm);
                     bias.extend(bm);
                 }
@@ -333,24 +306,10 @@ impl EnsembleCritic {
     }
 }
 
-/// lifelong_rl's `TanhGaussianPolicy`: hidden `nn.Linear`s with `fanin_init` (fan = the output
-/// width, `weight.size(0)`), biases 0.1; μ and log σ heads U(±1e-3).
+/// lifelong_rl's `TanhGaussianPolicy`: rlkit's `Mlp` initialisation, μ and log σ heads U(±1e-3).
 fn lifelong_policy(dims: &[usize], rng: &mut impl Rng, device: &Device) -> GaussianPolicy {
-    let last = dims.len() - 2;
-    let layers = dims
-        .windows(2)
-        .enumerate()
-        .map(|(l, w)| {
-            let out = (l == last).then_some(1e-3);
-            let (weight, bias) = lifelong_layer(w[0], w[1], w[1], out, rng);
-            Linear {
-                weight: Param::from_data(TensorData::new(weight, [w[0], w[1]]), device),
-                bias: Some(Param::from_data(TensorData::new(bias, [w[1]]), device)),
-            }
-        })
-        .collect();
     GaussianPolicy {
-        net: Mlp { layers },
+        net: rlkit_mlp(dims, 1e-3, rng, device),
     }
 }
 

@@ -34,6 +34,38 @@ pub struct DenseLayer {
     pub bias: Vec<f32>,
 }
 
+impl DenseLayer {
+    /// `self` then `next` with nothing between them, as one affine layer: x·(W₁W₂) + (b₁W₂ + b₂)
+    /// (a linear encoder output feeding the actor's first layer, in a file that puts a ReLU
+    /// between every two layers).
+    pub fn then(&self, next: &DenseLayer) -> DenseLayer {
+        assert_eq!(self.d_out, next.d_in, "composed layers must chain");
+        let (n, m, k) = (self.d_in, self.d_out, next.d_out);
+        let mut weight = vec![0f32; n * k];
+        for i in 0..n {
+            for j in 0..m {
+                let w = self.weight[i * m + j];
+                let row = &next.weight[j * k..][..k];
+                for (o, &x) in weight[i * k..][..k].iter_mut().zip(row) {
+                    *o += w * x;
+                }
+            }
+        }
+        let mut bias = next.bias.clone();
+        for (j, &b) in self.bias.iter().enumerate() {
+            for (o, &x) in bias.iter_mut().zip(&next.weight[j * k..][..k]) {
+                *o += b * x;
+            }
+        }
+        DenseLayer {
+            d_in: n,
+            d_out: k,
+            weight,
+            bias,
+        }
+    }
+}
+
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct MlpPolicyFile {
     pub task: String,
@@ -140,5 +172,42 @@ impl Policy for MlpPolicy {
         let mut a = self.file.act(input.state);
         super::add_action_noise(&mut a, self.noise, &mut self.rng);
         Ok(a)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::DenseLayer;
+
+    fn apply(l: &DenseLayer, x: &[f32]) -> Vec<f32> {
+        (0..l.d_out)
+            .map(|o| {
+                l.bias[o]
+                    + (0..l.d_in)
+                        .map(|i| x[i] * l.weight[i * l.d_out + o])
+                        .sum::<f32>()
+            })
+            .collect()
+    }
+
+    /// Folding a linear layer into the next one changes no output (up to rounding).
+    #[test]
+    fn a_folded_pair_of_layers_computes_what_the_two_do() {
+        let layer = |d_in: usize, d_out: usize, k: f32| DenseLayer {
+            d_in,
+            d_out,
+            weight: (0..d_in * d_out).map(|i| (i as f32 * k).sin()).collect(),
+            bias: (0..d_out).map(|i| (i as f32 * k).cos()).collect(),
+        };
+        let (a, b) = (layer(3, 4, 0.7), layer(4, 2, 1.3));
+        let folded = a.then(&b);
+        assert_eq!((folded.d_in, folded.d_out), (3, 2));
+        for x in [[0.5f32, -1.0, 2.0], [0.0, 0.0, 0.0], [3.0, 0.1, -0.4]] {
+            let two = apply(&b, &apply(&a, &x));
+            let one = apply(&folded, &x);
+            for (p, q) in two.iter().zip(&one) {
+                assert!((p - q).abs() < 1e-5, "{two:?} vs {one:?}");
+            }
+        }
     }
 }

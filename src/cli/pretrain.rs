@@ -4,7 +4,7 @@ use super::args::{set, DataArgs, RunArgs, SizeArgs};
 use super::data::ObsKind;
 use crate::model::Layout;
 use crate::objective::Objective;
-use crate::train::state::StatePretrainConfig;
+use crate::train::state::{StateAlgo, StatePretrainConfig};
 use crate::train::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};
 use anyhow::{bail, Result};
 use clap::Args;
@@ -29,6 +29,11 @@ pub struct PretrainCmd {
     /// code's (predictor on the raw conv features; heads then keep their own trunks).
     #[arg(long, value_enum)]
     pub layout: Option<Layout>,
+    /// On state: pretrain the encoder the authors pair with this backbone — td3bc (default:
+    /// TD3+BC's encoder on normalised states, configs/pretrain-state.json), cql or edac (their
+    /// rlkit encoder on raw states, configs/pretrain-state-cql.json / -edac.json).
+    #[arg(long = "for", value_enum, value_name = "BACKBONE")]
+    pub for_backbone: Option<StateAlgo>,
     #[command(flatten)]
     pub run: RunArgs,
 }
@@ -36,6 +41,9 @@ pub struct PretrainCmd {
 impl PretrainCmd {
     /// The resolved settings: shipped defaults, then the config file, the budget and the flags.
     pub fn config(&self) -> Result<PretrainConfig> {
+        if self.for_backbone.is_some() {
+            bail!("--for picks a state encoder (td3bc, cql, edac); pixels have one encoder");
+        }
         let mut cfg = PretrainConfig::load(self.size.config.as_deref())?;
         if let Some(b) = self.size.budget {
             cfg.steps = b.budget().bpr_steps;
@@ -54,7 +62,8 @@ impl PretrainCmd {
         if self.layout.is_some() {
             bail!("--layout is for pixels (where BPR's predictor reads the encoder); on state there is one layout");
         }
-        let mut cfg = StatePretrainConfig::load(self.size.config.as_deref())?;
+        let backbone = self.for_backbone.unwrap_or(StateAlgo::Td3bc);
+        let mut cfg = StatePretrainConfig::load_for(backbone, self.size.config.as_deref())?;
         if let Some(b) = self.size.budget {
             cfg.steps = b.budget().bpr_steps;
         }
@@ -121,6 +130,7 @@ impl PretrainCmd {
             ("--lr", self.lr.map(|x| x.to_string())),
             ("--layout", self.layout.map(|l| l.name().to_string())),
             ("--objective", self.objective.map(|o| o.name().to_string())),
+            ("--for", self.for_backbone.map(|b| b.name().to_string())),
         ] {
             if let Some(x) = value {
                 v.extend([flag.to_string(), x]);

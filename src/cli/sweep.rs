@@ -109,6 +109,7 @@ impl Spelling for Commands {
             lr: None,
             layout: (p.layout != Layout::Paper).then_some(p.layout),
             objective: (p.objective != Objective::Bpr).then_some(p.objective),
+            for_backbone: p.paired,
             run: run_args(&run.place),
         }
         .argv()

@@ -198,7 +198,7 @@ impl TrainCmd {
         if self.freeze.is_some() || self.no_augment || self.task.is_some() {
             bail!("--freeze, --no-augment and --task are for pixels");
         }
-        let mut cfg = StateAgentConfig::load(self.size.config.as_deref())?;
+        let mut cfg = StateAgentConfig::load_for(&self.data.dataset, self.size.config.as_deref())?;
         if let Some(b) = self.size.budget {
             cfg.steps = b.budget().agent_steps;
         }

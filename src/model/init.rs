@@ -127,3 +127,57 @@ pub fn fan_in_uniform_linear(
         ))),
     }
 }
+
+/// `n` draws from U(±bound).
+pub fn uniform(n: usize, bound: f64, rng: &mut impl Rng) -> Vec<f32> {
+    let bound = bound as f32;
+    (0..n).map(|_| rng.random_range(-bound..=bound)).collect()
+}
+
+/// rlkit's (and lifelong_rl's) layer initialisation, weights then biases: a hidden layer
+/// U(±1/√fan) with biases 0.1 (`fanin_init`), an output layer (`output` = its bound) weights and
+/// biases U(±bound). `fan` is `weight.size(0)` as that code reads it: the output width of an
+/// `nn.Linear` (out, in), the input width of the ensemble's (in, out) weights.
+pub fn rlkit_layer(
+    d_in: usize,
+    d_out: usize,
+    fan: usize,
+    output: Option<f64>,
+    rng: &mut impl Rng,
+) -> (Vec<f32>, Vec<f32>) {
+    match output {
+        None => (
+            uniform(d_in * d_out, 1.0 / (fan as f64).sqrt(), rng),
+            vec![0.1; d_out],
+        ),
+        Some(bound) => (
+            uniform(d_in * d_out, bound, rng),
+            uniform(d_out, bound, rng),
+        ),
+    }
+}
+
+/// An MLP of `nn.Linear`s `dims[0] → … → dims[last]` as rlkit's `Mlp` initialises it: hidden
+/// layers by `fanin_init` (fan = the layer's output width) with biases 0.1, the last layer
+/// U(±`output_bound`) (rlkit's `init_w`: 3e-3 for an `Mlp`, 1e-3 for a policy's heads).
+pub fn rlkit_mlp(
+    dims: &[usize],
+    output_bound: f64,
+    rng: &mut impl Rng,
+    device: &Device,
+) -> super::heads::Mlp {
+    let last = dims.len() - 2;
+    let layers = dims
+        .windows(2)
+        .enumerate()
+        .map(|(l, w)| {
+            let out = (l == last).then_some(output_bound);
+            let (weight, bias) = rlkit_layer(w[0], w[1], w[1], out, rng);
+            burn::nn::Linear {
+                weight: Param::from_data(TensorData::new(weight, [w[0], w[1]]), device),
+                bias: Some(Param::from_data(TensorData::new(bias, [w[1]]), device)),
+            }
+        })
+        .collect();
+    super::heads::Mlp { layers }
+}

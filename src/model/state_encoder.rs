@@ -1,11 +1,17 @@
-//! The state encoder of the BPR paper's D4RL half, as the authors' `TD3_BC_pretrain.py` builds
-//! it: Linear(d, 256)–ReLU–Linear(256, 256)–ReLU–Linear(256, 256)–ReLU (a final ReLU, not the
-//! pixel encoder's LayerNorm–tanh), PyTorch's default layer initialisation. It reads
-//! normalised states (the dataset's mean and std, with D4RL/TD3+BC's ε = 1e-3 on the std), which
-//! its card keeps so that an agent and an evaluation normalise exactly as pretraining did.
+//! The state encoders of the BPR paper's D4RL half, one per family of the authors' code
+//! ([`StateEncoderArch`]):
+//! - `td3bc` (`TD3_BC_pretrain.py`): Linear(d, 256)–ReLU–Linear(256, 256)–ReLU–Linear(256, 256)–
+//!   ReLU (a final ReLU, not the pixel encoder's LayerNorm–tanh), PyTorch's default layer
+//!   initialisation, on normalised states (the dataset's mean and std, with D4RL/TD3+BC's
+//!   ε = 1e-3 on the std);
+//! - `rlkit` (the CQL and EDAC code's `embedder = Mlp([256], 256, obs_dim)`): Linear(d, 256)–
+//!   ReLU–Linear(256, 256), a linear output, rlkit's `Mlp` initialisation, on raw states.
+//!
+//! The card keeps the architecture and the normaliser (mean 0 and std 1 for raw states), so that
+//! an agent and an evaluation read states exactly as pretraining did.
 
 use super::heads::Mlp;
-use super::init::fan_in_uniform_linear;
+use super::init::{fan_in_uniform_linear, rlkit_mlp};
 use crate::checkpoint::{load_module, save_module};
 use anyhow::{bail, Result};
 use burn::module::Module;
@@ -18,34 +24,92 @@ use std::path::Path;
 pub const STATE_ENCODER_NAME: &str = "state_encoder";
 pub const STATE_ENCODER_CARD: &str = "state_encoder.json";
 
+/// Which of the authors' state encoders (and BPR predictors) a run builds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StateEncoderArch {
+    /// TD3+BC's: two hidden layers and a ReLU after the output; predictor 2×256, PyTorch init.
+    #[default]
+    Td3bc,
+    /// CQL's and EDAC's (rlkit `Mlp`): one hidden layer, a linear output; predictor 3×256.
+    Rlkit,
+}
+
+impl StateEncoderArch {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Td3bc => "td3bc",
+            Self::Rlkit => "rlkit",
+        }
+    }
+
+    /// The BPR predictor that goes with the encoder: `feature_dim → … → action_dim` (the loss
+    /// applies its tanh), drawn after the encoder from the same generator.
+    pub fn predictor(
+        self,
+        feature_dim: usize,
+        hidden: usize,
+        action_dim: usize,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Mlp {
+        match self {
+            Self::Td3bc => Mlp::from_dims(&[feature_dim, hidden, hidden, action_dim], |i, o| {
+                fan_in_uniform_linear(i, o, rng, device)
+            }),
+            Self::Rlkit => rlkit_mlp(
+                &[feature_dim, hidden, hidden, hidden, action_dim],
+                3e-3,
+                rng,
+                device,
+            ),
+        }
+    }
+}
+
 #[derive(Module, Debug)]
 pub struct StateEncoder {
     pub net: Mlp,
+    #[module(skip)]
+    pub arch: StateEncoderArch,
 }
 
 impl StateEncoder {
-    /// `obs_dim → hidden → hidden → feature_dim`.
+    /// `obs_dim → hidden (→ hidden) → feature_dim`, as `arch` builds it.
     pub fn new(
         obs_dim: usize,
         hidden: usize,
         feature_dim: usize,
+        arch: StateEncoderArch,
         rng: &mut impl Rng,
         device: &Device,
     ) -> Self {
-        StateEncoder {
-            net: Mlp::from_dims(&[obs_dim, hidden, hidden, feature_dim], |i, o| {
-                fan_in_uniform_linear(i, o, rng, device)
-            }),
-        }
+        let net = match arch {
+            StateEncoderArch::Td3bc => {
+                Mlp::from_dims(&[obs_dim, hidden, hidden, feature_dim], |i, o| {
+                    fan_in_uniform_linear(i, o, rng, device)
+                })
+            }
+            StateEncoderArch::Rlkit => {
+                rlkit_mlp(&[obs_dim, hidden, feature_dim], 3e-3, rng, device)
+            }
+        };
+        StateEncoder { net, arch }
     }
 
     pub fn forward(&self, state: Tensor<2>) -> Tensor<2> {
-        relu(self.net.forward(state))
+        match self.arch {
+            StateEncoderArch::Td3bc => relu(self.net.forward(state)),
+            StateEncoderArch::Rlkit => self.net.forward(state),
+        }
     }
 
     /// A stand-in with no layers (see `Mlp::empty`).
     pub fn empty() -> Self {
-        StateEncoder { net: Mlp::empty() }
+        StateEncoder {
+            net: Mlp::empty(),
+            arch: StateEncoderArch::default(),
+        }
     }
 
     /// Features of `rows` normalised states (row-major), in chunks, without a graph.
@@ -66,6 +130,12 @@ impl StateEncoder {
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct StateEncoderCard {
     pub obs_dim: usize,
+    /// Cards written before the rlkit encoder existed are TD3+BC's.
+    #[serde(default)]
+    pub architecture: StateEncoderArch,
+    /// The backbone whose authors pair this encoder with it (`vbpr pretrain --for`).
+    #[serde(default = "td3bc_name")]
+    pub paired_with: String,
     pub hidden_dim: usize,
     pub feature_dim: usize,
     pub objective: String,
@@ -75,6 +145,10 @@ pub struct StateEncoderCard {
     pub state_mean: Vec<f32>,
     pub state_std: Vec<f32>,
     pub vbpr_version: String,
+}
+
+fn td3bc_name() -> String {
+    "td3bc".into()
 }
 
 /// Save the encoder and its card in `dir`.
@@ -109,6 +183,7 @@ pub fn load_state_encoder(run: &Path, device: &Device) -> Result<(StateEncoder, 
         card.obs_dim,
         card.hidden_dim,
         card.feature_dim,
+        card.architecture,
         &mut rng,
         device,
     );

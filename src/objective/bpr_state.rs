@@ -1,13 +1,14 @@
-//! BPR on state, the BPR paper's D4RL half, as the authors' `TD3_BC_pretrain.py` trains it:
-//! the state encoder (`model::state_encoder`) and a predictor Linear(256, 256)–ReLU–
-//! Linear(256, 256)–ReLU–Linear(256, |A|)–tanh, both stepped by one Adam (lr 3e-4, PyTorch's
-//! defaults; the authors' launch script passes `--opt_predictor True`, which optimises both),
-//! on loss = MSE(normalize(predictor(encoder(s))), normalize(a)) — PyTorch's `F.mse_loss`, the
-//! mean over the batch *and* the action's components, so 1/|A| of the pixel `bpr_loss`.
+//! BPR on state, the BPR paper's D4RL half, as the authors' code trains it: a state encoder
+//! (`model::state_encoder`) and its predictor — TD3+BC's (`TD3_BC_pretrain.py`) Linear(256, 256)–
+//! ReLU–Linear(256, 256)–ReLU–Linear(256, |A|)–tanh, or CQL's and EDAC's rlkit
+//! `Mlp([256]*3, |A|, output_activation=tanh)` — both stepped by one Adam (PyTorch's defaults;
+//! TD3+BC's launch script passes `--opt_predictor True`, which optimises both; the CQL and EDAC
+//! trainers' `predictor_optimizer` holds both), on loss = MSE(normalize(predictor(encoder(s))),
+//! normalize(a)) — PyTorch's `F.mse_loss`, the mean over the batch *and* the action's
+//! components, so 1/|A| of the pixel `bpr_loss` (the same line in all three codes).
 
 use super::bpr::bpr_loss;
 use crate::model::heads::Mlp;
-use crate::model::init::fan_in_uniform_linear;
 use crate::model::state_encoder::StateEncoder;
 use crate::optim::{adam, step_in_place};
 use burn::module::Module;
@@ -26,18 +27,16 @@ pub struct BprStateNets {
 impl BprStateNets {
     /// The encoder first, then the predictor, from one generator (PyTorch's order of
     /// construction in the authors' code).
-    pub fn new(
-        obs_dim: usize,
-        action_dim: usize,
-        hidden: usize,
-        feature_dim: usize,
-        rng: &mut impl Rng,
-        device: &Device,
-    ) -> Self {
-        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, rng, device);
-        let predictor = Mlp::from_dims(&[feature_dim, hidden, hidden, action_dim], |i, o| {
-            fan_in_uniform_linear(i, o, rng, device)
-        });
+    pub fn new(shape: super::StateShape, rng: &mut impl Rng, device: &Device) -> Self {
+        let super::StateShape {
+            obs_dim,
+            action_dim,
+            hidden,
+            feature_dim,
+            arch,
+        } = shape;
+        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, arch, rng, device);
+        let predictor = arch.predictor(feature_dim, hidden, action_dim, rng, device);
         BprStateNets { encoder, predictor }
     }
 

@@ -33,15 +33,15 @@ pub struct HomerStateNets {
 impl HomerStateNets {
     /// The encoder first, then FiLM (scale, shift) and the residual block (inner, outer), from
     /// one generator.
-    pub fn new(
-        obs_dim: usize,
-        action_dim: usize,
-        hidden: usize,
-        feature_dim: usize,
-        rng: &mut impl Rng,
-        device: &Device,
-    ) -> Self {
-        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, rng, device);
+    pub fn new(shape: super::StateShape, rng: &mut impl Rng, device: &Device) -> Self {
+        let super::StateShape {
+            obs_dim,
+            action_dim,
+            hidden,
+            feature_dim,
+            arch,
+        } = shape;
+        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, arch, rng, device);
         let mut layer = |i, o| fan_in_uniform_linear(i, o, rng, device);
         let film = Film {
             scale: layer(action_dim, feature_dim),

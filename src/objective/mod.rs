@@ -272,37 +272,17 @@ impl Objective {
         rng: &mut impl rand::Rng,
         device: &Device,
     ) -> Result<Box<StateObjective>> {
-        let StateShape {
-            obs_dim,
-            action_dim,
-            hidden,
-            feature_dim,
-        } = shape;
         Ok(match self {
             Objective::Bpr => Box::new(bpr_state::BprState::new(
-                bpr_state::BprStateNets::new(obs_dim, action_dim, hidden, feature_dim, rng, device),
+                bpr_state::BprStateNets::new(shape, rng, device),
                 lr,
             )),
             Objective::Inverse => Box::new(inverse_state::InverseState {
-                nets: inverse_state::InverseStateNets::new(
-                    obs_dim,
-                    action_dim,
-                    hidden,
-                    feature_dim,
-                    rng,
-                    device,
-                ),
+                nets: inverse_state::InverseStateNets::new(shape, rng, device),
                 lr,
             }),
             Objective::Homer => Box::new(homer_state::HomerState {
-                nets: Moving::new(homer_state::HomerStateNets::new(
-                    obs_dim,
-                    action_dim,
-                    hidden,
-                    feature_dim,
-                    rng,
-                    device,
-                )),
+                nets: Moving::new(homer_state::HomerStateNets::new(shape, rng, device)),
                 lr,
             }),
             other => anyhow::bail!(
@@ -321,6 +301,7 @@ pub struct StateShape {
     pub action_dim: usize,
     pub hidden: usize,
     pub feature_dim: usize,
+    pub arch: crate::model::state_encoder::StateEncoderArch,
 }
 
 /// A state objective, whatever the borrow of its state table.

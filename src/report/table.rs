@@ -227,6 +227,7 @@ fn pairs(report: &Report) -> Vec<(String, String)> {
         let bpr = Encoding::Pretrained(Pretraining {
             objective: Objective::Bpr,
             layout,
+            paired: None,
         });
         for m in methods.iter().filter(|m| m.encoding == Encoding::Scratch) {
             let with = Method {
@@ -365,6 +366,7 @@ fn objectives_markdown(
                     == Pretraining {
                         objective: Objective::Bpr,
                         layout: Layout::Paper,
+                        paired: None,
                     }
             })
             .map(|s| s.mean);

@@ -12,28 +12,47 @@ use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
 /// A pretraining run's objective and layout, named by its tag: the objective's name, or
-/// `bpr-release` for BPR in the release code's layout (the baselines run in the paper's).
+/// `bpr-release` for BPR in the release code's layout (the baselines run in the paper's); on
+/// state, `-for-cql` / `-for-edac` after it for the encoder the authors pair with those
+/// backbones (`vbpr pretrain --for`; TD3+BC's is the plain tag).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(try_from = "String", into = "String")]
 pub struct Pretraining {
     pub objective: Objective,
     pub layout: Layout,
+    pub paired: Option<StateAlgo>,
 }
 
 impl Pretraining {
     pub fn tag(self) -> String {
-        match (self.objective, self.layout) {
+        let base = match (self.objective, self.layout) {
             (Objective::Bpr, Layout::Release) => "bpr-release".into(),
-            (o, _) => o.name().into(),
+            (o, _) => o.name().to_string(),
+        };
+        match self.paired {
+            Some(algo) => format!("{base}-for-{}", algo.name()),
+            None => base,
         }
     }
 
     /// The pretraining a tag names (`None`: unknown).
     pub fn parse(tag: &str) -> Option<Self> {
+        if let Some((base, algo)) = tag.rsplit_once("-for-") {
+            let algo = StateAlgo::ALL
+                .into_iter()
+                .find(|a| a.name() == algo && *a != StateAlgo::Td3bc)?;
+            return Self::parse(base)
+                .filter(|p| p.paired.is_none())
+                .map(|p| Self {
+                    paired: Some(algo),
+                    ..p
+                });
+        }
         if tag == "bpr-release" {
             return Some(Self {
                 objective: Objective::Bpr,
                 layout: Layout::Release,
+                paired: None,
             });
         }
         <Objective as clap::ValueEnum>::from_str(tag, false)
@@ -41,6 +60,7 @@ impl Pretraining {
             .map(|objective| Self {
                 objective,
                 layout: Layout::Paper,
+                paired: None,
             })
     }
 }
@@ -160,6 +180,14 @@ impl std::str::FromStr for Method {
         if encoding == Encoding::Cotrain && algo == Backbone::Pixels(Algo::Bc) {
             bail!("sweep method '{s}': co-training needs an agent with a critic (drqbc or drqcql)");
         }
+        if let Encoding::Pretrained(p) = encoding {
+            if p.paired.is_some() {
+                bail!(
+                    "sweep method '{s}': the state encoder follows the backbone (bpr+cql \
+                     pretrains the one CQL's authors use); leave '-for-…' out of the name"
+                );
+            }
+        }
         if algo.obs() == ObsKind::State {
             match encoding {
                 Encoding::Random => bail!(
@@ -212,10 +240,41 @@ impl Method {
     }
 
     /// The pretraining run this method's agent needs.
+    /// The pretraining run the method's encoder comes from: on state, the encoder the authors
+    /// pair with the backbone (CQL's and EDAC's their own, TD3+BC's the plain one).
     pub fn pretraining(&self) -> Option<Pretraining> {
         match self.encoding {
-            Encoding::Pretrained(p) => Some(p),
+            Encoding::Pretrained(p) => Some(Pretraining {
+                paired: match self.algo {
+                    Backbone::State(a) if a != StateAlgo::Td3bc => Some(a),
+                    _ => None,
+                },
+                ..p
+            }),
             Encoding::Scratch | Encoding::Cotrain | Encoding::Random => None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// On state, `bpr+cql` and `bpr+edac` need the encoder their authors pair with them, named
+    /// by its own tag (which parses back); `bpr+td3bc` and the pixel methods keep the plain one.
+    #[test]
+    fn state_methods_pretrain_the_encoder_their_backbone_is_paired_with() {
+        let tag = |m: &str| m.parse::<Method>().unwrap().pretraining().unwrap().tag();
+        assert_eq!(tag("bpr+td3bc"), "bpr");
+        assert_eq!(tag("bpr+cql"), "bpr-for-cql");
+        assert_eq!(tag("inverse+edac"), "inverse-for-edac");
+        assert_eq!(tag("bpr+drqbc"), "bpr");
+        for t in ["bpr-for-cql", "homer-for-edac", "bpr", "bpr-release"] {
+            assert_eq!(Pretraining::parse(t).unwrap().tag(), t);
+        }
+        assert!(Pretraining::parse("bpr-for-td3bc").is_none());
+        assert!(Pretraining::parse("bpr-for-ppo").is_none());
+        let err = "bpr-for-cql+cql".parse::<Method>().unwrap_err().to_string();
+        assert!(err.contains("follows the backbone"), "{err}");
     }
 }

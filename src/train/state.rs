@@ -20,7 +20,7 @@ use crate::device::{select_device, DeviceChoice};
 use crate::metrics::JsonlWriter;
 use crate::model::heads::normal_noise;
 use crate::model::state_encoder::{
-    load_state_encoder, normalize_states, save_state_encoder, StateEncoderCard,
+    load_state_encoder, normalize_states, save_state_encoder, StateEncoderArch, StateEncoderCard,
 };
 use crate::objective::bpr_state::{state_adam, BprState, BprStateNets};
 use crate::objective::state_source::{batch_rows, gather, StateSource};
@@ -61,6 +61,13 @@ pub struct StatePretrainConfig {
     pub lr: f64,
     pub hidden_dim: usize,
     pub feature_dim: usize,
+    /// Which of the authors' encoders (and predictors) to train.
+    pub architecture: StateEncoderArch,
+    /// Normalise states by the dataset's mean and std (TD3+BC's code); CQL's and EDAC's read raw
+    /// states (the card then holds mean 0 and std 1).
+    pub normalize_states: bool,
+    /// The backbone the authors pair this encoder with (`vbpr pretrain --for`).
+    pub paired_with: StateAlgo,
     /// Mean loss logged, and a checkpoint written, every this many updates.
     pub log_every: u64,
     /// ζ and srank of the encoder's features on a held batch of dataset states, at every log
@@ -81,20 +88,51 @@ pub struct StateAgentConfig {
     pub batch_size: usize,
     pub eval_every: u64,
     pub eval_episodes: usize,
-    /// Normalise states by the dataset's mean and std (TD3+BC's default; a BPR encoder always
-    /// normalises as it was pretrained).
-    pub normalize_states: bool,
+    /// Per backbone, whether raw-state runs normalise states by the dataset's mean and std (the
+    /// authors': TD3+BC yes, CQL and EDAC no; a BPR encoder's run reads states as it was
+    /// pretrained).
+    pub normalize_states: PerBackbone<bool>,
     /// Mean losses logged every this many updates.
     pub log_every: u64,
     pub seed: u64,
     pub cql: CqlSettings,
     pub edac: EdacSettings,
+    /// EDAC's N and η per D4RL task (`halfcheetah-medium-expert`), laid onto `edac` for a run
+    /// on that task before a `--config` file (which wins).
+    pub edac_by_dataset: BTreeMap<String, EdacEnsemble>,
     pub td3bc: Td3bcSettings,
     pub sources: BTreeMap<String, String>,
 }
 
+/// EDAC's two per-dataset settings.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EdacEnsemble {
+    pub num_critics: usize,
+    pub eta: f64,
+}
+
+/// One value per state backbone (a setting whose authors' choice differs between them).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PerBackbone<T> {
+    pub td3bc: T,
+    pub cql: T,
+    pub edac: T,
+}
+
+impl<T: Copy> PerBackbone<T> {
+    pub fn get(&self, algo: StateAlgo) -> T {
+        match algo {
+            StateAlgo::Td3bc => self.td3bc,
+            StateAlgo::Cql => self.cql,
+            StateAlgo::Edac => self.edac,
+        }
+    }
+}
+
 /// The offline backbones on state.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum StateAlgo {
     Td3bc,
@@ -229,15 +267,65 @@ impl StateAgent {
 }
 
 impl StatePretrainConfig {
+    /// TD3+BC's pairing (`configs/pretrain-state.json`), overridden by `file`.
     pub fn load(file: Option<&Path>) -> Result<Self> {
-        crate::config::load("pretrain-state", file)
+        Self::load_for(StateAlgo::Td3bc, file)
+    }
+
+    /// The encoder the authors pair with `backbone` (`configs/pretrain-state[-cql|-edac].json`),
+    /// overridden by `file`.
+    pub fn load_for(backbone: StateAlgo, file: Option<&Path>) -> Result<Self> {
+        let name = match backbone {
+            StateAlgo::Td3bc => "pretrain-state",
+            StateAlgo::Cql => "pretrain-state-cql",
+            StateAlgo::Edac => "pretrain-state-edac",
+        };
+        crate::config::load(name, file)
     }
 }
 
 impl StateAgentConfig {
+    /// The shipped defaults overridden by `file`, for no dataset in particular.
     pub fn load(file: Option<&Path>) -> Result<Self> {
         crate::config::load("agent-state", file)
     }
+
+    /// The settings of a run on `dataset`: the shipped defaults, that task's `edac_by_dataset`
+    /// row laid onto `edac`, then `file`.
+    pub fn load_for(dataset: &str, file: Option<&Path>) -> Result<Self> {
+        let mut value = crate::config::shipped_value("agent-state")?;
+        if let Some(task) = d4rl_task(dataset) {
+            if let Some(row) = value["edac_by_dataset"].get(&task).cloned() {
+                for key in ["num_critics", "eta"] {
+                    value["edac"][key] = row[key].clone();
+                }
+            }
+        }
+        crate::config::load_over("agent-state", value, file)
+    }
+}
+
+/// The D4RL task a dataset's name is of, `<env>-<level>` (`hopper-medium-expert`), whatever its
+/// spelling: D4RL's `hopper-medium-expert-v2` or file name `hopper_medium_expert-v2.hdf5`, a
+/// Minari id `mujoco/hopper/medium-v0`, a path to one.
+pub fn d4rl_task(dataset: &str) -> Option<String> {
+    let name = dataset.to_ascii_lowercase().replace(['_', '/', '.'], "-");
+    let env = ["halfcheetah", "hopper", "walker2d"]
+        .into_iter()
+        .find(|e| name.contains(e))?;
+    let rest = &name[name.find(env)? + env.len()..];
+    // Longest first: `medium-expert` before `medium`.
+    let level = [
+        "medium-expert",
+        "medium-replay",
+        "full-replay",
+        "medium",
+        "expert",
+        "random",
+    ]
+    .into_iter()
+    .find(|l| rest.contains(l))?;
+    Some(format!("{env}-{level}"))
 }
 
 /// What a state agent's networks read.
@@ -457,7 +545,11 @@ pub fn pretrain_state(
     let compute = select_device(args.device)?;
     let device: Device = compute.device.clone().autodiff();
     device.seed(cfg.seed);
-    let (mean, std) = ds.normalizer();
+    let (mean, std) = if cfg.normalize_states {
+        ds.normalizer()
+    } else {
+        (vec![0.0; ds.obs_dim], vec![1.0; ds.obs_dim])
+    };
     let mut states = ds.observations.clone();
     normalize_states(&mut states, &mean, &std);
     let (d, a) = (ds.obs_dim, ds.action_dim);
@@ -466,6 +558,7 @@ pub fn pretrain_state(
         action_dim: a,
         hidden: cfg.hidden_dim,
         feature_dim: cfg.feature_dim,
+        arch: cfg.architecture,
     };
     let mut model = objective.build_state(
         shape,
@@ -561,6 +654,8 @@ pub fn pretrain_state(
     }
     let card = StateEncoderCard {
         obs_dim: d,
+        architecture: cfg.architecture,
+        paired_with: cfg.paired_with.name().into(),
         hidden_dim: cfg.hidden_dim,
         feature_dim: cfg.feature_dim,
         objective: objective.name().into(),
@@ -641,6 +736,24 @@ impl StatePolicyFile {
     }
 }
 
+/// The evaluated policy's layers: the encoder's, then the actor's. The rlkit encoder ends in a
+/// linear layer, which is folded into the actor's first (the file puts a ReLU between every two
+/// layers; TD3+BC's encoder ends in that ReLU).
+fn chain_layers(
+    mut encoder: Vec<DenseLayer>,
+    arch: StateEncoderArch,
+    actor: Vec<DenseLayer>,
+) -> Vec<DenseLayer> {
+    let mut actor = actor.into_iter();
+    if arch == StateEncoderArch::Rlkit {
+        if let (Some(last), Some(first)) = (encoder.pop(), actor.next()) {
+            encoder.push(last.then(&first));
+        }
+    }
+    encoder.extend(actor);
+    encoder
+}
+
 /// A state agent's checkpoint files: its networks and optimisers, and a co-trained encoder's.
 fn save_agent(
     agent: &StateAgent,
@@ -704,23 +817,24 @@ pub fn train_state(
     // their own generator (the agent's initialisation is the same as without).
     let pretrain_cfg = StatePretrainConfig::load(None)?;
     let mut cotrain = (*encoder == StateEncoderChoice::Cotrain).then(|| {
-        let nets = BprStateNets::new(
-            d,
-            a,
-            pretrain_cfg.hidden_dim,
-            pretrain_cfg.feature_dim,
-            &mut rng_for(cfg.seed, stream::INIT, 1),
-            &device,
-        );
+        let shape = StateShape {
+            obs_dim: d,
+            action_dim: a,
+            hidden: pretrain_cfg.hidden_dim,
+            feature_dim: pretrain_cfg.feature_dim,
+            arch: pretrain_cfg.architecture,
+        };
+        let nets = BprStateNets::new(shape, &mut rng_for(cfg.seed, stream::INIT, 1), &device);
         (BprState::new(nets, pretrain_cfg.lr), state_adam())
     });
+    let mut encoder_arch = StateEncoderArch::default();
     let (mean, std, encoder_layers, input_dim, encoder_card) = match encoder {
         StateEncoderChoice::Cotrain => {
             let (mean, std) = ds.normalizer();
             (mean, std, Vec::new(), pretrain_cfg.feature_dim, None)
         }
         StateEncoderChoice::Raw => {
-            let (mean, std) = if cfg.normalize_states {
+            let (mean, std) = if cfg.normalize_states.get(algo) {
                 ds.normalizer()
             } else {
                 (vec![0.0; d], vec![1.0; d])
@@ -747,7 +861,21 @@ pub fn train_state(
                     args.dataset
                 );
             }
+            if card.paired_with != algo.name() {
+                // Allowed (an ablation of its own), but said: the authors pair each backbone
+                // with its own encoder.
+                eprintln!(
+                    "warning: {}: a {} encoder (pretrained for {}); {}'s authors pair it with \
+                     `vbpr pretrain --obs state --for {}`",
+                    run.display(),
+                    card.architecture.name(),
+                    card.paired_with,
+                    algo.name(),
+                    algo.name()
+                );
+            }
             let layers = enc.net.layers.iter().map(dense_layer).collect();
+            encoder_arch = card.architecture;
             normalize_states(&mut states, &card.state_mean, &card.state_std);
             normalize_states(&mut next_states, &card.state_mean, &card.state_std);
             states = enc.features(&states, ds.len(), &device);
@@ -877,18 +1005,14 @@ pub fn train_state(
             folder.state.interval = IntervalSums::default();
         }
         if eval_due {
-            let mut layers = match &cotrain {
-                Some((bpr, _)) => bpr
-                    .nets
-                    .encoder
-                    .net
-                    .layers
-                    .iter()
-                    .map(dense_layer)
-                    .collect(),
-                None => encoder_layers.clone(),
+            let (encoder, arch) = match &cotrain {
+                Some((bpr, _)) => {
+                    let e = &bpr.nets.encoder;
+                    (e.net.layers.iter().map(dense_layer).collect(), e.arch)
+                }
+                None => (encoder_layers.clone(), encoder_arch),
             };
-            layers.extend(agent.policy_layers());
+            let layers = chain_layers(encoder, arch, agent.policy_layers());
             let policy = StatePolicyFile {
                 state_mean: mean.clone(),
                 state_std: std.clone(),
@@ -973,4 +1097,46 @@ pub fn train_state(
     // Written last: a run with a summary is finished (what `vbpr sweep` skips).
     crate::config::write_json(&args.out.join("summary.json"), &summary)?;
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_dataset_names_its_d4rl_task_in_every_spelling() {
+        for (name, task) in [
+            ("hopper-medium-expert-v2", Some("hopper-medium-expert")),
+            (
+                "halfcheetah_medium_replay-v2.hdf5",
+                Some("halfcheetah-medium-replay"),
+            ),
+            ("mujoco/walker2d/expert-v0", Some("walker2d-expert")),
+            ("/data/d4rl/hopper-medium-v5", Some("hopper-medium")),
+            ("cheetah_run_medium", None),
+        ] {
+            assert_eq!(d4rl_task(name).as_deref(), task, "{name}");
+        }
+    }
+
+    /// EDAC's N and η come from the task's row of `edac_by_dataset` in a plain `vbpr train`,
+    /// and a `--config` file's own values win over the row.
+    #[test]
+    fn edac_takes_its_per_dataset_settings_unless_a_config_sets_them() {
+        let hopper = StateAgentConfig::load_for("hopper-medium-expert-v2", None).unwrap();
+        assert_eq!((hopper.edac.num_critics, hopper.edac.eta), (50, 1.0));
+        let cheetah = StateAgentConfig::load_for("halfcheetah-medium-v2", None).unwrap();
+        assert_eq!((cheetah.edac.num_critics, cheetah.edac.eta), (10, 1.0));
+        let other = StateAgentConfig::load_for("my-own-data", None).unwrap();
+        let shipped = StateAgentConfig::load(None).unwrap();
+        assert_eq!(other.edac, shipped.edac);
+        let file = std::env::temp_dir().join(format!("vbpr-edac-{}.json", std::process::id()));
+        std::fs::write(&file, r#"{"edac": {"eta": 2.0}}"#).unwrap();
+        let own = StateAgentConfig::load_for("hopper-medium-expert-v2", Some(&file)).unwrap();
+        std::fs::remove_file(&file).ok();
+        assert_eq!((own.edac.num_critics, own.edac.eta), (50, 2.0));
+        // The authors' normalisation per backbone.
+        let n = shipped.normalize_states;
+        assert_eq!((n.td3bc, n.cql, n.edac), (true, false, false));
+    }
 }
