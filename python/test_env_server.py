@@ -13,8 +13,8 @@ or through unittest, one test per group of checks:
 The distraction checks compare the server's reset frames with golden frames
 rendered by V-D4RL's own Distracting Control Suite code
 (tests/fixtures/distraction_golden/frames.npz, made by
-scripts/vd4rl_golden_frames.py) on synthetic DAVIS-layout backgrounds that
-scripts/make_backgrounds.py writes into a temporary folder.
+tests/golden/vd4rl_golden_frames.py) on synthetic DAVIS-layout backgrounds that
+tests/golden/make_backgrounds.py writes into a temporary folder.
 """
 
 import json
@@ -34,7 +34,7 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 SERVER = os.path.join(HERE, 'vbpr_env_server.py')
-SCRIPTS = os.path.join(ROOT, 'scripts')
+SCRIPTS = os.path.join(ROOT, 'tests', 'golden')
 GOLDEN = os.path.join(ROOT, 'tests', 'fixtures', 'distraction_golden',
                       'frames.npz')
 sys.path.insert(0, HERE)

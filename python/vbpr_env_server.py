@@ -44,7 +44,7 @@ Draw for draw V-D4RL's vendored envs/distracting_control with dynamic=False:
 'train' is its fixed_<level> mode (drawn at the first reset, then kept),
 'test' a new draw at every reset.  See `Distractor` for each kind; the frames
 are checked against V-D4RL's own code by python/test_env_server.py
-(tests/fixtures/distraction_golden, scripts/vd4rl_golden_frames.py).
+(tests/fixtures/distraction_golden, tests/golden/vd4rl_golden_frames.py).
 """
 
 import json

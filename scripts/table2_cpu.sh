@@ -4,7 +4,7 @@
 # policy's medium and expert rollouts rendered under train:easy, colour + camera + background),
 # then DrQ+BC from scratch vs BPR + DrQ+BC (paper layout), 3 seeds, each evaluated for 10 full
 # episodes on none / train:easy / test:easy, and vbpr report's Table 2 with figures.
-# Backgrounds: the synthetic DAVIS-layout folder of scripts/make_backgrounds.py (DAVIS 2017 is
+# Backgrounds: the synthetic DAVIS-layout folder of tests/golden/make_backgrounds.py (DAVIS 2017 is
 # not downloadable here); pass a real DAVIS folder as BACKGROUNDS to use the real videos.
 # Budgets (configs/sweep-table2-cpu.json): 1k BPR updates and 2k agent updates at batch 32 —
 # about an hour on a 2-core CPU. Usage: scripts/table2_cpu.sh [OUT=runs/table2]
@@ -15,7 +15,7 @@ PY=${VBPR_PYTHON:-$HOME/.cache/vbpr/venv/bin/python}
 BACKGROUNDS=${BACKGROUNDS:-$OUT/backgrounds}
 EPISODES=${EPISODES:-20}
 [ "$OUT" = runs/table2 ] || { echo "configs/sweep-table2-cpu.json expects OUT=runs/table2" >&2; exit 2; }
-[ -d "$BACKGROUNDS/JPEGImages" ] || "$PY" scripts/make_backgrounds.py "$BACKGROUNDS" --frames 2
+[ -d "$BACKGROUNDS/JPEGImages" ] || "$PY" tests/golden/make_backgrounds.py "$BACKGROUNDS" --frames 2
 [ -f "$OUT/behaviour/ars_policy.json" ] ||
   $VBPR behaviour train --task cheetah_run --budget 60 --out "$OUT/behaviour" --quiet
 [ -f "$OUT/data/distracting/cheetah_medium_expert/84px/easy/dataset_card.json" ] ||

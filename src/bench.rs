@@ -415,9 +415,10 @@ fn measure_state(
     warmup: u64,
     steps: u64,
 ) -> Result<BenchResult> {
-    use crate::agent::td3bc_state::{StateBatch, Td3bc, Td3bcSettings};
+    use crate::agent::state::StateBatch;
     use crate::data::tensors::matrix;
     use crate::objective::bpr_state::{BprState, BprStateNets};
+    use crate::train::state::StateAlgo;
     use rand::Rng;
     let compute = select_device(device)?;
     let dev = compute.device.clone().autodiff();
@@ -453,27 +454,7 @@ fn measure_state(
         (b, rng)
     };
     reset_peak_rss();
-    let step: Box<dyn FnMut(u64)> = if bench == Bench::CqlState {
-        use crate::agent::cql_state::{Cql, CqlNoise, CqlSettings};
-        // The authors' update: no behaviour-cloning phase.
-        let settings = CqlSettings::default();
-        let mut agent = Cql::new(sd, ad, settings, &mut rng, &dev);
-        let dev = dev.clone();
-        Box::new(move |u: u64| {
-            let (b, mut rng) = draw(u, &dev);
-            let noise = CqlNoise::draw(&mut rng, batch, ad, settings.num_random, &dev);
-            std::hint::black_box(agent.update(&b, noise).critic_loss);
-        })
-    } else if bench == Bench::EdacState {
-        use crate::agent::edac_state::{Edac, EdacNoise, EdacSettings};
-        let mut agent = Edac::new(sd, ad, EdacSettings::default(), &mut rng, &dev);
-        let dev = dev.clone();
-        Box::new(move |u: u64| {
-            let (b, mut rng) = draw(u, &dev);
-            let noise = EdacNoise::draw(&mut rng, batch, ad, &dev);
-            std::hint::black_box(agent.update(&b, noise).critic_loss);
-        })
-    } else if bench == Bench::BprState {
+    let step: Box<dyn FnMut(u64)> = if bench == Bench::BprState {
         let shape = crate::objective::StateShape {
             obs_dim: sd,
             action_dim: ad,
@@ -490,12 +471,19 @@ fn measure_state(
             std::hint::black_box(bpr.step(b.state, b.action, &mut optim));
         })
     } else {
-        let mut agent = Td3bc::new(sd, ad, Td3bcSettings::default(), &mut rng, &dev);
+        // The backbone as the training loop drives it (its shipped settings: CQL without a
+        // cloning phase, EDAC with N = 10, η = 5), its noise drawn after the batch.
+        let algo = match bench {
+            Bench::CqlState => StateAlgo::Cql,
+            Bench::EdacState => StateAlgo::Edac,
+            _ => StateAlgo::Td3bc,
+        };
+        let cfg = crate::train::state::StateAgentConfig::load(None)?;
+        let mut agent = crate::train::state::state_learner(algo, sd, ad, &cfg, &dev);
         let dev = dev.clone();
         Box::new(move |u: u64| {
             let (b, mut rng) = draw(u, &dev);
-            let noise = crate::model::heads::normal_noise(&mut rng, batch, ad, &dev);
-            std::hint::black_box(agent.update(&b, noise).critic_loss);
+            std::hint::black_box(agent.step(&b, &mut rng, &dev).critic_loss);
         })
     };
     timed(bench, &compute, batch, "cpu", warmup, steps, step)

@@ -563,6 +563,27 @@ pub fn load_optim(
         .map_err(|e| anyhow::anyhow!("{}: cannot load {name}'s optimizer ({e:?})", path.display()))
 }
 
+/// Save a [`crate::optim::Moving`] module as `<dir>/<name>.bpk`.
+pub fn save_moving<M: burn::module::Module>(
+    m: &crate::optim::Moving<M>,
+    dir: &Path,
+    name: &str,
+) -> Result<()> {
+    save_module(m.get(), dir, name)
+}
+
+/// Load `<dir>/<name>.bpk` into a [`crate::optim::Moving`] module, in place.
+pub fn load_moving<M: burn::module::Module>(
+    m: &mut crate::optim::Moving<M>,
+    dir: &Path,
+    name: &str,
+) -> Result<()> {
+    m.update(|module| match load_module(module.clone(), dir, name) {
+        Ok(loaded) => (loaded, Ok(())),
+        Err(e) => (module, Err(e)),
+    })
+}
+
 #[cfg(test)]
 mod name_tests {
     #[test]

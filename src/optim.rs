@@ -16,19 +16,94 @@ use burn::optim::{
 use burn::tensor::{Device, Tensor};
 use rayon::prelude::*;
 
-/// `optim.step` on the module in `slot`, moved out of it for the step (`stand_in`, a module
-/// sharing none of its buffers, holds the place meanwhile). Stepping a clone would leave every
-/// parameter buffer shared with the module still in `slot`, and the fused Adam would then have
-/// to write the new values to fresh buffers; moved out, they are held once and updated in place.
-pub fn step_in_place<M: burn::module::Module>(
-    optim: &mut ModuleOptimizer,
-    lr: f64,
-    slot: &mut M,
-    stand_in: M,
-    grads: burn::optim::GradientsParams,
-) {
-    let module = std::mem::replace(slot, stand_in);
-    *slot = optim.step(lr, module, grads);
+/// A module that moves through each update: a clone would share every parameter buffer with
+/// the one kept, and Adam could not update them in place. Always `Some` between updates, so no
+/// caller builds a stand-in module to hold its place.
+pub struct Moving<M>(Option<M>);
+
+impl<M: burn::module::Module> Moving<M> {
+    pub fn new(m: M) -> Self {
+        Moving(Some(m))
+    }
+    pub fn get(&self) -> &M {
+        self.0
+            .as_ref()
+            .expect("the model is back after every update")
+    }
+    pub fn get_mut(&mut self) -> &mut M {
+        self.0
+            .as_mut()
+            .expect("the model is back after every update")
+    }
+    /// Run `f` on the module moved out, and keep what it returns.
+    pub fn update<T>(&mut self, f: impl FnOnce(M) -> (M, T)) -> T {
+        let (m, t) = f(self.0.take().expect("the model is back after every update"));
+        self.0 = Some(m);
+        t
+    }
+    /// One step of `optim` (owned elsewhere: a pretraining loop's) at `lr`, in place.
+    pub fn step(
+        &mut self,
+        optim: &mut ModuleOptimizer,
+        lr: f64,
+        grads: burn::optim::GradientsParams,
+    ) {
+        self.update(|m| (optim.step(lr, m, grads), ()));
+    }
+}
+
+impl<M: burn::module::Module> std::ops::Deref for Moving<M> {
+    type Target = M;
+    fn deref(&self) -> &M {
+        self.get()
+    }
+}
+
+/// A module with the optimizer that trains it and its learning rate. [`Trained::step`] moves
+/// the module through the optimizer and back ([`Moving`]): its parameter buffers are held once
+/// and updated in place (stepping a clone would leave every buffer shared with the module still
+/// held, and the fused Adam would then write the new values to fresh ones).
+pub struct Trained<M> {
+    module: Moving<M>,
+    optim: ModuleOptimizer,
+    pub lr: f64,
+}
+
+impl<M: burn::module::Module> Trained<M> {
+    pub fn new(module: M, optim: ModuleOptimizer, lr: f64) -> Self {
+        Trained {
+            module: Moving::new(module),
+            optim,
+            lr,
+        }
+    }
+
+    /// One optimizer step at the module's learning rate.
+    pub fn step(&mut self, grads: burn::optim::GradientsParams) {
+        let lr = self.lr;
+        self.step_at(lr, grads);
+    }
+
+    /// One optimizer step at `lr` (a schedule's rate for this update).
+    pub fn step_at(&mut self, lr: f64, grads: burn::optim::GradientsParams) {
+        self.module.step(&mut self.optim, lr, grads);
+    }
+
+    pub fn module(&self) -> &M {
+        self.module.get()
+    }
+
+    /// The module and its optimizer, for a checkpoint to write or read in place.
+    pub fn parts_mut(&mut self) -> (&mut M, &mut ModuleOptimizer) {
+        (self.module.get_mut(), &mut self.optim)
+    }
+}
+
+impl<M: burn::module::Module> std::ops::Deref for Trained<M> {
+    type Target = M;
+    fn deref(&self) -> &M {
+        self.module()
+    }
 }
 
 /// β₁, β₂ as PyTorch's and burn's defaults.

@@ -1,4 +1,4 @@
-//! The agents: every loss against numpy golden values (scripts/agent_golden.py), the σ schedule,
+//! The agents: every loss against numpy golden values (tests/golden/agent_golden.py), the σ schedule,
 //! Polyak averaging, the frozen encoder, the cached-feature path, resume, and evaluation of a
 //! trained run through `vbpr eval`.
 
@@ -175,7 +175,7 @@ fn logsumexp_is_stable_and_exact() {
         TensorData::new(vec![1000.0f32, 1000.0, 0.0, 1.0, 2.0, 3.0], [2, 3]),
         &d,
     );
-    let v = drqcql::logsumexp(x)
+    let v = vbpr::model::heads::logsumexp(x)
         .into_data()
         .try_to_vec::<f32>()
         .unwrap();
@@ -703,7 +703,7 @@ fn release_layout_pretrains_the_convs_and_agents_follow_it() {
 }
 
 /// Gradients of every agent loss against float64 central differences of the numpy maths
-/// (scripts/agent_golden.py), with its stop-gradients: what reaches the critic's weights and —
+/// (tests/golden/agent_golden.py), with its stop-gradients: what reaches the critic's weights and —
 /// from scratch, through the features — the encoder; that the TD target is detached (no
 /// gradient to the next features, the target or the actor), that λ is detached (the golden
 /// with λ differentiated is told apart), that the actor's loss never reaches the features (the

@@ -383,7 +383,7 @@ fn squashed_log_prob_gradient_matches_the_analytic_one() {
     }
 }
 
-/// Every entry of a gradient against the float64 finite differences of scripts/sac_golden.py.
+/// Every entry of a gradient against the float64 finite differences of tests/golden/sac_golden.py.
 fn assert_grad(
     layer: &burn::nn::Linear,
     grads: &burn::tensor::Gradients,
@@ -418,9 +418,10 @@ fn grad_of<const D: usize>(
 
 #[test]
 fn sac_losses_and_gradients_match_numpy_finite_differences() {
-    use behaviour::sac::{self, SacActor, SacBatch, SacConfig, SacCritic, Temperature};
+    use behaviour::sac::{self, SacBatch, SacConfig, SacCritic};
     use burn::module::Param;
     use burn::tensor::{Device, Tensor, TensorData};
+    use vbpr::model::gaussian::{GaussianPolicy, Temperature};
     let d = Device::flex().autodiff();
     for case in golden_cases("sac_golden.py") {
         let st = &case["settings"];
@@ -435,7 +436,7 @@ fn sac_losses_and_gradients_match_numpy_finite_differences() {
             q2: mlp(&v["q2"], &d),
         };
         let (actor, critic) = (
-            SacActor {
+            GaussianPolicy {
                 net: mlp(&case["actor"], &d),
             },
             critic_of(&case["critic"]),

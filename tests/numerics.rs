@@ -1,5 +1,5 @@
 //! Numerics against independent references: golden values computed by numpy
-//! (scripts/make_fixtures.py), and the CPU/tensor augmentation paths against each other.
+//! (tests/golden/make_fixtures.py), and the CPU/tensor augmentation paths against each other.
 
 mod common;
 
@@ -185,7 +185,7 @@ fn adam_matches_pytorch_update_rule_with_shipped_epsilon() {
     assert!(moved(&b) > 50.0 * moved(&f32s(&g["b_eps_1e5"])));
 }
 
-/// The baselines' losses against numpy (scripts/make_fixtures.py).
+/// The baselines' losses against numpy (tests/golden/make_fixtures.py).
 #[test]
 fn baseline_objective_losses_match_numpy() {
     use vbpr::objective::{contrastive::infonce_loss, curl::curl_loss, inverse::inverse_loss};
@@ -227,7 +227,7 @@ fn baseline_objective_losses_match_numpy() {
     }
 }
 
-/// SGI's encoder loss against numpy (scripts/sgi_golden.py): the forward and inverse errors,
+/// SGI's encoder loss against numpy (tests/golden/sgi_golden.py): the forward and inverse errors,
 /// the potential-based goal reward and the goal-conditioned twin critic's TD loss.
 #[test]
 fn sgi_loss_matches_numpy() {

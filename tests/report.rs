@@ -1,4 +1,4 @@
-//! Sweeps and reports: statistics against numpy golden values (scripts/stats_golden.py), grid
+//! Sweeps and reports: statistics against numpy golden values (tests/golden/stats_golden.py), grid
 //! expansion, resume by skipping finished runs, SLURM scripts, and a report on a synthetic sweep.
 
 mod common;
@@ -17,7 +17,7 @@ fn statistics_match_numpy() {
     let dir = temp_dir("stats-golden");
     let out = dir.join("g.json");
     let st = std::process::Command::new(python())
-        .arg(repo().join("scripts/stats_golden.py"))
+        .arg(repo().join("tests/golden/stats_golden.py"))
         .arg(&out)
         .status()
         .unwrap();

@@ -1,9 +1,9 @@
-//! TD3+BC on state (the D4RL half's backbone) against numpy (scripts/td3bc_state_golden.py):
+//! TD3+BC on state (the D4RL half's backbone) against numpy (tests/golden/td3bc_state_golden.py):
 //! the critic's TD loss with target policy smoothing and done masking, the actor's loss with λ
 //! detached, their gradients against float64 central differences, and that the critic's loss
 //! reaches neither the actor nor the targets; one `Td3bc::update` steps the actor only every
-//! second time and moves the targets by τ. CQL (scripts/cql_state_golden.py) and EDAC
-//! (scripts/edac_state_golden.py) likewise, EDAC's diversity term against differences of differences.
+//! second time and moves the targets by τ. CQL (tests/golden/cql_state_golden.py) and EDAC
+//! (tests/golden/edac_state_golden.py) likewise, EDAC's diversity term against differences of differences.
 
 mod common;
 
@@ -11,7 +11,7 @@ use burn::module::{Module, Param};
 use burn::tensor::{Device, Tensor};
 use common::*;
 use serde_json::Value;
-use vbpr::agent::td3bc_state::{
+use vbpr::agent::state::td3bc::{
     actor_loss, actor_loss_and_terms, critic_loss, critic_loss_and_grads, StateBatch, Td3bc,
     Td3bcSettings,
 };
@@ -221,7 +221,7 @@ fn td3bc_state_update_delays_the_actor_and_moves_the_targets_by_tau() {
         not_done: Tensor::<2>::ones([8, 1], &d),
     };
     let noise = || Tensor::<2>::zeros([8, 2], &d);
-    let (actor0, critic0) = (values(&agent.actor), values(&agent.critic));
+    let (actor0, critic0) = (values(&*agent.actor), values(&*agent.critic));
     let critic_target0 = agent.critic_target_values();
     assert_eq!(
         critic_target0, critic0,
@@ -232,16 +232,16 @@ fn td3bc_state_update_delays_the_actor_and_moves_the_targets_by_tau() {
         stats.actor_loss.is_none(),
         "the actor waits for the 2nd update"
     );
-    assert_eq!(values(&agent.actor), actor0);
-    assert_ne!(values(&agent.critic), critic0);
+    assert_eq!(values(&*agent.actor), actor0);
+    assert_ne!(values(&*agent.critic), critic0);
     // The target critic stays put on an update that does not step the actor.
     assert_eq!(agent.critic_target_values(), critic_target0);
-    let actor1 = values(&agent.actor);
+    let actor1 = values(&*agent.actor);
     let stats = agent.update(&b, noise());
     assert!(stats.actor_loss.is_some());
-    assert_ne!(values(&agent.actor), actor1);
+    assert_ne!(values(&*agent.actor), actor1);
     // On the actor's update it moves by τ toward the critic as just stepped.
-    let critic2 = values(&agent.critic);
+    let critic2 = values(&*agent.critic);
     for ((t, o), t0) in agent
         .critic_target_values()
         .iter()
@@ -255,7 +255,7 @@ fn td3bc_state_update_delays_the_actor_and_moves_the_targets_by_tau() {
         );
     }
     // τ·online + (1 − τ)·target on the actor (its target started as a copy of actor0 = actor1).
-    let online = values(&agent.actor);
+    let online = values(&*agent.actor);
     let target = agent.actor_target_values();
     for ((t, o), a0) in target.iter().zip(&online).zip(&actor1) {
         let want = 0.005 * o + 0.995 * a0;
@@ -445,9 +445,8 @@ fn state_policy_file_acts_as_encoder_then_actor() {
 
 #[test]
 fn cql_state_losses_and_gradients_match_numpy() {
-    use vbpr::agent::cql_state::{
-        alpha_loss, cql_losses, cql_policy_loss, CqlNoise, CqlSettings, GaussianPolicy, LogScalar,
-    };
+    use vbpr::agent::state::cql::{cql_losses, cql_policy_loss, CqlNoise, CqlSettings};
+    use vbpr::agent::state::{alpha_loss, GaussianPolicy, LogScalar};
     let d = Device::flex().autodiff();
     for case in golden_cases("cql_state_golden.py") {
         let s = CqlSettings {
@@ -546,7 +545,7 @@ fn cql_state_losses_and_gradients_match_numpy() {
 
 #[test]
 fn cql_state_update_moves_every_part_and_clones_before_policy_eval_start() {
-    use vbpr::agent::cql_state::{Cql, CqlNoise, CqlSettings};
+    use vbpr::agent::state::cql::{Cql, CqlNoise, CqlSettings};
     let d = Device::flex().autodiff();
     let mut rng = vbpr::rng::rng_for(0, vbpr::rng::stream::INIT, 0);
     let s = CqlSettings {
@@ -561,12 +560,12 @@ fn cql_state_update_moves_every_part_and_clones_before_policy_eval_start() {
         next_state: Tensor::<2>::ones([8, 5], &d).mul_scalar(-0.2),
         not_done: Tensor::<2>::ones([8, 1], &d),
     };
-    let (p0, c0) = (values(&agent.policy), values(&agent.critic));
+    let (p0, c0) = (values(&*agent.policy), values(&*agent.critic));
     let st = agent.update(&b, CqlNoise::draw(&mut rng, 8, 2, s.num_random, &d));
     // α steps by lr against the sign of (log π + H̄): it moved off 1.
     assert!((st.alpha.into_scalar::<f32>() - 1.0).abs() > 1e-5);
-    assert_ne!(values(&agent.policy), p0);
-    assert_ne!(values(&agent.critic), c0);
+    assert_ne!(values(&*agent.policy), p0);
+    assert_ne!(values(&*agent.critic), c0);
     let st = agent.update(&b, CqlNoise::draw(&mut rng, 8, 2, s.num_random, &d));
     assert!(scalar(st.critic_loss).is_finite() && scalar(st.cql).is_finite());
     assert_eq!(agent.updates, 2);
@@ -579,7 +578,7 @@ fn cql_state_update_moves_every_part_and_clones_before_policy_eval_start() {
 /// give other numbers.
 #[test]
 fn cql_state_policy_steps_last_on_the_stepped_qs_without_cloning() {
-    use vbpr::agent::cql_state::{cql_policy_loss, Cql, CqlNoise, CqlSettings};
+    use vbpr::agent::state::cql::{cql_policy_loss, Cql, CqlNoise, CqlSettings};
     let d = Device::flex().autodiff();
     d.seed(7);
     let s = CqlSettings {
@@ -596,7 +595,7 @@ fn cql_state_policy_steps_last_on_the_stepped_qs_without_cloning() {
         not_done: Tensor::<2>::ones([16, 1], &d),
     };
     let draw = || CqlNoise::draw(&mut vbpr::rng::rng_for(2, 0, 0), 16, 2, s.num_random, &d);
-    let (policy0, critic0) = (agent.policy.clone(), agent.critic.clone());
+    let (policy0, critic0) = ((*agent.policy).clone(), (*agent.critic).clone());
     let stats = agent.update(&b, draw());
     let alpha = stats.alpha.clone();
     // log α starts at 0; Adam's first step moves it by its learning rate: the policy's 1e-4,
@@ -680,9 +679,9 @@ fn rlkit_state_encoder_is_built_as_rlkit_and_ends_linear() {
 }
 
 /// An ensemble layer from `{"w": (N, d_in, d_out), "b": (N, 1, d_out)}`.
-fn ensemble_critic(v: &Value, d: &Device) -> vbpr::agent::edac_state::EnsembleCritic {
+fn ensemble_critic(v: &Value, d: &Device) -> vbpr::agent::state::edac::EnsembleCritic {
     use burn::tensor::TensorData;
-    use vbpr::agent::edac_state::{EnsembleCritic, EnsembleLinear};
+    use vbpr::agent::state::edac::{EnsembleCritic, EnsembleLinear};
     let tensor3 = |v: &Value| {
         let outer = v.as_array().unwrap();
         let rows = outer[0].as_array().unwrap();
@@ -705,8 +704,8 @@ fn ensemble_critic(v: &Value, d: &Device) -> vbpr::agent::edac_state::EnsembleCr
 
 #[test]
 fn edac_state_losses_and_gradients_match_numpy() {
-    use vbpr::agent::cql_state::{GaussianPolicy, LogScalar};
-    use vbpr::agent::edac_state::{edac_losses, EdacNoise, EdacSettings};
+    use vbpr::agent::state::edac::{edac_losses, EdacNoise, EdacSettings};
+    use vbpr::agent::state::{GaussianPolicy, LogScalar};
     let d = Device::flex().autodiff();
     for case in golden_cases("edac_state_golden.py") {
         let st = &case["settings"];
@@ -781,7 +780,7 @@ fn edac_state_losses_and_gradients_match_numpy() {
 
 #[test]
 fn edac_state_update_moves_policy_critic_and_alpha() {
-    use vbpr::agent::edac_state::{Edac, EdacNoise, EdacSettings};
+    use vbpr::agent::state::edac::{Edac, EdacNoise, EdacSettings};
     let d = Device::flex().autodiff();
     let mut rng = vbpr::rng::rng_for(0, vbpr::rng::stream::INIT, 0);
     let s = EdacSettings {
@@ -797,17 +796,62 @@ fn edac_state_update_moves_policy_critic_and_alpha() {
         next_state: Tensor::<2>::ones([8, 5], &d).mul_scalar(-0.2),
         not_done: Tensor::<2>::ones([8, 1], &d),
     };
-    let (p0, c0) = (values(&agent.policy), values(&agent.critic));
+    let (p0, c0) = (values(&*agent.policy), values(&*agent.critic));
     let st = agent.update(&b, EdacNoise::draw(&mut rng, 8, 2, &d));
     // The α reported is the one the losses used (log α starts at 0).
     assert!((st.alpha.into_scalar::<f32>() - 1.0).abs() < 1e-6);
     assert!(scalar(st.diversity.expect("η > 0")).is_finite());
-    assert_ne!(values(&agent.policy), p0);
-    assert_ne!(values(&agent.critic), c0);
+    assert_ne!(values(&*agent.policy), p0);
+    assert_ne!(values(&*agent.critic), c0);
     let st = agent.update(&b, EdacNoise::draw(&mut rng, 8, 2, &d));
     assert!(
         (st.alpha.into_scalar::<f32>() - 1.0).abs() > 1e-5,
         "α stepped"
     );
     assert_eq!(agent.updates, 2);
+}
+
+/// One list of parts drives saving and loading: a trained module, its optimizer and a target
+/// come back as saved, and a target written under an older checkpoint's name (`target.bpk`,
+/// before the one name `critic_target`) is read from it.
+#[test]
+fn checkpoint_parts_round_trip_and_read_a_legacy_target_name() {
+    use vbpr::model::params::Target;
+    use vbpr::model::params::{CheckpointParts, LoadParts, SaveParts};
+    use vbpr::optim::{adam, Trained};
+    struct Parts {
+        critic: Trained<vbpr::model::heads::Mlp>,
+        target: Target<vbpr::model::heads::Mlp>,
+    }
+    impl Parts {
+        fn new(seed: u64, d: &Device) -> Self {
+            let mut rng = vbpr::rng::rng_for(seed, 0, 0);
+            let critic = vbpr::model::heads::torch_mlp(&[3, 8, 1], &mut rng, d);
+            let target = vbpr::model::heads::torch_mlp(&[3, 8, 1], &mut rng, d);
+            Parts {
+                critic: Trained::new(critic, adam(1e-8), 1e-3),
+                target: Target::copy_of(&target),
+            }
+        }
+        fn parts(&mut self, p: &mut impl CheckpointParts) -> anyhow::Result<()> {
+            p.trained("critic", &mut self.critic)?;
+            p.target("critic_target", &["target"], &mut self.target)
+        }
+    }
+    let d = Device::flex().autodiff();
+    let dir = temp_dir("checkpoint-parts");
+    let mut saved = Parts::new(1, &d);
+    saved.parts(&mut SaveParts(&dir)).unwrap();
+    for file in ["critic.bpk", "critic_optim.bpk", "critic_target.bpk"] {
+        assert!(dir.join(file).is_file(), "{file}");
+    }
+    let mut loaded = Parts::new(2, &d);
+    assert_ne!(values(&*loaded.critic), values(&*saved.critic));
+    loaded.parts(&mut LoadParts(&dir)).unwrap();
+    assert_eq!(values(&*loaded.critic), values(&*saved.critic));
+    assert_eq!(values(&*loaded.target), values(&*saved.target));
+    std::fs::rename(dir.join("critic_target.bpk"), dir.join("target.bpk")).unwrap();
+    let mut legacy = Parts::new(3, &d);
+    legacy.parts(&mut LoadParts(&dir)).unwrap();
+    assert_eq!(values(&*legacy.target), values(&*saved.target));
 }

@@ -1,5 +1,5 @@
 //! State datasets (the paper's D4RL half) against files written by h5py
-//! (scripts/make_fixtures.py, `state`): D4RL's `qlearning_dataset` transitions (a timeout row
+//! (tests/golden/make_fixtures.py, `state`): D4RL's `qlearning_dataset` transitions (a timeout row
 //! dropped, a terminal kept with done = 1, the 1000-step cut without timeouts), Minari episodes,
 //! names resolved where D4RL's and Minari's tools keep them, normalised scores, and bad files
 //! as one-line errors through the binary.

@@ -133,27 +133,50 @@ fn straight_and_resumed(
     straight
 }
 
-#[test]
-fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
-    let dir = temp_dir("state-train");
-    let data = dir.join("data");
-    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
-    let data = data.to_str().unwrap().to_string();
-    let ds = [
-        "--dataset",
-        "halfcheetah-medium-v5",
-        "--data-dir",
-        &data,
-        "--quiet",
-        "--device",
-        "cpu",
-    ];
-    let bpr = dir.join("bpr");
-    let bpr_s = bpr.to_str().unwrap();
-    let every_250 = dir.join("pretrain-every-250.json");
-    std::fs::write(&every_250, r#"{"log_every": 250}"#).unwrap();
-    run(&[
-        &[
+/// The dataset every state test trains on (HalfCheetah's widths, actions a function of the
+/// state), and a BPR encoder pretrained on it once per test process (1000 updates, a line every
+/// 250): `(folder, data dir, the common dataset flags, the encoder's folder)`.
+struct StateFixture {
+    dir: std::path::PathBuf,
+    data: String,
+    bpr: std::path::PathBuf,
+}
+
+impl StateFixture {
+    fn ds(&self) -> [&str; 7] {
+        [
+            "--dataset",
+            "halfcheetah-medium-v5",
+            "--data-dir",
+            &self.data,
+            "--quiet",
+            "--device",
+            "cpu",
+        ]
+    }
+
+    /// A fresh folder of its own for one test.
+    fn folder(&self, name: &str) -> std::path::PathBuf {
+        let d = self.dir.join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+}
+
+fn state_fixture() -> &'static StateFixture {
+    static FIXTURE: std::sync::OnceLock<StateFixture> = std::sync::OnceLock::new();
+    FIXTURE.get_or_init(|| {
+        let dir = temp_dir("state-train").keep();
+        let data = dir.join("data");
+        write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+        let fixture = StateFixture {
+            bpr: dir.join("bpr"),
+            data: data.to_str().unwrap().to_string(),
+            dir,
+        };
+        let every_250 = fixture.dir.join("pretrain-every-250.json");
+        std::fs::write(&every_250, r#"{"log_every": 250}"#).unwrap();
+        let flags = [
             "pretrain",
             "--obs",
             "state",
@@ -164,24 +187,52 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
             "--config",
             every_250.to_str().unwrap(),
             "--out",
-            bpr_s,
-        ],
-        &ds[..],
+            fixture.bpr.to_str().unwrap(),
+        ];
+        run(&[&flags[..], &fixture.ds()[..]].concat());
+        fixture
+    })
+}
+
+/// `--steps 400 … --eval-every 200 --eval-episodes 2`-style flags shared by the agent tests.
+fn agent_flags(dir: &Path) -> Vec<String> {
+    let cfg = dir.join("log.json");
+    std::fs::write(&cfg, r#"{"log_every": 100}"#).unwrap();
+    [
+        "--batch-size",
+        "32",
+        "--eval-every",
+        "200",
+        "--eval-episodes",
+        "2",
+        "--config",
     ]
-    .concat());
-    let card: Value = serde_json::from_str(&read_text(&bpr.join("state_encoder.json"))).unwrap();
+    .iter()
+    .map(|s| s.to_string())
+    .chain([cfg.to_str().unwrap().to_string()])
+    .collect()
+}
+
+/// BPR on state: its card, ζ and srank on the held batch, and a loss that falls well below
+/// chance on data whose actions depend on the state.
+#[test]
+fn bpr_on_state_learns_the_datas_actions() {
+    let f = state_fixture();
+    let card: Value = serde_json::from_str(&read_text(&f.bpr.join("state_encoder.json"))).unwrap();
     assert_eq!(card["obs_dim"], 17);
     assert_eq!(card["objective"], "bpr");
-    let line = &jsonl(&bpr.join("metrics.jsonl"))[0];
-    let zeta = line["zeta"].as_u64().unwrap();
-    assert!(
-        (1..=256).contains(&zeta) && line["srank"].as_u64().unwrap() <= 256,
-        "{line}"
+    assert_eq!(
+        (card["architecture"].as_str(), card["paired_with"].as_str()),
+        (Some("td3bc"), Some("td3bc"))
     );
-    let losses: Vec<f64> = jsonl(&bpr.join("metrics.jsonl"))
-        .iter()
-        .map(|l| l["loss"].as_f64().unwrap())
-        .collect();
+    let lines = jsonl(&f.bpr.join("metrics.jsonl"));
+    let zeta = lines[0]["zeta"].as_u64().unwrap();
+    assert!(
+        (1..=256).contains(&zeta) && lines[0]["srank"].as_u64().unwrap() <= 256,
+        "{}",
+        lines[0]
+    );
+    let losses: Vec<f64> = lines.iter().map(|l| l["loss"].as_f64().unwrap()).collect();
     // The fixture's actions are a function of the state: BPR's loss must fall well below
     // chance (2/|A| = 0.33 for a prediction unrelated to the action's direction).
     assert_eq!(losses.len(), 4);
@@ -190,10 +241,14 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         losses[3] < 0.2 && losses[3] < 0.6 * losses[0],
         "BPR loss {losses:?} did not fall well below chance (0.33)"
     );
-    eprintln!("BPR on state, the fixture's loss every 250 updates: {losses:?}");
+}
 
-    // The inverse model and HOMER on state: the same encoder, each its own card; an objective
-    // that needs pixels is refused by name.
+/// The inverse model and HOMER on state: the same encoder, each its own card; an objective
+/// that needs pixels is refused by name.
+#[test]
+fn state_baseline_objectives_train_and_pixel_ones_are_refused() {
+    let f = state_fixture();
+    let dir = f.folder("objectives");
     for objective in ["inverse", "homer"] {
         let out = dir.join(objective);
         let flags = [
@@ -209,7 +264,7 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
             "--out",
             out.to_str().unwrap(),
         ];
-        run(&[&flags[..], &ds[..]].concat());
+        run(&[&flags[..], &f.ds()[..]].concat());
         let card: Value =
             serde_json::from_str(&read_text(&out.join("state_encoder.json"))).unwrap();
         assert_eq!(
@@ -221,7 +276,6 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
             .unwrap();
         assert!(loss.is_finite() && loss > 0.0, "{objective}: {loss}");
     }
-    let curl = dir.join("curl");
     let out = vbpr()
         .args([
             "pretrain",
@@ -233,8 +287,8 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
             "5",
             "--out",
         ])
-        .arg(&curl)
-        .args(ds)
+        .arg(dir.join("curl"))
+        .args(f.ds())
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -242,23 +296,20 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         !out.status.success() && err.contains("curl needs pixels"),
         "{err}"
     );
+}
 
-    // Raw state: 400 updates straight, and 200 then resumed to 400.
-    let cfg = dir.join("log.json");
-    std::fs::write(&cfg, r#"{"log_every": 100}"#).unwrap();
-    let cfg = cfg.to_str().unwrap().to_string();
-    let common = [
-        "--batch-size",
-        "32",
-        "--eval-every",
-        "200",
-        "--eval-episodes",
-        "2",
-        "--config",
-        &cfg,
-    ];
+/// TD3+BC on raw state (400 updates straight, and 200 then resumed) with D4RL normalised scores,
+/// and on the frozen BPR encoder (its layers in the policy file); then `vbpr report --obs state`
+/// on the runs: Figure 1's rows, the BPR curve after its 1000 pretraining updates, and the
+/// resumed run ending where the straight one does.
+#[test]
+fn td3bc_on_state_evaluates_resumes_exactly_and_reports() {
+    let f = state_fixture();
+    let dir = f.folder("td3bc");
+    let common = agent_flags(&dir);
+    let common: Vec<&str> = common.iter().map(String::as_str).collect();
     let flags = [&["--algo", "td3bc", "--encoder", "raw"][..], &common[..]].concat();
-    let straight = straight_and_resumed(&dir, "raw", "400", "200", &flags, &ds);
+    let straight = straight_and_resumed(&dir, "raw", "400", "200", &flags, &f.ds());
     let e1 = jsonl(&straight.join("eval.jsonl"));
     assert_eq!(e1.len(), 2);
     let line = &e1[1];
@@ -267,9 +318,7 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     let score = line["normalized_scores"][0].as_f64().unwrap();
     assert!((score - 100.0 * (ret + 280.178953) / (12135.0 + 280.178953)).abs() < 1e-9);
 
-    // On the frozen BPR encoder: runs, and records the encoder it read.
     let on_bpr = dir.join("on-bpr");
-    let out = on_bpr.to_str().unwrap().to_string();
     let flags = [
         &[
             "train",
@@ -278,14 +327,14 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
             "--algo",
             "td3bc",
             "--encoder",
-            bpr_s,
+            f.bpr.to_str().unwrap(),
             "--steps",
             "200",
             "--out",
-            &out,
+            on_bpr.to_str().unwrap(),
         ][..],
         &common[..],
-        &ds[..],
+        &f.ds()[..],
     ]
     .concat();
     run(&flags);
@@ -300,7 +349,35 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "encoder + actor layers"
     );
 
-    // CQL: resumed equals straight too (its α, α' and four optimizers are in the checkpoint).
+    run(&["report", "--obs", "state", dir.to_str().unwrap()]);
+    let rows: Value = serde_json::from_str(&read_text(&dir.join("report.json"))).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2, "td3bc raw, td3bc on BPR: {rows:?}");
+    let bpr_row = rows.iter().find(|r| r["encoder"] == "bpr").unwrap();
+    assert_eq!(
+        (
+            bpr_row["seeds"].as_u64(),
+            bpr_row["pretrain_updates"].as_u64()
+        ),
+        (Some(1), Some(1000))
+    );
+    let raw_row = rows.iter().find(|r| r["encoder"] == "raw").unwrap();
+    assert_eq!(raw_row["seeds"], 2);
+    assert_eq!(
+        raw_row["final_std"], 0.0,
+        "a resumed run ends where the straight one does"
+    );
+    assert!(dir
+        .join("figures/halfcheetah-medium-v5-td3bc.png")
+        .is_file());
+}
+
+/// CQL on raw state: resumed equals straight (its α, α', critic, policy and their optimizers
+/// are in the checkpoint), and the regulariser is logged.
+#[test]
+fn cql_on_state_resumes_exactly() {
+    let f = state_fixture();
+    let dir = f.folder("cql");
     let flags = [
         "--algo",
         "cql",
@@ -313,19 +390,23 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "--eval-episodes",
         "1",
     ];
-    let c1 = straight_and_resumed(&dir, "cql", "6", "3", &flags, &ds);
+    let c1 = straight_and_resumed(&dir, "cql", "6", "3", &flags, &f.ds());
     let m1 = jsonl(&c1.join("metrics.jsonl"));
     assert_eq!(m1.len(), 2);
     assert!(m1[1]["cql"].as_f64().unwrap().is_finite());
+}
 
-    // EDAC on the frozen BPR encoder: its ensemble, α and three optimizers resume exactly, and
-    // the diversity term is logged.
-    let bpr_dir = bpr.to_str().unwrap();
+/// EDAC on the frozen BPR encoder: its ensemble, α and optimizers resume exactly, the
+/// diversity term is logged, and the run's config holds only EDAC's section.
+#[test]
+fn edac_on_bpr_resumes_exactly() {
+    let f = state_fixture();
+    let dir = f.folder("edac");
     let flags = [
         "--algo",
         "edac",
         "--encoder",
-        bpr_dir,
+        f.bpr.to_str().unwrap(),
         "--batch-size",
         "8",
         "--eval-every",
@@ -333,7 +414,7 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "--eval-episodes",
         "1",
     ];
-    let x1 = straight_and_resumed(&dir, "edac-bpr", "6", "3", &flags, &ds);
+    let x1 = straight_and_resumed(&dir, "edac-bpr", "6", "3", &flags, &f.ds());
     let m1 = jsonl(&x1.join("metrics.jsonl"));
     assert!(m1
         .iter()
@@ -341,9 +422,14 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
     let cfg: Value = serde_json::from_str(&read_text(&x1.join("config.json"))).unwrap();
     assert_eq!(cfg["agent"]["edac"]["num_critics"], 10);
     assert!(cfg["agent"].get("cql").is_none() && cfg["agent"].get("td3bc").is_none());
+}
 
-    // Co-training (a fresh encoder trained by BPR in each update, the agent on its features):
-    // its BPR loss is logged, and a resume continues it exactly.
+/// Co-training (a fresh encoder trained by BPR in each update, the agent on its features): its
+/// BPR loss is logged, a resume continues it exactly, and the policy file holds its layers.
+#[test]
+fn cotraining_on_state_resumes_exactly() {
+    let f = state_fixture();
+    let dir = f.folder("cotrain");
     let flags = [
         "--algo",
         "td3bc",
@@ -358,7 +444,7 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         "--eval-episodes",
         "1",
     ];
-    let t1 = straight_and_resumed(&dir, "cotrain", "6", "3", &flags, &ds);
+    let t1 = straight_and_resumed(&dir, "cotrain", "6", "3", &flags, &f.ds());
     let m1 = jsonl(&t1.join("metrics.jsonl"));
     assert!(m1
         .iter()
@@ -369,43 +455,14 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         6,
         "the co-trained encoder's layers + the actor's"
     );
+}
 
-    // The Figure-1 report: the raw runs (two, seed 0) beside the one on the BPR encoder, whose
-    // curve starts after its 200 pretraining updates.
-    run(&["report", "--obs", "state", dir.to_str().unwrap()]);
-    let rows: Value = serde_json::from_str(&read_text(&dir.join("report.json"))).unwrap();
-    let rows = rows.as_array().unwrap();
-    assert_eq!(
-        rows.len(),
-        5,
-        "td3bc raw, td3bc on BPR, td3bc co-trained, cql raw, edac on BPR"
-    );
-    assert!(rows.iter().any(|r| r["encoder"] == "bpr-cotrain"));
-    let bpr_row = rows
-        .iter()
-        .find(|r| r["encoder"] == "bpr" && r["algo"] == "td3bc")
-        .unwrap();
-    assert_eq!(
-        (
-            bpr_row["seeds"].as_u64(),
-            bpr_row["pretrain_updates"].as_u64()
-        ),
-        (Some(1), Some(1000))
-    );
-    let raw_row = rows
-        .iter()
-        .find(|r| r["encoder"] == "raw" && r["algo"] == "td3bc")
-        .unwrap();
-    assert_eq!(raw_row["seeds"], 2);
-    assert_eq!(
-        raw_row["final_std"], 0.0,
-        "a resumed run ends where the straight one does"
-    );
-    assert!(dir
-        .join("figures/halfcheetah-medium-v5-td3bc.png")
-        .is_file());
-
-    // A pixel agent on state, and TD3+BC on pixels, are one-line errors.
+/// What cannot run is a one-line error before training: a pixel agent on state, TD3+BC on
+/// pixels, and a dataset whose widths are not its environment's (it used to train, then panic
+/// at the first evaluation).
+#[test]
+fn state_runs_that_cannot_run_are_one_line_errors() {
+    let f = state_fixture();
     let out = vbpr()
         .args([
             "train",
@@ -425,8 +482,7 @@ fn state_pretraining_and_td3bc_run_evaluate_and_resume_exactly() {
         .unwrap();
     assert!(String::from_utf8_lossy(&out.stderr).contains("add --obs state"));
 
-    // A dataset whose widths are not its environment's is refused before training (it used to
-    // train, then panic at the first evaluation).
+    let dir = f.folder("errors");
     let narrow = dir.join("narrow");
     let mut rows = D4rlRows::new(3, 2);
     for t in 0..40 {

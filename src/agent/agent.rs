@@ -9,17 +9,18 @@
 use super::config::AgentConfig;
 use super::drqcql::{self, CqlNoise, CqlSettings};
 use super::{bc, Actor, Algo, Critic, HeadsConfig};
-use crate::checkpoint::{load_module, load_optim, save_module, save_optim};
+
 use crate::model::heads::{
-    detached_copy, mse, normal_noise, polyak, polyak_in_place, twin_head_grads, uniform_noise,
-    SigmaSchedule,
+    detached_copy, mse, normal_noise, polyak, twin_head_grads, uniform_noise, SigmaSchedule,
 };
+use crate::model::params::Target;
+use crate::model::params::{CheckpointParts, LoadParts, SaveParts};
 use crate::model::{Encoder, EncoderConfig, Predictor};
 use crate::objective::td3bc::{self, CriticLoss, FeatureBatch};
-use crate::optim::step_in_place;
+use crate::optim::Trained;
 use crate::rng::{rng_for, stream};
 use anyhow::Result;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -143,17 +144,14 @@ struct Settings {
 pub struct Agent {
     pub kind: ReprKind,
     pub algo: Algo,
-    pub encoder: Encoder,
-    pub actor: Actor,
-    pub critic: Critic,
-    pub target: Critic,
+    pub encoder: Trained<Encoder>,
+    pub actor: Trained<Actor>,
+    pub critic: Trained<Critic>,
+    pub target: Target<Critic>,
     action_dim: usize,
     settings: Settings,
-    actor_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
-    encoder_opt: ModuleOptimizer,
     /// Co-training: BPR's action predictor on the encoder's features, and its optimizer.
-    cotrain: Option<(Predictor, ModuleOptimizer)>,
+    cotrain: Option<Trained<Predictor>>,
     device: Device,
 }
 
@@ -169,7 +167,7 @@ impl Agent {
         let mut rng = rng_for(cfg.seed, stream::INIT, 1);
         let actor = Actor::new(heads, &mut rng, device);
         let critic = Critic::new(heads, &mut rng, device);
-        let target = detached_copy(&critic);
+        let target = Target::copy_of(&critic);
         let encoder = if kind.frozen() && kind != ReprKind::Cotrain {
             detached_copy(&encoder)
         } else {
@@ -179,14 +177,14 @@ impl Agent {
         let cotrain = (kind == ReprKind::Cotrain).then(|| {
             let mut rng = rng_for(cfg.seed, stream::INIT, 2);
             let p = Predictor::new(heads.input_dim, 256, heads.action_dim, &mut rng, device);
-            (p, adam())
+            Trained::new(p, adam(), cfg.lr)
         });
         Agent {
             kind,
             algo: cfg.algo,
-            encoder,
-            actor,
-            critic,
+            encoder: Trained::new(encoder, adam(), cfg.lr),
+            actor: Trained::new(actor, adam(), cfg.lr),
+            critic: Trained::new(critic, adam(), cfg.lr),
             target,
             action_dim: heads.action_dim,
             settings: Settings {
@@ -197,9 +195,6 @@ impl Agent {
                 sigma_clip: cfg.sigma_clip,
                 cql: (cfg.algo == Algo::Drqcql).then_some(cfg.cql),
             },
-            actor_opt: adam(),
-            critic_opt: adam(),
-            encoder_opt: adam(),
             cotrain,
             device: device.clone(),
         }
@@ -259,7 +254,7 @@ impl Agent {
         let clip = self.settings.sigma_clip;
         // The critic loss only uses the actor's actions detached: an untracked copy builds no
         // graph for them.
-        let actor = detached_copy(&self.actor);
+        let actor = detached_copy(&*self.actor);
         match (&self.settings.cql, cql) {
             (Some(settings), Some(noise)) => drqcql::critic_loss(
                 &self.critic,
@@ -285,7 +280,7 @@ impl Agent {
         let clip = self.settings.sigma_clip;
         // The actor climbs the critic without training it: an untracked critic passes the
         // gradient to the action and computes none for its own weights.
-        let critic = detached_copy(&self.critic);
+        let critic = detached_copy(&*self.critic);
         match self.algo {
             Algo::Drqcql => (
                 drqcql::actor_loss(
@@ -330,17 +325,17 @@ impl Agent {
         // updated encoder (detached), as the paper's pseudocode orders it; a batch without
         // its pixels gives the heads the features from before the step (detached).
         let (bpr_loss, detached);
-        let batch = if let Some((predictor, mut opt)) = self.cotrain.take() {
+        let batch = if let Some(mut predictor) = self.cotrain.take() {
             let loss = crate::objective::bpr_loss(
                 predictor.forward(batch.features.clone()),
                 batch.action.clone(),
             );
             let mut grads = loss.backward();
-            let g = GradientsParams::from_module(&mut grads, &self.encoder);
-            self.step_encoder(lr, g);
-            let g = GradientsParams::from_module(&mut grads, &predictor);
-            let predictor = opt.step(lr, predictor, g);
-            self.cotrain = Some((predictor, opt));
+            let g = GradientsParams::from_module(&mut grads, &*self.encoder);
+            self.encoder.step_at(lr, g);
+            let g = GradientsParams::from_module(&mut grads, &*predictor);
+            predictor.step_at(lr, g);
+            self.cotrain = Some(predictor);
             bpr_loss = Some(loss.detach());
             let (features, next_features) = match &batch.pixels {
                 Some((obs, next)) => {
@@ -374,29 +369,6 @@ impl Agent {
         stats
     }
 
-    /// The actor's Adam step, in place (see `optim::step_in_place`).
-    fn step_actor(&mut self, lr: f64, grads: GradientsParams) {
-        step_in_place(
-            &mut self.actor_opt,
-            lr,
-            &mut self.actor,
-            Actor::empty(),
-            grads,
-        );
-    }
-
-    /// The encoder's Adam step, in place.
-    fn step_encoder(&mut self, lr: f64, grads: GradientsParams) {
-        let stand_in = Encoder::empty(&self.device);
-        step_in_place(
-            &mut self.encoder_opt,
-            lr,
-            &mut self.encoder,
-            stand_in,
-            grads,
-        );
-    }
-
     fn update_heads(
         &mut self,
         batch: &FeatureBatch,
@@ -409,11 +381,11 @@ impl Agent {
             Algo::Bc => {
                 let loss = self.bc_loss(batch, sigma, noise.actor);
                 let mut grads = loss.backward();
-                let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
-                self.step_actor(lr, actor_grads);
+                let actor_grads = GradientsParams::from_module(&mut grads, &*self.actor);
+                self.actor.step_at(lr, actor_grads);
                 if train_encoder {
-                    let g = GradientsParams::from_module(&mut grads, &self.encoder);
-                    self.step_encoder(lr, g);
+                    let g = GradientsParams::from_module(&mut grads, &*self.encoder);
+                    self.encoder.step_at(lr, g);
                 }
                 UpdateStats {
                     critic_loss: None,
@@ -436,24 +408,18 @@ impl Agent {
             Algo::Drqbc | Algo::Drqcql => {
                 let c = self.critic_loss(batch, sigma, noise.next, noise.cql);
                 let mut grads = c.loss.backward();
-                let critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
-                step_in_place(
-                    &mut self.critic_opt,
-                    lr,
-                    &mut self.critic,
-                    Critic::empty(),
-                    critic_grads,
-                );
+                let critic_grads = GradientsParams::from_module(&mut grads, &*self.critic);
+                self.critic.step_at(lr, critic_grads);
                 if train_encoder {
-                    let g = GradientsParams::from_module(&mut grads, &self.encoder);
-                    self.step_encoder(lr, g);
+                    let g = GradientsParams::from_module(&mut grads, &*self.encoder);
+                    self.encoder.step_at(lr, g);
                 }
                 let (actor_loss, lambda) = self.actor_loss(batch, sigma, noise.actor);
                 let mut grads = actor_loss.backward();
-                let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
-                self.step_actor(lr, actor_grads);
+                let actor_grads = GradientsParams::from_module(&mut grads, &*self.actor);
+                self.actor.step_at(lr, actor_grads);
                 let tau = self.settings.tau;
-                polyak_in_place(&mut self.target, &self.critic, tau, Critic::empty());
+                self.target.polyak_from(&self.critic, tau);
                 UpdateStats {
                     critic_loss: Some(c.loss.detach()),
                     actor_loss: actor_loss.detach(),
@@ -479,7 +445,7 @@ impl Agent {
         noise: UpdateNoise,
     ) -> UpdateStats {
         let clip = self.settings.sigma_clip;
-        let actor = detached_copy(&self.actor);
+        let actor = detached_copy(&*self.actor);
         let (y, (q1, q2)) = rayon::join(
             || td3bc::td_target(&self.target, &actor, batch, sigma, clip, noise.next),
             || {
@@ -491,26 +457,20 @@ impl Agent {
         let (l1, l2) = (mse(q1, y.clone()), mse(q2, y));
         let critic_loss = l1.clone().detach() + l2.clone().detach();
         let grads = twin_head_grads(&self.critic, l1, l2);
-        step_in_place(
-            &mut self.critic_opt,
-            lr,
-            &mut self.critic,
-            Critic::empty(),
-            grads,
-        );
-        let target = std::mem::replace(&mut self.target, Critic::empty());
+        self.critic.step_at(lr, grads);
+        let target = self.target.take();
         let this = &*self;
         let ((actor_loss, lambda, actor_grads), target) = rayon::join(
             || {
                 let (loss, lambda) = this.actor_loss(batch, sigma, noise.actor);
                 let mut grads = loss.backward();
-                let g = GradientsParams::from_module(&mut grads, &this.actor);
+                let g = GradientsParams::from_module(&mut grads, &*this.actor);
                 (loss.detach(), lambda, g)
             },
             || polyak(target, &this.critic, this.settings.tau),
         );
-        self.target = target;
-        self.step_actor(lr, actor_grads);
+        self.target.put(target);
+        self.actor.step_at(lr, actor_grads);
         UpdateStats {
             critic_loss: Some(critic_loss),
             actor_loss,
@@ -536,39 +496,27 @@ impl Agent {
         }
     }
 
-    pub fn save(&self, dir: &Path) -> Result<()> {
-        save_module(&self.actor, dir, "actor")?;
-        save_module(&self.critic, dir, "critic")?;
-        save_module(&self.target, dir, "target")?;
-        save_optim(&self.actor_opt, dir, "actor")?;
-        save_optim(&self.critic_opt, dir, "critic")?;
+    /// The checkpoint's contents, once for saving and loading: the heads, the target (older
+    /// checkpoints called it `target`), the encoder when it trains, co-training's predictor.
+    pub fn parts(&mut self, p: &mut impl CheckpointParts) -> Result<()> {
+        p.trained("actor", &mut self.actor)?;
+        p.trained("critic", &mut self.critic)?;
+        p.target("critic_target", &["target"], &mut self.target)?;
         if !self.kind.frozen() || self.cotrain.is_some() {
-            save_module(&self.encoder, dir, "encoder")?;
-            save_optim(&self.encoder_opt, dir, "encoder")?;
+            p.trained("encoder", &mut self.encoder)?;
         }
-        if let Some((p, opt)) = &self.cotrain {
-            save_module(p, dir, "predictor")?;
-            save_optim(opt, dir, "predictor")?;
+        if let Some(predictor) = &mut self.cotrain {
+            p.trained("predictor", predictor)?;
         }
         Ok(())
     }
 
+    pub fn save(&mut self, dir: &Path) -> Result<()> {
+        self.parts(&mut SaveParts(dir))
+    }
+
     pub fn load(mut self, dir: &Path) -> Result<Self> {
-        self.actor = load_module(self.actor, dir, "actor")?;
-        self.critic = load_module(self.critic, dir, "critic")?;
-        self.target = detached_copy(&load_module(self.target, dir, "target")?);
-        self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
-        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
-        if !self.kind.frozen() || self.cotrain.is_some() {
-            self.encoder = load_module(self.encoder, dir, "encoder")?;
-            self.encoder_opt = load_optim(self.encoder_opt, dir, "encoder")?;
-        }
-        if let Some((p, opt)) = self.cotrain.take() {
-            self.cotrain = Some((
-                load_module(p, dir, "predictor")?,
-                load_optim(opt, dir, "predictor")?,
-            ));
-        }
+        self.parts(&mut LoadParts(dir))?;
         Ok(self)
     }
 }

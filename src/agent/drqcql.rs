@@ -6,7 +6,7 @@
 //! [−1, 1], policy actions are truncated-normal samples without gradient, and every action is
 //! scored at the current features h. Actor: −mean(min(Q1, Q2)(h, â)), no BC term.
 
-use crate::model::heads::{sample_action, Actor, Critic};
+use crate::model::heads::{logsumexp, repeat_rows, sample_action, Actor, Critic};
 use crate::objective::td3bc::{critic_loss as td_loss, CriticLoss, FeatureBatch};
 use burn::tensor::Tensor;
 
@@ -24,18 +24,6 @@ pub struct CqlNoise {
     pub random_actions: Tensor<2>,
     pub current: Tensor<2>,
     pub next: Tensor<2>,
-}
-
-/// Row-wise log Σ exp, stabilised by the row maximum.
-pub fn logsumexp(x: Tensor<2>) -> Tensor<2> {
-    let m = x.clone().max_dim(1).detach();
-    (x - m.clone()).exp().sum_dim(1).log() + m
-}
-
-/// Repeat each row `k` times: (B, F) → (B·k, F), rows of one sample adjacent.
-fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
-    let [b, f] = x.dims();
-    x.unsqueeze_dim::<3>(1).repeat_dim(1, k).reshape([b * k, f])
 }
 
 /// The two heads' CQL penalties (each a scalar), given the data Q values.

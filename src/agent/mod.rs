@@ -1,20 +1,18 @@
-//! Offline RL agents on encoder features: DrQ+BC (TD3+BC with DrQ augmentation), DrQ+CQL and
-//! BC, as V-D4RL runs them. The actor and critic they share are `model::heads`; DrQ+BC's
-//! TD3+BC losses are `objective::td3bc` (SGI's goal-conditioned RL trains with them too), the
-//! other algorithms' losses are in their own files; `agent` binds networks, optimizers and
-//! settings into one update;
-//! `policy` is a trained agent acting in the environment.
+//! Offline RL agents. On pixels: DrQ+BC (TD3+BC with DrQ augmentation), DrQ+CQL and BC on
+//! encoder features, as V-D4RL runs them — the actor and critic they share are `model::heads`;
+//! DrQ+BC's TD3+BC losses are `objective::td3bc` (SGI's goal-conditioned RL trains with them
+//! too), DrQ+CQL's and BC's are in their own files; `agent` binds networks, optimizers and
+//! settings into one update; `policy` is a trained agent acting in the environment. On state:
+//! `state/` holds the D4RL half's backbones (TD3+BC, CQL, EDAC) and what they share.
 
 // `agent/agent.rs` is the agent itself (drqv2.py's role), beside its losses.
 #[allow(clippy::module_inception)]
 pub mod agent;
 pub mod bc;
 pub mod config;
-pub mod cql_state;
 pub mod drqcql;
-pub mod edac_state;
 pub mod policy;
-pub mod td3bc_state;
+pub mod state;
 
 pub use crate::model::heads::{Actor, Critic, HeadsConfig};
 pub use agent::{features, features_of_bytes, Agent, ReprKind, UpdateNoise, UpdateStats};

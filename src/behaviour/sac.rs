@@ -26,13 +26,14 @@ use crate::data::tensors::{matrix, to_vec};
 use crate::device::{select_device, DeviceChoice};
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
-use crate::model::heads::{detached_copy, mse, normal_noise, polyak_in_place, Mlp};
-use crate::model::init::fan_in_uniform_linear;
+use crate::model::gaussian::{GaussianPolicy, LogStdBounds, Temperature};
+use crate::model::heads::{mse, normal_noise, torch_mlp, Mlp};
+use crate::model::params::Target;
+use crate::optim::Trained;
 use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
 use anyhow::{bail, Context, Result};
 use burn::module::{Module, Param};
-use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::tanh;
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -97,19 +98,18 @@ pub struct SacArgs {
 }
 
 #[derive(Module, Debug)]
-pub struct SacActor {
-    pub net: Mlp,
-}
-
-#[derive(Module, Debug)]
 pub struct SacCritic {
     pub q1: Mlp,
     pub q2: Mlp,
 }
 
-#[derive(Module, Debug)]
-pub struct Temperature {
-    pub log_alpha: Param<Tensor<1>>,
+impl From<&SacConfig> for LogStdBounds {
+    fn from(cfg: &SacConfig) -> Self {
+        LogStdBounds {
+            min: cfg.log_std_min,
+            max: cfg.log_std_max,
+        }
+    }
 }
 
 /// `hidden_layers` ReLU layers of `hidden_dim`, PyTorch's default initialisation.
@@ -117,32 +117,7 @@ fn mlp(first: usize, last: usize, cfg: &SacConfig, rng: &mut impl Rng, device: &
     let mut dims = vec![first];
     dims.extend(std::iter::repeat_n(cfg.hidden_dim, cfg.hidden_layers));
     dims.push(last);
-    Mlp::from_dims(&dims, |d_in, d_out| {
-        fan_in_uniform_linear(d_in, d_out, rng, device)
-    })
-}
-
-impl SacActor {
-    /// (μ, log σ), each (B, A).
-    fn distribution(&self, state: Tensor<2>, cfg: &SacConfig) -> (Tensor<2>, Tensor<2>) {
-        let out = self.net.forward(state);
-        let a = out.dims()[1] / 2;
-        let mean = out.clone().narrow(1, 0, a);
-        let log_std = out.narrow(1, a, a).clamp(cfg.log_std_min, cfg.log_std_max);
-        (mean, log_std)
-    }
-
-    /// A reparameterised sample a = tanh(μ + σ·ε) and its log-probability (B, 1).
-    pub fn sample(
-        &self,
-        state: Tensor<2>,
-        eps: Tensor<2>,
-        cfg: &SacConfig,
-    ) -> (Tensor<2>, Tensor<2>) {
-        let (mean, log_std) = self.distribution(state, cfg);
-        let u = mean + log_std.clone().exp() * eps.clone();
-        (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
-    }
+    torch_mlp(&dims, rng, device)
 }
 
 pub use crate::model::heads::squashed_log_prob;
@@ -151,12 +126,6 @@ impl SacCritic {
     pub fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let x = Tensor::cat(vec![state, action], 1);
         (self.q1.forward(x.clone()), self.q2.forward(x))
-    }
-}
-
-impl Temperature {
-    pub fn alpha(&self) -> Tensor<1> {
-        self.log_alpha.val().exp()
     }
 }
 
@@ -175,7 +144,7 @@ pub struct SacBatch {
 pub fn critic_loss(
     critic: &SacCritic,
     target: &SacCritic,
-    actor: &SacActor,
+    actor: &GaussianPolicy,
     batch: &SacBatch,
     alpha: Tensor<2>,
     eps_next: Tensor<2>,
@@ -192,7 +161,7 @@ pub fn critic_loss(
 /// mean(α·log π(a|s) − min Q(s, a)) for the reparameterised sample a under noise `eps`; returns
 /// the loss and log π (B, 1).
 pub fn actor_loss(
-    actor: &SacActor,
+    actor: &GaussianPolicy,
     critic: &SacCritic,
     state: Tensor<2>,
     alpha: Tensor<2>,
@@ -219,13 +188,10 @@ pub fn temperature_loss(
 
 /// The learner: networks, target, temperature and their optimizers.
 struct Sac {
-    actor: SacActor,
-    critic: SacCritic,
-    target: SacCritic,
-    temperature: Temperature,
-    actor_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
-    temperature_opt: ModuleOptimizer,
+    actor: Trained<GaussianPolicy>,
+    critic: Trained<SacCritic>,
+    target: Target<SacCritic>,
+    temperature: Trained<Temperature>,
     target_entropy: f64,
     device: Device,
 }
@@ -293,36 +259,44 @@ impl UpdateTotals {
 impl Sac {
     fn new(s: usize, a: usize, cfg: &SacConfig, device: &Device) -> Self {
         let mut rng = rng_for(cfg.seed, stream::SAC_INIT, 0);
-        let actor = SacActor {
+        let actor = GaussianPolicy {
             net: mlp(s, 2 * a, cfg, &mut rng, device),
         };
         let critic = SacCritic {
             q1: mlp(s + a, 1, cfg, &mut rng, device),
             q2: mlp(s + a, 1, cfg, &mut rng, device),
         };
-        let target = detached_copy(&critic);
+        let target = Target::copy_of(&critic);
         let log_alpha: Tensor<1> = Tensor::from_data(
             TensorData::new(vec![cfg.init_temperature.ln() as f32], [1]),
             device,
         );
+        let temperature = Temperature {
+            log_alpha: Param::from_tensor(log_alpha),
+        };
+        let adam = || crate::optim::adam(cfg.adam_eps);
         Sac {
-            actor,
-            critic,
+            actor: Trained::new(actor, adam(), cfg.lr),
+            critic: Trained::new(critic, adam(), cfg.lr),
             target,
-            temperature: Temperature {
-                log_alpha: Param::from_tensor(log_alpha),
-            },
-            actor_opt: crate::optim::adam(cfg.adam_eps),
-            critic_opt: crate::optim::adam(cfg.adam_eps),
-            temperature_opt: crate::optim::adam(cfg.adam_eps),
+            temperature: Trained::new(temperature, adam(), cfg.lr),
             target_entropy: -(a as f64),
             device: device.clone(),
         }
     }
 
+    /// The checkpoint's contents, once for saving and loading (the target was `target` in
+    /// older checkpoints).
+    fn parts(&mut self, p: &mut impl crate::model::params::CheckpointParts) -> Result<()> {
+        p.trained("actor", &mut self.actor)?;
+        p.trained("critic", &mut self.critic)?;
+        p.target("critic_target", &["target"], &mut self.target)?;
+        p.trained("temperature", &mut self.temperature)
+    }
+
     fn update(
         &mut self,
-        batch: &StateBatch,
+        batch: &ReplayBatch,
         rng: &mut impl Rng,
         cfg: &SacConfig,
         totals: &mut UpdateTotals,
@@ -350,8 +324,8 @@ impl Sac {
             cfg,
         );
         let mut grads = critic_loss.backward();
-        let grads = GradientsParams::from_module(&mut grads, &self.critic);
-        self.critic = self.critic_opt.step(cfg.lr, self.critic.clone(), grads);
+        self.critic
+            .step(GradientsParams::from_module(&mut grads, &*self.critic));
 
         let eps = normal_noise(rng, b, a, d);
         let (actor_loss, log_prob) = actor_loss(
@@ -363,22 +337,16 @@ impl Sac {
             cfg,
         );
         let mut grads = actor_loss.backward();
-        let grads = GradientsParams::from_module(&mut grads, &self.actor);
-        self.actor = self.actor_opt.step(cfg.lr, self.actor.clone(), grads);
+        self.actor
+            .step(GradientsParams::from_module(&mut grads, &*self.actor));
 
         let log_prob = log_prob.detach();
         let temperature_loss =
             temperature_loss(&self.temperature, log_prob.clone(), self.target_entropy);
         let mut grads = temperature_loss.backward();
-        let grads = GradientsParams::from_module(&mut grads, &self.temperature);
-        self.temperature = self
-            .temperature_opt
-            .step(cfg.lr, self.temperature.clone(), grads);
-        let stand_in = SacCritic {
-            q1: Mlp::empty(),
-            q2: Mlp::empty(),
-        };
-        polyak_in_place(&mut self.target, &self.critic, cfg.tau, stand_in);
+        self.temperature
+            .step(GradientsParams::from_module(&mut grads, &*self.temperature));
+        self.target.polyak_from(&self.critic, cfg.tau);
 
         totals.add([
             critic_loss.detach(),
@@ -408,26 +376,12 @@ impl Sac {
         }
     }
 
-    fn save(&self, dir: &Path) -> Result<()> {
-        use checkpoint::{save_module, save_optim};
-        save_module(&self.actor, dir, "actor")?;
-        save_module(&self.critic, dir, "critic")?;
-        save_module(&self.target, dir, "target")?;
-        save_module(&self.temperature, dir, "temperature")?;
-        save_optim(&self.actor_opt, dir, "actor")?;
-        save_optim(&self.critic_opt, dir, "critic")?;
-        save_optim(&self.temperature_opt, dir, "temperature")
+    fn save(&mut self, dir: &Path) -> Result<()> {
+        self.parts(&mut crate::model::params::SaveParts(dir))
     }
 
     fn load(mut self, dir: &Path) -> Result<Self> {
-        use checkpoint::{load_module, load_optim};
-        self.actor = load_module(self.actor, dir, "actor")?;
-        self.critic = load_module(self.critic, dir, "critic")?;
-        self.target = detached_copy(&load_module(self.target, dir, "target")?);
-        self.temperature = load_module(self.temperature, dir, "temperature")?;
-        self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
-        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
-        self.temperature_opt = load_optim(self.temperature_opt, dir, "temperature")?;
+        self.parts(&mut crate::model::params::LoadParts(dir))?;
         Ok(self)
     }
 }
@@ -444,7 +398,7 @@ pub struct StateReplay {
     pub next_state: Vec<f32>,
 }
 
-struct StateBatch {
+struct ReplayBatch {
     size: usize,
     state_dim: usize,
     action_dim: usize,
@@ -473,9 +427,9 @@ impl StateReplay {
         self.discount.push(d as f32);
         self.next_state.extend_from_slice(s2);
     }
-    fn sample(&self, size: usize, rng: &mut impl Rng) -> StateBatch {
+    fn sample(&self, size: usize, rng: &mut impl Rng) -> ReplayBatch {
         let (s, a) = (self.state_dim, self.action_dim);
-        let mut b = StateBatch {
+        let mut b = ReplayBatch {
             size,
             state_dim: s,
             action_dim: a,
@@ -758,11 +712,12 @@ impl<'a> Workspace<'a> {
     }
 
     /// Networks, optimisers, replay buffer and counters.
-    fn snapshot(&self) -> Result<()> {
+    fn snapshot(&mut self) -> Result<()> {
+        let (sac, replay, state) = (&mut self.sac, &self.replay, &self.state);
         checkpoint::save(&self.args.out, |tmp| {
-            self.sac.save(tmp)?;
-            self.replay.write(&tmp.join(REPLAY_FILE))?;
-            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
+            sac.save(tmp)?;
+            replay.write(&tmp.join(REPLAY_FILE))?;
+            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), state)
         })
     }
 
@@ -772,11 +727,8 @@ impl<'a> Workspace<'a> {
         self.state.wall_s = self.wall0 + self.started.elapsed().as_secs_f64();
         self.state.totals = Some(self.totals.saved());
         let at = self.state.step;
-        let result = crate::interrupt::stop_here(
-            &self.args.out,
-            || format!("step {at}"),
-            || self.snapshot(),
-        );
+        let out = self.args.out.clone();
+        let result = crate::interrupt::stop_here(&out, || format!("step {at}"), || self.snapshot());
         self.state.totals = None;
         result
     }

@@ -19,51 +19,10 @@
 //! every path. K is blocked (`KC`) on the hand-written paths so that the B block a tile row
 //! streams stays in L2 while every row tile of C reuses it.
 //!
-//! Why the crate on AVX2: `vbpr bench --gemm` (or `cargo bench --bench gemm`), one thread, AMD
-//! EPYC (AVX2+FMA, no AVX-512), 2026-12-17, GFLOP/s at vbpr's shapes — a hand-written 4×24 AVX2
-//! microkernel in this file's style vs the crate:
-//!
-//! | product | shape (rows×n×k) | hand AVX2 | `gemm` crate | portable |
-//! |---|---|---|---|---|
-//! | conv0 output row | 41×32×27 | 38.9 | 72.8 | 15.2 |
-//! | conv output row | 37×32×96 | 41.4 | 83.4 | 16.7 |
-//! | conv weight grad | 96×32×37 | 40.9 | 79.3 | 15.6 |
-//! | encoder Linear, b32 | 32×256×39200 | 31.5 | 47.8 | 16.8 |
-//! | encoder Linear dW, b32 | 39200×256×32 | 27.2 | 40.7 | 13.0 |
-//! | head layer, b256 | 256×1024×1024 | 37.7 | 80.3 | 16.1 |
-//! | head layer, b32 | 32×1024×1024 | 35.1 | 46.9 | 16.8 |
-//!
-//! The crate wins at every shape (1.3–2.1×, its microkernel near the core's 78 GFLOP/s FP32
-//! peak at 2.45 GHz), so the hand-written AVX2 kernel was dropped. A rewrite of it (2026-12-22,
-//! same kind of CPU) ran as slowly, 31–44 GFLOP/s, and its assembly showed why: 4 × 3
-//! accumulators + 3 vectors of B + one broadcast need all 16 ymm registers, and LLVM kept one
-//! accumulator on the stack — a store and reload on the loop-carried chain, ~1 FMA per cycle
-//! (the 2026-12-17 kernel was not kept, so whether it had the same spill is not known). With
-//! that loop in `asm!` the kernel ran at 0.82–1.04× the crate at these shapes, and inside whole
-//! updates it was +1–10% at batch 32 and −5–15% at 256 (the crate kept for products over 64
-//! rows: within the noise, 0.87–1.09×), so the crate stays; the patch and the numbers are in
-//! `curves/bench/cpu-avx2-epyc-native/`.
-//!
-//! Why vbpr's own kernel on AVX-512: the same bench on an AMD EPYC Zen 4 (family 25, AVX-512
-//! on 256-bit pipes: 83 GFLOP/s FP32 peak per core at 2.6 GHz), 2026-12-19, median of 4 runs
-//! (`curves/bench/gemm/avx512-epyc-zen4.jsonl`), GFLOP/s:
-//!
-//! | product | shape (rows×n×k) | avx512 (this kernel) | `gemm` crate, its AVX-512 kernels | crate forced to AVX2 |
-//! |---|---|---|---|---|
-//! | conv0 output row | 41×32×27 | 58.2 | 46.0 | 36.4 |
-//! | conv output row | 37×32×96 | 55.7 | 54.5 | 40.0 |
-//! | conv weight grad | 96×32×37 | 57.8 | 47.9 | 40.0 |
-//! | encoder Linear, b32 | 32×256×39200 | 35.5 | 36.4 | 20.6 |
-//! | encoder Linear dW, b32 | 39200×256×32 | 22.6 | 31.9 | 21.4 |
-//! | head layer, b256 | 256×1024×1024 | 55.3 | 65.1 | 38.7 |
-//! | head layer, b32 | 32×1024×1024 | 36.7 | 51.5 | 18.7 |
-//!
-//! This kernel wins at the convolutions' 32 columns (1.02–1.27×), the crate at the wide Linear
-//! products taken alone (1.18–1.41×). Routing every product wider than one 48-column panel to
-//! the crate (and a Linear's dx through `matmul_strided_b`) was tried and lost inside whole
-//! updates on two threads, `vbpr bench`, median of 4 alternating runs
-//! (`curves/bench/gemm/avx512-crate-routing-ab.jsonl`): cached DrQ+BC b32 26.5 → 9.9 upd/s,
-//! b256 6.0 → 5.1; BC b32 6.9 → 6.4, b256 1.09 → 1.16. So every product keeps this kernel here.
+//! Why these choices: at vbpr's shapes the crate's AVX2 microkernels beat a hand-written AVX2
+//! kernel 1.3–2.1× (register pressure spilled an accumulator), and on AVX-512 this kernel wins
+//! whole updates though the crate wins some Linear products alone; the measurements are in
+//! `curves/bench/gemm/README.md`.
 
 use crate::device::{cpu_kernels, CpuKernels};
 

@@ -77,16 +77,6 @@ impl Encoder {
         }
     }
 
-    /// An encoder with no convolutions and a 1×1 trunk: a stand-in that shares no buffer with
-    /// any real one (for `optim::step_in_place`); never run.
-    pub fn empty(device: &Device) -> Self {
-        Encoder {
-            convs: Vec::new(),
-            trunk: LinearConfig::new(1, 1).init(device),
-            norm: LayerNormConfig::new(1).init(device),
-        }
-    }
-
     /// Flattened conv features of raw pixel values (0..255), shape (B, repr_dim).
     pub fn conv_features(&self, pixels: Tensor<4>) -> Tensor<2> {
         super::conv_stack::conv_features(&self.convs, pixels)

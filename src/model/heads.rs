@@ -1,5 +1,6 @@
 //! Actor and twin critic (DrQ-v2's layout), the truncated-normal action sampling, the σ
-//! schedule and Polyak averaging.
+//! schedule, the MLP and its builders (PyTorch's and rlkit's initialisations), and the tensor
+//! helpers the CQL regularisers and the squashed-Gaussian log-density share.
 //!
 //! Each head optionally starts with its own trunk, Linear → LayerNorm → tanh (DrQ-v2's
 //! 50-d trunk): used when the heads sit on raw conv features (`--freeze conv`, `scratch`), and
@@ -76,11 +77,6 @@ impl Mlp {
             }
         })
     }
-    /// No layers: a stand-in that shares no buffer with a real network (holds a module's place
-    /// while `optim::step_in_place` steps it); never run.
-    pub fn empty() -> Self {
-        Mlp { layers: Vec::new() }
-    }
 
     /// Output of the last hidden layer (after its ReLU).
     pub fn penultimate(&self, x: Tensor<2>) -> Tensor<2> {
@@ -122,14 +118,6 @@ impl Actor {
             ),
         }
     }
-    /// An actor with no layers: a stand-in that shares no buffer with any real one (for
-    /// `optim::step_in_place`); never run.
-    pub fn empty() -> Self {
-        Actor {
-            trunk: None,
-            policy: Mlp { layers: Vec::new() },
-        }
-    }
     /// The deterministic action tanh(μ) (what evaluation uses).
     pub fn mean(&self, features: Tensor<2>) -> Tensor<2> {
         tanh(self.policy.forward(apply_trunk(&self.trunk, features)))
@@ -157,15 +145,6 @@ impl Critic {
                 .map(|t| Trunk::new(cfg.input_dim, t, rng, device)),
             q1: Mlp::new(&dims, rng, device),
             q2: Mlp::new(&dims, rng, device),
-        }
-    }
-    /// A critic with no layers: a stand-in that shares no buffer with any real one (for
-    /// `optim::step_in_place`); never run.
-    pub fn empty() -> Self {
-        Critic {
-            trunk: None,
-            q1: Mlp { layers: Vec::new() },
-            q2: Mlp { layers: Vec::new() },
         }
     }
     /// The Q heads' input: embedded features and actions side by side.
@@ -245,7 +224,7 @@ impl SigmaSchedule {
     }
 }
 
-pub use crate::model::params::{detached_copy, polyak, polyak_in_place};
+pub use crate::model::params::{detached_copy, polyak};
 
 /// Standard normal noise of a given shape from the run's generator.
 pub fn normal_noise(rng: &mut impl Rng, rows: usize, cols: usize, device: &Device) -> Tensor<2> {
@@ -254,6 +233,53 @@ pub fn normal_noise(rng: &mut impl Rng, rows: usize, cols: usize, device: &Devic
         .map(|_| StandardNormal.sample(rng))
         .collect();
     crate::data::tensors::matrix(&v, rows, cols, device)
+}
+
+/// An MLP `dims[0] → … → dims[last]` of layers with PyTorch's default initialisation (TD3+BC's,
+/// CQL's as vbpr runs it, the behaviour SAC's).
+pub fn torch_mlp(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Mlp {
+    Mlp::from_dims(dims, |i, o| {
+        super::init::fan_in_uniform_linear(i, o, rng, device)
+    })
+}
+
+/// An MLP of `nn.Linear`s `dims[0] → … → dims[last]` as rlkit's `Mlp` initialises it: hidden
+/// layers by `fanin_init` (fan = the layer's output width) with biases 0.1, the last layer
+/// U(±`output_bound`) (rlkit's `init_w`: 3e-3 for an `Mlp`, 1e-3 for a policy's heads).
+pub fn rlkit_mlp(dims: &[usize], output_bound: f64, rng: &mut impl Rng, device: &Device) -> Mlp {
+    let last = dims.len() - 2;
+    let layers = dims
+        .windows(2)
+        .enumerate()
+        .map(|(l, w)| {
+            let out = (l == last).then_some(output_bound);
+            let (weight, bias) = super::init::rlkit_layer(w[0], w[1], w[1], out, rng);
+            burn::nn::Linear {
+                weight: burn::module::Param::from_data(
+                    burn::tensor::TensorData::new(weight, [w[0], w[1]]),
+                    device,
+                ),
+                bias: Some(burn::module::Param::from_data(
+                    burn::tensor::TensorData::new(bias, [w[1]]),
+                    device,
+                )),
+            }
+        })
+        .collect();
+    Mlp { layers }
+}
+
+/// Row-wise log Σ exp, stabilised by the row maximum: (B, K) → (B, 1) (CQL's regulariser, on
+/// pixels and on state).
+pub fn logsumexp(x: Tensor<2>) -> Tensor<2> {
+    let m = x.clone().max_dim(1).detach();
+    (x - m.clone()).exp().sum_dim(1).log() + m
+}
+
+/// Each row repeated `k` times: (B, F) → (B·k, F), rows b·k .. b·k + k − 1 copies of row b.
+pub fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
+    let [b, f] = x.dims();
+    x.unsqueeze_dim::<3>(1).repeat_dim(1, k).reshape([b * k, f])
 }
 
 /// log π of a tanh-squashed Gaussian sample u = μ + σ·ε, summed over actions: the Gaussian term

@@ -156,28 +156,3 @@ pub fn rlkit_layer(
         ),
     }
 }
-
-/// An MLP of `nn.Linear`s `dims[0] → … → dims[last]` as rlkit's `Mlp` initialises it: hidden
-/// layers by `fanin_init` (fan = the layer's output width) with biases 0.1, the last layer
-/// U(±`output_bound`) (rlkit's `init_w`: 3e-3 for an `Mlp`, 1e-3 for a policy's heads).
-pub fn rlkit_mlp(
-    dims: &[usize],
-    output_bound: f64,
-    rng: &mut impl Rng,
-    device: &Device,
-) -> super::heads::Mlp {
-    let last = dims.len() - 2;
-    let layers = dims
-        .windows(2)
-        .enumerate()
-        .map(|(l, w)| {
-            let out = (l == last).then_some(output_bound);
-            let (weight, bias) = rlkit_layer(w[0], w[1], w[1], out, rng);
-            burn::nn::Linear {
-                weight: Param::from_data(TensorData::new(weight, [w[0], w[1]]), device),
-                bias: Some(Param::from_data(TensorData::new(bias, [w[1]]), device)),
-            }
-        })
-        .collect();
-    super::heads::Mlp { layers }
-}

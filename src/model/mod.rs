@@ -1,11 +1,15 @@
-//! Networks: the pixel encoder, the BPR action predictor, the agents' actor and twin critic
-//! (`heads`), and DrQ-v2's initialisation.
+//! Networks and the CPU kernels under them: the pixel encoder, the state encoders, the BPR
+//! action predictor, the agents' actor and twin critic and the MLP builders (`heads`), the
+//! tanh-Gaussian policy and temperatures (`gaussian`), EDAC's ensemble critic, target networks
+//! (`params`), the initialisations (`init`), and the GEMM, convolution and Linear kernels.
 
 pub mod conv_stack;
 pub mod cpu_conv;
 pub mod cpu_gemm;
 pub mod encoder;
 pub mod ensemble;
+pub mod ensemble_critic;
+pub mod gaussian;
 pub mod heads;
 pub mod init;
 pub mod linear;

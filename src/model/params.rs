@@ -1,5 +1,6 @@
 //! Whole-module parameter operations shared by the agents and the pretraining objectives:
-//! untracked copies (targets, frozen encoders) and Polyak / EMA averaging.
+//! untracked copies (targets, frozen encoders), Polyak / EMA averaging and the target network
+//! type, and an agent's checkpoint contents listed once ([`CheckpointParts`]).
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::tensor::Tensor;
@@ -20,13 +21,45 @@ pub fn detached_copy<M: Module>(module: &M) -> M {
     module.clone().map(&mut Untracked)
 }
 
-/// `polyak` on the target in `slot`, moved out of it for the mix (`stand_in`, a module sharing
-/// none of its buffers, holds the place meanwhile), as `optim::step_in_place` does for a step:
-/// moved, its parameters are held once and mixed in place; a clone would leave every buffer
-/// shared, and the mix would then write each one afresh.
-pub fn polyak_in_place<M: Module>(slot: &mut M, online: &M, tau: f64, stand_in: M) {
-    let target = std::mem::replace(slot, stand_in);
-    *slot = polyak(target, online, tau);
+/// A target network: an untracked copy of an online module that follows it by Polyak
+/// averaging. [`Target::polyak_from`] moves the target through the mix and back (moved, its
+/// parameters are held once and mixed in place; a clone would leave every buffer shared and the
+/// mix would write each one afresh); [`Target::take`] / [`Target::put`] do the same around a mix
+/// run on another thread.
+pub struct Target<M>(Option<M>);
+
+impl<M: Module> Target<M> {
+    /// A target starting as an untracked copy of `online`.
+    pub fn copy_of(online: &M) -> Self {
+        Target(Some(detached_copy(online)))
+    }
+
+    /// target ← τ·online + (1 − τ)·target.
+    pub fn polyak_from(&mut self, online: &M, tau: f64) {
+        let target = self.take();
+        self.put(polyak(target, online, tau));
+    }
+
+    /// The target moved out (for a mix on another thread); [`Target::put`] puts it back.
+    pub fn take(&mut self) -> M {
+        self.0.take().expect("a target between mixes")
+    }
+
+    pub fn put(&mut self, target: M) {
+        self.0 = Some(target);
+    }
+
+    /// The module itself, for a checkpoint to write or read in place.
+    pub fn module_mut(&mut self) -> &mut M {
+        self.0.as_mut().expect("a target between mixes")
+    }
+}
+
+impl<M: Module> std::ops::Deref for Target<M> {
+    type Target = M;
+    fn deref(&self) -> &M {
+        self.0.as_ref().expect("a target between mixes")
+    }
 }
 
 /// Polyak averaging: `target ← τ·online + (1 − τ)·target`, parameter by parameter.
@@ -67,4 +100,82 @@ pub fn polyak<M: Module>(target: M, online: &M, tau: f64) -> M {
         online: collect.0.into_iter(),
         tau,
     }))
+}
+
+/// What an agent's checkpoint holds, walked once: each agent lists its parts in one
+/// `parts` method, and saving and loading are two walks of that list ([`SaveParts`],
+/// [`LoadParts`]), so the two can never disagree.
+pub trait CheckpointParts {
+    /// A trained module and its optimizer, as `<name>.bpk` and `<name>_optim.bpk`.
+    fn trained<M: burn::module::Module>(
+        &mut self,
+        name: &str,
+        part: &mut crate::optim::Trained<M>,
+    ) -> anyhow::Result<()>;
+    /// A target network as `<name>.bpk` (loaded untracked); `legacy` are names older
+    /// checkpoints wrote it under, read when `<name>.bpk` is missing.
+    fn target<M: burn::module::Module>(
+        &mut self,
+        name: &str,
+        legacy: &[&str],
+        part: &mut Target<M>,
+    ) -> anyhow::Result<()>;
+}
+
+/// Saving: each part into `self.0`.
+pub struct SaveParts<'a>(pub &'a std::path::Path);
+
+impl CheckpointParts for SaveParts<'_> {
+    fn trained<M: burn::module::Module>(
+        &mut self,
+        name: &str,
+        part: &mut crate::optim::Trained<M>,
+    ) -> anyhow::Result<()> {
+        let (module, optim) = part.parts_mut();
+        crate::checkpoint::save_module(module, self.0, name)?;
+        crate::checkpoint::save_optim(optim, self.0, name)
+    }
+    fn target<M: burn::module::Module>(
+        &mut self,
+        name: &str,
+        _legacy: &[&str],
+        part: &mut Target<M>,
+    ) -> anyhow::Result<()> {
+        crate::checkpoint::save_module(part.module_mut(), self.0, name)
+    }
+}
+
+/// Loading: each part from `self.0`, in place.
+pub struct LoadParts<'a>(pub &'a std::path::Path);
+
+impl CheckpointParts for LoadParts<'_> {
+    fn trained<M: burn::module::Module>(
+        &mut self,
+        name: &str,
+        part: &mut crate::optim::Trained<M>,
+    ) -> anyhow::Result<()> {
+        let (module, optim) = part.parts_mut();
+        *module = crate::checkpoint::load_module(module.clone(), self.0, name)?;
+        let held = std::mem::replace(optim, crate::optim::adam(1e-8));
+        *optim = crate::checkpoint::load_optim(held, self.0, name)?;
+        Ok(())
+    }
+    fn target<M: burn::module::Module>(
+        &mut self,
+        name: &str,
+        legacy: &[&str],
+        part: &mut Target<M>,
+    ) -> anyhow::Result<()> {
+        let file = std::iter::once(&name)
+            .chain(legacy)
+            .find(|n| self.0.join(format!("{n}.bpk")).is_file())
+            .unwrap_or(&name);
+        let module = part.module_mut();
+        *module = detached_copy(&crate::checkpoint::load_module(
+            module.clone(),
+            self.0,
+            file,
+        )?);
+        Ok(())
+    }
 }

@@ -10,8 +10,9 @@
 //! The card keeps the architecture and the normaliser (mean 0 and std 1 for raw states), so that
 //! an agent and an evaluation read states exactly as pretraining did.
 
+use super::heads::rlkit_mlp;
 use super::heads::Mlp;
-use super::init::{fan_in_uniform_linear, rlkit_mlp};
+use super::init::fan_in_uniform_linear;
 use crate::checkpoint::{load_module, save_module};
 use anyhow::{bail, Result};
 use burn::module::Module;
@@ -101,14 +102,6 @@ impl StateEncoder {
         match self.arch {
             StateEncoderArch::Td3bc => relu(self.net.forward(state)),
             StateEncoderArch::Rlkit => self.net.forward(state),
-        }
-    }
-
-    /// A stand-in with no layers (see `Mlp::empty`).
-    pub fn empty() -> Self {
-        StateEncoder {
-            net: Mlp::empty(),
-            arch: StateEncoderArch::default(),
         }
     }
 

@@ -10,7 +10,7 @@
 use super::bpr::bpr_loss;
 use crate::model::heads::Mlp;
 use crate::model::state_encoder::StateEncoder;
-use crate::optim::{adam, step_in_place};
+use crate::optim::{adam, Moving};
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::tanh;
@@ -40,15 +40,6 @@ impl BprStateNets {
         BprStateNets { encoder, predictor }
     }
 
-    /// Networks with no layers: a stand-in that shares no buffer with any real one (for
-    /// `optim::step_in_place`); never run.
-    pub fn empty() -> Self {
-        BprStateNets {
-            encoder: StateEncoder::empty(),
-            predictor: Mlp::empty(),
-        }
-    }
-
     /// The authors' loss on a batch of normalised states and their actions.
     pub fn loss(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
         let action_dim = action.dims()[1] as f64;
@@ -60,13 +51,16 @@ impl BprStateNets {
 /// BPR-on-state pretraining: the networks and their learning rate (the optimizer is the
 /// loop's).
 pub struct BprState {
-    pub nets: BprStateNets,
+    pub nets: Moving<BprStateNets>,
     pub lr: f64,
 }
 
 impl BprState {
     pub fn new(nets: BprStateNets, lr: f64) -> Self {
-        BprState { nets, lr }
+        BprState {
+            nets: Moving::new(nets),
+            lr,
+        }
     }
 
     /// One update on a batch of normalised states and actions; returns the loss (detached).
@@ -79,8 +73,8 @@ impl BprState {
     ) -> Tensor<1> {
         let loss = self.nets.loss(state, action);
         let mut grads = loss.backward();
-        let g = GradientsParams::from_module(&mut grads, &self.nets);
-        step_in_place(optim, self.lr, &mut self.nets, BprStateNets::empty(), g);
+        let g = GradientsParams::from_module(&mut grads, self.nets.get());
+        self.nets.step(optim, self.lr, g);
         loss.detach()
     }
 }
@@ -105,11 +99,9 @@ impl<'s> super::PretrainObjective<super::state_source::StateSource<'s>> for BprS
         &self.nets.encoder
     }
     fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
-        crate::checkpoint::save_module(&self.nets, dir, "bpr_state")
+        crate::checkpoint::save_module(self.nets.get(), dir, "bpr_state")
     }
     fn load(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
-        let nets = std::mem::replace(&mut self.nets, BprStateNets::empty());
-        self.nets = crate::checkpoint::load_module(nets, dir, "bpr_state")?;
-        Ok(())
+        crate::checkpoint::load_moving(&mut self.nets, dir, "bpr_state")
     }
 }

@@ -93,9 +93,9 @@ impl<'s> super::PretrainObjective<StateSource<'s>> for HomerState {
         &self.nets.get().encoder
     }
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
-        self.nets.save(dir)
+        crate::checkpoint::save_moving(&self.nets, dir, "model")
     }
     fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
-        self.nets.load(dir)
+        crate::checkpoint::load_moving(&mut self.nets, dir, "model")
     }
 }

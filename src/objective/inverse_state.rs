@@ -12,7 +12,7 @@ use super::state_source::StateSource;
 use crate::model::heads::Mlp;
 use crate::model::init::fan_in_uniform_linear;
 use crate::model::state_encoder::StateEncoder;
-use crate::optim::step_in_place;
+use crate::optim::Moving;
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::tanh;
@@ -45,13 +45,6 @@ impl InverseStateNets {
         InverseStateNets { encoder, head }
     }
 
-    fn empty() -> Self {
-        InverseStateNets {
-            encoder: StateEncoder::empty(),
-            head: Mlp::empty(),
-        }
-    }
-
     /// mean ‖a − tanh(head([φ(s), φ(s')]))‖₂ on normalised states.
     pub fn loss(&self, state: Tensor<2>, next_state: Tensor<2>, action: Tensor<2>) -> Tensor<1> {
         let z = Tensor::cat(
@@ -66,7 +59,7 @@ impl InverseStateNets {
 }
 
 pub struct InverseState {
-    pub nets: InverseStateNets,
+    pub nets: Moving<InverseStateNets>,
     pub lr: f64,
 }
 
@@ -81,19 +74,17 @@ impl<'s> super::PretrainObjective<StateSource<'s>> for InverseState {
         let (s, s2, a) = source.transitions(rng);
         let loss = self.nets.loss(s, s2, a);
         let mut grads = loss.backward();
-        let g = GradientsParams::from_module(&mut grads, &self.nets);
-        step_in_place(optim, self.lr, &mut self.nets, InverseStateNets::empty(), g);
+        let g = GradientsParams::from_module(&mut grads, self.nets.get());
+        self.nets.step(optim, self.lr, g);
         loss.detach()
     }
     fn encoder(&self) -> &StateEncoder {
         &self.nets.encoder
     }
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
-        crate::checkpoint::save_module(&self.nets, dir, "inverse_state")
+        crate::checkpoint::save_module(self.nets.get(), dir, "inverse_state")
     }
     fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
-        let nets = std::mem::replace(&mut self.nets, InverseStateNets::empty());
-        self.nets = crate::checkpoint::load_module(nets, dir, "inverse_state")?;
-        Ok(())
+        crate::checkpoint::load_moving(&mut self.nets, dir, "inverse_state")
     }
 }

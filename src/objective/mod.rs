@@ -179,34 +179,7 @@ pub trait PretrainObjective<S> {
 /// A pixel objective, whatever the borrow of its frame store.
 pub type PixelObjective = dyn for<'a> PretrainObjective<BatchSource<'a>, Encoder = Encoder>;
 
-/// A module that moves through each update: a clone would share every parameter buffer with
-/// the one kept, and Adam could not update them in place. Always `Some` between updates.
-pub struct Moving<M>(Option<M>);
-
-impl<M: burn::module::Module> Moving<M> {
-    pub fn new(m: M) -> Self {
-        Moving(Some(m))
-    }
-    pub fn get(&self) -> &M {
-        self.0
-            .as_ref()
-            .expect("the model is back after every update")
-    }
-    /// Run `f` on the module moved out, and keep what it returns.
-    pub fn update<T>(&mut self, f: impl FnOnce(M) -> (M, T)) -> T {
-        let (m, t) = f(self.0.take().expect("the model is back after every update"));
-        self.0 = Some(m);
-        t
-    }
-    pub fn save(&self, dir: &Path) -> Result<()> {
-        crate::checkpoint::save_module(self.get(), dir, "model")
-    }
-    pub fn load(&mut self, dir: &Path) -> Result<()> {
-        let m = self.0.take().expect("the model is back after every update");
-        self.0 = Some(crate::checkpoint::load_module(m, dir, "model")?);
-        Ok(())
-    }
-}
+pub use crate::optim::Moving;
 
 /// Backward of `loss` and one step of `optim` over the whole `model`.
 pub fn adam_step<M: burn::module::Module>(
@@ -228,10 +201,10 @@ macro_rules! moving_model_objective {
             &self.model.get().encoder
         }
         fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
-            self.model.save(dir)
+            crate::checkpoint::save_moving(&self.model, dir, "model")
         }
         fn load(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
-            self.model.load(dir)
+            crate::checkpoint::load_moving(&mut self.model, dir, "model")
         }
     };
 }
@@ -278,7 +251,7 @@ impl Objective {
                 lr,
             )),
             Objective::Inverse => Box::new(inverse_state::InverseState {
-                nets: inverse_state::InverseStateNets::new(shape, rng, device),
+                nets: Moving::new(inverse_state::InverseStateNets::new(shape, rng, device)),
                 lr,
             }),
             Objective::Homer => Box::new(homer_state::HomerState {

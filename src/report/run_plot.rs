@@ -95,6 +95,9 @@ pub fn plot_run(dir: &Path) -> Result<Vec<Figure>> {
         let first = lines.first().cloned().unwrap_or(Value::Null);
         let (x, x_label) = if first.get("update").is_some() {
             ("update", "agent updates")
+        } else if first.get("step").is_some() && returns_path.is_file() {
+            // A behaviour run (SAC) logs its losses by environment step.
+            ("step", "agent steps")
         } else if first.get("step").is_some() {
             ("step", "pretraining updates")
         } else {
@@ -137,7 +140,8 @@ pub fn plot_run(dir: &Path) -> Result<Vec<Figure>> {
                 figures.push(Figure { title, path });
             }
         }
-    } else if returns_path.is_file() {
+    }
+    if returns_path.is_file() {
         let lines = read_jsonl(&returns_path)?;
         let x = if lines.first().is_some_and(|l| l.get("iteration").is_some()) {
             "iteration"
@@ -160,7 +164,8 @@ pub fn plot_run(dir: &Path) -> Result<Vec<Figure>> {
             ),
         )?;
         figures.push(Figure { title, path });
-    } else {
+    }
+    if figures.is_empty() {
         bail!(
             "{}: not a run directory (no metrics.jsonl or returns.jsonl)",
             dir.display()

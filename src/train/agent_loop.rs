@@ -473,7 +473,8 @@ impl Workspace {
             }
             // Every update reads its own generator and logs only its own values, so a
             // checkpoint here resumes exactly.
-            crate::interrupt::stop_here(&self.out, || format!("update {u}"), || self.snapshot())?;
+            let out = self.out.clone();
+            crate::interrupt::stop_here(&out, || format!("update {u}"), || self.snapshot())?;
         }
         Ok(())
     }
@@ -622,10 +623,11 @@ impl Workspace {
     }
 
     /// An atomic checkpoint: heads, target, optimizers (and a trained encoder), and the step.
-    fn snapshot(&self) -> Result<()> {
+    fn snapshot(&mut self) -> Result<()> {
+        let (agent, state) = (&mut self.agent, &self.state);
         checkpoint::save(&self.out, |tmp| {
-            self.agent.save(tmp)?;
-            write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
+            agent.save(tmp)?;
+            write_json(&tmp.join(checkpoint::STATE_FILE), state)
         })
         .with_context(|| format!("{}: writing checkpoint", self.out.display()))
     }

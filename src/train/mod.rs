@@ -1,12 +1,19 @@
 //! Training loops, each a workspace (set up, loop, finish): `pretrain` (a representation
 //! objective on pixels), `agent_loop` (an offline agent on the pixel encoder, with the heads'
-//! feature batches in `features`) and `state` (the D4RL half: BPR and TD3+BC on state). The
-//! shared bookkeeping is `crate::schedule` and `crate::checkpoint`.
+//! feature batches in `features`), `state` (the D4RL half's backbones, TD3+BC / CQL / EDAC,
+//! through `agent::state::StateLearner`) and `state_pretrain` (BPR, inverse, HOMER on state),
+//! with their settings in `state_settings` and their run folder in `run_folder`. The shared
+//! bookkeeping is `crate::schedule` and `crate::checkpoint`.
 
 pub mod agent_loop;
 pub mod features;
 pub mod pretrain;
+pub mod run_folder;
 pub mod state;
+pub mod state_inputs;
+pub mod state_lines;
+pub mod state_pretrain;
+pub mod state_settings;
 
 pub use agent_loop::{train, EncoderChoice, TrainArgs, TrainSummary};
 pub use pretrain::{pretrain, PretrainArgs, PretrainConfig, PretrainSummary};

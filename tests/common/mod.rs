@@ -1,4 +1,4 @@
-//! Shared test helpers: fixtures written by h5py/numpy (scripts/make_fixtures.py), generated
+//! Shared test helpers: fixtures written by h5py/numpy (tests/golden/make_fixtures.py), generated
 //! once per test binary into a temporary directory.
 #![allow(dead_code)]
 
@@ -46,7 +46,7 @@ pub fn fixtures() -> &'static Fixtures {
             py.display()
         );
         let status = Command::new(&py)
-            .arg(repo().join("scripts/make_fixtures.py"))
+            .arg(repo().join("tests/golden/make_fixtures.py"))
             .arg(&root)
             .status()
             .expect("run make_fixtures.py");
@@ -184,7 +184,7 @@ pub fn read_text(p: &Path) -> String {
     std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 
-/// The cases a golden-value script in scripts/ writes, run once per test process: tests
+/// The cases a golden-value script in tests/golden/ writes, run once per test process: tests
 /// running side by side that read the same script share one run (each run would write the same
 /// temporary file).
 pub fn golden_cases(script: &str) -> Vec<Value> {
@@ -199,7 +199,7 @@ fn run_golden_script(script: &str) -> Vec<Value> {
     let dir = temp_dir(script.trim_end_matches(".py"));
     let out = dir.join("golden.json");
     let st = Command::new(python())
-        .arg(repo().join("scripts").join(script))
+        .arg(repo().join("tests/golden").join(script))
         .arg(&out)
         .status()
         .unwrap();

@@ -10,8 +10,8 @@ python/test_env_server.py compares vbpr's server against.
 Regenerate (from the repository root):
 
     git clone https://github.com/conglu1997/v-d4rl /tmp/vd4rl   # any checkout
-    python scripts/make_backgrounds.py /tmp/vbpr_bgs
-    MUJOCO_GL=egl python scripts/vd4rl_golden_frames.py \\
+    python tests/golden/make_backgrounds.py /tmp/vbpr_bgs
+    MUJOCO_GL=egl python tests/golden/vd4rl_golden_frames.py \\
         --suite /tmp/vd4rl --backgrounds /tmp/vbpr_bgs \\
         --out tests/fixtures/distraction_golden/frames.npz
 
@@ -320,7 +320,7 @@ def main(argv=None):
   p.add_argument('--suite', required=True,
                  help='a checkout of github.com/conglu1997/v-d4rl')
   p.add_argument('--backgrounds', required=True,
-                 help='DAVIS-layout folder (scripts/make_backgrounds.py)')
+                 help='DAVIS-layout folder (tests/golden/make_backgrounds.py)')
   p.add_argument('--out', required=True, help='output .npz')
   p.add_argument('--suite-commit', default=None,
                  help='commit of --suite when it is not a git work tree')
@@ -360,7 +360,7 @@ def main(argv=None):
       'camera_id': 0,
       'distraction': 'fixed (dmc.py fixed_<level>), reset frame',
       'level_seeds': seeds,
-      'backgrounds': 'scripts/make_backgrounds.py (default frames/quality)',
+      'backgrounds': 'tests/golden/make_backgrounds.py (default frames/quality)',
       'backgrounds_sha256': backgrounds_digest(args.backgrounds),
       'keys': sorted(frames),
       'params': 'params/<case> for single-kind cases: the state V-D4RL set '

@@ -29,16 +29,17 @@
 //! in the stable softplus form (`squashed_log_prob`) instead of TanhNormal's
 //! log(1 − tanh² + 1e-6); no behaviour-cloning warm-up (`policy_eval_start` is 0 in `sac.py`).
 
-use super::cql_state::{alpha_loss, GaussianPolicy, LogScalar, LogStdBounds};
-use super::td3bc_state::StateBatch;
-use crate::model::ensemble::{members_linear_relu, members_matmul, members_matmul_transposed};
-use crate::model::heads::{normal_noise, Mlp};
-use crate::model::init::{rlkit_layer, rlkit_mlp};
-use crate::model::params::{detached_copy, polyak_in_place};
-use crate::optim::{adam, step_in_place};
-use burn::module::{Module, Param};
-use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor, TensorData};
+use super::{alpha_loss, scalar, GaussianPolicy, LogScalar, LogStdBounds, StateBatch};
+pub use crate::model::ensemble_critic::{EnsembleCritic, EnsembleForward, EnsembleLinear};
+use crate::model::heads::normal_noise;
+use crate::model::heads::rlkit_mlp;
+use crate::model::params::detached_copy;
+use crate::model::params::CheckpointParts;
+use crate::model::params::Target;
+use crate::optim::{adam, Trained};
+
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -84,105 +85,6 @@ impl From<&EdacSettings> for LogStdBounds {
             min: s.log_std_min,
             max: s.log_std_max,
         }
-    }
-}
-
-/// N linear layers as one: x (N, B, in) · W (N, in, out) + b (N, 1, out).
-#[derive(Module, Debug)]
-pub struct EnsembleLinear {
-    pub weight: Param<Tensor<3>>,
-    pub bias: Param<Tensor<3>>,
-}
-
-impl EnsembleLinear {
-    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        members_matmul(x, self.weight.val()) + self.bias.val()
-    }
-
-    /// relu(forward(x)), as one op on the CPU.
-    pub fn forward_relu(&self, x: Tensor<3>) -> Tensor<3> {
-        members_linear_relu(x, self.weight.val(), self.bias.val())
-    }
-}
-
-/// N Q-functions on [s, a]: ReLU between the layers, none after the last.
-#[derive(Module, Debug)]
-pub struct EnsembleCritic {
-    pub layers: Vec<EnsembleLinear>,
-}
-
-/// A forward pass with what the action gradient needs: Q (N, B, 1) and each hidden layer's ReLU
-/// mask (N, B, H), 1 where the pre-activation is positive.
-pub struct EnsembleForward {
-    pub q: Tensor<3>,
-    pub masks: Vec<Tensor<3>>,
-}
-
-impl EnsembleCritic {
-    pub fn members(&self) -> usize {
-        self.layers[0].weight.dims()[0]
-    }
-
-    /// The same [s, a] rows for every member: (N, B, S + A).
-    fn input(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<3> {
-        Tensor::cat(vec![state, action], 1)
-            .unsqueeze::<3>()
-            .repeat_dim(0, self.members())
-    }
-
-    /// Q (N, B, 1), each hidden layer's output handed to `hidden` on the way.
-    fn run(
-        &self,
-        state: Tensor<2>,
-        action: Tensor<2>,
-        mut hidden: impl FnMut(&Tensor<3>),
-    ) -> Tensor<3> {
-        let last = self.layers.len() - 1;
-        let mut h = self.input(state, action);
-        for layer in &self.layers[..last] {
-            h = layer.forward_relu(h);
-            hidden(&h);
-        }
-        self.layers[last].forward(h)
-    }
-
-    pub fn forward_masks(&self, state: Tensor<2>, action: Tensor<2>) -> EnsembleForward {
-        let mut masks = Vec::with_capacity(self.layers.len() - 1);
-        // relu(z) > 0 exactly where z > 0.
-        let q = self.run(state, action, |h| {
-            masks.push(h.clone().greater_elem(0.0).float())
-        });
-        EnsembleForward { q, masks }
-    }
-
-    /// Q_i(s, a), (N, B, 1).
-    pub fn forward(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<3> {
-        self.run(state, action, |_| {})
-    }
-
-    /// min_i Q_i(s, a), (B, 1).
-    pub fn min(&self, state: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
-        let b = state.dims()[0];
-        self.forward(state, action).min_dim(0).reshape([b, 1])
-    }
-
-    /// ∇_a Q_i(s, a) of every member at the forward pass whose masks are given, (N, B, A):
-    /// the backward pass written out, differentiable in the weights (module docs).
-    pub fn action_gradient(&self, masks: &[Tensor<3>], action_dim: usize) -> Tensor<3> {
-        let last = self.layers.len() - 1;
-        assert!(
-            last >= 1 && masks.len() == last,
-            "one mask per hidden layer"
-        );
-        let weight = |l: usize| self.layers[l].weight.val();
-        // ∂Q/∂z_{L−1} = m_{L−1} ⊙ W_Lᵀ, (N, B, H) by broadcasting the (N, 1, H) row.
-        let mut g = masks[last - 1].clone() * weight(last).swap_dims(1, 2);
-        for l in (1..last).rev() {
-            g = members_matmul_transposed(g, weight(l)) * masks[l - 1].clone();
-        }
-        let w0 = weight(0);
-        let d_in = w0.dims()[1];
-        members_matmul_transposed(g, w0.narrow(1, d_in - action_dim, action_dim))
     }
 }
 
@@ -275,37 +177,6 @@ pub fn edac_losses(
     }
 }
 
-impl EnsembleCritic {
-    /// N members `dims[0] → … → dims[last]`, initialised as lifelong_rl's
-    /// `ParallelizedEnsembleFlattenMLP`.
-    pub fn new(n: usize, dims: &[usize], rng: &mut impl Rng, device: &Device) -> Self {
-        let last = dims.len() - 2;
-        let layers = dims
-            .windows(2)
-            .enumerate()
-            .map(|(l, w)| {
-                let (mut weight, mut bias) = (Vec::new(), Vec::new());
-                for _ in 0..n {
-                    let out = (l == last).then_some(3e-3);
-                    let (wm, bm) = rlkit_layer(w[0], w[1], w[0], out, rng);
-                    weight.extend(wm);
-                    bias.extend(bm);
-                }
-                EnsembleLinear {
-                    weight: Param::from_data(TensorData::new(weight, [n, w[0], w[1]]), device),
-                    bias: Param::from_data(TensorData::new(bias, [n, 1, w[1]]), device),
-                }
-            })
-            .collect();
-        EnsembleCritic { layers }
-    }
-
-    /// A stand-in with no parameters (holds the place while the critic is stepped).
-    fn empty() -> Self {
-        EnsembleCritic { layers: Vec::new() }
-    }
-}
-
 /// lifelong_rl's `TanhGaussianPolicy`: rlkit's `Mlp` initialisation, μ and log σ heads U(±1e-3).
 fn lifelong_policy(dims: &[usize], rng: &mut impl Rng, device: &Device) -> GaussianPolicy {
     GaussianPolicy {
@@ -315,13 +186,10 @@ fn lifelong_policy(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Gauss
 
 /// Networks, targets, temperature, optimizers and settings: one EDAC agent.
 pub struct Edac {
-    pub policy: GaussianPolicy,
-    pub critic: EnsembleCritic,
-    target: EnsembleCritic,
-    log_alpha: LogScalar,
-    policy_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
-    alpha_opt: ModuleOptimizer,
+    pub policy: Trained<GaussianPolicy>,
+    pub critic: Trained<EnsembleCritic>,
+    target: Target<EnsembleCritic>,
+    log_alpha: Trained<LogScalar>,
     pub settings: EdacSettings,
     pub updates: u64,
 }
@@ -357,16 +225,22 @@ impl Edac {
             device,
         );
         Edac {
-            target: detached_copy(&critic),
-            policy,
-            critic,
-            log_alpha: LogScalar::new(1.0, device),
-            policy_opt: adam(1e-8),
-            critic_opt: adam(1e-8),
-            alpha_opt: adam(1e-8),
+            target: Target::copy_of(&critic),
+            policy: Trained::new(policy, adam(1e-8), settings.policy_lr),
+            critic: Trained::new(critic, adam(1e-8), settings.qf_lr),
+            // lifelong_rl's SACTrainer: α at the policy's rate.
+            log_alpha: Trained::new(LogScalar::new(1.0, device), adam(1e-8), settings.policy_lr),
             settings,
             updates: 0,
         }
+    }
+
+    /// The checkpoint's contents, once for saving and loading.
+    pub fn parts(&mut self, p: &mut impl CheckpointParts) -> anyhow::Result<()> {
+        p.trained("policy", &mut self.policy)?;
+        p.trained("critic", &mut self.critic)?;
+        p.target("critic_target", &[], &mut self.target)?;
+        p.trained("log_alpha", &mut self.log_alpha)
     }
 
     /// One update on `b` with the draws `noise`: every loss from the current parameters, one
@@ -385,37 +259,13 @@ impl Edac {
         );
         let total = l.policy.clone() + l.critic.clone() + l.alpha.clone();
         let mut grads = total.backward();
-        let g_policy = GradientsParams::from_module(&mut grads, &self.policy);
-        let g_critic = GradientsParams::from_module(&mut grads, &self.critic);
-        let g_alpha = GradientsParams::from_module(&mut grads, &self.log_alpha);
-        let device = b.action.device();
-        step_in_place(
-            &mut self.alpha_opt,
-            s.policy_lr,
-            &mut self.log_alpha,
-            LogScalar::new(1.0, &device),
-            g_alpha,
-        );
-        step_in_place(
-            &mut self.policy_opt,
-            s.policy_lr,
-            &mut self.policy,
-            GaussianPolicy { net: Mlp::empty() },
-            g_policy,
-        );
-        step_in_place(
-            &mut self.critic_opt,
-            s.qf_lr,
-            &mut self.critic,
-            EnsembleCritic::empty(),
-            g_critic,
-        );
-        polyak_in_place(
-            &mut self.target,
-            &self.critic,
-            s.tau,
-            EnsembleCritic::empty(),
-        );
+        let g_policy = GradientsParams::from_module(&mut grads, &*self.policy);
+        let g_critic = GradientsParams::from_module(&mut grads, &*self.critic);
+        let g_alpha = GradientsParams::from_module(&mut grads, &*self.log_alpha);
+        self.log_alpha.step(g_alpha);
+        self.policy.step(g_policy);
+        self.critic.step(g_critic);
+        self.target.polyak_from(&self.critic, s.tau);
         self.updates += 1;
         EdacStats {
             critic_loss: l.td.detach().div_scalar(s.num_critics as f64),
@@ -424,27 +274,26 @@ impl Edac {
             alpha: l.temperature,
         }
     }
+}
 
-    pub fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
-        use crate::checkpoint::{save_module, save_optim};
-        save_module(&self.policy, dir, "policy")?;
-        save_module(&self.critic, dir, "critic")?;
-        save_module(&self.target, dir, "critic_target")?;
-        save_module(&self.log_alpha, dir, "log_alpha")?;
-        save_optim(&self.policy_opt, dir, "policy")?;
-        save_optim(&self.critic_opt, dir, "critic")?;
-        save_optim(&self.alpha_opt, dir, "log_alpha")
+impl super::StateLearner for Edac {
+    fn step(
+        &mut self,
+        batch: &StateBatch,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        device: &Device,
+    ) -> super::StepValues {
+        let [b, a] = batch.action.dims();
+        let stats = self.update(batch, EdacNoise::draw(rng, b, a, device));
+        super::StepValues {
+            critic_loss: scalar(stats.critic_loss),
+            actor_loss: Some(scalar(stats.policy_loss)),
+            diversity: stats.diversity.map(scalar),
+            ..Default::default()
+        }
     }
-
-    pub fn load(mut self, dir: &std::path::Path) -> anyhow::Result<Self> {
-        use crate::checkpoint::{load_module, load_optim};
-        self.policy = load_module(self.policy, dir, "policy")?;
-        self.critic = load_module(self.critic, dir, "critic")?;
-        self.target = detached_copy(&load_module(self.target, dir, "critic_target")?);
-        self.log_alpha = load_module(self.log_alpha, dir, "log_alpha")?;
-        self.policy_opt = load_optim(self.policy_opt, dir, "policy")?;
-        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
-        self.alpha_opt = load_optim(self.alpha_opt, dir, "log_alpha")?;
-        Ok(self)
+    fn policy_layers(&self) -> Vec<crate::behaviour::mlp::DenseLayer> {
+        super::dense_layers(&self.policy.net)
     }
+    super::checkpoint_by_parts!();
 }

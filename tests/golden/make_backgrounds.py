@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Writes a deterministic synthetic stand-in for the DAVIS 2017 480p videos.
 
-    python scripts/make_backgrounds.py OUT_DIR [--frames N] [--quality Q]
+    python tests/golden/make_backgrounds.py OUT_DIR [--frames N] [--quality Q]
 
 The layout is DAVIS 2017's: OUT_DIR/JPEGImages/480p/<video>/00000.jpg,
 00001.jpg, ..., one folder for each of the 60 DAVIS-2017 *training* video
@@ -24,7 +24,7 @@ The images are generated with numpy and written by Pillow as baseline JPEG
 with a fixed quality and 4:2:0 subsampling, so the files depend only on this
 script, numpy and the Pillow/libjpeg build (golden frames in
 tests/fixtures/distraction_golden/ were made from the output of this script;
-see scripts/vd4rl_golden_frames.py).
+see tests/golden/vd4rl_golden_frames.py).
 """
 
 import argparse
@@ -36,7 +36,7 @@ import numpy as np
 
 # The 60 DAVIS 2017 training videos in V-D4RL's order: the env server's list,
 # the one place it is written (a level uses a prefix of it).
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', 'python'))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..', '..', 'python'))
 from vbpr_env_server import DAVIS17_TRAINING_VIDEOS  # noqa: E402  pylint: disable=wrong-import-position
 
 WIDTH, HEIGHT = 854, 480

@@ -29,14 +29,15 @@
 //! (`squashed_log_prob`) instead of log(1 − tanh² + 1e-6) — except log π(a_data|s), which needs
 //! atanh of the data's action and keeps rlkit's form (clamped at 1e-6).
 
-use crate::model::heads::{detached_copy, mse, polyak_in_place, squashed_log_prob, Critic, Mlp};
+use super::{alpha_loss, scalar, GaussianPolicy, LogScalar, LogStdBounds, StateBatch};
+use crate::model::heads::torch_mlp as mlp;
+use crate::model::heads::{detached_copy, logsumexp, mse, repeat_rows, Critic};
 use crate::model::heads::{normal_noise, uniform_noise};
-use crate::model::init::fan_in_uniform_linear;
-use crate::optim::adam;
-use burn::module::{Module, Param};
-use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::activation::tanh;
-use burn::tensor::{Device, Tensor, TensorData};
+use crate::model::params::CheckpointParts;
+use crate::model::params::Target;
+use crate::optim::{adam, Trained};
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Tensor};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -85,97 +86,6 @@ impl Default for CqlSettings {
     }
 }
 
-/// Where a tanh-Gaussian policy clamps its log σ (rlkit −20..2, lifelong_rl −5..2).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LogStdBounds {
-    pub min: f64,
-    pub max: f64,
-}
-
-impl From<&CqlSettings> for LogStdBounds {
-    fn from(s: &CqlSettings) -> Self {
-        LogStdBounds {
-            min: s.log_std_min,
-            max: s.log_std_max,
-        }
-    }
-}
-
-/// A tanh-Gaussian policy: one MLP giving (μ, log σ), log σ clamped.
-#[derive(Module, Debug)]
-pub struct GaussianPolicy {
-    pub net: Mlp,
-}
-
-impl GaussianPolicy {
-    /// (μ, log σ), each (B, A).
-    pub fn distribution(
-        &self,
-        state: Tensor<2>,
-        bounds: impl Into<LogStdBounds>,
-    ) -> (Tensor<2>, Tensor<2>) {
-        let bounds = bounds.into();
-        let out = self.net.forward(state);
-        let a = out.dims()[1] / 2;
-        let mean = out.clone().narrow(1, 0, a);
-        let log_std = out.narrow(1, a, a).clamp(bounds.min, bounds.max);
-        (mean, log_std)
-    }
-
-    /// a = tanh(μ + σ·ε) and log π(a|s) (B, 1).
-    pub fn sample(
-        &self,
-        state: Tensor<2>,
-        eps: Tensor<2>,
-        bounds: impl Into<LogStdBounds>,
-    ) -> (Tensor<2>, Tensor<2>) {
-        let (mean, log_std) = self.distribution(state, bounds);
-        let u = mean + log_std.clone().exp() * eps.clone();
-        (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
-    }
-
-    /// log π(a|s) of given actions, as rlkit computes it: u = atanh(a) (both sides of the ratio
-    /// clamped at 1e-6), Gaussian log-density of u minus log(1 − a² + 1e-6).
-    pub fn log_prob(
-        &self,
-        state: Tensor<2>,
-        action: Tensor<2>,
-        bounds: impl Into<LogStdBounds>,
-    ) -> Tensor<2> {
-        let (mean, log_std) = self.distribution(state, bounds);
-        let u = (action.clone().add_scalar(1.0).clamp_min(1e-6)
-            / action.clone().neg().add_scalar(1.0).clamp_min(1e-6))
-        .log()
-        .mul_scalar(0.5);
-        let z = (u - mean) / log_std.clone().exp();
-        let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-        let gaussian = z.square().mul_scalar(-0.5) - log_std - half_log_2pi;
-        let log_det = (action.square().neg().add_scalar(1.0 + 1e-6)).log();
-        (gaussian - log_det).sum_dim(1)
-    }
-}
-
-/// A learnt scalar kept as its log (α, α').
-#[derive(Module, Debug)]
-pub struct LogScalar {
-    pub log: Param<Tensor<1>>,
-}
-
-impl LogScalar {
-    pub fn new(value: f64, device: &Device) -> Self {
-        LogScalar {
-            log: Param::from_data(TensorData::new(vec![value.ln() as f32], [1]), device),
-        }
-    }
-    /// exp(log), (1, 1) for broadcasting.
-    pub fn value(&self) -> Tensor<2> {
-        self.log.val().exp().unsqueeze::<2>()
-    }
-}
-
-/// One batch: (B, ·) each; `not_done` = 1 − terminal.
-pub use super::td3bc_state::StateBatch;
-
 /// The draws of one update: the policy's noise at s (for the policy and α losses) and at s'
 /// (the TD target), and the regulariser's N uniform actions and noises per state.
 pub struct CqlNoise {
@@ -209,17 +119,6 @@ pub struct CqlLosses {
     pub cql2: Tensor<1>,
     pub alpha_prime: Option<Tensor<1>>,
     pub q1_mean: Tensor<1>,
-}
-
-/// Each row of `x` (B, D) repeated `n` times: (B·n, D), rows b·n .. b·n + n − 1 copies of b.
-fn repeat_rows(x: Tensor<2>, n: usize) -> Tensor<2> {
-    let [b, d] = x.dims();
-    x.unsqueeze_dim::<3>(1).repeat_dim(1, n).reshape([b * n, d])
-}
-
-/// The α loss of rlkit: −mean(log α · (log π + H̄)) with log π detached.
-pub fn alpha_loss(log_alpha: &LogScalar, log_pi: Tensor<2>, target_entropy: f64) -> Tensor<1> {
-    -(log_alpha.log.val().unsqueeze::<2>() * log_pi.detach().add_scalar(target_entropy)).mean()
 }
 
 /// The policy's loss: mean(α·log π(ã|s) − min Q(s, ã)) through an untracked copy of `critic`
@@ -315,23 +214,22 @@ pub fn cql_losses(
     }
 }
 
-/// Row-wise log Σ exp, stable: m + log Σ exp(x − m), (B, K) → (B, 1).
-fn logsumexp(x: Tensor<2>) -> Tensor<2> {
-    let m = x.clone().max_dim(1).detach();
-    (x - m.clone()).exp().sum_dim(1).log() + m
+impl From<&CqlSettings> for LogStdBounds {
+    fn from(s: &CqlSettings) -> Self {
+        LogStdBounds {
+            min: s.log_std_min,
+            max: s.log_std_max,
+        }
+    }
 }
 
 /// Networks, targets, temperatures, optimizers and settings: one CQL agent.
 pub struct Cql {
-    pub policy: GaussianPolicy,
-    pub critic: Critic,
-    target: Critic,
-    log_alpha: LogScalar,
-    log_alpha_prime: LogScalar,
-    policy_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
-    alpha_opt: ModuleOptimizer,
-    alpha_prime_opt: ModuleOptimizer,
+    pub policy: Trained<GaussianPolicy>,
+    pub critic: Trained<Critic>,
+    target: Target<Critic>,
+    log_alpha: Trained<LogScalar>,
+    log_alpha_prime: Trained<LogScalar>,
     pub settings: CqlSettings,
     pub updates: u64,
     action_dim: usize,
@@ -343,10 +241,6 @@ pub struct CqlStats {
     pub policy_loss: Tensor<1>,
     pub cql: Tensor<1>,
     pub alpha: Tensor<2>,
-}
-
-fn mlp(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Mlp {
-    Mlp::from_dims(dims, |i, o| fan_in_uniform_linear(i, o, rng, device))
 }
 
 impl Cql {
@@ -372,32 +266,39 @@ impl Cql {
             q1: mlp(&dims(state_dim + action_dim, 1), rng, device),
             q2: mlp(&dims(state_dim + action_dim, 1), rng, device),
         };
+        let s = &settings;
         Cql {
-            target: detached_copy(&critic),
-            policy,
-            critic,
-            log_alpha: LogScalar::new(1.0, device),
-            log_alpha_prime: LogScalar::new(1.0, device),
-            policy_opt: adam(1e-8),
-            critic_opt: adam(1e-8),
-            alpha_opt: adam(1e-8),
-            alpha_prime_opt: adam(1e-8),
+            target: Target::copy_of(&critic),
+            policy: Trained::new(policy, adam(1e-8), s.policy_lr),
+            critic: Trained::new(critic, adam(1e-8), s.qf_lr),
+            // rlkit's CQLTrainer: α at the policy's rate, α' at the Q's.
+            log_alpha: Trained::new(LogScalar::new(1.0, device), adam(1e-8), s.policy_lr),
+            log_alpha_prime: Trained::new(LogScalar::new(1.0, device), adam(1e-8), s.qf_lr),
             settings,
             updates: 0,
             action_dim,
         }
     }
 
+    /// The checkpoint's contents, once for saving and loading.
+    pub fn parts(&mut self, p: &mut impl CheckpointParts) -> anyhow::Result<()> {
+        p.trained("policy", &mut self.policy)?;
+        p.trained("critic", &mut self.critic)?;
+        p.target("critic_target", &[], &mut self.target)?;
+        p.trained("log_alpha", &mut self.log_alpha)?;
+        p.trained("log_alpha_prime", &mut self.log_alpha_prime)
+    }
+
     /// One update on `b` with the draws `noise`, in rlkit's order: α, then α' and the Qs, then
     /// the policy on the stepped Qs.
     pub fn update(&mut self, b: &StateBatch, noise: CqlNoise) -> CqlStats {
         let s = self.settings;
-        let device = b.action.device();
         let (new_actions, log_pi) = self.policy.sample(b.state.clone(), noise.pi.clone(), &s);
         let loss = alpha_loss(&self.log_alpha, log_pi.clone(), -(self.action_dim as f64));
-        let grads = GradientsParams::from_grads(loss.backward(), &self.log_alpha);
-        let module = std::mem::replace(&mut self.log_alpha, LogScalar::new(1.0, &device));
-        self.log_alpha = self.alpha_opt.step(s.policy_lr, module, grads);
+        self.log_alpha.step(GradientsParams::from_grads(
+            loss.backward(),
+            &*self.log_alpha,
+        ));
         let alpha = self.log_alpha.value().detach();
 
         let losses = cql_losses(
@@ -415,13 +316,11 @@ impl Cql {
             None => critic_loss.clone(),
         };
         let mut grads = total.backward();
-        let g_critic = GradientsParams::from_module(&mut grads, &self.critic);
-        let critic = std::mem::replace(&mut self.critic, Critic::empty());
-        self.critic = self.critic_opt.step(s.qf_lr, critic, g_critic);
+        let g_critic = GradientsParams::from_module(&mut grads, &*self.critic);
+        self.critic.step(g_critic);
         if s.lagrange {
-            let g = GradientsParams::from_module(&mut grads, &self.log_alpha_prime);
-            let module = std::mem::replace(&mut self.log_alpha_prime, LogScalar::new(1.0, &device));
-            self.log_alpha_prime = self.alpha_prime_opt.step(s.qf_lr, module, g);
+            let g = GradientsParams::from_module(&mut grads, &*self.log_alpha_prime);
+            self.log_alpha_prime.step(g);
         }
 
         let bc = self.updates < s.policy_eval_start;
@@ -436,10 +335,9 @@ impl Cql {
             &s,
         );
         let mut grads = policy_loss.backward();
-        let g_policy = GradientsParams::from_module(&mut grads, &self.policy);
-        let policy = std::mem::replace(&mut self.policy, GaussianPolicy { net: Mlp::empty() });
-        self.policy = self.policy_opt.step(s.policy_lr, policy, g_policy);
-        polyak_in_place(&mut self.target, &self.critic, s.tau, Critic::empty());
+        self.policy
+            .step(GradientsParams::from_module(&mut grads, &*self.policy));
+        self.target.polyak_from(&self.critic, s.tau);
         self.updates += 1;
         CqlStats {
             critic_loss: critic_loss.detach(),
@@ -448,31 +346,27 @@ impl Cql {
             alpha,
         }
     }
+}
 
-    pub fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
-        use crate::checkpoint::{save_module, save_optim};
-        save_module(&self.policy, dir, "policy")?;
-        save_module(&self.critic, dir, "critic")?;
-        save_module(&self.target, dir, "critic_target")?;
-        save_module(&self.log_alpha, dir, "log_alpha")?;
-        save_module(&self.log_alpha_prime, dir, "log_alpha_prime")?;
-        save_optim(&self.policy_opt, dir, "policy")?;
-        save_optim(&self.critic_opt, dir, "critic")?;
-        save_optim(&self.alpha_opt, dir, "log_alpha")?;
-        save_optim(&self.alpha_prime_opt, dir, "log_alpha_prime")
+impl super::StateLearner for Cql {
+    fn step(
+        &mut self,
+        batch: &StateBatch,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        device: &Device,
+    ) -> super::StepValues {
+        let [b, a] = batch.action.dims();
+        let noise = CqlNoise::draw(rng, b, a, self.settings.num_random, device);
+        let stats = self.update(batch, noise);
+        super::StepValues {
+            critic_loss: scalar(stats.critic_loss),
+            actor_loss: Some(scalar(stats.policy_loss)),
+            cql: Some(scalar(stats.cql)),
+            ..Default::default()
+        }
     }
-
-    pub fn load(mut self, dir: &std::path::Path) -> anyhow::Result<Self> {
-        use crate::checkpoint::{load_module, load_optim};
-        self.policy = load_module(self.policy, dir, "policy")?;
-        self.critic = load_module(self.critic, dir, "critic")?;
-        self.target = detached_copy(&load_module(self.target, dir, "critic_target")?);
-        self.log_alpha = load_module(self.log_alpha, dir, "log_alpha")?;
-        self.log_alpha_prime = load_module(self.log_alpha_prime, dir, "log_alpha_prime")?;
-        self.policy_opt = load_optim(self.policy_opt, dir, "policy")?;
-        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
-        self.alpha_opt = load_optim(self.alpha_opt, dir, "log_alpha")?;
-        self.alpha_prime_opt = load_optim(self.alpha_prime_opt, dir, "log_alpha_prime")?;
-        Ok(self)
+    fn policy_layers(&self) -> Vec<crate::behaviour::mlp::DenseLayer> {
+        super::dense_layers(&self.policy.net)
     }
+    super::checkpoint_by_parts!();
 }

@@ -9,12 +9,15 @@
 //! targets ← τ·online + (1 − τ)·target. The states are the (normalised) dataset states, or the
 //! features of a frozen state encoder.
 
-use crate::model::heads::{
-    detached_copy, mse, polyak, polyak_in_place, twin_head_grads, Actor, Critic, Mlp,
-};
-use crate::model::init::fan_in_uniform_linear;
-use crate::optim::{adam, step_in_place};
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use super::scalar;
+pub use super::StateBatch;
+use crate::model::heads::normal_noise;
+use crate::model::heads::torch_mlp as mlp;
+use crate::model::heads::{detached_copy, mse, polyak, twin_head_grads, Actor, Critic};
+use crate::model::params::CheckpointParts;
+use crate::model::params::Target;
+use crate::optim::{adam, Trained};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use rand::Rng;
 
@@ -51,15 +54,6 @@ impl Default for Td3bcSettings {
             alpha: 2.5,
         }
     }
-}
-
-/// One batch of transitions, (B, ·) each; `not_done` = 1 − terminal.
-pub struct StateBatch {
-    pub state: Tensor<2>,
-    pub action: Tensor<2>,
-    pub reward: Tensor<2>,
-    pub next_state: Tensor<2>,
-    pub not_done: Tensor<2>,
 }
 
 /// Per-update losses (the actor's on the updates that step it).
@@ -185,19 +179,12 @@ fn param_values<M: burn::module::Module>(m: &M) -> Vec<f32> {
     c.0
 }
 
-/// A 2×`hidden` ReLU MLP with PyTorch's default init.
-fn mlp(dims: &[usize], rng: &mut impl Rng, device: &Device) -> Mlp {
-    Mlp::from_dims(dims, |i, o| fan_in_uniform_linear(i, o, rng, device))
-}
-
 /// Networks, targets, optimizers and settings: one TD3+BC agent.
 pub struct Td3bc {
-    pub actor: Actor,
-    pub critic: Critic,
-    actor_target: Actor,
-    critic_target: Critic,
-    actor_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
+    pub actor: Trained<Actor>,
+    pub critic: Trained<Critic>,
+    actor_target: Target<Actor>,
+    critic_target: Target<Critic>,
     pub settings: Td3bcSettings,
     /// Critic updates done (the actor steps when it is a multiple of `policy_freq`).
     pub updates: u64,
@@ -222,49 +209,32 @@ impl Td3bc {
             q2: mlp(&[state_dim + action_dim, h, h, 1], rng, device),
         };
         Td3bc {
-            actor_target: detached_copy(&actor),
-            critic_target: detached_copy(&critic),
-            actor,
-            critic,
+            actor_target: Target::copy_of(&actor),
+            critic_target: Target::copy_of(&critic),
             // TD3+BC uses PyTorch's Adam defaults (ε 1e-8).
-            actor_opt: adam(1e-8),
-            critic_opt: adam(1e-8),
+            actor: Trained::new(actor, adam(1e-8), settings.lr),
+            critic: Trained::new(critic, adam(1e-8), settings.lr),
             settings,
             updates: 0,
         }
     }
 
-    /// Networks, targets and optimizer states into a checkpoint folder.
-    pub fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
-        use crate::checkpoint::{save_module, save_optim};
-        save_module(&self.actor, dir, "actor")?;
-        save_module(&self.critic, dir, "critic")?;
-        save_module(&self.actor_target, dir, "actor_target")?;
-        save_module(&self.critic_target, dir, "critic_target")?;
-        save_optim(&self.actor_opt, dir, "actor")?;
-        save_optim(&self.critic_opt, dir, "critic")
-    }
-
-    /// What [`Td3bc::save`] wrote (the update count is the caller's to restore).
-    pub fn load(mut self, dir: &std::path::Path) -> anyhow::Result<Self> {
-        use crate::checkpoint::{load_module, load_optim};
-        self.actor = load_module(self.actor, dir, "actor")?;
-        self.critic = load_module(self.critic, dir, "critic")?;
-        self.actor_target = detached_copy(&load_module(self.actor_target, dir, "actor_target")?);
-        self.critic_target = detached_copy(&load_module(self.critic_target, dir, "critic_target")?);
-        self.actor_opt = load_optim(self.actor_opt, dir, "actor")?;
-        self.critic_opt = load_optim(self.critic_opt, dir, "critic")?;
-        Ok(self)
+    /// The checkpoint's contents, once for saving and loading.
+    pub fn parts(&mut self, p: &mut impl CheckpointParts) -> anyhow::Result<()> {
+        p.trained("actor", &mut self.actor)?;
+        p.trained("critic", &mut self.critic)?;
+        p.target("actor_target", &[], &mut self.actor_target)?;
+        p.target("critic_target", &[], &mut self.critic_target)
     }
 
     /// The target actor's parameters, flattened in visit order (for tests and diagnostics).
     pub fn actor_target_values(&self) -> Vec<f32> {
-        param_values(&self.actor_target)
+        param_values(&*self.actor_target)
     }
 
     /// The target critic's parameters, in visiting order (for tests of its Polyak mix).
     pub fn critic_target_values(&self) -> Vec<f32> {
-        param_values(&self.critic_target)
+        param_values(&*self.critic_target)
     }
 
     /// One update: the critic, and every `policy_freq`-th time the actor and both targets.
@@ -279,41 +249,29 @@ impl Td3bc {
             &s,
             noise,
         );
-        step_in_place(
-            &mut self.critic_opt,
-            s.lr,
-            &mut self.critic,
-            Critic::empty(),
-            g,
-        );
+        self.critic.step(g);
         self.updates += 1;
         let mut actor_loss_value = None;
         let mut actor_terms = None;
         if self.updates.is_multiple_of(s.policy_freq) {
             // The critic's target moves while the actor steps (they share nothing: the actor's
             // loss reads the online critic, as just stepped, untracked).
-            let critic = detached_copy(&self.critic);
-            let critic_target = std::mem::replace(&mut self.critic_target, Critic::empty());
+            let critic = detached_copy(&*self.critic);
+            let critic_target = self.critic_target.take();
             let (actor_loss, critic_target) = rayon::join(
                 || {
                     let (loss, terms) = actor_loss_and_terms(&self.actor, &critic, b, &s);
                     let mut grads = loss.backward();
-                    let g = GradientsParams::from_module(&mut grads, &self.actor);
+                    let g = GradientsParams::from_module(&mut grads, &*self.actor);
                     (loss.detach(), terms, g)
                 },
                 || polyak(critic_target, &self.critic, s.tau),
             );
             let (loss, terms, g) = actor_loss;
             actor_terms = Some(terms);
-            self.critic_target = critic_target;
-            step_in_place(
-                &mut self.actor_opt,
-                s.lr,
-                &mut self.actor,
-                Actor::empty(),
-                g,
-            );
-            polyak_in_place(&mut self.actor_target, &self.actor, s.tau, Actor::empty());
+            self.critic_target.put(critic_target);
+            self.actor.step(g);
+            self.actor_target.polyak_from(&self.actor, s.tau);
             actor_loss_value = Some(loss);
         }
         Td3bcStats {
@@ -322,4 +280,28 @@ impl Td3bc {
             actor_terms,
         }
     }
+}
+
+impl super::StateLearner for Td3bc {
+    fn step(
+        &mut self,
+        batch: &StateBatch,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        device: &Device,
+    ) -> super::StepValues {
+        let [b, a] = batch.action.dims();
+        let stats = self.update(batch, normal_noise(rng, b, a, device));
+        super::StepValues {
+            critic_loss: scalar(stats.critic_loss),
+            actor_loss: stats.actor_loss.map(scalar),
+            actor_terms: stats
+                .actor_terms
+                .map(|t| [scalar(t.q_mean), scalar(t.q_max), scalar(t.bc)]),
+            ..Default::default()
+        }
+    }
+    fn policy_layers(&self) -> Vec<crate::behaviour::mlp::DenseLayer> {
+        super::dense_layers(&self.actor.policy)
+    }
+    super::checkpoint_by_parts!();
 }

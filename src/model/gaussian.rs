@@ -1,0 +1,100 @@
+//! The tanh-Gaussian policy and the learnt log-scalars (temperatures) of the SAC family on
+//! state — the behaviour SAC, CQL and EDAC share them.
+
+use super::heads::{squashed_log_prob, Mlp};
+use burn::module::{Module, Param};
+use burn::tensor::activation::tanh;
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// Where a tanh-Gaussian policy clamps its log σ (rlkit −20..2, lifelong_rl −5..2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LogStdBounds {
+    pub min: f64,
+    pub max: f64,
+}
+
+/// A tanh-Gaussian policy: one MLP giving (μ, log σ), log σ clamped.
+#[derive(Module, Debug)]
+pub struct GaussianPolicy {
+    pub net: Mlp,
+}
+
+impl GaussianPolicy {
+    /// (μ, log σ), each (B, A).
+    pub fn distribution(
+        &self,
+        state: Tensor<2>,
+        bounds: impl Into<LogStdBounds>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let bounds = bounds.into();
+        let out = self.net.forward(state);
+        let a = out.dims()[1] / 2;
+        let mean = out.clone().narrow(1, 0, a);
+        let log_std = out.narrow(1, a, a).clamp(bounds.min, bounds.max);
+        (mean, log_std)
+    }
+
+    /// a = tanh(μ + σ·ε) and log π(a|s) (B, 1).
+    pub fn sample(
+        &self,
+        state: Tensor<2>,
+        eps: Tensor<2>,
+        bounds: impl Into<LogStdBounds>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let (mean, log_std) = self.distribution(state, bounds);
+        let u = mean + log_std.clone().exp() * eps.clone();
+        (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
+    }
+
+    /// log π(a|s) of given actions, as rlkit computes it: u = atanh(a) (both sides of the ratio
+    /// clamped at 1e-6), Gaussian log-density of u minus log(1 − a² + 1e-6).
+    pub fn log_prob(
+        &self,
+        state: Tensor<2>,
+        action: Tensor<2>,
+        bounds: impl Into<LogStdBounds>,
+    ) -> Tensor<2> {
+        let (mean, log_std) = self.distribution(state, bounds);
+        let u = (action.clone().add_scalar(1.0).clamp_min(1e-6)
+            / action.clone().neg().add_scalar(1.0).clamp_min(1e-6))
+        .log()
+        .mul_scalar(0.5);
+        let z = (u - mean) / log_std.clone().exp();
+        let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
+        let gaussian = z.square().mul_scalar(-0.5) - log_std - half_log_2pi;
+        let log_det = (action.square().neg().add_scalar(1.0 + 1e-6)).log();
+        (gaussian - log_det).sum_dim(1)
+    }
+}
+
+/// A learnt scalar kept as its log (α, α').
+#[derive(Module, Debug)]
+pub struct LogScalar {
+    pub log: Param<Tensor<1>>,
+}
+
+impl LogScalar {
+    pub fn new(value: f64, device: &Device) -> Self {
+        LogScalar {
+            log: Param::from_data(TensorData::new(vec![value.ln() as f32], [1]), device),
+        }
+    }
+    /// exp(log), (1, 1) for broadcasting.
+    pub fn value(&self) -> Tensor<2> {
+        self.log.val().exp().unsqueeze::<2>()
+    }
+}
+
+/// V-D4RL's SAC temperature: α = exp(log α), learnt on −α·mean(log π + H̄) (rlkit's family learns
+/// [`LogScalar`] on −log α·mean(…) instead). A type of its own because SAC checkpoints name the
+/// field `log_alpha`.
+#[derive(Module, Debug)]
+pub struct Temperature {
+    pub log_alpha: Param<Tensor<1>>,
+}
+
+impl Temperature {
+    pub fn alpha(&self) -> Tensor<1> {
+        self.log_alpha.val().exp()
+    }
+}
