@@ -718,16 +718,7 @@ fn gradients_match_float64_finite_differences() {
             .map(|g| g.into_data().try_to_vec::<f32>().unwrap())
     };
     let assert_grad = |got: Option<Vec<f32>>, want: &Value, what: &str| {
-        let got = got.unwrap_or_else(|| panic!("{what}: no gradient"));
-        let want = f32s(want);
-        assert_eq!(got.len(), want.len(), "{what}");
-        let scale = want.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
-        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-            assert!(
-                (g - w).abs() <= 2e-3 * scale,
-                "{what}[{i}]: {g} vs finite differences {w}"
-            );
-        }
+        common::assert_grad(got, want, GradTolerance::OfLargest(2e-3), what)
     };
     let none_or_zero = |g: Option<Vec<f32>>, what: &str| {
         if let Some(g) = g {

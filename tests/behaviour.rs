@@ -383,25 +383,19 @@ fn squashed_log_prob_gradient_matches_the_analytic_one() {
     }
 }
 
-/// Every entry of a gradient against the float64 finite differences of tests/golden/sac_golden.py.
+/// A layer's weight and bias gradients against the float64 finite differences of
+/// tests/golden/sac_golden.py.
 fn assert_grad(
     layer: &burn::nn::Linear,
     grads: &burn::tensor::Gradients,
     want: &Value,
     what: &str,
 ) {
-    let close = |got: Vec<f32>, want: Vec<f32>, part: &str| {
-        assert_eq!(got.len(), want.len(), "{what} {part}");
-        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-            assert!(
-                (g - w).abs() <= 2e-4 + 1e-3 * w.abs(),
-                "{what} {part}[{i}]: {g} vs finite differences {w}"
-            );
-        }
-    };
-    close(grad_of(layer.weight.val(), grads), f32s(&want["w"]), "w");
-    let bias = layer.bias.as_ref().unwrap().val();
-    close(grad_of(bias, grads), f32s(&want["b"]), "b");
+    let tol = GradTolerance::PerEntry;
+    let w = Some(grad_of(layer.weight.val(), grads));
+    common::assert_grad(w, &want["w"], tol, &format!("{what} w"));
+    let b = Some(grad_of(layer.bias.as_ref().unwrap().val(), grads));
+    common::assert_grad(b, &want["b"], tol, &format!("{what} b"));
 }
 
 fn grad_of<const D: usize>(

@@ -51,14 +51,9 @@ fn grad(p: &Param<Tensor<2>>, grads: &burn::tensor::Gradients) -> Option<Vec<f32
         .map(|g| g.into_data().try_to_vec::<f32>().unwrap())
 }
 
+/// A numpy golden's gradient, to 2e-3 of its largest entry.
 fn assert_grad(got: Option<Vec<f32>>, want: &Value, what: &str) {
-    let got = got.unwrap_or_else(|| panic!("{what}: no gradient"));
-    let want = f32s(want);
-    assert_eq!(got.len(), want.len(), "{what}");
-    let scale = want.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
-    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-        assert!((g - w).abs() <= 2e-3 * scale, "{what}[{i}]: {g} vs {w}");
-    }
+    common::assert_grad(got, want, GradTolerance::OfLargest(2e-3), what);
 }
 
 #[test]

@@ -333,3 +333,27 @@ pub fn run_ok(cmd: &mut Command) -> String {
     assert!(out.status.success(), "{err}");
     err
 }
+
+/// How close a gradient must be to its reference.
+#[derive(Clone, Copy, Debug)]
+pub enum GradTolerance {
+    /// Against float64 finite differences entry by entry: |g − w| ≤ 2e-4 + 1e-3·|w|.
+    PerEntry,
+    /// Against a reference gradient: |g − w| ≤ k · max|w| (max|w| at least 1e-3).
+    OfLargest(f32),
+}
+
+/// Every entry of a gradient (`None`: the parameter got none) against its reference `want`.
+pub fn assert_grad(got: Option<Vec<f32>>, want: &Value, tol: GradTolerance, what: &str) {
+    let got = got.unwrap_or_else(|| panic!("{what}: no gradient"));
+    let want = f32s(want);
+    assert_eq!(got.len(), want.len(), "{what}");
+    let scale = want.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-3);
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        let bound = match tol {
+            GradTolerance::PerEntry => 2e-4 + 1e-3 * w.abs(),
+            GradTolerance::OfLargest(k) => k * scale,
+        };
+        assert!((g - w).abs() <= bound, "{what}[{i}]: {g} vs {w}");
+    }
+}
