@@ -77,8 +77,14 @@ impl PretrainCmd {
     fn run_state(&self) -> Result<()> {
         let cfg = self.state_config()?;
         let objective = self.objective.unwrap_or_default();
+        // `bpr-0` for TD3+BC's encoder, `bpr-for-cql-0` for CQL's (the sweep's names too), so
+        // that two pairings on one dataset do not share a folder.
+        let name = match self.for_backbone {
+            Some(b) if b != StateAlgo::Td3bc => format!("{}-for-{}", objective.name(), b.name()),
+            _ => objective.name().to_string(),
+        };
         let out = self.run.out.clone().unwrap_or_else(|| {
-            crate::train::state::default_out(&self.data.dataset, &[objective.name()], cfg.seed)
+            crate::train::state::default_out(&self.data.dataset, &[&name], cfg.seed)
         });
         let s = crate::train::state::pretrain_state(
             &self.run.state_args(&self.data, out),
