@@ -263,14 +263,22 @@ fn td3bc_state_update_delays_the_actor_and_moves_the_targets_by_tau() {
 
 #[test]
 fn bpr_state_loss_and_gradients_match_numpy() {
-    use vbpr::model::state_encoder::StateEncoder;
+    use vbpr::model::state_encoder::{StateEncoder, StateEncoderArch};
     use vbpr::objective::bpr_state::BprStateNets;
     let d = Device::flex().autodiff();
-    for case in golden_cases("bpr_state_golden.py") {
+    let cases = golden_cases("bpr_state_golden.py");
+    assert!(
+        cases.iter().any(|c| c["arch"] == "rlkit") && cases.iter().any(|c| c["arch"] == "td3bc")
+    );
+    for case in cases {
+        let arch = match case["arch"].as_str().unwrap() {
+            "rlkit" => StateEncoderArch::Rlkit,
+            _ => StateEncoderArch::Td3bc,
+        };
         let nets = BprStateNets {
             encoder: StateEncoder {
                 net: mlp(&case["encoder"], &d),
-                arch: Default::default(),
+                arch,
             },
             predictor: mlp(&case["predictor"], &d),
         };
@@ -288,10 +296,11 @@ fn bpr_state_loss_and_gradients_match_numpy() {
             &g["encoder_w0"],
             "encoder W0",
         );
+        let last = nets.encoder.net.layers.len() - 1;
         assert_grad(
-            grad(&nets.encoder.net.layers[2].weight, &grads),
-            &g["encoder_w2"],
-            "encoder W2 (ReLU after it)",
+            grad(&nets.encoder.net.layers[last].weight, &grads),
+            &g["encoder_wlast"],
+            "the encoder's last W (a ReLU after it for td3bc, none for rlkit)",
         );
         assert_grad(
             grad(&nets.predictor.layers[2].weight, &grads),
