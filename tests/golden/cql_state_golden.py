@@ -1,11 +1,13 @@
 #!/usr/bin/env python3
-"""Golden values for CQL on state (src/agent/cql_state.rs), computed with numpy from the
+"""Golden values for CQL on state (src/agent/state/cql.rs), computed with numpy from the
 written-down maths of the rlkit CQLTrainer the BPR authors run (CQL(H), deterministic backup,
 Lagrange version), on small random weights: the policy's loss in both phases (behaviour cloning
 by likelihood, then climbing min Q with the critic held), the alpha loss, each Q's TD + CQL(H)
 regulariser with alpha' held, the regularisers themselves, the alpha' loss, and float64 central
 differences of the Q1 loss (Q1's first layer), the policy loss (policy's first layer, critic
-held) and the alpha' loss (log alpha').
+held) and the alpha' loss (log alpha'). These check the loss functions on given parameters; the
+update's order (the policy's loss on the Qs after their step, no cloning from update 0) is the
+Rust test cql_state_policy_steps_last_on_the_stepped_qs_without_cloning.
 
 Usage: cql_state_golden.py OUT.json
 """

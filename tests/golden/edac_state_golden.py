@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Golden values for EDAC on state (src/agent/edac_state.rs), computed with numpy from the
+"""Golden values for EDAC on state (src/agent/state/edac.rs), computed with numpy from the
 written-down maths of the lifelong_rl SACTrainer the BPR authors run, on small random weights:
 the policy loss (critic held), the alpha loss, the ensemble's summed TD loss with the soft
 target (min over the target ensemble minus alpha log pi), the ensemble-gradient diversity term,

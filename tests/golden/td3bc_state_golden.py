@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Golden values for TD3+BC on state (src/agent/td3bc_state.rs), computed with numpy from the
+"""Golden values for TD3+BC on state (src/agent/state/td3bc.rs), computed with numpy from the
 written-down maths of Fujimoto & Gu's TD3+BC on small random weights: the critic's TD loss with
 target policy smoothing (noise 0.2·eps clipped at 0.5, the next action clipped to [-1, 1], min
 of the twin targets, (1 - done) masking), the actor's loss (-lambda·mean Q1(s, pi(s)) + MSE(pi,
