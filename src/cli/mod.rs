@@ -6,6 +6,7 @@ pub mod behaviour;
 pub mod bench;
 pub mod data;
 pub mod demo;
+pub mod download;
 pub mod eval;
 pub mod export;
 pub mod pretrain;
@@ -51,6 +52,7 @@ pub enum Command {
     Eval(eval::EvalCmd),
     Export(export::ExportCmd),
     Bench(bench::BenchCmd),
+    Download(download::DownloadCmd),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -71,5 +73,6 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(c) => c.run(),
         Command::Export(c) => c.run(),
         Command::Bench(c) => c.run(),
+        Command::Download(c) => c.run(),
     }
 }
