@@ -28,14 +28,14 @@ impl BprStateNets {
     /// The encoder first, then the predictor, from one generator (PyTorch's order of
     /// construction in the authors' code).
     pub fn new(shape: super::StateShape, rng: &mut impl Rng, device: &Device) -> Self {
+        let encoder = shape.encoder(rng, device);
         let super::StateShape {
-            obs_dim,
             action_dim,
             hidden,
             feature_dim,
             arch,
+            ..
         } = shape;
-        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, arch, rng, device);
         let predictor = arch.predictor(feature_dim, hidden, action_dim, rng, device);
         BprStateNets { encoder, predictor }
     }

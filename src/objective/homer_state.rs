@@ -34,14 +34,12 @@ impl HomerStateNets {
     /// The encoder first, then FiLM (scale, shift) and the residual block (inner, outer), from
     /// one generator.
     pub fn new(shape: super::StateShape, rng: &mut impl Rng, device: &Device) -> Self {
+        let encoder = shape.encoder(rng, device);
         let super::StateShape {
-            obs_dim,
             action_dim,
-            hidden,
             feature_dim,
-            arch,
+            ..
         } = shape;
-        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, arch, rng, device);
         let mut layer = |i, o| fan_in_uniform_linear(i, o, rng, device);
         let film = Film {
             scale: layer(action_dim, feature_dim),

@@ -31,14 +31,13 @@ pub struct InverseStateNets {
 impl InverseStateNets {
     /// The encoder first, then the head, from one generator.
     pub fn new(shape: super::StateShape, rng: &mut impl Rng, device: &Device) -> Self {
+        let encoder = shape.encoder(rng, device);
         let super::StateShape {
-            obs_dim,
             action_dim,
             hidden,
             feature_dim,
-            arch,
+            ..
         } = shape;
-        let encoder = StateEncoder::new(obs_dim, hidden, feature_dim, arch, rng, device);
         let head = Mlp::from_dims(&[2 * feature_dim, hidden, hidden, action_dim], |i, o| {
             fan_in_uniform_linear(i, o, rng, device)
         });

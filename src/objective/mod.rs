@@ -277,6 +277,25 @@ pub struct StateShape {
     pub arch: crate::model::state_encoder::StateEncoderArch,
 }
 
+impl StateShape {
+    /// The state encoder of these widths and architecture, drawn first from `rng` (every
+    /// state objective builds its own networks after it).
+    pub fn encoder(
+        &self,
+        rng: &mut impl rand::Rng,
+        device: &Device,
+    ) -> crate::model::state_encoder::StateEncoder {
+        crate::model::state_encoder::StateEncoder::new(
+            self.obs_dim,
+            self.hidden,
+            self.feature_dim,
+            self.arch,
+            rng,
+            device,
+        )
+    }
+}
+
 /// A state objective, whatever the borrow of its state table.
 pub type StateObjective = dyn for<'a> PretrainObjective<
     state_source::StateSource<'a>,
