@@ -1,19 +1,21 @@
-//! `vbpr download` against a local mock of D4RL's host (a plain HTTP server on 127.0.0.1 started
-//! here, serving a D4RL file written by vbpr's writer, with Range support): a whole download
-//! byte for byte that `vbpr inspect` then reads, one cut off mid-transfer and resumed, a name
-//! the host lacks (404), a stalled server hitting the timeout, a name that is no D4RL file, and
-//! a second download that fetches nothing.
+//! `vbpr download` against local mocks of each host (a plain HTTP server on 127.0.0.1 started
+//! here, with Range support): D4RL's file host, and the Hugging Face hub's tree API (paged by
+//! `Link` headers, LFS sha256 and git blob ids) and `resolve/main` file URLs as V-D4RL's mirror
+//! `conglu/vd4rl` and Minari's remote `farama-minari` lay them out. Checked: whole downloads
+//! byte for byte that `vbpr inspect` then reads, a transfer cut off and resumed with a Range, a
+//! corrupt file caught by its checksum, a 404 name, a stalled server hitting the timeout,
+//! mistyped names answered with the closest, listings, and second downloads that fetch nothing.
 
 mod common;
 
 use common::*;
+use sha1::Digest as _;
 use std::io::{BufRead, BufReader, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
-/// What the mock host does with each request for the file.
+/// What the mock host does with a request for a route.
 #[derive(Clone, Copy, PartialEq)]
 enum Mode {
     Serve,
@@ -23,27 +25,48 @@ enum Mode {
     Stall,
 }
 
-/// A one-file D4RL host on 127.0.0.1: `/<file>` serves `body` (Range `bytes=N-` answered with
-/// 206), anything else is 404. Returns its base URL and the count of requests it saw.
-fn mock_host(file: &str, body: Vec<u8>, mode: Mode) -> (String, Arc<AtomicUsize>) {
+#[derive(Clone)]
+struct Route {
+    target: String,
+    body: Vec<u8>,
+    mode: Mode,
+    /// A `Link` header (the hub's next page).
+    link: Option<String>,
+}
+
+fn route(target: &str, body: Vec<u8>) -> Route {
+    Route {
+        target: target.to_string(),
+        body,
+        mode: Mode::Serve,
+        link: None,
+    }
+}
+
+/// A host on 127.0.0.1 serving `routes(base)` by exact request target (path and query; Range
+/// `bytes=N-` answered with 206), anything else 404. Returns its base URL and the log of the
+/// request targets it saw (with `range` when one was asked).
+fn mock_host(routes: impl FnOnce(&str) -> Vec<Route>) -> (String, Arc<Mutex<Vec<String>>>) {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     let base = format!("http://{}", listener.local_addr().unwrap());
-    let seen = Arc::new(AtomicUsize::new(0));
-    let (file, seen2) = (format!("/{file}"), seen.clone());
+    let routes = routes(&base);
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let log = seen.clone();
     std::thread::spawn(move || {
         for stream in listener.incoming().flatten() {
-            let n = seen2.fetch_add(1, Ordering::SeqCst);
-            serve(stream, &file, &body, mode, n);
+            let routes = routes.clone();
+            let log = log.clone();
+            std::thread::spawn(move || serve(stream, &routes, &log));
         }
     });
     (base, seen)
 }
 
-fn serve(mut stream: TcpStream, file: &str, body: &[u8], mode: Mode, n: usize) {
+fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
     let mut reader = BufReader::new(stream.try_clone().unwrap());
     let mut request = String::new();
     reader.read_line(&mut request).unwrap();
-    let path = request.split_whitespace().nth(1).unwrap_or("").to_string();
+    let target = request.split_whitespace().nth(1).unwrap_or("").to_string();
     let mut from = 0usize;
     loop {
         let mut line = String::new();
@@ -54,22 +77,37 @@ fn serve(mut stream: TcpStream, file: &str, body: &[u8], mode: Mode, n: usize) {
             from = r.trim().trim_end_matches('-').parse().unwrap();
         }
     }
-    if path != file {
+    let n = {
+        let mut log = log.lock().unwrap();
+        let n = log.iter().filter(|t| t.starts_with(&target)).count();
+        log.push(if from > 0 {
+            format!("{target} range")
+        } else {
+            target.clone()
+        });
+        n
+    };
+    let Some(r) = routes.iter().find(|r| r.target == target) else {
         let _ = stream.write_all(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n");
         return;
-    }
-    let rest = &body[from..];
+    };
+    let rest = &r.body[from.min(r.body.len())..];
     let status = if from > 0 {
         "206 Partial Content"
     } else {
         "200 OK"
     };
+    let link = r
+        .link
+        .as_ref()
+        .map(|l| format!("Link: <{l}>; rel=\"next\"\r\n"))
+        .unwrap_or_default();
     let head = format!(
-        "HTTP/1.1 {status}\r\nContent-Length: {}\r\nAccept-Ranges: bytes\r\nConnection: close\r\n\r\n",
+        "HTTP/1.1 {status}\r\nContent-Length: {}\r\nAccept-Ranges: bytes\r\n{link}Connection: close\r\n\r\n",
         rest.len()
     );
     stream.write_all(head.as_bytes()).unwrap();
-    match mode {
+    match r.mode {
         Mode::Stall => std::thread::sleep(std::time::Duration::from_secs(30)),
         Mode::CutOnce if n == 0 => {
             let _ = stream.write_all(&rest[..rest.len() / 2]);
@@ -80,15 +118,31 @@ fn serve(mut stream: TcpStream, file: &str, body: &[u8], mode: Mode, n: usize) {
     }
 }
 
-fn download(base: &str, dataset: &str, dir: &Path) -> std::process::Output {
+fn download(env: (&str, &str), args: &[&str], dir: &Path) -> std::process::Output {
     vbpr()
-        .args(["download", "--dataset", dataset, "--quiet", "--data-dir"])
+        .arg("download")
+        .args(args)
+        .args(["--quiet", "--data-dir"])
         .arg(dir)
-        .env("VBPR_D4RL_URL", base)
+        .env(env.0, env.1)
         .env("VBPR_DOWNLOAD_TIMEOUT", "2")
         .env("VBPR_DOWNLOAD_RETRIES", "1")
         .output()
         .unwrap()
+}
+
+fn ok(out: &std::process::Output) -> String {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).to_string()
+}
+
+fn failed(out: &std::process::Output) -> String {
+    assert!(!out.status.success(), "succeeded");
+    String::from_utf8_lossy(&out.stderr).to_string()
 }
 
 #[test]
@@ -98,83 +152,361 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
     let file = "halfcheetah_medium_expert-v2.hdf5";
     write_state_dataset(&dir.join("source").join(file), 200);
     let body = std::fs::read(dir.join("source").join(file)).unwrap();
+    let target = format!("/{file}");
+    let host = |mode: Mode| {
+        let mut r = route(&target, body.clone());
+        r.mode = mode;
+        mock_host(move |_| vec![r])
+    };
+    let d4rl = |base: &str, name: &str, out: &Path| {
+        download(("VBPR_D4RL_URL", base), &["--dataset", name], out)
+    };
 
     // A whole download, byte for byte, that `vbpr inspect` reads as a D4RL file.
-    let (base, _) = mock_host(file, body.clone(), Mode::Serve);
+    let (base, _) = host(Mode::Serve);
     let whole = dir.join("whole");
-    let out = download(&base, name, &whole);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&d4rl(&base, name, &whole));
     assert_eq!(std::fs::read(whole.join(file)).unwrap(), body);
     assert!(!whole.join(format!("{file}.part")).exists());
-    let inspect = vbpr()
+    ok(&vbpr()
         .args(["inspect", "--dataset", name, "--data-dir"])
         .arg(&whole)
         .output()
-        .unwrap();
-    assert!(
-        inspect.status.success(),
-        "{}",
-        String::from_utf8_lossy(&inspect.stderr)
-    );
+        .unwrap());
     // Complete already: nothing is fetched again.
-    let (quiet_base, seen) = mock_host(file, body.clone(), Mode::Serve);
-    let out = download(&quiet_base, name, &whole);
-    assert!(String::from_utf8_lossy(&out.stdout).contains("complete already"));
-    assert_eq!(seen.load(Ordering::SeqCst), 0);
+    let (quiet_base, seen) = host(Mode::Serve);
+    assert!(ok(&d4rl(&quiet_base, name, &whole)).contains("complete already"));
+    assert!(seen.lock().unwrap().is_empty());
 
     // Cut off half way: the retry asks for the rest with a Range and the bytes are the source's.
-    let (cut_base, seen) = mock_host(file, body.clone(), Mode::CutOnce);
+    let (cut_base, seen) = host(Mode::CutOnce);
     let resumed = dir.join("resumed");
-    let out = download(&cut_base, name, &resumed);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    ok(&d4rl(&cut_base, name, &resumed));
     assert_eq!(std::fs::read(resumed.join(file)).unwrap(), body);
     assert_eq!(
-        seen.load(Ordering::SeqCst),
-        2,
-        "one cut transfer, one resumed"
-    );
-    assert!(
-        stdout.contains("resumed after") || stdout.contains("bytes"),
-        "{stdout}"
+        *seen.lock().unwrap(),
+        vec![target.clone(), format!("{target} range")],
+        "one cut transfer, one resumed with a Range"
     );
 
     // A host without the file: one line naming the URL and the 404.
-    let (missing, _) = mock_host("other.hdf5", body.clone(), Mode::Serve);
-    let out = download(&missing, name, &dir.join("missing"));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("404") && err.contains(file),
-        "{err}"
-    );
+    let (missing, _) = mock_host(|_| vec![route("/other.hdf5", body.clone())]);
+    let err = failed(&d4rl(&missing, name, &dir.join("missing")));
+    assert!(err.contains("404") && err.contains(file), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
 
     // A stalled host: the timeout, the retries, and where the partial bytes wait.
-    let (stalled, _) = mock_host(file, body.clone(), Mode::Stall);
-    let out = download(&stalled, name, &dir.join("stalled"));
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        !out.status.success() && err.contains("gave up after 2 attempts"),
-        "{err}"
-    );
+    let (stalled, _) = host(Mode::Stall);
+    let err = failed(&d4rl(&stalled, name, &dir.join("stalled")));
+    assert!(err.contains("gave up after 2 attempts"), "{err}");
     assert!(
         !dir.join("stalled").join(file).exists(),
         "a stalled file took its name"
     );
 
     // Not a D4RL name: the closest ones.
-    let out = download(&base, "halfcheetah-medium-expret-v2", &dir.join("typo"));
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = failed(&d4rl(
+        &base,
+        "halfcheetah-medium-expret-v2",
+        &dir.join("typo"),
+    ));
     assert!(
         err.contains("closest: halfcheetah-medium-expert-v2"),
+        "{err}"
+    );
+}
+
+/// The hub's tree entry for a file kept in LFS (`lfs.oid` its sha256) or in git (`oid` its
+/// blob id).
+fn tree_entry(path: &str, body: &[u8], lfs: bool) -> serde_json::Value {
+    let mut blob = sha1::Sha1::new();
+    blob.update(format!("blob {}\0", body.len()).as_bytes());
+    blob.update(body);
+    let oid = hex(&blob.finalize());
+    if lfs {
+        let sha = hex(&sha2::Sha256::digest(body));
+        serde_json::json!({"type": "file", "oid": oid, "size": body.len(), "path": path,
+            "lfs": {"oid": sha, "size": body.len(), "pointerSize": 134}})
+    } else {
+        serde_json::json!({"type": "file", "oid": oid, "size": body.len(), "path": path})
+    }
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+fn json(v: serde_json::Value) -> Vec<u8> {
+    serde_json::to_vec(&v).unwrap()
+}
+
+/// `HF_ENDPOINT=<mock hub> vbpr download --dataset cheetah_run_medium_expert` writes the
+/// folder's shards byte for byte (a listing over two pages), `vbpr inspect` reads them, a cut
+/// transfer resumes, a corrupt file is caught by its sha256 and never takes its name, a second
+/// download fetches nothing, a name the hub lacks is one line with the closest names it has.
+#[test]
+fn vd4rl_download_from_a_mock_hub_is_checked_resumed_and_read() {
+    let dir = temp_dir("download-vd4rl");
+    let source = dir.join("synth");
+    ok(&vbpr()
+        .args([
+            "synth",
+            "--shards",
+            "2",
+            "--episodes-per-shard",
+            "2",
+            "--rows-per-episode",
+            "30",
+            "--out",
+        ])
+        .arg(&source)
+        .output()
+        .unwrap());
+    let shard = |i: usize| std::fs::read(source.join(format!("{i}_synthetic.hdf5"))).unwrap();
+    let folder = "vd4rl/main/cheetah_run/medium_expert/84px";
+    let tree = format!("/api/datasets/conglu/vd4rl/tree/main/{folder}");
+    let file_route =
+        |i: usize| format!("/datasets/conglu/vd4rl/resolve/main/{folder}/{i}_synthetic.hdf5");
+    let hub = |second: Route| {
+        let (tree, first) = (tree.clone(), route(&file_route(0), shard(0)));
+        mock_host(move |base| {
+            let mut page1 = route(
+                &tree,
+                json(serde_json::json!([tree_entry(
+                    &format!("{folder}/0_synthetic.hdf5"),
+                    &shard(0),
+                    true
+                )])),
+            );
+            page1.link = Some(format!("{base}{tree}?cursor=2"));
+            let page2 = route(
+                &format!("{tree}?cursor=2"),
+                json(serde_json::json!([tree_entry(
+                    &format!("{folder}/1_synthetic.hdf5"),
+                    &shard(1),
+                    true
+                )])),
+            );
+            let whole = route(
+                "/api/datasets/conglu/vd4rl/tree/main/vd4rl?recursive=true",
+                json(serde_json::json!([
+                    tree_entry(&format!("{folder}/0_synthetic.hdf5"), &shard(0), true),
+                    tree_entry(&format!("{folder}/1_synthetic.hdf5"), &shard(1), true),
+                    tree_entry("vd4rl/multitask/x/84px/a.hdf5", b"x", true),
+                ])),
+            );
+            vec![page1, page2, whole, first, second]
+        })
+    };
+    let name = "cheetah_run_medium_expert";
+    let hf = |base: &str, args: &[&str], out: &Path| download(("HF_ENDPOINT", base), args, out);
+    let data = dir.join("data-root");
+    let shards = data.join("main/cheetah_run/medium_expert/84px");
+
+    // The second shard is cut off once: the download resumes it with a Range.
+    let mut cut = route(&file_route(1), shard(1));
+    cut.mode = Mode::CutOnce;
+    let (base, seen) = hub(cut);
+    let dry = ok(&hf(&base, &["--dataset", name, "--dry-run"], &data));
+    assert!(
+        dry.contains("2 files") && dry.contains(&format!("{} bytes", shard(1).len())),
+        "{dry}"
+    );
+    assert!(!shards.exists(), "a dry run wrote files");
+    let said = ok(&hf(&base, &["--dataset", name, "--jobs", "2"], &data));
+    assert!(said.contains("2 files fetched"), "{said}");
+    for i in 0..2 {
+        assert_eq!(
+            std::fs::read(shards.join(format!("{i}_synthetic.hdf5"))).unwrap(),
+            shard(i)
+        );
+    }
+    let log = seen.lock().unwrap().clone();
+    assert!(
+        log.contains(&format!("{tree}?cursor=2")),
+        "the second page was not read: {log:?}"
+    );
+    assert!(log.contains(&format!("{} range", file_route(1))), "{log:?}");
+    let inspect = ok(&vbpr()
+        .args(["inspect", "--dataset", name, "--data-dir"])
+        .arg(&data)
+        .output()
+        .unwrap());
+    assert!(
+        inspect.contains("2 shard(s)") && inspect.contains("(4 episodes, 120 rows)"),
+        "{inspect}"
+    );
+
+    // Complete already: only the listing is read, no file.
+    let (base, seen) = hub(route(&file_route(1), shard(1)));
+    assert!(ok(&hf(&base, &["--dataset", name], &data)).contains("0 files fetched"));
+    assert!(
+        seen.lock().unwrap().iter().all(|t| t.starts_with("/api/")),
+        "{:?}",
+        seen.lock().unwrap()
+    );
+
+    // A corrupt second shard (a byte flipped in transit): caught by the listed sha256, removed,
+    // fetched again, given up on; no file under its name, no part left to resume from.
+    let mut bad = shard(1);
+    let mid = bad.len() / 2;
+    bad[mid] ^= 0xff;
+    let (base, _) = hub(route(&file_route(1), bad));
+    let corrupt = dir.join("corrupt");
+    let err = failed(&hf(&base, &["--dataset", name], &corrupt));
+    assert!(
+        err.contains("checksum mismatch") && err.contains("sha256"),
+        "{err}"
+    );
+    let dest = corrupt.join("main/cheetah_run/medium_expert/84px/1_synthetic.hdf5");
+    assert!(!dest.exists() && !dest.with_extension("hdf5.part").exists());
+
+    // A folder the hub lacks: one line, and the closest names the hub has.
+    let (base, _) = hub(route(&file_route(1), shard(1)));
+    let err = failed(&hf(
+        &base,
+        &["--dataset", "cheetah_run_medium"],
+        &dir.join("none"),
+    ));
+    assert!(
+        err.contains("no folder") && err.contains("closest on the hub: cheetah_run_medium_expert"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    // The hub's names (its multitask folder has none).
+    let listed = ok(&vbpr()
+        .args(["download", "--list", "v-d4rl"])
+        .env("HF_ENDPOINT", &base)
+        .output()
+        .unwrap());
+    assert_eq!(listed.trim(), name);
+    // A pixel dataset not on disk names the download command.
+    let err = failed(
+        &vbpr()
+            .args(["inspect", "--dataset", "walker_walk_expert", "--data-dir"])
+            .arg(&data)
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        err.contains("`vbpr download --dataset walker_walk_expert --data-dir"),
+        "{err}"
+    );
+}
+
+/// `vbpr download --dataset mujoco/halfcheetah/expert-v0` from a mock of Minari's remote (the
+/// hub repo `farama-minari/mujoco`, the dataset's folder `halfcheetah/expert-v0/`): the
+/// dataset `vbpr convert` wrote, byte for byte, checked by sha256 (main_data.hdf5, in LFS) and
+/// by git's blob id (metadata.json, in git), under the Minari root as `minari download` lays it
+/// out, and readable there; the remote's listing; an id it lacks.
+#[test]
+fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
+    let dir = temp_dir("download-minari");
+    let d4rl = dir.join("halfcheetah_expert-v5.hdf5");
+    write_state_dataset(&d4rl, 60);
+    let id = "mujoco/halfcheetah/expert-v0";
+    let src = dir.join("source");
+    ok(&vbpr()
+        .args(["convert", "--to", "minari", "--id", id, "--out"])
+        .arg(&src)
+        .arg(&d4rl)
+        .output()
+        .unwrap());
+    let files = ["data/main_data.hdf5", "data/metadata.json"];
+    let body = |f: &str| std::fs::read(src.join(id).join(f)).unwrap();
+    let (base, _) = mock_host(|_| {
+        let mut routes = vec![
+            route(
+                "/api/datasets/farama-minari/mujoco/tree/main/halfcheetah/expert-v0?recursive=true",
+                json(serde_json::json!([
+                    tree_entry(
+                        &format!("halfcheetah/expert-v0/{}", files[0]),
+                        &body(files[0]),
+                        true
+                    ),
+                    tree_entry(
+                        &format!("halfcheetah/expert-v0/{}", files[1]),
+                        &body(files[1]),
+                        false
+                    ),
+                ])),
+            ),
+            route(
+                "/api/datasets?author=farama-minari",
+                json(
+                    serde_json::json!([{"id": "farama-minari/mujoco"}, {"id": "farama-minari/other"}]),
+                ),
+            ),
+            route(
+                "/datasets/farama-minari/mujoco/resolve/main/namespace_metadata.json",
+                json(serde_json::json!({"datasets": [id, "mujoco/hopper/expert-v0"]})),
+            ),
+        ];
+        for f in files {
+            routes.push(route(
+                &format!("/datasets/farama-minari/mujoco/resolve/main/halfcheetah/expert-v0/{f}"),
+                body(f),
+            ));
+        }
+        routes
+    });
+    let root = dir.join("minari-root");
+    let said = ok(&download(("HF_ENDPOINT", &base), &["--dataset", id], &root));
+    assert!(said.contains("2 files fetched"), "{said}");
+    for f in files {
+        assert_eq!(
+            std::fs::read(root.join(id).join(f)).unwrap(),
+            body(f),
+            "{f}"
+        );
+    }
+    let inspect = ok(&vbpr()
+        .args(["inspect", "--obs", "state", "--dataset", id])
+        .env("MINARI_DATASETS_PATH", &root)
+        .output()
+        .unwrap());
+    assert!(
+        inspect.contains("Minari")
+            && inspect.contains("128 transitions")
+            && inspect.contains("3 episodes"),
+        "{inspect}"
+    );
+
+    let listed = ok(&vbpr()
+        .args(["download", "--list", "minari"])
+        .env("HF_ENDPOINT", &base)
+        .output()
+        .unwrap());
+    assert_eq!(
+        listed.split_whitespace().collect::<Vec<_>>(),
+        [id, "mujoco/hopper/expert-v0"]
+    );
+
+    let err = failed(&download(
+        ("HF_ENDPOINT", &base),
+        &["--dataset", "mujoco/halfcheetah/expret-v0"],
+        &dir.join("none"),
+    ));
+    assert!(
+        err.contains(&format!("closest on the remote: {id}")),
+        "{err}"
+    );
+    // A Minari id not on disk names the download command.
+    let err = failed(
+        &vbpr()
+            .args([
+                "inspect",
+                "--obs",
+                "state",
+                "--dataset",
+                "mujoco/walker2d/expert-v0",
+            ])
+            .env("MINARI_DATASETS_PATH", dir.join("empty"))
+            .output()
+            .unwrap(),
+    );
+    assert!(
+        err.contains("`vbpr download --dataset mujoco/walker2d/expert-v0`"),
         "{err}"
     );
 }

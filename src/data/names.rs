@@ -193,6 +193,31 @@ pub fn name_to_relative(name: &str) -> Result<(PathBuf, ShardFormat, String)> {
     )
 }
 
+/// The dataset name of a V-D4RL folder (the inverse of [`name_to_relative`]):
+/// `main/cheetah_run/medium_expert/84px` → `cheetah_run_medium_expert`,
+/// `distracting/walker_walk_random/64px/hard` → `distracting_walker_walk_random_hard_64px`;
+/// `None` for a folder no name stands for (V-D4RL's `multitask/…`).
+pub fn relative_to_name(rel: &str) -> Option<String> {
+    let parts: Vec<&str> = rel.trim_matches('/').split('/').collect();
+    let suffix = |px: &str| match px {
+        "84px" => Some(""),
+        "64px" => Some("_64px"),
+        _ => None,
+    };
+    let name = match parts.as_slice() {
+        ["main", task, level, px] if TASKS.contains(task) && Level::parse(level).is_some() => {
+            format!("{task}_{level}{}", suffix(px)?)
+        }
+        ["distracting", set, px, level]
+            if DistractionLevel::parse(level).is_ok() && task_of_prefix(set).is_some() =>
+        {
+            format!("distracting_{set}_{level}{}", suffix(px)?)
+        }
+        _ => return None,
+    };
+    Some(name)
+}
+
 fn task_of_prefix(set: &str) -> Option<&'static str> {
     TASKS
         .iter()
@@ -220,9 +245,13 @@ pub fn resolve_dataset(name: &str, data_dir: Option<&Path>) -> Result<DatasetSpe
         let root = data_root(data_dir);
         let dir = root.join(rel);
         if !dir.is_dir() {
+            let fetch = match data_dir {
+                Some(d) => format!("vbpr download --dataset {name} --data-dir {}", d.display()),
+                None => format!("vbpr download --dataset {name}"),
+            };
             bail!(
                 "{}: dataset directory for '{name}' does not exist (data root {}; set --data-dir or \
-                 $VBPR_DATA_DIR, see datasets.md)",
+                 $VBPR_DATA_DIR, see datasets.md); `{fetch}` fetches it from the hub's V-D4RL mirror",
                 dir.display(),
                 root.display()
             );

@@ -543,13 +543,16 @@ pub fn load_state_dataset(name: &str, data_dir: Option<&Path>) -> Result<StateDa
     let candidates = state_dataset_candidates(name, data_dir);
     let found = candidates.iter().find(|p| p.exists()).with_context(|| {
         let tried: Vec<String> = candidates.iter().map(|p| p.display().to_string()).collect();
-        let fetch = if crate::data::download::d4rl_names()
-            .iter()
-            .any(|n| n == name)
-        {
-            format!("; `vbpr download --dataset {name}` fetches it")
-        } else {
-            String::new()
+        let fetch = match crate::data::download::Source::of(name) {
+            Ok(crate::data::download::Source::D4rl) => {
+                format!("; `vbpr download --dataset {name}` fetches it from D4RL's host")
+            }
+            Ok(crate::data::download::Source::Minari)
+                if crate::data::minari_writer::check_id(name).is_ok() =>
+            {
+                format!("; `vbpr download --dataset {name}` fetches it from Minari's remote")
+            }
+            _ => String::new(),
         };
         format!(
             "state dataset '{name}' not found (looked at {}; see datasets.md){fetch}",

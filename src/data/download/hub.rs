@@ -1,0 +1,238 @@
+//! The Hugging Face hub, as `huggingface_hub` talks to it: a dataset repo's files listed by the
+//! tree API (`GET {endpoint}/api/datasets/{repo}/tree/main/{path}[?recursive=true]`, pages
+//! chained by a `Link: <…>; rel="next"` header; each file with its size, git blob id and, for an
+//! LFS file, `lfs.oid` = its sha256), fetched from
+//! `{endpoint}/datasets/{repo}/resolve/main/{path}` (which redirects LFS files to the CDN).
+//! `$HF_ENDPOINT` moves the whole hub (a mirror, a test's server); `$HF_TOKEN` is sent when set.
+
+use super::{network_error, Checksum, RemoteFile};
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+use std::time::Duration;
+
+/// The hub's own address.
+pub const HF_ENDPOINT: &str = "https://huggingface.co";
+
+/// A hub: its address, the token to send, and a client.
+pub struct Hub {
+    pub endpoint: String,
+    pub token: Option<String>,
+    agent: ureq::Agent,
+}
+
+/// A file in a dataset repo, as the tree API lists it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct HubFile {
+    /// Its path in the repo (`vd4rl/main/cheetah_run/expert/84px/0_cheetah_run_expert.hdf5`).
+    pub path: String,
+    pub size: u64,
+    pub checksum: Checksum,
+}
+
+/// A listing the hub answered with 404: no such repo or folder.
+#[derive(Debug)]
+pub struct NotOnHub(pub String);
+
+impl std::fmt::Display for NotOnHub {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for NotOnHub {}
+
+#[derive(serde::Deserialize)]
+struct TreeEntry {
+    #[serde(rename = "type")]
+    kind: String,
+    path: String,
+    #[serde(default)]
+    size: u64,
+    #[serde(default)]
+    oid: String,
+    #[serde(default)]
+    lfs: Option<LfsInfo>,
+}
+
+#[derive(serde::Deserialize)]
+struct LfsInfo {
+    oid: String,
+    size: u64,
+}
+
+impl Hub {
+    /// `$HF_ENDPOINT` (else the hub's own address) and `$HF_TOKEN`, with the download timeout.
+    pub fn from_env() -> Result<Hub> {
+        let timeout = super::FetchOptions::from_env(true, 1)?.timeout;
+        let endpoint = std::env::var("HF_ENDPOINT")
+            .ok()
+            .filter(|v| !v.is_empty())
+            .unwrap_or_else(|| HF_ENDPOINT.to_string());
+        let token = std::env::var("HF_TOKEN").ok().filter(|v| !v.is_empty());
+        Ok(Hub::new(&endpoint, token, timeout))
+    }
+
+    pub fn new(endpoint: &str, token: Option<String>, timeout: Duration) -> Hub {
+        Hub {
+            endpoint: endpoint.trim_end_matches('/').to_string(),
+            token,
+            agent: super::http_agent(timeout),
+        }
+    }
+
+    /// The files under `path` in dataset repo `repo` (all levels below with `recursive`, else
+    /// the folder's own files), every page of the listing. A missing repo or folder is a
+    /// [`NotOnHub`] error.
+    pub fn list_files(&self, repo: &str, path: &str, recursive: bool) -> Result<Vec<HubFile>> {
+        let path = path.trim_matches('/');
+        let url = format!(
+            "{}/api/datasets/{repo}/tree/main/{path}{}",
+            self.endpoint,
+            if recursive { "?recursive=true" } else { "" }
+        );
+        let entries: Vec<TreeEntry> = self.pages(&url, "a tree listing").map_err(|e| {
+            if e.is::<NotOnHub>() {
+                anyhow::Error::new(NotOnHub(format!(
+                    "the hub has no folder '{path}' in dataset repo {repo} ({url}: HTTP 404)"
+                )))
+            } else {
+                e
+            }
+        })?;
+        Ok(entries
+            .into_iter()
+            .filter(|e| e.kind == "file")
+            .map(|e| {
+                let (size, checksum) = match e.lfs {
+                    Some(lfs) => (lfs.size, Checksum::Sha256(lfs.oid)),
+                    None => (e.size, Checksum::GitBlobSha1(e.oid)),
+                };
+                HubFile {
+                    path: e.path,
+                    size,
+                    checksum,
+                }
+            })
+            .collect())
+    }
+
+    /// The ids of the dataset repos of `author` (`farama-minari/mujoco`, …), every page.
+    pub fn list_dataset_repos(&self, author: &str) -> Result<Vec<String>> {
+        #[derive(serde::Deserialize)]
+        struct Repo {
+            id: String,
+        }
+        let url = format!("{}/api/datasets?author={author}", self.endpoint);
+        let repos: Vec<Repo> = self.pages(&url, "a list of datasets")?;
+        Ok(repos.into_iter().map(|r| r.id).collect())
+    }
+
+    /// The items of a JSON array listing at `url`, every page (`what` names it in errors).
+    fn pages<T: serde::de::DeserializeOwned>(&self, url: &str, what: &str) -> Result<Vec<T>> {
+        let (mut items, mut next) = (Vec::new(), Some(url.to_string()));
+        while let Some(url) = next {
+            let (body, link) = self.get_json(&url)?;
+            let page: Vec<T> =
+                serde_json::from_value(body).with_context(|| format!("{url}: not {what}"))?;
+            items.extend(page);
+            next = link;
+        }
+        Ok(items)
+    }
+
+    /// The JSON file at `path` in dataset repo `repo`, `None` when the repo has no such file.
+    pub fn read_json(&self, repo: &str, path: &str) -> Result<Option<serde_json::Value>> {
+        match self.get_json(&self.resolve_url(repo, path)) {
+            Ok((v, _)) => Ok(Some(v)),
+            Err(e) if e.is::<NotOnHub>() => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Where the hub serves `path` of dataset repo `repo`.
+    pub fn resolve_url(&self, repo: &str, path: &str) -> String {
+        format!("{}/datasets/{repo}/resolve/main/{path}", self.endpoint)
+    }
+
+    /// The download of hub file `file` of `repo` to `dest`.
+    pub fn remote_file(&self, repo: &str, file: &HubFile, dest: &Path) -> RemoteFile {
+        RemoteFile {
+            url: self.resolve_url(repo, &file.path),
+            dest: dest.to_path_buf(),
+            size: Some(file.size),
+            checksum: Some(file.checksum.clone()),
+            token: self.token.clone(),
+        }
+    }
+
+    /// `GET url` as JSON, and the next page's URL from its `Link` header. A 404 is a
+    /// [`NotOnHub`] error; anything else that fails is one line naming the URL.
+    fn get_json(&self, url: &str) -> Result<(serde_json::Value, Option<String>)> {
+        let mut request = self.agent.get(url);
+        if let Some(t) = &self.token {
+            request = request.set("Authorization", &format!("Bearer {t}"));
+        }
+        let response = match request.call() {
+            Ok(r) => r,
+            Err(ureq::Error::Status(404, _)) => {
+                return Err(anyhow::Error::new(NotOnHub(format!("{url}: HTTP 404"))))
+            }
+            Err(ureq::Error::Status(code, _)) => {
+                let hint = if code == 401 || code == 403 {
+                    " (a gated or private repo: set $HF_TOKEN)"
+                } else {
+                    ""
+                };
+                bail!("{url}: the hub answered HTTP {code}{hint}")
+            }
+            Err(e) => bail!(
+                "{url}: the hub cannot be reached ({}; $HF_ENDPOINT moves it)",
+                network_error(url, &e)
+            ),
+        };
+        let next = response.header("Link").and_then(next_link);
+        let body = response
+            .into_string()
+            .with_context(|| format!("{url}: the listing stopped mid-way"))?;
+        let value = serde_json::from_str(&body)
+            .with_context(|| format!("{url}: the hub's answer is not JSON"))?;
+        Ok((value, next))
+    }
+}
+
+/// The `rel="next"` URL of a `Link` header (`<https://…?cursor=…>; rel="next"`).
+pub fn next_link(header: &str) -> Option<String> {
+    header.split(',').find_map(|part| {
+        let (url, params) = part.split_once(';')?;
+        params
+            .split(';')
+            .any(|p| p.trim().replace(' ', "") == "rel=\"next\"")
+            .then(|| {
+                url.trim()
+                    .trim_start_matches('<')
+                    .trim_end_matches('>')
+                    .to_string()
+            })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_next_page_is_the_link_headers_rel_next() {
+        assert_eq!(
+            next_link(
+                "<https://huggingface.co/api/datasets/conglu/vd4rl/tree/main/vd4rl?recursive=true&cursor=ZXlK>; rel=\"next\""
+            )
+            .as_deref(),
+            Some("https://huggingface.co/api/datasets/conglu/vd4rl/tree/main/vd4rl?recursive=true&cursor=ZXlK")
+        );
+        assert_eq!(
+            next_link("<http://a/1>; rel=\"prev\", <http://a/3>; rel=\"next\"").as_deref(),
+            Some("http://a/3")
+        );
+        assert_eq!(next_link("<http://a/1>; rel=\"prev\""), None);
+    }
+}

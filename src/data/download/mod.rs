@@ -1,0 +1,709 @@
+//! `vbpr download`: a dataset fetched by the name the other commands take, into the folder they
+//! look in. Three sources, each from its own host:
+//!
+//! - a **V-D4RL** name (`cheetah_run_medium_expert`, `walker_walk_random_64px`,
+//!   `distracting_cheetah_medium_expert_easy`): the files of that folder of the Hugging Face
+//!   dataset repo `conglu/vd4rl` (the mirror torchrl's loader reads), into the data root's
+//!   V-D4RL layout ([`vd4rl`]);
+//! - a **D4RL** name (`halfcheetah-medium-expert-v2`): the file D4RL's own `infos.py` names,
+//!   into `$D4RL_DATASET_DIR` (else `~/.d4rl/datasets`) ([`d4rl`]);
+//! - a **Minari** id (`mujoco/halfcheetah/expert-v0`): the dataset's folder from Minari's remote
+//!   (`$MINARI_REMOTE`, default `hf://farama-minari`: one hub dataset repo per namespace), into
+//!   `$MINARI_DATASETS_PATH` (else `~/.minari/datasets`) the way `minari download` lays it out
+//!   ([`minari`]).
+//!
+//! The hub's address is `$HF_ENDPOINT` (its own convention; default `https://huggingface.co`),
+//! with `$HF_TOKEN` sent when set; D4RL's host is `$VBPR_D4RL_URL`.
+//!
+//! A download a person can trust on a bad connection: at most `--jobs` files in flight, one bar
+//! for the whole dataset (bytes, rate, ETA, files done) and one per file; bytes go to
+//! `<file>.part` and the file takes its final name only once complete, as long as the host
+//! said, and equal to the hub's checksum (LFS sha256, or git's blob sha1 for small files) — a
+//! half-written or corrupt file never carries it; a `.part` left by a Ctrl-C or a dropped
+//! connection is resumed with an HTTP Range request; a stalled read times out
+//! (`$VBPR_DOWNLOAD_TIMEOUT` seconds, default 60) and is retried with backoff
+//! (`$VBPR_DOWNLOAD_RETRIES`, default 3); a file already complete is not fetched again.
+
+pub mod d4rl;
+pub mod hub;
+pub mod minari;
+pub mod vd4rl;
+
+pub use d4rl::{d4rl_base_url, d4rl_dataset_dir, d4rl_names, D4RL_BASE_URL};
+
+use anyhow::{bail, Context, Result};
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+use std::time::Duration;
+
+/// Where a dataset comes from, as `vbpr download --list` takes it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[value(rename_all = "kebab-case")]
+pub enum Source {
+    /// V-D4RL's pixel datasets on the Hugging Face hub (`conglu/vd4rl`).
+    #[value(name = "v-d4rl")]
+    VD4rl,
+    /// D4RL's gym MuJoCo v2 files from D4RL's own host.
+    D4rl,
+    /// Minari datasets from Minari's remote (`$MINARI_REMOTE`).
+    Minari,
+}
+
+impl Source {
+    pub const ALL: [Source; 3] = [Source::VD4rl, Source::D4rl, Source::Minari];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::VD4rl => "v-d4rl",
+            Source::D4rl => "d4rl",
+            Source::Minari => "minari",
+        }
+    }
+
+    /// The source a dataset name belongs to, by its shape: D4RL's names, Minari's
+    /// `namespace/env/name-vN` ids, V-D4RL's `<task>_<level>[_64px]` names.
+    pub fn of(name: &str) -> Result<Source> {
+        if d4rl_names().iter().any(|n| n == name) {
+            return Ok(Source::D4rl);
+        }
+        if name.contains('/') {
+            return Ok(Source::Minari);
+        }
+        if crate::data::names::name_to_relative(name).is_ok() {
+            return Ok(Source::VD4rl);
+        }
+        let known: Vec<String> = d4rl_names()
+            .into_iter()
+            .chain(vd4rl::known_names())
+            .collect();
+        bail!(
+            "no dataset named '{name}'; closest: {} (`vbpr download --list`)",
+            closest(name, &known, 3).join(", ")
+        )
+    }
+}
+
+/// One file to fetch: where from, where to, and what the host says it is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RemoteFile {
+    pub url: String,
+    pub dest: PathBuf,
+    /// The size the host lists (the hub does; D4RL's host says it only when asked).
+    pub size: Option<u64>,
+    pub checksum: Option<Checksum>,
+    /// Sent as `Authorization: Bearer` (the hub's `$HF_TOKEN`).
+    pub token: Option<String>,
+}
+
+/// A checksum the host gives for a file.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Checksum {
+    /// An LFS file's sha256 (the hub's `lfs.oid`).
+    Sha256(String),
+    /// Git's blob id: sha1 of `blob <len>\0` then the bytes (the hub's `oid` for a file kept
+    /// in git itself, e.g. Minari's `metadata.json`).
+    GitBlobSha1(String),
+}
+
+impl Checksum {
+    fn kind(&self) -> &'static str {
+        match self {
+            Checksum::Sha256(_) => "sha256",
+            Checksum::GitBlobSha1(_) => "git blob sha1",
+        }
+    }
+
+    fn expected(&self) -> &str {
+        match self {
+            Checksum::Sha256(h) | Checksum::GitBlobSha1(h) => h,
+        }
+    }
+
+    /// The same digest of the file at `path`, in lower-case hex.
+    pub fn digest_of(&self, path: &Path) -> Result<String> {
+        use sha1::Digest as _;
+        let mut file = std::fs::File::open(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
+        let mut buf = vec![0u8; 1 << 20];
+        let mut feed = |update: &mut dyn FnMut(&[u8])| -> Result<()> {
+            loop {
+                let n = file
+                    .read(&mut buf)
+                    .with_context(|| format!("{}: cannot read", path.display()))?;
+                if n == 0 {
+                    return Ok(());
+                }
+                update(&buf[..n]);
+            }
+        };
+        Ok(match self {
+            Checksum::Sha256(_) => {
+                let mut h = sha2::Sha256::new();
+                feed(&mut |b| h.update(b))?;
+                hex(&h.finalize())
+            }
+            Checksum::GitBlobSha1(_) => {
+                let len = std::fs::metadata(path)?.len();
+                let mut h = sha1::Sha1::new();
+                h.update(format!("blob {len}\0").as_bytes());
+                feed(&mut |b| h.update(b))?;
+                hex(&h.finalize())
+            }
+        })
+    }
+
+    /// `None` when the file at `path` has this checksum, else the digest it has.
+    pub fn mismatch(&self, path: &Path) -> Result<Option<String>> {
+        let got = self.digest_of(path)?;
+        Ok((!got.eq_ignore_ascii_case(self.expected())).then_some(got))
+    }
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// What `vbpr download --dataset NAME` fetches: the files, and the commands that read them.
+#[derive(Clone, Debug)]
+pub struct Plan {
+    pub source: Source,
+    pub files: Vec<RemoteFile>,
+    /// Where the dataset lands (the folder the other commands resolve the name to).
+    pub dataset_dir: PathBuf,
+    /// The command that reads it once downloaded.
+    pub next: String,
+    /// What a user should know about this copy of the dataset.
+    pub warning: Option<String>,
+}
+
+/// The plan for dataset `name` (`data_dir`: the folder its source's files go under).
+pub fn plan(name: &str, data_dir: Option<&Path>) -> Result<Plan> {
+    match Source::of(name)? {
+        Source::D4rl => d4rl::plan(name, data_dir, &d4rl_base_url()),
+        Source::VD4rl => vd4rl::plan(name, data_dir, &hub::Hub::from_env()?),
+        Source::Minari => minari::plan(name, data_dir, &hub::Hub::from_env()?),
+    }
+}
+
+/// The names `source` can download (V-D4RL's and Minari's as their hosts list them now).
+pub fn list(source: Source) -> Result<Vec<String>> {
+    match source {
+        Source::D4rl => Ok(d4rl_names()),
+        Source::VD4rl => vd4rl::list(&hub::Hub::from_env()?),
+        Source::Minari => minari::list(&hub::Hub::from_env()?),
+    }
+}
+
+/// What a download did with each file.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Outcome {
+    /// Already complete on disk: not fetched again.
+    Present,
+    /// Fetched; `resumed_from` bytes were already in the `.part` file.
+    Fetched { bytes: u64, resumed_from: u64 },
+}
+
+/// How long a read may stall, how often a failed transfer is retried, and how many files are
+/// in flight at once.
+#[derive(Clone, Copy, Debug)]
+pub struct FetchOptions {
+    pub timeout: Duration,
+    pub retries: u32,
+    pub jobs: usize,
+    pub quiet: bool,
+    /// Check the checksum of files already on disk too (else their size only).
+    pub verify_present: bool,
+}
+
+impl FetchOptions {
+    /// From `$VBPR_DOWNLOAD_TIMEOUT` (seconds, default 60) and `$VBPR_DOWNLOAD_RETRIES` (3).
+    pub fn from_env(quiet: bool, jobs: usize) -> Result<Self> {
+        let read = |key: &str, default: u64| -> Result<u64> {
+            match std::env::var(key) {
+                Ok(v) => v
+                    .parse()
+                    .with_context(|| format!("${key}={v}: not a whole number")),
+                Err(_) => Ok(default),
+            }
+        };
+        Ok(FetchOptions {
+            timeout: Duration::from_secs(read("VBPR_DOWNLOAD_TIMEOUT", 60)?.max(1)),
+            retries: read("VBPR_DOWNLOAD_RETRIES", 3)? as u32,
+            jobs: jobs.max(1),
+            quiet,
+            verify_present: false,
+        })
+    }
+
+    /// An HTTP client with these timeouts.
+    pub fn agent(&self) -> ureq::Agent {
+        http_agent(self.timeout)
+    }
+}
+
+/// An HTTP client (rustls) whose connects and reads give up after `timeout`.
+pub fn http_agent(timeout: Duration) -> ureq::Agent {
+    ureq::AgentBuilder::new()
+        .timeout_connect(timeout)
+        .timeout_read(timeout)
+        .user_agent(&format!("vbpr/{}", crate::version()))
+        .build()
+}
+
+/// The progress bars of a download: one for the whole (bytes, rate, ETA, files done), one per
+/// file in flight.
+struct Bars {
+    multi: indicatif::MultiProgress,
+    total: indicatif::ProgressBar,
+    files: usize,
+    done: AtomicUsize,
+}
+
+impl Bars {
+    fn new(files: &[RemoteFile], quiet: bool) -> Option<Bars> {
+        if quiet {
+            return None;
+        }
+        let multi = indicatif::MultiProgress::new();
+        let bytes: u64 = files.iter().filter_map(|f| f.size).sum();
+        let already: u64 = files
+            .iter()
+            .map(|f| {
+                if f.dest.is_file() {
+                    f.size.unwrap_or(0)
+                } else {
+                    std::fs::metadata(part_path(&f.dest))
+                        .map(|m| m.len())
+                        .unwrap_or(0)
+                }
+            })
+            .sum();
+        let total = multi.add(bytes_bar(bytes));
+        total.set_position(already);
+        total.reset_eta();
+        let bars = Bars {
+            multi,
+            total,
+            files: files.len(),
+            done: AtomicUsize::new(0),
+        };
+        bars.file_done(false);
+        Some(bars)
+    }
+
+    fn file_done(&self, counts: bool) {
+        let done = self.done.fetch_add(usize::from(counts), Ordering::SeqCst) + usize::from(counts);
+        self.total
+            .set_message(format!("{done}/{} files", self.files));
+    }
+}
+
+/// Fetch every file (at most `opts.jobs` at once) unless complete already. On the first
+/// failure no new file starts; the ones in flight finish; the error is returned.
+pub fn fetch_all(files: &[RemoteFile], opts: &FetchOptions) -> Result<Vec<Outcome>> {
+    let bars = Bars::new(files, opts.quiet);
+    let agent = opts.agent();
+    let next = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let results: Mutex<Vec<Option<Result<Outcome>>>> =
+        Mutex::new((0..files.len()).map(|_| None).collect());
+    std::thread::scope(|s| {
+        for _ in 0..opts.jobs.min(files.len()).max(1) {
+            s.spawn(|| loop {
+                if failed.load(Ordering::SeqCst) {
+                    return;
+                }
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some(file) = files.get(i) else { return };
+                let r = fetch(&agent, file, opts, bars.as_ref());
+                if r.is_err() {
+                    failed.store(true, Ordering::SeqCst);
+                } else if let Some(b) = &bars {
+                    b.file_done(true);
+                }
+                results.lock().unwrap()[i] = Some(r);
+            });
+        }
+    });
+    if let Some(b) = &bars {
+        b.total.finish();
+    }
+    let mut out = Vec::with_capacity(files.len());
+    for r in results.into_inner().unwrap().into_iter().flatten() {
+        out.push(r?);
+    }
+    Ok(out)
+}
+
+/// Fetch `file` unless it is complete already, retrying a failed transfer with backoff (1 s,
+/// 2 s, 4 s, …); every attempt resumes what the last one wrote.
+fn fetch(
+    agent: &ureq::Agent,
+    file: &RemoteFile,
+    opts: &FetchOptions,
+    bars: Option<&Bars>,
+) -> Result<Outcome> {
+    if file.dest.is_file() {
+        return present(file, opts);
+    }
+    if let Some(dir) = file.dest.parent() {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
+    }
+    let part = part_path(&file.dest);
+    let mut started_with = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
+    if file.size.is_some_and(|s| started_with > s) {
+        // Longer than the file: not a prefix of it.
+        std::fs::remove_file(&part).ok();
+        started_with = 0;
+    }
+    let mut attempt = 0;
+    loop {
+        match transfer(agent, file, &part, bars).and_then(|n| check(file, &part, n)) {
+            Ok(bytes) => {
+                std::fs::rename(&part, &file.dest).with_context(|| {
+                    format!(
+                        "{}: cannot move the finished download into place",
+                        part.display()
+                    )
+                })?;
+                return Ok(Outcome::Fetched {
+                    bytes,
+                    resumed_from: started_with,
+                });
+            }
+            Err(Failure::Final(e)) => return Err(e),
+            Err(Failure::Retry(e)) if attempt >= opts.retries => {
+                let kept = if part.exists() {
+                    format!(
+                        "what arrived stays in {}; run the same command again to resume",
+                        part.display()
+                    )
+                } else {
+                    "run the same command again".to_string()
+                };
+                return Err(e.context(format!(
+                    "{}: gave up after {} attempts ({kept})",
+                    file.url,
+                    attempt + 1
+                )));
+            }
+            Err(Failure::Retry(e)) => {
+                if !opts.quiet {
+                    eprintln!("warning: {e:#}; retrying");
+                }
+                std::thread::sleep(Duration::from_secs(1 << attempt.min(5)));
+                attempt += 1;
+            }
+        }
+    }
+}
+
+/// A file already under its final name: complete if its size is the host's (and, with
+/// `verify_present`, its checksum).
+fn present(file: &RemoteFile, opts: &FetchOptions) -> Result<Outcome> {
+    let have = std::fs::metadata(&file.dest)?.len();
+    if let Some(size) = file.size.filter(|&s| s != have) {
+        bail!(
+            "{}: already there with {have} bytes where the host has {size}; move it away to \
+             fetch it again",
+            file.dest.display()
+        );
+    }
+    if let Some(sum) = file.checksum.as_ref().filter(|_| opts.verify_present) {
+        if let Some(got) = sum.mismatch(&file.dest)? {
+            bail!(
+                "{}: its {} is {got} where the host lists {}; move it away to fetch it again",
+                file.dest.display(),
+                sum.kind(),
+                sum.expected()
+            );
+        }
+    }
+    Ok(Outcome::Present)
+}
+
+/// The finished `.part` against what the host listed: its size, then its checksum. A corrupt
+/// file is removed (its bytes cannot be resumed from) and fetched again.
+fn check(file: &RemoteFile, part: &Path, written: u64) -> std::result::Result<u64, Failure> {
+    if let Some(size) = file.size.filter(|&s| s != written) {
+        if written > size {
+            std::fs::remove_file(part).ok();
+        }
+        return Err(Failure::Retry(anyhow::anyhow!(
+            "{}: {written} bytes arrived where the host lists {size}",
+            file.url
+        )));
+    }
+    if let Some(sum) = &file.checksum {
+        match sum.mismatch(part) {
+            Ok(None) => {}
+            Ok(Some(got)) => {
+                std::fs::remove_file(part).ok();
+                return Err(Failure::Retry(anyhow::anyhow!(
+                    "{}: checksum mismatch: {} {got} where the host lists {} (the corrupt \
+                     download was removed)",
+                    file.url,
+                    sum.kind(),
+                    sum.expected()
+                )));
+            }
+            Err(e) => return Err(Failure::Final(e)),
+        }
+    }
+    Ok(written)
+}
+
+/// `<dest>.part`.
+fn part_path(dest: &Path) -> PathBuf {
+    let mut name = dest.file_name().unwrap_or_default().to_os_string();
+    name.push(".part");
+    dest.with_file_name(name)
+}
+
+pub(crate) enum Failure {
+    /// The host said no (a missing file), or the disk did: retrying would not help.
+    Final(anyhow::Error),
+    /// A dropped connection, a timeout, a server error, a corrupt transfer: try again.
+    Retry(anyhow::Error),
+}
+
+/// `GET url` (with the bearer token when given; from byte `range_from` on), HTTP errors as
+/// one line each: a 404 and the other refusals are final, server errors, rate limits and
+/// network failures worth a retry. `None`: nothing after `range_from` (HTTP 416).
+pub(crate) fn get(
+    agent: &ureq::Agent,
+    url: &str,
+    token: Option<&str>,
+    range_from: u64,
+) -> std::result::Result<Option<ureq::Response>, Failure> {
+    let mut request = agent.get(url);
+    if let Some(t) = token {
+        request = request.set("Authorization", &format!("Bearer {t}"));
+    }
+    if range_from > 0 {
+        request = request.set("Range", &format!("bytes={range_from}-"));
+    }
+    match request.call() {
+        Ok(r) => Ok(Some(r)),
+        Err(ureq::Error::Status(416, _)) if range_from > 0 => Ok(None),
+        Err(ureq::Error::Status(404, _)) => Err(Failure::Final(anyhow::anyhow!(
+            "{url}: the host has no such file (HTTP 404)"
+        ))),
+        Err(ureq::Error::Status(code, _)) if code < 500 && code != 429 => {
+            let hint = if code == 401 || code == 403 {
+                " (a gated or private repo: set $HF_TOKEN)"
+            } else {
+                ""
+            };
+            Err(Failure::Final(anyhow::anyhow!(
+                "{url}: the host refused the download (HTTP {code}){hint}"
+            )))
+        }
+        Err(ureq::Error::Status(code, _)) => {
+            Err(Failure::Retry(anyhow::anyhow!("{url}: HTTP {code}")))
+        }
+        Err(e) => Err(Failure::Retry(anyhow::anyhow!(
+            "{url}: {}",
+            network_error(url, &e)
+        ))),
+    }
+}
+
+/// One attempt: ask for the bytes after what `part` holds, append them, and check that the
+/// transfer is as long as the host said. Returns the file's full size.
+fn transfer(
+    agent: &ureq::Agent,
+    file: &RemoteFile,
+    part: &Path,
+    bars: Option<&Bars>,
+) -> std::result::Result<u64, Failure> {
+    let have = std::fs::metadata(part).map(|m| m.len()).unwrap_or(0);
+    if have > 0 && file.size == Some(have) {
+        // The whole file arrived before; only its check is left.
+        return Ok(have);
+    }
+    let Some(response) = get(agent, &file.url, file.token.as_deref(), have)? else {
+        // Nothing after what we have: the part is the whole file.
+        return Ok(have);
+    };
+    // 206: the rest after `have`; 200: the whole file (a host without Range support).
+    let (offset, append) = if response.status() == 206 && have > 0 {
+        (have, true)
+    } else {
+        (0, false)
+    };
+    let rest: Option<u64> = response
+        .header("Content-Length")
+        .and_then(|v| v.parse().ok());
+    let total = rest.map(|r| r + offset).or(file.size);
+    let mut out = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
+        .open(part)
+        .map_err(|e| Failure::Final(anyhow::anyhow!("{}: cannot write ({e})", part.display())))?;
+    let bar = bars.map(|b| {
+        if !append && have > 0 {
+            b.total
+                .set_position(b.total.position().saturating_sub(have));
+        }
+        let bar = b.multi.add(bytes_bar(total.unwrap_or(0)));
+        bar.set_message(
+            file.dest
+                .file_name()
+                .map(|n| n.to_string_lossy().to_string())
+                .unwrap_or_default(),
+        );
+        bar.set_position(offset);
+        bar.reset_eta();
+        bar
+    });
+    let mut reader = response.into_reader();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut written = offset;
+    let outcome = loop {
+        let n = match reader.read(&mut buf) {
+            Ok(0) => break Ok(()),
+            Ok(n) => n,
+            Err(e) => {
+                out.flush().ok();
+                break Err(Failure::Retry(anyhow::anyhow!(
+                    "{}: the transfer stopped at byte {written} ({})",
+                    file.url,
+                    one_line(&e.to_string())
+                )));
+            }
+        };
+        if let Err(e) = out.write_all(&buf[..n]) {
+            break Err(Failure::Final(anyhow::anyhow!(
+                "{}: cannot write ({e})",
+                part.display()
+            )));
+        }
+        written += n as u64;
+        if let Some(b) = &bar {
+            b.set_position(written);
+        }
+        if let Some(b) = bars {
+            b.total.inc(n as u64);
+        }
+    };
+    if let (Some(b), Some(bars)) = (&bar, bars) {
+        b.finish_and_clear();
+        bars.multi.remove(b);
+    }
+    outcome?;
+    out.sync_all()
+        .map_err(|e| Failure::Final(anyhow::anyhow!("{}: cannot write ({e})", part.display())))?;
+    match total {
+        Some(t) if written < t => Err(Failure::Retry(anyhow::anyhow!(
+            "{}: the connection closed at byte {written} of {t}",
+            file.url
+        ))),
+        _ => Ok(written),
+    }
+}
+
+/// A bar in bytes with the rate and the ETA.
+fn bytes_bar(len: u64) -> indicatif::ProgressBar {
+    let pb = indicatif::ProgressBar::new(len);
+    let style = indicatif::ProgressStyle::with_template(
+        "{msg:>24} [{bar:30}] {bytes}/{total_bytes} ({bytes_per_sec}, ETA {eta})",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar());
+    pb.set_style(style);
+    pb
+}
+
+/// A network error in one line, without the URL ureq puts in front (the caller names it).
+pub(crate) fn network_error(url: &str, e: &ureq::Error) -> String {
+    let text = e.to_string();
+    let text = text
+        .strip_prefix(url)
+        .map(|t| t.trim_start_matches(':').trim_start())
+        .unwrap_or(&text);
+    one_line(text)
+}
+
+fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// The `n` names of `known` closest to `name` (edit distance; ties in `known`'s order).
+pub fn closest(name: &str, known: &[String], n: usize) -> Vec<String> {
+    let mut by: Vec<(usize, usize, &String)> = known
+        .iter()
+        .enumerate()
+        .map(|(i, k)| (edit_distance(k, name), i, k))
+        .collect();
+    by.sort();
+    by.into_iter().take(n).map(|(_, _, k)| k.clone()).collect()
+}
+
+/// Levenshtein distance, for the closest names.
+fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut row: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut prev = row[0];
+        row[0] = i + 1;
+        for (j, cb) in b.iter().enumerate() {
+            let cur = row[j + 1];
+            row[j + 1] = (prev + usize::from(ca != *cb)).min(row[j] + 1).min(cur + 1);
+            prev = cur;
+        }
+    }
+    row[b.len()]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_go_to_their_source_and_unknown_ones_name_the_closest() {
+        assert_eq!(
+            Source::of("halfcheetah-medium-expert-v2").unwrap(),
+            Source::D4rl
+        );
+        assert_eq!(
+            Source::of("mujoco/halfcheetah/expert-v0").unwrap(),
+            Source::Minari
+        );
+        assert_eq!(
+            Source::of("cheetah_run_medium_expert").unwrap(),
+            Source::VD4rl
+        );
+        assert_eq!(
+            Source::of("distracting_walker_walk_random_hard_64px").unwrap(),
+            Source::VD4rl
+        );
+        let err = Source::of("cheetah_rn_medium_expert")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("closest: cheetah_run_medium_expert"), "{err}");
+    }
+
+    #[test]
+    fn checksums_are_sha256_and_gits_blob_id() {
+        let dir = std::env::temp_dir().join(format!("vbpr-sum-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let f = dir.join("hello");
+        std::fs::write(&f, b"hello\n").unwrap();
+        // `printf 'hello\n' | sha256sum` and `git hash-object`.
+        let sha = Checksum::Sha256(
+            "5891b5b522d5df086d0ff0b110fbd9d21bb4fc7163af34d08286a2e846f6be03".into(),
+        );
+        let blob = Checksum::GitBlobSha1("ce013625030ba8dba906f756967f9e9ca394464a".into());
+        assert_eq!(sha.mismatch(&f).unwrap(), None);
+        assert_eq!(blob.mismatch(&f).unwrap(), None);
+        std::fs::write(&f, b"hellO\n").unwrap();
+        assert!(sha.mismatch(&f).unwrap().is_some());
+        assert!(blob.mismatch(&f).unwrap().is_some());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
