@@ -189,6 +189,16 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
         "one cut transfer, one resumed with a Range"
     );
 
+    // A `.part` left by a killed download (Ctrl-C): the next run asks only for the rest.
+    let (base2, seen) = host(Mode::Serve);
+    let killed = dir.join("killed");
+    std::fs::create_dir_all(&killed).unwrap();
+    std::fs::write(killed.join(format!("{file}.part")), &body[..1000]).unwrap();
+    let said = ok(&d4rl(&base2, name, &killed));
+    assert!(said.contains("(resumed after 1000)"), "{said}");
+    assert_eq!(std::fs::read(killed.join(file)).unwrap(), body);
+    assert_eq!(*seen.lock().unwrap(), vec![format!("{target} range")]);
+
     // A host without the file: one line naming the URL and the 404.
     let (missing, _) = mock_host(|_| vec![route("/other.hdf5", body.clone())]);
     let err = failed(&d4rl(&missing, name, &dir.join("missing")));
