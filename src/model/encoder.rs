@@ -103,8 +103,14 @@ impl Encoder {
 
     /// The 256-d state features of raw pixel values.
     pub fn forward(&self, pixels: Tensor<4>) -> Tensor<2> {
+        tanh(self.normalized(pixels))
+    }
+
+    /// The LayerNorm output before the tanh (what CURL's own encoders output:
+    /// `output_logits=True`).
+    pub fn normalized(&self, pixels: Tensor<4>) -> Tensor<2> {
         let h = super::linear::forward_rows(&self.trunk, self.conv_features(pixels));
-        tanh(self.norm.forward(h))
+        self.norm.forward(h)
     }
 }
 

@@ -7,6 +7,14 @@
 //! EMA rate: 0.05 per update (`curl_tau`), CURL's own default for the encoder
 //! (`encoder_tau`), since the paper gives none; the key encoder starts as a copy of the query
 //! encoder. W is initialised as CURL does it (`torch.rand`: uniform in [0, 1)), seeded.
+//!
+//! What is contrasted (`curl_features`): by default the encoder's LayerNorm output before its
+//! tanh, as in CURL's code (`curl_sac.py` builds every encoder with `output_logits=True`, so
+//! `CURL.encode` returns `ln(fc(conv))`). A LayerNorm output sums to ~0 over its features, so
+//! the mean part of W (≈ 0.5·11ᵀ) adds almost nothing to the logits; after a tanh it does not
+//! cancel, and at 256-d that shared term swamps the rest (vbpr's CURL collapsed to ζ 4–5 on
+//! tanh features; see curves/objectives-cpu-fidelity). The frozen encoder the agents read
+//! still ends in the tanh. `tanh` keeps the earlier behaviour.
 
 use crate::model::params::{detached_copy, polyak};
 use crate::model::Encoder;
@@ -29,16 +37,52 @@ pub fn diagonal_nll(logits: Tensor<2>) -> Tensor<1> {
     (log_softmax(logits, 1) * eye).sum_dim(1).mean().neg()
 }
 
+/// The representation CURL's logits are computed on.
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum CurlFeatures {
+    /// The LayerNorm output before the tanh (CURL's code).
+    #[default]
+    LayerNorm,
+    /// The tanh features the agents read (vbpr before `curl_features` existed).
+    Tanh,
+}
+
+impl CurlFeatures {
+    /// What a config written before the key trained with.
+    pub fn before_the_key() -> Self {
+        CurlFeatures::Tanh
+    }
+}
+
 #[derive(Module, Debug)]
 pub struct CurlModel {
     pub encoder: Encoder,
     /// The key encoder: an EMA of `encoder`, never trained by the loss.
     pub key_encoder: Encoder,
     pub w: Param<Tensor<2>>,
+    /// Whether the logits read the LayerNorm output (else the tanh features).
+    pub on_layer_norm: bool,
 }
 
 impl CurlModel {
-    pub fn new(encoder: Encoder, feature_dim: usize, rng: &mut impl Rng, device: &Device) -> Self {
+    pub fn new(
+        encoder: Encoder,
+        feature_dim: usize,
+        features: CurlFeatures,
+        rng: &mut impl Rng,
+        device: &Device,
+    ) -> Self {
         let values: Vec<f32> = (0..feature_dim * feature_dim)
             .map(|_| rng.random::<f32>())
             .collect();
@@ -49,12 +93,22 @@ impl CurlModel {
                 TensorData::new(values, [feature_dim, feature_dim]),
                 device,
             )),
+            on_layer_norm: features == CurlFeatures::LayerNorm,
+        }
+    }
+
+    /// The representation `encoder` gives `obs` for the logits.
+    fn encode(&self, encoder: &Encoder, obs: Tensor<4>) -> Tensor<2> {
+        if self.on_layer_norm {
+            encoder.normalized(obs)
+        } else {
+            encoder.forward(obs)
         }
     }
 
     pub fn loss(&self, obs_a: Tensor<4>, obs_b: Tensor<4>) -> Tensor<1> {
-        let z_a = self.encoder.forward(obs_a);
-        let z_pos = self.key_encoder.forward(obs_b).detach();
+        let z_a = self.encode(&self.encoder, obs_a);
+        let z_pos = self.encode(&self.key_encoder, obs_b).detach();
         curl_loss(z_a, z_pos, self.w.val())
     }
 
@@ -82,7 +136,13 @@ impl CurlObjective {
     ) -> Self {
         let encoder = Encoder::new(enc, rng, device);
         CurlObjective {
-            model: super::Moving::new(CurlModel::new(encoder, enc.feature_dim, rng, device)),
+            model: super::Moving::new(CurlModel::new(
+                encoder,
+                enc.feature_dim,
+                s.curl_features,
+                rng,
+                device,
+            )),
             lr: s.lr,
             tau: s.curl_tau,
         }
@@ -112,4 +172,53 @@ impl<'s> super::PretrainObjective<super::BatchSource<'s>> for CurlObjective {
         })
     }
     super::moving_model_objective!();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::EncoderConfig;
+
+    /// CURL's logits read the LayerNorm output by default (each row sums to ~0 over its
+    /// features, so W's mean part cancels) and the tanh features with `curl_features: tanh`.
+    #[test]
+    fn curl_contrasts_the_layer_norm_output_unless_told_tanh() {
+        let device = Device::flex();
+        let cfg = EncoderConfig {
+            image_size: 16,
+            in_channels: 9,
+            conv_channels: 4,
+            feature_dim: 8,
+        };
+        let mut rng = crate::rng::rng_for(0, crate::rng::stream::INIT, 0);
+        let pixels: Vec<f32> = (0..2 * 9 * 16 * 16)
+            .map(|_| rng.random_range(0.0..255.0))
+            .collect();
+        let obs = Tensor::<4>::from_data(TensorData::new(pixels, [2, 9, 16, 16]), &device);
+        let encoder = Encoder::new(&cfg, &mut rng, &device);
+        let scalar = |t: Tensor<1>| t.into_scalar::<f32>();
+        for (features, on_ln) in [(CurlFeatures::LayerNorm, true), (CurlFeatures::Tanh, false)] {
+            let mut r = crate::rng::rng_for(1, crate::rng::stream::INIT, 0);
+            let m = CurlModel::new(encoder.clone(), 8, features, &mut r, &device);
+            let z = |e: &Encoder| {
+                if on_ln {
+                    e.normalized(obs.clone())
+                } else {
+                    e.forward(obs.clone())
+                }
+            };
+            let want = curl_loss(z(&m.encoder), z(&m.key_encoder), m.w.val());
+            let got = m.loss(obs.clone(), obs.clone());
+            assert!((scalar(got) - scalar(want)).abs() < 1e-6, "{features:?}");
+        }
+        // The LayerNorm output's rows sum to ~0; the tanh features' do not.
+        let sums = encoder.normalized(obs.clone()).sum_dim(1).abs().max();
+        assert!(scalar(sums.reshape([1])) < 1e-4);
+        let tanh_sums = encoder.forward(obs).sum_dim(1).abs().max();
+        assert!(scalar(tanh_sums.reshape([1])) > 1e-3);
+        assert_eq!(
+            serde_json::to_string(&CurlFeatures::LayerNorm).unwrap(),
+            "\"layernorm\""
+        );
+    }
 }

@@ -151,6 +151,7 @@ pub struct ObjectiveSettings {
     pub layout: Layout,
     pub predictor_hidden: usize,
     pub curl_tau: f64,
+    pub curl_features: curl::CurlFeatures,
     pub sgi_tau: f64,
     pub contrast_scoring: contrastive::ContrastScoring,
     pub contrast_temperature: f64,

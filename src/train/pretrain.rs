@@ -48,6 +48,10 @@ pub struct PretrainConfig {
     pub layout: Layout,
     /// CURL's key-encoder EMA rate per update (CURL's default for the encoder).
     pub curl_tau: f64,
+    /// What CURL's logits read: `layernorm` (CURL's code: the LayerNorm output before the
+    /// tanh) or `tanh` (the agents' features; what configs without this key trained with).
+    #[serde(default = "crate::objective::curl::CurlFeatures::before_the_key")]
+    pub curl_features: crate::objective::curl::CurlFeatures,
     /// SGI's target-encoder EMA rate per update (CURL's value: the paper gives none).
     pub sgi_tau: f64,
     /// HOMER's and DRIML's scoring of u_t·u_{t+k}: `driml` (its code: /√d, soft clip at 10)
@@ -93,6 +97,7 @@ impl PretrainConfig {
             layout: self.layout,
             predictor_hidden: self.predictor_hidden,
             curl_tau: self.curl_tau,
+            curl_features: self.curl_features,
             sgi_tau: self.sgi_tau,
             contrast_scoring: self.contrast_scoring,
             contrast_temperature: self.contrast_temperature,
