@@ -390,6 +390,16 @@ fn vd4rl_download_from_a_mock_hub_is_checked_resumed_and_read() {
         .output()
         .unwrap());
     assert_eq!(listed.trim(), name);
+    // A hub that is down: retried, then one line naming it.
+    let closed = TcpListener::bind("127.0.0.1:0").unwrap();
+    let down = format!("http://{}", closed.local_addr().unwrap());
+    drop(closed);
+    let err = failed(&hf(&down, &["--dataset", name], &dir.join("down")));
+    assert!(
+        err.contains("the hub cannot be reached") && err.contains("gave up after 2 attempts"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
     // A pixel dataset not on disk names the download command.
     let err = failed(
         &vbpr()

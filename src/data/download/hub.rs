@@ -5,8 +5,8 @@
 //! `{endpoint}/datasets/{repo}/resolve/main/{path}` (which redirects LFS files to the CDN).
 //! `$HF_ENDPOINT` moves the whole hub (a mirror, a test's server); `$HF_TOKEN` is sent when set.
 
-use super::{network_error, Checksum, RemoteFile};
-use anyhow::{bail, Context, Result};
+use super::{network_error, Checksum, Failure, RemoteFile};
+use anyhow::{Context, Result};
 use std::path::Path;
 use std::time::Duration;
 
@@ -18,6 +18,8 @@ pub struct Hub {
     pub endpoint: String,
     pub token: Option<String>,
     agent: ureq::Agent,
+    /// How often a failed listing is retried (`$VBPR_DOWNLOAD_RETRIES`).
+    retries: u32,
 }
 
 /// A file in a dataset repo, as the tree API lists it.
@@ -63,20 +65,21 @@ struct LfsInfo {
 impl Hub {
     /// `$HF_ENDPOINT` (else the hub's own address) and `$HF_TOKEN`, with the download timeout.
     pub fn from_env() -> Result<Hub> {
-        let timeout = super::FetchOptions::from_env(true, 1)?.timeout;
+        let opts = super::FetchOptions::from_env(true, 1)?;
         let endpoint = std::env::var("HF_ENDPOINT")
             .ok()
             .filter(|v| !v.is_empty())
             .unwrap_or_else(|| HF_ENDPOINT.to_string());
         let token = std::env::var("HF_TOKEN").ok().filter(|v| !v.is_empty());
-        Ok(Hub::new(&endpoint, token, timeout))
+        Ok(Hub::new(&endpoint, token, opts.timeout, opts.retries))
     }
 
-    pub fn new(endpoint: &str, token: Option<String>, timeout: Duration) -> Hub {
+    pub fn new(endpoint: &str, token: Option<String>, timeout: Duration, retries: u32) -> Hub {
         Hub {
             endpoint: endpoint.trim_end_matches('/').to_string(),
             token,
             agent: super::http_agent(timeout),
+            retries,
         }
     }
 
@@ -165,9 +168,30 @@ impl Hub {
         }
     }
 
-    /// `GET url` as JSON, and the next page's URL from its `Link` header. A 404 is a
-    /// [`NotOnHub`] error; anything else that fails is one line naming the URL.
+    /// `GET url` as JSON, and the next page's URL from its `Link` header, retried with backoff
+    /// (1 s, 2 s, …) as often as downloads are. A 404 is a [`NotOnHub`] error; anything else
+    /// that fails is one line naming the URL.
     fn get_json(&self, url: &str) -> Result<(serde_json::Value, Option<String>)> {
+        let mut attempt = 0;
+        loop {
+            match self.try_get_json(url) {
+                Ok(v) => return Ok(v),
+                Err(Failure::Final(e)) => return Err(e),
+                Err(Failure::Retry(e)) if attempt >= self.retries => {
+                    return Err(e.context(format!("{url}: gave up after {} attempts", attempt + 1)))
+                }
+                Err(Failure::Retry(_)) => {
+                    std::thread::sleep(Duration::from_secs(1 << attempt.min(5)));
+                    attempt += 1;
+                }
+            }
+        }
+    }
+
+    fn try_get_json(
+        &self,
+        url: &str,
+    ) -> std::result::Result<(serde_json::Value, Option<String>), Failure> {
         let mut request = self.agent.get(url);
         if let Some(t) = &self.token {
             request = request.set("Authorization", &format!("Bearer {t}"));
@@ -175,7 +199,14 @@ impl Hub {
         let response = match request.call() {
             Ok(r) => r,
             Err(ureq::Error::Status(404, _)) => {
-                return Err(anyhow::Error::new(NotOnHub(format!("{url}: HTTP 404"))))
+                return Err(Failure::Final(anyhow::Error::new(NotOnHub(format!(
+                    "{url}: HTTP 404"
+                )))))
+            }
+            Err(ureq::Error::Status(code, _)) if code >= 500 || code == 429 => {
+                return Err(Failure::Retry(anyhow::anyhow!(
+                    "{url}: the hub answered HTTP {code}"
+                )))
             }
             Err(ureq::Error::Status(code, _)) => {
                 let hint = if code == 401 || code == 403 {
@@ -183,19 +214,24 @@ impl Hub {
                 } else {
                     ""
                 };
-                bail!("{url}: the hub answered HTTP {code}{hint}")
+                return Err(Failure::Final(anyhow::anyhow!(
+                    "{url}: the hub answered HTTP {code}{hint}"
+                )));
             }
-            Err(e) => bail!(
-                "{url}: the hub cannot be reached ({}; $HF_ENDPOINT moves it)",
-                network_error(url, &e)
-            ),
+            Err(e) => {
+                return Err(Failure::Retry(anyhow::anyhow!(
+                    "{url}: the hub cannot be reached ({}; $HF_ENDPOINT moves it)",
+                    network_error(url, &e)
+                )))
+            }
         };
         let next = response.header("Link").and_then(next_link);
-        let body = response
-            .into_string()
-            .with_context(|| format!("{url}: the listing stopped mid-way"))?;
-        let value = serde_json::from_str(&body)
-            .with_context(|| format!("{url}: the hub's answer is not JSON"))?;
+        let body = response.into_string().map_err(|e| {
+            Failure::Retry(anyhow::anyhow!("{url}: the listing stopped mid-way ({e})"))
+        })?;
+        let value = serde_json::from_str(&body).map_err(|e| {
+            Failure::Final(anyhow::anyhow!("{url}: the hub's answer is not JSON ({e})"))
+        })?;
         Ok((value, next))
     }
 }
