@@ -205,6 +205,21 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
     assert!(err.contains("404") && err.contains(file), "{err}");
     assert_eq!(err.trim().lines().count(), 1, "{err}");
 
+    // A full disk: the `.part` is /dev/full, whose writes fail with ENOSPC; one line, no retry,
+    // nothing under the final name.
+    let full = dir.join("full");
+    std::fs::create_dir_all(&full).unwrap();
+    std::os::unix::fs::symlink("/dev/full", full.join(format!("{file}.part"))).unwrap();
+    let (base3, seen) = host(Mode::Serve);
+    let err = failed(&d4rl(&base3, name, &full));
+    assert!(
+        err.contains("cannot write") && err.contains("No space left"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert_eq!(seen.lock().unwrap().len(), 1, "a full disk was retried");
+    assert!(!full.join(file).exists());
+
     // A stalled host: the timeout, the retries, and where the partial bytes wait.
     let (stalled, _) = host(Mode::Stall);
     let err = failed(&d4rl(&stalled, name, &dir.join("stalled")));
