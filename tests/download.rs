@@ -23,6 +23,12 @@ enum Mode {
     CutOnce,
     /// Headers, then nothing.
     Stall,
+    /// Ignores Range: always the whole file with 200.
+    NoRange,
+    /// The first ranged request is answered 206 with the whole file (a wrong Content-Range).
+    WrongRangeOnce,
+    /// The body in 4 KB pieces 30 ms apart (a slow link: time to send a signal mid-transfer).
+    Trickle,
 }
 
 #[derive(Clone)]
@@ -91,11 +97,28 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
         let _ = stream.write_all(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n");
         return;
     };
-    let rest = &r.body[from.min(r.body.len())..];
-    let status = if from > 0 {
-        "206 Partial Content"
+    let len = r.body.len();
+    if from >= len && from > 0 && r.mode != Mode::NoRange {
+        let head = format!(
+            "HTTP/1.1 416 Range Not Satisfiable\r\nContent-Range: bytes */{len}\r\nContent-Length: 0\r\n\r\n"
+        );
+        let _ = stream.write_all(head.as_bytes());
+        return;
+    }
+    let wrong = r.mode == Mode::WrongRangeOnce && from > 0 && n == 0;
+    let from = if r.mode == Mode::NoRange || wrong {
+        0
     } else {
-        "200 OK"
+        from
+    };
+    let rest = &r.body[from..];
+    let (status, range) = if from > 0 || wrong {
+        (
+            "206 Partial Content",
+            format!("Content-Range: bytes {from}-{}/{len}\r\n", len - 1),
+        )
+    } else {
+        ("200 OK", String::new())
     };
     let link = r
         .link
@@ -103,7 +126,7 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
         .map(|l| format!("Link: <{l}>; rel=\"next\"\r\n"))
         .unwrap_or_default();
     let head = format!(
-        "HTTP/1.1 {status}\r\nContent-Length: {}\r\nAccept-Ranges: bytes\r\n{link}Connection: close\r\n\r\n",
+        "HTTP/1.1 {status}\r\nContent-Length: {}\r\nAccept-Ranges: bytes\r\n{range}{link}Connection: close\r\n\r\n",
         rest.len()
     );
     stream.write_all(head.as_bytes()).unwrap();
@@ -111,6 +134,14 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
         Mode::Stall => std::thread::sleep(std::time::Duration::from_secs(30)),
         Mode::CutOnce if n == 0 => {
             let _ = stream.write_all(&rest[..rest.len() / 2]);
+        }
+        Mode::Trickle => {
+            for piece in rest.chunks(4096) {
+                if stream.write_all(piece).is_err() {
+                    return;
+                }
+                std::thread::sleep(std::time::Duration::from_millis(30));
+            }
         }
         _ => {
             let _ = stream.write_all(rest);
@@ -198,6 +229,86 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
     assert!(said.contains("(resumed after 1000)"), "{said}");
     assert_eq!(std::fs::read(killed.join(file)).unwrap(), body);
     assert_eq!(*seen.lock().unwrap(), vec![format!("{target} range")]);
+
+    // A host that ignores Range: a `.part` of other bytes is overwritten from the start.
+    let (no_range, _) = host(Mode::NoRange);
+    let restarted = dir.join("no-range");
+    std::fs::create_dir_all(&restarted).unwrap();
+    std::fs::write(restarted.join(format!("{file}.part")), vec![7u8; 1000]).unwrap();
+    let said = ok(&d4rl(&no_range, name, &restarted));
+    assert!(!said.contains("resumed"), "{said}");
+    assert_eq!(std::fs::read(restarted.join(file)).unwrap(), body);
+
+    // A host that answers a Range with the wrong bytes (206 from 0): caught by its
+    // Content-Range, fetched again from the start.
+    let (wrong, seen) = host(Mode::WrongRangeOnce);
+    let misplaced = dir.join("wrong-range");
+    std::fs::create_dir_all(&misplaced).unwrap();
+    std::fs::write(misplaced.join(format!("{file}.part")), &body[..1000]).unwrap();
+    ok(&d4rl(&wrong, name, &misplaced));
+    assert_eq!(std::fs::read(misplaced.join(file)).unwrap(), body);
+    assert_eq!(
+        *seen.lock().unwrap(),
+        vec![format!("{target} range"), target.clone()]
+    );
+
+    // A `.part` holding the whole file (killed before the rename): the host's 416 with
+    // `bytes */<its length>` says it is complete; one longer than the host's file is refetched.
+    let (base4, seen) = host(Mode::Serve);
+    let whole_part = dir.join("whole-part");
+    std::fs::create_dir_all(&whole_part).unwrap();
+    std::fs::write(whole_part.join(format!("{file}.part")), &body).unwrap();
+    ok(&d4rl(&base4, name, &whole_part));
+    assert_eq!(std::fs::read(whole_part.join(file)).unwrap(), body);
+    assert_eq!(seen.lock().unwrap().len(), 1);
+    let (base5, seen) = host(Mode::Serve);
+    let long_part = dir.join("long-part");
+    std::fs::create_dir_all(&long_part).unwrap();
+    let mut longer = body.clone();
+    longer.extend_from_slice(b"not the host's bytes");
+    std::fs::write(long_part.join(format!("{file}.part")), &longer).unwrap();
+    ok(&d4rl(&base5, name, &long_part));
+    assert_eq!(std::fs::read(long_part.join(file)).unwrap(), body);
+    assert_eq!(
+        *seen.lock().unwrap(),
+        vec![format!("{target} range"), target.clone()]
+    );
+
+    // SIGTERM mid-transfer (a slow link): exit 75 with the command that resumes, the bytes so
+    // far kept in the `.part`; the same command then fetches only the rest.
+    let (slow, seen) = host(Mode::Trickle);
+    let stopped = dir.join("stopped");
+    let child = vbpr()
+        .args(["download", "--dataset", name, "--quiet", "--data-dir"])
+        .arg(&stopped)
+        .env("VBPR_D4RL_URL", &slow)
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let part = stopped.join(format!("{file}.part"));
+    let t0 = std::time::Instant::now();
+    while std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0) < 8192 {
+        assert!(t0.elapsed().as_secs() < 20, "no bytes arrived");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(75), "{err}");
+    assert!(
+        err.contains("stopped by SIGTERM") && err.contains("vbpr download"),
+        "{err}"
+    );
+    let kept = std::fs::metadata(&part).unwrap().len() as usize;
+    assert!(kept > 0 && kept < body.len(), "{kept}");
+    assert_eq!(&std::fs::read(&part).unwrap()[..], &body[..kept]);
+    assert!(!stopped.join(file).exists());
+    let (base6, seen2) = host(Mode::Serve);
+    let said = ok(&d4rl(&base6, name, &stopped));
+    assert!(said.contains(&format!("(resumed after {kept})")), "{said}");
+    assert_eq!(std::fs::read(stopped.join(file)).unwrap(), body);
+    assert_eq!(*seen2.lock().unwrap(), vec![format!("{target} range")]);
+    drop(seen);
 
     // A host without the file: one line naming the URL and the 404.
     let (missing, _) = mock_host(|_| vec![route("/other.hdf5", body.clone())]);
@@ -362,6 +473,20 @@ fn vd4rl_download_from_a_mock_hub_is_checked_resumed_and_read() {
         "{inspect}"
     );
 
+    // With the progress bars drawn (not --quiet): the same bytes.
+    let (base_bars, _) = hub(route(&file_route(1), shard(1)));
+    let drawn = dir.join("bars");
+    ok(&vbpr()
+        .args(["download", "--dataset", name, "--data-dir"])
+        .arg(&drawn)
+        .env("HF_ENDPOINT", &base_bars)
+        .output()
+        .unwrap());
+    assert_eq!(
+        std::fs::read(drawn.join("main/cheetah_run/medium_expert/84px/1_synthetic.hdf5")).unwrap(),
+        shard(1)
+    );
+
     // Complete already: only the listing is read, no file.
     let (base, seen) = hub(route(&file_route(1), shard(1)));
     assert!(ok(&hf(&base, &["--dataset", name], &data)).contains("0 files fetched"));
@@ -376,9 +501,16 @@ fn vd4rl_download_from_a_mock_hub_is_checked_resumed_and_read() {
     let mut bad = shard(1);
     let mid = bad.len() / 2;
     bad[mid] ^= 0xff;
-    let (base, _) = hub(route(&file_route(1), bad));
+    let (base, seen) = hub(route(&file_route(1), bad));
     let corrupt = dir.join("corrupt");
     let err = failed(&hf(&base, &["--dataset", name], &corrupt));
+    let tries = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|t| **t == file_route(1))
+        .count();
+    assert_eq!(tries, 2, "a corrupt file is fetched again (retries 1)");
     assert!(
         err.contains("checksum mismatch") && err.contains("sha256"),
         "{err}"

@@ -88,7 +88,7 @@ impl DownloadCmd {
                     resumed_from,
                 } => {
                     fetched += 1;
-                    bytes += b - resumed_from;
+                    bytes += b.saturating_sub(*resumed_from);
                     let resumed = if *resumed_from > 0 {
                         format!(" (resumed after {resumed_from})")
                     } else {

@@ -96,7 +96,7 @@ impl Hub {
         let entries: Vec<TreeEntry> = self.pages(&url, "a tree listing").map_err(|e| {
             if e.is::<NotOnHub>() {
                 anyhow::Error::new(NotOnHub(format!(
-                    "the hub has no folder '{path}' in dataset repo {repo} ({url}: HTTP 404)"
+                    "the hub has no folder '{path}' in dataset repo {repo} ({e})"
                 )))
             } else {
                 e
@@ -201,6 +201,15 @@ impl Hub {
             Err(ureq::Error::Status(404, _)) => {
                 return Err(Failure::Final(anyhow::Error::new(NotOnHub(format!(
                     "{url}: HTTP 404"
+                )))))
+            }
+            // The hub answers 401 for a repo that does not exist (as for a private one) to a
+            // caller without a token.
+            Err(ureq::Error::Status(401, r))
+                if self.token.is_none() || r.header("X-Error-Code") == Some("RepoNotFound") =>
+            {
+                return Err(Failure::Final(anyhow::Error::new(NotOnHub(format!(
+                    "{url}: HTTP 401 (no such repo, or a private or gated one: set $HF_TOKEN)"
                 )))))
             }
             Err(ureq::Error::Status(code, _)) if code >= 500 || code == 429 => {

@@ -248,6 +248,8 @@ pub fn http_agent(timeout: Duration) -> ureq::Agent {
     ureq::AgentBuilder::new()
         .timeout_connect(timeout)
         .timeout_read(timeout)
+        // The hub redirects within itself (and to its CDN): keep the token on the same host.
+        .redirect_auth_headers(ureq::RedirectAuthHeaders::SameHost)
         .user_agent(&format!("vbpr/{}", crate::version()))
         .build()
 }
@@ -301,7 +303,9 @@ impl Bars {
 }
 
 /// Fetch every file (at most `opts.jobs` at once) unless complete already. On the first
-/// failure no new file starts; the ones in flight finish; the error is returned.
+/// failure (or a Ctrl-C / SIGTERM) no new file starts; the ones in flight stop at their next
+/// read; the error is returned (an [`Interrupted`] for a signal: the `.part` files stay for the
+/// next run to resume).
 pub fn fetch_all(files: &[RemoteFile], opts: &FetchOptions) -> Result<Vec<Outcome>> {
     let bars = Bars::new(files, opts.quiet);
     let agent = opts.agent();
@@ -337,6 +341,44 @@ pub fn fetch_all(files: &[RemoteFile], opts: &FetchOptions) -> Result<Vec<Outcom
     Ok(out)
 }
 
+/// A stop asked for by a signal, as the error that makes `vbpr` exit 75 with the command that
+/// resumes (the same one).
+fn stopped(file: &RemoteFile, at: String) -> Failure {
+    let signal = crate::interrupt::requested().unwrap_or(libc::SIGINT);
+    Failure::Final(
+        crate::interrupt::Interrupted {
+            signal,
+            out: file.dest.clone(),
+            at,
+        }
+        .into(),
+    )
+}
+
+/// Wait `secs` before a retry, in short sleeps so that a Ctrl-C is not kept waiting.
+fn backoff(file: &RemoteFile, part: &Path, secs: u64) -> std::result::Result<(), Failure> {
+    let until = std::time::Instant::now() + Duration::from_secs(secs);
+    while std::time::Instant::now() < until {
+        if crate::interrupt::requested().is_some() {
+            return Err(stopped(file, kept(part)));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Ok(())
+}
+
+/// What a stopped download leaves for the next run.
+fn kept(part: &Path) -> String {
+    match std::fs::metadata(part) {
+        Ok(m) => format!(
+            "with {} bytes kept in {} for the next run to resume",
+            m.len(),
+            part.display()
+        ),
+        Err(_) => "before any byte arrived".to_string(),
+    }
+}
+
 /// Fetch `file` unless it is complete already, retrying a failed transfer with backoff (1 s,
 /// 2 s, 4 s, …); every attempt resumes what the last one wrote.
 fn fetch(
@@ -353,16 +395,26 @@ fn fetch(
             .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
     }
     let part = part_path(&file.dest);
+    if crate::interrupt::requested().is_some() {
+        let (Failure::Final(e) | Failure::Retry(e)) = stopped(file, kept(&part));
+        return Err(e);
+    }
     let mut started_with = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
     if file.size.is_some_and(|s| started_with > s) {
         // Longer than the file: not a prefix of it.
         std::fs::remove_file(&part).ok();
         started_with = 0;
     }
+    let warn = |text: String| match bars {
+        Some(b) => b.multi.suspend(|| eprintln!("{text}")),
+        None if !opts.quiet => eprintln!("{text}"),
+        None => {}
+    };
     let mut attempt = 0;
     loop {
-        match transfer(agent, file, &part, bars).and_then(|n| check(file, &part, n)) {
-            Ok(bytes) => {
+        let result = transfer(agent, file, &part, bars).and_then(|t| check(file, &part, t, bars));
+        match result {
+            Ok(t) => {
                 std::fs::rename(&part, &file.dest).with_context(|| {
                     format!(
                         "{}: cannot move the finished download into place",
@@ -370,8 +422,9 @@ fn fetch(
                     )
                 })?;
                 return Ok(Outcome::Fetched {
-                    bytes,
-                    resumed_from: started_with,
+                    bytes: t.total,
+                    // What an earlier run left and this one kept.
+                    resumed_from: started_with.min(t.from),
                 });
             }
             Err(Failure::Final(e)) => return Err(e),
@@ -391,11 +444,11 @@ fn fetch(
                 )));
             }
             Err(Failure::Retry(e)) => {
-                if !opts.quiet {
-                    eprintln!("warning: {e:#}; retrying");
+                warn(format!("warning: {e:#}; retrying"));
+                match backoff(file, &part, 1 << attempt.min(5)) {
+                    Ok(()) => attempt += 1,
+                    Err(Failure::Final(e) | Failure::Retry(e)) => return Err(e),
                 }
-                std::thread::sleep(Duration::from_secs(1 << attempt.min(5)));
-                attempt += 1;
             }
         }
     }
@@ -425,23 +478,52 @@ fn present(file: &RemoteFile, opts: &FetchOptions) -> Result<Outcome> {
     Ok(Outcome::Present)
 }
 
-/// The finished `.part` against what the host listed: its size, then its checksum. A corrupt
-/// file is removed (its bytes cannot be resumed from) and fetched again.
-fn check(file: &RemoteFile, part: &Path, written: u64) -> std::result::Result<u64, Failure> {
-    if let Some(size) = file.size.filter(|&s| s != written) {
-        if written > size {
-            std::fs::remove_file(part).ok();
+/// What one successful transfer left in the `.part`.
+#[derive(Clone, Copy, Debug)]
+struct Transferred {
+    /// The part's length: the whole file as far as the host said.
+    total: u64,
+    /// The byte this transfer started from (what it kept of the part before).
+    from: u64,
+    /// The file's size as the host served it (Content-Length / Content-Range), when it said.
+    host_size: Option<u64>,
+}
+
+/// The finished `.part` against what the listing said: its size, then its checksum. A corrupt
+/// file is removed (its bytes cannot be resumed from) and fetched again; a host serving a file
+/// of another size than its listing says is an error (fetching again would not help).
+fn check(
+    file: &RemoteFile,
+    part: &Path,
+    t: Transferred,
+    bars: Option<&Bars>,
+) -> std::result::Result<Transferred, Failure> {
+    let discard = || {
+        std::fs::remove_file(part).ok();
+        if let Some(b) = bars {
+            b.total
+                .set_position(b.total.position().saturating_sub(t.total));
+        }
+    };
+    if let Some(size) = file.size.filter(|&s| s != t.total) {
+        discard();
+        if let Some(served) = t.host_size.filter(|&h| h != size) {
+            return Err(Failure::Final(anyhow::anyhow!(
+                "{}: the host serves {served} bytes where its listing says {size} (nothing kept)",
+                file.url
+            )));
         }
         return Err(Failure::Retry(anyhow::anyhow!(
-            "{}: {written} bytes arrived where the host lists {size}",
-            file.url
+            "{}: {} bytes arrived where the listing says {size}",
+            file.url,
+            t.total
         )));
     }
     if let Some(sum) = &file.checksum {
         match sum.mismatch(part) {
             Ok(None) => {}
             Ok(Some(got)) => {
-                std::fs::remove_file(part).ok();
+                discard();
                 return Err(Failure::Retry(anyhow::anyhow!(
                     "{}: checksum mismatch: {} {got} where the host lists {} (the corrupt \
                      download was removed)",
@@ -453,7 +535,7 @@ fn check(file: &RemoteFile, part: &Path, written: u64) -> std::result::Result<u6
             Err(e) => return Err(Failure::Final(e)),
         }
     }
-    Ok(written)
+    Ok(t)
 }
 
 /// `<dest>.part`.
@@ -464,21 +546,28 @@ fn part_path(dest: &Path) -> PathBuf {
 }
 
 pub(crate) enum Failure {
-    /// The host said no (a missing file), or the disk did: retrying would not help.
+    /// The host said no (a missing file), or the disk did, or a signal: retrying would not help.
     Final(anyhow::Error),
     /// A dropped connection, a timeout, a server error, a corrupt transfer: try again.
     Retry(anyhow::Error),
 }
 
+/// A response to `GET` from some byte on.
+enum Got {
+    Body(Box<ureq::Response>),
+    /// HTTP 416: nothing after the byte asked from; the host's `Content-Range: bytes */N`.
+    NothingAfter(Option<u64>),
+}
+
 /// `GET url` (with the bearer token when given; from byte `range_from` on), HTTP errors as
 /// one line each: a 404 and the other refusals are final, server errors, rate limits and
-/// network failures worth a retry. `None`: nothing after `range_from` (HTTP 416).
-pub(crate) fn get(
+/// network failures worth a retry.
+fn get(
     agent: &ureq::Agent,
     url: &str,
     token: Option<&str>,
     range_from: u64,
-) -> std::result::Result<Option<ureq::Response>, Failure> {
+) -> std::result::Result<Got, Failure> {
     let mut request = agent.get(url);
     if let Some(t) = token {
         request = request.set("Authorization", &format!("Bearer {t}"));
@@ -487,14 +576,16 @@ pub(crate) fn get(
         request = request.set("Range", &format!("bytes={range_from}-"));
     }
     match request.call() {
-        Ok(r) => Ok(Some(r)),
-        Err(ureq::Error::Status(416, _)) if range_from > 0 => Ok(None),
+        Ok(r) => Ok(Got::Body(Box::new(r))),
+        Err(ureq::Error::Status(416, r)) if range_from > 0 => Ok(Got::NothingAfter(
+            r.header("Content-Range").and_then(content_range_size),
+        )),
         Err(ureq::Error::Status(404, _)) => Err(Failure::Final(anyhow::anyhow!(
             "{url}: the host has no such file (HTTP 404)"
         ))),
         Err(ureq::Error::Status(code, _)) if code < 500 && code != 429 => {
             let hint = if code == 401 || code == 403 {
-                " (a gated or private repo: set $HF_TOKEN)"
+                " (no such repo, or a gated or private one: set $HF_TOKEN)"
             } else {
                 ""
             };
@@ -512,25 +603,79 @@ pub(crate) fn get(
     }
 }
 
-/// One attempt: ask for the bytes after what `part` holds, append them, and check that the
-/// transfer is as long as the host said. Returns the file's full size.
+/// The `N` of a `Content-Range` header (`bytes 100-199/N`, `bytes */N`).
+fn content_range_size(header: &str) -> Option<u64> {
+    header.rsplit_once('/')?.1.trim().parse().ok()
+}
+
+/// The first byte of a `Content-Range: bytes START-END/N` header.
+fn content_range_start(header: &str) -> Option<u64> {
+    let range = header.trim().strip_prefix("bytes")?.trim();
+    range.split_once('-')?.0.trim().parse().ok()
+}
+
+/// One attempt: ask for the bytes after what `part` holds, append them (or, when the host
+/// sends the whole file, start over), and check that the transfer is as long as the host said.
 fn transfer(
     agent: &ureq::Agent,
     file: &RemoteFile,
     part: &Path,
     bars: Option<&Bars>,
-) -> std::result::Result<u64, Failure> {
+) -> std::result::Result<Transferred, Failure> {
     let have = std::fs::metadata(part).map(|m| m.len()).unwrap_or(0);
     if have > 0 && file.size == Some(have) {
         // The whole file arrived before; only its check is left.
-        return Ok(have);
+        return Ok(Transferred {
+            total: have,
+            from: have,
+            host_size: None,
+        });
     }
-    let Some(response) = get(agent, &file.url, file.token.as_deref(), have)? else {
-        // Nothing after what we have: the part is the whole file.
-        return Ok(have);
+    let response = match get(agent, &file.url, file.token.as_deref(), have)? {
+        Got::Body(r) => *r,
+        // Nothing after what we have, and the host's file is exactly that long: complete.
+        Got::NothingAfter(Some(n)) if n == have => {
+            return Ok(Transferred {
+                total: have,
+                from: have,
+                host_size: Some(n),
+            })
+        }
+        // Longer than the host's file (or it will not say how long): not a prefix of it.
+        Got::NothingAfter(_) => {
+            std::fs::remove_file(part).ok();
+            if let Some(b) = bars {
+                b.total
+                    .set_position(b.total.position().saturating_sub(have));
+            }
+            return Err(Failure::Retry(anyhow::anyhow!(
+                "{}: the {have} bytes kept in {} are not a prefix of the host's file; fetching \
+                 it again from the start",
+                file.url,
+                part.display()
+            )));
+        }
     };
-    // 206: the rest after `have`; 200: the whole file (a host without Range support).
-    let (offset, append) = if response.status() == 206 && have > 0 {
+    let content_range = response.header("Content-Range").map(str::to_string);
+    // 206 from `have`: the rest; 200: the whole file (a host without Range support).
+    if response.status() == 206 {
+        let start = content_range.as_deref().and_then(content_range_start);
+        if start != Some(have) {
+            std::fs::remove_file(part).ok();
+            if let Some(b) = bars {
+                b.total
+                    .set_position(b.total.position().saturating_sub(have));
+            }
+            return Err(Failure::Retry(anyhow::anyhow!(
+                "{}: asked for the bytes from {have}, the host sent a range from {} \
+                 (Content-Range {}); fetching it again from the start",
+                file.url,
+                start.map_or("an unknown byte".to_string(), |s| s.to_string()),
+                content_range.as_deref().unwrap_or("missing")
+            )));
+        }
+    }
+    let (offset, append) = if response.status() == 206 {
         (have, true)
     } else {
         (0, false)
@@ -538,7 +683,11 @@ fn transfer(
     let rest: Option<u64> = response
         .header("Content-Length")
         .and_then(|v| v.parse().ok());
-    let total = rest.map(|r| r + offset).or(file.size);
+    let host_size = match content_range.as_deref().and_then(content_range_size) {
+        Some(n) if append => Some(n),
+        _ => rest.map(|r| r + offset),
+    };
+    let total = host_size.or(file.size);
     let mut out = std::fs::OpenOptions::new()
         .create(true)
         .write(true)
@@ -550,6 +699,11 @@ fn transfer(
         if !append && have > 0 {
             b.total
                 .set_position(b.total.position().saturating_sub(have));
+        }
+        if file.size.is_none() {
+            // A host that lists no sizes: the dataset's length grows as each file says its own.
+            b.total
+                .inc_length(total.unwrap_or(0).saturating_sub(offset));
         }
         let bar = b.multi.add(bytes_bar(total.unwrap_or(0)));
         bar.set_message(
@@ -566,6 +720,11 @@ fn transfer(
     let mut buf = vec![0u8; 1 << 20];
     let mut written = offset;
     let outcome = loop {
+        if crate::interrupt::requested().is_some() {
+            out.flush().ok();
+            out.sync_all().ok();
+            break Err(stopped(file, kept(part)));
+        }
         let n = match reader.read(&mut buf) {
             Ok(0) => break Ok(()),
             Ok(n) => n,
@@ -604,7 +763,18 @@ fn transfer(
             "{}: the connection closed at byte {written} of {t}",
             file.url
         ))),
-        _ => Ok(written),
+        Some(t) if written > t => {
+            std::fs::remove_file(part).ok();
+            Err(Failure::Final(anyhow::anyhow!(
+                "{}: the host sent {written} bytes for a {t}-byte file (nothing kept)",
+                file.url
+            )))
+        }
+        _ => Ok(Transferred {
+            total: written,
+            from: offset,
+            host_size,
+        }),
     }
 }
 
