@@ -236,26 +236,35 @@ pub struct RunLock {
 
 /// Lock `dir` for this process, or fail with a one-line error naming the holder's pid.
 pub fn lock_dir(dir: &Path) -> Result<RunLock> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    try_lock_file(&dir.join(LOCK_FILE))?.map_err(|holder| {
+        anyhow::anyhow!(
+            "{}: in use by another vbpr process (pid {holder}); wait for it to finish or pass another --out",
+            dir.display()
+        )
+    })
+}
+
+/// An exclusive `flock` on the file at `path` (created if need be, the holder's pid written
+/// into it), or `Err(pid)` of the process holding it (`unknown` if it wrote none).
+pub fn try_lock_file(path: &Path) -> Result<std::result::Result<RunLock, String>> {
     use std::io::{Read, Seek, Write};
     use std::os::fd::AsRawFd;
-    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    let path = dir.join(LOCK_FILE);
     let mut file = std::fs::OpenOptions::new()
         .read(true)
         .write(true)
         .create(true)
         .truncate(false)
-        .open(&path)
+        .open(path)
         .with_context(|| format!("{}: cannot open", path.display()))?;
     // SAFETY: flock on a file descriptor this function owns.
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         let mut holder = String::new();
         file.read_to_string(&mut holder).ok();
-        bail!(
-            "{}: in use by another vbpr process (pid {}); wait for it to finish or pass another --out",
-            dir.display(),
-            holder.trim().parse::<u32>().map_or("unknown".to_string(), |p| p.to_string())
-        );
+        return Ok(Err(holder
+            .trim()
+            .parse::<u32>()
+            .map_or("unknown".to_string(), |p| p.to_string())));
     }
     // A lock left by a process that died was released with it; the pid written here is ours.
     file.set_len(0)
@@ -263,7 +272,7 @@ pub fn lock_dir(dir: &Path) -> Result<RunLock> {
         .and_then(|_| writeln!(file, "{}", std::process::id()))
         .and_then(|_| file.flush())
         .with_context(|| format!("{}: cannot write", path.display()))?;
-    Ok(RunLock { _file: file })
+    Ok(Ok(RunLock { _file: file }))
 }
 
 /// Prepare a run's output directory: lock it for this process, and with `resume` find and

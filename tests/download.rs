@@ -291,6 +291,13 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
         assert!(t0.elapsed().as_secs() < 20, "no bytes arrived");
         std::thread::sleep(std::time::Duration::from_millis(20));
     }
+    // A second download of the same file meanwhile: refused in one line, the first untouched.
+    let err = failed(&d4rl(&slow, name, &stopped));
+    assert!(
+        err.contains("another vbpr download") && err.contains(&child.id().to_string()),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
     unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
     let out = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -308,6 +315,7 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
     assert!(said.contains(&format!("(resumed after {kept})")), "{said}");
     assert_eq!(std::fs::read(stopped.join(file)).unwrap(), body);
     assert_eq!(*seen2.lock().unwrap(), vec![format!("{target} range")]);
+    assert!(!stopped.join(format!("{file}.part.lock")).exists());
     drop(seen);
 
     // A host without the file: one line naming the URL and the 404.

@@ -395,6 +395,19 @@ fn fetch(
             .with_context(|| format!("{}: cannot create the folder", dir.display()))?;
     }
     let part = part_path(&file.dest);
+    // One writer per `.part`: a second download of the same file would interleave its bytes.
+    let lock_path = with_suffix(&file.dest, ".part.lock");
+    let _lock = crate::checkpoint::try_lock_file(&lock_path)?.map_err(|pid| {
+        anyhow::anyhow!(
+            "{}: another vbpr download (pid {pid}) is writing it; wait for it to finish",
+            part.display()
+        )
+    })?;
+    if file.dest.is_file() {
+        // Finished by the process that held the lock before us.
+        std::fs::remove_file(&lock_path).ok();
+        return present(file, opts);
+    }
     if crate::interrupt::requested().is_some() {
         let (Failure::Final(e) | Failure::Retry(e)) = stopped(file, kept(&part));
         return Err(e);
@@ -421,6 +434,7 @@ fn fetch(
                         part.display()
                     )
                 })?;
+                std::fs::remove_file(&lock_path).ok();
                 return Ok(Outcome::Fetched {
                     bytes: t.total,
                     // What an earlier run left and this one kept.
@@ -540,8 +554,13 @@ fn check(
 
 /// `<dest>.part`.
 fn part_path(dest: &Path) -> PathBuf {
+    with_suffix(dest, ".part")
+}
+
+/// `dest` with `suffix` after its file name.
+fn with_suffix(dest: &Path, suffix: &str) -> PathBuf {
     let mut name = dest.file_name().unwrap_or_default().to_os_string();
-    name.push(".part");
+    name.push(suffix);
     dest.with_file_name(name)
 }
 
