@@ -545,6 +545,25 @@ fn vd4rl_download_from_a_mock_hub_is_checked_resumed_and_read() {
         .output()
         .unwrap());
     assert_eq!(listed.trim(), name);
+    // Every source: D4RL's names and the hub's, and Minari's remote (absent here: a 404 for its
+    // listing) reported without hiding the others.
+    let all = vbpr()
+        .args(["download", "--list"])
+        .env("HF_ENDPOINT", &base)
+        .env("VBPR_DOWNLOAD_RETRIES", "0")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&all.stdout);
+    assert!(
+        text.contains("d4rl\thalfcheetah-medium-expert-v2"),
+        "{text}"
+    );
+    assert!(text.contains(&format!("v-d4rl\t{name}")), "{text}");
+    let err = String::from_utf8_lossy(&all.stderr);
+    assert!(
+        !all.status.success() && err.contains("could not list minari"),
+        "{err}"
+    );
     // A hub that is down: retried, then one line naming it.
     let closed = TcpListener::bind("127.0.0.1:0").unwrap();
     let down = format!("http://{}", closed.local_addr().unwrap());

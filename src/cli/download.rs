@@ -37,18 +37,28 @@ pub struct DownloadCmd {
 impl DownloadCmd {
     pub fn run(&self) -> Result<()> {
         if let Some(which) = self.list {
-            let sources = match which {
-                Some(s) => vec![s],
-                None => Source::ALL.to_vec(),
-            };
-            for source in sources {
+            if let Some(source) = which {
                 for name in download::list(source)? {
-                    if which.is_some() {
-                        println!("{name}");
-                    } else {
-                        println!("{}\t{name}", source.name());
+                    println!("{name}");
+                }
+                return Ok(());
+            }
+            // Every source, D4RL's (known without a network) first; a host that cannot be
+            // asked is reported and the others still listed.
+            let mut failed = Vec::new();
+            for source in [Source::D4rl, Source::VD4rl, Source::Minari] {
+                match download::list(source) {
+                    Ok(names) => names
+                        .iter()
+                        .for_each(|n| println!("{}\t{n}", source.name())),
+                    Err(e) => {
+                        eprintln!("warning: {}: {e:#}", source.name());
+                        failed.push(source.name());
                     }
                 }
+            }
+            if !failed.is_empty() {
+                anyhow::bail!("could not list {}", failed.join(", "));
             }
             return Ok(());
         }
