@@ -4,7 +4,7 @@
 //! into `--data-dir`, else `$D4RL_DATASET_DIR`, else `~/.d4rl/datasets`. The host lists no
 //! checksums; the size is the one it sends.
 
-use super::{closest, Plan, RemoteFile, Source};
+use super::{closest, Plan, RemoteFile};
 use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
@@ -57,7 +57,6 @@ pub fn plan(name: &str, data_dir: Option<&Path>, base: &str) -> Result<Plan> {
         None => format!("vbpr inspect --obs state --dataset {name}"),
     };
     Ok(Plan {
-        source: Source::D4rl,
         files: vec![RemoteFile {
             url: format!("{}/{file}", base.trim_end_matches('/')),
             dest: dir.join(&file),

@@ -5,7 +5,7 @@
 //! `{endpoint}/datasets/{repo}/resolve/main/{path}` (which redirects LFS files to the CDN).
 //! `$HF_ENDPOINT` moves the whole hub (a mirror, a test's server); `$HF_TOKEN` is sent when set.
 
-use super::{network_error, Checksum, Failure, RemoteFile};
+use super::{Checksum, Failure, NotFound, RemoteFile};
 use anyhow::{Context, Result};
 use std::path::Path;
 use std::time::Duration;
@@ -30,18 +30,6 @@ pub struct HubFile {
     pub size: u64,
     pub checksum: Checksum,
 }
-
-/// A listing the hub answered with 404: no such repo or folder.
-#[derive(Debug)]
-pub struct NotOnHub(pub String);
-
-impl std::fmt::Display for NotOnHub {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
-
-impl std::error::Error for NotOnHub {}
 
 #[derive(serde::Deserialize)]
 struct TreeEntry {
@@ -85,7 +73,7 @@ impl Hub {
 
     /// The files under `path` in dataset repo `repo` (all levels below with `recursive`, else
     /// the folder's own files), every page of the listing. A missing repo or folder is a
-    /// [`NotOnHub`] error.
+    /// [`NotFound`] error.
     pub fn list_files(&self, repo: &str, path: &str, recursive: bool) -> Result<Vec<HubFile>> {
         let path = path.trim_matches('/');
         let url = format!(
@@ -94,8 +82,8 @@ impl Hub {
             if recursive { "?recursive=true" } else { "" }
         );
         let entries: Vec<TreeEntry> = self.pages(&url, "a tree listing").map_err(|e| {
-            if e.is::<NotOnHub>() {
-                anyhow::Error::new(NotOnHub(format!(
+            if e.is::<NotFound>() {
+                anyhow::Error::new(NotFound(format!(
                     "the hub has no folder '{path}' in dataset repo {repo} ({e})"
                 )))
             } else {
@@ -147,7 +135,7 @@ impl Hub {
     pub fn read_json(&self, repo: &str, path: &str) -> Result<Option<serde_json::Value>> {
         match self.get_json(&self.resolve_url(repo, path)) {
             Ok((v, _)) => Ok(Some(v)),
-            Err(e) if e.is::<NotOnHub>() => Ok(None),
+            Err(e) if e.is::<NotFound>() => Ok(None),
             Err(e) => Err(e),
         }
     }
@@ -169,7 +157,7 @@ impl Hub {
     }
 
     /// `GET url` as JSON, and the next page's URL from its `Link` header, retried with backoff
-    /// (1 s, 2 s, …) as often as downloads are. A 404 is a [`NotOnHub`] error; anything else
+    /// (1 s, 2 s, …) as often as downloads are. A 404 is a [`NotFound`] error; anything else
     /// that fails is one line naming the URL.
     fn get_json(&self, url: &str) -> Result<(serde_json::Value, Option<String>)> {
         let mut attempt = 0;
@@ -192,48 +180,17 @@ impl Hub {
         &self,
         url: &str,
     ) -> std::result::Result<(serde_json::Value, Option<String>), Failure> {
-        let mut request = self.agent.get(url);
-        if let Some(t) = &self.token {
-            request = request.set("Authorization", &format!("Bearer {t}"));
-        }
-        let response = match request.call() {
-            Ok(r) => r,
-            Err(ureq::Error::Status(404, _)) => {
-                return Err(Failure::Final(anyhow::Error::new(NotOnHub(format!(
-                    "{url}: HTTP 404"
-                )))))
-            }
-            // The hub answers 401 for a repo that does not exist (as for a private one) to a
-            // caller without a token.
-            Err(ureq::Error::Status(401, r))
-                if self.token.is_none() || r.header("X-Error-Code") == Some("RepoNotFound") =>
-            {
-                return Err(Failure::Final(anyhow::Error::new(NotOnHub(format!(
-                    "{url}: HTTP 401 (no such repo, or a private or gated one: set $HF_TOKEN)"
-                )))))
-            }
-            Err(ureq::Error::Status(code, _)) if code >= 500 || code == 429 => {
-                return Err(Failure::Retry(anyhow::anyhow!(
-                    "{url}: the hub answered HTTP {code}"
-                )))
-            }
-            Err(ureq::Error::Status(code, _)) => {
-                let hint = if code == 401 || code == 403 {
-                    " (a gated or private repo: set $HF_TOKEN)"
-                } else {
-                    ""
-                };
-                return Err(Failure::Final(anyhow::anyhow!(
-                    "{url}: the hub answered HTTP {code}{hint}"
-                )));
-            }
-            Err(e) => {
-                return Err(Failure::Retry(anyhow::anyhow!(
-                    "{url}: the hub cannot be reached ({}; $HF_ENDPOINT moves it)",
-                    network_error(url, &e)
-                )))
-            }
-        };
+        let response = super::request(&self.agent, url, self.token.as_deref())
+            .call()
+            .map_err(|e| {
+                super::failure(
+                    url,
+                    e,
+                    self.token.is_some(),
+                    "the hub",
+                    "; $HF_ENDPOINT moves it",
+                )
+            })?;
         let next = response.header("Link").and_then(next_link);
         let body = response.into_string().map_err(|e| {
             Failure::Retry(anyhow::anyhow!("{url}: the listing stopped mid-way ({e})"))

@@ -7,8 +7,9 @@
 //! the root being `--data-dir`, else `$MINARI_DATASETS_PATH`, else `~/.minari/datasets`. The
 //! datasets a remote holds are listed in each repo's `namespace_metadata.json` (`datasets`).
 
-use super::hub::{Hub, NotOnHub};
-use super::{closest, Plan, Source};
+use super::hub::Hub;
+use super::NotFound;
+use super::{closest, Plan};
 use anyhow::{bail, Result};
 use std::path::Path;
 
@@ -39,7 +40,7 @@ pub fn plan(id: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
     let repo = format!("{org}/{namespace}");
     let listed = match hub.list_files(&repo, path, true) {
         Ok(files) => files,
-        Err(e) if e.is::<NotOnHub>() => {
+        Err(e) if e.is::<NotFound>() => {
             let near = list(hub)
                 .ok()
                 .filter(|ids| !ids.is_empty())
@@ -76,7 +77,6 @@ pub fn plan(id: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
         None => format!("vbpr inspect --obs state --dataset {id}"),
     };
     Ok(Plan {
-        source: Source::Minari,
         files,
         dataset_dir: root.join(id),
         next,

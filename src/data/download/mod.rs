@@ -122,7 +122,7 @@ impl Checksum {
     }
 
     /// The same digest of the file at `path`, in lower-case hex.
-    pub fn digest_of(&self, path: &Path) -> Result<String> {
+    fn digest_of(&self, path: &Path) -> Result<String> {
         use sha1::Digest as _;
         let mut file = std::fs::File::open(path)
             .with_context(|| format!("{}: cannot read", path.display()))?;
@@ -168,7 +168,6 @@ fn hex(bytes: &[u8]) -> String {
 /// What `vbpr download --dataset NAME` fetches: the files, and the commands that read them.
 #[derive(Clone, Debug)]
 pub struct Plan {
-    pub source: Source,
     pub files: Vec<RemoteFile>,
     /// Where the dataset lands (the folder the other commands resolve the name to).
     pub dataset_dir: PathBuf,
@@ -512,13 +511,7 @@ fn check(
     t: Transferred,
     bars: Option<&Bars>,
 ) -> std::result::Result<Transferred, Failure> {
-    let discard = || {
-        std::fs::remove_file(part).ok();
-        if let Some(b) = bars {
-            b.total
-                .set_position(b.total.position().saturating_sub(t.total));
-        }
-    };
+    let discard = || discard(part, t.total, bars);
     if let Some(size) = file.size.filter(|&s| s != t.total) {
         discard();
         if let Some(served) = t.host_size.filter(|&h| h != size) {
@@ -552,6 +545,19 @@ fn check(
     Ok(t)
 }
 
+/// Remove a `.part` that cannot be resumed from, and take its `bytes` off the dataset's bar.
+fn discard(part: &Path, bytes: u64, bars: Option<&Bars>) {
+    std::fs::remove_file(part).ok();
+    if let Some(b) = bars {
+        uncount(b, bytes);
+    }
+}
+
+fn uncount(bars: &Bars, bytes: u64) {
+    bars.total
+        .set_position(bars.total.position().saturating_sub(bytes));
+}
+
 /// `<dest>.part`.
 fn part_path(dest: &Path) -> PathBuf {
     with_suffix(dest, ".part")
@@ -578,19 +584,78 @@ enum Got {
     NothingAfter(Option<u64>),
 }
 
-/// `GET url` (with the bearer token when given; from byte `range_from` on), HTTP errors as
-/// one line each: a 404 and the other refusals are final, server errors, rate limits and
-/// network failures worth a retry.
+/// A host's "no such thing": a 404, or the hub's 401 to a caller without a token (which it
+/// gives a repo that does not exist as well as a private one).
+#[derive(Debug)]
+pub struct NotFound(pub String);
+
+impl std::fmt::Display for NotFound {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for NotFound {}
+
+/// `GET url`, with the bearer token when given.
+pub(crate) fn request(agent: &ureq::Agent, url: &str, token: Option<&str>) -> ureq::Request {
+    let request = agent.get(url);
+    match token {
+        Some(t) => request.set("Authorization", &format!("Bearer {t}")),
+        None => request,
+    }
+}
+
+/// What a failed request means, in one line naming `url` and `host` ("the host", "the hub"):
+/// [`NotFound`] and the other refusals are final; server errors, rate limits and network
+/// failures (`unreachable_hint` added to theirs) are worth a retry.
+pub(crate) fn failure(
+    url: &str,
+    e: ureq::Error,
+    token_sent: bool,
+    host: &str,
+    unreachable_hint: &str,
+) -> Failure {
+    match e {
+        ureq::Error::Status(404, _) => Failure::Final(anyhow::Error::new(NotFound(format!(
+            "{url}: {host} has no such file (HTTP 404)"
+        )))),
+        ureq::Error::Status(401, r)
+            if !token_sent || r.header("X-Error-Code") == Some("RepoNotFound") =>
+        {
+            Failure::Final(anyhow::Error::new(NotFound(format!(
+                "{url}: HTTP 401 (no such repo, or a private or gated one: set $HF_TOKEN)"
+            ))))
+        }
+        ureq::Error::Status(code, _) if code < 500 && code != 429 => {
+            let hint = if code == 401 || code == 403 {
+                " (a gated or private repo: set $HF_TOKEN)"
+            } else {
+                ""
+            };
+            Failure::Final(anyhow::anyhow!(
+                "{url}: {host} refused the request (HTTP {code}){hint}"
+            ))
+        }
+        ureq::Error::Status(code, _) => {
+            Failure::Retry(anyhow::anyhow!("{url}: {host} answered HTTP {code}"))
+        }
+        e => Failure::Retry(anyhow::anyhow!(
+            "{url}: {host} cannot be reached ({}{unreachable_hint})",
+            network_error(url, &e)
+        )),
+    }
+}
+
+/// `GET url` from byte `range_from` on (with the bearer token when given); a failure as
+/// [`failure`] reads it.
 fn get(
     agent: &ureq::Agent,
     url: &str,
     token: Option<&str>,
     range_from: u64,
 ) -> std::result::Result<Got, Failure> {
-    let mut request = agent.get(url);
-    if let Some(t) = token {
-        request = request.set("Authorization", &format!("Bearer {t}"));
-    }
+    let mut request = request(agent, url, token);
     if range_from > 0 {
         request = request.set("Range", &format!("bytes={range_from}-"));
     }
@@ -599,26 +664,7 @@ fn get(
         Err(ureq::Error::Status(416, r)) if range_from > 0 => Ok(Got::NothingAfter(
             r.header("Content-Range").and_then(content_range_size),
         )),
-        Err(ureq::Error::Status(404, _)) => Err(Failure::Final(anyhow::anyhow!(
-            "{url}: the host has no such file (HTTP 404)"
-        ))),
-        Err(ureq::Error::Status(code, _)) if code < 500 && code != 429 => {
-            let hint = if code == 401 || code == 403 {
-                " (no such repo, or a gated or private one: set $HF_TOKEN)"
-            } else {
-                ""
-            };
-            Err(Failure::Final(anyhow::anyhow!(
-                "{url}: the host refused the download (HTTP {code}){hint}"
-            )))
-        }
-        Err(ureq::Error::Status(code, _)) => {
-            Err(Failure::Retry(anyhow::anyhow!("{url}: HTTP {code}")))
-        }
-        Err(e) => Err(Failure::Retry(anyhow::anyhow!(
-            "{url}: {}",
-            network_error(url, &e)
-        ))),
+        Err(e) => Err(failure(url, e, token.is_some(), "the host", "")),
     }
 }
 
@@ -662,11 +708,7 @@ fn transfer(
         }
         // Longer than the host's file (or it will not say how long): not a prefix of it.
         Got::NothingAfter(_) => {
-            std::fs::remove_file(part).ok();
-            if let Some(b) = bars {
-                b.total
-                    .set_position(b.total.position().saturating_sub(have));
-            }
+            discard(part, have, bars);
             return Err(Failure::Retry(anyhow::anyhow!(
                 "{}: the {have} bytes kept in {} are not a prefix of the host's file; fetching \
                  it again from the start",
@@ -680,11 +722,7 @@ fn transfer(
     if response.status() == 206 {
         let start = content_range.as_deref().and_then(content_range_start);
         if start != Some(have) {
-            std::fs::remove_file(part).ok();
-            if let Some(b) = bars {
-                b.total
-                    .set_position(b.total.position().saturating_sub(have));
-            }
+            discard(part, have, bars);
             return Err(Failure::Retry(anyhow::anyhow!(
                 "{}: asked for the bytes from {have}, the host sent a range from {} \
                  (Content-Range {}); fetching it again from the start",
@@ -715,9 +753,9 @@ fn transfer(
         .open(part)
         .map_err(|e| Failure::Final(anyhow::anyhow!("{}: cannot write ({e})", part.display())))?;
     let bar = bars.map(|b| {
-        if !append && have > 0 {
-            b.total
-                .set_position(b.total.position().saturating_sub(have));
+        if !append {
+            // Starting over: what the part held is counted again as it arrives.
+            uncount(b, have);
         }
         if file.size.is_none() {
             // A host that lists no sizes: the dataset's length grows as each file says its own.
@@ -783,7 +821,7 @@ fn transfer(
             file.url
         ))),
         Some(t) if written > t => {
-            std::fs::remove_file(part).ok();
+            discard(part, written, bars);
             Err(Failure::Final(anyhow::anyhow!(
                 "{}: the host sent {written} bytes for a {t}-byte file (nothing kept)",
                 file.url
@@ -809,7 +847,7 @@ fn bytes_bar(len: u64) -> indicatif::ProgressBar {
 }
 
 /// A network error in one line, without the URL ureq puts in front (the caller names it).
-pub(crate) fn network_error(url: &str, e: &ureq::Error) -> String {
+fn network_error(url: &str, e: &ureq::Error) -> String {
     let text = e.to_string();
     let text = text
         .strip_prefix(url)

@@ -4,8 +4,9 @@
 //! `vd4rl/main/cheetah_run/medium_expert/84px` there, and its shards are written to the same
 //! folder under the data root (`--data-dir`, else `$VBPR_DATA_DIR`, else `./vd4rl_data`).
 
-use super::hub::{Hub, NotOnHub};
-use super::{closest, Plan, Source};
+use super::hub::Hub;
+use super::NotFound;
+use super::{closest, Plan};
 use crate::data::names::{self, Level, ShardFormat, TASKS};
 use anyhow::{bail, Result};
 use std::path::Path;
@@ -45,7 +46,7 @@ pub fn plan(name: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
     let folder = format!("{REPO_ROOT}/{rel}");
     let listed = match hub.list_files(VD4RL_REPO, &folder, false) {
         Ok(files) => files,
-        Err(e) if e.is::<NotOnHub>() => {
+        Err(e) if e.is::<NotFound>() => {
             let near = list(hub)
                 .map(|on_hub| {
                     format!(
@@ -82,7 +83,6 @@ pub fn plan(name: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
         None => format!("vbpr inspect --dataset {name}"),
     };
     Ok(Plan {
-        source: Source::VD4rl,
         files,
         dataset_dir: dir,
         next,
