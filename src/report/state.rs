@@ -208,6 +208,135 @@ pub fn rows(runs: &[StateRun]) -> Vec<StateRow> {
         .collect()
 }
 
+/// One run of a row, for the per-seed table: how early it got there, where it ended, and how
+/// far its last evaluations spread (a dip inside them shows as a low minimum).
+#[derive(Clone, Debug, Serialize)]
+pub struct SeedRow {
+    pub dataset: String,
+    pub algo: String,
+    pub encoder: String,
+    pub seed: u64,
+    pub dir: String,
+    /// The row's common step (every seed compared there, as in [`StateRow`]).
+    pub agent_updates: u64,
+    /// The run's first evaluation (how fast it starts), then its score at its last evaluation
+    /// at or before ¼ and ½ of `agent_updates`.
+    pub first_eval: Option<(u64, f64)>,
+    pub at_quarter: Option<(u64, f64)>,
+    pub at_half: Option<(u64, f64)>,
+    pub last10_mean: f64,
+    pub last10_min: f64,
+    pub last10_max: f64,
+    pub last_eval: f64,
+}
+
+/// The score of the last evaluation at or before `step`, with its step.
+fn score_at(r: &StateRun, step: u64) -> Option<(u64, f64)> {
+    r.evals
+        .iter()
+        .rev()
+        .find(|e| e.step <= step)
+        .map(|e| (e.step, e.normalized_score))
+}
+
+/// Every run of every row, seed by seed, at the row's common step (`dir` relative to `root`).
+pub fn seed_rows(runs: &[StateRun], root: &Path) -> Vec<SeedRow> {
+    let mut out = Vec::new();
+    for ((dataset, algo, encoder, _), mut rs) in groups(runs) {
+        let (common, _) = finals_at_common_step(&rs);
+        rs.sort_by_key(|r| r.seed);
+        for r in rs {
+            let upto: Vec<f64> = r
+                .evals
+                .iter()
+                .filter(|e| e.step <= common)
+                .map(|e| e.normalized_score)
+                .collect();
+            let last = &upto[upto.len().saturating_sub(LAST_EVALS)..];
+            out.push(SeedRow {
+                dataset: dataset.clone(),
+                algo: algo.clone(),
+                encoder: encoder.clone(),
+                seed: r.seed,
+                dir: r
+                    .dir
+                    .strip_prefix(root)
+                    .unwrap_or(&r.dir)
+                    .display()
+                    .to_string(),
+                agent_updates: common,
+                first_eval: r.evals.first().map(|e| (e.step, e.normalized_score)),
+                at_quarter: score_at(r, common / 4),
+                at_half: score_at(r, common / 2),
+                last10_mean: last.iter().sum::<f64>() / last.len().max(1) as f64,
+                last10_min: last.iter().cloned().fold(f64::INFINITY, f64::min),
+                last10_max: last.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
+                last_eval: upto.last().copied().unwrap_or(f64::NAN),
+            });
+        }
+    }
+    out
+}
+
+/// The per-seed table as Markdown.
+pub fn seeds_markdown(seeds: &[SeedRow]) -> String {
+    let cell =
+        |v: Option<(u64, f64)>| v.map_or("–".to_string(), |(s, x)| format!("{x:.1} ({s})"));
+    let mut s = format!(
+        "\n## Per seed\n\n\
+         Each run at its row's `agent updates`: its score at ¼ and ½ of them (the evaluation \
+         step in brackets), the mean of its last {LAST_EVALS} evaluations with their minimum and \
+         maximum, and its last evaluation (`per-seed.csv` holds the same).\n\n\
+         | dataset | algo | state | seed | first eval | at ¼ | at ½ | last-10 mean | last-10 min–max | last eval |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n"
+    );
+    for r in seeds {
+        s += &format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {:.1} | {:.1}–{:.1} | {:.1} |\n",
+            r.dataset,
+            r.algo,
+            r.encoder,
+            r.seed,
+            cell(r.first_eval),
+            cell(r.at_quarter),
+            cell(r.at_half),
+            r.last10_mean,
+            r.last10_min,
+            r.last10_max,
+            r.last_eval
+        );
+    }
+    s
+}
+
+/// The per-seed table as CSV, for scripts.
+fn seeds_csv(seeds: &[SeedRow]) -> String {
+    let cell = |v: Option<(u64, f64)>| v.map_or(",".to_string(), |(s, x)| format!("{s},{x}"));
+    let mut s =
+        "dataset,algo,state,seed,run,agent_updates,quarter_step,at_quarter,half_step,at_half,\
+                 last10_mean,last10_min,last10_max,last_eval\n"
+            .to_string();
+    for r in seeds {
+        s += &format!(
+            "{},{},{},{},{},{},{},{},{},{},{},{},{}\n",
+            r.dataset,
+            r.algo,
+            r.encoder,
+            r.seed,
+            r.dir,
+            r.agent_updates,
+            cell(r.first_eval),
+            cell(r.at_quarter),
+            cell(r.at_half),
+            r.last10_mean,
+            r.last10_min,
+            r.last10_max,
+            r.last_eval
+        );
+    }
+    s
+}
+
 /// Mean ± std over seeds at every evaluation step all of them reached, x shifted by `offset`.
 fn curve_points(rs: &[&StateRun], offset: u64) -> Vec<(f64, f64, f64)> {
     let mut by_step: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
@@ -375,7 +504,8 @@ pub fn markdown(rows: &[StateRow], figures: &[(String, PathBuf)], root: &Path) -
     s
 }
 
-/// `vbpr report --obs state DIR`: report.md, report.json and figures/ in DIR.
+/// `vbpr report --obs state DIR`: report.md (the summary, the figures, the per-seed table),
+/// report.json (the summary rows), per-seed.csv and figures/ in DIR.
 pub fn report(root: &Path) -> Result<String> {
     let runs = collect_runs(root)?;
     if runs.is_empty() {
@@ -386,8 +516,10 @@ pub fn report(root: &Path) -> Result<String> {
     }
     let rows = rows(&runs);
     let figs = figures(&runs, &root.join("figures"))?;
-    let md = markdown(&rows, &figs, root);
+    let seeds = seed_rows(&runs, root);
+    let md = markdown(&rows, &figs, root) + &seeds_markdown(&seeds);
     crate::metrics::write_atomic(&root.join("report.md"), md.as_bytes())?;
+    crate::metrics::write_atomic(&root.join("per-seed.csv"), seeds_csv(&seeds).as_bytes())?;
     crate::metrics::write_atomic(
         &root.join("report.json"),
         (serde_json::to_string_pretty(&rows)? + "\n").as_bytes(),
@@ -496,6 +628,58 @@ mod tests {
         let short = vec![run("d", "td3bc", "raw", 0)];
         let row = &rows(&short)[0];
         assert_eq!((row.last10_mean, row.last10_evals), (20.0, 3));
+    }
+
+    /// The per-seed table by hand: seed 0 scores 1..12 at steps 10..120, seed 1 the same but 0
+    /// at step 100 (a dip) and stops at 110, so the row is compared at 110: ¼ of it is step 27
+    /// → the evaluation at 20, ½ is 55 → 50; seed 0's last 10 up to 110 are 2..11 (mean 6.5,
+    /// 2–11), seed 1's 2..9, 0, 11 (mean 5.5, 0–11).
+    #[test]
+    fn the_per_seed_table_shows_each_run_at_the_rows_step() {
+        let mut runs = vec![run("d", "td3bc", "raw", 1), run("d", "td3bc", "raw", 0)];
+        for r in runs.iter_mut() {
+            let seed = r.seed;
+            r.evals = (1..=12)
+                .filter(|i| seed == 0 || *i <= 11)
+                .map(|i| StateEvalLine {
+                    step: 10 * i,
+                    normalized_score: if seed == 1 && i == 10 { 0.0 } else { i as f64 },
+                    ..r.evals[0].clone()
+                })
+                .collect();
+        }
+        let seeds = seed_rows(&runs, Path::new("d"));
+        assert_eq!(seeds.iter().map(|r| r.seed).collect::<Vec<_>>(), [0, 1]);
+        let (s0, s1) = (&seeds[0], &seeds[1]);
+        assert_eq!(s0.agent_updates, 110);
+        assert_eq!(
+            (s0.at_quarter, s0.at_half),
+            (Some((20, 2.0)), Some((50, 5.0)))
+        );
+        assert_eq!(
+            (s0.last10_mean, s0.last10_min, s0.last10_max),
+            (6.5, 2.0, 11.0)
+        );
+        assert_eq!(
+            (s1.last10_mean, s1.last10_min, s1.last10_max),
+            (5.5, 0.0, 11.0)
+        );
+        assert_eq!((s0.last_eval, s1.last_eval), (11.0, 11.0));
+        assert_eq!(s0.dir, "td3bc-raw-0");
+        assert_eq!(s1.first_eval, Some((10, 1.0)));
+        let md = seeds_markdown(&seeds);
+        assert!(
+            md.contains(
+                "| d | td3bc | raw | 1 | 1.0 (10) | 2.0 (20) | 5.0 (50) | 5.5 | 0.0–11.0 | 11.0 |"
+            ),
+            "{md}"
+        );
+        let csv = seeds_csv(&seeds);
+        assert_eq!(csv.lines().count(), 3, "{csv}");
+        assert!(
+            csv.contains("\nd,td3bc,raw,0,td3bc-raw-0,110,10,1,20,2,50,5,6.5,2,11,11\n"),
+            "{csv}"
+        );
     }
 
     /// A backbone on two datasets gets the combined Figure 1 (listed first) besides one PNG
