@@ -763,8 +763,8 @@ fn shipped_sweep_configs_expand() {
         ("configs/sweep-small.json", 2 + 2 * 2),
         // Figure 1 at the CPU budget: BPR per dataset and seed, TD3+BC raw and on it.
         ("configs/sweep-d4rl-state-cpu.json", 5 * 3 + 5 * 2 * 3),
-        // Figure 1 on D4RL-sized data: one dataset so far, 3 seeds.
-        ("configs/sweep-figure1-cpu.json", 2 * (3 + 2 * 3)),
+        // Figure 1 on D4RL-sized data: three medium-expert datasets, 3 seeds.
+        ("configs/sweep-figure1-cpu.json", 3 * (3 + 2 * 3)),
         // CQL and EDAC with their own BPR encoders: two pretrainings, four agent runs.
         ("configs/sweep-cql-edac-cpu.json", 2 + 4),
         // The paper's D4RL grid: 3 envs × 2 sets, 6 seeds, three backbones ± BPR, each
