@@ -284,8 +284,8 @@ pub fn seeds_markdown(seeds: &[SeedRow]) -> String {
         |v: Option<(u64, f64)>| v.map_or("–".to_string(), |(s, x)| format!("{x:.1} ({s})"));
     let mut s = format!(
         "\n## Per seed\n\n\
-         Each run at its row's `agent updates`: its score at ¼ and ½ of them (the evaluation \
-         step in brackets), the mean of its last {LAST_EVALS} evaluations with their minimum and \
+         Each run at its row's `agent updates`: its first evaluation, its score at ¼ and ½ of them (the \
+         evaluation step in brackets), the mean of its last {LAST_EVALS} evaluations with their minimum and \
          maximum, and its last evaluation (`per-seed.csv` holds the same).\n\n\
          | dataset | algo | state | seed | first eval | at ¼ | at ½ | last-10 mean | last-10 min–max | last eval |\n\
          |---|---|---|---|---|---|---|---|---|---|\n"
