@@ -138,41 +138,56 @@ fn groups(runs: &[StateRun]) -> BTreeMap<GroupKey, Vec<&StateRun>> {
     g
 }
 
-/// The last evaluation step every run of a group reached, and each run's score there (its
-/// last evaluation at or before it): a seed that trained longer is compared at the same step.
-fn finals_at_common_step(rs: &[&StateRun]) -> (u64, Vec<f64>) {
-    let common = rs
-        .iter()
+/// The last evaluation step every run of a group reached: a seed that trained longer is
+/// compared at the same step.
+fn common_step(rs: &[&StateRun]) -> u64 {
+    rs.iter()
         .map(|r| r.evals.last().map_or(0, |e| e.step))
         .min()
-        .unwrap_or(0);
+        .unwrap_or(0)
+}
+
+/// The group's common step and each run's score there (its last evaluation at or before it).
+fn finals_at_common_step(rs: &[&StateRun]) -> (u64, Vec<f64>) {
+    let common = common_step(rs);
     let scores = rs
         .iter()
-        .filter_map(|r| r.evals.iter().rev().find(|e| e.step <= common))
-        .map(|e| e.normalized_score)
+        .filter_map(|r| score_at(r, common))
+        .map(|(_, score)| score)
         .collect();
     (common, scores)
+}
+
+/// The score of the last evaluation at or before `step`, with its step.
+fn score_at(r: &StateRun, step: u64) -> Option<(u64, f64)> {
+    r.evals
+        .iter()
+        .rev()
+        .find(|e| e.step <= step)
+        .map(|e| (e.step, e.normalized_score))
+}
+
+/// A run's last `LAST_EVALS` scores at or before `step` (fewer where it has fewer).
+fn last_evals(r: &StateRun, step: u64) -> Vec<f64> {
+    let upto: Vec<f64> = r
+        .evals
+        .iter()
+        .filter(|e| e.step <= step)
+        .map(|e| e.normalized_score)
+        .collect();
+    upto[upto.len().saturating_sub(LAST_EVALS)..].to_vec()
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
 /// Each run's mean score over its last `LAST_EVALS` evaluations at or before `step`, and the
 /// fewest evaluations any run's mean covers.
 fn last_evals_means(rs: &[&StateRun], step: u64) -> (Vec<f64>, usize) {
-    let mut covered = LAST_EVALS;
-    let means = rs
-        .iter()
-        .map(|r| {
-            let upto: Vec<f64> = r
-                .evals
-                .iter()
-                .filter(|e| e.step <= step)
-                .map(|e| e.normalized_score)
-                .collect();
-            let last = &upto[upto.len().saturating_sub(LAST_EVALS)..];
-            covered = covered.min(last.len());
-            last.iter().sum::<f64>() / last.len().max(1) as f64
-        })
-        .collect();
-    (means, covered)
+    let lasts: Vec<Vec<f64>> = rs.iter().map(|r| last_evals(r, step)).collect();
+    let covered = lasts.iter().map(Vec::len).fold(LAST_EVALS, usize::min);
+    (lasts.iter().map(|l| mean(l)).collect(), covered)
 }
 
 pub fn rows(runs: &[StateRun]) -> Vec<StateRow> {
@@ -230,29 +245,14 @@ pub struct SeedRow {
     pub last_eval: f64,
 }
 
-/// The score of the last evaluation at or before `step`, with its step.
-fn score_at(r: &StateRun, step: u64) -> Option<(u64, f64)> {
-    r.evals
-        .iter()
-        .rev()
-        .find(|e| e.step <= step)
-        .map(|e| (e.step, e.normalized_score))
-}
-
 /// Every run of every row, seed by seed, at the row's common step (`dir` relative to `root`).
 pub fn seed_rows(runs: &[StateRun], root: &Path) -> Vec<SeedRow> {
     let mut out = Vec::new();
     for ((dataset, algo, encoder, _), mut rs) in groups(runs) {
-        let (common, _) = finals_at_common_step(&rs);
+        let common = common_step(&rs);
         rs.sort_by_key(|r| r.seed);
         for r in rs {
-            let upto: Vec<f64> = r
-                .evals
-                .iter()
-                .filter(|e| e.step <= common)
-                .map(|e| e.normalized_score)
-                .collect();
-            let last = &upto[upto.len().saturating_sub(LAST_EVALS)..];
+            let last = last_evals(r, common);
             out.push(SeedRow {
                 dataset: dataset.clone(),
                 algo: algo.clone(),
@@ -268,10 +268,10 @@ pub fn seed_rows(runs: &[StateRun], root: &Path) -> Vec<SeedRow> {
                 first_eval: r.evals.first().map(|e| (e.step, e.normalized_score)),
                 at_quarter: score_at(r, common / 4),
                 at_half: score_at(r, common / 2),
-                last10_mean: last.iter().sum::<f64>() / last.len().max(1) as f64,
+                last10_mean: mean(&last),
                 last10_min: last.iter().cloned().fold(f64::INFINITY, f64::min),
                 last10_max: last.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
-                last_eval: upto.last().copied().unwrap_or(f64::NAN),
+                last_eval: last.last().copied().unwrap_or(f64::NAN),
             });
         }
     }
@@ -313,8 +313,8 @@ pub fn seeds_markdown(seeds: &[SeedRow]) -> String {
 fn seeds_csv(seeds: &[SeedRow]) -> String {
     let cell = |v: Option<(u64, f64)>| v.map_or(",".to_string(), |(s, x)| format!("{s},{x}"));
     let mut s =
-        "dataset,algo,state,seed,run,agent_updates,quarter_step,at_quarter,half_step,at_half,\
-                 last10_mean,last10_min,last10_max,last_eval\n"
+        "dataset,algo,state,seed,run,agent_updates,first_step,first_eval,quarter_step,at_quarter,\
+         half_step,at_half,last10_mean,last10_min,last10_max,last_eval\n"
             .to_string();
     for r in seeds {
         s += &format!(
@@ -676,6 +676,8 @@ mod tests {
         );
         let csv = seeds_csv(&seeds);
         assert_eq!(csv.lines().count(), 3, "{csv}");
+        let columns: Vec<usize> = csv.lines().map(|l| l.split(',').count()).collect();
+        assert_eq!(columns, [16, 16, 16], "{csv}");
         assert!(
             csv.contains("\nd,td3bc,raw,0,td3bc-raw-0,110,10,1,20,2,50,5,6.5,2,11,11\n"),
             "{csv}"
