@@ -1028,7 +1028,13 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
 /// config, show no change (a field added since must not count as one).
 #[test]
 fn shipped_sweeps_settings_read_back_unchanged() {
-    for dir in ["objectives-cpu", "objectives-cpu-fidelity", "table2-cpu"] {
+    for dir in [
+        "objectives-cpu",
+        "objectives-cpu-fidelity",
+        "table2-cpu",
+        "figure1-cpu",
+        "cql-edac-cpu",
+    ] {
         let path = repo().join("curves").join(dir).join("sweep-config.json");
         let saved: serde_json::Value = vbpr::config::load_json(&path).unwrap();
         let cfg: SweepConfig = serde_json::from_value(saved.clone()).unwrap();
