@@ -178,6 +178,8 @@ fn last_evals(r: &StateRun, step: u64) -> Vec<f64> {
     upto[upto.len().saturating_sub(LAST_EVALS)..].to_vec()
 }
 
+/// Mean of a run's last evaluations; unlike `stats::mean`, 0 (not NaN) for a run with no
+/// evaluation at or before the row's step, as the report has always written it.
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
