@@ -222,6 +222,7 @@ fn squashed_log_prob_matches_the_direct_formula() {
         t(&u),
         t(&eps),
         t(&log_std),
+        vbpr::model::gaussian::LogDet::Exact,
     ));
     assert_eq!(got.len(), 2);
     for (row, &g) in got.iter().enumerate() {
@@ -373,7 +374,12 @@ fn squashed_log_prob_gradient_matches_the_analytic_one() {
         &device,
     ));
     let zeros = Tensor::<2>::from_data(TensorData::new(vec![0.0f32; 6], [1, 6]), &device);
-    let lp = behaviour::sac::squashed_log_prob(u.val(), zeros.clone(), zeros);
+    let lp = behaviour::sac::squashed_log_prob(
+        u.val(),
+        zeros.clone(),
+        zeros,
+        vbpr::model::gaussian::LogDet::Exact,
+    );
     let grads = lp.sum().backward();
     let g = u.val().grad(&grads).expect("gradient w.r.t. u");
     let g: Vec<f32> = g.into_data().convert::<f32>().try_to_vec().unwrap();
@@ -589,7 +595,8 @@ fn sac_defaults_are_v_d4rl_generators_and_shipped_configs_parse() {
 /// gives expert and medium N transitions each as D4RL counts them (episodes until N, the last
 /// one cut and marked a timeout), medium-expert both, medium-replay the replay buffer up to the
 /// medium checkpoint; the files read back in h5py with those sizes, and `--episodes 1` gives
-/// the first episode of the same rollouts (the seeds do not depend on the budget).
+/// the first episode of the same rollouts (the seeds do not depend on the budget); the medium
+/// card names the rule that picked its checkpoint (`--medium d4rl` by default, or `third`).
 #[test]
 fn behaviour_d4rl_writes_d4rl_sized_sets_through_the_binary() {
     let run = temp_dir("d4rl-sac");
@@ -620,7 +627,7 @@ fn behaviour_d4rl_writes_d4rl_sized_sets_through_the_binary() {
     let samples = temp_dir("d4rl-samples");
     d4rl(&samples, &["--samples", "1500"]);
     let episode = temp_dir("d4rl-episode");
-    d4rl(&episode, &["--episodes", "1"]);
+    d4rl(&episode, &["--episodes", "1", "--medium", "third"]);
     let card = |dir: &std::path::Path, level: &str| -> serde_json::Value {
         serde_json::from_str(&read_text(
             &dir.join(format!("halfcheetah_{level}-v5.card.json")),
@@ -631,6 +638,19 @@ fn behaviour_d4rl_writes_d4rl_sized_sets_through_the_binary() {
         .as_u64()
         .unwrap();
     assert!(medium_step > 0 && medium_step < 180, "{medium_step}");
+    // The card says which rule picked the medium checkpoint: D4RL's level by default.
+    let recipe =
+        |dir: &std::path::Path| card(dir, "medium")["recipe"].as_str().unwrap().to_string();
+    assert!(
+        recipe(&samples).contains("D4RL's medium level (40 normalised)"),
+        "{}",
+        recipe(&samples)
+    );
+    assert!(
+        recipe(&episode).contains("a third of its return"),
+        "{}",
+        recipe(&episode)
+    );
     assert_eq!(
         card(&samples, "expert")["budget"],
         serde_json::json!({"samples": 1500})

@@ -452,10 +452,18 @@ fn cql_state_losses_and_gradients_match_numpy() {
     use vbpr::agent::state::cql::{cql_losses, cql_policy_loss, CqlNoise, CqlSettings};
     use vbpr::agent::state::{alpha_loss, GaussianPolicy, LogScalar};
     let d = Device::flex().autodiff();
-    for case in golden_cases("cql_state_golden.py") {
+    let mut departures = 0;
+    let cases = golden_cases("cql_state_golden.py");
+    assert_eq!(cases.len(), 3);
+    for case in cases {
+        let set = &case["settings"];
         let s = CqlSettings {
-            num_random: case["settings"]["num_random"].as_u64().unwrap() as usize,
+            num_random: set["num_random"].as_u64().unwrap() as usize,
             hidden_layers: 2,
+            lagrange: set["lagrange"].as_bool().unwrap(),
+            min_q_weight: set["min_q_weight"].as_f64().unwrap(),
+            lagrange_thresh: set["lagrange_thresh"].as_f64().unwrap(),
+            // Everything else is the shipped default: the authors' clamp and log π.
             ..CqlSettings::default()
         };
         let policy = GaussianPolicy {
@@ -487,6 +495,27 @@ fn cql_state_losses_and_gradients_match_numpy() {
         };
         let (_, log_pi) = policy.sample(b.state.clone(), noise.pi.clone(), &s);
         close(scalar(alpha_loss(&log_alpha, log_pi, -2.0)), "alpha_loss");
+        // The goldens are the authors' rlkit copy: upstream rlkit's log σ ≥ −20 departs from
+        // them wherever the policy's log σ sits below −5 (the second case).
+        let upstream = CqlSettings {
+            log_std_min: -20.0,
+            ..s
+        };
+        let (new_a, log_pi) = policy.sample(b.state.clone(), noise.pi.clone(), &upstream);
+        let loss = cql_policy_loss(
+            &policy,
+            &q,
+            &b,
+            alpha.clone(),
+            log_pi,
+            new_a,
+            false,
+            &upstream,
+        );
+        let want = e["policy"].as_f64().unwrap();
+        if (scalar(loss) - want).abs() > 0.1 * want.abs().max(1.0) {
+            departures += 1;
+        }
         for bc in [false, true] {
             // A fresh forward per backward (burn keeps no graph after one).
             let (new_a, log_pi) = policy.sample(b.state.clone(), noise.pi.clone(), &s);
@@ -505,17 +534,28 @@ fn cql_state_losses_and_gradients_match_numpy() {
                 );
                 continue;
             }
-            let l = cql_losses(&policy, &q, &q_t, Some(&log_ap), &b, &noise, &s);
+            let l = cql_losses(
+                &policy,
+                &q,
+                &q_t,
+                s.lagrange.then_some(&log_ap),
+                &b,
+                &noise,
+                &s,
+            );
             close(scalar(l.qf1.clone()), "qf1");
             close(scalar(l.qf2.clone()), "qf2");
             close(scalar(l.cql1.clone()), "cql1");
             close(scalar(l.cql2.clone()), "cql2");
-            let ap = l.alpha_prime.clone().expect("the Lagrange version");
-            close(scalar(ap.clone()), "alpha_prime");
             // One backward of the sum, as the update does: each parameter gets its own loss's
             // gradient — Q1 only the Q1 loss's (α' held), π only the policy loss's (critic
             // held), log α' only the α' loss's.
-            let total = policy_loss + l.qf1 + l.qf2 + ap;
+            let mut total = policy_loss + l.qf1 + l.qf2;
+            assert_eq!(l.alpha_prime.is_some(), s.lagrange);
+            if let Some(ap) = l.alpha_prime.clone() {
+                close(scalar(ap.clone()), "alpha_prime");
+                total = total + ap;
+            }
             let grads = total.backward();
             let g = &case["gradients"];
             assert_grad(grad(&q.q1.layers[0].weight, &grads), &g["qf1_w0"], "Q1 W0");
@@ -524,19 +564,21 @@ fn cql_state_losses_and_gradients_match_numpy() {
                 &g["policy_w0"],
                 "π W0",
             );
-            let ga = log_ap
-                .log
-                .grad(&grads)
-                .unwrap()
-                .into_data()
-                .try_to_vec::<f32>()
-                .unwrap();
-            let want = f32s(&g["log_alpha_prime"])[0];
-            assert!(
-                (ga[0] - want).abs() < 2e-3 * want.abs().max(1e-3),
-                "log α': {} vs {want}",
-                ga[0]
-            );
+            if s.lagrange {
+                let ga = log_ap
+                    .log
+                    .grad(&grads)
+                    .unwrap()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap();
+                let want = f32s(&g["log_alpha_prime"])[0];
+                assert!(
+                    (ga[0] - want).abs() < 2e-3 * want.abs().max(1e-3),
+                    "log α': {} vs {want}",
+                    ga[0]
+                );
+            }
             if let Some(gt) = grad(&q_t.q1.layers[0].weight, &grads) {
                 assert!(
                     gt.iter().all(|v| *v == 0.0),
@@ -545,6 +587,10 @@ fn cql_state_losses_and_gradients_match_numpy() {
             }
         }
     }
+    assert_eq!(
+        departures, 1,
+        "log σ clamped at −20 should depart from the golden in one case"
+    );
 }
 
 #[test]
@@ -634,6 +680,134 @@ fn cql_state_policy_steps_last_on_the_stepped_qs_without_cloning() {
             (got - other).abs() > 1e-4,
             "the policy loss is {what}'s: {got} vs {other}"
         );
+    }
+}
+
+/// The authors' rlkit builds CQL's networks with its `Mlp` init — hidden weights U(±1/√fan)
+/// with fan the layer's output width, hidden biases 0.1, a Q's last layer U(±3e-3), the policy's
+/// μ and log σ heads U(±1e-3) — and its target Qs as networks of their own; `init: torch` and
+/// `targets: copy` give PyTorch's default layers and copied targets.
+#[test]
+fn cql_state_nets_start_as_the_authors_rlkit_builds_them() {
+    use vbpr::agent::state::cql::{Cql, CqlSettings};
+    use vbpr::agent::state::{NetInit, TargetStart};
+    let d = Device::flex().autodiff();
+    let s = CqlSettings {
+        hidden_dim: 64,
+        ..CqlSettings::default()
+    };
+    let mut rng = vbpr::rng::rng_for(3, 0, 0);
+    let agent = Cql::new(7, 3, s, &mut rng, &d);
+    let w = |l: &burn::nn::Linear| l.weight.val().into_data().try_to_vec::<f32>().unwrap();
+    let b = |l: &burn::nn::Linear| {
+        let b = l.bias.as_ref().unwrap().val().into_data();
+        b.try_to_vec::<f32>().unwrap()
+    };
+    let bound = 1.0 / 64f32.sqrt();
+    let nets = [
+        (&agent.policy.net, 1e-3),
+        (&agent.critic.q1, 3e-3),
+        (&agent.critic.q2, 3e-3),
+    ];
+    for (net, out_bound) in nets {
+        let (last, hidden) = net.layers.split_last().unwrap();
+        for l in hidden {
+            assert!(b(l).iter().all(|x| *x == 0.1), "hidden biases 0.1");
+            let hw = w(l);
+            assert!(hw.iter().all(|x| x.abs() <= bound));
+            assert!(
+                hw.iter().any(|x| x.abs() > 0.9 * bound),
+                "fan = output width"
+            );
+        }
+        let lw: Vec<f32> = w(last).into_iter().chain(b(last)).collect();
+        assert!(lw.iter().all(|x| x.abs() <= out_bound as f32));
+        assert!(lw.iter().any(|x| x.abs() > 0.8 * out_bound as f32));
+    }
+    let target = agent.critic_target();
+    assert_ne!(
+        values(target),
+        values(&*agent.critic),
+        "a target of its own"
+    );
+    assert!(b(&target.q1.layers[0]).iter().all(|x| *x == 0.1));
+
+    let old = CqlSettings {
+        init: NetInit::Torch,
+        targets: TargetStart::Copy,
+        ..s
+    };
+    let agent = Cql::new(7, 3, old, &mut rng, &d);
+    assert_eq!(values(agent.critic_target()), values(&*agent.critic));
+    // PyTorch's default: U(±1/√fan_in), biases too, the last layer as wide as the others.
+    let first = &agent.critic.q1.layers[0];
+    assert!(b(first).iter().any(|x| *x != 0.1));
+    let last = agent.critic.q1.layers.last().unwrap();
+    assert!(w(last).iter().any(|x| x.abs() > 3e-3));
+
+    // EDAC's target ensemble likewise (lifelong_rl's `group_init(2, …)`), or a copy.
+    use vbpr::agent::state::edac::{Edac, EdacSettings};
+    let e = EdacSettings {
+        hidden_dim: 16,
+        num_critics: 3,
+        ..EdacSettings::default()
+    };
+    let edac = Edac::new(7, 3, e, &mut rng, &d);
+    assert_ne!(values(edac.critic_target()), values(&*edac.critic));
+    let copy = EdacSettings {
+        targets: TargetStart::Copy,
+        ..e
+    };
+    let edac = Edac::new(7, 3, copy, &mut rng, &d);
+    assert_eq!(values(edac.critic_target()), values(&*edac.critic));
+}
+
+/// log π's tanh correction in its two forms: rlkit's log(1 − tanh²u + 1e-6), bounded below by
+/// log 1e-6, and the exact 2·(log 2 − u − softplus(−2u)); equal for small |u|, apart by more
+/// than 2 at |u| = 9, where a sampled action is saturated.
+#[test]
+fn tanh_log_det_in_rlkit_and_exact_form() {
+    use burn::tensor::TensorData;
+    use vbpr::model::gaussian::LogDet;
+    use vbpr::model::heads::tanh_log_det;
+    let d = Device::flex();
+    let u = [-9.0f64, -3.0, -0.5, 0.0, 1.2, 4.0, 9.0];
+    let t = Tensor::<2>::from_data(
+        TensorData::new(
+            u.iter().map(|x| *x as f32).collect::<Vec<_>>(),
+            [1, u.len()],
+        ),
+        &d,
+    );
+    let got = |form| vbpr::data::tensors::to_vec(tanh_log_det(t.clone(), form));
+    let (rlkit, exact) = (got(LogDet::Rlkit), got(LogDet::Exact));
+    for (i, &x) in u.iter().enumerate() {
+        let sech2 = 1.0 - x.tanh().powi(2);
+        let want_exact = sech2.ln();
+        assert!(
+            (exact[i] as f64 - want_exact).abs() < 1e-4 * want_exact.abs().max(1.0),
+            "exact at {x}: {} vs {want_exact}",
+            exact[i]
+        );
+        // f32's tanh is within an ulp of 1 at |u| = 9, so 1 − tanh² there is 0 to 1.2e-7
+        // plus the 1e-6 that keeps the log finite.
+        let want_rlkit = (sech2 + 1e-6).ln();
+        let tol = if x.abs() > 5.0 {
+            0.15
+        } else {
+            1e-4 * want_rlkit.abs().max(1.0)
+        };
+        assert!(
+            (rlkit[i] as f64 - want_rlkit).abs() < tol,
+            "rlkit at {x}: {} vs {want_rlkit}",
+            rlkit[i]
+        );
+        if x.abs() < 1.0 {
+            assert!((rlkit[i] - exact[i]).abs() < 1e-4);
+        }
+        if x.abs() == 9.0 {
+            assert!(rlkit[i] - exact[i] > 2.0, "{} vs {}", rlkit[i], exact[i]);
+        }
     }
 }
 

@@ -26,7 +26,7 @@ use crate::data::tensors::{matrix, to_vec};
 use crate::device::{select_device, DeviceChoice};
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
-use crate::model::gaussian::{GaussianPolicy, LogStdBounds, Temperature};
+use crate::model::gaussian::{GaussianPolicy, LogDet, TanhGaussianForm, Temperature};
 use crate::model::heads::{mse, normal_noise, torch_mlp, Mlp};
 use crate::model::params::Target;
 use crate::optim::Trained;
@@ -103,11 +103,12 @@ pub struct SacCritic {
     pub q2: Mlp,
 }
 
-impl From<&SacConfig> for LogStdBounds {
+impl From<&SacConfig> for TanhGaussianForm {
     fn from(cfg: &SacConfig) -> Self {
-        LogStdBounds {
+        TanhGaussianForm {
             min: cfg.log_std_min,
             max: cfg.log_std_max,
+            log_det: LogDet::Exact,
         }
     }
 }

@@ -5,12 +5,28 @@ use super::heads::{squashed_log_prob, Mlp};
 use burn::module::{Module, Param};
 use burn::tensor::activation::tanh;
 use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
 
-/// Where a tanh-Gaussian policy clamps its log σ (rlkit −20..2, lifelong_rl −5..2).
+/// How a tanh-Gaussian policy is read: where it clamps its log σ (upstream rlkit −20..2, the BPR
+/// authors' rlkit and lifelong_rl copies −5..2) and how log π's tanh correction is computed.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct LogStdBounds {
+pub struct TanhGaussianForm {
     pub min: f64,
     pub max: f64,
+    pub log_det: LogDet,
+}
+
+/// log |d tanh(u)/du| = log(1 − tanh²u), the correction log π subtracts from the Gaussian's
+/// log-density, in one of two forms.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogDet {
+    /// log(1 − tanh²u + 1e-6), as rlkit's and lifelong_rl's `TanhNormal.log_prob` compute it
+    /// (the BPR authors' CQL and EDAC): the 1e-6 bounds the term below by log 1e-6 ≈ −13.8, so
+    /// it departs from the exact value once |u| ≳ 6.
+    Rlkit,
+    /// 2·(log 2 − u − softplus(−2u)), exact for every u (what the behaviour SAC uses).
+    Exact,
 }
 
 /// A tanh-Gaussian policy: one MLP giving (μ, log σ), log σ clamped.
@@ -24,37 +40,43 @@ impl GaussianPolicy {
     pub fn distribution(
         &self,
         state: Tensor<2>,
-        bounds: impl Into<LogStdBounds>,
+        form: impl Into<TanhGaussianForm>,
     ) -> (Tensor<2>, Tensor<2>) {
-        let bounds = bounds.into();
+        let form = form.into();
         let out = self.net.forward(state);
         let a = out.dims()[1] / 2;
         let mean = out.clone().narrow(1, 0, a);
-        let log_std = out.narrow(1, a, a).clamp(bounds.min, bounds.max);
+        let log_std = out.narrow(1, a, a).clamp(form.min, form.max);
         (mean, log_std)
     }
 
-    /// a = tanh(μ + σ·ε) and log π(a|s) (B, 1).
+    /// a = tanh(μ + σ·ε) and log π(a|s) (B, 1), its tanh correction in the form's `log_det`.
     pub fn sample(
         &self,
         state: Tensor<2>,
         eps: Tensor<2>,
-        bounds: impl Into<LogStdBounds>,
+        form: impl Into<TanhGaussianForm>,
     ) -> (Tensor<2>, Tensor<2>) {
-        let (mean, log_std) = self.distribution(state, bounds);
+        let form = form.into();
+        let (mean, log_std) = self.distribution(state, form);
         let u = mean + log_std.clone().exp() * eps.clone();
-        (tanh(u.clone()), squashed_log_prob(u, eps, log_std))
+        (
+            tanh(u.clone()),
+            squashed_log_prob(u, eps, log_std, form.log_det),
+        )
     }
 
-    /// log π(a|s) of given actions, as rlkit computes it: u = atanh(a) (both sides of the ratio
-    /// clamped at 1e-6), Gaussian log-density of u minus log(1 − a² + 1e-6).
+    /// log π(a|s) of given actions, as rlkit's `TanhGaussianPolicy.log_prob` computes it: μ
+    /// clamped to [−9, 9] (its MEAN_MIN/MAX), u = atanh(a) (both sides of the ratio clamped at
+    /// 1e-6), Gaussian log-density of u minus log(1 − a² + 1e-6).
     pub fn log_prob(
         &self,
         state: Tensor<2>,
         action: Tensor<2>,
-        bounds: impl Into<LogStdBounds>,
+        form: impl Into<TanhGaussianForm>,
     ) -> Tensor<2> {
-        let (mean, log_std) = self.distribution(state, bounds);
+        let (mean, log_std) = self.distribution(state, form);
+        let mean = mean.clamp(-9.0, 9.0);
         let u = (action.clone().add_scalar(1.0).clamp_min(1e-6)
             / action.clone().neg().add_scalar(1.0).clamp_min(1e-6))
         .log()

@@ -283,14 +283,33 @@ pub fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
 }
 
 /// log π of a tanh-squashed Gaussian sample u = μ + σ·ε, summed over actions: the Gaussian term
-/// minus log(1 − tanh²(u)), the latter in the stable form 2·(log 2 − u − burn::tensor::activation::softplus(−2u)).
-pub fn squashed_log_prob(u: Tensor<2>, eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
+/// minus log(1 − tanh²(u)) in the form `log_det` names.
+pub fn squashed_log_prob(
+    u: Tensor<2>,
+    eps: Tensor<2>,
+    log_std: Tensor<2>,
+    log_det: super::gaussian::LogDet,
+) -> Tensor<2> {
     let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
     let gaussian = eps.square().mul_scalar(-0.5) - log_std - half_log_2pi;
-    let log_det = (u.clone().neg() - burn::tensor::activation::softplus(u.mul_scalar(-2.0), 1.0))
+    (gaussian - tanh_log_det(u, log_det)).sum_dim(1)
+}
+
+/// log(1 − tanh²u), element by element, in the form `log_det` names: rlkit's
+/// log(1 − tanh²u + 1e-6), or the exact 2·(log 2 − u − softplus(−2u)).
+pub fn tanh_log_det(u: Tensor<2>, log_det: super::gaussian::LogDet) -> Tensor<2> {
+    use super::gaussian::LogDet;
+    match log_det {
+        LogDet::Rlkit => burn::tensor::activation::tanh(u)
+            .square()
+            .neg()
+            .add_scalar(1.0 + 1e-6)
+            .log(),
+        LogDet::Exact => (u.clone().neg()
+            - burn::tensor::activation::softplus(u.mul_scalar(-2.0), 1.0))
         .add_scalar(std::f64::consts::LN_2)
-        .mul_scalar(2.0);
-    (gaussian - log_det).sum_dim(1)
+        .mul_scalar(2.0),
+    }
 }
 
 /// Uniform noise in [lo, hi) of a given shape.

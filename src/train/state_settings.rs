@@ -194,6 +194,49 @@ mod tests {
         }
     }
 
+    /// `vbpr train --obs state --algo cql` runs the authors' MuJoCo launch by default (fixed
+    /// min-Q weight 5, no Lagrange, log σ in [−5, 2], rlkit's log π, init and separate targets),
+    /// the shipped file and the Rust defaults agree, and each of those defaults names the file
+    /// of the authors' code it comes from.
+    #[test]
+    fn cql_and_edac_defaults_are_the_authors_launch_with_their_sources() {
+        use crate::agent::state::cql::CqlSettings;
+        use crate::agent::state::edac::EdacSettings;
+        use crate::agent::state::{LogDet, NetInit, TargetStart};
+        let shipped = StateAgentConfig::load(None).unwrap();
+        assert_eq!(shipped.cql, CqlSettings::default());
+        assert_eq!(shipped.edac, EdacSettings::default());
+        let c = shipped.cql;
+        assert_eq!((c.min_q_weight, c.lagrange), (5.0, false));
+        assert_eq!((c.log_std_min, c.log_std_max), (-5.0, 2.0));
+        assert_eq!(
+            (c.log_det, c.init, c.targets),
+            (LogDet::Rlkit, NetInit::Rlkit, TargetStart::Separate)
+        );
+        let e = shipped.edac;
+        assert_eq!(
+            (e.log_det, e.targets),
+            (LogDet::Rlkit, TargetStart::Separate)
+        );
+        for key in [
+            "cql.min_q_weight",
+            "cql.lagrange",
+            "cql.log_std_min",
+            "cql.log_det",
+            "cql.init",
+            "cql.targets",
+            "edac.log_std_min",
+            "edac.log_det",
+            "edac.targets",
+        ] {
+            let source = &shipped.sources[key];
+            assert!(
+                source.contains(".py:") || source.contains(".sh:"),
+                "{key}: '{source}' names no file:line"
+            );
+        }
+    }
+
     /// EDAC's N and η come from the task's row of `edac_by_dataset` in a plain `vbpr train`,
     /// and a `--config` file's own values win over the row.
     #[test]

@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """Golden values for EDAC on state (src/agent/state/edac.rs), computed with numpy from the
-written-down maths of the lifelong_rl SACTrainer the BPR authors run, on small random weights:
+written-down maths of the lifelong_rl SACTrainer the BPR authors run (offline_bpr
+`d4rl/baseline_plus_BPR/EDAC_BPR/`: its TanhGaussianPolicy's log sigma clamp [-5, 2] and
+TanhNormal's log pi with log(1 - tanh(u)^2 + 1e-6)), on small random weights:
 the policy loss (critic held), the alpha loss, the ensemble's summed TD loss with the soft
 target (min over the target ensemble minus alpha log pi), the ensemble-gradient diversity term,
 and float64 central differences of the critic's total loss (TD + eta * diversity) with respect to
@@ -23,6 +25,7 @@ from golden_nets import fd, mlp, mlp_params
 B, S, A, H, N = 4, 3, 2, 5, 3
 GAMMA, ETA = 0.99, 2.0
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+TANH_EPS = 1e-6
 HALF_LOG_2PI = 0.5 * np.log(2 * np.pi)
 INNER = 1e-4  # grad_a Q by central differences: piecewise linear, so any small step is exact
 
@@ -61,10 +64,12 @@ def diversity(layers, s, a):
 def sample(pol, s, eps):
     out = mlp(pol, s)
     mean, log_std = out[:, :A], np.clip(out[:, A:], LOG_STD_MIN, LOG_STD_MAX)
+    # lifelong_rl's TanhNormal (lifelong_rl/torch/distributions.py:168-170): the Normal's
+    # log-density of the pre-tanh value minus log(1 - tanh(u)^2 + 1e-6).
     u = mean + np.exp(log_std) * eps
-    log_det = 2 * (np.log(2) - u - np.log1p(np.exp(-2 * u)))
-    logp = (-0.5 * eps ** 2 - log_std - HALF_LOG_2PI - log_det).sum(1, keepdims=True)
-    return np.tanh(u), logp
+    a = np.tanh(u)
+    logp = (-0.5 * eps ** 2 - log_std - HALF_LOG_2PI - np.log(1 - a * a + TANH_EPS)).sum(1, keepdims=True)
+    return a, logp
 
 
 def case(rng):

@@ -1,15 +1,18 @@
 //! CQL on state (Kumar et al. 2020), the BPR paper's second D4RL backbone, as the authors' rlkit
-//! code runs it (`CQL_BPR_pretrain/examples/cql_mujoco_new.py` and its `CQLTrainer`): SAC with
-//! a tanh-Gaussian policy and twin Q-functions (3×256 ReLU each), automatic entropy tuning
+//! code runs it (`CQL_BPR_pretrain/examples/cql_mujoco_new.py` and its `CQLTrainer`, with the
+//! flags of their launch scripts `CQL_original/run_on_149.sh` / `run_on_beluga.sh`): SAC with a
+//! tanh-Gaussian policy and twin Q-functions (3×256 ReLU each), automatic entropy tuning
 //! (target entropy −|A|), and the CQL(H) regulariser on each Q:
 //!
 //!   w·τ·mean_b logsumexp_j( [Q(s, a_rand) − log(0.5^|A|), Q(s, a'_{s'}) − log π(a'|s'),
 //!                            Q(s, a_s) − log π(a|s)]_j / τ ) − w·mean_b Q(s, a_data)
 //!
 //! over N = 10 uniform actions, N policy actions at s and N policy actions at s' (scored at s, as
-//! that code does), w = min_q_weight 1, τ = temp 1. With the Lagrange version (the script's
-//! default, threshold 5): each term is α'·(term − threshold), α' = clamp(exp(log α'), 0, 1e6),
-//! and log α' climbs (−term1 − term2)/2. The TD target is deterministic (no entropy backup:
+//! that code does), τ = temp 1, and a **fixed** weight w = min_q_weight 5 (the launch scripts'
+//! `--min_q_weight=5.0 --lagrange_thresh=-1.0`: no Lagrange multiplier, the CQL paper's MuJoCo
+//! setting). The Lagrange version stays one key away (`lagrange: true`, the argparse default with
+//! threshold 5): each term is α'·(term − threshold), α' = clamp(exp(log α'), 0, 1e6), and log α'
+//! climbs (−term1 − term2)/2. The TD target is deterministic (no entropy backup:
 //! `--deterministic_backup True`), y = r + γ·(1 − done)·min Q̄(s', a'), targets Polyak-averaged
 //! (τ 0.005) every update. The policy's loss is mean(α·log π − min Q(s, π(s))) from the first
 //! update: the authors' trainer computes a behaviour-cloning loss for its first
@@ -17,6 +20,11 @@
 //! runs never clone (`policy_eval_start` > 0 here clones by likelihood, mean(α·log π −
 //! log π(a_data|s)), for that many updates: Kumar et al.'s stated intent, off by default).
 //! Learning rates: policy 1e-4, α 1e-4 (rlkit gives α the policy's rate), Q 3e-4, α' 3e-4.
+//! The authors' rlkit copy also fixes the policy's form and the networks' start: log σ clamped
+//! to [−5, 2] (`rlkit/torch/sac/policies.py` LOG_SIG_MIN/MAX), log π with `TanhNormal`'s
+//! log(1 − tanh²u + 1e-6) ([`LogDet::Rlkit`]), rlkit's `Mlp` initialisation ([`NetInit::Rlkit`])
+//! and target Qs built as networks of their own ([`TargetStart::Separate`]); each is a key
+//! (`log_std_min`, `log_det`, `init`, `targets`) for the variants other code runs.
 //!
 //! One update in rlkit's order: α steps first (log π of the policy before the update) and its
 //! new value enters the policy loss; then α' and the Qs step, on losses of the parameters before
@@ -24,15 +32,12 @@
 //! detached, so each gets its own loss's gradient); then the policy steps on min Q of the Qs
 //! *just stepped* (rlkit recomputes `q_new_actions` after the Q step), read through an
 //! untracked copy.
-//! Differences from rlkit, on purpose: PyTorch's default layer init instead of rlkit's fan-in
-//! init with 0.1 biases and ±1e-3 output layer; log π in the stable softplus form
-//! (`squashed_log_prob`) instead of log(1 − tanh² + 1e-6) — except log π(a_data|s), which needs
-//! atanh of the data's action and keeps rlkit's form (clamped at 1e-6).
 
-use super::{alpha_loss, scalar, GaussianPolicy, LogScalar, LogStdBounds, StateBatch};
-use crate::model::heads::torch_mlp as mlp;
+use super::{alpha_loss, scalar, GaussianPolicy, LogScalar, StateBatch};
+use super::{LogDet, NetInit, TanhGaussianForm, TargetStart};
 use crate::model::heads::{detached_copy, logsumexp, mse, repeat_rows, Critic};
 use crate::model::heads::{normal_noise, uniform_noise};
+use crate::model::heads::{rlkit_mlp, torch_mlp};
 use crate::model::params::CheckpointParts;
 use crate::model::params::Target;
 use crate::optim::{adam, Trained};
@@ -41,7 +46,8 @@ use burn::tensor::{Device, Tensor};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-/// CQL's defaults (the authors' `cql_mujoco_new.py`: its `variant` and argparse defaults).
+/// CQL's defaults: the authors' `cql_mujoco_new.py` as their launch scripts run it, on their rlkit
+/// copy (each value's source: `configs/agent-state.json`'s `sources`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CqlSettings {
     pub hidden_dim: usize,
@@ -63,6 +69,12 @@ pub struct CqlSettings {
     pub policy_eval_start: u64,
     pub log_std_min: f64,
     pub log_std_max: f64,
+    /// log π's tanh correction: rlkit's log(1 − tanh²u + 1e-6) or the exact form.
+    pub log_det: LogDet,
+    /// The policy's and the Qs' initialisation.
+    pub init: NetInit,
+    /// The target Qs: drawn on their own (the authors') or copied from the online Qs.
+    pub targets: TargetStart,
 }
 
 impl Default for CqlSettings {
@@ -75,13 +87,16 @@ impl Default for CqlSettings {
             gamma: 0.99,
             tau: 5e-3,
             num_random: 10,
-            min_q_weight: 1.0,
+            min_q_weight: 5.0,
             temp: 1.0,
-            lagrange: true,
+            lagrange: false,
             lagrange_thresh: 5.0,
             policy_eval_start: 0,
-            log_std_min: -20.0,
+            log_std_min: -5.0,
             log_std_max: 2.0,
+            log_det: LogDet::Rlkit,
+            init: NetInit::Rlkit,
+            targets: TargetStart::Separate,
         }
     }
 }
@@ -214,11 +229,12 @@ pub fn cql_losses(
     }
 }
 
-impl From<&CqlSettings> for LogStdBounds {
+impl From<&CqlSettings> for TanhGaussianForm {
     fn from(s: &CqlSettings) -> Self {
-        LogStdBounds {
+        TanhGaussianForm {
             min: s.log_std_min,
             max: s.log_std_max,
+            log_det: s.log_det,
         }
     }
 }
@@ -258,17 +274,28 @@ impl Cql {
             d.push(last);
             d
         };
-        let policy = GaussianPolicy {
-            net: mlp(&dims(state_dim, 2 * action_dim), rng, device),
+        // rlkit's `init_w`: 1e-3 for the policy's heads, 3e-3 for a Q's output layer.
+        let mut net = |dims: &[usize], output_bound: f64| match settings.init {
+            NetInit::Rlkit => rlkit_mlp(dims, output_bound, rng, device),
+            NetInit::Torch => torch_mlp(dims, rng, device),
         };
-        let critic = Critic {
+        let policy = GaussianPolicy {
+            net: net(&dims(state_dim, 2 * action_dim), 1e-3),
+        };
+        let q_dims = dims(state_dim + action_dim, 1);
+        let mut twin = || Critic {
             trunk: None,
-            q1: mlp(&dims(state_dim + action_dim, 1), rng, device),
-            q2: mlp(&dims(state_dim + action_dim, 1), rng, device),
+            q1: net(&q_dims, 3e-3),
+            q2: net(&q_dims, 3e-3),
+        };
+        let critic = twin();
+        let target = match settings.targets {
+            TargetStart::Separate => Target::copy_of(&twin()),
+            TargetStart::Copy => Target::copy_of(&critic),
         };
         let s = &settings;
         Cql {
-            target: Target::copy_of(&critic),
+            target,
             policy: Trained::new(policy, adam(1e-8), s.policy_lr),
             critic: Trained::new(critic, adam(1e-8), s.qf_lr),
             // rlkit's CQLTrainer: α at the policy's rate, α' at the Q's.
@@ -278,6 +305,11 @@ impl Cql {
             updates: 0,
             action_dim,
         }
+    }
+
+    /// The target Qs.
+    pub fn critic_target(&self) -> &Critic {
+        &self.target
     }
 
     /// The checkpoint's contents, once for saving and loading.

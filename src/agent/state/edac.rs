@@ -25,11 +25,14 @@
 //! whose fan is `weight.size(0)`: the input width for the ensemble's (in, out) weights, the
 //! output width for the policy's `nn.Linear` (out, in) ones), output layers U(±3e-3) for the Qs
 //! and U(±1e-3) for the policy, log σ clamped to [−5, 2]. The policy's μ and log σ heads are one
-//! layer of 2|A| outputs (the same function as lifelong_rl's two). Differences on purpose: log π
-//! in the stable softplus form (`squashed_log_prob`) instead of TanhNormal's
-//! log(1 − tanh² + 1e-6); no behaviour-cloning warm-up (`policy_eval_start` is 0 in `sac.py`).
+//! layer of 2|A| outputs (the same function as lifelong_rl's two). log π with `TanhNormal`'s
+//! log(1 − tanh²u + 1e-6) (`log_det: rlkit`; `exact` for the stable softplus form), the target
+//! ensemble drawn on its own as `sac_config.py`'s `group_init(2, …)` builds it (`targets:
+//! separate`; `copy` starts it as the online one); no behaviour-cloning warm-up
+//! (`policy_eval_start` is 0 in `sac.py`).
 
-use super::{alpha_loss, scalar, GaussianPolicy, LogScalar, LogStdBounds, StateBatch};
+use super::{alpha_loss, scalar, GaussianPolicy, LogScalar, StateBatch};
+use super::{LogDet, TanhGaussianForm, TargetStart};
 pub use crate::model::ensemble_critic::{EnsembleCritic, EnsembleForward, EnsembleLinear};
 use crate::model::heads::normal_noise;
 use crate::model::heads::rlkit_mlp;
@@ -60,6 +63,10 @@ pub struct EdacSettings {
     pub tau: f64,
     pub log_std_min: f64,
     pub log_std_max: f64,
+    /// log π's tanh correction: lifelong_rl's log(1 − tanh²u + 1e-6) or the exact form.
+    pub log_det: LogDet,
+    /// The target ensemble: drawn on its own (the authors') or copied from the online one.
+    pub targets: TargetStart,
 }
 
 impl Default for EdacSettings {
@@ -75,15 +82,18 @@ impl Default for EdacSettings {
             tau: 5e-3,
             log_std_min: -5.0,
             log_std_max: 2.0,
+            log_det: LogDet::Rlkit,
+            targets: TargetStart::Separate,
         }
     }
 }
 
-impl From<&EdacSettings> for LogStdBounds {
+impl From<&EdacSettings> for TanhGaussianForm {
     fn from(s: &EdacSettings) -> Self {
-        LogStdBounds {
+        TanhGaussianForm {
             min: s.log_std_min,
             max: s.log_std_max,
+            log_det: s.log_det,
         }
     }
 }
@@ -218,14 +228,15 @@ impl Edac {
             d
         };
         let policy = lifelong_policy(&dims(state_dim, 2 * action_dim), rng, device);
-        let critic = EnsembleCritic::new(
-            settings.num_critics,
-            &dims(state_dim + action_dim, 1),
-            rng,
-            device,
-        );
+        let q_dims = dims(state_dim + action_dim, 1);
+        let mut ensemble = || EnsembleCritic::new(settings.num_critics, &q_dims, rng, device);
+        let critic = ensemble();
+        let target = match settings.targets {
+            TargetStart::Separate => Target::copy_of(&ensemble()),
+            TargetStart::Copy => Target::copy_of(&critic),
+        };
         Edac {
-            target: Target::copy_of(&critic),
+            target,
             policy: Trained::new(policy, adam(1e-8), settings.policy_lr),
             critic: Trained::new(critic, adam(1e-8), settings.qf_lr),
             // lifelong_rl's SACTrainer: α at the policy's rate.
@@ -233,6 +244,11 @@ impl Edac {
             settings,
             updates: 0,
         }
+    }
+
+    /// The target Qs.
+    pub fn critic_target(&self) -> &EnsembleCritic {
+        &self.target
     }
 
     /// The checkpoint's contents, once for saving and loading.

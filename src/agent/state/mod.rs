@@ -12,6 +12,7 @@ use crate::model::heads::Mlp;
 use anyhow::Result;
 use burn::tensor::{Device, Tensor};
 use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// One batch of transitions, (B, ·) each; `not_done` = 1 − terminal.
@@ -23,7 +24,32 @@ pub struct StateBatch {
     pub not_done: Tensor<2>,
 }
 
-pub use crate::model::gaussian::{GaussianPolicy, LogScalar, LogStdBounds};
+pub use crate::model::gaussian::{GaussianPolicy, LogDet, LogScalar, TanhGaussianForm};
+
+/// How CQL's networks are initialised.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NetInit {
+    /// rlkit's `Mlp` (`rlkit/torch/networks.py`, `pytorch_util.fanin_init`): hidden weights
+    /// U(±1/√fan) with fan the layer's *output* width (`weight.size(0)` of a torch Linear), biases
+    /// 0.1, the last layer U(±3e-3) for a Q and U(±1e-3) for the policy's μ and log σ heads
+    /// (`TanhGaussianPolicy(init_w=1e-3)`).
+    Rlkit,
+    /// PyTorch's default `nn.Linear` init (what vbpr's CQL used before it followed the authors).
+    Torch,
+}
+
+/// How a backbone's target Q networks start.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TargetStart {
+    /// Drawn as networks of their own, as the authors' code builds `target_qf1/2` (rlkit) and
+    /// `group_init(2, …)`'s second ensemble (lifelong_rl); Polyak averaging pulls them onto
+    /// the online Qs within a few thousand updates.
+    Separate,
+    /// Copies of the online Qs (most later code, e.g. CORL).
+    Copy,
+}
 
 /// The temperature loss of rlkit (CQL, EDAC): −mean(log α · (log π + H̄)) with log π detached.
 pub fn alpha_loss(log_alpha: &LogScalar, log_pi: Tensor<2>, target_entropy: f64) -> Tensor<1> {
