@@ -763,10 +763,13 @@ fn shipped_sweep_configs_expand() {
         ("configs/sweep-small.json", 2 + 2 * 2),
         // Figure 1 at the CPU budget: BPR per dataset and seed, TD3+BC raw and on it.
         ("configs/sweep-d4rl-state-cpu.json", 5 * 3 + 5 * 2 * 3),
-        // Figure 1 on D4RL-sized data: three medium-expert datasets, 3 seeds.
-        ("configs/sweep-figure1-cpu.json", 3 * (3 + 2 * 3)),
+        // Figure 1 on D4RL-sized data: the expert and medium-expert sets of three
+        // environments, 3 seeds, BPR and TD3+BC on raw state, on BPR and on a random encoder.
+        ("configs/sweep-figure1-cpu.json", 6 * (3 + 3 * 3)),
         // CQL and EDAC with their own BPR encoders: two pretrainings, four agent runs.
         ("configs/sweep-cql-edac-cpu.json", 2 + 4),
+        // CQL as its authors launched it: one pretraining, raw, BPR and random.
+        ("configs/sweep-cql-authors-cpu.json", 1 + 3),
         // The paper's D4RL grid: 3 envs × 2 sets, 6 seeds, three backbones ± BPR, each
         // backbone's BPR encoder its authors' (three pretrainings per dataset and seed).
         ("configs/sweep-d4rl-state-paper.json", 3 * 6 * 6 + 6 * 6 * 6),
@@ -869,6 +872,7 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
         "bpr+cql",
         "homer+edac",
         "bpr-cotrain+td3bc",
+        "random+cql",
     ];
     let cfg = SweepConfig {
         name: "state".into(),
@@ -895,8 +899,9 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
     };
     let runs = expand(&cfg, &dir).unwrap();
     // Per dataset and seed: TD3+BC's bpr pretraining, the rlkit encoders CQL's and EDAC's
-    // authors pair with them (bpr-for-cql, homer-for-edac), then the 5 methods.
-    assert_eq!(runs.len(), 3 * 2 * 2 + 5 * 2 * 2);
+    // authors pair with them (bpr-for-cql, homer-for-edac), then the 6 methods (the random
+    // encoder needs no pretraining run).
+    assert_eq!(runs.len(), 3 * 2 * 2 + 6 * 2 * 2);
     let tags: std::collections::BTreeSet<String> = runs
         .iter()
         .filter(|r| r.needs().is_none() && r.method().is_none())
@@ -968,6 +973,9 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
                         assert_eq!(c.encoder.to_string(), runs[k].out.display().to_string());
                         assert_eq!(runs[k].dataset, run.dataset);
                     }
+                    None if m.name() == "random+cql" => {
+                        assert_eq!(c.encoder.to_string(), "random", "{:?}", run.args)
+                    }
                     None => assert_eq!(c.encoder.to_string(), "raw", "{:?}", run.args),
                 }
                 assert_eq!(c.cotrain.is_some(), m.name() == "bpr-cotrain+td3bc");
@@ -980,7 +988,6 @@ fn a_state_sweep_spells_state_runs_that_parse_back() {
 
     // What cannot run on state is refused when the sweep is read, by name.
     for (bad, says) in [
-        ("random+td3bc", "raw state"),
         ("bpr-release+cql", "release layout"),
         ("curl+edac", "curl needs pixels"),
         ("sgi+td3bc", "sgi needs pixels"),

@@ -681,6 +681,129 @@ fn cql_and_edac_runs_read_their_authors_encoder_and_raw_states() {
     assert_eq!(cfg["agent"]["edac"]["eta"], 2.0);
 }
 
+/// `--encoder random` on state: the encoder each backbone's authors pair with it (TD3+BC's
+/// 3-layer ReLU one on normalised states, CQL's rlkit one on raw states), drawn from the run's
+/// seed on its own generator, frozen through training (the policy file's first layer is the
+/// draw's), with a card saying `random` and 0 pretraining updates; the same seed draws the same
+/// encoder, another seed another; `vbpr report` gives it a row of its own.
+#[test]
+fn a_random_encoder_control_on_state_is_the_authors_encoder_untrained() {
+    use vbpr::model::state_encoder::{StateEncoder, StateEncoderArch};
+    let f = state_fixture();
+    let dir = f.folder("random-encoder");
+    let short = ["--steps", "4", "--batch-size", "8", "--eval-every", "2"];
+    let train = |name: &str, algo: &str, seed: &str| {
+        let out = dir.join(name);
+        let flags = [
+            &[
+                "train",
+                "--obs",
+                "state",
+                "--algo",
+                algo,
+                "--encoder",
+                "random",
+            ][..],
+            &[
+                "--seed",
+                seed,
+                "--eval-episodes",
+                "1",
+                "--out",
+                out.to_str().unwrap(),
+            ],
+            &short[..],
+            &f.ds()[..],
+        ]
+        .concat();
+        run(&flags);
+        out
+    };
+    let read = |out: &Path, file: &str| -> Value {
+        serde_json::from_str(&read_text(&out.join(file))).unwrap()
+    };
+    let first_weights = |out: &Path| -> Vec<f64> {
+        read(out, "state_policy.json")["mlp"]["layers"][0]["weight"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let td3bc = train("td3bc-random-0", "td3bc", "0");
+    let cfg = read(&td3bc, "config.json");
+    assert_eq!(cfg["encoder"], "random");
+    let card = &cfg["encoder_card"];
+    assert_eq!(
+        (
+            card["objective"].as_str(),
+            card["steps"].as_u64(),
+            card["architecture"].as_str()
+        ),
+        (Some("random"), Some(0), Some("td3bc"))
+    );
+    assert!(
+        card["state_mean"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|v| v != 0.0),
+        "TD3+BC's encoder reads normalised states"
+    );
+    // Encoder 3 layers + actor 3: nothing of the encoder folded away.
+    assert_eq!(
+        read(&td3bc, "state_policy.json")["mlp"]["layers"]
+            .as_array()
+            .unwrap()
+            .len(),
+        6
+    );
+    // Frozen, and the draw of the seed's own encoder generator (stream INIT, draw 2).
+    let device = burn::tensor::Device::flex();
+    let mut rng = vbpr::rng::rng_for(0, vbpr::rng::stream::INIT, 2);
+    let drawn = StateEncoder::new(17, 256, 256, StateEncoderArch::Td3bc, &mut rng, &device);
+    let want = vbpr::data::tensors::to_vec(drawn.net.layers[0].weight.val());
+    let got = first_weights(&td3bc);
+    assert_eq!(got.len(), want.len());
+    assert!(got
+        .iter()
+        .zip(&want)
+        .all(|(g, w)| (g - *w as f64).abs() < 1e-6));
+    assert_eq!(
+        first_weights(&train("td3bc-random-0-again", "td3bc", "0")),
+        got
+    );
+    assert_ne!(first_weights(&train("td3bc-random-1", "td3bc", "1")), got);
+
+    let cql = train("cql-random-0", "cql", "0");
+    let card = &read(&cql, "config.json")["encoder_card"];
+    assert_eq!(
+        (card["architecture"].as_str(), card["paired_with"].as_str()),
+        (Some("rlkit"), Some("cql"))
+    );
+    assert!(
+        card["state_mean"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|v| v == 0.0),
+        "CQL's reads raw states"
+    );
+    // rlkit's encoder: 2 layers, its linear output folded into the actor's first (3 + 1).
+    assert_eq!(
+        read(&cql, "state_policy.json")["mlp"]["layers"]
+            .as_array()
+            .unwrap()
+            .len(),
+        5
+    );
+
+    run(&["report", "--obs", "state", dir.to_str().unwrap()]);
+    let md = read_text(&dir.join("report.md"));
+    assert!(md.contains("| td3bc | random encoder |"), "{md}");
+    assert!(md.contains("| cql | random encoder |"), "{md}");
+}
+
 /// `vbpr sweep` on state: BPR pretraining, TD3+BC on raw state and on the encoder, each run
 /// finished with its summary; a second sweep runs nothing; `vbpr report` on the folder (no
 /// `--obs`: the listing says state) tabulates both methods.

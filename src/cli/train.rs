@@ -99,11 +99,12 @@ pub struct TrainCmd {
     #[command(flatten)]
     pub data: DataArgs,
     /// `state`: the BPR paper's D4RL half (a D4RL HDF5 file or a Minari dataset; `--algo td3bc|cql|edac`,
-    /// `--encoder raw` or a `vbpr pretrain --obs state` run).
+    /// `--encoder raw`, `random` or a `vbpr pretrain --obs state` run).
     /// Default: what the dataset's name says (a D4RL name or Minari id is state), else pixels.
     #[arg(long, value_enum)]
     pub obs: Option<ObsKind>,
-    /// A `vbpr pretrain` run directory, or `scratch` (on state: `raw`).
+    /// A `vbpr pretrain` run directory, `scratch` (on state: `raw`), or `random`: a fresh
+    /// encoder, frozen untrained (on state: the one the backbone's authors pair with it).
     #[arg(long, default_value = "scratch")]
     pub encoder: EncoderChoice,
     /// With a pretrained encoder: how much of it to freeze (default: all for an encoder
@@ -222,6 +223,7 @@ impl TrainCmd {
         let kind = match &encoder {
             StateEncoderChoice::Raw => "raw".to_string(),
             StateEncoderChoice::Cotrain => "bpr-cotrain".to_string(),
+            StateEncoderChoice::Random => "random".to_string(),
             StateEncoderChoice::Run(p) => {
                 crate::model::state_encoder::load_state_encoder(p, &Default::default())?
                     .1

@@ -190,11 +190,6 @@ impl std::str::FromStr for Method {
         }
         if algo.obs() == ObsKind::State {
             match encoding {
-                Encoding::Random => bail!(
-                    "sweep method '{s}': a random frozen encoder is the pixel agents' control; \
-                     on state the baseline is the raw state ('{}')",
-                    algo.name()
-                ),
                 Encoding::Pretrained(p) if p.layout != Layout::Paper => bail!(
                     "sweep method '{s}': the release layout is the pixel encoder's; on state \
                      use bpr+{}",

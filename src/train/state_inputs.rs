@@ -1,15 +1,17 @@
 //! What a state backbone reads, chosen by `--encoder`: the dataset's states (normalised for
 //! TD3+BC, raw for CQL and EDAC), a frozen pretrained encoder's features of them (computed once,
-//! its card checked against the dataset and the backbone), or a co-trained encoder's; and the
-//! environment the dataset is evaluated in.
+//! its card checked against the dataset and the backbone), a frozen untrained one's of the same
+//! shape (the control), or a co-trained encoder's; and the environment the dataset is
+//! evaluated in.
 
 use super::run_folder::StateRunArgs;
 use super::state_settings::{StateAgentConfig, StateAlgo, StatePretrainConfig};
 use crate::behaviour::mlp::{dense_layer, DenseLayer};
 use crate::data::state::StateDataset;
 use crate::model::state_encoder::{
-    load_state_encoder, normalize_states, StateEncoderArch, StateEncoderCard,
+    load_state_encoder, normalize_states, StateEncoder, StateEncoderArch, StateEncoderCard,
 };
+use crate::rng::{rng_for, stream};
 use anyhow::{bail, Context, Result};
 use burn::tensor::Device;
 use std::path::{Path, PathBuf};
@@ -24,6 +26,11 @@ pub enum StateEncoderChoice {
     /// A fresh state encoder trained by BPR in the same update as the agent, which reads its
     /// features detached (the paper's appendix "TD3+BC Co-training with BPR"; `--cotrain bpr`).
     Cotrain,
+    /// The encoder the backbone's authors pair with it (`configs/pretrain-state[-cql|-edac].json`:
+    /// architecture, widths, normalisation), drawn from the run's seed and frozen untrained
+    /// (`--encoder random`): the control for what any frozen encoder of that shape gives
+    /// without BPR.
+    Random,
 }
 
 impl StateEncoderChoice {
@@ -33,9 +40,7 @@ impl StateEncoderChoice {
             super::EncoderChoice::Scratch => Self::Raw,
             super::EncoderChoice::Pretrained(p) if p.as_os_str() == "raw" => Self::Raw,
             super::EncoderChoice::Pretrained(p) => Self::Run(p.clone()),
-            super::EncoderChoice::Random => {
-                bail!("--encoder random is for pixels; on state use raw or a pretraining run")
-            }
+            super::EncoderChoice::Random => Self::Random,
         })
     }
 }
@@ -46,6 +51,7 @@ impl std::fmt::Display for StateEncoderChoice {
             Self::Raw => f.write_str("raw"),
             Self::Run(p) => write!(f, "{}", p.display()),
             Self::Cotrain => f.write_str("cotrain:bpr"),
+            Self::Random => f.write_str("random"),
         }
     }
 }
@@ -104,19 +110,11 @@ impl Inputs {
             StateEncoderChoice::Run(run) => {
                 let (enc, card) = load_state_encoder(run, device)?;
                 check_encoder(run, &card, ds, args, algo)?;
-                normalize_states(&mut states, &card.state_mean, &card.state_std);
-                normalize_states(&mut next_states, &card.state_mean, &card.state_std);
-                return Ok(Inputs {
-                    states: enc.features(&states, ds.len(), device),
-                    next_states: enc.features(&next_states, ds.len(), device),
-                    mean: card.state_mean.clone(),
-                    std: card.state_std.clone(),
-                    encoder_layers: enc.net.layers.iter().map(dense_layer).collect(),
-                    encoder_arch: card.architecture,
-                    batch_dim: card.feature_dim,
-                    input_dim: card.feature_dim,
-                    encoder_card: Some(card),
-                });
+                return Ok(Self::frozen(ds, &enc, card, device));
+            }
+            StateEncoderChoice::Random => {
+                let (enc, card) = random_encoder(ds, args, algo, cfg.seed, device)?;
+                return Ok(Self::frozen(ds, &enc, card, device));
             }
         };
         normalize_states(&mut states, &inputs.mean, &inputs.std);
@@ -126,6 +124,80 @@ impl Inputs {
         Ok(inputs)
     }
 }
+
+impl Inputs {
+    /// What a frozen encoder gives the backbone: its features of every (normalised) dataset
+    /// state and next state, computed once.
+    fn frozen(
+        ds: &StateDataset,
+        enc: &StateEncoder,
+        card: StateEncoderCard,
+        device: &Device,
+    ) -> Self {
+        let (mut states, mut next_states) = (ds.observations.clone(), ds.next_observations.clone());
+        normalize_states(&mut states, &card.state_mean, &card.state_std);
+        normalize_states(&mut next_states, &card.state_mean, &card.state_std);
+        Inputs {
+            states: enc.features(&states, ds.len(), device),
+            next_states: enc.features(&next_states, ds.len(), device),
+            mean: card.state_mean.clone(),
+            std: card.state_std.clone(),
+            encoder_layers: enc.net.layers.iter().map(dense_layer).collect(),
+            encoder_arch: card.architecture,
+            batch_dim: card.feature_dim,
+            input_dim: card.feature_dim,
+            encoder_card: Some(card),
+        }
+    }
+}
+
+/// The random-encoder control: the encoder `vbpr pretrain --obs state --for <algo>` would
+/// train (its shipped settings: architecture, widths, whether states are normalised), drawn
+/// from the run's seed on a generator of its own (not the agent's, whose draws it would
+/// otherwise repeat), with a card like a pretrained one's (`objective: random`, 0 updates).
+pub fn random_encoder(
+    ds: &StateDataset,
+    args: &StateRunArgs,
+    algo: StateAlgo,
+    seed: u64,
+    device: &Device,
+) -> Result<(StateEncoder, StateEncoderCard)> {
+    let pcfg = StatePretrainConfig::load_for(algo, None)?;
+    let d = ds.obs_dim;
+    let (state_mean, state_std) = if pcfg.normalize_states {
+        ds.normalizer()
+    } else {
+        (vec![0.0; d], vec![1.0; d])
+    };
+    let mut rng = rng_for(seed, stream::INIT, RANDOM_ENCODER_DRAW);
+    let enc = StateEncoder::new(
+        d,
+        pcfg.hidden_dim,
+        pcfg.feature_dim,
+        pcfg.architecture,
+        &mut rng,
+        device,
+    );
+    let card = StateEncoderCard {
+        obs_dim: d,
+        architecture: pcfg.architecture,
+        paired_with: algo.name().into(),
+        hidden_dim: pcfg.hidden_dim,
+        feature_dim: pcfg.feature_dim,
+        objective: "random".into(),
+        dataset: args.dataset.clone(),
+        steps: 0,
+        seed,
+        state_mean,
+        state_std,
+        vbpr_version: crate::version().into(),
+    };
+    Ok((enc, card))
+}
+
+/// The index of the random encoder's draws in the run's `stream::INIT` (0: the agent's
+/// networks, 1: a co-trained BPR encoder's).
+const RANDOM_ENCODER_DRAW: u64 = 2;
 
 /// A frozen encoder must take the dataset's states; another dataset's, or another backbone's
 /// pairing, is allowed but said.
