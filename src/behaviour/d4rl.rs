@@ -7,8 +7,9 @@
 //! the replay buffer up to the medium policy. Here: expert = the run's final policy (or, with
 //! [`ExpertPolicy::Best`], its best evaluated checkpoint: a SAC run whose last evaluation fell
 //! into one of SAC's dips on Hopper would otherwise give an "expert" below its medium), medium =
-//! the evaluated checkpoint before the expert's step whose return is nearest a third of the
-//! expert's (ties: the earlier), medium-replay = the first `step(medium)` transitions of the run's replay buffer (which holds
+//! the evaluated checkpoint before the expert's step whose return is nearest D4RL's own medium
+//! level for the environment ([`MediumLevel`]: or a third of the expert's, or a score; ties: the
+//! earlier), medium-replay = the first `step(medium)` transitions of the run's replay buffer (which holds
 //! every transition in order). Expert and medium hold D4RL's 1M transitions each by default
 //! ([`DatasetBudget::Samples`]: episodes until that many, the last one cut), medium-expert 2M. Rollouts act with the policy's mean action plus Gaussian noise
 //! (`noise`, clipped to [−1, 1]) — D4RL sampled from SAC's own Gaussian; a policy file keeps only
@@ -35,6 +36,76 @@ pub enum ExpertPolicy {
     Final,
     /// The evaluated checkpoint with the highest evaluation return (ties: the earlier).
     Best,
+}
+
+/// Which checkpoint of the SAC run the medium level rolls out: the evaluated one before the
+/// expert's whose (noise-free) evaluation return is nearest a target.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum MediumLevel {
+    /// D4RL's own medium data's level for the environment ([`D4RL_MEDIUM_SCORES`]): the
+    /// default, so a medium-expert mixture is as far apart as D4RL's.
+    D4rl,
+    /// A third of the expert's evaluation return (D4RL's paper's wording; the rule of every card
+    /// vbpr wrote before 2026-12-25, whose medium sets score ≈ 28 normalised).
+    ThirdOfExpert,
+    /// This D4RL normalised score.
+    Score(f64),
+}
+
+/// D4RL's own medium files' normalised scores, roughly (halfcheetah 40–43, hopper 44–58,
+/// walker2d 62–80 across its versions): the level `MediumLevel::D4rl` aims the checkpoint at.
+pub const D4RL_MEDIUM_SCORES: [(&str, f64); 3] =
+    [("halfcheetah", 40.0), ("hopper", 45.0), ("walker2d", 60.0)];
+
+impl std::str::FromStr for MediumLevel {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "d4rl" => Ok(Self::D4rl),
+            "third" => Ok(Self::ThirdOfExpert),
+            _ => match s.parse::<f64>() {
+                Ok(x) if x.is_finite() => Ok(Self::Score(x)),
+                _ => Err(format!(
+                    "'{s}': expected d4rl, third or a D4RL normalised score (e.g. 40)"
+                )),
+            },
+        }
+    }
+}
+
+impl MediumLevel {
+    /// The evaluation return the medium checkpoint is picked nearest to, and the rule in words
+    /// for the card.
+    pub fn target(self, task: &str, expert_return: f64) -> Result<(f64, String)> {
+        let reference = crate::data::state::d4rl_reference(task);
+        let return_of = |score: f64| -> Result<f64> {
+            let (lo, hi) = reference
+                .with_context(|| format!("{task}: no D4RL reference returns for a score"))?;
+            Ok(lo + score / 100.0 * (hi - lo))
+        };
+        match self {
+            Self::ThirdOfExpert => Ok((
+                expert_return / 3.0,
+                "nearest a third of its return".to_string(),
+            )),
+            Self::Score(x) => Ok((return_of(x)?, format!("nearest a normalised score of {x}"))),
+            Self::D4rl => {
+                let env = crate::env::d4rl_env_name(task);
+                let (_, x) = D4RL_MEDIUM_SCORES
+                    .iter()
+                    .find(|(name, _)| *name == env)
+                    .with_context(|| {
+                        format!(
+                            "{task}: no D4RL medium level known; pass --medium third or a score"
+                        )
+                    })?;
+                Ok((
+                    return_of(*x)?,
+                    format!("nearest D4RL's medium level ({x} normalised)"),
+                ))
+            }
+        }
+    }
 }
 
 /// How much each of expert and medium holds (medium-expert: both; medium-replay: the replay
@@ -73,6 +144,7 @@ pub struct D4rlArgs {
     pub budget: DatasetBudget,
     pub noise: f64,
     pub expert: ExpertPolicy,
+    pub medium: MediumLevel,
     pub seed: u64,
     pub workers: usize,
     pub quiet: bool,
@@ -122,9 +194,8 @@ fn evaluated(lines: &[ReturnsLine]) -> impl Iterator<Item = &ReturnsLine> {
 }
 
 /// The medium checkpoint: the evaluated line before step `before` (the expert's) whose return
-/// is nearest a third of `expert_return`.
-pub fn pick_medium(lines: &[ReturnsLine], expert_return: f64, before: u64) -> Option<&ReturnsLine> {
-    let target = expert_return / 3.0;
+/// is nearest `target` (ties: the earlier).
+pub fn pick_medium(lines: &[ReturnsLine], target: f64, before: u64) -> Option<&ReturnsLine> {
     evaluated(lines)
         .filter(|l| l.iteration < before)
         .min_by(|a, b| {
@@ -299,7 +370,8 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
             load_policy(&checkpoint_file(run, best.checkpoint.as_deref().unwrap()))?
         }
     };
-    let medium_line = pick_medium(&lines, expert.eval_return, expert.step).with_context(|| {
+    let (target, medium_rule) = args.medium.target(&task, expert.eval_return)?;
+    let medium_line = pick_medium(&lines, target, expert.step).with_context(|| {
         format!(
             "{}: no evaluated checkpoint before the expert's step {} to use as medium: train longer",
             run.display(),
@@ -329,6 +401,10 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
         step: p.step,
         eval_return: p.eval_return,
     };
+    let medium_recipe = format!(
+        "the rollouts of the checkpoint before the expert's whose evaluation return is \
+         {medium_rule} (return {target:.1}; the data, with action noise, scores lower)"
+    );
     let datasets = [
         (
             LEVELS[0],
@@ -343,7 +419,7 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
             LEVELS[1],
             &medium_rows,
             vec![used(&medium)],
-            "the rollouts of the checkpoint before the expert's nearest a third of its return",
+            &*medium_recipe,
         ),
         (
             LEVELS[2],
@@ -435,20 +511,50 @@ mod tests {
     }
 
     #[test]
-    fn medium_is_the_checkpoint_nearest_a_third_of_expert() {
+    fn medium_is_the_checkpoint_nearest_its_target() {
         let lines = vec![
             line(10, 100.0),
             line(20, 1900.0),
             line(30, 2100.0),
             line(40, 6000.0),
         ];
-        // A third of 6000 is 2000: 1900 and 2100 are as near; the earlier wins.
-        assert_eq!(pick_medium(&lines, 6000.0, 40).unwrap().iteration, 20);
-        assert_eq!(pick_medium(&lines, 300.0, 40).unwrap().iteration, 10);
+        // A target of 2000: 1900 and 2100 are as near; the earlier wins.
+        assert_eq!(pick_medium(&lines, 2000.0, 40).unwrap().iteration, 20);
+        assert_eq!(pick_medium(&lines, 100.0, 40).unwrap().iteration, 10);
         // Only checkpoints before the expert's step.
-        assert_eq!(pick_medium(&lines, 6300.0, 30).unwrap().iteration, 20);
-        assert!(pick_medium(&lines, 6000.0, 10).is_none());
+        assert_eq!(pick_medium(&lines, 2100.0, 30).unwrap().iteration, 20);
+        assert!(pick_medium(&lines, 2000.0, 10).is_none());
         assert!(pick_medium(&[], 10.0, 10).is_none());
+    }
+
+    /// The medium level's target return: a third of the expert's, D4RL's medium level for the
+    /// environment (HalfCheetah's 40 normalised: −280.18 + 0.4 · 12415.18), or a score given.
+    #[test]
+    fn the_medium_target_is_d4rls_level_a_third_or_a_score() {
+        let (third, rule) = MediumLevel::ThirdOfExpert
+            .target("HalfCheetah-v5", 9000.0)
+            .unwrap();
+        assert_eq!(third, 3000.0);
+        assert!(rule.contains("a third"), "{rule}");
+        let (d4rl, rule) = MediumLevel::D4rl.target("HalfCheetah-v5", 9000.0).unwrap();
+        assert!((d4rl - (-280.178953 + 0.4 * (12135.0 + 280.178953))).abs() < 1e-6);
+        assert!(
+            rule.contains("D4RL's medium level (40 normalised)"),
+            "{rule}"
+        );
+        let (walker, _) = MediumLevel::D4rl.target("Walker2d-v5", 1.0).unwrap();
+        assert!((walker - (1.629008 + 0.6 * (4592.3 - 1.629008))).abs() < 1e-6);
+        let (score, _) = "50"
+            .parse::<MediumLevel>()
+            .unwrap()
+            .target("Hopper-v5", 1.0)
+            .unwrap();
+        assert!((score - (-20.272305 + 0.5 * (3234.3 + 20.272305))).abs() < 1e-6);
+        assert!("medium".parse::<MediumLevel>().is_err());
+        assert_eq!(
+            "third".parse::<MediumLevel>(),
+            Ok(MediumLevel::ThirdOfExpert)
+        );
     }
 
     #[test]

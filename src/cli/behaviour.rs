@@ -43,6 +43,11 @@ pub struct BehaviourD4rlCmd {
     /// whose last evaluation fell into a dip).
     #[arg(long, value_enum, default_value_t = crate::behaviour::d4rl::ExpertPolicy::Final)]
     pub expert: crate::behaviour::d4rl::ExpertPolicy,
+    /// The medium checkpoint: the one whose evaluation is nearest `d4rl` (D4RL's own medium
+    /// data's level: halfcheetah 40, hopper 45, walker2d 60 normalised), `third` (a third of
+    /// the expert's return, the rule before 2026-12-25) or a normalised score (e.g. 40).
+    #[arg(long, default_value = "d4rl")]
+    pub medium: crate::behaviour::d4rl::MediumLevel,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, default_value_t = 2)]
@@ -63,6 +68,7 @@ impl BehaviourD4rlCmd {
             },
             noise: self.noise,
             expert: self.expert,
+            medium: self.medium,
             seed: self.seed,
             workers: self.workers,
             quiet: self.quiet,

@@ -1,7 +1,9 @@
 //! Paper-style reporting, reading what runs and sweeps wrote as types: the distraction table
 //! with aggregate statistics (`table`, over a sweep's listing), learning-curve plots, the D4RL
-//! half's Figure 1 (`state`) and the objectives' wall-clock figure (`speed`).
+//! half's Figure 1 (`state`) with its convergence statistics (`convergence`) and the objectives'
+//! wall-clock figure (`speed`).
 
+pub mod convergence;
 pub mod plot;
 pub mod run_plot;
 pub mod speed;

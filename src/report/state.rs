@@ -426,6 +426,8 @@ pub fn figures(runs: &[StateRun], dir: &Path) -> Result<Vec<(String, PathBuf)>> 
                 "bpr-cotrain" => mid(light, dark),
                 "inverse" => (117, 107, 177),
                 "homer" => (82, 82, 82),
+                // The untrained control: grey, apart from every trained encoder.
+                "random" => (150, 150, 150),
                 _ => dark,
             });
             if offset > 0 && !vlines.contains(&(offset as f64)) {
@@ -506,8 +508,9 @@ pub fn markdown(rows: &[StateRow], figures: &[(String, PathBuf)], root: &Path) -
     s
 }
 
-/// `vbpr report --obs state DIR`: report.md (the summary, the figures, the per-seed table),
-/// report.json (the summary rows), per-seed.csv and figures/ in DIR.
+/// `vbpr report --obs state DIR`: report.md (the summary, the figures, the convergence
+/// statistics and comparisons, the per-seed table), report.json (the summary rows),
+/// convergence.csv / convergence.json, per-seed.csv and figures/ in DIR.
 pub fn report(root: &Path) -> Result<String> {
     let runs = collect_runs(root)?;
     if runs.is_empty() {
@@ -519,8 +522,21 @@ pub fn report(root: &Path) -> Result<String> {
     let rows = rows(&runs);
     let figs = figures(&runs, &root.join("figures"))?;
     let seeds = seed_rows(&runs, root);
-    let md = markdown(&rows, &figs, root) + &seeds_markdown(&seeds);
+    let convergence = super::convergence::run_statistics(&runs);
+    let comparisons = super::convergence::comparisons(&convergence);
+    let md = markdown(&rows, &figs, root)
+        + &super::convergence::markdown(&convergence, &comparisons)
+        + &seeds_markdown(&seeds);
     crate::metrics::write_atomic(&root.join("report.md"), md.as_bytes())?;
+    crate::metrics::write_atomic(
+        &root.join("convergence.csv"),
+        super::convergence::csv(&convergence).as_bytes(),
+    )?;
+    let numbers = serde_json::json!({ "runs": convergence, "comparisons": comparisons });
+    crate::metrics::write_atomic(
+        &root.join("convergence.json"),
+        (serde_json::to_string_pretty(&numbers)? + "\n").as_bytes(),
+    )?;
     crate::metrics::write_atomic(&root.join("per-seed.csv"), seeds_csv(&seeds).as_bytes())?;
     crate::metrics::write_atomic(
         &root.join("report.json"),
