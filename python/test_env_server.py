@@ -918,6 +918,27 @@ def test_eof():
   check('clean EOF exits 0', rc == 0, 'rc=%s' % rc)
 
 
+def test_signals_are_vbprs():
+  """SIGTERM and SIGINT (what a cluster sends every process of a job) leave the server
+  answering: vbpr ends it, after the episode in progress."""
+  import signal
+  c = Client()
+  try:
+    c.init({'gymnasium': 'HalfCheetah-v5', 'seed': 3})
+    c.reset()
+    c.proc.send_signal(signal.SIGTERM)
+    c.proc.send_signal(signal.SIGINT)
+    time.sleep(0.3)
+    check('SIGTERM and SIGINT: still running', c.proc.poll() is None, 'rc=%s' % c.proc.poll())
+    r = c.step(np.zeros(6))[0]
+    check('SIGTERM and SIGINT: still answering', isinstance(r, float))
+    c.close()
+  except Exception:
+    traceback.print_exc()
+    check('signals (exception)', False)
+    c.kill()
+
+
 def _run_group(fn, *args):
   """Runs one group of checks; returns (its result, names of failed checks)."""
   start = len(RESULTS)
@@ -985,6 +1006,9 @@ class EnvServerTest(unittest.TestCase):
 
   def test_9_gymnasium(self):
     self._group(test_gymnasium)
+
+  def test_9a_signals_are_vbprs(self):
+    self._group(test_signals_are_vbprs)
 
 
 def main():

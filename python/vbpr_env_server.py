@@ -1121,6 +1121,12 @@ class Server:
 
 
 def main():
+  # A cluster signals every process of a job (SLURM's scancel and time limit reach this server
+  # beside vbpr): vbpr decides when an episode in progress ends and then closes the server
+  # (CLOSE, or EOF on stdin when vbpr is gone), so SIGTERM and SIGINT must not end it first.
+  import signal  # pylint: disable=import-outside-toplevel
+  signal.signal(signal.SIGTERM, signal.SIG_IGN)
+  signal.signal(signal.SIGINT, signal.SIG_IGN)
   # Keep the protocol channel private: anything printed to fd 1 by
   # dm_control / absl / MuJoCo lands on stderr instead.
   proto_out = os.fdopen(os.dup(1), 'wb', 0)

@@ -10,9 +10,16 @@
 #   3. one agent task warned mid-run as at its time limit (`scancel --signal=USR1 --batch`,
 #      what `--signal=B:USR1@s` sends) checkpoints, exits 75, requeues itself and resumes: its
 #      metrics and evaluations equal an uninterrupted run's of the same command;
-#   4. `vbpr sweep --status` names every run's state; after the broken folder is repaired, a
-#      second `submit.sh` runs what is left (finished runs end at once) and `vbpr report`
-#      reads the sweep.
+#   4. a second `submit.sh` while the runs are queued submits nothing; re-emitting the sweep
+#      with another seed leaves the first submission's frozen commands as they were;
+#   5. a plain `scancel` of a running task (td3bc-1) in the middle of an evaluation — SIGTERM to
+#      vbpr and its env servers at once — stops it between two episodes with exit 75 within
+#      30 s, it stays cancelled (not requeued), and its resumed run equals an uninterrupted one; a task whose vbpr is SIGKILLed (bpr+td3bc-0) reads killed in
+#      `--status`, even with its record rewritten to name another host; a profile naming a
+#      partition that does not exist makes `submit.sh` exit non-zero;
+#   6. `vbpr sweep --status` names every run's state; after the broken folder is repaired, a
+#      second `submit.sh` runs what is left (the cancelled and killed runs resume) and `vbpr
+#      report` reads the sweep.
 # Usage: bash scripts/slurm_check.sh [WORK_DIR] [--keep FOLDER]   (needs a release build;
 # VBPR=path/to/vbpr to use another). `.ci/run` runs it; ~2 minutes once SLURM is installed.
 set -euo pipefail
@@ -90,6 +97,11 @@ pgrep -x munged >/dev/null || runuser -u munge -- /usr/sbin/munged
 # A fresh controller state each time (-c), so job ids and old jobs do not carry over.
 pkill -x slurmctld 2>/dev/null || true
 pkill -x slurmd 2>/dev/null || true
+# An earlier daemon still shutting down would report its old jobs to the new controller.
+for _ in $(seq 50); do
+  pgrep -x slurmd >/dev/null || pgrep -x slurmctld >/dev/null || break
+  sleep 0.2
+done
 sleep 1
 slurmctld -c
 slurmd
@@ -100,11 +112,46 @@ stop_slurm() {
 }
 trap stop_slurm EXIT
 for _ in $(seq 60); do
-  sinfo -h -o %T 2>/dev/null | grep -qx idle && break
+  st=$(sinfo -h -o %T 2>/dev/null || true)
+  [ "$st" = idle ] && break
+  # A node drained by an earlier check killed mid-way ("Kill task failed") comes back here.
+  case "$st" in drain* | down*) scontrol update NodeName="$host" State=RESUME 2>/dev/null || true ;; esac
   sleep 1
 done
 sinfo -h -o %T | grep -qx idle || fail "the node did not come up (see /var/log/slurm/)"
 say "SLURM $(sinfo -V | awk '{print $2}') up on $host ($(nproc) CPUs) after $(( $(date +%s) - t0 )) s"
+
+# Wait (up to 90 s) for a run's first metrics line.
+wait_for_metrics() {
+  for _ in $(seq 900); do
+    [ -s "$1/metrics.jsonl" ] && return 0
+    sleep 0.1
+  done
+  fail "$(basename "$1") wrote no metrics (see $1/log.txt)"
+}
+
+# A stopped and resumed run's metrics and evaluations against the same command (its line of
+# the sweep's train.txt) run into another folder without a stop.
+same_as_uninterrupted() {
+  local run=$1 straight="$WORK/$(basename "$1")-straight" cmd
+  cmd=$(grep -F -- "--out $run " "$sweep/slurm/train.txt" || grep -F -- "--out $run" "$sweep/slurm/train.txt")
+  eval "${cmd/--out $run/--out $straight}" > "$straight.log" 2>&1
+  "$PYTHON" - "$run" "$straight" <<'EOF'
+import json, os, sys
+def lines(path):
+    out = []
+    for l in open(path):
+        d = json.loads(l)
+        d.pop("wall_s", None)
+        out.append(d)
+    return out
+run, straight = sys.argv[1], sys.argv[2]
+for f in ["metrics.jsonl", "eval.jsonl"]:
+    x, y = lines(f"{run}/{f}"), lines(f"{straight}/{f}")
+    assert x == y, f"{f}: {len(x)} vs {len(y)} lines"
+    print(f"slurm-check: {os.path.basename(run)}: {f}: {len(x)} lines equal to the uninterrupted run's")
+EOF
+}
 
 # --- a tiny state sweep ------------------------------------------------------------------
 data="$WORK/data"
@@ -131,7 +178,7 @@ cat > "$WORK/sweep.json" <<EOF
 {"name": "slurm-check", "datasets": ["halfcheetah-medium-v5"], "data_dir": "$data",
  "methods": ["td3bc", "bpr+td3bc"], "seeds": [0, 1], "device": "cpu",
  "pretrain": {"steps": 300, "batch_size": 32, "log_every": 100},
- "train": {"steps": 30000, "batch_size": 32, "log_every": 500, "eval_every": 5000, "eval_episodes": 1}}
+ "train": {"steps": 30000, "batch_size": 32, "log_every": 500, "eval_every": 5000, "eval_episodes": 5}}
 EOF
 cat > "$WORK/profile.json" <<'EOF'
 {"all": {"partition": "check", "time": "00:30:00", "cpus_per_task": 1, "mem": "1G"},
@@ -149,15 +196,36 @@ echo "not json" > "$runs/bpr-1/checkpoint/state.json"
 
 bash "$sweep/slurm/submit.sh" | tee "$WORK/submit-1.txt"
 
+# A second submit while every run is queued or running adds nothing.
+queued_before=$(squeue -h -r -o %i | sort)
+bash "$sweep/slurm/submit.sh" | tee "$WORK/submit-again.txt"
+grep -q "nothing to submit" "$WORK/submit-again.txt" || fail "a second submit.sh submitted again: $(cat "$WORK/submit-again.txt")"
+[ "$(squeue -h -r -o %i | sort)" = "$queued_before" ] || fail "a second submit.sh changed the queue"
+# Another seed re-emitted into the same folder shifts every task index of the new lists; the
+# submitted tasks read their own frozen copy, which stays as it was.
+cp "$sweep/slurm/submissions/001/train.txt" "$WORK/frozen-train.txt"
+sed 's/"seeds": \[0, 1\]/"seeds": [0, 1, 2]/' "$WORK/sweep.json" > "$WORK/sweep-3seeds.json"
+(cd "$WORK" && "$VBPR" sweep --config sweep-3seeds.json --out sweep --emit slurm --slurm-profile profile.json --force >/dev/null)
+cmp -s "$WORK/frozen-train.txt" "$sweep/slurm/submissions/001/train.txt" || fail "re-emitting changed a submission's frozen commands"
+cmp -s "$WORK/frozen-train.txt" "$sweep/slurm/train.txt" && fail "the re-emitted train.txt did not change (the check checks nothing)"
+(cd "$WORK" && "$VBPR" sweep --config sweep.json --out sweep --emit slurm --slurm-profile profile.json --force >/dev/null)
+say "a second submit added nothing; re-emitting with a third seed left submission 001's commands as they were"
+
+# A refused sbatch (a partition that does not exist) is a failed submit.sh.
+sed 's/"partition": "check"/"partition": "no-such-partition"/' "$WORK/profile.json" > "$WORK/profile-bad.json"
+(cd "$WORK" && "$VBPR" sweep --config sweep.json --out sweep-bad --emit slurm --slurm-profile profile-bad.json >/dev/null)
+if bash "$WORK/sweep-bad/slurm/submit.sh" > "$WORK/submit-bad.txt" 2>&1; then
+  fail "submit.sh exited 0 with a partition that does not exist: $(cat "$WORK/submit-bad.txt")"
+fi
+grep -qi "partition" "$WORK/submit-bad.txt" || fail "the failed submit.sh does not say why: $(cat "$WORK/submit-bad.txt")"
+say "a profile naming no-such-partition: submit.sh exits non-zero ($(tail -1 "$WORK/submit-bad.txt" | cut -c1-120))"
+
+
 # The victim: td3bc-0 (starts at once). Warn it as SLURM would before its time limit once its
 # first metrics are written; its requeued task starts again once SLURM's hold (cred_expire)
 # has passed.
 victim="$runs/td3bc-0"
-for _ in $(seq 600); do
-  [ -s "$victim/metrics.jsonl" ] && break
-  sleep 0.1
-done
-[ -s "$victim/metrics.jsonl" ] || fail "td3bc-0 wrote no metrics (see $victim/log.txt)"
+wait_for_metrics "$victim"
 job=$(sed -n 's/.*slurm task [0-9_]* (job \([0-9]*\),.*/\1/p' "$victim/log.txt" | head -1)
 [ -n "$job" ] || fail "no job id in $victim/log.txt"
 say "warning job $job (td3bc-0) with USR1 as at its time limit"
@@ -175,12 +243,63 @@ done
 grep -q "restart 1" "$victim/log.txt" || squeue -h -j "$job" -o %T | grep -q PENDING \
   || fail "job $job was not requeued: $(scontrol show job "$job" | grep -o 'JobState=[A-Z]*')"
 
+# A plain scancel of a running task: checkpoint, exit 75, not requeued.
+cancelled="$runs/td3bc-1"
+wait_for_metrics "$cancelled"
+ctask=$(sed -n 's/.*slurm task \([0-9]*_[0-9]*\) (job.*/\1/p' "$cancelled/log.txt" | head -1)
+[ -n "$ctask" ] || fail "no slurm task in $cancelled/log.txt"
+# The metrics line of every 10th (5000 updates) is written just before that evaluation.
+n=$(wc -l < "$cancelled/metrics.jsonl")
+target=$(( (n / 10 + 1) * 10 ))
+for _ in $(seq 1200); do
+  [ "$(wc -l < "$cancelled/metrics.jsonl")" -ge "$target" ] && break
+  sleep 0.05
+done
+[ "$(wc -l < "$cancelled/metrics.jsonl")" -ge "$target" ] || fail "td3bc-1 did not reach its next evaluation"
+say "cancelling task $ctask (td3bc-1) with a plain scancel as its evaluation at update $(( target * 500 )) starts"
+t_cancel=$(date +%s)
+scancel "$ctask"
+for _ in $(seq 600); do
+  grep -q "exit status 75" "$cancelled/log.txt" 2>/dev/null && break
+  sleep 0.1
+done
+grep -q "exit status 75" "$cancelled/log.txt" || fail "td3bc-1 did not stop with 75 on scancel: $(tail -3 "$cancelled/log.txt")"
+t_exit=$(sed -n 's/^== unix time \([0-9]*\): exit status 75$/\1/p' "$cancelled/log.txt" | tail -1)
+[ $(( t_exit - t_cancel )) -le 30 ] || fail "td3bc-1 took $(( t_exit - t_cancel )) s to stop after scancel"
+grep -q "stopped by SIGTERM during the evaluation at update $(( target * 500 ))" "$cancelled/log.txt" \
+  || fail "td3bc-1 was not stopped inside its evaluation: $(grep -m1 'stopped by' "$cancelled/log.txt")"
+grep -q "env server .* died" "$cancelled/log.txt" && fail "an env server died of the cancel's SIGTERM"
+grep -q "not requeued" "$cancelled/log.txt" || fail "td3bc-1's task script did not say it would not requeue"
+say "scancel mid-evaluation: td3bc-1 stopped between episodes with 75 after $(( t_exit - t_cancel )) s (its not being requeued is checked once the queue drained)"
+
+# A SIGKILLed vbpr (the OOM killer, KillWait): its record still says running.
+killed="$runs/bpr-td3bc-0"
+wait_for_metrics "$killed"
+kpid=$("$PYTHON" -c 'import json,sys; print(json.load(open(sys.argv[1]))["pid"])' "$killed/run-status.json")
+say "SIGKILL to bpr+td3bc-0's vbpr (pid $kpid)"
+kill -9 "$kpid"
+for _ in $(seq 100); do
+  grep -q "exit status 137" "$killed/log.txt" 2>/dev/null && break
+  sleep 0.1
+done
+grep -q "exit status 137" "$killed/log.txt" || fail "no exit status 137 in $killed/log.txt"
 # Wait for the queue to drain.
 for _ in $(seq 900); do
   [ -z "$(squeue -h -o %i)" ] && break
   sleep 1
 done
 [ -z "$(squeue -h -o %i)" ] || { squeue; fail "jobs still queued after 15 minutes"; }
+squeue -h -r -o %i | grep -qx "$ctask" && fail "the cancelled task $ctask is queued again"
+grep -q "restart 1" "$cancelled/log.txt" && fail "the cancelled td3bc-1 ran again"
+say "the cancelled td3bc-1 stayed cancelled"
+# As a login node would see it: the record names another host.
+"$PYTHON" - "$killed/run-status.json" <<'EOF'
+import json, sys
+r = json.load(open(sys.argv[1]))
+assert r["state"] == "running", r
+r["host"] = "some-other-node"
+json.dump(r, open(sys.argv[1], "w"))
+EOF
 "$VBPR" sweep --status "$sweep" | tee "$WORK/status-1.txt"
 
 # --- checks ------------------------------------------------------------------------------
@@ -192,9 +311,13 @@ state_of() {
 [ "$(state_of bpr-1)" = failed ] || fail "bpr-1 is not failed"
 grep -F " bpr-1 " "$WORK/status-1.txt" | grep -q "state.json" || fail "bpr-1's error line does not name the corrupt file"
 [ "$(state_of bpr+td3bc-1)" = not ] || fail "bpr+td3bc-1 (whose pretraining failed) is not 'not started'"
-for r in td3bc-0 td3bc-1 bpr+td3bc-0; do
-  [ "$(state_of "$r")" = finished ] || fail "$r did not finish"
-done
+[ "$(state_of td3bc-0)" = finished ] || fail "td3bc-0 did not finish"
+[ "$(state_of td3bc-1)" = interrupted ] || fail "the cancelled td3bc-1 is not interrupted"
+[ "$(state_of bpr+td3bc-0)" = interrupted ] || fail "the SIGKILLed bpr+td3bc-0 is not interrupted"
+grep -F " bpr+td3bc-0 " "$WORK/status-1.txt" | grep -q "killed: exit status 137" \
+  || fail "bpr+td3bc-0 does not read killed: $(grep -F " bpr+td3bc-0 " "$WORK/status-1.txt")"
+grep -F " td3bc-1 " "$WORK/status-1.txt" | grep -q "SIGTERM" \
+  || fail "td3bc-1 does not say it was stopped: $(grep -F " td3bc-1 " "$WORK/status-1.txt")"
 [ ! -e "$runs/bpr-td3bc-1/log.txt" ] || fail "bpr+td3bc-1 ran although its pretraining failed"
 
 # Per-run dependency: each run's first start (log header) against its pretraining's end.
@@ -210,35 +333,22 @@ grep -q "restart 1" "$victim/log.txt" || fail "td3bc-0 has no second (requeued) 
 [ "$(grep -c '^== unix time .*: exit status 75$' "$victim/log.txt")" = 1 ] || fail "td3bc-0: not one 75"
 stop_at=$(sed -n 's/.*stopped by SIG[A-Z0-9]* at update \([0-9]*\);.*/\1/p' "$victim/log.txt" | head -1)
 [ -n "$stop_at" ] || fail "td3bc-0's log has no 'stopped by ... at update N' line"
-cmd=$(grep -F -- "--out $victim " "$sweep/slurm/train.txt" || grep -F -- "--out $victim" "$sweep/slurm/train.txt")
-straight="$WORK/td3bc-0-straight"
-eval "${cmd/--out $victim/--out $straight}" > "$WORK/straight.log" 2>&1
-"$PYTHON" - "$victim" "$straight" <<'EOF' || fail "the requeued run's files differ from an uninterrupted run's"
-import json, sys
-def lines(path):
-    out = []
-    for l in open(path):
-        d = json.loads(l)
-        d.pop("wall_s", None)
-        out.append(d)
-    return out
-a, b = sys.argv[1], sys.argv[2]
-for f in ["metrics.jsonl", "eval.jsonl"]:
-    x, y = lines(f"{a}/{f}"), lines(f"{b}/{f}")
-    assert x == y, f"{f}: {len(x)} vs {len(y)} lines"
-    print(f"slurm-check: {f}: {len(x)} lines equal to the uninterrupted run's")
-EOF
+same_as_uninterrupted "$victim" || fail "the requeued run's files differ from an uninterrupted run's"
 say "td3bc-0 stopped at update $stop_at, requeued, resumed and finished as if never stopped"
 
 # --- repair and resubmit: what is left runs, finished runs end at once ------------------------
 rm -rf "$runs/bpr-1/checkpoint"
 bash "$sweep/slurm/submit.sh" | tee "$WORK/submit-2.txt"
+# What is left: the repaired pretraining and its dependant, the cancelled and the killed runs.
+grep -q "^pretrain .* \[1\]" "$WORK/submit-2.txt" || fail "submit 2 did not submit bpr-1 alone: $(cat "$WORK/submit-2.txt")"
 for _ in $(seq 900); do
   [ -z "$(squeue -h -o %i)" ] && break
   sleep 1
 done
 "$VBPR" sweep --status "$sweep" | tee "$WORK/status-2.txt"
 head -1 "$WORK/status-2.txt" | grep -q "^6 runs: 6 finished" || fail "not every run finished after the resubmission"
+# The run cancelled mid-evaluation, resumed by submit 2, equals an uninterrupted run.
+same_as_uninterrupted "$cancelled" || fail "the cancelled and resumed run's files differ from an uninterrupted run's"
 "$VBPR" report "$sweep" > "$WORK/report.txt" 2>&1 || { cat "$WORK/report.txt"; fail "vbpr report failed"; }
 [ -s "$sweep/report.json" ] || fail "vbpr report wrote no report.json"
 "$PYTHON" - "$sweep/report.json" <<'EOF' || fail "vbpr report's rows are not both methods over both seeds"
@@ -256,7 +366,7 @@ if [ -n "$KEEP" ]; then
   # results (no checkpoints, no policy weights), and the report.
   rm -rf "$KEEP"
   mkdir -p "$KEEP"
-  cp "$WORK"/{sweep.json,profile.json,emit.txt,submit-1.txt,submit-2.txt,status-1.txt,status-2.txt} "$KEEP/"
+  cp "$WORK"/{sweep.json,profile.json,emit.txt,submit-1.txt,submit-again.txt,submit-bad.txt,submit-2.txt,status-1.txt,status-2.txt} "$KEEP/"
   cp -r "$sweep/slurm" "$KEEP/slurm"
   (cd "$sweep" && find . \( -name checkpoint -o -name slurm \) -prune -o -type f \( -name '*.json' -o -name '*.jsonl' -o -name '*.txt' -o -name '*.md' -o -name '*.png' \) ! -name state_policy.json -print) \
     | while read -r f; do mkdir -p "$KEEP/sweep/$(dirname "$f")"; cp "$sweep/$f" "$KEEP/sweep/$f"; done

@@ -259,6 +259,18 @@ pub fn try_lock_file(path: &Path) -> Result<std::result::Result<RunLock, String>
         .with_context(|| format!("{}: cannot open", path.display()))?;
     // SAFETY: flock on a file descriptor this function owns.
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let err = std::io::Error::last_os_error();
+        if err.raw_os_error() != Some(libc::EWOULDBLOCK) {
+            // Not held by anyone: this filesystem has no flock (Lustre without `-o flock`,
+            // some NFS setups answer ENOSYS / ENOLCK / EINVAL). Go on unlocked, and say so.
+            eprintln!(
+                "warning: {}: cannot lock ({err}) on this {} filesystem; going on without the \
+                 lock, so make sure no other vbpr writes here",
+                path.display(),
+                filesystem_name(path)
+            );
+            return Ok(Ok(RunLock { _file: file }));
+        }
         let mut holder = String::new();
         file.read_to_string(&mut holder).ok();
         return Ok(Err(holder
@@ -273,6 +285,33 @@ pub fn try_lock_file(path: &Path) -> Result<std::result::Result<RunLock, String>
         .and_then(|_| file.flush())
         .with_context(|| format!("{}: cannot write", path.display()))?;
     Ok(Ok(RunLock { _file: file }))
+}
+
+/// The kind of filesystem `path` lives on, for messages (`lustre`, `nfs`, … or its magic number).
+pub fn filesystem_name(path: &Path) -> String {
+    use std::os::unix::ffi::OsStrExt;
+    let Ok(c) = std::ffi::CString::new(path.as_os_str().as_bytes()) else {
+        return "unknown".into();
+    };
+    // SAFETY: statfs fills a struct this function owns from a NUL-terminated path.
+    let mut st: libc::statfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statfs(c.as_ptr(), &mut st) } != 0 {
+        return "unknown".into();
+    }
+    #[allow(clippy::unnecessary_cast)]
+    let magic = st.f_type as i64;
+    match magic {
+        0x0BD0_0BD0 => "lustre".into(),
+        0x6969 => "nfs".into(),
+        0xFF53_4D42 | 0xFE53_4D42 => "cifs/smb".into(),
+        0x4750_4653 => "gpfs".into(),
+        0x6573_5546 => "fuse".into(),
+        0xEF53 => "ext4".into(),
+        0x5846_5342 => "xfs".into(),
+        0x0102_1994 => "tmpfs".into(),
+        0x794C_7630 => "overlayfs".into(),
+        other => format!("0x{other:x}"),
+    }
 }
 
 /// Prepare a run's output directory: lock it for this process, and with `resume` find and
@@ -318,6 +357,10 @@ pub enum RunRecord {
         host: String,
         pid: u32,
         unix_time: u64,
+        /// The SLURM task it runs in (`<array job>_<task>`, or the job id), for `--status` to
+        /// ask `squeue` about from any host.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        slurm_task: Option<String>,
     },
     /// Stopped by a signal after writing its checkpoint.
     Interrupted {
@@ -332,6 +375,16 @@ pub enum RunRecord {
     Finished {
         unix_time: u64,
     },
+}
+
+/// The SLURM task this process runs in, from SLURM's environment: `<array job>_<task>` for an
+/// array task (as `squeue -r` names it), else the job id.
+pub fn slurm_task() -> Option<String> {
+    let var = |k: &str| std::env::var(k).ok().filter(|v| !v.is_empty());
+    match (var("SLURM_ARRAY_JOB_ID"), var("SLURM_ARRAY_TASK_ID")) {
+        (Some(job), Some(task)) => Some(format!("{job}_{task}")),
+        _ => var("SLURM_JOB_ID"),
+    }
 }
 
 pub fn unix_time() -> u64 {
@@ -373,6 +426,7 @@ fn begin_run(out: &Path) -> Result<()> {
             host: crate::metrics::host_name(),
             pid: std::process::id(),
             unix_time: unix_time(),
+            slurm_task: slurm_task(),
         },
     )?;
     *current = Some(out.to_path_buf());
@@ -428,6 +482,11 @@ fn introduced_default(path: &str) -> Option<serde_json::Value> {
         // State pretraining measured no ζ before 2026-12-17 (the measure changes no update).
         "pretrain.zeta_batch" => Some(4096.into()),
         "pretrain.zeta_epsilon" | "pretrain.srank_delta" => Some(0.01.into()),
+        // CQL and EDAC on state before 2026-12-25: the exact log π, copied targets, and for
+        // CQL PyTorch's init (a run given those values explicitly resumes its old checkpoint).
+        "agent.cql.log_det" | "agent.edac.log_det" => Some("exact".into()),
+        "agent.cql.targets" | "agent.edac.targets" => Some("copy".into()),
+        "agent.cql.init" => Some("torch".into()),
         _ => None,
     }
 }
@@ -652,5 +711,14 @@ mod config_difference_tests {
             config_differences(&old, &other),
             ["agent.frame_stack: null → 4"]
         );
+        // A CQL run from before the authors' launch became the default resumes with the
+        // settings it ran with spelled out, and not with today's defaults.
+        let cql = serde_json::json!({ "agent": { "cql": { "min_q_weight": 1.0 } } });
+        let spelled = serde_json::json!({ "agent": { "cql": { "min_q_weight": 1.0,
+            "log_det": "exact", "init": "torch", "targets": "copy" } } });
+        assert_eq!(config_differences(&cql, &spelled), Vec::<String>::new());
+        let today = serde_json::json!({ "agent": { "cql": { "min_q_weight": 1.0,
+            "log_det": "rlkit", "init": "rlkit", "targets": "separate" } } });
+        assert_eq!(config_differences(&cql, &today).len(), 3);
     }
 }

@@ -72,9 +72,32 @@ pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
             );
         }
         set_env("BURN_DEVICE", "wgpu");
+        let discrete = adapters()
+            .iter()
+            .filter(|a| a.device_type == burn::tensor::wgpu::wgpu::DeviceType::DiscreteGpu)
+            .count();
+        let env = |k: &str| std::env::var(k).ok();
+        let binding = job_gpu(
+            env("VBPR_GPU").as_deref(),
+            env("CUDA_VISIBLE_DEVICES").as_deref(),
+            env("SLURM_JOB_GPUS").as_deref(),
+            discrete,
+        );
+        let (kind, bound) = match binding {
+            GpuBinding::Discrete { index, from } => (
+                DeviceKind::DiscreteGpu(index),
+                format!(", discrete GPU {index} from {from}"),
+            ),
+            GpuBinding::Default { note } => {
+                if let Some(n) = note {
+                    eprintln!("warning: --device gpu: {n}; using wgpu's default adapter");
+                }
+                (DeviceKind::DefaultDevice, String::new())
+            }
+        };
         ComputeDevice {
-            device: Device::wgpu(DeviceKind::DefaultDevice),
-            description: format!("wgpu ({name})"),
+            device: Device::wgpu(kind),
+            description: format!("wgpu ({name}{bound})"),
         }
     } else {
         set_env("BURN_DEVICE", "flex");
@@ -84,6 +107,59 @@ pub fn select_device(choice: DeviceChoice) -> Result<ComputeDevice> {
         }
     };
     Ok(chosen)
+}
+
+/// Which GPU a process is to use.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum GpuBinding {
+    /// wgpu's `DiscreteGpu(index)` (the index-th discrete adapter), and the variable that said.
+    Discrete { index: usize, from: String },
+    /// wgpu's default adapter, with a note when a variable could not be followed.
+    Default { note: Option<String> },
+}
+
+/// The GPU a job was given. wgpu (Vulkan) ignores `CUDA_VISIBLE_DEVICES` and sees every GPU of
+/// the node, so without a device cgroup (SLURM's `ConstrainDevices=yes`) each job would take
+/// GPU 0: follow `$VBPR_GPU` (an index), else the first entry of `$CUDA_VISIBLE_DEVICES`, else
+/// of `$SLURM_JOB_GPUS`, as the index among the `discrete` GPUs wgpu lists. An index past them
+/// means the node already hides the others (a cgroup shows only the job's GPUs, which
+/// `CUDA_VISIBLE_DEVICES` may still number by the node): the first visible one is the job's.
+/// A UUID or other non-number cannot be mapped to wgpu's list: the default, with a note.
+pub fn job_gpu(
+    vbpr_gpu: Option<&str>,
+    cuda_visible: Option<&str>,
+    slurm_job_gpus: Option<&str>,
+    discrete: usize,
+) -> GpuBinding {
+    let named = [
+        ("$VBPR_GPU", vbpr_gpu),
+        ("$CUDA_VISIBLE_DEVICES", cuda_visible),
+        ("$SLURM_JOB_GPUS", slurm_job_gpus),
+    ]
+    .into_iter()
+    .find_map(|(var, v)| v.map(str::trim).filter(|v| !v.is_empty()).map(|v| (var, v)));
+    let Some((var, value)) = named else {
+        return GpuBinding::Default { note: None };
+    };
+    if discrete == 0 {
+        return GpuBinding::Default { note: None };
+    }
+    let first = value.split(',').next().unwrap_or("").trim();
+    match first.parse::<usize>() {
+        Ok(i) if i < discrete => GpuBinding::Discrete {
+            index: i,
+            from: format!("{var}={value}"),
+        },
+        Ok(_) => GpuBinding::Discrete {
+            index: 0,
+            from: format!("{var}={value}, the only ones visible here"),
+        },
+        Err(_) => GpuBinding::Default {
+            note: Some(format!(
+                "{var}={value} names no GPU index (a UUID or MIG id cannot be matched to wgpu's adapters; set $VBPR_GPU)"
+            )),
+        },
+    }
 }
 
 fn set_env(key: &str, value: &str) {
@@ -332,6 +408,48 @@ pub fn cpu_model() -> String {
                 .map(str::to_string)
         })
         .unwrap_or_else(|| std::env::consts::ARCH.to_string())
+}
+
+#[cfg(test)]
+mod gpu_tests {
+    use super::*;
+
+    /// The job's GPU from the variables a scheduler sets, in order, as an index among the
+    /// discrete GPUs wgpu lists.
+    #[test]
+    fn the_gpu_follows_the_jobs_variables() {
+        let d = |index: usize, from: &str| GpuBinding::Discrete {
+            index,
+            from: from.to_string(),
+        };
+        assert_eq!(
+            job_gpu(None, None, None, 4),
+            GpuBinding::Default { note: None }
+        );
+        assert_eq!(
+            job_gpu(None, Some("2,3"), Some("0"), 4),
+            d(2, "$CUDA_VISIBLE_DEVICES=2,3")
+        );
+        assert_eq!(job_gpu(None, None, Some("3"), 4), d(3, "$SLURM_JOB_GPUS=3"));
+        assert_eq!(job_gpu(Some("1"), Some("2"), None, 4), d(1, "$VBPR_GPU=1"));
+        assert_eq!(
+            job_gpu(None, Some(""), Some("1"), 4),
+            d(1, "$SLURM_JOB_GPUS=1")
+        );
+        // A cgroup shows the job one GPU that the variable numbers by the node.
+        assert_eq!(
+            job_gpu(None, Some("5"), None, 1),
+            d(0, "$CUDA_VISIBLE_DEVICES=5, the only ones visible here")
+        );
+        assert!(matches!(
+            job_gpu(None, Some("GPU-1a2b"), None, 2),
+            GpuBinding::Default { note: Some(n) } if n.contains("UUID")
+        ));
+        assert_eq!(
+            job_gpu(None, Some("1"), None, 0),
+            GpuBinding::Default { note: None }
+        );
+    }
 }
 
 #[cfg(test)]

@@ -8,9 +8,14 @@ use std::path::{Path, PathBuf};
 
 /// Write `bytes` to `path` through a temporary file in the same directory and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    // A temporary name of this process and call's own: two processes (or threads) writing the
+    // same file each rename a whole file into place, never one interleaved with the other's.
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let tmp = path.with_extension(format!(
-        "{}.tmp",
-        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+        "{}.{}-{call}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or(""),
+        std::process::id()
     ));
     {
         let mut f = std::fs::File::create(&tmp)
@@ -20,6 +25,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         f.sync_all().ok();
     }
     std::fs::rename(&tmp, path)
+        .inspect_err(|_| {
+            std::fs::remove_file(&tmp).ok();
+        })
         .with_context(|| format!("{}: cannot move into place", path.display()))
 }
 

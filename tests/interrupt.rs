@@ -161,30 +161,35 @@ fn words(parts: &[&str], paths: &[(&str, &Path)]) -> Vec<String> {
     v
 }
 
-#[test]
-fn sigterm_during_state_training_checkpoints_and_resume_continues_loss_for_loss() {
-    let dir = temp_dir("interrupt-state");
+/// `vbpr train --obs state --algo td3bc` on a small HalfCheetah-shaped set in `dir`, with the
+/// agent settings `agent_json` and `extra` flags.
+fn state_train_args(dir: &Path, agent_json: &str, extra: &[&str]) -> Vec<String> {
     let data = dir.join("data");
     write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
     let cfg = dir.join("agent.json");
+    std::fs::write(&cfg, agent_json).unwrap();
+    let mut parts = vec![
+        "train",
+        "--obs",
+        "state",
+        "--algo",
+        "td3bc",
+        "--dataset",
+        "halfcheetah-medium-v5",
+    ];
+    parts.extend_from_slice(extra);
+    words(&parts, &[("--data-dir", &data), ("--config", &cfg)])
+}
+
+#[test]
+fn sigterm_during_state_training_checkpoints_and_resume_continues_loss_for_loss() {
+    let dir = temp_dir("interrupt-state");
     // Metric lines every 250 updates are means over their interval: a stop between two lines
     // must carry the sums so far in its checkpoint.
-    std::fs::write(
-        &cfg,
+    let args = state_train_args(
+        &dir,
         r#"{"batch_size": 32, "log_every": 250, "eval_every": 2000, "eval_episodes": 1}"#,
-    )
-    .unwrap();
-    let args = words(
-        &[
-            "train",
-            "--obs",
-            "state",
-            "--algo",
-            "td3bc",
-            "--dataset",
-            "halfcheetah-medium-v5",
-        ],
-        &[("--data-dir", &data), ("--config", &cfg)],
+        &[],
     );
     // On past the next two evaluations.
     stop_resume_and_compare(
@@ -293,5 +298,102 @@ fn a_local_sweep_asked_to_stop_passes_sigterm_on_and_starts_nothing_more() {
                 path.display()
             );
         }
+    }
+}
+
+/// The processes whose parent is `pid` (from /proc).
+fn children(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid …: the comm may hold spaces, so read after its ')'.
+        let ppid = stat
+            .rsplit_once(')')
+            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
+            .and_then(|s| s.parse::<u32>().ok());
+        if ppid == Some(pid) {
+            out.push(p);
+        }
+    }
+    out
+}
+
+/// What a cluster does to a job: SIGTERM to vbpr and to its env servers at once, here in the
+/// middle of an evaluation of 30 episodes. The servers keep answering (they ignore it), the
+/// evaluation ends between two episodes, vbpr exits 75 within 30 s naming the evaluation, and
+/// the run resumes from its wall-clock checkpoint (`$VBPR_CHECKPOINT_SECONDS=0`: one at every
+/// update, so the last is at update 199, inside a log interval) to files equal to an
+/// uninterrupted run's.
+#[test]
+fn sigterm_to_vbpr_and_its_env_servers_mid_evaluation_stops_between_episodes_and_resumes() {
+    let dir = temp_dir("interrupt-eval");
+    let args = state_train_args(
+        &dir,
+        r#"{"batch_size": 32, "log_every": 150, "eval_every": 200, "eval_episodes": 30}"#,
+        &["--eval-workers", "1"],
+    );
+    let stopped = dir.join("stopped");
+    let mut cmd = run_command(&args, &stopped, 400);
+    cmd.env("VBPR_CHECKPOINT_SECONDS", "0");
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The metrics line at update 200 is written just before that evaluation starts.
+    let metrics = stopped.join("metrics.jsonl");
+    let start = Instant::now();
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 2 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "ended before update 200"
+        );
+        assert!(start.elapsed() < Duration::from_secs(120), "no progress");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let servers = children(child.id());
+    assert!(!servers.is_empty(), "no env server under vbpr");
+    let signalled = Instant::now();
+    for pid in servers.iter().copied().chain([child.id()]) {
+        // SAFETY: kill(2) on our child and its children.
+        unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
+    }
+    let out = child.wait_with_output().unwrap();
+    let took = signalled.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(75), "{err}");
+    assert!(took < Duration::from_secs(30), "took {took:?}");
+    assert!(
+        err.contains("stopped by SIGTERM during the evaluation at update 200"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("env server"),
+        "a server died of the SIGTERM: {err}"
+    );
+    assert!(
+        read_text(&stopped.join("eval.jsonl")).is_empty(),
+        "the evaluation was not cut"
+    );
+    let state: Value =
+        serde_json::from_str(&read_text(&stopped.join("checkpoint/state.json"))).unwrap();
+    assert_eq!(state["update"], 199, "{state}");
+    let mut resume = run_command(&args, &stopped, 400);
+    resume.arg("--resume");
+    let resumed = ok(resume.output().unwrap());
+    assert!(resumed.contains("resuming at update 199"), "{resumed}");
+    let straight = dir.join("straight");
+    ok(run_command(&args, &straight, 400).output().unwrap());
+    for file in ["metrics.jsonl", "eval.jsonl"] {
+        assert_eq!(
+            lines_without_times(&stopped.join(file)),
+            lines_without_times(&straight.join(file)),
+            "{file} after the stop and resume"
+        );
     }
 }

@@ -412,48 +412,162 @@ fn slurm_scripts_carry_resources_absolute_commands_and_per_run_dependencies() {
         .map(|r| r.out.display().to_string())
         .collect();
     assert_eq!(dirs, want);
-    // submit.sh: each array of agent runs and the pretraining task it waits for.
+    // submit.sh runs `vbpr sweep --submit`; here against a fake sbatch and squeue on PATH that
+    // log their arguments (sbatch answers job ids 100, 101, …; squeue lists $FAKE_QUEUE).
+    let submit_sh = read_text(&out.join("submit.sh"));
+    assert!(
+        submit_sh.contains("sweep --submit") && submit_sh.contains(&out.display().to_string()),
+        "{submit_sh}"
+    );
+    let bin = dir.join("fake-slurm");
+    std::fs::create_dir_all(&bin).unwrap();
+    let calls = dir.join("sbatch-calls.txt");
+    let queue = dir.join("queue.txt");
+    std::fs::write(&queue, "").unwrap();
+    let script = |name: &str, body: String| {
+        use std::os::unix::fs::PermissionsExt;
+        let p = bin.join(name);
+        std::fs::write(&p, body).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+    };
+    script(
+        "sbatch",
+        format!(
+            "#!/bin/bash\n[ -n \"${{FAKE_SBATCH_FAIL:-}}\" ] && {{ echo 'sbatch: error: invalid partition specified: nope' >&2; exit 1; }}\n\
+             n=$(cat {c}.n 2>/dev/null || echo 100); echo $((n + 1)) > {c}.n\n\
+             echo \"$n $*\" >> {c}\necho \"$n;cluster\"\n",
+            c = calls.display()
+        ),
+    );
+    script("squeue", format!("#!/bin/bash\ncat {}\n", queue.display()));
+    let submit = |fail: bool| {
+        let path = format!("{}:{}", bin.display(), std::env::var("PATH").unwrap());
+        let mut c = vbpr();
+        c.args(["sweep", "--submit"]).arg(&out).env("PATH", path);
+        if fail {
+            c.env("FAKE_SBATCH_FAIL", "1");
+        }
+        c.output().unwrap()
+    };
+    let o = submit(false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let logged = read_text(&calls);
+    let pre_line = logged.lines().next().unwrap();
+    assert!(
+        pre_line.starts_with("100 --parsable --array=0,1,2,3 ")
+            && pre_line.contains("/pretrain.sbatch"),
+        "{logged}"
+    );
+    // Each submission reads its own frozen command lists (the scripts' argument).
+    let sub = out.join("submissions/001");
+    assert!(pre_line.ends_with(&sub.display().to_string()), "{pre_line}");
+    assert_eq!(
+        read_text(&sub.join("train.txt")),
+        read_text(&out.join("train.txt"))
+    );
     let pre_task = |k: usize| {
         runs[..k]
             .iter()
             .filter(|r| r.kind() == RunKind::Pretrain)
             .count()
     };
-    let submit = read_text(&out.join("submit.sh"));
-    let mut waits = std::collections::BTreeMap::new();
-    for line in submit.lines().filter(|l| l.contains("/train.sbatch")) {
-        let array = line
+    // The array tasks an sbatch call submitted.
+    let tasks_of = |l: &str| -> Vec<usize> {
+        let list = l
             .split("--array=")
             .nth(1)
             .unwrap()
             .split(' ')
             .next()
             .unwrap();
+        list.split(',').map(|t| t.parse().unwrap()).collect()
+    };
+    let mut waits = std::collections::BTreeMap::new();
+    for line in logged.lines().filter(|l| l.contains("/train.sbatch")) {
         let dep = line
-            .split("afterok:${pre}_")
+            .split("afterok:100_")
             .nth(1)
             .map(|d| d.split(' ').next().unwrap().parse::<usize>().unwrap());
         if dep.is_some() {
             assert!(line.contains("--kill-on-invalid-dep=yes"), "{line}");
         }
-        for t in array.split(',') {
-            assert!(
-                waits.insert(t.parse::<usize>().unwrap(), dep).is_none(),
-                "{submit}"
-            );
+        for t in tasks_of(line) {
+            assert!(waits.insert(t, dep).is_none(), "{logged}");
         }
     }
-    assert_eq!(waits.len(), train_runs.len(), "{submit}");
+    assert_eq!(waits.len(), train_runs.len(), "{logged}");
     for (task, r) in train_runs.iter().enumerate() {
         assert_eq!(
             waits[&task],
             r.needs().map(pre_task),
-            "{}: {submit}",
+            "{}: {logged}",
             r.out.display()
         );
     }
     // Both kinds of need occur: runs on raw pixels and on a pretraining.
     assert!(waits.values().any(Option::is_none) && waits.values().any(Option::is_some));
+    let jobs = vbpr::metrics::read_jsonl(&out.join("jobs.jsonl")).unwrap();
+    assert_eq!(jobs.len(), logged.lines().count());
+
+    // A second submit while every task is queued adds nothing; with pretraining task 0 and
+    // every train job of the first submission finished or gone, only what is left goes, and a
+    // run needing the still-queued pretraining 1 waits for that task of job 100.
+    let mut q = String::new();
+    for j in &jobs {
+        for t in j["tasks"].as_array().unwrap() {
+            q += &format!("{}_{} PENDING\n", j["job"].as_str().unwrap(), t);
+        }
+    }
+    std::fs::write(&queue, &q).unwrap();
+    let o = submit(false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("nothing to submit"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    assert_eq!(read_text(&calls), logged, "a second submit called sbatch");
+    std::fs::write(&queue, "100_1 RUNNING\n100_2 PENDING\n100_3 PENDING\n").unwrap();
+    let first_pre = runs.iter().find(|r| r.kind() == RunKind::Pretrain).unwrap();
+    std::fs::create_dir_all(&first_pre.out).unwrap();
+    std::fs::write(first_pre.out.join("summary.json"), "{}").unwrap();
+    let o = submit(false);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let second: Vec<String> = read_text(&calls)
+        .lines()
+        .skip(logged.lines().count())
+        .map(str::to_string)
+        .collect();
+    assert!(
+        second.iter().all(|l| l.contains("/train.sbatch")),
+        "no pretraining again: {second:?}"
+    );
+    assert!(
+        second.iter().all(|l| l.ends_with("submissions/002")),
+        "{second:?}"
+    );
+    let resubmitted: usize = second.iter().map(|l| tasks_of(l).len()).sum();
+    assert_eq!(resubmitted, train_runs.len());
+    for r in train_runs.iter().filter(|r| r.needs().is_some()) {
+        let t = train_runs.iter().position(|x| x.out == r.out).unwrap();
+        let line = second.iter().find(|l| tasks_of(l).contains(&t)).unwrap();
+        match pre_task(r.needs().unwrap()) {
+            0 => assert!(
+                !line.contains("--dependency"),
+                "finished pretraining 0 holds nothing: {line}"
+            ),
+            k => assert!(line.contains(&format!("afterok:100_{k} ")), "{line}"),
+        }
+    }
+    // A refused sbatch (a partition that does not exist) is a non-zero exit with its words.
+    std::fs::write(&queue, "").unwrap();
+    let o = submit(true);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("invalid partition") && err.contains("nothing was submitted"),
+        "{err}"
+    );
     // Relative paths are refused, and so is a profile value that would break the script.
     let relative = SlurmTarget {
         program: Path::new("vbpr"),
@@ -476,6 +590,49 @@ fn slurm_scripts_carry_resources_absolute_commands_and_per_run_dependencies() {
         err.contains("bad-profile.json") && err.contains("cpus"),
         "{err}"
     );
+    // A time limit no longer than the warning would requeue every task as it starts.
+    std::fs::write(&bad, r#"{"all": {"time": "4:00"}, "warn_seconds": 300}"#).unwrap();
+    let err = format!("{:#}", SlurmProfile::load(&bad).unwrap_err());
+    assert!(err.contains("not longer than warn_seconds 300"), "{err}");
+    // sbatch's own spelling of cpus_per_task, setup lines and a cap on running tasks.
+    let good = dir.join("good-profile.json");
+    std::fs::write(
+        &good,
+        r#"{"all": {"cpus-per-task": 2, "time": "1-00"}, "setup": ["module load cuda/12"], "max_running": 3}"#,
+    )
+    .unwrap();
+    let p = SlurmProfile::load(&good).unwrap();
+    assert_eq!(p.resources(RunKind::Train).cpus_per_task, Some(2));
+    let capped = dir.join("capped");
+    emit_slurm(
+        &runs,
+        &capped,
+        &SlurmTarget {
+            program,
+            workdir: &dir,
+            profile: &p,
+            name: "t",
+        },
+    )
+    .unwrap();
+    let script = read_text(&capped.join("train.sbatch"));
+    let (setup, run) = (
+        script.find("module load cuda/12").unwrap(),
+        script.find("eval \"exec $cmd\"").unwrap(),
+    );
+    assert!(setup < run, "{script}");
+    let plan: serde_json::Value = vbpr::config::load_json(&capped.join("plan.json")).unwrap();
+    assert_eq!(plan["max_running"], 3);
+    for (t, secs) in [
+        ("30", 1800),
+        ("5:30", 330),
+        ("01:00:00", 3600),
+        ("2-00", 172800),
+        ("1-02:03:04", 93784),
+    ] {
+        assert_eq!(vbpr::sweep::slurm::slurm_seconds(t), Some(secs), "{t}");
+    }
+    assert_eq!(vbpr::sweep::slurm::slurm_seconds("1:2:3:4"), None);
     // The shipped examples load, and ask for a GPU only in the GPU one.
     let cpu = SlurmProfile::load(&repo().join("configs/slurm-cpu.json")).unwrap();
     let gpu = SlurmProfile::load(&repo().join("configs/slurm-gpu.json")).unwrap();

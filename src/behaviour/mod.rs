@@ -73,6 +73,16 @@ pub(crate) fn evaluate_episodes(
         |&seed| format!("{task} evaluation episode (env seed {seed})"),
         || (),
         |_, server, _| {
+            // Between episodes, a stop asked for by a signal ends the evaluation (an episode
+            // in progress finishes first: env servers ignore the cluster's SIGTERM).
+            if let Some(signal) = crate::interrupt::requested() {
+                return Err(crate::interrupt::Interrupted {
+                    signal,
+                    out: std::path::PathBuf::from(task),
+                    at: "during an evaluation".into(),
+                }
+                .into());
+            }
             let mut obs = server.reset()?;
             let (mut ret, mut len) = (0.0, 0u64);
             for _ in 0..steps {

@@ -35,7 +35,7 @@ pub enum StatusFormat {
 /// (`--emit slurm`), or say what became of each run (`--status DIR`).
 #[derive(Args, Clone, Debug, PartialEq)]
 pub struct SweepCmd {
-    #[arg(long, required_unless_present = "status")]
+    #[arg(long, required_unless_present_any = ["status", "submit"])]
     pub config: Option<PathBuf>,
     /// Runs at once.
     #[arg(long, default_value_t = 1)]
@@ -59,6 +59,11 @@ pub struct SweepCmd {
     pub status: Option<PathBuf>,
     #[arg(long, value_enum, default_value_t = StatusFormat::Text, requires = "status")]
     pub format: StatusFormat,
+    /// Submit what is left of a sweep emitted with `--emit slurm` (DIR: its `slurm/` folder;
+    /// what the emitted `submit.sh` runs): the runs neither finished nor queued, each agent run
+    /// after its own pretraining; non-zero exit when any sbatch fails.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "emit", "status"])]
+    pub submit: Option<PathBuf>,
     /// Go on although the sweep's run settings changed since its runs were made (finished runs
     /// keep their results; unfinished ones resume under the new settings); recorded in
     /// forced.jsonl.
@@ -155,6 +160,10 @@ impl SweepCmd {
         if let Some(dir) = &self.status {
             return self.print_status(dir);
         }
+        if let Some(dir) = &self.submit {
+            crate::sweep::submit::submit(dir)?;
+            return Ok(());
+        }
         let config = self.config.as_ref().expect("clap: --config or --status");
         let mut cfg: SweepConfig = crate::config::load_json(config)?;
         let mut out = self
@@ -189,7 +198,7 @@ impl SweepCmd {
                 };
                 let files = crate::sweep::emit_slurm(&runs, &out.join("slurm"), &target)?;
                 println!(
-                    "{} runs; submit with: bash {}; then: {} sweep --status {}",
+                    "{} runs; submit what is left with: bash {}; then: {} sweep --status {}",
                     runs.len(),
                     files.last().expect("submit.sh").display(),
                     program.display(),
@@ -215,7 +224,7 @@ impl SweepCmd {
 
     fn print_status(&self, dir: &Path) -> Result<()> {
         let runs = crate::sweep::listing::read_listing(dir)?;
-        let statuses = crate::sweep::status::statuses(&runs);
+        let statuses = crate::sweep::status::statuses(dir, &runs);
         match self.format {
             StatusFormat::Text => print!("{}", crate::sweep::status::table(&statuses)),
             StatusFormat::Json => {

@@ -117,8 +117,11 @@ pub fn run_jobs<J: Sync, S, T: Send>(
                     let mut result = attempt(&mut server, &mut state);
                     // A server that died or hung is restarted once per worker, and the job
                     // replayed from its start (episodes are seeded, so the replay is the same).
+                    // A stop asked for by a signal is not a lost server: no restart, and the
+                    // stop's own error goes up unchanged (vbpr exits 75 on it).
+                    let stopping = crate::interrupt::requested().is_some();
                     if let Err(e) = &result {
-                        if e.downcast_ref::<ServerLost>().is_some() {
+                        if e.downcast_ref::<ServerLost>().is_some() && !stopping {
                             server = None;
                             let what = describe(&jobs[i]);
                             if restarted {
@@ -128,8 +131,13 @@ pub fn run_jobs<J: Sync, S, T: Send>(
                                 eprintln!(
                                     "warning: {what}: {e:#}; restarting it once and replaying"
                                 );
-                                result = attempt(&mut server, &mut state)
-                                    .map_err(|e2| anyhow!("{what}: {e2:#} (after one restart)"));
+                                result = attempt(&mut server, &mut state).map_err(|e2| {
+                                    if e2.is::<crate::interrupt::Interrupted>() {
+                                        e2
+                                    } else {
+                                        anyhow!("{what}: {e2:#} (after one restart)")
+                                    }
+                                });
                             }
                         }
                     }
@@ -164,5 +172,12 @@ pub fn run_jobs<J: Sync, S, T: Send>(
         }
         first_error.map_or(Ok(()), Err)
     })
-    .map_err(|e| anyhow!("{e:#}"))
+    // One flat line for a failure; a stop keeps its type (vbpr exits 75 on it).
+    .map_err(|e| {
+        if e.is::<crate::interrupt::Interrupted>() {
+            e
+        } else {
+            anyhow!("{e:#}")
+        }
+    })
 }

@@ -269,6 +269,17 @@ impl EnvServer {
         let mut cmd = Command::new(&py);
         // Its own process group, so that a hung server can be killed with all its children.
         std::os::unix::process::CommandExt::process_group(&mut cmd, 0);
+        // SIGTERM and SIGINT ignored from before the exec (the script ignores them too, once
+        // it runs): a cluster signals every process of a job, and a server just started must
+        // not die of it before its first line; vbpr stops its servers itself.
+        // SAFETY: signal(2) is async-signal-safe, as pre_exec requires.
+        unsafe {
+            std::os::unix::process::CommandExt::pre_exec(&mut cmd, || {
+                libc::signal(libc::SIGTERM, libc::SIG_IGN);
+                libc::signal(libc::SIGINT, libc::SIG_IGN);
+                Ok(())
+            });
+        }
         cmd.arg("-u")
             .arg(&script)
             .stdin(Stdio::piped())

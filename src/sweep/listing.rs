@@ -30,7 +30,8 @@ pub enum Job {
 }
 
 /// Pretraining runs come first; agent runs may need one.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum RunKind {
     Pretrain,
     Train,
@@ -46,6 +47,16 @@ pub struct SweepRun {
     pub out: PathBuf,
     /// Arguments after `vbpr`.
     pub args: Vec<String>,
+}
+
+impl RunKind {
+    /// The name of its array and command files (`pretrain.txt`, `train.sbatch`).
+    pub fn name(self) -> &'static str {
+        match self {
+            RunKind::Pretrain => "pretrain",
+            RunKind::Train => "train",
+        }
+    }
 }
 
 impl SweepRun {

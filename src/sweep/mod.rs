@@ -6,8 +6,8 @@
 //! own checkpoints); the same runs can be written as sbatch arrays instead.
 //!
 //! `method` names the methods, `grid` expands a sweep file into runs, `listing` is what
-//! `sweep.json` records (read by `report`), `local` and `slurm` run them, `status` tells what
-//! became of each from its folder. Runs are spelled as
+//! `sweep.json` records (read by `report`), `local` and `slurm` run them (`submit` hands a cluster what is left), `status` tells
+//! what became of each from its folder. Runs are spelled as
 //! arguments by the CLI's typed commands (`cli::sweep`), which parse back into the same values
 //! (tested), so a renamed flag cannot silently break a sweep; config overrides are validated
 //! against the shipped configs when the grid is expanded.
@@ -18,6 +18,7 @@ pub mod local;
 pub mod method;
 pub mod slurm;
 pub mod status;
+pub mod submit;
 
 pub use grid::{expand, PretrainRun, RunPlace, Spelling, SweepConfig, TrainRun};
 pub use listing::{dataset_level, Job, RunKind, SweepRun};

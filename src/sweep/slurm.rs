@@ -6,14 +6,18 @@
 //! - Resources come from a profile ([`SlurmProfile`], `--slurm-profile FILE.json`): partition,
 //!   account, qos, time, CPUs, memory, GRES and extra `#SBATCH` lines, with separate values for
 //!   pretraining and agent runs. A task's compute threads are its `--cpus-per-task`.
-//! - Dependencies are per run: `submit.sh` submits the pretrainings as one array, the agent runs
-//!   that need none as another (they start at once), and for each pretraining the agent runs
-//!   that need it as an array waiting on that one task (`afterok:<job>_<task>`,
-//!   `--kill-on-invalid-dep=yes`: a failed pretraining cancels its own dependants, nothing else).
+//! - Dependencies are per run: `submit.sh` (`vbpr sweep --submit`, [`super::submit`]) submits
+//!   the pretrainings as one array, the agent runs that need none as another (they start at
+//!   once), and for each pretraining the agent runs that need it as an array waiting on that one
+//!   task (`afterok:<job>_<task>`, `--kill-on-invalid-dep=yes`: a failed pretraining cancels its
+//!   own dependants, nothing else) — only the runs that are neither finished nor queued, each
+//!   submission reading a frozen copy of the command lists.
 //! - Requeue with exact resume: SLURM warns a task before its time limit (`--signal=B:USR1@s`),
-//!   the task script passes it on to vbpr as SIGTERM (as it does SIGTERM from a preemption or
-//!   `scancel`), vbpr checkpoints at the next update boundary and exits 75, and the script
-//!   requeues the task, whose command already carries `--resume`.
+//!   the task script passes it on to vbpr as SIGTERM, vbpr checkpoints at the next update
+//!   boundary and exits 75, and the script requeues the task, whose command already carries
+//!   `--resume`. A SIGTERM of its own (`scancel`, a preemption) is passed on the same way but
+//!   never requeued by the script: a cancelled run stays cancelled. A failed requeue exits 75,
+//!   not 0, so no dependant starts on an unfinished run.
 //! - A run's output is appended to its own `log.txt` (as a local sweep's is) between
 //!   `== unix time …` lines, the last giving the exit status, so `vbpr sweep --status` reads a
 //!   cluster sweep as it reads a local one.
@@ -42,7 +46,8 @@ pub struct SlurmResources {
     pub qos: Option<String>,
     /// SLURM's time format: `MM`, `HH:MM:SS`, `D-HH:MM:SS`.
     pub time: Option<String>,
-    /// Also the run's compute threads.
+    /// Also the run's compute threads (`cpus-per-task`, sbatch's spelling, is read too).
+    #[serde(alias = "cpus-per-task")]
     pub cpus_per_task: Option<u32>,
     /// e.g. `16G`.
     pub mem: Option<String>,
@@ -118,6 +123,12 @@ pub struct SlurmProfile {
     /// past its time limit would otherwise cycle for ever).
     #[serde(default = "default_max_requeues")]
     pub max_requeues: u32,
+    /// Shell lines every task runs before vbpr (`module load cuda/12`, `source venv/bin/activate`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub setup: Vec<String>,
+    /// At most this many tasks of one array at once (sbatch's `--array=…%N`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_running: Option<u32>,
     /// Free text per key (where a value comes from); no job reads it.
     #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
     pub sources: BTreeMap<String, String>,
@@ -131,6 +142,8 @@ impl Default for SlurmProfile {
             train: SlurmResources::default(),
             warn_seconds: default_warn_seconds(),
             max_requeues: default_max_requeues(),
+            setup: Vec::new(),
+            max_running: None,
             sources: BTreeMap::new(),
         }
     }
@@ -165,6 +178,27 @@ impl SlurmProfile {
                 bail!("{kind}.cpus_per_task must be at least 1");
             }
         }
+        for kind in [RunKind::Pretrain, RunKind::Train] {
+            let r = self.resources(kind);
+            if let Some(t) = &r.time {
+                let secs = slurm_seconds(t).with_context(|| {
+                    format!("time {t:?}: not SLURM's MM, MM:SS, HH:MM:SS or D-HH[:MM[:SS]]")
+                })?;
+                if secs <= u64::from(self.warn_seconds) {
+                    bail!(
+                        "time {t} is not longer than warn_seconds {}: every task would be warned \
+                         as it starts and requeue without progress",
+                        self.warn_seconds
+                    );
+                }
+            }
+        }
+        if let Some(l) = self.setup.iter().find(|l| l.contains(['\n', '\r'])) {
+            bail!("setup: {l:?} spans lines (one shell line per entry)");
+        }
+        if self.max_running == Some(0) {
+            bail!("max_running must be at least 1");
+        }
         Ok(())
     }
 
@@ -174,6 +208,25 @@ impl SlurmProfile {
             RunKind::Train => self.train.over(&self.all),
         }
     }
+}
+
+/// A SLURM time limit in seconds: `MM`, `MM:SS`, `HH:MM:SS`, `D-HH`, `D-HH:MM`, `D-HH:MM:SS`.
+pub fn slurm_seconds(time: &str) -> Option<u64> {
+    let (days, rest) = match time.split_once('-') {
+        Some((d, r)) => (d.parse::<u64>().ok()?, Some(r)),
+        None => (0, None),
+    };
+    let num = |s: &str| s.parse::<u64>().ok();
+    let parts: Vec<&str> = rest.unwrap_or(time).split(':').collect();
+    let hms = match (rest.is_some(), parts.as_slice()) {
+        (false, [m]) => num(m)? * 60,
+        (false, [m, s]) => num(m)? * 60 + num(s)?,
+        (_, [h, m, s]) => num(h)? * 3600 + num(m)? * 60 + num(s)?,
+        (true, [h]) => num(h)? * 3600,
+        (true, [h, m]) => num(h)? * 3600 + num(m)? * 60,
+        _ => return None,
+    };
+    Some(days * 86400 + hms)
 }
 
 /// Where and how the scripts run.
@@ -188,7 +241,9 @@ pub struct SlurmTarget<'a> {
 }
 
 /// One array task's script: run line `SLURM_ARRAY_TASK_ID + 1` of `<kind>.txt` in the folder
-/// on the same line of `<kind>.dirs`, pass the warning and stop signals on, requeue on exit 75.
+/// on the same line of `<kind>.dirs`, both read from the submission's frozen copy (its folder
+/// is the script's argument), pass the warning and stop signals on, and requeue on exit 75 only
+/// after SLURM's time-limit warning.
 fn task_script(
     kind: &str,
     tasks: usize,
@@ -196,10 +251,9 @@ fn task_script(
     target: &SlurmTarget,
     res: &SlurmResources,
 ) -> String {
-    let dir = shell_word(&out.to_string_lossy());
     let mut header = vec![
         "#!/bin/bash".to_string(),
-        format!("#SBATCH --job-name=vbpr-{}-{kind}", target.name),
+        format!("#SBATCH --job-name={}", job_name(target.name, kind)),
         format!("#SBATCH --array=0-{}", tasks - 1),
         format!("#SBATCH --output={}/logs/{kind}-%A_%a.out", out.display()),
         "#SBATCH --open-mode=append".to_string(),
@@ -209,15 +263,30 @@ fn task_script(
     ];
     header.extend(res.lines());
     let max = target.profile.max_requeues;
+    let setup = if target.profile.setup.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "# The profile's setup lines.\n{}\n",
+            target.profile.setup.join("\n")
+        )
+    };
     let body = format!(
         r#"# One vbpr run per array task (the command `vbpr sweep` runs locally), its output appended
-# to the run's log.txt. SLURM's time-limit warning (USR1), a preemption or scancel (TERM) is
-# passed to vbpr as SIGTERM: it checkpoints at the next update boundary and exits
-# {EXIT_INTERRUPTED}, and the task requeues itself; the command carries --resume.
+# to the run's log.txt. SLURM's time-limit warning (USR1) is passed to vbpr as SIGTERM: it
+# checkpoints at the next update boundary and exits {EXIT_INTERRUPTED}, and the task requeues
+# itself (the command carries --resume). A SIGTERM or SIGINT of the task's own (scancel, a
+# preemption) is passed on the same way, but the task is not requeued: a cancel stays a cancel.
 set -uo pipefail
+sub="${{1:?usage: sbatch {kind}.sbatch SUBMISSION_FOLDER (submit.sh passes it)}}"
 line=$((SLURM_ARRAY_TASK_ID + 1))
-cmd=$(sed -n "${{line}}p" {dir}/{kind}.txt)
-run=$(sed -n "${{line}}p" {dir}/{kind}.dirs)
+cmd=$(sed -n "${{line}}p" "$sub/{kind}.txt")
+run=$(sed -n "${{line}}p" "$sub/{kind}.dirs")
+task="${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
+if [ -z "$cmd" ] || [ -z "$run" ]; then
+  echo "$task: no line $line in $sub/{kind}.txt and {kind}.dirs: nothing to run" >&2
+  exit 2
+fi
 mkdir -p "$run"
 log="$run/log.txt"
 if [ -f "$run/summary.json" ]; then
@@ -227,12 +296,15 @@ fi
 if [ -n "${{SLURM_CPUS_PER_TASK:-}}" ]; then
   export RAYON_NUM_THREADS="$SLURM_CPUS_PER_TASK"
 fi
-task="${{SLURM_ARRAY_JOB_ID}}_${{SLURM_ARRAY_TASK_ID}}"
-echo "== unix time $(date +%s): slurm task $task (job $SLURM_JOB_ID, restart ${{SLURM_RESTART_COUNT:-0}}) on $(hostname): $cmd" >> "$log"
+{setup}echo "== unix time $(date +%s): slurm task $task (job $SLURM_JOB_ID, restart ${{SLURM_RESTART_COUNT:-0}}) on $(hostname): $cmd" >> "$log"
 echo "$task: $cmd"
 eval "exec $cmd" >> "$log" 2>&1 &
 child=$!
-trap 'kill -TERM "$child" 2>/dev/null' USR1 TERM INT
+warned=0
+stopped=""
+trap 'warned=1; kill -TERM "$child" 2>/dev/null' USR1
+trap 'stopped=TERM; kill -TERM "$child" 2>/dev/null' TERM
+trap 'stopped=INT; kill -TERM "$child" 2>/dev/null' INT
 # A trapped signal wakes `wait` early (status > 128) while vbpr is still checkpointing.
 while :; do
   wait "$child"
@@ -244,13 +316,18 @@ while :; do
 done
 echo "== unix time $(date +%s): exit status $rc" >> "$log"
 echo "$task: exit status $rc"
-if [ "$rc" -eq {EXIT_INTERRUPTED} ]; then
+if [ "$rc" -eq {EXIT_INTERRUPTED} ] && [ -n "$stopped" ]; then
+  echo "vbpr task $task: stopped by SIG$stopped (scancel or a preemption): not requeued" | tee -a "$log"
+elif [ "$rc" -eq {EXIT_INTERRUPTED} ] && [ "$warned" -eq 1 ]; then
   if [ "${{SLURM_RESTART_COUNT:-0}}" -lt {max} ]; then
-    echo "$task: interrupted after a checkpoint; requeueing job $SLURM_JOB_ID"
-    scontrol requeue "$SLURM_JOB_ID"
-    exit 0
+    echo "$task: warned at the time limit, checkpointed; requeueing job $SLURM_JOB_ID"
+    if scontrol requeue "$SLURM_JOB_ID"; then
+      exit 0
+    fi
+    echo "vbpr task $task: scontrol requeue failed: exiting {EXIT_INTERRUPTED} so no dependant starts (resubmit to continue)" | tee -a "$log"
+  else
+    echo "vbpr task $task: interrupted {max} times; not requeued again (resubmit to continue)" | tee -a "$log"
   fi
-  echo "$task: interrupted {max} times; not requeued again (resubmit to continue)"
 fi
 exit "$rc"
 "#
@@ -258,17 +335,16 @@ exit "$rc"
     header.join("\n") + "\n" + &body
 }
 
-/// A list of array indices, `0,3,5`.
-fn indices(list: &[usize]) -> String {
-    list.iter()
-        .map(usize::to_string)
-        .collect::<Vec<_>>()
-        .join(",")
+/// The job name of a sweep's arrays of one kind (`vbpr-<sweep>-train`).
+pub fn job_name(sweep: &str, kind: &str) -> String {
+    format!("vbpr-{sweep}-{kind}")
 }
 
 /// Write the sbatch arrays into `out` (absolute): `pretrain.txt`/`train.txt` (one command per
-/// line) and `.dirs` (the run folders, same order), `pretrain.sbatch`, `train.sbatch` and
-/// `submit.sh`, which submits them with per-run dependencies.
+/// line) and `.dirs` (the run folders, same order), `pretrain.sbatch`, `train.sbatch`, the plan
+/// `vbpr sweep --submit` reads (`plan.json`: each task's kind, index, folder and the pretraining
+/// task it needs) and `submit.sh`, which runs it. Every file is written whole (a submission in
+/// progress reads its own frozen copy).
 pub fn emit_slurm(runs: &[SweepRun], out: &Path, target: &SlurmTarget) -> Result<Vec<PathBuf>> {
     if !out.is_absolute() || !target.program.is_absolute() || !target.workdir.is_absolute() {
         bail!(
@@ -300,7 +376,8 @@ pub fn emit_slurm(runs: &[SweepRun], out: &Path, target: &SlurmTarget) -> Result
     let mut written = Vec::new();
     // Each kind's array task number of every listed run.
     let mut task_of = vec![0usize; runs.len()];
-    for (kind, name) in [(RunKind::Pretrain, "pretrain"), (RunKind::Train, "train")] {
+    for kind in [RunKind::Pretrain, RunKind::Train] {
+        let name = kind.name();
         let listed: Vec<usize> = (0..runs.len())
             .filter(|&i| runs[i].kind() == kind)
             .collect();
@@ -326,8 +403,7 @@ pub fn emit_slurm(runs: &[SweepRun], out: &Path, target: &SlurmTarget) -> Result
         }
         for (file, text) in [("txt", lines.join("\n")), ("dirs", dirs.join("\n"))] {
             let path = out.join(format!("{name}.{file}"));
-            std::fs::write(&path, text + "\n")
-                .with_context(|| format!("{}: cannot write", path.display()))?;
+            crate::metrics::write_atomic(&path, (text + "\n").as_bytes())?;
             written.push(path);
         }
         let script = task_script(
@@ -338,66 +414,38 @@ pub fn emit_slurm(runs: &[SweepRun], out: &Path, target: &SlurmTarget) -> Result
             &target.profile.resources(kind),
         );
         let path = out.join(format!("{name}.sbatch"));
-        std::fs::write(&path, script)
-            .with_context(|| format!("{}: cannot write", path.display()))?;
+        crate::metrics::write_atomic(&path, script.as_bytes())?;
         written.push(path);
     }
+    let plan = super::submit::SlurmPlan {
+        name: target.name.to_string(),
+        max_running: target.profile.max_running,
+        tasks: runs
+            .iter()
+            .enumerate()
+            .map(|(i, r)| super::submit::PlannedTask {
+                kind: r.kind(),
+                task: task_of[i],
+                dir: r.out.clone(),
+                needs: r.needs().map(|k| task_of[k]),
+            })
+            .collect(),
+    };
+    let path = out.join(super::submit::PLAN_FILE);
+    crate::metrics::write_atomic(
+        &path,
+        (serde_json::to_string_pretty(&plan)? + "\n").as_bytes(),
+    )?;
+    written.push(path);
     let path = out.join("submit.sh");
-    std::fs::write(&path, submit_script(runs, out, &task_of))
-        .with_context(|| format!("{}: cannot write", path.display()))?;
+    let submit = format!(
+        "#!/bin/bash\n# Submits what is left of the sweep: the runs neither finished nor queued, each \
+         pretraining's\n# dependants waiting for it alone; exits non-zero when any sbatch fails \
+         (vbpr sweep --submit).\nexec {} sweep --submit {} \"$@\"\n",
+        shell_word(&program),
+        shell_word(&out.to_string_lossy())
+    );
+    crate::metrics::write_atomic(&path, submit.as_bytes())?;
     written.push(path);
     Ok(written)
-}
-
-/// `submit.sh`: the pretraining array, then the agent runs grouped by the pretraining they
-/// wait for (none: at once); job ids go to `submitted.txt`.
-fn submit_script(runs: &[SweepRun], out: &Path, task_of: &[usize]) -> String {
-    let dir = shell_word(&out.to_string_lossy());
-    let mut s = format!(
-        "#!/bin/bash\n# Submits the sweep: pretrainings as one array; agent runs that need none as one array,\n\
-         # starting at once; the agent runs that need a pretraining as an array waiting for that\n\
-         # task alone (a failed pretraining cancels only its own dependants). Finished runs end at\n\
-         # once, so running this again submits what is left. Job ids: {dir}/submitted.txt\n\
-         set -euo pipefail\n\
-         submit() {{\n  local id\n  id=$(sbatch --parsable \"$@\")\n  echo \"${{id%%;*}}\"\n}}\n\
-         echo \"== $(date +%s) submit\" >> {dir}/submitted.txt\n"
-    );
-    let pretrain_tasks = runs
-        .iter()
-        .filter(|r| r.kind() == RunKind::Pretrain)
-        .count();
-    if pretrain_tasks > 0 {
-        s.push_str(&format!(
-            "pre=$(submit {dir}/pretrain.sbatch)\necho \"pretrain $pre ({pretrain_tasks} tasks)\" | tee -a {dir}/submitted.txt\n"
-        ));
-    }
-    // Agent runs by the pretraining they need, in the listing's order.
-    let mut groups: Vec<(Option<usize>, Vec<usize>)> = Vec::new();
-    for (i, r) in runs.iter().enumerate() {
-        if r.kind() != RunKind::Train {
-            continue;
-        }
-        let need = r.needs();
-        match groups.iter_mut().find(|(n, _)| *n == need) {
-            Some((_, tasks)) => tasks.push(task_of[i]),
-            None => groups.push((need, vec![task_of[i]])),
-        }
-    }
-    groups.sort_by_key(|(n, _)| n.map_or(0, |k| k + 1));
-    for (need, tasks) in groups {
-        let array = indices(&tasks);
-        match need {
-            None => s.push_str(&format!(
-                "id=$(submit --array={array} {dir}/train.sbatch)\necho \"train $id [{array}] (no pretraining)\" | tee -a {dir}/submitted.txt\n"
-            )),
-            Some(k) => {
-                let t = task_of[k];
-                s.push_str(&format!(
-                    "id=$(submit --array={array} --dependency=afterok:${{pre}}_{t} --kill-on-invalid-dep=yes {dir}/train.sbatch)\n\
-                     echo \"train $id [{array}] after pretrain ${{pre}}_{t}\" | tee -a {dir}/submitted.txt\n"
-                ));
-            }
-        }
-    }
-    s
 }

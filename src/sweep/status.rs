@@ -3,10 +3,12 @@
 //! the only shared thing is the folder).
 //!
 //! A run is finished (its `summary.json`), running or interrupted or failed (its
-//! `run-status.json`, written by the run's own process; a record of a process on this host that
-//! no longer exists means it was killed without a word), failed before vbpr started (the
+//! `run-status.json`, written by the run's own process), failed before vbpr started (the
 //! `log.txt` a runner appends to ends with a non-zero exit status: the binary missing, a bad
-//! flag), or not started.
+//! flag), or not started (queued, or held back by its pretraining's failure). A record that
+//! still says running is checked from any host: a runner's end line in `log.txt` newer than
+//! the record (a SIGKILL: exit status 137), SLURM no longer running the task the record names
+//! (`squeue`), or a process on this host that no longer exists all mean it was killed.
 
 use super::listing::SweepRun;
 use crate::checkpoint::{read_record, RunRecord};
@@ -73,21 +75,16 @@ fn checkpoint_position(dir: &Path) -> Option<String> {
         .find_map(|k| value.get(k)?.as_u64().map(|n| format!("{k} {n}")))
 }
 
-/// A runner's end line in `log.txt` (`== unix time T: exit status N`), the last one's status,
-/// and the line that says why: the last `error:` line of that attempt, else its last line.
-fn logged_failure(dir: &Path) -> Option<String> {
+/// The last attempt a runner logged in `log.txt`: the time and status of its end line
+/// (`== unix time T: exit status N`) and the line that says why (its last `error:` line, else
+/// its last line).
+fn last_exit(dir: &Path) -> Option<(u64, i32, String)> {
     let text = std::fs::read_to_string(dir.join("log.txt")).ok()?;
     let lines: Vec<&str> = text.lines().collect();
     let end = lines.iter().rposition(|l| l.starts_with("== "))?;
-    let status: i32 = lines[end]
-        .rsplit_once("exit status ")?
-        .1
-        .trim()
-        .parse()
-        .ok()?;
-    if status == 0 || status == crate::interrupt::EXIT_INTERRUPTED {
-        return None;
-    }
+    let (head, status) = lines[end].rsplit_once(": exit status ")?;
+    let status: i32 = status.trim().parse().ok()?;
+    let time: u64 = head.strip_prefix("== unix time ")?.trim().parse().ok()?;
     let start = lines[..end]
         .iter()
         .rposition(|l| l.starts_with("== "))
@@ -99,24 +96,102 @@ fn logged_failure(dir: &Path) -> Option<String> {
         .find(|l| l.starts_with("error:"))
         .or_else(|| attempt.iter().rev().find(|l| !l.trim().is_empty()))
         .map_or("no output", |l| l.trim());
-    Some(format!("exit status {status}: {why}"))
+    Some((time, status, why.to_string()))
 }
 
-/// The state of the run in `dir`.
-pub fn run_state(dir: &Path) -> (RunState, String) {
+/// A non-zero, non-interrupted exit status the runner logged, with why.
+fn logged_failure(dir: &Path) -> Option<String> {
+    let (_, status, why) = last_exit(dir)?;
+    (status != 0 && status != crate::interrupt::EXIT_INTERRUPTED)
+        .then(|| format!("exit status {status}: {why}"))
+}
+
+/// A run whose process ended while its record still says running, from the runner's end line
+/// (written after the record): killed by a signal, stopped, or failed.
+fn ended_after(dir: &Path, since: u64) -> Option<(RunState, String)> {
+    let (time, status, why) = last_exit(dir).filter(|(t, ..)| *t >= since)?;
+    Some(match status {
+        137 | 9 => (
+            RunState::Interrupted,
+            format!(
+                "killed: exit status {status} (SIGKILL: the OOM killer, or KillWait after a \
+                 cancel or time limit) at unix time {time}; resume to continue"
+            ),
+        ),
+        s if s > 128 => (
+            RunState::Interrupted,
+            format!(
+                "killed: exit status {s} (signal {}) at unix time {time}; resume to continue",
+                s - 128
+            ),
+        ),
+        s if s == crate::interrupt::EXIT_INTERRUPTED => (
+            RunState::Interrupted,
+            format!("stopped at unix time {time} (exit status {s}); resume to continue"),
+        ),
+        s => (RunState::Failed, format!("exit status {s}: {why}")),
+    })
+}
+
+/// What SLURM says of the jobs visible to this user now, `task → state` (`squeue -r --me`:
+/// `<job>_<task>` per array element), or None where squeue cannot be asked.
+pub fn slurm_queue() -> Option<std::collections::BTreeMap<String, String>> {
+    let out = std::process::Command::new("squeue")
+        .args(["-h", "-r", "--me", "-o", "%i %T"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())?;
+    Some(
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| {
+                let (id, state) = l.trim().split_once(' ')?;
+                Some((id.to_string(), state.trim().to_string()))
+            })
+            .collect(),
+    )
+}
+
+/// The state of the run in `dir` (`queue`: what squeue says now, when it could be asked).
+pub fn run_state(
+    dir: &Path,
+    queue: Option<&std::collections::BTreeMap<String, String>>,
+) -> (RunState, String) {
     if dir.join("summary.json").is_file() {
         return (RunState::Finished, String::new());
     }
     match read_record(dir) {
         Some(RunRecord::Finished { .. }) => (RunState::Finished, String::new()),
-        Some(RunRecord::Running { host, pid, .. }) => {
-            if host == crate::metrics::host_name() && !alive(pid) {
-                (
+        Some(RunRecord::Running {
+            host,
+            pid,
+            unix_time,
+            slurm_task,
+        }) => {
+            if let Some(ended) = ended_after(dir, unix_time) {
+                return ended;
+            }
+            let slurm_state = slurm_task
+                .as_ref()
+                .and_then(|t| queue.map(|q| (t, q.get(t))));
+            match slurm_state {
+                Some((task, Some(state))) if state == "RUNNING" || state == "COMPLETING" => (
+                    RunState::Running,
+                    format!("on {host}, pid {pid}, slurm task {task}"),
+                ),
+                Some((task, state)) => (
+                    RunState::Interrupted,
+                    format!(
+                        "killed: SLURM {} task {task}, whose process {pid} on {host} never said \
+                         it ended (resume to continue)",
+                        state.map_or("no longer lists".to_string(), |s| format!("lists as {s}"))
+                    ),
+                ),
+                None if host == crate::metrics::host_name() && !alive(pid) => (
                     RunState::Interrupted,
                     format!("killed: process {pid} ended without a word (resume to continue)"),
-                )
-            } else {
-                (RunState::Running, format!("on {host}, pid {pid}"))
+                ),
+                None => (RunState::Running, format!("on {host}, pid {pid}")),
             }
         }
         Some(RunRecord::Interrupted {
@@ -133,11 +208,64 @@ pub fn run_state(dir: &Path) -> (RunState, String) {
     }
 }
 
-/// Every run's status, in the listing's order.
-pub fn statuses(runs: &[SweepRun]) -> Vec<RunStatus> {
+/// Where each run of a SLURM submission is queued: run folder → `<job>_<task> STATE`, from the
+/// sweep's `slurm/jobs.jsonl` and squeue.
+fn queued_runs(
+    sweep: &Path,
+    queue: &std::collections::BTreeMap<String, String>,
+) -> std::collections::BTreeMap<std::path::PathBuf, String> {
+    let mut out = std::collections::BTreeMap::new();
+    let path = sweep.join("slurm").join(super::submit::JOBS_FILE);
+    let Ok(lines) = crate::metrics::read_jsonl(&path) else {
+        return out;
+    };
+    for j in lines
+        .into_iter()
+        .filter_map(|v| serde_json::from_value::<super::submit::SubmittedJob>(v).ok())
+    {
+        let Ok(dirs) =
+            std::fs::read_to_string(j.submission.join(format!("{}.dirs", j.kind.name())))
+        else {
+            continue;
+        };
+        let dirs: Vec<&str> = dirs.lines().collect();
+        for t in j.tasks {
+            let id = format!("{}_{t}", j.job);
+            if let (Some(state), Some(d)) = (queue.get(&id), dirs.get(t)) {
+                out.insert(std::path::PathBuf::from(d), format!("{id} {state}"));
+            }
+        }
+    }
+    out
+}
+
+/// Every run's status, in the listing's order, for the sweep in `sweep`. A run not started is
+/// said to be queued (with its SLURM task) or held back by its pretraining's failure.
+pub fn statuses(sweep: &Path, runs: &[SweepRun]) -> Vec<RunStatus> {
+    let queue = slurm_queue();
+    let queued = queue
+        .as_ref()
+        .map(|q| queued_runs(sweep, q))
+        .unwrap_or_default();
+    let states: Vec<(RunState, String)> = runs
+        .iter()
+        .map(|r| run_state(&r.out, queue.as_ref()))
+        .collect();
     runs.iter()
-        .map(|r| {
-            let (state, detail) = run_state(&r.out);
+        .enumerate()
+        .map(|(i, r)| {
+            let (state, mut detail) = states[i].clone();
+            if state == RunState::NotStarted {
+                if let Some(q) = queued.get(&r.out) {
+                    detail = format!("queued: slurm task {q}");
+                } else if let Some(k) = r.needs().filter(|&k| states[k].0 == RunState::Failed) {
+                    detail = format!(
+                        "not run: its pretraining {}-{} failed",
+                        runs[k].name(),
+                        runs[k].seed
+                    );
+                }
+            }
             RunStatus {
                 dataset: r.dataset.clone(),
                 run: format!("{}-{}", r.name(), r.seed),
@@ -182,4 +310,80 @@ pub fn table(statuses: &[RunStatus]) -> String {
         out.push('\n');
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeMap;
+
+    fn folder(name: &str) -> std::path::PathBuf {
+        let d = std::env::temp_dir().join(format!("vbpr-status-{name}-{}", std::process::id()));
+        std::fs::remove_dir_all(&d).ok();
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    fn running_on(dir: &Path, host: &str, since: u64, slurm_task: Option<&str>) {
+        crate::checkpoint::write_record(
+            dir,
+            &RunRecord::Running {
+                host: host.into(),
+                pid: 4242,
+                unix_time: since,
+                slurm_task: slurm_task.map(str::to_string),
+            },
+        )
+        .unwrap();
+    }
+
+    /// A record that says running on another host is read as killed when the runner's end line
+    /// after it says 137 (a SIGKILL), or when SLURM no longer runs (or has requeued) the task it
+    /// names; it is running while SLURM says so, and without either word as before.
+    #[test]
+    fn a_dead_run_never_reads_running_from_any_host() {
+        let d = folder("killed");
+        running_on(&d, "node-elsewhere", 1000, None);
+        assert_eq!(run_state(&d, None).0, RunState::Running);
+        // An end line from an attempt before this record says nothing of it.
+        std::fs::write(
+            d.join("log.txt"),
+            "== unix time 900: slurm task 7_0 on node\n== unix time 950: exit status 137\n",
+        )
+        .unwrap();
+        assert_eq!(run_state(&d, None).0, RunState::Running);
+        std::fs::write(
+            d.join("log.txt"),
+            "== unix time 990: slurm task 7_0 on node\nupdate 10\n== unix time 1500: exit status 137\n",
+        )
+        .unwrap();
+        let (state, detail) = run_state(&d, None);
+        assert_eq!(state, RunState::Interrupted);
+        assert!(detail.starts_with("killed: exit status 137"), "{detail}");
+
+        let d = folder("slurm");
+        running_on(&d, "node-elsewhere", 1000, Some("7_3"));
+        let mut queue = BTreeMap::new();
+        queue.insert("7_3".to_string(), "RUNNING".to_string());
+        let (state, detail) = run_state(&d, Some(&queue));
+        assert_eq!(state, RunState::Running);
+        assert!(detail.contains("slurm task 7_3"), "{detail}");
+        queue.insert("7_3".to_string(), "PENDING".to_string());
+        let (state, detail) = run_state(&d, Some(&queue));
+        assert_eq!(state, RunState::Interrupted);
+        assert!(detail.contains("lists as PENDING"), "{detail}");
+        let (state, detail) = run_state(&d, Some(&BTreeMap::new()));
+        assert_eq!(state, RunState::Interrupted);
+        assert!(detail.contains("no longer lists task 7_3"), "{detail}");
+        // A failure after the record is a failure, with its line.
+        std::fs::write(
+            d.join("log.txt"),
+            "== unix time 1000: slurm task 7_3\nerror: boom\n== unix time 1001: exit status 3\n",
+        )
+        .unwrap();
+        assert_eq!(
+            run_state(&d, None),
+            (RunState::Failed, "exit status 3: error: boom".into())
+        );
+    }
 }

@@ -87,7 +87,23 @@ pub struct RunFolder {
     pub state: RunState,
     pub bar: Option<indicatif::ProgressBar>,
     pub started: Instant,
+    /// When the last checkpoint was written, and how long a run may go without one
+    /// (`$VBPR_CHECKPOINT_SECONDS`, default 600): a hard kill (SIGKILL after a cluster's
+    /// KillWait, the OOM killer, a node lost) loses at most that much work.
+    last_checkpoint: std::cell::Cell<Instant>,
+    checkpoint_every: std::time::Duration,
     pub _dir: checkpoint::RunDir,
+}
+
+/// The wall-clock checkpoint interval: `$VBPR_CHECKPOINT_SECONDS`, else 10 minutes.
+pub fn checkpoint_interval() -> Result<std::time::Duration> {
+    let secs = match std::env::var("VBPR_CHECKPOINT_SECONDS") {
+        Ok(v) => v.trim().parse::<u64>().map_err(|_| {
+            anyhow::anyhow!("$VBPR_CHECKPOINT_SECONDS={v}: not a whole number of seconds")
+        })?,
+        Err(_) => 600,
+    };
+    Ok(std::time::Duration::from_secs(secs))
 }
 
 impl RunFolder {
@@ -115,6 +131,8 @@ impl RunFolder {
             state,
             bar,
             started: Instant::now(),
+            last_checkpoint: std::cell::Cell::new(Instant::now()),
+            checkpoint_every: checkpoint_interval()?,
             _dir: dir,
         })
     }
@@ -137,7 +155,23 @@ impl RunFolder {
         checkpoint::save(&self.out, |tmp| {
             fill(tmp)?;
             crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
-        })
+        })?;
+        self.last_checkpoint.set(Instant::now());
+        Ok(())
+    }
+
+    /// At an update boundary: the checkpoint (with the interval's sums so far, as at a stop)
+    /// when the wall-clock interval has passed since the last one.
+    pub fn checkpoint_if_due(
+        &mut self,
+        wall0: f64,
+        fill: impl FnOnce(&Path) -> Result<()>,
+    ) -> Result<()> {
+        if self.last_checkpoint.get().elapsed() < self.checkpoint_every {
+            return Ok(());
+        }
+        self.state.wall_s = self.wall_s(wall0);
+        self.checkpoint(fill)
     }
 
     /// At an update boundary: if a signal asked to stop, the checkpoint (with the interval's

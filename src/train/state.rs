@@ -159,10 +159,9 @@ impl<'a> StateWorkspace<'a> {
                 "vbpr_version": crate::version() }),
             args.force,
         )?;
-        let keep = folder
-            .resume_from
-            .as_ref()
-            .map(|_| ("step", folder.state.update));
+        // Lines past the checkpoint go (a resume redoes them); a run resumed with no
+        // checkpoint at all (stopped inside its first evaluation) starts its logs afresh.
+        let keep = Some(("step", folder.state.update));
         Ok(StateWorkspace {
             eval_log: JsonlWriter::open(&args.out.join("eval.jsonl"), keep)?,
             metrics: JsonlWriter::open(&args.out.join("metrics.jsonl"), keep)?,
@@ -219,6 +218,10 @@ impl<'a> StateWorkspace<'a> {
             }
             let (agent, cotrain) = (&mut self.agent, &self.cotrain);
             self.folder.stop_if_asked(self.wall0, |tmp| {
+                save(agent.as_mut(), cotrain.as_ref(), tmp)
+            })?;
+            let (agent, cotrain) = (&mut self.agent, &self.cotrain);
+            self.folder.checkpoint_if_due(self.wall0, |tmp| {
                 save(agent.as_mut(), cotrain.as_ref(), tmp)
             })?;
         }
@@ -298,13 +301,31 @@ impl<'a> StateWorkspace<'a> {
         let seeds: Vec<u64> = (0..cfg.eval_episodes as u64)
             .map(|e| crate::rng::env_seed(crate::rng::EnvPurpose::Episode, cfg.seed, 0, e))
             .collect::<Result<_>>()?;
+        // A stop asked for during the evaluation ends it between episodes: the run then
+        // resumes from its last checkpoint (before this update), exactly.
         let episodes = crate::behaviour::evaluate_episodes(
             self.env,
             &seeds,
             self.args.workers,
             100_000,
             |s| policy.act(s),
-        )?;
+        )
+        .map_err(|e| match e.downcast::<crate::interrupt::Interrupted>() {
+            Ok(stop) => crate::interrupt::Interrupted {
+                out: self.args.out.clone(),
+                at: format!(
+                    "during the evaluation at update {step}; resuming continues from the last \
+                     checkpoint ({})",
+                    crate::checkpoint::latest(&self.args.out)
+                        .map_or("none: from the start".to_string(), |c| c
+                            .display()
+                            .to_string())
+                ),
+                ..stop
+            }
+            .into(),
+            Err(e) => e,
+        })?;
         let (returns, lengths): (Vec<f64>, Vec<u64>) = episodes.into_iter().unzip();
         let scores: Vec<f64> = returns
             .iter()

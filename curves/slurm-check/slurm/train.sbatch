@@ -1,9 +1,9 @@
 #!/bin/bash
 #SBATCH --job-name=vbpr-slurm-check-train
 #SBATCH --array=0-3
-#SBATCH --output=/tmp/sc7/sweep/slurm/logs/train-%A_%a.out
+#SBATCH --output=/tmp/slurmcheck/sweep/slurm/logs/train-%A_%a.out
 #SBATCH --open-mode=append
-#SBATCH --chdir=/tmp/sc7
+#SBATCH --chdir=/tmp/slurmcheck
 #SBATCH --requeue
 #SBATCH --signal=B:USR1@60
 #SBATCH --partition=check
@@ -11,13 +11,20 @@
 #SBATCH --cpus-per-task=1
 #SBATCH --mem=1G
 # One vbpr run per array task (the command `vbpr sweep` runs locally), its output appended
-# to the run's log.txt. SLURM's time-limit warning (USR1), a preemption or scancel (TERM) is
-# passed to vbpr as SIGTERM: it checkpoints at the next update boundary and exits
-# 75, and the task requeues itself; the command carries --resume.
+# to the run's log.txt. SLURM's time-limit warning (USR1) is passed to vbpr as SIGTERM: it
+# checkpoints at the next update boundary and exits 75, and the task requeues
+# itself (the command carries --resume). A SIGTERM or SIGINT of the task's own (scancel, a
+# preemption) is passed on the same way, but the task is not requeued: a cancel stays a cancel.
 set -uo pipefail
+sub="${1:?usage: sbatch train.sbatch SUBMISSION_FOLDER (submit.sh passes it)}"
 line=$((SLURM_ARRAY_TASK_ID + 1))
-cmd=$(sed -n "${line}p" /tmp/sc7/sweep/slurm/train.txt)
-run=$(sed -n "${line}p" /tmp/sc7/sweep/slurm/train.dirs)
+cmd=$(sed -n "${line}p" "$sub/train.txt")
+run=$(sed -n "${line}p" "$sub/train.dirs")
+task="${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}"
+if [ -z "$cmd" ] || [ -z "$run" ]; then
+  echo "$task: no line $line in $sub/train.txt and train.dirs: nothing to run" >&2
+  exit 2
+fi
 mkdir -p "$run"
 log="$run/log.txt"
 if [ -f "$run/summary.json" ]; then
@@ -27,12 +34,15 @@ fi
 if [ -n "${SLURM_CPUS_PER_TASK:-}" ]; then
   export RAYON_NUM_THREADS="$SLURM_CPUS_PER_TASK"
 fi
-task="${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID}"
 echo "== unix time $(date +%s): slurm task $task (job $SLURM_JOB_ID, restart ${SLURM_RESTART_COUNT:-0}) on $(hostname): $cmd" >> "$log"
 echo "$task: $cmd"
 eval "exec $cmd" >> "$log" 2>&1 &
 child=$!
-trap 'kill -TERM "$child" 2>/dev/null' USR1 TERM INT
+warned=0
+stopped=""
+trap 'warned=1; kill -TERM "$child" 2>/dev/null' USR1
+trap 'stopped=TERM; kill -TERM "$child" 2>/dev/null' TERM
+trap 'stopped=INT; kill -TERM "$child" 2>/dev/null' INT
 # A trapped signal wakes `wait` early (status > 128) while vbpr is still checkpointing.
 while :; do
   wait "$child"
@@ -44,12 +54,17 @@ while :; do
 done
 echo "== unix time $(date +%s): exit status $rc" >> "$log"
 echo "$task: exit status $rc"
-if [ "$rc" -eq 75 ]; then
+if [ "$rc" -eq 75 ] && [ -n "$stopped" ]; then
+  echo "vbpr task $task: stopped by SIG$stopped (scancel or a preemption): not requeued" | tee -a "$log"
+elif [ "$rc" -eq 75 ] && [ "$warned" -eq 1 ]; then
   if [ "${SLURM_RESTART_COUNT:-0}" -lt 20 ]; then
-    echo "$task: interrupted after a checkpoint; requeueing job $SLURM_JOB_ID"
-    scontrol requeue "$SLURM_JOB_ID"
-    exit 0
+    echo "$task: warned at the time limit, checkpointed; requeueing job $SLURM_JOB_ID"
+    if scontrol requeue "$SLURM_JOB_ID"; then
+      exit 0
+    fi
+    echo "vbpr task $task: scontrol requeue failed: exiting 75 so no dependant starts (resubmit to continue)" | tee -a "$log"
+  else
+    echo "vbpr task $task: interrupted 20 times; not requeued again (resubmit to continue)" | tee -a "$log"
   fi
-  echo "$task: interrupted 20 times; not requeued again (resubmit to continue)"
 fi
 exit "$rc"
