@@ -29,6 +29,13 @@ enum Mode {
     WrongRangeOnce,
     /// The body in 4 KB pieces 30 ms apart (a slow link: time to send a signal mid-transfer).
     Trickle,
+    /// Every response sends at most 8 KB of what is asked, then closes (a flaky link that
+    /// makes progress on each attempt).
+    CutEvery,
+    /// The first request is answered `503` with `Retry-After: 2`, the rest served.
+    BusyOnce,
+    /// The first request is answered `403` (D4RL's host while it is down), the rest served.
+    ForbiddenOnce,
 }
 
 #[derive(Clone)]
@@ -97,6 +104,17 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
         let _ = stream.write_all(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n");
         return;
     };
+    if n == 0 && r.mode == Mode::BusyOnce {
+        let _ = stream.write_all(
+            b"HTTP/1.1 503 Service Unavailable\r\nRetry-After: 2\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+        );
+        return;
+    }
+    if n == 0 && r.mode == Mode::ForbiddenOnce {
+        let _ = stream
+            .write_all(b"HTTP/1.1 403 Forbidden\r\nContent-Length: 0\r\nConnection: close\r\n\r\n");
+        return;
+    }
     let len = r.body.len();
     if from >= len && from > 0 && r.mode != Mode::NoRange {
         let head = format!(
@@ -134,6 +152,9 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
         Mode::Stall => std::thread::sleep(std::time::Duration::from_secs(30)),
         Mode::CutOnce if n == 0 => {
             let _ = stream.write_all(&rest[..rest.len() / 2]);
+        }
+        Mode::CutEvery => {
+            let _ = stream.write_all(&rest[..rest.len().min(8192)]);
         }
         Mode::Trickle => {
             for piece in rest.chunks(4096) {
@@ -174,6 +195,212 @@ fn ok(out: &std::process::Output) -> String {
 fn failed(out: &std::process::Output) -> String {
     assert!(!out.status.success(), "succeeded");
     String::from_utf8_lossy(&out.stderr).to_string()
+}
+
+/// A forward HTTP proxy on 127.0.0.1 that alone knows the host `name` (a name no resolver
+/// has: `*.invalid`) and sends its requests to `to`, logging each request line it forwards.
+fn mock_proxy(name: &str, to: std::net::SocketAddr) -> (String, Arc<Mutex<Vec<String>>>) {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("http://{}", listener.local_addr().unwrap());
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let log = seen.clone();
+    let name = name.to_string();
+    std::thread::spawn(move || {
+        for client in listener.incoming().flatten() {
+            let (log, name) = (log.clone(), name.clone());
+            std::thread::spawn(move || forward(client, &name, to, &log));
+        }
+    });
+    (url, seen)
+}
+
+/// One proxied request: `GET http://name:port/path` becomes `GET /path` to `to`; the answer
+/// (the mock hosts close after one) is copied back.
+fn forward(mut client: TcpStream, name: &str, to: std::net::SocketAddr, log: &Mutex<Vec<String>>) {
+    let mut reader = BufReader::new(client.try_clone().unwrap());
+    let mut line = String::new();
+    reader.read_line(&mut line).unwrap();
+    let mut words = line.split_whitespace();
+    let (method, target, version) = (
+        words.next().unwrap_or(""),
+        words.next().unwrap_or(""),
+        words.next().unwrap_or(""),
+    );
+    let rest = target.strip_prefix("http://").unwrap_or("");
+    let authority = rest.split('/').next().unwrap_or("");
+    if authority.split(':').next() != Some(name) {
+        let _ = client.write_all(b"HTTP/1.1 502 Bad Gateway\r\nContent-Length: 0\r\n\r\n");
+        return;
+    }
+    log.lock().unwrap().push(line.trim().to_string());
+    let mut upstream = TcpStream::connect(to).unwrap();
+    let path = &rest[authority.len()..];
+    upstream
+        .write_all(format!("{method} {path} {version}\r\n").as_bytes())
+        .unwrap();
+    loop {
+        let mut header = String::new();
+        if reader.read_line(&mut header).unwrap_or(0) == 0 {
+            break;
+        }
+        upstream.write_all(header.as_bytes()).unwrap();
+        if header == "\r\n" {
+            break;
+        }
+    }
+    let _ = std::io::copy(&mut upstream, &mut client);
+}
+
+/// Behind a site's proxy: a host only the proxy can reach (`d4rl.invalid`) is downloaded byte
+/// for byte through `HTTP_PROXY`; `NO_PROXY` naming it sends vbpr direct, where the name
+/// resolves nowhere (one line, the proxy asked nothing); without the variable vbpr cannot
+/// reach it either.
+#[test]
+fn a_download_goes_through_the_environments_proxy_unless_no_proxy_names_the_host() {
+    let dir = temp_dir("download-proxy");
+    let name = "hopper-expert-v2";
+    let file = "hopper_expert-v2.hdf5";
+    write_state_dataset(&dir.join("source").join(file), 120);
+    let body = std::fs::read(dir.join("source").join(file)).unwrap();
+    let target = format!("/{file}");
+    let (base, seen_host) = mock_host(|_| vec![route(&target, body.clone())]);
+    let addr: std::net::SocketAddr = base.trim_start_matches("http://").parse().unwrap();
+    let (proxy, seen_proxy) = mock_proxy("d4rl.invalid", addr);
+    let hidden = format!("http://d4rl.invalid:{}", addr.port());
+    let get = |out: &str, extra: &[(&str, &str)]| {
+        let mut c = vbpr();
+        c.args(["download", "--dataset", name, "--quiet", "--data-dir"])
+            .arg(dir.join(out))
+            .env("VBPR_D4RL_URL", &hidden)
+            .env("VBPR_DOWNLOAD_TIMEOUT", "2")
+            .env("VBPR_DOWNLOAD_RETRIES", "0");
+        for (k, v) in extra {
+            c.env(k, v);
+        }
+        c.output().unwrap()
+    };
+    ok(&get("through", &[("HTTP_PROXY", &proxy)]));
+    assert_eq!(std::fs::read(dir.join("through").join(file)).unwrap(), body);
+    assert_eq!(
+        *seen_proxy.lock().unwrap(),
+        vec![format!("GET {hidden}{target} HTTP/1.1")]
+    );
+    assert_eq!(*seen_host.lock().unwrap(), vec![target.clone()]);
+    // The lower-case spelling too, and NO_PROXY naming the host's domain: direct, unreachable.
+    let err = failed(&get(
+        "bypassed",
+        &[("http_proxy", &proxy), ("NO_PROXY", "localhost,.invalid")],
+    ));
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert_eq!(
+        seen_proxy.lock().unwrap().len(),
+        1,
+        "NO_PROXY went through the proxy"
+    );
+    failed(&get("direct", &[]));
+    assert!(!dir.join("direct").join(file).exists());
+}
+
+/// Real networks: a link that cuts every transfer after 8 KB still finishes byte for byte with
+/// one retry allowed (each attempt that moves the file on starts the count again); a 503 with
+/// `Retry-After: 2` is waited out that long, not the 1 s backoff; D4RL's 403 (its host while it
+/// is down) is retried and its words name no token; a token the hub rejects is said so, in one
+/// line, not "set $HF_TOKEN".
+#[test]
+fn downloads_ride_out_flaky_links_busy_hosts_and_say_when_a_token_is_stale() {
+    let dir = temp_dir("download-networks");
+    let name = "walker2d-expert-v2";
+    let file = "walker2d_expert-v2.hdf5";
+    write_state_dataset(&dir.join("source").join(file), 150);
+    let body = std::fs::read(dir.join("source").join(file)).unwrap();
+    assert!(
+        body.len() > 3 * 8192,
+        "{} bytes: not enough cuts",
+        body.len()
+    );
+    let target = format!("/{file}");
+    let host = |mode: Mode| {
+        let mut r = route(&target, body.clone());
+        r.mode = mode;
+        mock_host(move |_| vec![r])
+    };
+    let d4rl = |base: &str, out: &str| {
+        download(
+            ("VBPR_D4RL_URL", base),
+            &["--dataset", name],
+            &dir.join(out),
+        )
+    };
+    let (flaky, seen) = host(Mode::CutEvery);
+    ok(&d4rl(&flaky, "flaky"));
+    assert_eq!(std::fs::read(dir.join("flaky").join(file)).unwrap(), body);
+    let attempts = seen.lock().unwrap().len();
+    assert!(attempts > 3, "{attempts} attempts for {} bytes", body.len());
+
+    let (busy, seen) = host(Mode::BusyOnce);
+    let t0 = std::time::Instant::now();
+    ok(&d4rl(&busy, "busy"));
+    assert!(
+        t0.elapsed() >= std::time::Duration::from_secs(2),
+        "{:?}",
+        t0.elapsed()
+    );
+    assert_eq!(seen.lock().unwrap().len(), 2);
+    assert_eq!(std::fs::read(dir.join("busy").join(file)).unwrap(), body);
+
+    let (forbidden, seen) = host(Mode::ForbiddenOnce);
+    ok(&d4rl(&forbidden, "forbidden"));
+    assert_eq!(seen.lock().unwrap().len(), 2, "D4RL's 403 was not retried");
+    let down = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = down.local_addr().unwrap();
+    std::thread::spawn(move || {
+        for mut s in down.incoming().flatten() {
+            let mut line = String::new();
+            let _ = BufReader::new(s.try_clone().unwrap()).read_line(&mut line);
+            let _ = s.write_all(
+                b"HTTP/1.1 403 Forbidden\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+            );
+        }
+    });
+    let err = failed(&d4rl(&format!("http://{addr}"), "down"));
+    assert!(err.contains("D4RL's host answered HTTP 403"), "{err}");
+    assert!(!err.contains("HF_TOKEN"), "{err}");
+
+    // A hub that rejects every token.
+    let hub = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let hub_url = format!("http://{}", hub.local_addr().unwrap());
+    std::thread::spawn(move || {
+        for mut s in hub.incoming().flatten() {
+            let mut reader = BufReader::new(s.try_clone().unwrap());
+            let mut line = String::new();
+            while reader.read_line(&mut line).unwrap_or(0) > 2 {
+                line.clear();
+            }
+            let _ = s.write_all(
+                b"HTTP/1.1 401 Unauthorized\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+            );
+        }
+    });
+    let out = vbpr()
+        .args([
+            "download",
+            "--dataset",
+            "cheetah_run_medium_expert",
+            "--quiet",
+            "--data-dir",
+        ])
+        .arg(dir.join("stale"))
+        .env("HF_ENDPOINT", &hub_url)
+        .env("HF_TOKEN", "hf_expired")
+        .env("VBPR_DOWNLOAD_RETRIES", "0")
+        .output()
+        .unwrap();
+    let err = failed(&out);
+    assert!(
+        err.contains("rejected $HF_TOKEN") && err.contains("unset $HF_TOKEN"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
 }
 
 #[test]

@@ -80,7 +80,13 @@ pub fn f32s(v: &Value) -> Vec<f32> {
 
 /// The `vbpr` binary built for these tests.
 pub fn vbpr() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_vbpr"))
+    let mut c = Command::new(env!("CARGO_BIN_EXE_vbpr"));
+    // The mock hosts are on 127.0.0.1: a proxy of the machine's environment must not carry
+    // the tests' requests (a test that wants one sets it).
+    for k in ["HTTP_PROXY", "HTTPS_PROXY", "ALL_PROXY", "NO_PROXY"] {
+        c.env_remove(k).env_remove(k.to_ascii_lowercase());
+    }
+    c
 }
 
 /// Remove what earlier test processes left in the temp dir (`vbpr-test-*`, `vbpr-fixtures-*`

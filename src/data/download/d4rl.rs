@@ -63,6 +63,7 @@ pub fn plan(name: &str, data_dir: Option<&Path>, base: &str) -> Result<Plan> {
             size: None,
             checksum: None,
             token: None,
+            host: super::Host::D4rl,
         }],
         dataset_dir: dir,
         next,

@@ -17,7 +17,7 @@ pub const HF_ENDPOINT: &str = "https://huggingface.co";
 pub struct Hub {
     pub endpoint: String,
     pub token: Option<String>,
-    agent: ureq::Agent,
+    agent: super::proxy::Http,
     /// How often a failed listing is retried (`$VBPR_DOWNLOAD_RETRIES`).
     retries: u32,
 }
@@ -66,7 +66,7 @@ impl Hub {
         Hub {
             endpoint: endpoint.trim_end_matches('/').to_string(),
             token,
-            agent: super::http_agent(timeout),
+            agent: super::proxy::Http::from_env(timeout),
             retries,
         }
     }
@@ -153,6 +153,7 @@ impl Hub {
             size: Some(file.size),
             checksum: Some(file.checksum.clone()),
             token: self.token.clone(),
+            host: super::Host::Hub,
         }
     }
 
@@ -187,7 +188,7 @@ impl Hub {
                     url,
                     e,
                     self.token.is_some(),
-                    "the hub",
+                    super::Host::Hub,
                     "; $HF_ENDPOINT moves it",
                 )
             })?;

@@ -27,6 +27,7 @@
 pub mod d4rl;
 pub mod hub;
 pub mod minari;
+pub mod proxy;
 pub mod vd4rl;
 
 pub use d4rl::{d4rl_base_url, d4rl_dataset_dir, d4rl_names, D4RL_BASE_URL};
@@ -95,7 +96,46 @@ pub struct RemoteFile {
     pub checksum: Option<Checksum>,
     /// Sent as `Authorization: Bearer` (the hub's `$HF_TOKEN`).
     pub token: Option<String>,
+    /// Who serves it: what its refusals mean.
+    pub host: Host,
 }
+
+/// The hosts vbpr downloads from, for what their answers mean.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Host {
+    /// A Hugging Face hub (V-D4RL's mirror, Minari's remote): a 401/403 is about a token.
+    Hub,
+    /// D4RL's own host: it answers 403 while it is down (D4RL issue #244), so a 403 is retried.
+    D4rl,
+}
+
+impl Host {
+    pub fn name(self) -> &'static str {
+        match self {
+            Host::Hub => "the hub",
+            Host::D4rl => "D4RL's host",
+        }
+    }
+}
+
+/// How long a host asked to be left alone (`Retry-After` on a 429 or 503), carried in a
+/// retryable error so the next attempt waits at least that long.
+#[derive(Debug)]
+pub struct WaitFirst {
+    pub seconds: u64,
+    pub message: String,
+}
+
+impl std::fmt::Display for WaitFirst {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} (it asks to wait {} s)", self.message, self.seconds)
+    }
+}
+
+impl std::error::Error for WaitFirst {}
+
+/// The longest `Retry-After` a download waits for.
+const MAX_RETRY_AFTER: u64 = 600;
 
 /// A checksum the host gives for a file.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -236,21 +276,10 @@ impl FetchOptions {
         })
     }
 
-    /// An HTTP client with these timeouts.
-    pub fn agent(&self) -> ureq::Agent {
-        http_agent(self.timeout)
+    /// An HTTP client with these timeouts and the environment's proxies.
+    pub fn agent(&self) -> proxy::Http {
+        proxy::Http::from_env(self.timeout)
     }
-}
-
-/// An HTTP client (rustls) whose connects and reads give up after `timeout`.
-pub fn http_agent(timeout: Duration) -> ureq::Agent {
-    ureq::AgentBuilder::new()
-        .timeout_connect(timeout)
-        .timeout_read(timeout)
-        // The hub redirects within itself (and to its CDN): keep the token on the same host.
-        .redirect_auth_headers(ureq::RedirectAuthHeaders::SameHost)
-        .user_agent(&format!("vbpr/{}", crate::version()))
-        .build()
 }
 
 /// The progress bars of a download: one for the whole (bytes, rate, ETA, files done), one per
@@ -381,7 +410,7 @@ fn kept(part: &Path) -> String {
 /// Fetch `file` unless it is complete already, retrying a failed transfer with backoff (1 s,
 /// 2 s, 4 s, …); every attempt resumes what the last one wrote.
 fn fetch(
-    agent: &ureq::Agent,
+    agent: &proxy::Http,
     file: &RemoteFile,
     opts: &FetchOptions,
     bars: Option<&Bars>,
@@ -424,6 +453,7 @@ fn fetch(
     };
     let mut attempt = 0;
     loop {
+        let before = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
         let result = transfer(agent, file, &part, bars).and_then(|t| check(file, &part, t, bars));
         match result {
             Ok(t) => {
@@ -458,7 +488,13 @@ fn fetch(
             }
             Err(Failure::Retry(e)) => {
                 warn(format!("warning: {e:#}; retrying"));
-                match backoff(file, &part, 1 << attempt.min(5)) {
+                let asked = e.downcast_ref::<WaitFirst>().map_or(0, |w| w.seconds);
+                match backoff(file, &part, (1u64 << attempt.min(5)).max(asked)) {
+                    // A transfer that moved the file on before it failed is a flaky link, not
+                    // a dead one: its retries start again (as huggingface_hub's do).
+                    Ok(()) if std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0) > before => {
+                        attempt = 0
+                    }
                     Ok(()) => attempt += 1,
                     Err(Failure::Final(e) | Failure::Retry(e)) => return Err(e),
                 }
@@ -598,7 +634,7 @@ impl std::fmt::Display for NotFound {
 impl std::error::Error for NotFound {}
 
 /// `GET url`, with the bearer token when given.
-pub(crate) fn request(agent: &ureq::Agent, url: &str, token: Option<&str>) -> ureq::Request {
+pub(crate) fn request(agent: &proxy::Http, url: &str, token: Option<&str>) -> ureq::Request {
     let request = agent.get(url);
     match token {
         Some(t) => request.set("Authorization", &format!("Bearer {t}")),
@@ -606,42 +642,64 @@ pub(crate) fn request(agent: &ureq::Agent, url: &str, token: Option<&str>) -> ur
     }
 }
 
-/// What a failed request means, in one line naming `url` and `host` ("the host", "the hub"):
-/// [`NotFound`] and the other refusals are final; server errors, rate limits and network
-/// failures (`unreachable_hint` added to theirs) are worth a retry.
+/// What a failed request to `host` means, in one line naming `url`: [`NotFound`] and the other
+/// refusals are final — but D4RL's 403, which its host answers while it is down; server errors,
+/// rate limits and network failures (`unreachable_hint` added to theirs) are worth a retry, after
+/// the `Retry-After` the host gave ([`WaitFirst`]).
 pub(crate) fn failure(
     url: &str,
     e: ureq::Error,
     token_sent: bool,
-    host: &str,
+    host: Host,
     unreachable_hint: &str,
 ) -> Failure {
+    let name = host.name();
     match e {
         ureq::Error::Status(404, _) => Failure::Final(anyhow::Error::new(NotFound(format!(
-            "{url}: {host} has no such file (HTTP 404)"
+            "{url}: {name} has no such file (HTTP 404)"
         )))),
         ureq::Error::Status(401, r)
-            if !token_sent || r.header("X-Error-Code") == Some("RepoNotFound") =>
+            if host == Host::Hub
+                && (!token_sent || r.header("X-Error-Code") == Some("RepoNotFound")) =>
         {
             Failure::Final(anyhow::Error::new(NotFound(format!(
                 "{url}: HTTP 401 (no such repo, or a private or gated one: set $HF_TOKEN)"
             ))))
         }
+        ureq::Error::Status(401, _) if host == Host::Hub => Failure::Final(anyhow::anyhow!(
+            "{url}: the hub rejected $HF_TOKEN (HTTP 401: expired or revoked?); make a new \
+             token, or unset $HF_TOKEN for public data"
+        )),
+        ureq::Error::Status(403, _) if host == Host::D4rl => Failure::Retry(anyhow::anyhow!(
+            "{url}: {name} answered HTTP 403, as it does while it is down"
+        )),
         ureq::Error::Status(code, _) if code < 500 && code != 429 => {
-            let hint = if code == 401 || code == 403 {
-                " (a gated or private repo: set $HF_TOKEN)"
+            let hint = if host == Host::Hub && code == 403 {
+                " (a gated repo whose terms are not accepted, or a token without access)"
             } else {
                 ""
             };
             Failure::Final(anyhow::anyhow!(
-                "{url}: {host} refused the request (HTTP {code}){hint}"
+                "{url}: {name} refused the request (HTTP {code}){hint}"
             ))
         }
-        ureq::Error::Status(code, _) => {
-            Failure::Retry(anyhow::anyhow!("{url}: {host} answered HTTP {code}"))
+        ureq::Error::Status(code, r) => {
+            let message = format!("{url}: {name} answered HTTP {code}");
+            match r
+                .header("Retry-After")
+                .and_then(|v| v.trim().parse::<u64>().ok())
+            {
+                Some(secs) if code == 429 || code == 503 => {
+                    Failure::Retry(anyhow::Error::new(WaitFirst {
+                        seconds: secs.min(MAX_RETRY_AFTER),
+                        message,
+                    }))
+                }
+                _ => Failure::Retry(anyhow::anyhow!(message)),
+            }
         }
         e => Failure::Retry(anyhow::anyhow!(
-            "{url}: {host} cannot be reached ({}{unreachable_hint})",
+            "{url}: {name} cannot be reached ({}{unreachable_hint})",
             network_error(url, &e)
         )),
     }
@@ -650,9 +708,10 @@ pub(crate) fn failure(
 /// `GET url` from byte `range_from` on (with the bearer token when given); a failure as
 /// [`failure`] reads it.
 fn get(
-    agent: &ureq::Agent,
+    agent: &proxy::Http,
     url: &str,
     token: Option<&str>,
+    host: Host,
     range_from: u64,
 ) -> std::result::Result<Got, Failure> {
     let mut request = request(agent, url, token);
@@ -664,7 +723,7 @@ fn get(
         Err(ureq::Error::Status(416, r)) if range_from > 0 => Ok(Got::NothingAfter(
             r.header("Content-Range").and_then(content_range_size),
         )),
-        Err(e) => Err(failure(url, e, token.is_some(), "the host", "")),
+        Err(e) => Err(failure(url, e, token.is_some(), host, "")),
     }
 }
 
@@ -682,7 +741,7 @@ fn content_range_start(header: &str) -> Option<u64> {
 /// One attempt: ask for the bytes after what `part` holds, append them (or, when the host
 /// sends the whole file, start over), and check that the transfer is as long as the host said.
 fn transfer(
-    agent: &ureq::Agent,
+    agent: &proxy::Http,
     file: &RemoteFile,
     part: &Path,
     bars: Option<&Bars>,
@@ -696,7 +755,7 @@ fn transfer(
             host_size: None,
         });
     }
-    let response = match get(agent, &file.url, file.token.as_deref(), have)? {
+    let response = match get(agent, &file.url, file.token.as_deref(), file.host, have)? {
         Got::Body(r) => *r,
         // Nothing after what we have, and the host's file is exactly that long: complete.
         Got::NothingAfter(Some(n)) if n == have => {
