@@ -242,7 +242,19 @@ fn queued_runs(
 /// Every run's status, in the listing's order, for the sweep in `sweep`. A run not started is
 /// said to be queued (with its SLURM task) or held back by its pretraining's failure.
 pub fn statuses(sweep: &Path, runs: &[SweepRun]) -> Vec<RunStatus> {
-    let queue = slurm_queue();
+    // squeue only for a sweep that went to SLURM (a submission's jobs, or a record naming a
+    // task): with no controller to answer, it waits out its timeout (~10 s) per call.
+    let on_slurm = sweep.join("slurm").join(super::submit::JOBS_FILE).is_file()
+        || runs.iter().any(|r| {
+            matches!(
+                read_record(&r.out),
+                Some(RunRecord::Running {
+                    slurm_task: Some(_),
+                    ..
+                })
+            )
+        });
+    let queue = on_slurm.then(slurm_queue).flatten();
     let queued = queue
         .as_ref()
         .map(|q| queued_runs(sweep, q))
