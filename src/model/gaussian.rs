@@ -1,7 +1,7 @@
 //! The tanh-Gaussian policy and the learnt log-scalars (temperatures) of the SAC family on
 //! state — the behaviour SAC, CQL and EDAC share them.
 
-use super::heads::{squashed_log_prob, Mlp};
+use super::heads::{rlkit_log_det, standard_log_density, tanh_log_det, Mlp};
 use burn::module::{Module, Param};
 use burn::tensor::activation::tanh;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -60,10 +60,14 @@ impl GaussianPolicy {
         let form = form.into();
         let (mean, log_std) = self.distribution(state, form);
         let u = mean + log_std.clone().exp() * eps.clone();
-        (
-            tanh(u.clone()),
-            squashed_log_prob(u, eps, log_std, form.log_det),
-        )
+        let action = tanh(u.clone());
+        // rlkit's correction reads the action itself: its tanh is not taken twice.
+        let log_det = match form.log_det {
+            LogDet::Rlkit => rlkit_log_det(action.clone()),
+            LogDet::Exact => tanh_log_det(u, LogDet::Exact),
+        };
+        let log_pi = (standard_log_density(eps, log_std) - log_det).sum_dim(1);
+        (action, log_pi)
     }
 
     /// log π(a|s) of given actions, as rlkit's `TanhGaussianPolicy.log_prob` computes it: μ
@@ -82,10 +86,8 @@ impl GaussianPolicy {
         .log()
         .mul_scalar(0.5);
         let z = (u - mean) / log_std.clone().exp();
-        let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-        let gaussian = z.square().mul_scalar(-0.5) - log_std - half_log_2pi;
-        let log_det = (action.square().neg().add_scalar(1.0 + 1e-6)).log();
-        (gaussian - log_det).sum_dim(1)
+        let gaussian = standard_log_density(z, log_std);
+        (gaussian - rlkit_log_det(action)).sum_dim(1)
     }
 }
 

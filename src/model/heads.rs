@@ -290,9 +290,13 @@ pub fn squashed_log_prob(
     log_std: Tensor<2>,
     log_det: super::gaussian::LogDet,
 ) -> Tensor<2> {
+    (standard_log_density(eps, log_std) - tanh_log_det(u, log_det)).sum_dim(1)
+}
+
+/// The Gaussian log-density of u = μ + σ·ε at u, element by element: −ε²/2 − log σ − ½ log 2π.
+pub fn standard_log_density(eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
     let half_log_2pi = 0.5 * (2.0 * std::f64::consts::PI).ln();
-    let gaussian = eps.square().mul_scalar(-0.5) - log_std - half_log_2pi;
-    (gaussian - tanh_log_det(u, log_det)).sum_dim(1)
+    eps.square().mul_scalar(-0.5) - log_std - half_log_2pi
 }
 
 /// log(1 − tanh²u), element by element, in the form `log_det` names: rlkit's
@@ -300,16 +304,17 @@ pub fn squashed_log_prob(
 pub fn tanh_log_det(u: Tensor<2>, log_det: super::gaussian::LogDet) -> Tensor<2> {
     use super::gaussian::LogDet;
     match log_det {
-        LogDet::Rlkit => burn::tensor::activation::tanh(u)
-            .square()
-            .neg()
-            .add_scalar(1.0 + 1e-6)
-            .log(),
+        LogDet::Rlkit => rlkit_log_det(burn::tensor::activation::tanh(u)),
         LogDet::Exact => (u.clone().neg()
             - burn::tensor::activation::softplus(u.mul_scalar(-2.0), 1.0))
         .add_scalar(std::f64::consts::LN_2)
         .mul_scalar(2.0),
     }
+}
+
+/// rlkit's `TanhNormal` correction of an action a = tanh(u): log(1 − a² + 1e-6).
+pub fn rlkit_log_det(action: Tensor<2>) -> Tensor<2> {
+    action.square().neg().add_scalar(1.0 + 1e-6).log()
 }
 
 /// Uniform noise in [lo, hi) of a given shape.

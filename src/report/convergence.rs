@@ -358,22 +358,17 @@ pub fn markdown(stats: &[RunConvergence], comps: &[Comparison]) -> String {
             .or_default()
             .push(r);
     }
-    let avg = |rs: &[&RunConvergence], k: usize| {
+    // A row's mean of statistic `k` over the seeds that have it, as `shown` writes numbers.
+    let cell = |rs: &[&RunConvergence], k: usize, shown: fn(f64) -> String| {
         let v: Vec<f64> = rs.iter().filter_map(|r| r.statistic(k)).collect();
         match v.len() {
             0 => "–".to_string(),
-            n if n < rs.len() => format!("{:.1} ({n} of {})", crate::stats::mean(&v), rs.len()),
-            _ => format!("{:.1}", crate::stats::mean(&v)),
+            n if n < rs.len() => format!("{} ({n} of {})", shown(crate::stats::mean(&v)), rs.len()),
+            _ => shown(crate::stats::mean(&v)),
         }
     };
-    let steps = |rs: &[&RunConvergence], k: usize| {
-        let v: Vec<f64> = rs.iter().filter_map(|r| r.statistic(k)).collect();
-        match v.len() {
-            0 => "–".to_string(),
-            n if n < rs.len() => format!("{} ({n} of {})", kilo(crate::stats::mean(&v)), rs.len()),
-            _ => kilo(crate::stats::mean(&v)),
-        }
-    };
+    let avg = |rs: &[&RunConvergence], k: usize| cell(rs, k, |x| format!("{x:.1}"));
+    let steps = |rs: &[&RunConvergence], k: usize| cell(rs, k, kilo);
     for ((dataset, algo, encoder, _), rs) in &rows {
         s += &format!(
             "| {dataset} | {algo} | {encoder} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
