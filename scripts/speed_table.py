@@ -111,7 +111,7 @@ def main():
     if args.kernels == "avx2":
         # ATen's own dispatch (get_cpu_capability) ignores the oneDNN and MKL caps: it has its own.
         env.update(ATEN_CPU_CAPABILITY="avx2", ONEDNN_MAX_CPU_ISA="AVX2", MKL_ENABLE_INSTRUCTIONS="AVX2")
-    raw, rows = [], []
+    raw, rows, peaks = [], [], []
     for vb, tb in PAIRS:
         if vb not in wanted:
             continue
@@ -151,6 +151,9 @@ def main():
                          if x.get("gflop_per_update") is not None), None)
             peak = next((x.get("peak_gflops") for x in results["vbpr"]
                          if x.get("peak_gflops") is not None), None)
+            gemm_peak = next((x.get("gemm_peak_gflops") for x in results["vbpr"]
+                              if x.get("gemm_peak_gflops") is not None), None)
+            peaks.append((peak, gemm_peak))
             rows.append((vb, tb, b, med["pytorch"], med["vbpr"], rss["pytorch"], rss["vbpr"],
                          med["vbpr-cpu-batches"], flop, peak))
     vb_lines = [d for d in raw if d.get("side") == "vbpr"]
@@ -160,28 +163,36 @@ def main():
     capability = sorted({str(d.get("cpu_capability", "?")) for d in pt_lines})
     caps = sorted({f"oneDNN max ISA {d.get('onednn_max_cpu_isa', '?')}, MKL {d.get('mkl_enable_instructions', '?')}"
                    for d in pt_lines})
-    peak = next((r[9] for r in rows if r[9]), None)
+    # The measured peak (src/model/cpu_peak.rs: every thread running FMAs at once on vbpr's
+    # kernel path); the highest a run measured (a busy moment only lowers it).
+    peak = max((p for p, _ in peaks if p), default=None)
+    gemm_peak = max((g for _, g in peaks if g), default=None)
+    rows = [r[:9] + (peak,) for r in rows]
     lines = [
         f"vbpr vs PyTorch, {args.device}, {os.cpu_count()} cores, {args.threads} torch threads, "
         f"median of {args.repeats} alternating runs, {args.steps} timed updates after {args.warmup}, "
         f"{time.strftime('%Y-%m-%d %H:%M')}",
         "",
         f"CPU: {cpu}; vbpr kernel path: {', '.join(kernels)}; PyTorch CPU capability: "
-        f"{', '.join(capability)} ({'; '.join(caps)})" + (f"; FP32 peak {peak:.0f} GFLOP/s (threads × 2 FMA × lanes × 2 × clock)"
-                                      if peak else ""),
+        f"{', '.join(capability)} ({'; '.join(caps)})" + (f"; measured FP32 peak {peak:.0f} GFLOP/s (an FMA loop on every thread at once)"
+                                      if peak else "")
+        + (f", vbpr's GEMM on a 1024³ product {gemm_peak:.0f} GFLOP/s" if gemm_peak else "")
+        + ". % of peak counts only GEMM FLOPs (vbpr's count; PyTorch's update does the same products)",
         "",
         cpu_steal.summary([d.get("steal") for d in raw]),
         "",
-        "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | GFLOP/update | vbpr % of peak | PyTorch peak RSS MB | vbpr peak RSS MB |"
+        "| update (vbpr ↔ PyTorch) | batch | PyTorch upd/s | vbpr upd/s | vbpr / PyTorch | GFLOP/update | vbpr % of peak | PyTorch % of peak | PyTorch peak RSS MB | vbpr peak RSS MB |"
         + (" vbpr upd/s, CPU-assembled batches |" if args.cpu_batches_too else ""),
-        "|---|---|---|---|---|---|---|---|---|" + ("---|" if args.cpu_batches_too else ""),
+        "|---|---|---|---|---|---|---|---|---|---|" + ("---|" if args.cpu_batches_too else ""),
     ]
     for vb, tb, b, pt, vp, prss, vrss, vcpu, flop, pk in rows:
         name = vb if vb == tb else f"{vb} ↔ {tb}"
         extra = f" {vcpu:.3f} |" if args.cpu_batches_too else ""
         fl = f"{flop:.3f}" if flop else "–"
         pc = f"{100 * flop * vp / pk:.0f}%" if flop and pk else "–"
-        lines.append(f"| {name} | {b} | {pt:.3f} | {vp:.3f} | {vp / pt:.2f} | {fl} | {pc} | {prss:.0f} | {vrss:.0f} |{extra}")
+        # Only a twin running the same products (same name) is put against the same count.
+        ppc = f"{100 * flop * pt / pk:.0f}%" if flop and pk and vb == tb else "–"
+        lines.append(f"| {name} | {b} | {pt:.3f} | {vp:.3f} | {vp / pt:.2f} | {fl} | {pc} | {ppc} | {prss:.0f} | {vrss:.0f} |{extra}")
     cached = {r[2]: r[4] for r in rows if r[0] == "drqbc_cached"}
     release = {r[2]: r[3] for r in rows if r[0] == "drqbc_frozen_conv_shift"}
     for b in sorted(set(cached) & set(release)):

@@ -142,60 +142,12 @@ pub struct BenchResult {
     /// Multiply-add FLOPs per update counted in vbpr's GEMM kernels (every convolution and
     /// Linear product on the CPU; elementwise work not counted); None on a GPU device.
     pub gflop_per_update: Option<f64>,
-    /// Achieved GFLOP/s of those products, and the machine's FP32 peak it is measured against
-    /// (`cpu_peak_gflops`).
+    /// Achieved GFLOP/s of those products, and the FP32 peak it is measured against: every
+    /// pool thread running independent FMAs on this kernel path at once (`cpu_peak`), and the
+    /// GEMM kernel's best rate on a 1024² product beside it.
     pub gflops: Option<f64>,
     pub peak_gflops: Option<f64>,
-}
-
-/// The CPU's FP32 peak in GFLOP/s on the process's kernel path: threads × 2 FMA units × lanes
-/// × 2 FLOPs × clock (the clock `/proc/cpuinfo` reports; 2 FMA pipes per core, as on every
-/// recent x86 server core and Apple/Neoverse cores). AMD Zen 4 (family 25) runs AVX-512 on its
-/// 256-bit pipes, two halves per instruction, so there an AVX-512 FMA retires 8 lanes per pipe
-/// per cycle, as AVX2 does. None when the clock is not reported.
-pub fn cpu_peak_gflops() -> Option<f64> {
-    use crate::device::cpuinfo_field;
-    let cpuinfo = crate::device::cpuinfo()?;
-    let mhz: f64 = cpuinfo_field(&cpuinfo, "cpu MHz")?.parse().ok()?;
-    let lanes = fma_lanes(
-        crate::device::cpu_kernels(),
-        cpuinfo_field(&cpuinfo, "vendor_id"),
-        cpuinfo_field(&cpuinfo, "cpu family"),
-    );
-    Some(rayon::current_num_threads() as f64 * 2.0 * lanes * 2.0 * mhz / 1e3)
-}
-
-/// FP32 lanes one FMA pipe retires per cycle on `path`, given `/proc/cpuinfo`'s vendor and
-/// family (AMD family 25, Zen 4, splits each AVX-512 instruction over its 256-bit pipes).
-fn fma_lanes(path: crate::device::CpuKernels, vendor: Option<&str>, family: Option<&str>) -> f64 {
-    use crate::device::CpuKernels;
-    let double_pumped_avx512 = vendor == Some("AuthenticAMD") && family == Some("25");
-    match path {
-        CpuKernels::Avx512 if double_pumped_avx512 => 8.0,
-        CpuKernels::Avx512 => 16.0,
-        CpuKernels::Avx2 => 8.0,
-        CpuKernels::Neon | CpuKernels::Portable => 4.0,
-    }
-}
-
-#[cfg(test)]
-mod peak_tests {
-    use super::fma_lanes;
-    use crate::device::CpuKernels;
-
-    #[test]
-    fn zen4_counts_avx512_at_its_256_bit_pipes_width() {
-        let amd = Some("AuthenticAMD");
-        assert_eq!(fma_lanes(CpuKernels::Avx512, amd, Some("25")), 8.0);
-        // Zen 5 (family 26) and Intel run AVX-512 at full width.
-        assert_eq!(fma_lanes(CpuKernels::Avx512, amd, Some("26")), 16.0);
-        assert_eq!(
-            fma_lanes(CpuKernels::Avx512, Some("GenuineIntel"), Some("6")),
-            16.0
-        );
-        assert_eq!(fma_lanes(CpuKernels::Avx2, amd, Some("25")), 8.0);
-        assert_eq!(fma_lanes(CpuKernels::Portable, None, None), 4.0);
-    }
+    pub gemm_peak_gflops: Option<f64>,
 }
 
 /// Peak RSS so far, in MB (`VmHWM`); `reset_peak_rss` starts a new peak.
@@ -388,6 +340,8 @@ fn timed(
     drop(step);
     let on_cpu = crate::device::is_flex(&compute.device);
     let gflop = on_cpu.then_some(flops / steps as f64 / 1e9);
+    // Measured after the timed updates (its products would count as theirs), once a process.
+    let peak = on_cpu.then(crate::model::cpu_peak::measured_peak);
     Ok(BenchResult {
         bench: bench.name().into(),
         implementation: "vbpr",
@@ -402,7 +356,8 @@ fn timed(
         cpu: crate::device::cpu_model(),
         gflop_per_update: gflop,
         gflops: gflop.map(|g| g * steps as f64 / secs),
-        peak_gflops: on_cpu.then(cpu_peak_gflops).flatten(),
+        peak_gflops: peak.map(|p| p.fma_gflops),
+        gemm_peak_gflops: peak.map(|p| p.gemm_gflops),
     })
 }
 
@@ -557,8 +512,14 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
     let emit = |r: &BenchResult| -> Result<()> {
         let flops = match (r.gflop_per_update, r.gflops, r.peak_gflops) {
             (Some(g), Some(rate), Some(peak)) => {
+                // Above the FMA loop's rate means the peak met a busy core: say so, not >100%.
+                let busy = if rate > peak {
+                    " (peak measured on a busy core?)"
+                } else {
+                    ""
+                };
                 format!(
-                    "  {g:.3} GFLOP/upd, {rate:.0} GFLOP/s = {:.0}% of peak",
+                    "  {g:.3} GFLOP/upd, {rate:.0} GFLOP/s = {:.0}% of the measured peak{busy}",
                     100.0 * rate / peak
                 )
             }
@@ -611,6 +572,18 @@ pub fn run(args: &BenchArgs) -> Result<Vec<BenchResult>> {
                 results.push(r);
             }
         }
+    }
+    if results.iter().any(|r| r.peak_gflops.is_some()) {
+        let p = crate::model::cpu_peak::measured_peak();
+        eprintln!(
+            "measured peak on {} thread(s), {} path: FMA loop {:.0} GFLOP/s, GEMM {side}x{side}x{side} {:.0} GFLOP/s ({:.0}% of the FMA loop)",
+            p.threads,
+            p.kernels.name(),
+            p.fma_gflops,
+            p.gemm_gflops,
+            100.0 * p.gemm_gflops / p.fma_gflops,
+            side = crate::model::cpu_peak::GEMM_SIDE,
+        );
     }
     Ok(results)
 }

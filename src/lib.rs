@@ -50,3 +50,69 @@ pub fn version() -> &'static str {
 /// every op; measured ~20% of a BPR update).
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// mimalloc's `mi_option_purge_delay` (its v3 `mi_option_e`, which libmimalloc-sys 0.1.49
+/// builds), and its documented default in milliseconds.
+const MI_OPTION_PURGE_DELAY: std::ffi::c_int = 15;
+const MI_PURGE_DELAY_DEFAULT: std::ffi::c_long = 10;
+
+extern "C" {
+    fn mi_option_get(option: std::ffi::c_int) -> std::ffi::c_long;
+    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
+}
+
+/// Keep freed memory mapped for reuse instead of handing it back to the OS after mimalloc's
+/// purge delay (10 ms, ×10 in arenas): an update frees and re-allocates the same tens of MB
+/// every ~0.1 s, and each purge costs the next update a fault and a zeroed page per 4 KiB
+/// (CQL at batch 256: 7,673 page faults in 33 updates → 986, 6.5% less CPU time,
+/// curves/bench/cpu-avx512-epyc-zen5-cql). Peak RSS is unchanged: it is the peak the run
+/// reaches anyway. Left alone when `MIMALLOC_PURGE_DELAY` is set, or when the option does not
+/// read its default (another mimalloc's numbering: the index would name another option).
+/// Returns whether the delay was set.
+pub fn keep_freed_memory() -> bool {
+    if std::env::var_os("MIMALLOC_PURGE_DELAY").is_some() {
+        return false;
+    }
+    // SAFETY: plain reads and writes of mimalloc's option table (the allocator is linked).
+    unsafe {
+        if mi_option_get(MI_OPTION_PURGE_DELAY) != MI_PURGE_DELAY_DEFAULT {
+            return false;
+        }
+        mi_option_set(MI_OPTION_PURGE_DELAY, -1);
+        mi_option_get(MI_OPTION_PURGE_DELAY) == -1
+    }
+}
+
+#[cfg(test)]
+mod allocator_tests {
+    use super::*;
+
+    /// mimalloc reads `MIMALLOC_<OPTION>` the first time an option is asked for: a child test
+    /// process started with MIMALLOC_PURGE_DELAY=37 must read 37 at our index — so the index
+    /// names the purge delay, not an option that happens to share its default of 10.
+    #[test]
+    fn the_option_index_is_mimallocs_purge_delay() {
+        if std::env::var_os("VBPR_PURGE_DELAY_CHILD").is_some() {
+            // SAFETY: a read of mimalloc's option table.
+            assert_eq!(unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) }, 37);
+            assert!(!keep_freed_memory(), "MIMALLOC_PURGE_DELAY set: left alone");
+            return;
+        }
+        let out = std::process::Command::new(std::env::current_exe().unwrap())
+            .args([
+                "--exact",
+                "allocator_tests::the_option_index_is_mimallocs_purge_delay",
+                "--nocapture",
+            ])
+            .env("VBPR_PURGE_DELAY_CHILD", "1")
+            .env("MIMALLOC_PURGE_DELAY", "37")
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success() && text.contains("1 passed"),
+            "child: {text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}

@@ -12,6 +12,7 @@ fn main() {
         std::env::set_var("VBPR_NO_TENSORBOARD", "1");
     }
     vbpr::interrupt::install();
+    vbpr::keep_freed_memory();
     // Everything runs on the compute pool's threads (why: `device::on_compute_threads`).
     let result = vbpr::device::on_compute_threads(|| vbpr::cli::run(cli));
     vbpr::checkpoint::record_end(&result);

@@ -59,6 +59,19 @@ impl GaussianPolicy {
     ) -> (Tensor<2>, Tensor<2>) {
         let form = form.into();
         let (mean, log_std) = self.distribution(state, form);
+        Self::sample_from(mean, log_std, eps, form)
+    }
+
+    /// `sample` from a distribution already computed: a = tanh(μ + σ·ε) and log π(a|s) (rows,
+    /// 1). Rows of μ and log σ repeated k times draw k samples per state from one pass of the
+    /// network (CQL's regulariser: a state's N samples share its μ and σ).
+    pub fn sample_from(
+        mean: Tensor<2>,
+        log_std: Tensor<2>,
+        eps: Tensor<2>,
+        form: impl Into<TanhGaussianForm>,
+    ) -> (Tensor<2>, Tensor<2>) {
+        let form = form.into();
         let u = mean + log_std.clone().exp() * eps.clone();
         let action = tanh(u.clone());
         // rlkit's correction reads the action itself: its tanh is not taken twice.

@@ -6,6 +6,7 @@
 pub mod conv_stack;
 pub mod cpu_conv;
 pub mod cpu_gemm;
+pub mod cpu_peak;
 pub mod encoder;
 pub mod ensemble;
 pub mod ensemble_critic;

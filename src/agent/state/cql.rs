@@ -171,19 +171,37 @@ pub fn cql_losses(
 ) -> CqlLosses {
     let [batch, a] = b.action.dims();
     let n = s.num_random;
+    // The policy's distribution at s and s', once per state and without a graph (no loss here
+    // trains the policy): the TD target's action and the regulariser's N samples per state
+    // draw from it — repeating μ and σ, not the states, so the network reads B rows, not B·N.
+    let untracked = detached_copy(policy);
+    let (mean_s, log_std_s) = untracked.distribution(b.state.clone(), s);
+    let (mean_next, log_std_next) = untracked.distribution(b.next_state.clone(), s);
     // The TD target (deterministic backup).
-    let (next_actions, _) = policy.sample(b.next_state.clone(), noise.next.clone(), s);
-    let (t1, t2) = target.forward(b.next_state.clone(), next_actions.detach());
+    let (next_actions, _) = GaussianPolicy::sample_from(
+        mean_next.clone(),
+        log_std_next.clone(),
+        noise.next.clone(),
+        s,
+    );
+    let (t1, t2) = target.forward(b.next_state.clone(), next_actions);
     let y = (b.reward.clone() + b.not_done.clone() * t1.min_pair(t2).mul_scalar(s.gamma)).detach();
     let (q1, q2) = critic.forward(b.state.clone(), b.action.clone());
     // The regulariser's samples, all scored at s: one critic pass over the 3·B·N rows (uniform,
-    // policy at s, policy at s'), the policy's samples drawn without a graph (no loss here
-    // trains the policy).
+    // policy at s, policy at s'), row b·N + j the j-th sample of state b.
     let state_rep = repeat_rows(b.state.clone(), n);
-    let next_rep = repeat_rows(b.next_state.clone(), n);
-    let untracked = detached_copy(policy);
-    let (curr, curr_log_pi) = untracked.sample(state_rep.clone(), noise.curr.clone(), s);
-    let (next_curr, next_log_pi) = untracked.sample(next_rep, noise.next_curr.clone(), s);
+    let (curr, curr_log_pi) = GaussianPolicy::sample_from(
+        repeat_rows(mean_s, n),
+        repeat_rows(log_std_s, n),
+        noise.curr.clone(),
+        s,
+    );
+    let (next_curr, next_log_pi) = GaussianPolicy::sample_from(
+        repeat_rows(mean_next, n),
+        repeat_rows(log_std_next, n),
+        noise.next_curr.clone(),
+        s,
+    );
     let rows = batch * n;
     let (q1_all, q2_all) = critic.forward(
         Tensor::cat(vec![state_rep.clone(), state_rep.clone(), state_rep], 0),
