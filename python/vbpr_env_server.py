@@ -35,6 +35,11 @@ Observation block: u8 has_frame; if 1: H*W*3 uint8 bytes, channel-first
 (3, H, W); then u32 S + S float32 (the dm_control observation dict's values
 flattened in the dict's order).
 
+Heartbeat: while it starts (imports) and while it loads an environment
+(INIT), the server writes the line HEARTBEAT to stderr every second; idle,
+waiting for a request, it is silent (vbpr kills a first INIT that hears no
+heartbeat for $VBPR_ENV_HEARTBEAT_TIMEOUT seconds).
+
 Exit codes: 0 clean EOF / CLOSE, 1 EOF in the middle of a request, 2 a
 request that cannot be framed (absurd length), 3 dm_control not importable.
 
@@ -112,6 +117,40 @@ def _np():
 def log(msg):
   sys.stderr.write('[vbpr_env_server] %s\n' % msg)
   sys.stderr.flush()
+
+
+HEARTBEAT = 'vbpr-env-server: alive'
+
+
+class Heartbeat:
+  """Writes HEARTBEAT to stderr every `period` seconds while the server is busy starting or
+  loading an environment, so that vbpr tells a slow start (a loaded machine, a first import)
+  from a wedged one (silence: killed after $VBPR_ENV_HEARTBEAT_TIMEOUT). Idle, waiting for a
+  request, it is silent: a server that never gets or never reads its INIT is found too."""
+
+  def __init__(self, period=1.0):
+    import threading  # pylint: disable=import-outside-toplevel
+    self._busy = threading.Event()
+    self._period = period
+    self.busy()
+    threading.Thread(target=self._run, daemon=True).start()
+
+  def busy(self):
+    self._busy.set()
+
+  def idle(self):
+    self._busy.clear()
+
+  def _run(self):
+    import time  # pylint: disable=import-outside-toplevel
+    while True:
+      self._busy.wait()
+      try:
+        sys.stderr.write(HEARTBEAT + '\n')
+        sys.stderr.flush()
+      except (OSError, ValueError):
+        return
+      time.sleep(self._period)
 
 
 def train_seed(level):
@@ -1022,12 +1061,17 @@ class GymEnv:
 
 class Server:
 
-  def __init__(self, inp, out, suite, mujoco):
+  def __init__(self, inp, out, suite, mujoco, heartbeat=None):
     self._in = inp
     self._out = out
     self._suite = suite
     self._mujoco = mujoco
+    self._heartbeat = heartbeat
     self.env = None
+
+  def _beating(self, on):
+    if self._heartbeat is not None:
+      (self._heartbeat.busy if on else self._heartbeat.idle)()
 
   def _read_exact(self, n, at_boundary=False):
     """Reads exactly n bytes; None on clean EOF at a request boundary."""
@@ -1067,6 +1111,7 @@ class Server:
   def serve(self):
     read = self._read_exact
     while True:
+      self._beating(False)
       op = read(1, at_boundary=True)
       if op is None:
         return 0
@@ -1084,6 +1129,7 @@ class Server:
         elif op == OP_RESET:
           self._write(self._need_env().reset())
         elif op == OP_INIT:
+          self._beating(True)
           n = _U32.unpack(read(4))[0]
           if n > MAX_JSON_BYTES:
             raise ProtocolError('INIT JSON of %d bytes: request stream is out '
@@ -1127,6 +1173,8 @@ def main():
   import signal  # pylint: disable=import-outside-toplevel
   signal.signal(signal.SIGTERM, signal.SIG_IGN)
   signal.signal(signal.SIGINT, signal.SIG_IGN)
+  # Alive from here on while it imports (seconds on a loaded machine) until it waits for INIT.
+  heartbeat = Heartbeat()
   # Keep the protocol channel private: anything printed to fd 1 by
   # dm_control / absl / MuJoCo lands on stderr instead.
   proto_out = os.fdopen(os.dup(1), 'wb', 0)
@@ -1151,7 +1199,7 @@ def main():
     sys.stderr.flush()
     os._exit(3)
   _np()
-  server = Server(proto_in, proto_out, suite, mujoco)
+  server = Server(proto_in, proto_out, suite, mujoco, heartbeat)
   code = 0
   try:
     code = server.serve()

@@ -7,6 +7,7 @@ mod common;
 use common::*;
 use std::path::{Path, PathBuf};
 use vbpr::data::{names::ShardFormat, FrameStore, StoreOptions};
+use vbpr::env::server::HEARTBEAT;
 use vbpr::env::{Distraction, EnvServer, EnvSpec};
 use vbpr::eval::collect::{run_collect, CollectArgs};
 use vbpr::eval::eval::{run_eval, EvalArgs};
@@ -1268,4 +1269,108 @@ fn eval_on_gymnasium_tasks_reports_d4rl_normalised_scores() {
         walk.iter().all(|x| x["length"].as_u64().unwrap() < 1000),
         "{walk:?}"
     );
+}
+
+/// A stand-in for the env's Python: `prelude` (bash) runs first, then the real server.
+fn python_after(dir: &Path, name: &str, prelude: &str) -> PathBuf {
+    let fake = dir.join(name);
+    std::fs::write(
+        &fake,
+        format!(
+            "#!/bin/bash\n{prelude}\nexec \"{}\" \"$@\"\n",
+            python().display()
+        ),
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    fake
+}
+
+/// One zero-policy episode of 3 steps with `python` as the env's Python: (exit code, stderr,
+/// seconds taken).
+fn eval_with_python(dir: &Path, python: &Path, env: &[(&str, &str)]) -> (Option<i32>, String, f64) {
+    let out = dir.join("eval.jsonl");
+    let t = std::time::Instant::now();
+    let mut cmd = vbpr();
+    cmd.args([
+        "eval",
+        "--task",
+        "cheetah_run",
+        "--policy",
+        "zero",
+        "--episodes",
+        "1",
+    ])
+    .args(["--max-steps", "3", "--workers", "1", "--quiet", "--out"])
+    .arg(&out)
+    .env("VBPR_PYTHON", python);
+    for k in [
+        "VBPR_ENV_TIMEOUT",
+        "VBPR_ENV_INIT_TIMEOUT",
+        "VBPR_ENV_HEARTBEAT_TIMEOUT",
+    ] {
+        cmd.env_remove(k);
+    }
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let r = cmd.output().unwrap();
+    let stderr = String::from_utf8_lossy(&r.stderr).to_string();
+    (r.status.code(), stderr, t.elapsed().as_secs_f64())
+}
+
+/// A server that never answers its INIT (here: a process that reads nothing and says
+/// nothing) is found by its silence, with the default settings, in under a minute — the
+/// restart included — as one error line; before the heartbeat, 600 s (300 s deadline + one
+/// restart).
+#[test]
+fn a_server_that_never_answers_its_init_fails_within_a_minute_in_one_line() {
+    let dir = temp_dir("init-wedged");
+    let wedged = dir.join("python-wedged");
+    std::fs::write(&wedged, "#!/bin/bash\nexec sleep 600\n").unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&wedged, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let (code, stderr, secs) = eval_with_python(&dir, &wedged, &[]);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(secs < 60.0, "found after {secs:.0} s: {stderr}");
+    let errors: Vec<&str> = stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{stderr}");
+    assert!(
+        errors[0].contains("cheetah_run")
+            && errors[0].contains("no heartbeat for 20 s")
+            && errors[0].contains("$VBPR_ENV_HEARTBEAT_TIMEOUT"),
+        "{stderr}"
+    );
+}
+
+/// Slow is not wedged: a start that takes 6 s but beats every second is waited for under a
+/// 3 s heartbeat window (and the beats stay out of the output), while the same 6 s of silence
+/// is killed as hung.
+#[test]
+fn a_slow_start_that_beats_is_waited_for_and_a_silent_one_is_not() {
+    let dir = temp_dir("init-slow");
+    let window = [("VBPR_ENV_HEARTBEAT_TIMEOUT", "3")];
+    let beating = python_after(
+        &dir,
+        "python-slow-beating",
+        &format!("for i in 1 2 3 4 5 6; do echo '{HEARTBEAT}' >&2; sleep 1; done"),
+    );
+    let (code, stderr, _) = eval_with_python(&dir, &beating, &window);
+    assert_eq!(code, Some(0), "{stderr}");
+    assert!(
+        !stderr.contains("restarting") && !stderr.contains(HEARTBEAT),
+        "{stderr}"
+    );
+    assert_eq!(
+        vbpr::metrics::read_jsonl(&dir.join("eval.jsonl"))
+            .unwrap()
+            .len(),
+        1
+    );
+
+    let silent = python_after(&dir, "python-slow-silent", "sleep 6");
+    let (code, stderr, _) = eval_with_python(&dir, &silent, &window);
+    assert_eq!(code, Some(1), "{stderr}");
+    assert!(stderr.contains("no heartbeat for 3 s"), "{stderr}");
 }

@@ -11,6 +11,12 @@
 //! error as a dead one ([`ServerLost`]); the rollout pool restarts a lost server once and
 //! replays the episode. The deadline counts only time this process ran: a run suspended
 //! (Ctrl-Z, `kill -STOP`, a laptop asleep) and continued later does not find its request late.
+//!
+//! A start is slow on a loaded machine but a wedged one is silent: the server writes a
+//! heartbeat line ([`HEARTBEAT`]) to stderr every second while it starts and while it loads an
+//! environment, and a first INIT that hears none for `$VBPR_ENV_HEARTBEAT_TIMEOUT` seconds
+//! (default 20) is killed as hung — found in seconds, where the 300 s deadline (kept, for a
+//! start that beats but never ends) took minutes.
 
 use super::distraction::Distraction;
 use anyhow::{anyhow, bail, Context, Result};
@@ -29,6 +35,10 @@ const OP_RESET: u8 = 0x02;
 const OP_STEP: u8 = 0x03;
 const OP_CLOSE: u8 = 0x04;
 const OP_PING: u8 = 0x05;
+
+/// The line the server writes to stderr while it starts or loads an environment (the script's
+/// `HEARTBEAT`).
+pub const HEARTBEAT: &str = "vbpr-env-server: alive";
 
 /// What environment to run.
 #[derive(Clone, Debug)]
@@ -161,6 +171,12 @@ pub fn init_timeout() -> Duration {
     seconds_from_env("VBPR_ENV_INIT_TIMEOUT", 300.0)
 }
 
+/// Seconds a starting server may go without a heartbeat: `$VBPR_ENV_HEARTBEAT_TIMEOUT`, else
+/// 20 (it beats every second; Python itself starts in well under that on a loaded machine).
+pub fn heartbeat_timeout() -> Duration {
+    seconds_from_env("VBPR_ENV_HEARTBEAT_TIMEOUT", 20.0)
+}
+
 /// The part of one watchdog tick that counts toward a deadline: the time it took, up to twice
 /// its length — a longer tick is a process that was suspended (its threads all stopped), not a
 /// server that was slow, so a continued run does not kill a server that answered meanwhile.
@@ -170,12 +186,30 @@ fn counted_wait(elapsed: Duration, tick: Duration) -> Duration {
 
 /// Kills the server's process group when a request outlives its deadline.
 struct Watchdog {
-    /// The request in flight: how long it has waited so far, and its deadline.
-    busy: Mutex<Option<(Duration, Duration)>>,
+    /// The request in flight.
+    busy: Mutex<Option<InFlight>>,
     fired: AtomicBool,
     closed: AtomicBool,
-    /// The deadline of the request that outlived it (for the message).
-    fired_after: Mutex<Duration>,
+    /// Why the request was killed (for the message).
+    fired_for: Mutex<Late>,
+}
+
+/// One request's clocks, in time this process ran.
+struct InFlight {
+    waited: Duration,
+    limit: Duration,
+    /// Time since the last heartbeat, and how long the request may go without one (the first
+    /// INIT only).
+    silent: Duration,
+    silence_limit: Option<Duration>,
+}
+
+#[derive(Clone, Copy, Debug, Default)]
+enum Late {
+    #[default]
+    Not,
+    Deadline(Duration),
+    Silent(Duration),
 }
 
 impl Watchdog {
@@ -184,7 +218,7 @@ impl Watchdog {
             busy: Mutex::new(None),
             fired: AtomicBool::new(false),
             closed: AtomicBool::new(false),
-            fired_after: Mutex::new(Duration::ZERO),
+            fired_for: Mutex::new(Late::Not),
         });
         let d = dog.clone();
         std::thread::spawn(move || {
@@ -194,12 +228,17 @@ impl Watchdog {
                 std::thread::sleep(tick);
                 let waited = counted_wait(last.elapsed(), tick);
                 last = Instant::now();
-                let late = d.busy.lock().unwrap().as_mut().and_then(|(so_far, limit)| {
-                    *so_far += waited;
-                    (*so_far > *limit).then_some(*limit)
+                let late = d.busy.lock().unwrap().as_mut().and_then(|r| {
+                    r.waited += waited;
+                    r.silent += waited;
+                    match r.silence_limit {
+                        _ if r.waited > r.limit => Some(Late::Deadline(r.limit)),
+                        Some(quiet) if r.silent > quiet => Some(Late::Silent(quiet)),
+                        _ => None,
+                    }
                 });
-                if let Some(limit) = late {
-                    *d.fired_after.lock().unwrap() = limit;
+                if let Some(late) = late {
+                    *d.fired_for.lock().unwrap() = late;
                     d.fired.store(true, Ordering::Relaxed);
                     // The server, and anything it started (a wrapper script's children too).
                     // SAFETY: kill(2) with a negative pid signals that process group; it has
@@ -212,6 +251,13 @@ impl Watchdog {
             }
         });
         dog
+    }
+
+    /// The server said it is alive: the silence starts again.
+    fn beat(&self) {
+        if let Some(r) = self.busy.lock().unwrap().as_mut() {
+            r.silent = Duration::ZERO;
+        }
     }
 }
 
@@ -296,12 +342,19 @@ impl EnvServer {
         let stderr = child.stderr.take().expect("piped stderr");
         let stderr_tail = Arc::new(Mutex::new(VecDeque::new()));
         let tail = stderr_tail.clone();
+        let watchdog = Watchdog::start(child.id(), request_timeout().min(init_timeout()));
+        let dog = watchdog.clone();
         std::thread::spawn(move || {
             use std::io::BufRead;
             for line in std::io::BufReader::new(stderr)
                 .lines()
                 .map_while(Result::ok)
             {
+                // Heartbeats reset the silence and stay out of the tail an error quotes.
+                if line.trim_end() == HEARTBEAT {
+                    dog.beat();
+                    continue;
+                }
                 let mut t = tail.lock().unwrap();
                 if t.len() == 20 {
                     t.pop_front();
@@ -309,7 +362,6 @@ impl EnvServer {
                 t.push_back(line);
             }
         });
-        let watchdog = Watchdog::start(child.id(), request_timeout().min(init_timeout()));
         let mut server = EnvServer {
             child,
             stdin,
@@ -323,7 +375,7 @@ impl EnvServer {
                 frame_shape: None,
             },
         };
-        server.info = server.init(&init, init_timeout())?;
+        server.info = server.init(&init, init_timeout(), Some(heartbeat_timeout()))?;
         Ok(server)
     }
 
@@ -337,23 +389,38 @@ impl EnvServer {
         let init = spec.init_json()?;
         // The process is up and its imports done: a new environment loads in well under a
         // second (seconds with backgrounds), so the step deadline applies.
-        self.info = self.init(&init, request_timeout())?;
+        self.info = self.init(&init, request_timeout(), None)?;
         Ok(())
     }
 
     /// Run one request–reply exchange under a deadline.
     fn timed<T>(&mut self, limit: Duration, f: impl FnOnce(&mut Self) -> Result<T>) -> Result<T> {
-        *self.watchdog.busy.lock().unwrap() = Some((Duration::ZERO, limit));
+        self.timed_beating(limit, None, f)
+    }
+
+    /// `timed`, and with `silence_limit` killed as well when no heartbeat comes for that long.
+    fn timed_beating<T>(
+        &mut self,
+        limit: Duration,
+        silence_limit: Option<Duration>,
+        f: impl FnOnce(&mut Self) -> Result<T>,
+    ) -> Result<T> {
+        *self.watchdog.busy.lock().unwrap() = Some(InFlight {
+            waited: Duration::ZERO,
+            limit,
+            silent: Duration::ZERO,
+            silence_limit,
+        });
         let out = f(self);
         *self.watchdog.busy.lock().unwrap() = None;
         out
     }
 
-    fn init(&mut self, json: &str, limit: Duration) -> Result<EnvInfo> {
+    fn init(&mut self, json: &str, limit: Duration, silence: Option<Duration>) -> Result<EnvInfo> {
         let mut msg = vec![OP_INIT];
         msg.extend((json.len() as u32).to_le_bytes());
         msg.extend(json.as_bytes());
-        let text = self.timed(limit, |s| {
+        let text = self.timed_beating(limit, silence, |s| {
             s.request(&msg)?;
             s.read_blob()
         })?;
@@ -488,16 +555,24 @@ impl EnvServer {
     fn died(&mut self, io_error: &str) -> anyhow::Error {
         if self.watchdog.fired.load(Ordering::Relaxed) {
             let _ = self.child.wait();
-            let limit = *self.watchdog.fired_after.lock().unwrap();
-            let var = if limit == init_timeout() && limit != request_timeout() {
-                "$VBPR_ENV_INIT_TIMEOUT"
-            } else {
-                "$VBPR_ENV_TIMEOUT"
+            let why = match *self.watchdog.fired_for.lock().unwrap() {
+                Late::Silent(quiet) => format!(
+                    "no heartbeat for {:.0} s while it started ($VBPR_ENV_HEARTBEAT_TIMEOUT; a live server beats every second)",
+                    quiet.as_secs_f64()
+                ),
+                Late::Deadline(limit) => {
+                    let var = if limit == init_timeout() && limit != request_timeout() {
+                        "$VBPR_ENV_INIT_TIMEOUT"
+                    } else {
+                        "$VBPR_ENV_TIMEOUT"
+                    };
+                    format!("a request took over {:.0} s ({var})", limit.as_secs_f64())
+                }
+                Late::Not => "killed by its watchdog".into(),
             };
             return anyhow::Error::new(ServerLost(format!(
-                "env server for {} stopped answering: a request took over {:.0} s ({var}) and the server was killed",
-                self.label,
-                limit.as_secs_f64()
+                "env server for {} stopped answering: {why} and the server was killed",
+                self.label
             )));
         }
         // Give the stderr reader a moment to collect the dying words.
