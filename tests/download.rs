@@ -835,8 +835,10 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         .unwrap());
     let files = ["data/main_data.hdf5", "data/metadata.json"];
     let body = |f: &str| std::fs::read(src.join(id).join(f)).unwrap();
-    let (base, _) = mock_host(|_| {
-        let mut routes = vec![
+    // What the remote serves for each file (`served`) against what its listing says (`body`).
+    let remote = |served: &dyn Fn(&str) -> Vec<u8>| {
+        mock_host(|_| {
+            let mut routes = vec![
             route(
                 "/api/datasets/farama-minari/mujoco/tree/main/halfcheetah/expert-v0?recursive=true",
                 json(serde_json::json!([
@@ -863,14 +865,40 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
                 json(serde_json::json!({"datasets": [id, "mujoco/hopper/expert-v0"]})),
             ),
         ];
-        for f in files {
-            routes.push(route(
-                &format!("/datasets/farama-minari/mujoco/resolve/main/halfcheetah/expert-v0/{f}"),
-                body(f),
-            ));
+            for f in files {
+                routes.push(route(
+                    &format!(
+                        "/datasets/farama-minari/mujoco/resolve/main/halfcheetah/expert-v0/{f}"
+                    ),
+                    served(f),
+                ));
+            }
+            routes
+        })
+    };
+    // A git-stored file (no LFS sha256: its check is git's blob sha1) served with one byte
+    // changed, at the listed size: refused, naming the file and the check, and nothing kept
+    // under the final name.
+    let (bad, _) = remote(&|f: &str| {
+        let mut b = body(f);
+        if f.ends_with("metadata.json") {
+            let i = b.iter().position(|&c| c == b':').unwrap() + 1;
+            b[i] = if b[i] == b' ' { b'\t' } else { b' ' };
         }
-        routes
+        b
     });
+    let bad_root = dir.join("minari-bad");
+    let err = failed(&download(
+        ("HF_ENDPOINT", &bad),
+        &["--dataset", id],
+        &bad_root,
+    ));
+    assert!(
+        err.contains("metadata.json") && err.contains("git blob sha1"),
+        "{err}"
+    );
+    assert!(!bad_root.join(id).join(files[1]).exists(), "{err}");
+    let (base, _) = remote(&body);
     let root = dir.join("minari-root");
     let said = ok(&download(("HF_ENDPOINT", &base), &["--dataset", id], &root));
     assert!(said.contains("2 files fetched"), "{said}");

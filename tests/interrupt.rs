@@ -8,7 +8,7 @@ mod common;
 
 use common::*;
 use serde_json::Value;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -39,6 +39,61 @@ fn sigterm_after(mut cmd: Command, file: &Path, lines: usize) -> Output {
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
     child.wait_with_output().unwrap()
+}
+
+/// Start `cmd`, send SIGTERM once its stderr has a line containing `marker` (or after 120 s
+/// without one: the caller's checks then fail on what it said), return the output.
+fn sigterm_on_stderr(mut cmd: Command, marker: &str) -> Output {
+    use std::io::BufRead;
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id() as libc::pid_t;
+    let stderr = child.stderr.take().unwrap();
+    let marker = marker.to_string();
+    let seen_marker = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let seen = seen_marker.clone();
+    std::thread::spawn(move || {
+        let start = Instant::now();
+        while !seen.load(std::sync::atomic::Ordering::Relaxed) {
+            if start.elapsed() > Duration::from_secs(120) {
+                // SAFETY: kill(2) on our own child (or on nothing, once it is gone).
+                unsafe { libc::kill(pid, libc::SIGTERM) };
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    });
+    let reader = std::thread::spawn(move || {
+        let mut seen = Vec::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.contains(&marker) {
+                seen_marker.store(true, std::sync::atomic::Ordering::Relaxed);
+                // SAFETY: kill(2) on our own child.
+                unsafe { libc::kill(pid, libc::SIGTERM) };
+            }
+            seen.push(line);
+        }
+        seen.join("\n")
+    });
+    let mut out = child.wait_with_output().unwrap();
+    out.stderr = reader.join().unwrap().into_bytes();
+    out
+}
+
+/// The command a stopped run printed after "resume with: ".
+fn printed_resume_command(out: &Output) -> String {
+    let err = String::from_utf8_lossy(&out.stderr);
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("interrupted: "))
+        .unwrap();
+    line.split("resume with: ").nth(1).unwrap().to_string()
 }
 
 /// The update a stopped run names in its `interrupted:` line, after checking the line, the
@@ -109,26 +164,44 @@ fn run_command(args: &[String], out: &Path, steps: u64) -> Command {
     c
 }
 
-/// Run `args` until `wait_lines` lines of metrics.jsonl, stop it with SIGTERM, resume it to
+/// Run `args` until `wait_lines` lines of metrics.jsonl, stop it with SIGTERM, run the resume
+/// command it printed until it says it resumed and stop that too, resume it to
 /// `total(at)` updates (a longer --steps is a resumable change), run the same to that length
 /// without a stop, and check that the stopped run's files equal the straight run's and that
-/// the lines written before the stop stayed as they were. Returns the resume's stderr and
-/// where it stopped.
+/// the lines written before the stop stayed as they were. Returns the resume's stderr, where
+/// the first stop and the printed command's stop left off.
 fn stop_resume_and_compare(
     dir: &Path,
     args: &[String],
     wait_lines: usize,
-    total: impl Fn(u64) -> u64,
+    total: &impl Fn(u64) -> u64,
     files: &[&str],
-) -> (String, u64) {
+) -> (String, u64, u64) {
     let stopped = dir.join("stopped");
     let out = sigterm_after(
         run_command(args, &stopped, 10_000_000),
         &stopped.join("metrics.jsonl"),
         wait_lines,
     );
-    let at = stopped_at(&out, &stopped);
+    let first = stopped_at(&out, &stopped);
     let before = lines_without_times(&stopped.join("metrics.jsonl"));
+    // The command the stop printed, run as printed (its --steps is the first run's): it must
+    // resume where the stop left off. It is stopped again as soon as it says so, a second
+    // stop the final resume continues from.
+    let printed = printed_resume_command(&out);
+    let mut again = Command::new("sh");
+    again.arg("-c").arg(format!("exec {printed}"));
+    let again = sigterm_on_stderr(again, "resuming at update ");
+    let said = String::from_utf8_lossy(&again.stderr).to_string();
+    assert!(
+        said.contains(&format!("resuming at update {first}")),
+        "the printed command did not resume at update {first}: {said}"
+    );
+    let at = stopped_at(&again, &stopped);
+    assert!(
+        at >= first,
+        "the printed command went back from {first} to {at}"
+    );
     let mut resume = run_command(args, &stopped, total(at));
     resume.arg("--resume");
     let err = ok(resume.output().unwrap());
@@ -149,7 +222,38 @@ fn stop_resume_and_compare(
     }
     let record: Value = serde_json::from_str(&read_text(&stopped.join("run-status.json"))).unwrap();
     assert_eq!(record["state"], "finished");
-    (err, at)
+    (err, first, at)
+}
+
+/// `stop_resume_and_compare` until the first stop lands between two metric lines (`log_every`
+/// apart), where the checkpoint must carry the interval's partial sums — a stop on a line
+/// boundary has none to carry. Each try in its own folder under `dir`; returns that folder, the
+/// resume's stderr and where it stopped, after checking the resume said so (a resume that
+/// restarted from update 0 writes the same files under fixed seeds, and would pass the
+/// comparison).
+fn stop_mid_interval_resume_and_compare(
+    dir: &Path,
+    args: &[String],
+    wait_lines: usize,
+    log_every: u64,
+    total: impl Fn(u64) -> u64,
+    files: &[&str],
+) -> (PathBuf, String, u64) {
+    for attempt in 0..8 {
+        let try_dir = dir.join(format!("try-{attempt}"));
+        std::fs::create_dir_all(&try_dir).unwrap();
+        let (err, first, at) = stop_resume_and_compare(&try_dir, args, wait_lines, &total, files);
+        assert!(first > 0, "stopped before the first update");
+        assert!(
+            err.contains(&format!("resuming at update {at}")),
+            "the resume did not continue from update {at}: {err}"
+        );
+        // The first stop mid-interval: the printed command resumed from its partial sums.
+        if first % log_every != 0 {
+            return (try_dir, err, at);
+        }
+    }
+    panic!("8 stops in a row landed on a metrics line boundary");
 }
 
 fn words(parts: &[&str], paths: &[(&str, &Path)]) -> Vec<String> {
@@ -192,16 +296,17 @@ fn sigterm_during_state_training_checkpoints_and_resume_continues_loss_for_loss(
         &[],
     );
     // On past the next two evaluations.
-    stop_resume_and_compare(
+    let (run, _, _) = stop_mid_interval_resume_and_compare(
         &dir,
         &args,
         2,
+        250,
         |at| (at / 2000 + 2) * 2000,
         &["metrics.jsonl", "eval.jsonl"],
     );
     // TD3+BC's lines carry the actor loss's terms (checked through the stop with the rest),
     // and each evaluation its episodes' lengths (HalfCheetah never ends early: 1000 steps).
-    let line = &lines_without_times(&dir.join("stopped/metrics.jsonl"))[0];
+    let line = &lines_without_times(&run.join("stopped/metrics.jsonl"))[0];
     for key in ["q_mean", "q_max", "bc"] {
         assert!(
             line[key].as_f64().is_some_and(f64::is_finite),
@@ -209,7 +314,7 @@ fn sigterm_during_state_training_checkpoints_and_resume_continues_loss_for_loss(
         );
     }
     assert!(line["q_max"].as_f64() >= line["q_mean"].as_f64(), "{line}");
-    let eval = &lines_without_times(&dir.join("stopped/eval.jsonl"))[0];
+    let eval = &lines_without_times(&run.join("stopped/eval.jsonl"))[0];
     assert_eq!(eval["lengths"], serde_json::json!([1000]), "{eval}");
 }
 
@@ -225,9 +330,9 @@ fn sigterm_during_pixel_pretraining_checkpoints_and_resume_continues_loss_for_lo
     )
     .unwrap();
     let args = words(&["pretrain"], &[("--dataset", &data), ("--config", &cfg)]);
-    let (err, at) = stop_resume_and_compare(&dir, &args, 3, |at| at + 7, &["metrics.jsonl"]);
-    assert!(err.contains(&format!("resuming at update {at}")), "{err}");
-    let lines = lines_without_times(&dir.join("stopped/metrics.jsonl")).len() as u64;
+    let (run, _, at) =
+        stop_mid_interval_resume_and_compare(&dir, &args, 3, 2, |at| at + 7, &["metrics.jsonl"]);
+    let lines = lines_without_times(&run.join("stopped/metrics.jsonl")).len() as u64;
     let total = at + 7;
     assert_eq!(lines, total / 2 + total % 2);
 }

@@ -991,7 +991,9 @@ fn edac_state_update_moves_policy_critic_and_alpha() {
 
 /// One list of parts drives saving and loading: a trained module, its optimizer and a target
 /// come back as saved, and a target written under an older checkpoint's name (`target.bpk`,
-/// before the one name `critic_target`) is read from it.
+/// before the one name `critic_target`) is read from it. The optimizer is stepped before the
+/// save, so its state (Adam's moments and step count) is not the fresh one: the next step after
+/// loading lands where the saved agent's next step lands only if that state came back.
 #[test]
 fn checkpoint_parts_round_trip_and_read_a_legacy_target_name() {
     use vbpr::model::params::Target;
@@ -1018,7 +1020,15 @@ fn checkpoint_parts_round_trip_and_read_a_legacy_target_name() {
     }
     let d = Device::flex().autodiff();
     let dir = temp_dir("checkpoint-parts");
+    let x = Tensor::<2>::from_floats([[0.5, -1.0, 2.0], [1.5, 0.25, -0.75]], &d);
+    let step = |p: &mut Parts| {
+        let loss = p.critic.forward(x.clone()).powf_scalar(2.0).mean();
+        let grads = burn::optim::GradientsParams::from_grads(loss.backward(), &*p.critic);
+        p.critic.step(grads);
+    };
     let mut saved = Parts::new(1, &d);
+    step(&mut saved);
+    step(&mut saved);
     saved.parts(&mut SaveParts(&dir)).unwrap();
     for file in ["critic.bpk", "critic_optim.bpk", "critic_target.bpk"] {
         assert!(dir.join(file).is_file(), "{file}");
@@ -1028,6 +1038,16 @@ fn checkpoint_parts_round_trip_and_read_a_legacy_target_name() {
     loaded.parts(&mut LoadParts(&dir)).unwrap();
     assert_eq!(values(&*loaded.critic), values(&*saved.critic));
     assert_eq!(values(&*loaded.target), values(&*saved.target));
+    // The next step: from the restored moments, the same parameters as the saved agent's —
+    // and not those a fresh optimizer's first step gives (the state mattered).
+    let mut fresh = Parts::new(1, &d);
+    fresh.parts(&mut LoadParts(&dir)).unwrap();
+    fresh.critic = Trained::new(fresh.critic.module().clone(), adam(1e-8), 1e-3);
+    step(&mut saved);
+    step(&mut loaded);
+    step(&mut fresh);
+    assert_eq!(values(&*loaded.critic), values(&*saved.critic));
+    assert_ne!(values(&*fresh.critic), values(&*saved.critic));
     std::fs::rename(dir.join("critic_target.bpk"), dir.join("target.bpk")).unwrap();
     let mut legacy = Parts::new(3, &d);
     legacy.parts(&mut LoadParts(&dir)).unwrap();

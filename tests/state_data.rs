@@ -315,7 +315,11 @@ print(json.dumps(dict(
     lengths=[int(len(e.rewards)) for e in eps],
     obs_rows=[int(e.observations.shape[0]) for e in eps],
     terminations=[int(e.terminations.sum()) for e in eps],
-    first_obs=[float(x) for x in eps[0].observations[0]],
+    episodes=[dict(observations=[float(x) for x in e.observations.reshape(-1)],
+                   actions=[float(x) for x in e.actions.reshape(-1)],
+                   rewards=[float(x) for x in e.rewards],
+                   terminations=[bool(x) for x in e.terminations],
+                   truncations=[bool(x) for x in e.truncations]) for e in eps],
     env_id=ds.spec.env_spec.id if ds.spec.env_spec else None)))
 "#;
     let out = std::process::Command::new(python())
@@ -339,15 +343,66 @@ print(json.dumps(dict(
     for (g, w) in got["returns"].as_array().unwrap().iter().zip(&returns) {
         assert!((g.as_f64().unwrap() - w).abs() < 1e-4, "{g} vs {w}");
     }
-    assert_rows(
-        &rows.observations[..17],
-        &got["first_obs"],
-        "the first observation",
-    );
-    // vbpr reads its own output: every step, the same returns.
+    // Every episode as Minari reads it, row for row: its T observations and the T+1st (the
+    // last transition's next observation), actions, rewards, and the ending's kind on the last
+    // step only (episode 1 terminated, 0 and 2 cut by the time limit).
+    let (o, a) = (17, 6);
+    let mut start = 0;
+    for (e, (len, ep)) in [20usize, 8, 20]
+        .into_iter()
+        .zip(got["episodes"].as_array().unwrap())
+        .enumerate()
+    {
+        let end = start + len;
+        let mut obs = rows.observations[start * o..end * o].to_vec();
+        obs.extend_from_slice(&rows.next_observations[(end - 1) * o..end * o]);
+        assert_rows(
+            &obs,
+            &ep["observations"],
+            &format!("episode {e} observations"),
+        );
+        let acts = &rows.actions[start * a..end * a];
+        assert_rows(acts, &ep["actions"], &format!("episode {e} actions"));
+        let rewards = &rows.rewards[start..end];
+        assert_rows(rewards, &ep["rewards"], &format!("episode {e} rewards"));
+        let flags = |v: &[u8]| serde_json::json!(v.iter().map(|&x| x != 0).collect::<Vec<_>>());
+        assert_eq!(
+            ep["terminations"],
+            flags(&rows.terminals[start..end]),
+            "episode {e}"
+        );
+        let truncated: Vec<u8> = (start..end)
+            .map(|i| rows.timeouts[i] & (1 - rows.terminals[i]))
+            .collect();
+        assert_eq!(ep["truncations"], flags(&truncated), "episode {e}");
+        assert_eq!(
+            ep["truncations"].as_array().unwrap().last().unwrap(),
+            &serde_json::json!(e != 1),
+            "episode {e}"
+        );
+        start = end;
+    }
+    // vbpr reads its own output: every step, the same rows and returns.
     let ds = StateDataset::load(&root.join(id)).unwrap();
     assert_eq!(ds.format, StateFormat::Minari);
     assert_eq!(ds.len(), rows.len());
+    let same = |got: &[f32], want: &[f32], what: &str| {
+        assert!(
+            got.len() == want.len()
+                && got
+                    .iter()
+                    .zip(want)
+                    .all(|(g, w)| g.to_bits() == w.to_bits()),
+            "{what} read back"
+        );
+    };
+    same(&ds.observations, &rows.observations, "observations");
+    same(&ds.actions, &rows.actions, "actions");
+    same(
+        &ds.next_observations,
+        &rows.next_observations,
+        "next observations",
+    );
     for (g, w) in ds.episode_returns.iter().zip(&returns) {
         assert!((g - w).abs() < 1e-4, "{g} vs {w}");
     }

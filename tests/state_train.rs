@@ -243,12 +243,34 @@ fn bpr_on_state_learns_the_datas_actions() {
     );
 }
 
-/// The inverse model and HOMER on state: the same encoder, each its own card; an objective
-/// that needs pixels is refused by name.
+/// The inverse-model loss of the best constant prediction on the state fixture's data: the
+/// mean over its rows of ‖a − ā‖₂ (the fixture's file is written from the same seed).
+fn chance_inverse_loss(dir: &Path) -> f64 {
+    let rows = write_state_dataset(&dir.join("same-rows.hdf5"), 300);
+    let n = rows.len();
+    let a = rows.action_dim;
+    let mean: Vec<f64> = (0..a)
+        .map(|j| (0..n).map(|i| rows.actions[i * a + j] as f64).sum::<f64>() / n as f64)
+        .collect();
+    (0..n)
+        .map(|i| {
+            (0..a)
+                .map(|j| (rows.actions[i * a + j] as f64 - mean[j]).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum::<f64>()
+        / n as f64
+}
+
+/// The inverse model and HOMER on state: the same encoder, each its own card, each learning
+/// what the fixture holds; an objective that needs pixels is refused by name.
 #[test]
 fn state_baseline_objectives_train_and_pixel_ones_are_refused() {
     let f = state_fixture();
     let dir = f.folder("objectives");
+    let every_100 = dir.join("every-100.json");
+    std::fs::write(&every_100, r#"{"log_every": 100}"#).unwrap();
     for objective in ["inverse", "homer"] {
         let out = dir.join(objective);
         let flags = [
@@ -258,9 +280,11 @@ fn state_baseline_objectives_train_and_pixel_ones_are_refused() {
             "--objective",
             objective,
             "--steps",
-            "50",
+            "400",
             "--batch-size",
             "32",
+            "--config",
+            every_100.to_str().unwrap(),
             "--out",
             out.to_str().unwrap(),
         ];
@@ -271,10 +295,26 @@ fn state_baseline_objectives_train_and_pixel_ones_are_refused() {
             (card["objective"].as_str(), card["feature_dim"].as_u64()),
             (Some(objective), Some(256))
         );
-        let loss = jsonl(&out.join("metrics.jsonl"))[0]["loss"]
-            .as_f64()
-            .unwrap();
-        assert!(loss.is_finite() && loss > 0.0, "{objective}: {loss}");
+        let losses: Vec<f64> = jsonl(&out.join("metrics.jsonl"))
+            .iter()
+            .map(|l| l["loss"].as_f64().unwrap())
+            .collect();
+        assert_eq!(losses.len(), 4, "{objective}");
+        assert!(
+            losses.iter().all(|l| l.is_finite()),
+            "{objective}: {losses:?}"
+        );
+        // Each against its own chance level on this data: the inverse model against the
+        // best constant guess (mean ‖a − ā‖₂ over the fixture's actions, which are a function
+        // of the state), HOMER against InfoNCE's ln(batch) (s' follows from s and a).
+        let chance = match objective {
+            "inverse" => chance_inverse_loss(&dir),
+            _ => (32f64).ln(),
+        };
+        assert!(
+            losses[3] < 0.5 * chance && losses[3] < losses[0],
+            "{objective}: {losses:?} did not fall well below chance {chance:.3}"
+        );
     }
     let out = vbpr()
         .args([
