@@ -52,9 +52,10 @@ pub fn version() -> &'static str {
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// mimalloc's `mi_option_purge_delay` (its v3 `mi_option_e`, which libmimalloc-sys 0.1.49
-/// builds), and its documented default in milliseconds.
+/// builds), and its default in milliseconds (v3's `options.c`: 1000; the header's comment
+/// still says 10).
 const MI_OPTION_PURGE_DELAY: std::ffi::c_int = 15;
-const MI_PURGE_DELAY_DEFAULT: std::ffi::c_long = 10;
+const MI_PURGE_DELAY_DEFAULT: std::ffi::c_long = 1000;
 
 extern "C" {
     fn mi_option_get(option: std::ffi::c_int) -> std::ffi::c_long;
@@ -62,10 +63,9 @@ extern "C" {
 }
 
 /// Keep freed memory mapped for reuse instead of handing it back to the OS after mimalloc's
-/// purge delay (10 ms, ×10 in arenas): an update frees and re-allocates the same tens of MB
-/// every ~0.1 s, and each purge costs the next update a fault and a zeroed page per 4 KiB
-/// (CQL at batch 256: 7,673 page faults in 33 updates → 986, 6.5% less CPU time,
-/// curves/bench/cpu-avx512-epyc-zen5-cql). Peak RSS is unchanged: it is the peak the run
+/// purge delay: an update frees and re-allocates the same tens of MB every ~0.1 s, and each
+/// purge costs a later update a fault and a zeroed page per 4 KiB (CQL at batch 256: 7,673 page
+/// faults in 33 updates → 986, 6.5% less CPU time, curves/bench/cpu-avx512-epyc-zen5-cql). Peak RSS is unchanged: it is the peak the run
 /// reaches anyway. Left alone when `MIMALLOC_PURGE_DELAY` is set, or when the option does not
 /// read its default (another mimalloc's numbering: the index would name another option).
 /// Returns whether the delay was set.
@@ -89,30 +89,48 @@ mod allocator_tests {
 
     /// mimalloc reads `MIMALLOC_<OPTION>` the first time an option is asked for: a child test
     /// process started with MIMALLOC_PURGE_DELAY=37 must read 37 at our index — so the index
-    /// names the purge delay, not an option that happens to share its default of 10.
+    /// names the purge delay — and leave it; one started without must read the default there
+    /// and set it (a wrong default left every run purging, unnoticed, before this test).
     #[test]
-    fn the_option_index_is_mimallocs_purge_delay() {
-        if std::env::var_os("VBPR_PURGE_DELAY_CHILD").is_some() {
-            // SAFETY: a read of mimalloc's option table.
-            assert_eq!(unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) }, 37);
-            assert!(!keep_freed_memory(), "MIMALLOC_PURGE_DELAY set: left alone");
-            return;
+    fn the_option_index_is_mimallocs_purge_delay_and_it_is_set() {
+        match std::env::var("VBPR_PURGE_DELAY_CHILD").as_deref() {
+            Ok("env") => {
+                // SAFETY: a read of mimalloc's option table.
+                assert_eq!(unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) }, 37);
+                assert!(!keep_freed_memory(), "MIMALLOC_PURGE_DELAY set: left alone");
+                return;
+            }
+            Ok(_) => {
+                // SAFETY: as above.
+                let before = unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) };
+                assert_eq!(before, MI_PURGE_DELAY_DEFAULT);
+                assert!(keep_freed_memory());
+                // SAFETY: as above.
+                assert_eq!(unsafe { mi_option_get(MI_OPTION_PURGE_DELAY) }, -1);
+                return;
+            }
+            Err(_) => {}
         }
-        let out = std::process::Command::new(std::env::current_exe().unwrap())
-            .args([
-                "--exact",
-                "allocator_tests::the_option_index_is_mimallocs_purge_delay",
-                "--nocapture",
-            ])
-            .env("VBPR_PURGE_DELAY_CHILD", "1")
-            .env("MIMALLOC_PURGE_DELAY", "37")
-            .output()
-            .unwrap();
-        let text = String::from_utf8_lossy(&out.stdout);
-        assert!(
-            out.status.success() && text.contains("1 passed"),
-            "child: {text}{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        for mode in ["env", "default"] {
+            let mut child = std::process::Command::new(std::env::current_exe().unwrap());
+            child
+                .args([
+                    "--exact",
+                    "allocator_tests::the_option_index_is_mimallocs_purge_delay_and_it_is_set",
+                    "--nocapture",
+                ])
+                .env("VBPR_PURGE_DELAY_CHILD", mode)
+                .env_remove("MIMALLOC_PURGE_DELAY");
+            if mode == "env" {
+                child.env("MIMALLOC_PURGE_DELAY", "37");
+            }
+            let out = child.output().unwrap();
+            let text = String::from_utf8_lossy(&out.stdout);
+            assert!(
+                out.status.success() && text.contains("1 passed"),
+                "{mode} child: {text}{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
     }
 }
