@@ -144,6 +144,29 @@ pub fn step_types_from_f64(path: &Path, values: &[f64]) -> Result<Vec<u8>> {
         .collect()
 }
 
+/// The most bytes one stored byte can decode to: deflate's limit (~1032:1), the strongest
+/// filter HDF5 files and npz archives use.
+const MAX_EXPANSION: u64 = 1032;
+
+/// Refuse a dataset whose declared shape holds more values than its file could decode to even
+/// at one byte per value and deflate's best ratio: a corrupt header would otherwise have the
+/// reader allocate the declared size (a fuzzed Minari file asked for 14 GB) before finding
+/// the data absent.
+pub fn declared_fits(path: &Path, key: &str, shape: &[usize]) -> Result<()> {
+    let file_len = std::fs::metadata(path).map(|m| m.len()).unwrap_or(u64::MAX);
+    let values = shape
+        .iter()
+        .try_fold(1u64, |n, &d| n.checked_mul(d as u64))
+        .unwrap_or(u64::MAX);
+    if values > file_len.saturating_mul(MAX_EXPANSION) {
+        bail!(
+            "{}: '{key}' declares shape {shape:?} ({values} values), more than a {file_len}-byte file can hold: corrupt",
+            path.display()
+        );
+    }
+    Ok(())
+}
+
 /// Run a decoder so that a panic inside a third-party reader becomes an error naming the file
 /// instead of aborting the whole load.
 pub fn guarded<T>(path: &Path, what: &str, f: impl FnOnce() -> Result<T>) -> Result<T> {

@@ -99,6 +99,7 @@ fn read(
         .into_iter()
         .map(|d| d as usize)
         .collect();
+    crate::data::shard::declared_fits(path, key, &shape)?;
     let values = match ds.read::<f64>() {
         Ok(v) => v,
         Err(_) => ds
