@@ -90,6 +90,18 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
             from = r.trim().trim_end_matches('-').parse().unwrap();
         }
     }
+    // HEAD (how D4RL's files are sized): the length, no body, not logged with the transfers.
+    if request.starts_with("HEAD ") {
+        let head = match routes.iter().find(|r| r.target == target) {
+            Some(r) => format!(
+                "HTTP/1.1 200 OK\r\nContent-Length: {}\r\nAccept-Ranges: bytes\r\nConnection: close\r\n\r\n",
+                r.body.len()
+            ),
+            None => "HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n".to_string(),
+        };
+        let _ = stream.write_all(head.as_bytes());
+        return;
+    }
     let n = {
         let mut log = log.lock().unwrap();
         let n = log.iter().filter(|t| t.starts_with(&target)).count();
@@ -281,9 +293,13 @@ fn a_download_goes_through_the_environments_proxy_unless_no_proxy_names_the_host
     };
     ok(&get("through", &[("HTTP_PROXY", &proxy)]));
     assert_eq!(std::fs::read(dir.join("through").join(file)).unwrap(), body);
+    // Both requests through the proxy: D4RL's size (HEAD), then the file.
     assert_eq!(
         *seen_proxy.lock().unwrap(),
-        vec![format!("GET {hidden}{target} HTTP/1.1")]
+        vec![
+            format!("HEAD {hidden}{target} HTTP/1.1"),
+            format!("GET {hidden}{target} HTTP/1.1")
+        ]
     );
     assert_eq!(*seen_host.lock().unwrap(), vec![target.clone()]);
     // The lower-case spelling too, and NO_PROXY naming the host's domain: direct, unreachable.
@@ -294,7 +310,7 @@ fn a_download_goes_through_the_environments_proxy_unless_no_proxy_names_the_host
     assert_eq!(err.trim().lines().count(), 1, "{err}");
     assert_eq!(
         seen_proxy.lock().unwrap().len(),
-        1,
+        2,
         "NO_PROXY went through the proxy"
     );
     failed(&get("direct", &[]));
@@ -447,6 +463,18 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
         "one cut transfer, one resumed with a Range"
     );
 
+    // A file cut short under its final name (no record of vbpr fetching it: an older or
+    // another tool's download): its size asked with HEAD, it is resumed with a Range and ends
+    // byte for byte — and then recorded, so the next run finds it complete.
+    let (base_cut, seen) = host(Mode::Serve);
+    let cut_final = dir.join("cut-final");
+    std::fs::create_dir_all(&cut_final).unwrap();
+    std::fs::write(cut_final.join(file), &body[..body.len() / 3]).unwrap();
+    ok(&d4rl(&base_cut, name, &cut_final));
+    assert_eq!(std::fs::read(cut_final.join(file)).unwrap(), body);
+    assert_eq!(*seen.lock().unwrap(), vec![format!("{target} range")]);
+    assert!(ok(&d4rl(&base_cut, name, &cut_final)).contains("complete already"));
+
     // A `.part` left by a killed download (Ctrl-C): the next run asks only for the rest.
     let (base2, seen) = host(Mode::Serve);
     let killed = dir.join("killed");
@@ -479,15 +507,15 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
         vec![format!("{target} range"), target.clone()]
     );
 
-    // A `.part` holding the whole file (killed before the rename): the host's 416 with
-    // `bytes */<its length>` says it is complete; one longer than the host's file is refetched.
+    // A `.part` holding the whole file (killed before the rename): the size HEAD gives says it
+    // is complete, so nothing is transferred; one longer than the host's file is refetched.
     let (base4, seen) = host(Mode::Serve);
     let whole_part = dir.join("whole-part");
     std::fs::create_dir_all(&whole_part).unwrap();
     std::fs::write(whole_part.join(format!("{file}.part")), &body).unwrap();
     ok(&d4rl(&base4, name, &whole_part));
     assert_eq!(std::fs::read(whole_part.join(file)).unwrap(), body);
-    assert_eq!(seen.lock().unwrap().len(), 1);
+    assert_eq!(seen.lock().unwrap().len(), 0);
     let (base5, seen) = host(Mode::Serve);
     let long_part = dir.join("long-part");
     std::fs::create_dir_all(&long_part).unwrap();
@@ -496,10 +524,8 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
     std::fs::write(long_part.join(format!("{file}.part")), &longer).unwrap();
     ok(&d4rl(&base5, name, &long_part));
     assert_eq!(std::fs::read(long_part.join(file)).unwrap(), body);
-    assert_eq!(
-        *seen.lock().unwrap(),
-        vec![format!("{target} range"), target.clone()]
-    );
+    // Longer than the size HEAD gave: dropped before any Range is asked.
+    assert_eq!(*seen.lock().unwrap(), vec![target.clone()]);
 
     // SIGTERM mid-transfer (a slow link): exit 75 with the command that resumes, the bytes so
     // far kept in the `.part`; the same command then fetches only the rest.
@@ -836,7 +862,7 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
     let files = ["data/main_data.hdf5", "data/metadata.json"];
     let body = |f: &str| std::fs::read(src.join(id).join(f)).unwrap();
     // What the remote serves for each file (`served`) against what its listing says (`body`).
-    let remote = |served: &dyn Fn(&str) -> Vec<u8>| {
+    let remote = |listed: &dyn Fn(&str) -> Vec<u8>, served: &dyn Fn(&str) -> Vec<u8>| {
         mock_host(|_| {
             let mut routes = vec![
             route(
@@ -844,12 +870,12 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
                 json(serde_json::json!([
                     tree_entry(
                         &format!("halfcheetah/expert-v0/{}", files[0]),
-                        &body(files[0]),
+                        &listed(files[0]),
                         true
                     ),
                     tree_entry(
                         &format!("halfcheetah/expert-v0/{}", files[1]),
-                        &body(files[1]),
+                        &listed(files[1]),
                         false
                     ),
                 ])),
@@ -879,7 +905,7 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
     // A git-stored file (no LFS sha256: its check is git's blob sha1) served with one byte
     // changed, at the listed size: refused, naming the file and the check, and nothing kept
     // under the final name.
-    let (bad, _) = remote(&|f: &str| {
+    let (bad, _) = remote(&body, &|f: &str| {
         let mut b = body(f);
         if f.ends_with("metadata.json") {
             let i = b.iter().position(|&c| c == b':').unwrap() + 1;
@@ -898,10 +924,11 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         "{err}"
     );
     assert!(!bad_root.join(id).join(files[1]).exists(), "{err}");
-    let (base, _) = remote(&body);
+    let (base, _) = remote(&body, &body);
     let root = dir.join("minari-root");
     let said = ok(&download(("HF_ENDPOINT", &base), &["--dataset", id], &root));
-    assert!(said.contains("2 files fetched"), "{said}");
+    // The dataset's two files and the namespace's metadata.
+    assert!(said.contains("3 files fetched"), "{said}");
     for f in files {
         assert_eq!(
             std::fs::read(root.join(id).join(f)).unwrap(),
@@ -909,6 +936,28 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
             "{f}"
         );
     }
+    // Real Minari (0.5.4, the test venv's) lists the dataset and its namespace, as it does
+    // for one `minari download` fetched.
+    let listed = std::process::Command::new(python())
+        .args([
+            "-c",
+            "import json, minari\n\
+             print(json.dumps([sorted(minari.list_local_datasets()), \
+             sorted(minari.namespace.list_local_namespaces())]))",
+        ])
+        .env("MINARI_DATASETS_PATH", &root)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&listed.stdout);
+    assert!(
+        listed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&listed.stderr)
+    );
+    let (datasets, namespaces): (Vec<String>, Vec<String>) =
+        serde_json::from_str(stdout.trim().lines().last().unwrap()).unwrap();
+    assert_eq!(datasets, [id], "{stdout}");
+    assert_eq!(namespaces, ["mujoco"], "{stdout}");
     let inspect = ok(&vbpr()
         .args(["inspect", "--obs", "state", "--dataset", id])
         .env("MINARI_DATASETS_PATH", &root)
@@ -958,4 +1007,52 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         err.contains("`vbpr download --dataset mujoco/walker2d/expert-v0`"),
         "{err}"
     );
+
+    // metadata.json changed upstream (the listing's size and git blob id with it): the copy
+    // vbpr fetched is fetched again; the data file, unchanged, is not.
+    let changed = |f: &str| {
+        let b = body(f);
+        if f.ends_with("metadata.json") {
+            let text = String::from_utf8(b).unwrap();
+            text.replacen('{', "{\"vbpr_test_edit\": 1, ", 1)
+                .into_bytes()
+        } else {
+            b
+        }
+    };
+    let (moved_on, seen) = remote(&changed, &changed);
+    let out = download(("HF_ENDPOINT", &moved_on), &["--dataset", id], &root);
+    ok(&out);
+    let warned = String::from_utf8_lossy(&out.stderr);
+    assert!(warned.contains("changed since vbpr fetched it"), "{warned}");
+    assert_eq!(
+        std::fs::read(root.join(id).join(files[1])).unwrap(),
+        changed(files[1])
+    );
+    let fetched: Vec<String> = seen
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|t| t.contains("/resolve/"))
+        .cloned()
+        .collect();
+    assert!(
+        fetched.len() == 1 && fetched[0].ends_with("metadata.json"),
+        "{fetched:?}"
+    );
+    // A file changed on disk since vbpr fetched it is never overwritten: an error saying so.
+    let data_file = root.join(id).join(files[0]);
+    let mut edited = std::fs::read(&data_file).unwrap();
+    edited.push(0);
+    std::fs::write(&data_file, &edited).unwrap();
+    let err = failed(&download(
+        ("HF_ENDPOINT", &moved_on),
+        &["--dataset", id],
+        &root,
+    ));
+    assert!(
+        err.contains("changed on disk since vbpr fetched it"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(&data_file).unwrap(), edited);
 }

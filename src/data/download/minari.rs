@@ -9,7 +9,7 @@
 
 use super::hub::Hub;
 use super::NotFound;
-use super::{closest, Plan};
+use super::{closest, Plan, RemoteFile};
 use anyhow::{bail, Result};
 use std::path::Path;
 
@@ -65,10 +65,20 @@ pub fn plan(id: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
         Some(d) => d.to_path_buf(),
         None => crate::data::minari_writer::minari_root(),
     };
-    let files = listed
+    let mut files: Vec<RemoteFile> = listed
         .iter()
         .map(|f| hub.remote_file(&repo, f, &root.join(namespace).join(&f.path)))
         .collect();
+    // The namespace's own metadata beside its datasets, as `minari download` keeps it: Minari
+    // lists a local namespace only where that file is.
+    files.push(RemoteFile {
+        url: hub.resolve_url(&repo, "namespace_metadata.json"),
+        dest: root.join(namespace).join("namespace_metadata.json"),
+        size: None,
+        checksum: None,
+        token: files.first().and_then(|f| f.token.clone()),
+        host: super::Host::Hub,
+    });
     let next = match data_dir {
         Some(d) => format!(
             "vbpr inspect --obs state --dataset {id} --data-dir {}",

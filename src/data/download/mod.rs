@@ -28,6 +28,7 @@ pub mod d4rl;
 pub mod hub;
 pub mod minari;
 pub mod proxy;
+pub mod record;
 pub mod vd4rl;
 
 pub use d4rl::{d4rl_base_url, d4rl_dataset_dir, d4rl_names, D4RL_BASE_URL};
@@ -415,8 +416,36 @@ fn fetch(
     opts: &FetchOptions,
     bars: Option<&Bars>,
 ) -> Result<Outcome> {
+    use record::OnDisk;
+    let warn = |text: String| match bars {
+        Some(b) => b.multi.suspend(|| eprintln!("{text}")),
+        None if !opts.quiet => eprintln!("{text}"),
+        None => {}
+    };
+    // D4RL's host lists no sizes: ask it (HEAD), so that a cut file is told from a whole one.
+    let sized;
+    let file = match (file.size, file.host) {
+        (None, Host::D4rl) => {
+            sized = RemoteFile {
+                size: head_size(agent, file),
+                ..file.clone()
+            };
+            &sized
+        }
+        _ => file,
+    };
+    let mut on_disk = None;
     if file.dest.is_file() {
-        return present(file, opts);
+        match record::judge(file, opts)? {
+            OnDisk::Complete => return Ok(Outcome::Present),
+            // Said even with --quiet: a file on disk is about to be replaced.
+            OnDisk::Changed(why) => match bars {
+                Some(b) => b.multi.suspend(|| eprintln!("warning: {why}")),
+                None => eprintln!("warning: {why}"),
+            },
+            OnDisk::Truncated => {}
+        }
+        on_disk = Some(());
     }
     if let Some(dir) = file.dest.parent() {
         std::fs::create_dir_all(dir)
@@ -431,10 +460,28 @@ fn fetch(
             part.display()
         )
     })?;
-    if file.dest.is_file() {
+    match record::judge(file, opts) {
         // Finished by the process that held the lock before us.
-        std::fs::remove_file(&lock_path).ok();
-        return present(file, opts);
+        Ok(OnDisk::Complete) if file.dest.is_file() => {
+            std::fs::remove_file(&lock_path).ok();
+            return Ok(Outcome::Present);
+        }
+        // A cut D4RL file under its final name: resumed as the `.part` it is.
+        Ok(OnDisk::Truncated) => {
+            let part_len = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
+            let have = std::fs::metadata(&file.dest).map(|m| m.len()).unwrap_or(0);
+            if have > part_len {
+                std::fs::rename(&file.dest, &part).with_context(|| {
+                    format!(
+                        "{}: cannot resume it as {}",
+                        file.dest.display(),
+                        part.display()
+                    )
+                })?;
+            }
+        }
+        Err(e) if on_disk.is_none() && file.dest.is_file() => return Err(e),
+        _ => {}
     }
     if crate::interrupt::requested().is_some() {
         let (Failure::Final(e) | Failure::Retry(e)) = stopped(file, kept(&part));
@@ -446,11 +493,6 @@ fn fetch(
         std::fs::remove_file(&part).ok();
         started_with = 0;
     }
-    let warn = |text: String| match bars {
-        Some(b) => b.multi.suspend(|| eprintln!("{text}")),
-        None if !opts.quiet => eprintln!("{text}"),
-        None => {}
-    };
     let mut attempt = 0;
     loop {
         let before = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
@@ -464,6 +506,7 @@ fn fetch(
                     )
                 })?;
                 std::fs::remove_file(&lock_path).ok();
+                record::write(file)?;
                 return Ok(Outcome::Fetched {
                     bytes: t.total,
                     // What an earlier run left and this one kept.
@@ -503,28 +546,19 @@ fn fetch(
     }
 }
 
-/// A file already under its final name: complete if its size is the host's (and, with
-/// `verify_present`, its checksum).
-fn present(file: &RemoteFile, opts: &FetchOptions) -> Result<Outcome> {
-    let have = std::fs::metadata(&file.dest)?.len();
-    if let Some(size) = file.size.filter(|&s| s != have) {
-        bail!(
-            "{}: already there with {have} bytes where the host has {size}; move it away to \
-             fetch it again",
-            file.dest.display()
-        );
+/// The size D4RL's host gives for `file` when asked with HEAD (None when it does not say).
+fn head_size(agent: &proxy::Http, file: &RemoteFile) -> Option<u64> {
+    let mut request = agent.head(&file.url);
+    if let Some(t) = &file.token {
+        request = request.set("Authorization", &format!("Bearer {t}"));
     }
-    if let Some(sum) = file.checksum.as_ref().filter(|_| opts.verify_present) {
-        if let Some(got) = sum.mismatch(&file.dest)? {
-            bail!(
-                "{}: its {} is {got} where the host lists {}; move it away to fetch it again",
-                file.dest.display(),
-                sum.kind(),
-                sum.expected()
-            );
-        }
-    }
-    Ok(Outcome::Present)
+    request
+        .call()
+        .ok()?
+        .header("Content-Length")?
+        .trim()
+        .parse()
+        .ok()
 }
 
 /// What one successful transfer left in the `.part`.

@@ -72,6 +72,17 @@ impl Http {
 
     /// `GET url` through the route its scheme and host take.
     pub fn get(&self, url: &str) -> ureq::Request {
+        self.route(url).get(url)
+    }
+
+    /// `HEAD url`, the same way.
+    pub fn head(&self, url: &str) -> ureq::Request {
+        self.route(url).head(url)
+    }
+
+    /// The agent a request to `url` goes through: its scheme's proxy unless `NO_PROXY` names
+    /// the host.
+    fn route(&self, url: &str) -> &ureq::Agent {
         let (scheme, rest) = url.split_once("://").unwrap_or(("", url));
         let authority = rest.split(['/', '?', '#']).next().unwrap_or("");
         let host = authority.rsplit_once('@').map_or(authority, |(_, h)| h);
@@ -85,8 +96,8 @@ impl Http {
             _ => None,
         };
         match proxy {
-            Some(agent) if !bypasses(host, &self.no_proxy) => agent.get(url),
-            _ => self.direct.get(url),
+            Some(agent) if !bypasses(host, &self.no_proxy) => agent,
+            _ => &self.direct,
         }
     }
 }
