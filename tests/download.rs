@@ -924,6 +924,29 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         "{err}"
     );
     assert!(!bad_root.join(id).join(files[1]).exists(), "{err}");
+    // A host serving another size than its listing says: an error naming both, nothing kept
+    // (fetching again would not help).
+    let (longer, _) = remote(&body, &|f: &str| {
+        let mut b = body(f);
+        if f.ends_with("main_data.hdf5") {
+            b.extend_from_slice(b"tail");
+        }
+        b
+    });
+    let long_root = dir.join("minari-long");
+    let err = failed(&download(
+        ("HF_ENDPOINT", &longer),
+        &["--dataset", id],
+        &long_root,
+    ));
+    let (listed_len, served_len) = (body(files[0]).len(), body(files[0]).len() + 4);
+    assert!(
+        err.contains(&format!(
+            "serves {served_len} bytes where its listing says {listed_len}"
+        )),
+        "{err}"
+    );
+    assert!(!long_root.join(id).join(files[0]).exists(), "{err}");
     let (base, _) = remote(&body, &body);
     let root = dir.join("minari-root");
     let said = ok(&download(("HF_ENDPOINT", &base), &["--dataset", id], &root));
@@ -1055,4 +1078,34 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         "{err}"
     );
     assert_eq!(std::fs::read(&data_file).unwrap(), edited);
+
+    // A byte changed in place (the size the host lists): taken as complete, but `--verify`
+    // re-checks the checksum and names the file.
+    edited.pop();
+    std::fs::write(&data_file, &edited).unwrap();
+    let meta = root.join(id).join(files[1]);
+    let mut flipped = std::fs::read(&meta).unwrap();
+    let at = flipped.iter().position(|&c| c == b':').unwrap() + 1;
+    flipped[at] = if flipped[at] == b' ' { b'\t' } else { b' ' };
+    std::fs::write(&meta, &flipped).unwrap();
+    let said = ok(&download(
+        ("HF_ENDPOINT", &moved_on),
+        &["--dataset", id],
+        &root,
+    ));
+    assert!(said.contains("complete already"), "{said}");
+    let err = failed(&download(
+        ("HF_ENDPOINT", &moved_on),
+        &["--dataset", id, "--verify"],
+        &root,
+    ));
+    assert!(
+        err.contains("metadata.json") && err.contains("git blob sha1"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read(&meta).unwrap(),
+        flipped,
+        "--verify overwrote it"
+    );
 }

@@ -176,4 +176,13 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
     ));
     assert!(quiet.join("metrics.jsonl").is_file());
     assert!(event_files(&quiet).is_empty(), "{:?}", event_files(&quiet));
+    // $VBPR_NO_TENSORBOARD=1 (what a sweep passes its runs): the same.
+    let quiet_env = dir.join("no-tb-env");
+    run_ok(state(&["pretrain", "--steps", "20"], &quiet_env).env("VBPR_NO_TENSORBOARD", "1"));
+    assert!(quiet_env.join("metrics.jsonl").is_file());
+    assert!(
+        event_files(&quiet_env).is_empty(),
+        "{:?}",
+        event_files(&quiet_env)
+    );
 }
