@@ -410,6 +410,24 @@ fn td3bc_on_state_evaluates_resumes_exactly_and_reports() {
     assert!(dir
         .join("figures/halfcheetah-medium-v5-td3bc.png")
         .is_file());
+    // per-seed.csv: one row per run, each run's last evaluation as its eval.jsonl has it.
+    let csv = read_text(&dir.join("per-seed.csv"));
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), 3, "raw twice, BPR once: {csv}");
+    assert!(rows.iter().all(|r| r.len() == header.len()), "{csv}");
+    let bpr = rows.iter().find(|r| r[col("state")] == "bpr").unwrap();
+    let last = jsonl(&on_bpr.join("eval.jsonl")).pop().unwrap();
+    let scores = last["normalized_scores"].as_array().unwrap();
+    let want = scores.iter().map(|v| v.as_f64().unwrap()).sum::<f64>() / scores.len() as f64;
+    let got: f64 = bpr[col("last_eval")].parse().unwrap();
+    assert!(
+        (got - want).abs() < 1e-6,
+        "last_eval {got} vs {want}: {csv}"
+    );
+    assert_eq!(bpr[col("agent_updates")], "200", "{csv}");
 }
 
 /// CQL on raw state: resumed equals straight (its α, α', critic, policy and their optimizers
