@@ -340,14 +340,18 @@ fn faulty_python(dir: &Path, fault: Fault, bytes: usize) -> PathBuf {
         Fault::Dies => format!("dd bs=1 count={bytes} status=none"),
         Fault::Hangs => format!("{{ dd bs=1 count={bytes} status=none; sleep 600; }}"),
     };
-    std::fs::write(
+    executable(
         &fake,
-        format!("#!/bin/bash\n{feed} | \"{}\" \"$@\"\n", python().display()),
-    )
-    .unwrap();
-    use std::os::unix::fs::PermissionsExt;
-    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+        &format!("#!/bin/bash\n{feed} | \"{}\" \"$@\"\n", python().display()),
+    );
     fake
+}
+
+/// Write `text` to `path` as an executable script.
+fn executable(path: &Path, text: &str) {
+    std::fs::write(path, text).unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755)).unwrap();
 }
 
 /// Run vbpr with a failing server and check the one-line error: the lost server
@@ -1274,16 +1278,13 @@ fn eval_on_gymnasium_tasks_reports_d4rl_normalised_scores() {
 /// A stand-in for the env's Python: `prelude` (bash) runs first, then the real server.
 fn python_after(dir: &Path, name: &str, prelude: &str) -> PathBuf {
     let fake = dir.join(name);
-    std::fs::write(
+    executable(
         &fake,
-        format!(
+        &format!(
             "#!/bin/bash\n{prelude}\nexec \"{}\" \"$@\"\n",
             python().display()
         ),
-    )
-    .unwrap();
-    use std::os::unix::fs::PermissionsExt;
-    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    );
     fake
 }
 
@@ -1328,9 +1329,7 @@ fn eval_with_python(dir: &Path, python: &Path, env: &[(&str, &str)]) -> (Option<
 fn a_server_that_never_answers_its_init_fails_within_a_minute_in_one_line() {
     let dir = temp_dir("init-wedged");
     let wedged = dir.join("python-wedged");
-    std::fs::write(&wedged, "#!/bin/bash\nexec sleep 600\n").unwrap();
-    use std::os::unix::fs::PermissionsExt;
-    std::fs::set_permissions(&wedged, std::fs::Permissions::from_mode(0o755)).unwrap();
+    executable(&wedged, "#!/bin/bash\nexec sleep 600\n");
     let (code, stderr, secs) = eval_with_python(&dir, &wedged, &[]);
     assert_eq!(code, Some(1), "{stderr}");
     assert!(secs < 60.0, "found after {secs:.0} s: {stderr}");
