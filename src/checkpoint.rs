@@ -246,10 +246,27 @@ pub fn lock_dir(dir: &Path) -> Result<RunLock> {
 }
 
 /// An exclusive `flock` on the file at `path` (created if need be, the holder's pid written
-/// into it), or `Err(pid)` of the process holding it (`unknown` if it wrote none).
+/// into it), or `Err(pid)` of the process holding it (`unknown` if it wrote none). A lock file
+/// its holder removed (as a finished download does, while still holding it) between our open
+/// and our lock is not taken: the lock is only ours when `path` still names the file we locked.
 pub fn try_lock_file(path: &Path) -> Result<std::result::Result<RunLock, String>> {
+    for _ in 0..8 {
+        match lock_once(path)? {
+            Some(got) => return Ok(got),
+            None => continue,
+        }
+    }
+    anyhow::bail!(
+        "{}: its lock file keeps being replaced by other processes",
+        path.display()
+    )
+}
+
+/// One try of `try_lock_file`; None when the file locked is no longer the one at `path`.
+fn lock_once(path: &Path) -> Result<Option<std::result::Result<RunLock, String>>> {
     use std::io::{Read, Seek, Write};
     use std::os::fd::AsRawFd;
+    use std::os::unix::fs::MetadataExt;
     let mut file = std::fs::OpenOptions::new()
         .read(true)
         .write(true)
@@ -269,14 +286,20 @@ pub fn try_lock_file(path: &Path) -> Result<std::result::Result<RunLock, String>
                 path.display(),
                 filesystem_name(path)
             );
-            return Ok(Ok(RunLock { _file: file }));
+            return Ok(Some(Ok(RunLock { _file: file })));
         }
         let mut holder = String::new();
         file.read_to_string(&mut holder).ok();
-        return Ok(Err(holder
+        return Ok(Some(Err(holder
             .trim()
             .parse::<u32>()
-            .map_or("unknown".to_string(), |p| p.to_string())));
+            .map_or("unknown".to_string(), |p| p.to_string()))));
+    }
+    let ours = file.metadata()?;
+    let same =
+        std::fs::metadata(path).is_ok_and(|m| m.ino() == ours.ino() && m.dev() == ours.dev());
+    if !same {
+        return Ok(None);
     }
     // A lock left by a process that died was released with it; the pid written here is ours.
     file.set_len(0)
@@ -284,7 +307,7 @@ pub fn try_lock_file(path: &Path) -> Result<std::result::Result<RunLock, String>
         .and_then(|_| writeln!(file, "{}", std::process::id()))
         .and_then(|_| file.flush())
         .with_context(|| format!("{}: cannot write", path.display()))?;
-    Ok(Ok(RunLock { _file: file }))
+    Ok(Some(Ok(RunLock { _file: file })))
 }
 
 /// The kind of filesystem `path` lives on, for messages (`lustre`, `nfs`, … or its magic number).

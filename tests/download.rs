@@ -600,6 +600,41 @@ fn d4rl_download_from_a_mock_host_resumes_and_fails_in_one_line() {
         !dir.join("stalled").join(file).exists(),
         "a stalled file took its name"
     );
+    // SIGTERM while the link stalls (headers sent, then no byte): stopped at once — the read
+    // blocks on a thread of its own — not after the 60 s read timeout.
+    let (stalled_again, _) = host(Mode::Stall);
+    let stall_dir = dir.join("stalled-stop");
+    let child = vbpr()
+        .args(["download", "--dataset", name, "--quiet", "--data-dir"])
+        .arg(&stall_dir)
+        .env("VBPR_D4RL_URL", &stalled_again)
+        .env("VBPR_DOWNLOAD_TIMEOUT", "60")
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let part = stall_dir.join(format!("{file}.part"));
+    let t0 = std::time::Instant::now();
+    while !part.exists() {
+        assert!(t0.elapsed().as_secs() < 20, "the transfer never started");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let t = std::time::Instant::now();
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let out = child.wait_with_output().unwrap();
+    let waited = t.elapsed();
+    assert_eq!(
+        out.status.code(),
+        Some(75),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(waited.as_secs_f64() < 3.0, "stopped after {waited:?}");
+    assert!(part.exists(), "the .part was not kept");
+    assert!(
+        !stall_dir.join(format!("{file}.part.lock")).exists(),
+        "the lock file was left"
+    );
 
     // Not a D4RL name: the closest ones.
     let err = failed(&d4rl(
@@ -947,6 +982,96 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         "{err}"
     );
     assert!(!long_root.join(id).join(files[0]).exists(), "{err}");
+    // The download pinned to main's commit: the tree and every file read at that commit (a
+    // host serving only that commit's paths would 404 anything read at `main`).
+    let sha = "0123456789abcdef0123456789abcdef01234567";
+    let (pinned, seen_pin) = mock_host(|_| {
+        let repo = "farama-minari/mujoco";
+        let mut routes = vec![
+            route(
+                &format!("/api/datasets/{repo}/revision/main"),
+                json(serde_json::json!({"id": repo, "sha": sha})),
+            ),
+            route(
+                &format!("/api/datasets/{repo}/tree/{sha}/halfcheetah/expert-v0?recursive=true"),
+                json(serde_json::Value::Array(
+                    files
+                        .iter()
+                        .map(|f| {
+                            let path = format!("halfcheetah/expert-v0/{f}");
+                            tree_entry(&path, &body(f), f.ends_with(".hdf5"))
+                        })
+                        .collect(),
+                )),
+            ),
+            route(
+                &format!("/datasets/{repo}/resolve/{sha}/namespace_metadata.json"),
+                json(serde_json::json!({"datasets": [id]})),
+            ),
+        ];
+        for f in files {
+            routes.push(route(
+                &format!("/datasets/{repo}/resolve/{sha}/halfcheetah/expert-v0/{f}"),
+                body(f),
+            ));
+        }
+        routes
+    });
+    let pin_root = dir.join("minari-pinned");
+    ok(&download(
+        ("HF_ENDPOINT", &pinned),
+        &["--dataset", id],
+        &pin_root,
+    ));
+    for f in files {
+        assert_eq!(
+            std::fs::read(pin_root.join(id).join(f)).unwrap(),
+            body(f),
+            "{f}"
+        );
+    }
+    let resolved: Vec<String> = seen_pin
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|t| t.contains("/resolve/"))
+        .cloned()
+        .collect();
+    assert!(
+        resolved.len() == 3 && resolved.iter().all(|t| t.contains(sha)),
+        "{resolved:?}"
+    );
+
+    // A listing larger than the disk's free space: refused before any byte, with both numbers.
+    let huge = 1_000_000_000_000_000u64;
+    let (big, seen_big) = mock_host(|_| {
+        vec![route(
+            "/api/datasets/farama-minari/mujoco/tree/main/halfcheetah/expert-v0?recursive=true",
+            json(serde_json::json!([{
+                "type": "file", "oid": "0".repeat(40), "size": huge,
+                "path": "halfcheetah/expert-v0/data/main_data.hdf5",
+                "lfs": {"oid": "0".repeat(64), "size": huge, "pointerSize": 134}
+            }])),
+        )]
+    });
+    let err = failed(&download(
+        ("HF_ENDPOINT", &big),
+        &["--dataset", id],
+        &dir.join("minari-huge"),
+    ));
+    assert!(
+        err.contains(&format!("needs {huge} more bytes")) && err.contains("free ("),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        seen_big
+            .lock()
+            .unwrap()
+            .iter()
+            .all(|t| !t.contains("/resolve/")),
+        "a byte was fetched"
+    );
     let (base, _) = remote(&body, &body);
     let root = dir.join("minari-root");
     let said = ok(&download(("HF_ENDPOINT", &base), &["--dataset", id], &root));

@@ -948,3 +948,38 @@ fn a_state_sweep_runs_skips_what_finished_and_reports() {
     got.sort();
     assert_eq!(got, [("bpr".to_string(), 20), ("raw".to_string(), 0)]);
 }
+
+/// `vbpr pretrain --obs state` without `--out` names its folder after the backbone it pairs
+/// with, as the sweeps do: `bpr-0` for TD3+BC's encoder, `bpr-for-cql-0` and `bpr-for-edac-0`
+/// for the authors' rlkit ones — so two pairings on one dataset never share a folder.
+#[test]
+fn state_pretraining_names_its_default_folder_after_its_backbone() {
+    let dir = temp_dir("state-default-out");
+    let data = dir.join("data");
+    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 100);
+    for (backbone, folder, arch) in [
+        ("td3bc", "bpr-0", "td3bc"),
+        ("cql", "bpr-for-cql-0", "rlkit"),
+        ("edac", "bpr-for-edac-0", "rlkit"),
+    ] {
+        let out = vbpr()
+            .current_dir(&dir)
+            .args(["pretrain", "--obs", "state", "--for", backbone])
+            .args(["--steps", "10", "--batch-size", "16", "--quiet"])
+            .args(["--dataset", "halfcheetah-medium-v5", "--data-dir"])
+            .arg(&data)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{backbone}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let card = dir
+            .join("runs/state/halfcheetah-medium-v5")
+            .join(folder)
+            .join("state_encoder.json");
+        let card: Value = serde_json::from_str(&read_text(&card)).unwrap();
+        assert_eq!(card["architecture"], arch, "{backbone}");
+    }
+}

@@ -4,6 +4,11 @@
 //! LFS file, `lfs.oid` = its sha256), fetched from
 //! `{endpoint}/datasets/{repo}/resolve/main/{path}` (which redirects LFS files to the CDN).
 //! `$HF_ENDPOINT` moves the whole hub (a mirror, a test's server); `$HF_TOKEN` is sent when set.
+//!
+//! A listing is pinned to one commit: `main` is resolved first (`GET
+//! /api/datasets/{repo}/revision/main`, its `sha`), and the tree and every file of the download
+//! are read at that commit, so a push to the repo mid-download cannot mix two versions (a hub or
+//! mirror without that endpoint is read at `main`).
 
 use super::{Checksum, Failure, NotFound, RemoteFile};
 use anyhow::{Context, Result};
@@ -29,6 +34,8 @@ pub struct HubFile {
     pub path: String,
     pub size: u64,
     pub checksum: Checksum,
+    /// The commit it was listed at (`main` where the hub would not say).
+    pub revision: String,
 }
 
 #[derive(serde::Deserialize)]
@@ -76,8 +83,9 @@ impl Hub {
     /// [`NotFound`] error.
     pub fn list_files(&self, repo: &str, path: &str, recursive: bool) -> Result<Vec<HubFile>> {
         let path = path.trim_matches('/');
+        let revision = self.revision(repo)?;
         let url = format!(
-            "{}/api/datasets/{repo}/tree/main/{path}{}",
+            "{}/api/datasets/{repo}/tree/{revision}/{path}{}",
             self.endpoint,
             if recursive { "?recursive=true" } else { "" }
         );
@@ -102,9 +110,24 @@ impl Hub {
                     path: e.path,
                     size,
                     checksum,
+                    revision: revision.clone(),
                 }
             })
             .collect())
+    }
+
+    /// The commit `main` of dataset repo `repo` is at, or `main` itself when the hub has no
+    /// revision endpoint (a 404: a mirror, an older hub).
+    pub fn revision(&self, repo: &str) -> Result<String> {
+        let url = format!("{}/api/datasets/{repo}/revision/main", self.endpoint);
+        match self.get_json(&url) {
+            Ok((v, _)) => Ok(v["sha"]
+                .as_str()
+                .filter(|s| !s.is_empty() && s.chars().all(|c| c.is_ascii_hexdigit()))
+                .map_or_else(|| "main".to_string(), str::to_string)),
+            Err(e) if e.is::<NotFound>() => Ok("main".to_string()),
+            Err(e) => Err(e),
+        }
     }
 
     /// The ids of the dataset repos of `author` (`farama-minari/mujoco`, …), every page.
@@ -133,22 +156,25 @@ impl Hub {
 
     /// The JSON file at `path` in dataset repo `repo`, `None` when the repo has no such file.
     pub fn read_json(&self, repo: &str, path: &str) -> Result<Option<serde_json::Value>> {
-        match self.get_json(&self.resolve_url(repo, path)) {
+        match self.get_json(&self.resolve_url(repo, "main", path)) {
             Ok((v, _)) => Ok(Some(v)),
             Err(e) if e.is::<NotFound>() => Ok(None),
             Err(e) => Err(e),
         }
     }
 
-    /// Where the hub serves `path` of dataset repo `repo`.
-    pub fn resolve_url(&self, repo: &str, path: &str) -> String {
-        format!("{}/datasets/{repo}/resolve/main/{path}", self.endpoint)
+    /// Where the hub serves `path` of dataset repo `repo` at `revision`.
+    pub fn resolve_url(&self, repo: &str, revision: &str, path: &str) -> String {
+        format!(
+            "{}/datasets/{repo}/resolve/{revision}/{path}",
+            self.endpoint
+        )
     }
 
     /// The download of hub file `file` of `repo` to `dest`.
     pub fn remote_file(&self, repo: &str, file: &HubFile, dest: &Path) -> RemoteFile {
         RemoteFile {
-            url: self.resolve_url(repo, &file.path),
+            url: self.resolve_url(repo, &file.revision, &file.path),
             dest: dest.to_path_buf(),
             size: Some(file.size),
             checksum: Some(file.checksum.clone()),

@@ -72,7 +72,7 @@ pub fn plan(id: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
     // The namespace's own metadata beside its datasets, as `minari download` keeps it: Minari
     // lists a local namespace only where that file is.
     files.push(RemoteFile {
-        url: hub.resolve_url(&repo, "namespace_metadata.json"),
+        url: hub.resolve_url(&repo, &listed[0].revision, "namespace_metadata.json"),
         dest: root.join(namespace).join("namespace_metadata.json"),
         size: None,
         checksum: None,

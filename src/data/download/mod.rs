@@ -29,6 +29,7 @@ pub mod hub;
 pub mod minari;
 pub mod proxy;
 pub mod record;
+pub mod space;
 pub mod vd4rl;
 
 pub use d4rl::{d4rl_base_url, d4rl_dataset_dir, d4rl_names, D4RL_BASE_URL};
@@ -336,6 +337,7 @@ impl Bars {
 /// read; the error is returned (an [`Interrupted`] for a signal: the `.part` files stay for the
 /// next run to resume).
 pub fn fetch_all(files: &[RemoteFile], opts: &FetchOptions) -> Result<Vec<Outcome>> {
+    space::check_room(files)?;
     let bars = Bars::new(files, opts.quiet);
     let agent = opts.agent();
     let next = AtomicUsize::new(0);
@@ -454,7 +456,7 @@ fn fetch(
     let part = part_path(&file.dest);
     // One writer per `.part`: a second download of the same file would interleave its bytes.
     let lock_path = with_suffix(&file.dest, ".part.lock");
-    let _lock = crate::checkpoint::try_lock_file(&lock_path)?.map_err(|pid| {
+    let _lock = PartLock::take(&lock_path)?.map_err(|pid| {
         anyhow::anyhow!(
             "{}: another vbpr download (pid {pid}) is writing it; wait for it to finish",
             part.display()
@@ -462,10 +464,7 @@ fn fetch(
     })?;
     match record::judge(file, opts) {
         // Finished by the process that held the lock before us.
-        Ok(OnDisk::Complete) if file.dest.is_file() => {
-            std::fs::remove_file(&lock_path).ok();
-            return Ok(Outcome::Present);
-        }
+        Ok(OnDisk::Complete) if file.dest.is_file() => return Ok(Outcome::Present),
         // A cut D4RL file under its final name: resumed as the `.part` it is.
         Ok(OnDisk::Truncated) => {
             let part_len = std::fs::metadata(&part).map(|m| m.len()).unwrap_or(0);
@@ -505,7 +504,6 @@ fn fetch(
                         part.display()
                     )
                 })?;
-                std::fs::remove_file(&lock_path).ok();
                 record::write(file)?;
                 return Ok(Outcome::Fetched {
                     bytes: t.total,
@@ -543,6 +541,32 @@ fn fetch(
                 }
             }
         }
+    }
+}
+
+/// The one-writer lock of a `.part` (`<file>.part.lock`), removed when its holder is done —
+/// fetched, failed or stopped — while still held, so no lock files pile up; `try_lock_file`
+/// never takes a removed one.
+struct PartLock {
+    path: PathBuf,
+    _lock: crate::checkpoint::RunLock,
+}
+
+impl PartLock {
+    fn take(path: &Path) -> Result<std::result::Result<PartLock, String>> {
+        Ok(
+            crate::checkpoint::try_lock_file(path)?.map(|lock| PartLock {
+                path: path.to_path_buf(),
+                _lock: lock,
+            }),
+        )
+    }
+}
+
+impl Drop for PartLock {
+    fn drop(&mut self) {
+        // Before the lock itself is released (fields drop after this).
+        std::fs::remove_file(&self.path).ok();
     }
 }
 
@@ -772,6 +796,33 @@ fn content_range_start(header: &str) -> Option<u64> {
     range.split_once('-')?.0.trim().parse().ok()
 }
 
+/// The body's bytes read on a thread of their own, in pieces of up to 1 MiB (an empty piece:
+/// the end), so that the transfer loop can wait for them with a timeout and answer a stop at
+/// once even while a read blocks (up to the read timeout) on a stalled link. The thread ends
+/// with the body, at its first error, or when the loop stops listening.
+fn read_ahead(
+    mut reader: impl Read + Send + 'static,
+) -> std::sync::mpsc::Receiver<std::io::Result<Vec<u8>>> {
+    let (tx, rx) = std::sync::mpsc::sync_channel(4);
+    std::thread::spawn(move || {
+        let mut buf = vec![0u8; 1 << 20];
+        loop {
+            match reader.read(&mut buf) {
+                Ok(n) => {
+                    if tx.send(Ok(buf[..n].to_vec())).is_err() || n == 0 {
+                        return;
+                    }
+                }
+                Err(e) => {
+                    let _ = tx.send(Err(e));
+                    return;
+                }
+            }
+        }
+    });
+    rx
+}
+
 /// One attempt: ask for the bytes after what `part` holds, append them (or, when the host
 /// sends the whole file, start over), and check that the transfer is as long as the host said.
 fn transfer(
@@ -866,8 +917,7 @@ fn transfer(
         bar.reset_eta();
         bar
     });
-    let mut reader = response.into_reader();
-    let mut buf = vec![0u8; 1 << 20];
+    let chunks = read_ahead(response.into_reader());
     let mut written = offset;
     let outcome = loop {
         if crate::interrupt::requested().is_some() {
@@ -875,10 +925,12 @@ fn transfer(
             out.sync_all().ok();
             break Err(stopped(file, kept(part)));
         }
-        let n = match reader.read(&mut buf) {
-            Ok(0) => break Ok(()),
-            Ok(n) => n,
-            Err(e) => {
+        // A stalled link blocks only the reading thread: a stop is seen within 0.2 s.
+        let chunk = match chunks.recv_timeout(Duration::from_millis(200)) {
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => continue,
+            Ok(Ok(c)) if c.is_empty() => break Ok(()),
+            Ok(Ok(c)) => c,
+            Ok(Err(e)) => {
                 out.flush().ok();
                 break Err(Failure::Retry(anyhow::anyhow!(
                     "{}: the transfer stopped at byte {written} ({})",
@@ -886,8 +938,15 @@ fn transfer(
                     one_line(&e.to_string())
                 )));
             }
+            Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+                break Err(Failure::Retry(anyhow::anyhow!(
+                    "{}: the transfer stopped at byte {written} (its reader ended)",
+                    file.url
+                )));
+            }
         };
-        if let Err(e) = out.write_all(&buf[..n]) {
+        let n = chunk.len();
+        if let Err(e) = out.write_all(&chunk) {
             break Err(Failure::Final(anyhow::anyhow!(
                 "{}: cannot write ({e})",
                 part.display()
