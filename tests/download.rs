@@ -664,6 +664,15 @@ fn tree_entry(path: &str, body: &[u8], lfs: bool) -> serde_json::Value {
     }
 }
 
+/// The file downloads (`/resolve/` requests) a mock hub saw.
+fn file_requests(seen: &Mutex<Vec<String>>) -> Vec<String> {
+    let seen = seen.lock().unwrap();
+    seen.iter()
+        .filter(|t| t.contains("/resolve/"))
+        .cloned()
+        .collect()
+}
+
 fn hex(b: &[u8]) -> String {
     b.iter().map(|x| format!("{x:02x}")).collect()
 }
@@ -1030,13 +1039,7 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
             "{f}"
         );
     }
-    let resolved: Vec<String> = seen_pin
-        .lock()
-        .unwrap()
-        .iter()
-        .filter(|t| t.contains("/resolve/"))
-        .cloned()
-        .collect();
+    let resolved = file_requests(&seen_pin);
     assert!(
         resolved.len() == 3 && resolved.iter().all(|t| t.contains(sha)),
         "{resolved:?}"
@@ -1177,13 +1180,7 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         std::fs::read(root.join(id).join(files[1])).unwrap(),
         changed(files[1])
     );
-    let fetched: Vec<String> = seen
-        .lock()
-        .unwrap()
-        .iter()
-        .filter(|t| t.contains("/resolve/"))
-        .cloned()
-        .collect();
+    let fetched = file_requests(&seen);
     assert!(
         fetched.len() == 1 && fetched[0].ends_with("metadata.json"),
         "{fetched:?}"

@@ -76,7 +76,7 @@ pub fn plan(id: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
         dest: root.join(namespace).join("namespace_metadata.json"),
         size: None,
         checksum: None,
-        token: files.first().and_then(|f| f.token.clone()),
+        token: hub.token.clone(),
         host: super::Host::Hub,
     });
     let next = match data_dir {

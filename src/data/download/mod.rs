@@ -419,10 +419,14 @@ fn fetch(
     bars: Option<&Bars>,
 ) -> Result<Outcome> {
     use record::OnDisk;
-    let warn = |text: String| match bars {
+    let say = |text: &str| match bars {
         Some(b) => b.multi.suspend(|| eprintln!("{text}")),
-        None if !opts.quiet => eprintln!("{text}"),
-        None => {}
+        None => eprintln!("{text}"),
+    };
+    let warn = |text: String| {
+        if bars.is_some() || !opts.quiet {
+            say(&text)
+        }
     };
     // D4RL's host lists no sizes: ask it (HEAD), so that a cut file is told from a whole one.
     let sized;
@@ -436,18 +440,14 @@ fn fetch(
         }
         _ => file,
     };
-    let mut on_disk = None;
-    if file.dest.is_file() {
+    let was_there = file.dest.is_file();
+    if was_there {
         match record::judge(file, opts)? {
             OnDisk::Complete => return Ok(Outcome::Present),
             // Said even with --quiet: a file on disk is about to be replaced.
-            OnDisk::Changed(why) => match bars {
-                Some(b) => b.multi.suspend(|| eprintln!("warning: {why}")),
-                None => eprintln!("warning: {why}"),
-            },
+            OnDisk::Changed(why) => say(&format!("warning: {why}")),
             OnDisk::Truncated => {}
         }
-        on_disk = Some(());
     }
     if let Some(dir) = file.dest.parent() {
         std::fs::create_dir_all(dir)
@@ -479,7 +479,7 @@ fn fetch(
                 })?;
             }
         }
-        Err(e) if on_disk.is_none() && file.dest.is_file() => return Err(e),
+        Err(e) if !was_there && file.dest.is_file() => return Err(e),
         _ => {}
     }
     if crate::interrupt::requested().is_some() {
@@ -572,11 +572,7 @@ impl Drop for PartLock {
 
 /// The size D4RL's host gives for `file` when asked with HEAD (None when it does not say).
 fn head_size(agent: &proxy::Http, file: &RemoteFile) -> Option<u64> {
-    let mut request = agent.head(&file.url);
-    if let Some(t) = &file.token {
-        request = request.set("Authorization", &format!("Bearer {t}"));
-    }
-    request
+    with_token(agent.head(&file.url), file.token.as_deref())
         .call()
         .ok()?
         .header("Content-Length")?
@@ -693,7 +689,11 @@ impl std::error::Error for NotFound {}
 
 /// `GET url`, with the bearer token when given.
 pub(crate) fn request(agent: &proxy::Http, url: &str, token: Option<&str>) -> ureq::Request {
-    let request = agent.get(url);
+    with_token(agent.get(url), token)
+}
+
+/// `request` with `Authorization: Bearer <token>` when there is one.
+fn with_token(request: ureq::Request, token: Option<&str>) -> ureq::Request {
     match token {
         Some(t) => request.set("Authorization", &format!("Bearer {t}")),
         None => request,
