@@ -461,8 +461,29 @@ fn sigterm_to_vbpr_and_its_env_servers_mid_evaluation_stops_between_episodes_and
         assert!(start.elapsed() < Duration::from_secs(120), "no progress");
         std::thread::sleep(Duration::from_millis(10));
     }
-    let servers = children(child.id());
-    assert!(!servers.is_empty(), "no env server under vbpr");
+    // The servers start with the evaluation, a moment after that line: wait until one has
+    // exec'd its Python (a child still running vbpr's image has not yet ignored SIGTERM).
+    let vbpr_exe = std::fs::read_link(format!("/proc/{}/exe", child.id())).unwrap();
+    let servers = loop {
+        let started: Vec<u32> = children(child.id())
+            .into_iter()
+            .filter(|p| {
+                std::fs::read_link(format!("/proc/{p}/exe")).is_ok_and(|exe| exe != vbpr_exe)
+            })
+            .collect();
+        if !started.is_empty() {
+            break started;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "ended before its evaluation's env server started"
+        );
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "no env server under vbpr"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
     let signalled = Instant::now();
     for pid in servers.iter().copied().chain([child.id()]) {
         // SAFETY: kill(2) on our child and its children.
