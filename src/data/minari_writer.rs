@@ -10,6 +10,8 @@
 //! leaves them. Episodes end at a terminal or timeout row (or the last row, cut: a truncation).
 //! Booleans are written as 0/1 bytes (Minari's own are h5py bools; both read as 0/1).
 
+use super::catalogue::check_minari_id as check_id;
+pub use super::catalogue::minari_root;
 use super::state_writer::D4rlRows;
 use anyhow::{bail, Context, Result};
 use hdf5_pure::{AttrValue, FileBuilder};
@@ -17,36 +19,6 @@ use std::path::{Path, PathBuf};
 
 /// The Minari version whose layout this writes (and whose loader the tests check it with).
 pub const MINARI_VERSION: &str = "0.5.4";
-
-/// Where Minari keeps datasets: `$MINARI_DATASETS_PATH`, else `~/.minari/datasets`.
-pub fn minari_root() -> PathBuf {
-    std::env::var_os("MINARI_DATASETS_PATH")
-        .filter(|v| !v.is_empty())
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            std::env::var_os("HOME")
-                .map(PathBuf::from)
-                .unwrap_or_default()
-                .join(".minari/datasets")
-        })
-}
-
-/// `namespace/env/name-vN`: Minari's dataset ids.
-pub fn check_id(id: &str) -> Result<()> {
-    let ok = id.split('/').count() >= 2
-        && id.split('/').all(|p| {
-            !p.is_empty()
-                && p.chars()
-                    .all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c))
-        })
-        && id
-            .rsplit_once("-v")
-            .is_some_and(|(_, v)| !v.is_empty() && v.bytes().all(|b| b.is_ascii_digit()));
-    if !ok {
-        bail!("'{id}': not a Minari dataset id (namespace/env/name-vN, e.g. vbpr/halfcheetah/medium-expert-v5)");
-    }
-    Ok(())
-}
 
 /// The Gymnasium env spec Minari stores (gymnasium's `EnvSpec.to_json`), for the envs vbpr hosts.
 fn env_spec(env: &str) -> Option<serde_json::Value> {

@@ -1,6 +1,7 @@
 //! Data layer: dataset names → shard files → a validated, contiguous `FrameStore` → batches.
 
 pub mod augment;
+pub mod catalogue;
 pub mod download;
 pub mod frame_store;
 #[cfg(not(feature = "gpu-tuned"))]

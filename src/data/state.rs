@@ -15,6 +15,8 @@
 //!   termination. `metadata.json`'s `ref_min_score` / `ref_max_score`, when present, are the
 //!   normalised score's reference returns.
 
+pub use super::catalogue::d4rl_file_name;
+use super::catalogue::{check_minari_id, state_dataset_candidates, Source};
 use anyhow::{anyhow, bail, Context, Result};
 use hdf5_pure::{Dataset, File};
 use std::path::{Path, PathBuf};
@@ -456,17 +458,6 @@ impl StateDataset {
     }
 }
 
-/// A D4RL dataset name (`halfcheetah-medium-expert-v2`) as D4RL's file name
-/// (`halfcheetah_medium_expert-v2.hdf5`): dashes before the version become underscores.
-pub fn d4rl_file_name(name: &str) -> String {
-    match name.rsplit_once("-v") {
-        Some((stem, v)) if v.chars().all(|c| c.is_ascii_digit()) => {
-            format!("{}-v{v}.hdf5", stem.replace('-', "_"))
-        }
-        _ => format!("{}.hdf5", name.replace('-', "_")),
-    }
-}
-
 /// A D4RL file's rows as written (not `qlearning_dataset`'s transitions): what `vbpr convert`
 /// turns into a Minari dataset. Needs `next_observations` (an episode's last next state is in
 /// no other row) and reads `timeouts` where present.
@@ -511,46 +502,16 @@ pub fn read_d4rl_rows(path: &Path) -> Result<super::state_writer::D4rlRows> {
     Ok(rows)
 }
 
-/// Where a state dataset named `name` is looked for, in order: a path given directly; under
-/// the data root (`--data-dir`, `$VBPR_DATA_DIR`); then where D4RL's and Minari's own tools keep
-/// them — `$D4RL_DATASET_DIR` (else `~/.d4rl/datasets`) for D4RL names, `$MINARI_DATASETS_PATH`
-/// (else `~/.minari/datasets`) for Minari ids (`mujoco/halfcheetah/expert-v0`).
-pub fn state_dataset_candidates(name: &str, data_dir: Option<&Path>) -> Vec<PathBuf> {
-    let home = std::env::var_os("HOME")
-        .map(PathBuf::from)
-        .unwrap_or_default();
-    let env_dir = |key: &str, default: &str| {
-        std::env::var_os(key)
-            .filter(|v| !v.is_empty())
-            .map(PathBuf::from)
-            .unwrap_or_else(|| home.join(default))
-    };
-    let root = super::names::data_root(data_dir);
-    let mut out = vec![PathBuf::from(name)];
-    if name.contains('/') {
-        out.push(root.join(name));
-        out.push(env_dir("MINARI_DATASETS_PATH", ".minari/datasets").join(name));
-    } else {
-        let file = d4rl_file_name(name);
-        out.push(root.join(&file));
-        out.push(root.join("d4rl").join(&file));
-        out.push(env_dir("D4RL_DATASET_DIR", ".d4rl/datasets").join(&file));
-    }
-    out
-}
-
 /// Resolve and load a state dataset, or a one-line error listing where it was looked for.
 pub fn load_state_dataset(name: &str, data_dir: Option<&Path>) -> Result<StateDataset> {
     let candidates = state_dataset_candidates(name, data_dir);
     let found = candidates.iter().find(|p| p.exists()).with_context(|| {
         let tried: Vec<String> = candidates.iter().map(|p| p.display().to_string()).collect();
-        let fetch = match crate::data::download::Source::of(name) {
-            Ok(crate::data::download::Source::D4rl) => {
+        let fetch = match Source::of(name) {
+            Ok(Source::D4rl) => {
                 format!("; `vbpr download --dataset {name}` fetches it from D4RL's host")
             }
-            Ok(crate::data::download::Source::Minari)
-                if crate::data::minari_writer::check_id(name).is_ok() =>
-            {
+            Ok(Source::Minari) if check_minari_id(name).is_ok() => {
                 format!("; `vbpr download --dataset {name}` fetches it from Minari's remote")
             }
             _ => String::new(),

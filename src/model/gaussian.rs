@@ -1,11 +1,11 @@
 //! The tanh-Gaussian policy and the learnt log-scalars (temperatures) of the SAC family on
 //! state — the behaviour SAC, CQL and EDAC share them.
 
+pub use super::heads::LogDet;
 use super::heads::{rlkit_log_det, standard_log_density, tanh_log_det, Mlp};
 use burn::module::{Module, Param};
 use burn::tensor::activation::tanh;
 use burn::tensor::{Device, Tensor, TensorData};
-use serde::{Deserialize, Serialize};
 
 /// How a tanh-Gaussian policy is read: where it clamps its log σ (upstream rlkit −20..2, the BPR
 /// authors' rlkit and lifelong_rl copies −5..2) and how log π's tanh correction is computed.
@@ -14,19 +14,6 @@ pub struct TanhGaussianForm {
     pub min: f64,
     pub max: f64,
     pub log_det: LogDet,
-}
-
-/// log |d tanh(u)/du| = log(1 − tanh²u), the correction log π subtracts from the Gaussian's
-/// log-density, in one of two forms.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum LogDet {
-    /// log(1 − tanh²u + 1e-6), as rlkit's and lifelong_rl's `TanhNormal.log_prob` compute it
-    /// (the BPR authors' CQL and EDAC): the 1e-6 bounds the term below by log 1e-6 ≈ −13.8, so
-    /// it departs from the exact value once |u| ≳ 6.
-    Rlkit,
-    /// 2·(log 2 − u − softplus(−2u)), exact for every u (what the behaviour SAC uses).
-    Exact,
 }
 
 /// A tanh-Gaussian policy: one MLP giving (μ, log σ), log σ clamped.

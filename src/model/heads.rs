@@ -282,13 +282,26 @@ pub fn repeat_rows(x: Tensor<2>, k: usize) -> Tensor<2> {
     x.unsqueeze_dim::<3>(1).repeat_dim(1, k).reshape([b * k, f])
 }
 
+/// log |d tanh(u)/du| = log(1 − tanh²u), the correction log π subtracts from the Gaussian's
+/// log-density, in one of two forms.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogDet {
+    /// log(1 − tanh²u + 1e-6), as rlkit's and lifelong_rl's `TanhNormal.log_prob` compute it
+    /// (the BPR authors' CQL and EDAC): the 1e-6 bounds the term below by log 1e-6 ≈ −13.8, so
+    /// it departs from the exact value once |u| ≳ 6.
+    Rlkit,
+    /// 2·(log 2 − u − softplus(−2u)), exact for every u (what the behaviour SAC uses).
+    Exact,
+}
+
 /// log π of a tanh-squashed Gaussian sample u = μ + σ·ε, summed over actions: the Gaussian term
 /// minus log(1 − tanh²(u)) in the form `log_det` names.
 pub fn squashed_log_prob(
     u: Tensor<2>,
     eps: Tensor<2>,
     log_std: Tensor<2>,
-    log_det: super::gaussian::LogDet,
+    log_det: LogDet,
 ) -> Tensor<2> {
     (standard_log_density(eps, log_std) - tanh_log_det(u, log_det)).sum_dim(1)
 }
@@ -301,8 +314,7 @@ pub fn standard_log_density(eps: Tensor<2>, log_std: Tensor<2>) -> Tensor<2> {
 
 /// log(1 − tanh²u), element by element, in the form `log_det` names: rlkit's
 /// log(1 − tanh²u + 1e-6), or the exact 2·(log 2 − u − softplus(−2u)).
-pub fn tanh_log_det(u: Tensor<2>, log_det: super::gaussian::LogDet) -> Tensor<2> {
-    use super::gaussian::LogDet;
+pub fn tanh_log_det(u: Tensor<2>, log_det: LogDet) -> Tensor<2> {
     match log_det {
         LogDet::Rlkit => rlkit_log_det(burn::tensor::activation::tanh(u)),
         LogDet::Exact => (u.clone().neg()

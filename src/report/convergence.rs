@@ -22,7 +22,7 @@
 //! excludes 0 whenever every seed agrees in sign — one time in four by chance alone — and p
 //! cannot go below 0.25: such a difference is reported as `not significant`.
 
-use super::state::{StateRun, LAST_EVALS};
+use super::state_runs::{StateRun, LAST_EVALS};
 use crate::stats::{bootstrap, Statistic};
 use serde::Serialize;
 use std::collections::BTreeMap;

@@ -8,6 +8,7 @@ pub mod plot;
 pub mod run_plot;
 pub mod speed;
 pub mod state;
+pub mod state_runs;
 pub mod table;
 
 /// What the reports read of one line of a pixel run's `eval.jsonl` (written by

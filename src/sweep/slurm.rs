@@ -23,6 +23,7 @@
 //!   cluster sweep as it reads a local one.
 
 use super::listing::{RunKind, SweepRun};
+use super::submit::job_name;
 use crate::interrupt::{shell_word, EXIT_INTERRUPTED};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -333,11 +334,6 @@ exit "$rc"
 "#
     );
     header.join("\n") + "\n" + &body
-}
-
-/// The job name of a sweep's arrays of one kind (`vbpr-<sweep>-train`).
-pub fn job_name(sweep: &str, kind: &str) -> String {
-    format!("vbpr-{sweep}-{kind}")
 }
 
 /// Write the sbatch arrays into `out` (absolute): `pretrain.txt`/`train.txt` (one command per

@@ -20,6 +20,11 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The job name of a sweep's arrays of one kind (`vbpr-<sweep>-train`).
+pub fn job_name(sweep: &str, kind: &str) -> String {
+    format!("vbpr-{sweep}-{kind}")
+}
+
 /// The file `--emit slurm` writes for `--submit` to read.
 pub const PLAN_FILE: &str = "plan.json";
 /// Every job a submission made, one JSON line each.
@@ -65,7 +70,7 @@ fn slurm_command(name: &str) -> Command {
 /// prints one line per array element, `<job>_<task> <STATE>`.
 fn queued_tasks(plan: &SlurmPlan) -> Result<BTreeMap<(String, usize), String>> {
     let names = [RunKind::Pretrain, RunKind::Train]
-        .map(|k| super::slurm::job_name(&plan.name, k.name()))
+        .map(|k| job_name(&plan.name, k.name()))
         .join(",");
     let out = slurm_command("squeue")
         .args(["-h", "-r", "-o", "%i %T", "--name", &names])

@@ -4,35 +4,10 @@
 //! into `--data-dir`, else `$D4RL_DATASET_DIR`, else `~/.d4rl/datasets`. The host lists no
 //! checksums; the size is the one it sends.
 
-use super::{closest, Plan, RemoteFile};
+use super::{Plan, RemoteFile};
+use crate::data::catalogue::{closest, d4rl_dataset_dir, d4rl_file_name, d4rl_names};
 use anyhow::{bail, Result};
-use std::path::{Path, PathBuf};
-
-/// D4RL's own host for the gym MuJoCo v2 files (`d4rl/infos.py`, `DATASET_URLS`).
-pub const D4RL_BASE_URL: &str = "http://rail.eecs.berkeley.edu/datasets/offline_rl/gym_mujoco_v2";
-
-const D4RL_ENVS: [&str; 4] = ["halfcheetah", "hopper", "walker2d", "ant"];
-const D4RL_LEVELS: [&str; 6] = [
-    "random",
-    "medium",
-    "expert",
-    "medium-replay",
-    "medium-expert",
-    "full-replay",
-];
-
-/// Every D4RL gym MuJoCo v2 name (`halfcheetah-medium-expert-v2`, …).
-pub fn d4rl_names() -> Vec<String> {
-    D4RL_ENVS
-        .iter()
-        .flat_map(|e| D4RL_LEVELS.iter().map(move |l| format!("{e}-{l}-v2")))
-        .collect()
-}
-
-/// The D4RL host: `$VBPR_D4RL_URL` (a mirror, a test's server) or D4RL's own.
-pub fn d4rl_base_url() -> String {
-    std::env::var("VBPR_D4RL_URL").unwrap_or_else(|_| D4RL_BASE_URL.to_string())
-}
+use std::path::Path;
 
 /// The file of D4RL dataset `name` on the host at `base`, or a one-line error naming the
 /// closest names.
@@ -44,7 +19,7 @@ pub fn plan(name: &str, data_dir: Option<&Path>, base: &str) -> Result<Plan> {
             closest(name, &names, 3).join(", ")
         );
     }
-    let file = crate::data::state::d4rl_file_name(name);
+    let file = d4rl_file_name(name);
     let dir = match data_dir {
         Some(d) => d.to_path_buf(),
         None => d4rl_dataset_dir(),
@@ -71,20 +46,10 @@ pub fn plan(name: &str, data_dir: Option<&Path>, base: &str) -> Result<Plan> {
     })
 }
 
-/// Where D4RL's own tools keep their files: `$D4RL_DATASET_DIR`, else `~/.d4rl/datasets`.
-pub fn d4rl_dataset_dir() -> PathBuf {
-    match std::env::var_os("D4RL_DATASET_DIR").filter(|v| !v.is_empty()) {
-        Some(d) => PathBuf::from(d),
-        None => std::env::var_os("HOME")
-            .map(PathBuf::from)
-            .unwrap_or_default()
-            .join(".d4rl/datasets"),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::data::catalogue::D4RL_BASE_URL;
 
     #[test]
     fn d4rl_names_map_to_d4rl_urls_and_near_misses_name_the_closest() {

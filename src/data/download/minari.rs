@@ -9,32 +9,16 @@
 
 use super::hub::Hub;
 use super::NotFound;
-use super::{closest, Plan, RemoteFile};
+use super::{Plan, RemoteFile};
+use crate::data::catalogue::{
+    check_minari_id, closest, minari_remote_org as remote_org, minari_root,
+};
 use anyhow::{bail, Result};
 use std::path::Path;
 
-/// Minari's default remote.
-pub const MINARI_REMOTE: &str = "hf://farama-minari";
-
-/// The hub organisation of `$MINARI_REMOTE` (else Minari's default). Minari's older `gcp://`
-/// remotes are not downloadable by vbpr: a one-line error says so.
-pub fn remote_org() -> Result<String> {
-    let remote = std::env::var("MINARI_REMOTE")
-        .ok()
-        .filter(|v| !v.is_empty())
-        .unwrap_or_else(|| MINARI_REMOTE.to_string());
-    match remote.split_once("://") {
-        Some(("hf", org)) if !org.is_empty() => Ok(org.trim_matches('/').to_string()),
-        _ => bail!(
-            "$MINARI_REMOTE={remote}: vbpr downloads from Hugging Face remotes (hf://<org>, \
-             Minari's default {MINARI_REMOTE}) only"
-        ),
-    }
-}
-
 /// The files of Minari dataset `id` on `hub`, to where Minari keeps it.
 pub fn plan(id: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
-    crate::data::minari_writer::check_id(id)?;
+    check_minari_id(id)?;
     let org = remote_org()?;
     let (namespace, path) = id.split_once('/').unwrap_or((id, ""));
     let repo = format!("{org}/{namespace}");
@@ -63,7 +47,7 @@ pub fn plan(id: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
     }
     let root = match data_dir {
         Some(d) => d.to_path_buf(),
-        None => crate::data::minari_writer::minari_root(),
+        None => minari_root(),
     };
     let mut files: Vec<RemoteFile> = listed
         .iter()

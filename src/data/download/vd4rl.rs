@@ -6,38 +6,11 @@
 
 use super::hub::Hub;
 use super::NotFound;
-use super::{closest, Plan};
-use crate::data::names::{self, Level, ShardFormat, TASKS};
+use super::Plan;
+use crate::data::catalogue::{closest, VD4RL_REPO, VD4RL_REPO_ROOT as REPO_ROOT};
+use crate::data::names::{self, ShardFormat};
 use anyhow::{bail, Result};
 use std::path::Path;
-
-/// The hub's dataset repo of V-D4RL.
-pub const VD4RL_REPO: &str = "conglu/vd4rl";
-/// The folder of that repo that holds V-D4RL's data root.
-pub const REPO_ROOT: &str = "vd4rl";
-
-/// The V-D4RL names `vbpr` takes for the folders V-D4RL ships (for the closest names when one is
-/// mistyped; `--list v-d4rl` asks the hub).
-pub fn known_names() -> Vec<String> {
-    let mut out = Vec::new();
-    for task in TASKS {
-        for level in Level::ALL {
-            out.push(format!("{task}_{level}"));
-            out.push(format!("{task}_{level}_64px"));
-        }
-    }
-    for level in names::DistractionLevel::ALL {
-        out.push(format!(
-            "distracting_cheetah_medium_expert_{}",
-            level.name()
-        ));
-        out.push(format!(
-            "distracting_walker_walk_random_{}_64px",
-            level.name()
-        ));
-    }
-    out
-}
 
 /// The shards of V-D4RL dataset `name` on `hub`, to their folder under the data root.
 pub fn plan(name: &str, data_dir: Option<&Path>, hub: &Hub) -> Result<Plan> {
@@ -116,7 +89,7 @@ mod tests {
 
     #[test]
     fn every_known_name_is_its_folders_name() {
-        for name in known_names() {
+        for name in crate::data::catalogue::vd4rl_known_names() {
             let (rel, _, _) = names::name_to_relative(&name).unwrap();
             let rel = rel.to_string_lossy().to_string();
             assert_eq!(
