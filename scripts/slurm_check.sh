@@ -195,6 +195,17 @@ mkdir -p "$runs/bpr-1/checkpoint"
 echo "not json" > "$runs/bpr-1/checkpoint/state.json"
 
 bash "$sweep/slurm/submit.sh" | tee "$WORK/submit-1.txt"
+# At once, while the pretrainings run: the runs that need none were submitted with no
+# dependency (SLURM may start them at once), the others are held by SLURM on theirs.
+free=$(sed -n 's/^train \([0-9]*\) .*(no pretraining to wait for)$/\1/p' "$WORK/submit-1.txt")
+held=$(sed -n 's/^train \([0-9]*\) .* after afterok:.*/\1/p' "$WORK/submit-1.txt" | head -1)
+[ -n "$free" ] && [ -n "$held" ] || fail "submit 1 did not send a free and a held train job: $(cat "$WORK/submit-1.txt")"
+free_dep=$(squeue -h -j "$free" -o %E | sort -u)
+case "$free_dep" in "" | "(null)") ;; *) fail "job $free (runs needing no pretraining) waits on: $free_dep" ;; esac
+squeue -h -r -j "$free" -o %r | grep -q Dependency && fail "job $free's tasks wait for a dependency"
+held_reasons=$(squeue -h -r -j "$held" -o %r | sort -u)
+[ "$held_reasons" = Dependency ] || fail "job $held's tasks are not held on their pretraining: $held_reasons"
+say "runs needing no pretraining: job $free, no dependency; their dependants: job $held, held ($held_reasons)"
 
 # A second submit while every run is queued or running adds nothing.
 queued_before=$(squeue -h -r -o %i | sort)
@@ -333,6 +344,9 @@ grep -q "restart 1" "$victim/log.txt" || fail "td3bc-0 has no second (requeued) 
 [ "$(grep -c '^== unix time .*: exit status 75$' "$victim/log.txt")" = 1 ] || fail "td3bc-0: not one 75"
 stop_at=$(sed -n 's/.*stopped by SIG[A-Z0-9]* at update \([0-9]*\);.*/\1/p' "$victim/log.txt" | head -1)
 [ -n "$stop_at" ] || fail "td3bc-0's log has no 'stopped by ... at update N' line"
+# The requeued attempt continued from that checkpoint (a restart from update 0 would write the
+# same files under fixed seeds, and pass the comparison below).
+grep -q "resuming at update $stop_at\$" "$victim/log.txt" || fail "td3bc-0's second attempt did not resume at update $stop_at"
 same_as_uninterrupted "$victim" || fail "the requeued run's files differ from an uninterrupted run's"
 say "td3bc-0 stopped at update $stop_at, requeued, resumed and finished as if never stopped"
 

@@ -33,6 +33,7 @@ pub mod optim;
 pub mod progress;
 pub mod report;
 pub mod rng;
+pub mod run_folder;
 pub mod schedule;
 pub mod stats;
 pub mod sweep;

@@ -660,12 +660,15 @@ fn behaviour_d4rl_writes_d4rl_sized_sets_through_the_binary() {
         serde_json::json!({"episodes": 1})
     );
     let script = r#"
-import h5py, json, sys
+import h5py, hashlib, json, sys
 out = {}
+sha = lambda a: hashlib.sha1(a.tobytes()).hexdigest()
 for p in sys.argv[1:]:
     f = h5py.File(p, "r")
+    rows = [f[k][:] for k in ["observations", "actions", "rewards"]]
     out[p] = [int(f["rewards"].shape[0]), [int(i) for i in f["timeouts"][:].nonzero()[0]],
-              int(f["terminals"][:].sum()), f["observations"][:1000].tobytes().hex()]
+              int(f["terminals"][:].sum()), f["observations"][:1000].tobytes().hex(),
+              [sha(r) for r in rows], [sha(r[:1500]) for r in rows], [sha(r[1500:]) for r in rows]]
 print(json.dumps(out))
 "#;
     let files: Vec<std::path::PathBuf> = ["expert", "medium", "medium_expert", "medium_replay"]
@@ -698,6 +701,17 @@ print(json.dumps(out))
     }
     assert_eq!(at(2)[0], 3000);
     assert_eq!(at(2)[1], serde_json::json!([999, 1499, 2499, 2999]));
+    // Medium-expert is D4RL's concatenation in its order: the medium rows, then the expert's.
+    assert_eq!(
+        at(2)[5],
+        at(1)[4],
+        "medium-expert's first half is not the medium set"
+    );
+    assert_eq!(
+        at(2)[6],
+        at(0)[4],
+        "medium-expert's second half is not the expert set"
+    );
     assert_eq!(at(3)[0].as_u64(), Some(medium_step));
     assert_eq!(at(4)[0], 1000);
     assert_eq!(

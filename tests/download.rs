@@ -45,6 +45,8 @@ struct Route {
     mode: Mode,
     /// A `Link` header (the hub's next page).
     link: Option<String>,
+    /// Answer `302 Found` with this `Location` (the hub sending a file to its CDN).
+    redirect: Option<String>,
 }
 
 fn route(target: &str, body: Vec<u8>) -> Route {
@@ -53,6 +55,7 @@ fn route(target: &str, body: Vec<u8>) -> Route {
         body,
         mode: Mode::Serve,
         link: None,
+        redirect: None,
     }
 }
 
@@ -60,27 +63,41 @@ fn route(target: &str, body: Vec<u8>) -> Route {
 /// `bytes=N-` answered with 206), anything else 404. Returns its base URL and the log of the
 /// request targets it saw (with `range` when one was asked).
 fn mock_host(routes: impl FnOnce(&str) -> Vec<Route>) -> (String, Arc<Mutex<Vec<String>>>) {
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    let base = format!("http://{}", listener.local_addr().unwrap());
-    let routes = routes(&base);
-    let seen = Arc::new(Mutex::new(Vec::new()));
-    let log = seen.clone();
-    std::thread::spawn(move || {
-        for stream in listener.incoming().flatten() {
-            let routes = routes.clone();
-            let log = log.clone();
-            std::thread::spawn(move || serve(stream, &routes, &log));
-        }
-    });
+    let (base, seen, _) = mock_host_at("127.0.0.1", routes);
     (base, seen)
 }
 
-fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
+/// `mock_host` under the name `host` (which must resolve to 127.0.0.1), also returning what
+/// each request sent as `Authorization` (`<target> <header or "none">`, in arrival order).
+type Log = Arc<Mutex<Vec<String>>>;
+fn mock_host_at(host: &str, routes: impl FnOnce(&str) -> Vec<Route>) -> (String, Log, Log) {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let base = format!("http://{host}:{}", listener.local_addr().unwrap().port());
+    let routes = routes(&base);
+    let (seen, auth) = (Log::default(), Log::default());
+    let (log, auth_log) = (seen.clone(), auth.clone());
+    std::thread::spawn(move || {
+        for stream in listener.incoming().flatten() {
+            let routes = routes.clone();
+            let (log, auth_log) = (log.clone(), auth_log.clone());
+            std::thread::spawn(move || serve(stream, &routes, &log, &auth_log));
+        }
+    });
+    (base, seen, auth)
+}
+
+fn serve(
+    mut stream: TcpStream,
+    routes: &[Route],
+    log: &Mutex<Vec<String>>,
+    auth_log: &Mutex<Vec<String>>,
+) {
     let mut reader = BufReader::new(stream.try_clone().unwrap());
     let mut request = String::new();
     reader.read_line(&mut request).unwrap();
     let target = request.split_whitespace().nth(1).unwrap_or("").to_string();
     let mut from = 0usize;
+    let mut auth = "none".to_string();
     loop {
         let mut line = String::new();
         if reader.read_line(&mut line).unwrap_or(0) == 0 || line == "\r\n" {
@@ -88,6 +105,9 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
         }
         if let Some(r) = line.to_ascii_lowercase().strip_prefix("range: bytes=") {
             from = r.trim().trim_end_matches('-').parse().unwrap();
+        }
+        if line.to_ascii_lowercase().starts_with("authorization:") {
+            auth = line["authorization:".len()..].trim().to_string();
         }
     }
     // HEAD (how D4RL's files are sized): the length, no body, not logged with the transfers.
@@ -110,12 +130,20 @@ fn serve(mut stream: TcpStream, routes: &[Route], log: &Mutex<Vec<String>>) {
         } else {
             target.clone()
         });
+        auth_log.lock().unwrap().push(format!("{target} {auth}"));
         n
     };
     let Some(r) = routes.iter().find(|r| r.target == target) else {
         let _ = stream.write_all(b"HTTP/1.1 404 Not Found\r\nContent-Length: 0\r\n\r\n");
         return;
     };
+    if let Some(to) = &r.redirect {
+        let head = format!(
+            "HTTP/1.1 302 Found\r\nLocation: {to}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n"
+        );
+        let _ = stream.write_all(head.as_bytes());
+        return;
+    }
     if n == 0 && r.mode == Mode::BusyOnce {
         let _ = stream.write_all(
             b"HTTP/1.1 503 Service Unavailable\r\nRetry-After: 2\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
@@ -1230,4 +1258,115 @@ fn minari_download_from_a_mock_remote_lands_where_minari_keeps_it() {
         flipped,
         "--verify overwrote it"
     );
+}
+
+/// `$HF_TOKEN` goes to the hub as `Authorization: Bearer` on every request — the listing and
+/// each file — and follows a redirect within the hub (the same host), but never one to another
+/// host (the hub's CDN: a token there would leak to a third party); a transfer cut at the CDN
+/// resumes with a Range request through the same redirect, still without the token.
+#[test]
+fn the_token_reaches_the_hub_and_its_own_redirects_but_never_another_host() {
+    let dir = temp_dir("download-token");
+    let source = dir.join("synth");
+    ok(&vbpr()
+        .args([
+            "synth",
+            "--shards",
+            "2",
+            "--episodes-per-shard",
+            "1",
+            "--rows-per-episode",
+            "30",
+            "--out",
+        ])
+        .arg(&source)
+        .output()
+        .unwrap());
+    let shard = |i: usize| std::fs::read(source.join(format!("{i}_synthetic.hdf5"))).unwrap();
+    let folder = "vd4rl/main/cheetah_run/medium_expert/84px";
+    let resolve =
+        |i: usize| format!("/datasets/conglu/vd4rl/resolve/main/{folder}/{i}_synthetic.hdf5");
+    // The CDN: another host name for this machine.
+    let (cdn, cdn_seen, cdn_auth) = mock_host_at("localhost", |_| {
+        let mut cut = route("/cdn/1_synthetic.hdf5", shard(1));
+        cut.mode = Mode::CutOnce;
+        vec![cut]
+    });
+    let (hub, hub_seen, hub_auth) = mock_host_at("127.0.0.1", |base| {
+        let tree = route(
+            &format!("/api/datasets/conglu/vd4rl/tree/main/{folder}"),
+            json(serde_json::json!([
+                tree_entry(&format!("{folder}/0_synthetic.hdf5"), &shard(0), true),
+                tree_entry(&format!("{folder}/1_synthetic.hdf5"), &shard(1), true),
+            ])),
+        );
+        let mut within = route(&resolve(0), Vec::new());
+        within.redirect = Some(format!("{base}/same-host/0_synthetic.hdf5"));
+        let mut away = route(&resolve(1), Vec::new());
+        away.redirect = Some(format!("{cdn}/cdn/1_synthetic.hdf5"));
+        vec![
+            tree,
+            within,
+            away,
+            route("/same-host/0_synthetic.hdf5", shard(0)),
+        ]
+    });
+    let data = dir.join("data-root");
+    let out = vbpr()
+        .args([
+            "download",
+            "--dataset",
+            "cheetah_run_medium_expert",
+            "--quiet",
+            "--data-dir",
+        ])
+        .arg(&data)
+        .env("HF_ENDPOINT", &hub)
+        .env("HF_TOKEN", "hf_secret")
+        .env("VBPR_DOWNLOAD_TIMEOUT", "2")
+        .env("VBPR_DOWNLOAD_RETRIES", "1")
+        .output()
+        .unwrap();
+    ok(&out);
+    let shards = data.join("main/cheetah_run/medium_expert/84px");
+    for i in 0..2 {
+        assert_eq!(
+            std::fs::read(shards.join(format!("{i}_synthetic.hdf5"))).unwrap(),
+            shard(i)
+        );
+    }
+    let hub_auth = hub_auth.lock().unwrap().clone();
+    let hub_seen = hub_seen.lock().unwrap().clone();
+    // Every request the hub saw carried the token: the listing, both files (shard 1 twice:
+    // the cut transfer and its resume), the file it redirected within itself.
+    assert!(hub_auth.len() >= 5, "{hub_auth:?}");
+    for entry in &hub_auth {
+        if !entry.contains("/revision/") {
+            assert!(entry.ends_with(" Bearer hf_secret"), "{hub_auth:?}");
+        }
+    }
+    assert!(
+        hub_auth
+            .iter()
+            .any(|e| e.starts_with("/same-host/0_synthetic.hdf5 ")),
+        "{hub_auth:?}"
+    );
+    assert!(
+        hub_seen.contains(&format!("{} range", resolve(1))),
+        "{hub_seen:?}"
+    );
+    // The CDN: two transfers (cut, then resumed from a byte on), neither with the token.
+    assert_eq!(
+        *cdn_seen.lock().unwrap(),
+        vec![
+            "/cdn/1_synthetic.hdf5".to_string(),
+            "/cdn/1_synthetic.hdf5 range".to_string()
+        ]
+    );
+    for entry in cdn_auth.lock().unwrap().iter() {
+        assert!(
+            entry.ends_with(" none"),
+            "the token reached the CDN: {entry}"
+        );
+    }
 }

@@ -71,19 +71,60 @@ fn exported_state_encoder_and_policy_compute_what_vbpr_computes() {
     let dir = temp_dir("export-state");
     let data = dir.join("data");
     write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
-    let state = |args: &[&str], out: &Path| state_run(args, &data, out);
+    check_state_exports(&dir, &data, "td3bc");
+    // A folder with nothing to export is one line naming it.
+    let out = vbpr()
+        .arg("export")
+        .arg(&data)
+        .args(["--out"])
+        .arg(dir.join("x.safetensors"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("nothing to export") && err.contains(data.to_str().unwrap()),
+        "{err}"
+    );
+}
+
+/// The rlkit encoder the authors pair with CQL and EDAC (one hidden layer, a linear output) and
+/// the tanh-Gaussian policies trained on it (the exported layers give μ and log σ; the action
+/// is tanh μ): numpy's forward equals vbpr's.
+#[test]
+fn exported_rlkit_encoders_and_gaussian_policies_compute_what_vbpr_computes() {
+    let dir = temp_dir("export-rlkit");
+    let data = dir.join("data");
+    write_state_dataset(&data.join("halfcheetah_medium-v5.hdf5"), 300);
+    for algo in ["cql", "edac"] {
+        check_state_exports(&dir.join(algo), &data, algo);
+    }
+}
+
+/// Pretrain the encoder `algo` is paired with, train `algo` on it, export both and compare
+/// numpy's forward of each file with vbpr's own on random raw states.
+fn check_state_exports(dir: &Path, data: &Path, algo: &str) {
+    let state = |args: &[&str], out: &Path| state_run(args, data, out);
     let bpr = dir.join("bpr");
     run_ok(&mut state(
-        &["pretrain", "--steps", "100", "--batch-size", "32"],
+        &[
+            "pretrain",
+            "--steps",
+            "100",
+            "--batch-size",
+            "32",
+            "--for",
+            algo,
+        ],
         &bpr,
     ));
-    let td3bc = dir.join("td3bc");
+    let td3bc = dir.join(algo);
     run_ok(
         state(
             &[
                 "train",
                 "--algo",
-                "td3bc",
+                algo,
                 "--steps",
                 "60",
                 "--eval-every",
@@ -104,6 +145,7 @@ fn exported_state_encoder_and_policy_compute_what_vbpr_computes() {
     let states: Vec<f32> = random(rows * 17, 4.0, 3).iter().map(|v| v - 2.0).collect();
 
     // The encoder: normalised as its card says, then its layers.
+    std::fs::create_dir_all(dir).unwrap();
     let enc_file = dir.join("bpr.safetensors");
     export(&bpr, &enc_file);
     let (enc, card) = vbpr::model::state_encoder::load_state_encoder(&bpr, &device).unwrap();
@@ -118,7 +160,7 @@ fn exported_state_encoder_and_policy_compute_what_vbpr_computes() {
         &numpy_forward(&enc_file, &states, &[rows, 17]),
         &want,
         1e-4,
-        "state encoder",
+        &format!("{algo}'s state encoder"),
     );
 
     // The policy: vbpr's own evaluation forward (`StatePolicyFile::act`) on raw states.
@@ -131,22 +173,20 @@ fn exported_state_encoder_and_policy_compute_what_vbpr_computes() {
         &numpy_forward(&pol_file, &states, &[rows, 17]),
         &want,
         1e-4,
-        "state policy",
+        &format!("{algo} policy"),
     );
-    // A folder with nothing to export is one line naming it.
-    let out = vbpr()
-        .arg("export")
-        .arg(&data)
-        .args(["--out"])
-        .arg(dir.join("x.safetensors"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{err}");
-    assert!(
-        err.contains("nothing to export") && err.contains(data.to_str().unwrap()),
-        "{err}"
-    );
+    // What the export says it is: the encoder's architecture (TD3+BC's, or rlkit's).
+    let header = read_safetensors_metadata(&enc_file);
+    let want = if algo == "td3bc" { "td3bc" } else { "rlkit" };
+    assert_eq!(header["architecture"], want, "{header}");
+}
+
+/// The `__metadata__` of a safetensors file.
+fn read_safetensors_metadata(file: &Path) -> serde_json::Value {
+    let bytes = std::fs::read(file).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    header["__metadata__"].clone()
 }
 
 #[test]

@@ -13,7 +13,13 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 /// Start `cmd`, wait until `file` has `lines` lines, send SIGTERM, and return the output.
-fn sigterm_after(mut cmd: Command, file: &Path, lines: usize) -> Output {
+fn sigterm_after(cmd: Command, file: &Path, lines: usize) -> Output {
+    signals_after(cmd, file, lines, &[libc::SIGTERM])
+}
+
+/// Start `cmd`, wait until `file` has `lines` lines, send `signals` 300 ms apart (a second
+/// signal sent while the first is still pending would merge with it), and return the output.
+fn signals_after(mut cmd: Command, file: &Path, lines: usize, signals: &[i32]) -> Output {
     let mut child: Child = cmd
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -36,8 +42,13 @@ fn sigterm_after(mut cmd: Command, file: &Path, lines: usize) -> Output {
         assert!(start.elapsed() < Duration::from_secs(120), "no progress");
         std::thread::sleep(Duration::from_millis(20));
     }
-    // SAFETY: kill(2) on our own child.
-    unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+    for (i, &sig) in signals.iter().enumerate() {
+        if i > 0 {
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        // SAFETY: kill(2) on our own child.
+        unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+    }
     child.wait_with_output().unwrap()
 }
 
@@ -522,4 +533,243 @@ fn sigterm_to_vbpr_and_its_env_servers_mid_evaluation_stops_between_episodes_and
             "{file} after the stop and resume"
         );
     }
+}
+
+/// A hard kill (SIGKILL: a cluster past KillWait, the OOM killer) loses at most the work since
+/// the last wall-clock checkpoint, on the pixel loop too: with `$VBPR_CHECKPOINT_SECONDS=0`
+/// (a checkpoint at every update) and no periodic checkpoint, a pixel pretraining killed
+/// mid-run resumes from the update it reached — the metrics line in progress included — to
+/// the lines of an uninterrupted run.
+#[test]
+fn a_sigkilled_pixel_pretraining_resumes_from_its_wall_clock_checkpoint_loss_for_loss() {
+    let dir = temp_dir("interrupt-kill-pretrain");
+    let data = synth_pixel_dataset(&dir);
+    let cfg = dir.join("pretrain.json");
+    std::fs::write(
+        &cfg,
+        r#"{"batch_size": 4, "zeta_batch": 8, "zeta_every": 4, "log_every": 3, "checkpoint_every": 100000}"#,
+    )
+    .unwrap();
+    let args = words(&["pretrain"], &[("--dataset", &data), ("--config", &cfg)]);
+    let steps = 40;
+    let killed = dir.join("killed");
+    let mut cmd = run_command(&args, &killed, steps);
+    cmd.env("VBPR_CHECKPOINT_SECONDS", "0");
+    let mut child = cmd
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let metrics = killed.join("metrics.jsonl");
+    let start = Instant::now();
+    while std::fs::read_to_string(&metrics).map_or(0, |t| t.lines().count()) < 2 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "ended before its second line"
+        );
+        assert!(start.elapsed() < Duration::from_secs(120), "no progress");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let state: Value =
+        serde_json::from_str(&read_text(&killed.join("checkpoint/state.json"))).unwrap();
+    let at = state["step"].as_u64().unwrap();
+    // The second line is at update 6; the kill may land before the checkpoint after it.
+    assert!((5..steps).contains(&at), "checkpoint at update {at}");
+    let mut resume = run_command(&args, &killed, steps);
+    resume.arg("--resume");
+    let said = ok(resume.output().unwrap());
+    assert!(said.contains(&format!("resuming at update {at}")), "{said}");
+    let straight = dir.join("straight");
+    ok(run_command(&args, &straight, steps).output().unwrap());
+    assert_eq!(
+        lines_without_times(&killed.join("metrics.jsonl")),
+        lines_without_times(&straight.join("metrics.jsonl")),
+        "metrics.jsonl after the kill and resume"
+    );
+}
+
+/// Ctrl-C is a stop like SIGTERM (exit 75, named in the line, checkpoint at the update it
+/// reached); a second Ctrl-C while the first waits for the evaluation in progress to end ends
+/// the process at once by SIGINT, keeping the last checkpoint as it was: the run resumes from
+/// it to an uninterrupted run's files.
+#[test]
+fn ctrl_c_stops_like_sigterm_and_a_second_ctrl_c_ends_at_once_keeping_the_last_checkpoint() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = temp_dir("interrupt-sigint");
+    let args = state_train_args(
+        &dir,
+        r#"{"batch_size": 32, "log_every": 50, "eval_every": 100, "eval_episodes": 10}"#,
+        &["--eval-workers", "1"],
+    );
+    let once = dir.join("once");
+    let out = signals_after(
+        run_command(&args, &once, 100_000),
+        &once.join("metrics.jsonl"),
+        2,
+        &[libc::SIGINT],
+    );
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(75), "{err}");
+    // Between two updates, or during the evaluation the line at update 100 starts.
+    assert!(err.contains("stopped by SIGINT "), "{err}");
+    // Twice, during the evaluation at update 200 (its line is written as it starts): no
+    // checkpoint at the stop, the one after the evaluation at 100 stays.
+    let twice = dir.join("twice");
+    let out = signals_after(
+        run_command(&args, &twice, 100_000),
+        &twice.join("metrics.jsonl"),
+        4,
+        &[libc::SIGINT, libc::SIGINT],
+    );
+    assert_eq!(
+        out.status.signal(),
+        Some(libc::SIGINT),
+        "{:?}: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let state: Value =
+        serde_json::from_str(&read_text(&twice.join("checkpoint/state.json"))).unwrap();
+    let kept = state["update"].as_u64().unwrap();
+    assert_eq!(kept, 100, "{state}");
+    let total = kept + 200;
+    let mut resume = run_command(&args, &twice, total);
+    resume.arg("--resume");
+    let said = ok(resume.output().unwrap());
+    assert!(
+        said.contains(&format!("resuming at update {kept}")),
+        "{said}"
+    );
+    let straight = dir.join("straight");
+    ok(run_command(&args, &straight, total).output().unwrap());
+    for file in ["metrics.jsonl", "eval.jsonl"] {
+        assert_eq!(
+            lines_without_times(&twice.join(file)),
+            lines_without_times(&straight.join(file)),
+            "{file} after the second Ctrl-C and the resume"
+        );
+    }
+}
+
+/// SIGTERM during pixel agent training (DrQ+BC from scratch): exit 75 at an update, the
+/// printed command resumes there, and the resumed run's metrics equal an uninterrupted run's.
+#[test]
+fn sigterm_during_pixel_agent_training_checkpoints_and_resume_continues_loss_for_loss() {
+    let dir = temp_dir("interrupt-agent");
+    let data = synth_pixel_dataset(&dir);
+    let cfg = dir.join("agent.json");
+    std::fs::write(
+        &cfg,
+        r#"{"batch_size": 4, "zeta_batch": 8, "zeta_every": 4, "log_every": 2, "checkpoint_every": 100000, "eval_every": 0}"#,
+    )
+    .unwrap();
+    let mut args = words(
+        &[
+            "train",
+            "--algo",
+            "drqbc",
+            "--task",
+            "cheetah_run",
+            "--encoder",
+            "scratch",
+        ],
+        &[("--dataset", &data), ("--config", &cfg)],
+    );
+    args.push("--eval-workers".into());
+    args.push("1".into());
+    let (err, first, at) =
+        stop_resume_and_compare(&dir, &args, 2, &|at| at + 5, &["metrics.jsonl"]);
+    assert!(first > 0 && at >= first, "{first} {at}");
+    assert!(err.contains(&format!("resuming at update {at}")), "{err}");
+}
+
+/// `vbpr behaviour train` (`algo`: SAC or ARS) stopped by SIGTERM once `returns.jsonl` has
+/// `wait` lines: exit 75 at the `unit` its checkpoint holds, resumed with `--resume` to the
+/// budget, with the files of an uninterrupted run.
+fn behaviour_stop_and_resume(
+    name: &str,
+    algo: &str,
+    config: &str,
+    budget: u64,
+    unit: &str,
+    files: &[&str],
+) {
+    let dir = temp_dir(name);
+    let cfg = dir.join("config.json");
+    std::fs::write(&cfg, config).unwrap();
+    let command = |out: &Path, resume: bool| {
+        let mut c = vbpr();
+        c.args([
+            "behaviour",
+            "train",
+            "--task",
+            "cheetah_run",
+            "--algo",
+            algo,
+            "--quiet",
+        ])
+        .args(["--budget", &budget.to_string(), "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(out);
+        if resume {
+            c.arg("--resume");
+        }
+        c
+    };
+    let stopped = dir.join("stopped");
+    let out = sigterm_after(command(&stopped, false), &stopped.join("returns.jsonl"), 1);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(75), "{err}");
+    let marker = format!("stopped by SIGTERM at {unit} ");
+    let at: u64 = err
+        .split(&marker)
+        .nth(1)
+        .and_then(|t| t.split(';').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("no '{marker}N;' in: {err}"));
+    assert!(at < budget, "stopped at {at} of {budget}");
+    let state: Value =
+        serde_json::from_str(&read_text(&stopped.join("checkpoint/state.json"))).unwrap();
+    assert_eq!(state[unit], at, "{state}");
+    let said = ok(command(&stopped, true).output().unwrap());
+    assert!(said.contains(&format!("resuming at {unit} {at}")), "{said}");
+    let straight = dir.join("straight");
+    ok(command(&straight, false).output().unwrap());
+    for file in files {
+        assert_eq!(
+            lines_without_times(&stopped.join(file)),
+            lines_without_times(&straight.join(file)),
+            "{file} after the stop and resume"
+        );
+    }
+}
+
+/// SAC stops between two episodes, mid-way through an evaluation interval: its checkpoint
+/// carries the interval's update sums and the episodes' returns, so the next metrics and
+/// returns lines are the uninterrupted run's.
+#[test]
+fn sigterm_during_sac_stops_between_episodes_and_resume_continues_line_for_line() {
+    behaviour_stop_and_resume(
+        "interrupt-sac",
+        "sac",
+        r#"{"seed_steps": 20, "batch_size": 16, "hidden_dim": 32, "episode_steps": 20, "eval_every": 60, "eval_episodes": 1, "workers": 1}"#,
+        600,
+        "step",
+        &["returns.jsonl", "metrics.jsonl"],
+    );
+}
+
+#[test]
+fn sigterm_during_ars_stops_between_iterations_and_resume_continues_line_for_line() {
+    behaviour_stop_and_resume(
+        "interrupt-ars",
+        "ars",
+        r#"{"directions": 2, "top": 1, "episode_steps": 20, "eval_every": 3, "eval_episodes": 1, "workers": 1}"#,
+        40,
+        "iteration",
+        &["returns.jsonl"],
+    );
 }

@@ -1341,3 +1341,147 @@ fn a_local_sweep_starts_what_is_ready_and_waits_for_pretraining() {
     assert_eq!(states.iter().filter(|s| *s == "finished").count(), 7);
     assert_eq!(states.iter().filter(|s| *s == "not_started").count(), 1);
 }
+
+/// The task script itself, run by bash as SLURM runs it (its environment, a fake `scontrol` on
+/// PATH logging its arguments, a stand-in run that checkpoints and exits 75 on SIGTERM): the
+/// time-limit warning (USR1) requeues the job while it has been restarted fewer than
+/// `max_requeues` times, not once it has; a failed `scontrol requeue` exits 75 so no dependant
+/// starts; a SIGTERM of its own (scancel) is never requeued; a run that ends 0 is not either.
+#[test]
+fn the_task_script_requeues_a_warned_run_up_to_max_requeues_and_never_a_cancelled_one() {
+    use std::process::{Command, Stdio};
+    use std::time::{Duration, Instant};
+    let dir = temp_dir("slurm-requeue");
+    let runs = expand(&config(), &dir.join("sweep")).unwrap();
+    let profile: SlurmProfile =
+        serde_json::from_value(serde_json::json!({"warn_seconds": 60, "max_requeues": 2})).unwrap();
+    let out = dir.join("slurm");
+    emit_slurm(
+        &runs,
+        &out,
+        &SlurmTarget {
+            program: Path::new("/opt/vbpr/bin/vbpr"),
+            workdir: &dir,
+            profile: &profile,
+            name: "t",
+        },
+    )
+    .unwrap();
+    let bin = dir.join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    let scontrol = bin.join("scontrol");
+    std::fs::write(
+        &scontrol,
+        format!(
+            "#!/bin/sh\necho \"$@\" >> {}\nexit \"${{FAKE_SCONTROL_RC:-0}}\"\n",
+            dir.join("scontrol.log").display()
+        ),
+    )
+    .unwrap();
+    std::fs::set_permissions(
+        &scontrol,
+        std::os::unix::fs::PermissionsExt::from_mode(0o755),
+    )
+    .unwrap();
+    // case: (signal to the task script or none, restart count, scontrol's status)
+    //   → (exit status, what log.txt says, whether scontrol was asked to requeue)
+    type Case = (Option<i32>, u32, i32, i32, &'static str, bool);
+    let cases: [Case; 5] = [
+        (Some(libc::SIGUSR1), 0, 0, 0, "requeueing job 8", true),
+        (
+            Some(libc::SIGUSR1),
+            2,
+            0,
+            75,
+            "interrupted 2 times; not requeued again",
+            false,
+        ),
+        (
+            Some(libc::SIGUSR1),
+            1,
+            1,
+            75,
+            "scontrol requeue failed: exiting 75",
+            true,
+        ),
+        (
+            Some(libc::SIGTERM),
+            0,
+            0,
+            75,
+            "stopped by SIGTERM (scancel or a preemption): not requeued",
+            false,
+        ),
+        (None, 0, 0, 0, "exit status 0", false),
+    ];
+    for (i, (signal, restarts, scontrol_rc, want_rc, words, requeued)) in
+        cases.into_iter().enumerate()
+    {
+        let sub = dir.join(format!("sub-{i}"));
+        let run = dir.join(format!("run-{i}"));
+        std::fs::create_dir_all(&sub).unwrap();
+        // The stand-in run: says it started, then on SIGTERM "checkpoints" and exits 75; with
+        // no signal coming it ends 0 by itself.
+        let body = if signal.is_some() {
+            "trap 'echo checkpointed; exit 75' TERM; echo started; while :; do sleep 0.05; done"
+        } else {
+            "echo started; exit 0"
+        };
+        std::fs::write(sub.join("train.txt"), format!("sh -c \"{body}\"\n")).unwrap();
+        std::fs::write(sub.join("train.dirs"), format!("{}\n", run.display())).unwrap();
+        std::fs::remove_file(dir.join("scontrol.log")).ok();
+        let mut child = Command::new("bash")
+            .arg(out.join("train.sbatch"))
+            .arg(&sub)
+            .env(
+                "PATH",
+                format!("{}:{}", bin.display(), std::env::var("PATH").unwrap()),
+            )
+            .env("SLURM_ARRAY_TASK_ID", "0")
+            .env("SLURM_ARRAY_JOB_ID", "7")
+            .env("SLURM_JOB_ID", "8")
+            .env("SLURM_RESTART_COUNT", restarts.to_string())
+            .env("FAKE_SCONTROL_RC", scontrol_rc.to_string())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        if let Some(sig) = signal {
+            let start = Instant::now();
+            while !read_text_or_empty(&run.join("log.txt")).contains("started") {
+                assert!(
+                    start.elapsed() < Duration::from_secs(20),
+                    "case {i}: never started"
+                );
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            // SAFETY: kill(2) on our own child (the task script).
+            unsafe { libc::kill(child.id() as libc::pid_t, sig) };
+        }
+        let status = child.wait().unwrap();
+        let mut stdout = String::new();
+        std::io::Read::read_to_string(child.stdout.as_mut().unwrap(), &mut stdout).unwrap();
+        let log = read_text(&run.join("log.txt"));
+        assert_eq!(status.code(), Some(want_rc), "case {i}: {log}\n{stdout}");
+        assert!(
+            log.contains(words) || stdout.contains(words),
+            "case {i}: {log}\n{stdout}"
+        );
+        if signal.is_some() {
+            assert!(
+                log.contains("checkpointed"),
+                "case {i}: the run never saw SIGTERM: {log}"
+            );
+        }
+        let asked = read_text_or_empty(&dir.join("scontrol.log"));
+        assert_eq!(
+            asked.trim() == "requeue 8",
+            requeued,
+            "case {i}: scontrol got {asked:?}"
+        );
+    }
+}
+
+fn read_text_or_empty(p: &Path) -> String {
+    std::fs::read_to_string(p).unwrap_or_default()
+}

@@ -320,7 +320,12 @@ print(json.dumps(dict(
                    rewards=[float(x) for x in e.rewards],
                    terminations=[bool(x) for x in e.terminations],
                    truncations=[bool(x) for x in e.truncations]) for e in eps],
-    env_id=ds.spec.env_spec.id if ds.spec.env_spec else None)))
+    env_id=ds.spec.env_spec.id if ds.spec.env_spec else None,
+    obs_space=[list(ds.spec.observation_space.shape), str(float(ds.spec.observation_space.low.min())),
+               str(float(ds.spec.observation_space.high.max()))],
+    act_space=[list(ds.spec.action_space.shape), str(float(ds.spec.action_space.low.min())),
+               str(float(ds.spec.action_space.high.max()))],
+    normalized=[float(x) for x in minari.get_normalized_score(ds, __import__("numpy").array([0.0, 1000.0]))])))
 "#;
     let out = std::process::Command::new(python())
         .args(["-c", script, id])
@@ -340,6 +345,20 @@ print(json.dumps(dict(
     assert_eq!(got["obs_rows"], serde_json::json!([21, 9, 21]));
     assert_eq!(got["terminations"], serde_json::json!([0, 1, 0]));
     assert_eq!(got["env_id"], "HalfCheetah-v5");
+    // The spaces as Minari deserialises them (HalfCheetah's 17 unbounded states, 6 actions in
+    // [-1, 1]) and the reference returns Minari normalises with: D4RL's.
+    assert_eq!(got["obs_space"], serde_json::json!([[17], "-inf", "inf"]));
+    assert_eq!(got["act_space"], serde_json::json!([[6], "-1.0", "1.0"]));
+    let reference = vbpr::data::state::d4rl_reference("HalfCheetah-v5").unwrap();
+    for (g, ret) in got["normalized"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip([0.0, 1000.0])
+    {
+        let want = vbpr::data::state::normalized_score(ret, reference) / 100.0;
+        assert!((g.as_f64().unwrap() - want).abs() < 1e-6, "{g} vs {want}");
+    }
     for (g, w) in got["returns"].as_array().unwrap().iter().zip(&returns) {
         assert!((g.as_f64().unwrap() - w).abs() < 1e-4, "{g} vs {w}");
     }

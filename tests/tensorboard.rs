@@ -2,7 +2,8 @@
 //! package (its `EventAccumulator`, what `tensorboard --logdir` loads): every scalar of
 //! `metrics.jsonl`, `eval.jsonl` and `returns.jsonl` at its step, in state pretraining, state
 //! training (stopped and resumed: the event file then mirrors the JSONL the resume kept), pixel
-//! pretraining and SAC; `--no-tensorboard` writes none.
+//! pretraining, pixel agent training (with its evaluations), SAC and ARS; `--no-tensorboard`
+//! writes none.
 
 mod common;
 
@@ -55,7 +56,7 @@ for run in sys.argv[1:]:
         for (gs, gv), (es, ev) in zip(got, exp):
             assert gs == es and (gv == ev or (math.isnan(gv) and math.isnan(ev))), (run, tag, gs, gv, es, ev)
         n += len(got)
-    out[run] = dict(tags=len(want), values=n)
+    out[run] = dict(tags=len(want), values=n, names=got_tags)
 print(json.dumps(out))
 "#;
 
@@ -148,7 +149,57 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
             .args(["--device", "cpu", "--out"])
             .arg(&sac),
     );
-    let runs = [&bpr, &td3bc, &pixels, &sac];
+    // Pixel agent training (its metrics, and eval.jsonl's episodes per eval mode) and ARS.
+    let agent_run = dir.join("drqbc");
+    let agent_cfg = dir.join("drqbc.json");
+    std::fs::write(
+        &agent_cfg,
+        r#"{"batch_size": 4, "zeta_batch": 8, "zeta_every": 2, "log_every": 1, "eval_every": 2,
+            "eval_episodes": 1, "eval_max_steps": 10}"#,
+    )
+    .unwrap();
+    run_ok(
+        vbpr()
+            .args([
+                "train",
+                "--algo",
+                "drqbc",
+                "--task",
+                "cheetah_run",
+                "--encoder",
+                "scratch",
+            ])
+            .arg("--dataset")
+            .arg(&synth)
+            .arg("--config")
+            .arg(&agent_cfg)
+            .args(["--device", "cpu", "--quiet", "--steps", "4", "--out"])
+            .arg(&agent_run),
+    );
+    let ars = dir.join("ars");
+    let ars_cfg = dir.join("ars.json");
+    std::fs::write(
+        &ars_cfg,
+        r#"{"directions": 2, "top": 1, "episode_steps": 10, "eval_every": 1, "eval_episodes": 1, "workers": 1}"#,
+    )
+    .unwrap();
+    run_ok(
+        vbpr()
+            .args([
+                "behaviour",
+                "train",
+                "--task",
+                "cheetah_run",
+                "--budget",
+                "2",
+                "--quiet",
+            ])
+            .arg("--config")
+            .arg(&ars_cfg)
+            .arg("--out")
+            .arg(&ars),
+    );
+    let runs = [&bpr, &td3bc, &pixels, &sac, &agent_run, &ars];
     let out = std::process::Command::new(python())
         .args(["-c", CHECK])
         .args(runs)
@@ -164,9 +215,30 @@ fn tensorboard_reads_every_runs_scalars_as_the_jsonl_has_them() {
         let c = &counts[run.to_str().unwrap()];
         assert!(c["values"].as_u64().unwrap() > 0, "{run:?}: {c}");
     }
-    // The evaluations are there as return and normalised score per step.
-    let td3bc_tags = read_text(&td3bc.join("eval.jsonl"));
-    assert!(td3bc_tags.contains("normalized_score"));
+    // What TensorBoard lists (read from the event files): the evaluations as return and
+    // normalised score per step, a pixel agent's per eval mode, ARS's per iteration.
+    let names = |run: &Path| -> Vec<String> {
+        counts[run.to_str().unwrap()]["names"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap().to_string())
+            .collect()
+    };
+    for (run, tag) in [
+        (&td3bc, "eval/normalized_score"),
+        (&td3bc, "critic_loss"),
+        (&agent_run, "eval/none/return"),
+        (&agent_run, "actor_loss"),
+        (&ars, "returns/eval_return"),
+        (&sac, "returns/eval_return"),
+    ] {
+        assert!(
+            names(run).iter().any(|n| n == tag),
+            "{run:?}: no {tag} in {:?}",
+            names(run)
+        );
+    }
 
     // --no-tensorboard: no event file.
     let quiet = dir.join("no-tb");

@@ -11,16 +11,15 @@
 
 use super::linear::{LinearPolicy, LinearPolicyFile, StateNormalizer};
 use super::{evaluate, state_only, ReturnsLine};
-use crate::checkpoint;
 use crate::env::rollout::run_jobs;
 use crate::env::EnvServer;
 use crate::metrics::JsonlWriter;
 use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
+use crate::run_folder::RunFolder;
 use anyhow::{bail, Context, Result};
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
-use std::time::Instant;
 
 /// ARS settings (defaults: `configs/ars.json`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -76,6 +75,8 @@ struct ArsState {
     wall_s: f64,
 }
 
+crate::counters_with_wall_time!(ArsState, iteration);
+
 pub const POLICY_FILE: &str = "ars_policy.json";
 
 /// One state-only episode with weights `w`: (return, state statistics, steps).
@@ -127,21 +128,13 @@ fn policy_file(
 pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
     let mut ws = Workspace::new(args)?;
     let mut lines = Vec::new();
-    while ws.state.iteration < ws.cfg.iterations {
+    while ws.folder.state.iteration < ws.cfg.iterations {
         lines.push(ws.iteration()?);
         // Everything an iteration carries on with is in the state (each iteration draws from
         // its own generator), so a checkpoint between two resumes exactly.
-        if crate::interrupt::requested().is_some() {
-            ws.state.wall_s = ws.wall0 + ws.started.elapsed().as_secs_f64();
-            let at = ws.state.iteration;
-            crate::interrupt::stop_here(
-                &ws.args.out,
-                || format!("iteration {at}"),
-                || ws.snapshot(),
-            )?;
-        }
+        ws.folder.boundary(|_| Ok(()))?;
     }
-    if let Some(b) = &ws.bar {
+    if let Some(b) = &ws.folder.bar {
         b.finish();
     }
     Ok(lines)
@@ -151,15 +144,11 @@ pub fn train(args: &ArsArgs) -> Result<Vec<ReturnsLine>> {
 struct Workspace<'a> {
     args: &'a ArsArgs,
     cfg: &'a ArsConfig,
-    state: ArsState,
+    /// The lock, the counters (the policy itself: ARS's whole state), checkpoints, the bar.
+    folder: RunFolder<ArsState>,
     action_dim: usize,
     state_dim: usize,
     log: JsonlWriter,
-    bar: Option<indicatif::ProgressBar>,
-    started: Instant,
-    wall0: f64,
-    /// The run directory's lock, held for the run's life.
-    _run_dir: checkpoint::RunDir,
 }
 
 impl<'a> Workspace<'a> {
@@ -169,8 +158,15 @@ impl<'a> Workspace<'a> {
             bail!("ARS needs 1 <= top <= directions and eval_every >= 1");
         }
         let out = &args.out;
-        let run_dir = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
-        let resume_from = run_dir.resume_from.clone();
+        let mut folder = RunFolder::open(out, args.resume, "returns.jsonl", "iteration", || {
+            ArsState {
+                iteration: 0,
+                weights: Vec::new(),
+                normalizer: StateNormalizer::new(0),
+                agent_steps: 0,
+                wall_s: 0.0,
+            }
+        })?;
         std::fs::create_dir_all(out.join("checkpoints"))
             .with_context(|| format!("{}: cannot create", out.display()))?;
         let probe = EnvServer::spawn(&state_only(
@@ -179,56 +175,41 @@ impl<'a> Workspace<'a> {
         ))?;
         let (a, s) = (probe.info.action_dim, probe.info.state_dim);
         probe.close()?;
-        let state = match &resume_from {
-            Some(dir) => crate::config::load_json::<ArsState>(&dir.join(checkpoint::STATE_FILE))?,
-            None => ArsState {
-                iteration: 0,
-                weights: vec![0.0; a * s],
-                normalizer: StateNormalizer::new(s),
-                agent_steps: 0,
-                wall_s: 0.0,
-            },
-        };
-        checkpoint::write_run_config(
-            out,
-            resume_from.as_deref(),
-            state.iteration,
+        if folder.resume_from.is_none() {
+            // A fresh run: the zero policy, in the env's shape.
+            folder.state.weights = vec![0.0; a * s];
+            folder.state.normalizer = StateNormalizer::new(s);
+        }
+        folder.config(
             &serde_json::json!({ "task": args.task, "algo": "ars", "ars": cfg, "vbpr_version": crate::version() }),
             args.force,
         )?;
         let log = JsonlWriter::open(
             &out.join("returns.jsonl"),
-            Some(("iteration", state.iteration)),
+            Some(("iteration", folder.state.iteration)),
         )?;
-        let bar = (!args.quiet).then(|| crate::progress::bar(cfg.iterations, "iterations"));
-        if let Some(b) = &bar {
-            b.set_position(state.iteration);
-        }
+        folder.show_progress(args.quiet, cfg.iterations, "iterations");
         Ok(Workspace {
-            wall0: state.wall_s,
             args,
             cfg,
-            state,
+            folder,
             action_dim: a,
             state_dim: s,
             log,
-            bar,
-            started: Instant::now(),
-            _run_dir: run_dir,
         })
     }
 
     /// One ARS iteration: 2N rollouts, the update, and — when due — evaluation and checkpoint.
     fn iteration(&mut self) -> Result<ReturnsLine> {
-        let (cfg, it) = (self.cfg, self.state.iteration);
+        let (cfg, it) = (self.cfg, self.folder.state.iteration);
         let dim = self.weights_len();
         let mut rng = rng_for(cfg.seed, stream::ARS, it);
         let deltas: Vec<Vec<f32>> = (0..cfg.directions)
             .map(|_| (0..dim).map(|_| StandardNormal.sample(&mut rng)).collect())
             .collect();
         let (mean, std) = (
-            self.state.normalizer.mean.clone(),
-            self.state.normalizer.std(),
+            self.folder.state.normalizer.mean.clone(),
+            self.folder.state.normalizer.std(),
         );
         let jobs: Vec<(usize, f32)> = (0..cfg.directions)
             .flat_map(|k| [(k, 1.0f32), (k, -1.0)])
@@ -238,7 +219,7 @@ impl<'a> Workspace<'a> {
             .map(|k| env_seed(EnvPurpose::ArsRollout, cfg.seed, it, k as u64))
             .collect::<Result<_>>()?;
         let mut results: Vec<Option<(f64, StateNormalizer, u64)>> = vec![None; jobs.len()];
-        let weights = &self.state.weights;
+        let weights = &self.folder.state.weights;
         run_jobs(
             &jobs,
             cfg.workers,
@@ -265,25 +246,25 @@ impl<'a> Workspace<'a> {
         let returns: Vec<f64> = results.iter().map(|r| r.0).collect();
         self.step_weights(&returns, &deltas);
         for r in &results {
-            self.state.normalizer.merge(&r.1);
-            self.state.agent_steps += r.2;
+            self.folder.state.normalizer.merge(&r.1);
+            self.folder.state.agent_steps += r.2;
         }
-        self.state.iteration += 1;
+        self.folder.state.iteration += 1;
         let mut line = ReturnsLine {
-            iteration: self.state.iteration,
+            iteration: self.folder.state.iteration,
             eval_return: None,
             train_return_mean: returns.iter().sum::<f64>() / returns.len() as f64,
             train_return_max: returns.iter().cloned().fold(f64::MIN, f64::max),
-            agent_steps: self.state.agent_steps,
-            wall_s: self.wall0 + self.started.elapsed().as_secs_f64(),
+            agent_steps: self.folder.state.agent_steps,
+            wall_s: self.folder.wall_s(),
             checkpoint: None,
         };
-        if crate::schedule::due(self.state.iteration, cfg.eval_every, cfg.iterations) {
+        if crate::schedule::due(self.folder.state.iteration, cfg.eval_every, cfg.iterations) {
             self.evaluate(&mut line)?;
         }
         self.log.write(&line)?;
-        if let Some(b) = &self.bar {
-            b.set_position(self.state.iteration);
+        if let Some(b) = &self.folder.bar {
+            b.set_position(self.folder.state.iteration);
             b.set_message(format!(
                 "ARS {} train {:.1}{}",
                 self.args.task,
@@ -320,7 +301,7 @@ impl<'a> Workspace<'a> {
             let scale = cfg.step_size / (cfg.top as f64 * sigma_r);
             for &k in top {
                 let diff = (returns[2 * k] - returns[2 * k + 1]) * scale;
-                for (w, d) in self.state.weights.iter_mut().zip(&deltas[k]) {
+                for (w, d) in self.folder.state.weights.iter_mut().zip(&deltas[k]) {
                     *w += (diff * *d as f64) as f32;
                 }
             }
@@ -332,13 +313,20 @@ impl<'a> Workspace<'a> {
         let (cfg, out) = (self.cfg, &self.args.out);
         let (a, s) = (self.action_dim, self.state_dim);
         let (mean, std) = (
-            self.state.normalizer.mean.clone(),
-            self.state.normalizer.std(),
+            self.folder.state.normalizer.mean.clone(),
+            self.folder.state.normalizer.std(),
         );
         let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
-            .map(|e| env_seed(EnvPurpose::ArsEval, cfg.seed, self.state.iteration, e))
+            .map(|e| {
+                env_seed(
+                    EnvPurpose::ArsEval,
+                    cfg.seed,
+                    self.folder.state.iteration,
+                    e,
+                )
+            })
             .collect::<Result<_>>()?;
-        let weights = &self.state.weights;
+        let weights = &self.folder.state.weights;
         let eval_returns = evaluate(
             &self.args.task,
             &seeds,
@@ -348,18 +336,16 @@ impl<'a> Workspace<'a> {
         )?;
         let eval_return = eval_returns.iter().sum::<f64>() / eval_returns.len() as f64;
         line.eval_return = Some(eval_return);
-        let name = format!("iter-{:04}", self.state.iteration);
-        let file = policy_file(&self.args.task, &self.state, a, s, eval_return);
+        let name = format!("iter-{:04}", self.folder.state.iteration);
+        let file = policy_file(&self.args.task, &self.folder.state, a, s, eval_return);
         crate::config::write_json(&super::checkpoint_file(out, &name), &file)?;
         crate::config::write_json(&out.join(POLICY_FILE), &file)?;
         line.checkpoint = Some(name);
-        self.state.wall_s = line.wall_s;
+        self.folder.state.wall_s = line.wall_s;
         self.snapshot()
     }
 
     fn snapshot(&self) -> Result<()> {
-        checkpoint::save(&self.args.out, |tmp| {
-            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
-        })
+        self.folder.checkpoint(|_| Ok(()))
     }
 }

@@ -21,7 +21,6 @@
 
 use super::mlp::{dense_layer, MlpPolicyFile};
 use super::{evaluate, state_only, ReturnsLine};
-use crate::checkpoint;
 use crate::data::tensors::{matrix, to_vec};
 use crate::device::{select_device, DeviceChoice};
 use crate::env::EnvServer;
@@ -31,6 +30,7 @@ use crate::model::heads::{mse, normal_noise, torch_mlp, Mlp};
 use crate::model::params::Target;
 use crate::optim::Trained;
 use crate::rng::{env_seed, rng_for, stream, EnvPurpose};
+use crate::run_folder::RunFolder;
 use anyhow::{bail, Context, Result};
 use burn::module::{Module, Param};
 use burn::optim::GradientsParams;
@@ -38,7 +38,6 @@ use burn::tensor::{Device, Tensor, TensorData};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 pub const POLICY_FILE: &str = "sac_policy.json";
 
@@ -519,6 +518,8 @@ struct SacState {
     wall_s: f64,
 }
 
+crate::counters_with_wall_time!(SacState, step);
+
 pub const REPLAY_FILE: &str = "replay.bin";
 
 /// Train SAC on state: set up, play episodes (one update per agent step after the seed steps),
@@ -526,17 +527,16 @@ pub const REPLAY_FILE: &str = "replay.bin";
 pub fn train(args: &SacArgs) -> Result<Vec<ReturnsLine>> {
     let mut ws = Workspace::new(args)?;
     let mut lines = Vec::new();
-    while ws.state.step < ws.cfg.steps {
+    while ws.folder.state.step < ws.cfg.steps {
         ws.episode()?;
-        if ws.state.step >= ws.state.next_eval || ws.state.step >= ws.cfg.steps {
+        if ws.folder.state.step >= ws.folder.state.next_eval || ws.folder.state.step >= ws.cfg.steps
+        {
             lines.push(ws.evaluate()?);
         }
         // At an episode's end (the env server's state cannot be saved mid-episode).
-        if crate::interrupt::requested().is_some() {
-            ws.stop()?;
-        }
+        ws.boundary()?;
     }
-    if let Some(b) = &ws.bar {
+    if let Some(b) = &ws.folder.bar {
         b.finish();
     }
     ws.server.close()?;
@@ -552,16 +552,12 @@ struct Workspace<'a> {
     state_dim: usize,
     action_dim: usize,
     sac: Sac,
-    state: SacState,
+    /// The lock, the counters, checkpoints, the bar.
+    folder: RunFolder<SacState>,
     replay: StateReplay,
     log: JsonlWriter,
     metrics: JsonlWriter,
     totals: UpdateTotals,
-    bar: Option<indicatif::ProgressBar>,
-    started: Instant,
-    wall0: f64,
-    /// The run directory's lock, held for the run's life.
-    _run_dir: checkpoint::RunDir,
 }
 
 impl<'a> Workspace<'a> {
@@ -581,8 +577,14 @@ impl<'a> Workspace<'a> {
             bail!("SAC needs init_temperature > 0 and log_std_min < log_std_max");
         }
         let out = &args.out;
-        let run_dir = checkpoint::prepare_run_dir(out, args.resume, "returns.jsonl")?;
-        let resume_from = run_dir.resume_from.clone();
+        let mut folder = RunFolder::open(out, args.resume, "returns.jsonl", "step", || SacState {
+            step: 0,
+            episode: 0,
+            next_eval: cfg.eval_every,
+            recent_returns: Vec::new(),
+            totals: None,
+            wall_s: 0.0,
+        })?;
         std::fs::create_dir_all(out.join("checkpoints"))
             .with_context(|| format!("{}: cannot create", out.display()))?;
         let compute = select_device(args.device)?;
@@ -594,54 +596,40 @@ impl<'a> Workspace<'a> {
         ))?;
         let (s, a) = (server.info.state_dim, server.info.action_dim);
         let mut sac = Sac::new(s, a, cfg, &device);
-        let (state, replay) = match &resume_from {
+        let replay = match &folder.resume_from {
             Some(dir) => {
                 sac = sac.load(dir)?;
-                let state: SacState = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))?;
                 let replay = StateReplay::read(&dir.join(REPLAY_FILE))?;
                 if replay.state_dim != s
                     || replay.action_dim != a
-                    || replay.len() as u64 != state.step
+                    || replay.len() as u64 != folder.state.step
                 {
                     bail!(
                         "{}: checkpoint's replay buffer does not fit this run",
                         dir.display()
                     );
                 }
-                (state, replay)
+                replay
             }
-            None => (
-                SacState {
-                    step: 0,
-                    episode: 0,
-                    next_eval: cfg.eval_every,
-                    recent_returns: Vec::new(),
-                    totals: None,
-                    wall_s: 0.0,
-                },
-                StateReplay::new(s, a),
-            ),
+            None => StateReplay::new(s, a),
         };
-        checkpoint::write_run_config(
-            out,
-            resume_from.as_deref(),
-            state.step,
+        let step = folder.state.step;
+        folder.config(
             &serde_json::json!({ "task": args.task, "algo": "sac", "sac": cfg,
                 "device": compute.description, "vbpr_version": crate::version() }),
             args.force,
         )?;
-        let log = JsonlWriter::open(&out.join("returns.jsonl"), Some(("iteration", state.step)))?;
-        let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
-        let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "steps"));
-        if let Some(b) = &bar {
-            b.set_position(state.step);
-        }
-        let mut state = state;
-        let totals = state.totals.take().map_or_else(UpdateTotals::default, |t| {
-            UpdateTotals::restore(&t, &device)
-        });
+        let log = JsonlWriter::open(&out.join("returns.jsonl"), Some(("iteration", step)))?;
+        let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", step)))?;
+        folder.show_progress(args.quiet, cfg.steps, "steps");
+        let totals = folder
+            .state
+            .totals
+            .take()
+            .map_or_else(UpdateTotals::default, |t| {
+                UpdateTotals::restore(&t, &device)
+            });
         Ok(Workspace {
-            wall0: state.wall_s,
             args,
             cfg,
             device,
@@ -649,14 +637,11 @@ impl<'a> Workspace<'a> {
             state_dim: s,
             action_dim: a,
             sac,
-            state,
+            folder,
             replay,
             log,
             metrics,
             totals,
-            bar,
-            started: Instant::now(),
-            _run_dir: run_dir,
         })
     }
 
@@ -664,13 +649,18 @@ impl<'a> Workspace<'a> {
     /// transition, update once per step.
     fn episode(&mut self) -> Result<()> {
         let (cfg, s, a) = (self.cfg, self.state_dim, self.action_dim);
-        let seed = env_seed(EnvPurpose::SacEpisode, cfg.seed, 0, self.state.episode);
+        let seed = env_seed(
+            EnvPurpose::SacEpisode,
+            cfg.seed,
+            0,
+            self.folder.state.episode,
+        );
         self.server.reinit(&state_only(&self.args.task, seed?))?;
         let mut obs = self.server.reset()?;
         let mut episode_return = 0.0;
         for _ in 0..cfg.episode_steps {
-            let mut rng = rng_for(cfg.seed, stream::SAC_ACT, self.state.step);
-            let action: Vec<f32> = if self.state.step < cfg.seed_steps {
+            let mut rng = rng_for(cfg.seed, stream::SAC_ACT, self.folder.state.step);
+            let action: Vec<f32> = if self.folder.state.step < cfg.seed_steps {
                 (0..a).map(|_| rng.random_range(-1.0f32..=1.0)).collect()
             } else {
                 let st = matrix(&obs.state, 1, s, &self.device);
@@ -682,7 +672,7 @@ impl<'a> Workspace<'a> {
                 bail!(
                     "{}: env returned a non-finite reward or state at step {}",
                     self.args.task,
-                    self.state.step
+                    self.folder.state.step
                 );
             }
             self.replay.push(
@@ -694,43 +684,41 @@ impl<'a> Workspace<'a> {
             );
             episode_return += step.reward;
             obs = step.obs;
-            self.state.step += 1;
-            if self.state.step > cfg.seed_steps {
-                let mut rng = rng_for(cfg.seed, stream::SAC_UPDATE, self.state.step);
+            self.folder.state.step += 1;
+            if self.folder.state.step > cfg.seed_steps {
+                let mut rng = rng_for(cfg.seed, stream::SAC_UPDATE, self.folder.state.step);
                 let batch = self.replay.sample(cfg.batch_size, &mut rng);
                 self.sac.update(&batch, &mut rng, cfg, &mut self.totals);
             }
-            if let Some(b) = &self.bar {
-                b.set_position(self.state.step);
+            if let Some(b) = &self.folder.bar {
+                b.set_position(self.folder.state.step);
             }
-            if step.last || self.state.step >= cfg.steps {
+            if step.last || self.folder.state.step >= cfg.steps {
                 break;
             }
         }
-        self.state.episode += 1;
-        self.state.recent_returns.push(episode_return);
+        self.folder.state.episode += 1;
+        self.folder.state.recent_returns.push(episode_return);
         Ok(())
     }
 
     /// Networks, optimisers, replay buffer and counters.
     fn snapshot(&mut self) -> Result<()> {
-        let (sac, replay, state) = (&mut self.sac, &self.replay, &self.state);
-        checkpoint::save(&self.args.out, |tmp| {
-            sac.save(tmp)?;
-            replay.write(&tmp.join(REPLAY_FILE))?;
-            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), state)
-        })
+        let (sac, replay) = (&mut self.sac, &self.replay);
+        self.folder.checkpoint(|tmp| save(sac, replay, tmp))
     }
 
-    /// A stop asked for by a signal, between two episodes: the checkpoint (with the interval's
-    /// sums so far), then [`crate::interrupt::Interrupted`].
-    fn stop(&mut self) -> Result<()> {
-        self.state.wall_s = self.wall0 + self.started.elapsed().as_secs_f64();
-        self.state.totals = Some(self.totals.saved());
-        let at = self.state.step;
-        let out = self.args.out.clone();
-        let result = crate::interrupt::stop_here(&out, || format!("step {at}"), || self.snapshot());
-        self.state.totals = None;
+    /// Between two episodes: a stop asked for by a signal, or the wall-clock interval passed —
+    /// the checkpoint, with the interval's sums so far (then, at a stop,
+    /// [`crate::interrupt::Interrupted`]).
+    fn boundary(&mut self) -> Result<()> {
+        if !self.folder.boundary_due() {
+            return Ok(());
+        }
+        self.folder.state.totals = Some(self.totals.saved());
+        let (sac, replay) = (&mut self.sac, &self.replay);
+        let result = self.folder.boundary(|tmp| save(sac, replay, tmp));
+        self.folder.state.totals = None;
         result
     }
 
@@ -739,7 +727,7 @@ impl<'a> Workspace<'a> {
     fn evaluate(&mut self) -> Result<ReturnsLine> {
         let (cfg, out) = (self.cfg, &self.args.out);
         let (s, a) = (self.state_dim, self.action_dim);
-        let step = self.state.step;
+        let step = self.folder.state.step;
         let seeds: Vec<u64> = (0..cfg.eval_episodes.max(1) as u64)
             .map(|e| env_seed(EnvPurpose::SacEval, cfg.seed, step, e))
             .collect::<Result<_>>()?;
@@ -752,7 +740,7 @@ impl<'a> Workspace<'a> {
             |x| policy.act(x),
         )?;
         let eval_return = returns.iter().sum::<f64>() / returns.len() as f64;
-        let recent = std::mem::take(&mut self.state.recent_returns);
+        let recent = std::mem::take(&mut self.folder.state.recent_returns);
         let name = format!("step-{step:07}");
         let line = ReturnsLine {
             iteration: step,
@@ -760,7 +748,7 @@ impl<'a> Workspace<'a> {
             train_return_mean: recent.iter().sum::<f64>() / recent.len().max(1) as f64,
             train_return_max: recent.iter().cloned().fold(f64::MIN, f64::max),
             agent_steps: step,
-            wall_s: self.wall0 + self.started.elapsed().as_secs_f64(),
+            wall_s: self.folder.wall_s(),
             checkpoint: Some(name.clone()),
         };
         let file = MlpPolicyFile {
@@ -779,16 +767,22 @@ impl<'a> Workspace<'a> {
             "actor_loss": actor_loss, "temperature": temperature,
             "entropy": entropy, "q_mean": q_mean,
         }))?;
-        while self.state.next_eval <= step {
-            self.state.next_eval += cfg.eval_every;
+        while self.folder.state.next_eval <= step {
+            self.folder.state.next_eval += cfg.eval_every;
         }
-        self.state.wall_s = line.wall_s;
+        self.folder.state.wall_s = line.wall_s;
         // The log first: a resume from an older checkpoint drops lines past it.
         self.log.write(&line)?;
         self.snapshot()?;
-        if let Some(b) = &self.bar {
+        if let Some(b) = &self.folder.bar {
             b.set_message(format!("SAC {} eval {eval_return:.1}", self.args.task));
         }
         Ok(line)
     }
+}
+
+/// A SAC run's checkpoint files: networks, optimisers and the replay buffer.
+fn save(sac: &mut Sac, replay: &StateReplay, tmp: &std::path::Path) -> Result<()> {
+    sac.save(tmp)?;
+    replay.write(&tmp.join(REPLAY_FILE))
 }

@@ -563,6 +563,26 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("(4 episodes per evaluation)"), "{md}");
+        // The IQM is of the per-seed last-10 means: four seeds scaled 1, 2, 3 and 10 give
+        // 7.5, 15, 22.5 and 75 — mean 30, IQM (the middle two) 18.75, inside its CI.
+        let mut four: Vec<StateRun> = (0..4).map(|k| run("d", "td3bc", "raw", k)).collect();
+        for (r, scale) in four.iter_mut().zip([1.0, 2.0, 3.0, 10.0]) {
+            r.evals = (1..=12)
+                .map(|i| StateEvalLine {
+                    step: 10 * i,
+                    normalized_score: scale * i as f64,
+                    ..r.evals[0].clone()
+                })
+                .collect();
+        }
+        let row = &rows(&four)[0];
+        assert_eq!((row.seeds, row.last10_mean), (4, 30.0));
+        assert_eq!(row.last10_iqm.value, 18.75);
+        assert!(
+            row.last10_iqm.lo <= 18.75 && 18.75 <= row.last10_iqm.hi,
+            "{:?}",
+            row.last10_iqm
+        );
         // Three evaluations (10, 20, 30 after the seeds are cut to step 30): their mean.
         let short = vec![run("d", "td3bc", "raw", 0)];
         let row = &rows(&short)[0];

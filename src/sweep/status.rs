@@ -398,4 +398,117 @@ mod tests {
             (RunState::Failed, "exit status 3: error: boom".into())
         );
     }
+
+    /// Each kind of record a run leaves, and each runner's end line after a running record, as
+    /// `--status` reads it: its state and the words that say why.
+    #[test]
+    fn every_record_kind_reads_as_its_state_with_its_reason() {
+        let record = |name: &str, r: RunRecord| {
+            let d = folder(name);
+            crate::checkpoint::write_record(&d, &r).unwrap();
+            d
+        };
+        let d = folder("none");
+        assert_eq!(run_state(&d, None), (RunState::NotStarted, String::new()));
+        // No record, but a runner's end line: vbpr never got as far as writing one.
+        std::fs::write(
+            d.join("log.txt"),
+            "== unix time 5: start\nerror: unexpected argument '--stesp'\n== unix time 6: exit status 2\n",
+        )
+        .unwrap();
+        assert_eq!(
+            run_state(&d, None),
+            (
+                RunState::Failed,
+                "exit status 2: error: unexpected argument '--stesp'".into()
+            )
+        );
+        let d = folder("summary");
+        std::fs::write(d.join("summary.json"), "{}").unwrap();
+        assert_eq!(run_state(&d, None).0, RunState::Finished);
+        let d = record("finished", RunRecord::Finished { unix_time: 1 });
+        assert_eq!(run_state(&d, None).0, RunState::Finished);
+        let d = record(
+            "interrupted",
+            RunRecord::Interrupted {
+                message: "stopped by SIGTERM at update 40".into(),
+                resume: "vbpr train --resume".into(),
+                unix_time: 1,
+            },
+        );
+        assert_eq!(
+            run_state(&d, None),
+            (
+                RunState::Interrupted,
+                "stopped by SIGTERM at update 40; resume: vbpr train --resume".into()
+            )
+        );
+        let d = record(
+            "failed",
+            RunRecord::Failed {
+                error: "data/x.hdf5: truncated".into(),
+                unix_time: 1,
+            },
+        );
+        assert_eq!(
+            run_state(&d, None),
+            (RunState::Failed, "data/x.hdf5: truncated".into())
+        );
+        // Running on this host: alive (this test's own pid), or gone without a word.
+        let here = crate::metrics::host_name();
+        let d = record(
+            "alive",
+            RunRecord::Running {
+                host: here.clone(),
+                pid: std::process::id(),
+                unix_time: 100,
+                slurm_task: None,
+            },
+        );
+        assert_eq!(run_state(&d, None).0, RunState::Running);
+        let mut child = std::process::Command::new("true").spawn().unwrap();
+        let gone = child.id();
+        child.wait().unwrap();
+        let d = record(
+            "gone",
+            RunRecord::Running {
+                host: here,
+                pid: gone,
+                unix_time: 100,
+                slurm_task: None,
+            },
+        );
+        let (state, detail) = run_state(&d, None);
+        assert_eq!(state, RunState::Interrupted);
+        assert!(
+            detail.contains(&format!("process {gone} ended without a word")),
+            "{detail}"
+        );
+        // A running record, then the runner's end line: stopped (75), killed by another signal
+        // (128 + n), or failed.
+        for (status, state, words) in [
+            (
+                75,
+                RunState::Interrupted,
+                "stopped at unix time 200 (exit status 75)",
+            ),
+            (
+                143,
+                RunState::Interrupted,
+                "killed: exit status 143 (signal 15)",
+            ),
+            (1, RunState::Failed, "exit status 1: error: out of memory"),
+        ] {
+            let d = folder(&format!("ended-{status}"));
+            running_on(&d, "node-elsewhere", 100, None);
+            std::fs::write(
+                d.join("log.txt"),
+                format!("== unix time 99: start\nerror: out of memory\n== unix time 200: exit status {status}\n"),
+            )
+            .unwrap();
+            let (got, detail) = run_state(&d, None);
+            assert_eq!(got, state, "{status}: {detail}");
+            assert!(detail.contains(words), "{status}: {detail}");
+        }
+    }
 }

@@ -10,8 +10,6 @@
 use super::features::{feature_batch, FeatureCache, FeatureSource};
 use crate::agent::policy::{save_policy, PolicyCard};
 use crate::agent::{Agent, AgentConfig, Algo, ReprKind};
-use crate::checkpoint;
-use crate::config::write_json;
 use crate::data::gpu_batch::{gpu_frame_store, GpuFrameStore};
 use crate::data::{resolve_dataset, sample_shifts, tensors, FrameStore, StoreOptions};
 use crate::device::{select_device, DeviceChoice};
@@ -23,10 +21,10 @@ use crate::model::{Encoder, EncoderConfig, Layout};
 use crate::objective::td3bc::FeatureBatch;
 use crate::objective::{rank, Rank};
 use crate::rng::{rng_for, stream};
+use crate::run_folder::RunFolder;
 use crate::schedule::{due, RateWindow};
 use anyhow::{bail, Context, Result};
 use burn::tensor::{Device, Tensor};
-use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -106,9 +104,15 @@ struct Metrics {
     bpr_loss: Option<f64>,
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 struct AgentState {
     update: u64,
+}
+
+impl crate::run_folder::Counters for AgentState {
+    fn done(&self) -> u64 {
+        self.update
+    }
 }
 
 /// The last evaluation's return under one eval mode: mean ± std over its episodes.
@@ -196,20 +200,17 @@ pub struct Workspace {
     cache: Option<FeatureCache>,
     gpu: Option<GpuFrameStore>,
     held_ids: Vec<usize>,
-    state: AgentState,
+    /// The lock, the counters, checkpoints, the bar.
+    folder: RunFolder<AgentState>,
     start_update: u64,
     metrics: JsonlWriter,
-    bar: Option<ProgressBar>,
     window: RateWindow,
-    started: Instant,
     eval_s: f64,
     last_losses: (Option<f64>, Option<f64>),
     last_eval: Vec<ModeReturn>,
     /// Updates past the checkpoint resumed from whose evaluation finished before the run was
     /// stopped: replaying the same updates reproduces the same policy, so they are not run again.
     evaluated: BTreeMap<u64, Vec<EpisodeResult>>,
-    /// The run directory's lock, held for the run's life.
-    _run_dir: checkpoint::RunDir,
 }
 
 /// Keep eval.jsonl's lines up to update `kept` (the checkpoint resumed from; `None`: a fresh
@@ -283,8 +284,13 @@ impl Workspace {
             .clone()
             .unwrap_or_else(|| default_out(&args.dataset, cfg.algo, &args.encoder, cfg.seed));
         // Locked before the (long) load: a second writer is refused at once.
-        let run_dir = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
-        let resume_from = run_dir.resume_from.clone();
+        let mut folder = RunFolder::open(
+            &out,
+            args.resume,
+            "metrics.jsonl",
+            "update",
+            AgentState::default,
+        )?;
         let (store, report) = FrameStore::load(&spec.files, spec.format, options)?;
         eprintln!("{}: {report}", spec.dir.display());
 
@@ -294,16 +300,11 @@ impl Workspace {
         let (kind, encoder, enc_cfg, layout) = Self::encoder(&args, &cfg, &store, &device)?;
         let heads = kind.heads(&enc_cfg, &cfg, store.action_dim());
         let mut agent = Agent::new(kind, encoder, &heads, &cfg, &device);
-        let mut state = AgentState { update: 0 };
-        if let Some(dir) = &resume_from {
-            state = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))?;
+        if let Some(dir) = &folder.resume_from {
             agent = agent.load(dir)?;
-            eprintln!("{}: resuming at update {}", out.display(), state.update);
         }
-        checkpoint::write_run_config(
-            &out,
-            resume_from.as_deref(),
-            state.update,
+        let update = folder.state.update;
+        folder.config(
             &serde_json::json!({
                 "vbpr_version": crate::version(),
                 "dataset": &spec,
@@ -319,11 +320,10 @@ impl Workspace {
             }),
             args.force,
         )?;
-        let metrics =
-            JsonlWriter::open(&out.join("metrics.jsonl"), Some(("update", state.update)))?;
+        let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("update", update)))?;
         let evaluated = trim_evals(
             &out.join("eval.jsonl"),
-            resume_from.as_ref().map(|_| state.update),
+            folder.resume_from.as_ref().map(|_| update),
             cfg.eval_episodes * distractions.len(),
         )?;
         let cache = (kind == ReprKind::Frozen && !cfg.augment && cfg.cache_features)
@@ -333,12 +333,9 @@ impl Workspace {
             &mut rng_for(cfg.seed, stream::HELD_BATCH, 0),
             cfg.cadence.rank.zeta_batch.max(1),
         );
-        let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "updates"));
-        if let Some(b) = &bar {
-            b.set_position(state.update);
-        }
+        folder.show_progress(args.quiet, cfg.steps, "updates");
         Ok(Workspace {
-            start_update: state.update,
+            start_update: update,
             args,
             cfg,
             store,
@@ -353,16 +350,13 @@ impl Workspace {
             cache,
             gpu,
             held_ids,
-            state,
+            folder,
             metrics,
-            bar,
             window: RateWindow::default(),
-            started: Instant::now(),
             eval_s: 0.0,
             last_losses: (None, None),
             last_eval: Vec::new(),
             evaluated,
-            _run_dir: run_dir,
         })
     }
 
@@ -446,16 +440,18 @@ impl Workspace {
 
     /// The loop: one update per step, then whatever is due.
     pub fn train(&mut self) -> Result<()> {
-        if self.state.update == 0 && self.cfg.eval_at_start {
+        if self.folder.state.update == 0 && self.cfg.eval_at_start {
             self.evaluate()?;
         }
-        while self.state.update < self.cfg.steps {
-            let mut rng = rng_for(self.cfg.seed, stream::TRAIN_STEP, self.state.update);
+        while self.folder.state.update < self.cfg.steps {
+            let mut rng = rng_for(self.cfg.seed, stream::TRAIN_STEP, self.folder.state.update);
             let batch = self.batch(&mut rng);
-            let stats = self.agent.update(&batch, self.state.update, &mut rng);
-            self.state.update += 1;
+            let stats = self
+                .agent
+                .update(&batch, self.folder.state.update, &mut rng);
+            self.folder.state.update += 1;
             self.window.tick();
-            let (u, last) = (self.state.update, self.cfg.steps);
+            let (u, last) = (self.folder.state.update, self.cfg.steps);
             if due(u, self.cfg.cadence.log_every, last) {
                 self.log(&stats, due(u, self.cfg.cadence.zeta_every, last))?;
             }
@@ -468,20 +464,20 @@ impl Workspace {
             if due(u, self.cfg.cadence.checkpoint_every, last) {
                 self.snapshot()?;
             }
-            if let Some(b) = &self.bar {
+            if let Some(b) = &self.folder.bar {
                 b.set_position(u);
             }
             // Every update reads its own generator and logs only its own values, so a
             // checkpoint here resumes exactly.
-            let out = self.out.clone();
-            crate::interrupt::stop_here(&out, || format!("update {u}"), || self.snapshot())?;
+            let agent = &mut self.agent;
+            self.folder.boundary(|tmp| agent.save(tmp))?;
         }
         Ok(())
     }
 
     /// A metrics line (reading the losses back from the device), ζ when asked for.
     fn log(&mut self, stats: &crate::agent::UpdateStats, with_zeta: bool) -> Result<()> {
-        let u = self.state.update;
+        let u = self.folder.state.update;
         let actor_loss = stats.actor_loss.clone().into_scalar::<f32>() as f64;
         let critic_loss = scalar(&stats.critic_loss);
         if !actor_loss.is_finite() || critic_loss.is_some_and(|c| !c.is_finite()) {
@@ -499,12 +495,12 @@ impl Workspace {
             lambda: scalar(&stats.lambda),
             sigma: stats.sigma,
             updates_per_s: self.window.take_rate(),
-            elapsed_s: self.started.elapsed().as_secs_f64() - self.eval_s,
+            elapsed_s: self.folder.started.elapsed().as_secs_f64() - self.eval_s,
             rank,
             bpr_loss: scalar(&stats.bpr_loss),
         })?;
         self.last_losses = (Some(actor_loss), critic_loss);
-        if let Some(b) = &self.bar {
+        if let Some(b) = &self.folder.bar {
             b.set_message(format!(
                 "{} actor {actor_loss:.3}{}",
                 self.cfg.algo.name(),
@@ -551,7 +547,7 @@ impl Workspace {
             encoder: self.enc_cfg,
             heads: self.heads,
             task: self.task.clone(),
-            update: self.state.update,
+            update: self.folder.state.update,
         }
     }
 
@@ -582,7 +578,7 @@ impl Workspace {
             return Ok(());
         }
         let t = Instant::now();
-        let u = self.state.update;
+        let u = self.folder.state.update;
         save_policy(
             &self.out,
             &self.policy_card(),
@@ -614,7 +610,7 @@ impl Workspace {
             .map(|e| format!("{} {:.1} ± {:.1}", e.distraction, e.mean, e.std))
             .collect();
         let msg = format!("eval at update {u}: {}", line.join(", "));
-        match &self.bar {
+        match &self.folder.bar {
             // A hidden bar (no terminal) would swallow the line.
             Some(b) if !b.is_hidden() => b.println(msg),
             _ => eprintln!("{msg}"),
@@ -624,39 +620,33 @@ impl Workspace {
 
     /// An atomic checkpoint: heads, target, optimizers (and a trained encoder), and the step.
     fn snapshot(&mut self) -> Result<()> {
-        let (agent, state) = (&mut self.agent, &self.state);
-        checkpoint::save(&self.out, |tmp| {
-            agent.save(tmp)?;
-            write_json(&tmp.join(checkpoint::STATE_FILE), state)
-        })
-        .with_context(|| format!("{}: writing checkpoint", self.out.display()))
+        let agent = &mut self.agent;
+        self.folder.checkpoint(|tmp| agent.save(tmp))
     }
 
     /// The final policy (for `vbpr eval --policy RUN_DIR`, even without evaluation) and the
     /// summary.
     pub fn finish(self) -> Result<TrainSummary> {
-        if let Some(b) = &self.bar {
-            b.finish();
-        }
         save_policy(
             &self.out,
             &self.policy_card(),
             &self.agent.encoder,
             &self.agent.actor,
         )?;
-        let train_s = self.started.elapsed().as_secs_f64() - self.eval_s;
+        let train_s = self.folder.started.elapsed().as_secs_f64() - self.eval_s;
         let summary = TrainSummary {
             out_dir: self.out.clone(),
-            updates: self.state.update,
+            updates: self.folder.state.update,
             final_actor_loss: self.last_losses.0,
             final_critic_loss: self.last_losses.1,
             last_eval: self.last_eval,
-            updates_per_s: (self.state.update - self.start_update) as f64 / train_s.max(1e-9),
+            updates_per_s: (self.folder.state.update - self.start_update) as f64
+                / train_s.max(1e-9),
             device: self.device_name,
             train_s,
             eval_s: self.eval_s,
         };
-        write_json(&self.out.join("summary.json"), &summary)?;
+        self.folder.finish(&summary)?;
         Ok(summary)
     }
 }

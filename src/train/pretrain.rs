@@ -16,14 +16,13 @@ use crate::model::{Encoder, EncoderConfig, Layout};
 use crate::objective::contrastive::ContrastScoring;
 use crate::objective::{rank, BatchSource, Objective, ObjectiveSettings, PixelObjective, Rank};
 use crate::rng::{rng_for, stream};
+use crate::run_folder::RunFolder;
 use crate::schedule::{due, RateWindow};
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{Device, Tensor};
-use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 pub use crate::objective::card::{
     load_encoder, EncoderCard, ENCODER_CONFIG_FILE, ENCODER_FILE, ENCODER_NAME,
@@ -163,6 +162,12 @@ struct TrainState {
     window_updates: u64,
 }
 
+impl crate::run_folder::Counters for TrainState {
+    fn done(&self) -> u64 {
+        self.step
+    }
+}
+
 /// One line of `metrics.jsonl`.
 #[derive(Serialize)]
 struct MetricsLine {
@@ -227,6 +232,39 @@ fn features_rank(encoder: &Encoder, held: &Tensor<4>, cfg: &PretrainConfig) -> (
     (r, saturated)
 }
 
+/// Whether the objective can be trained on `store` (the dataset in `dir`): BPR needs actions
+/// with a direction, the temporal objectives episodes longer than their horizon, and only BPR
+/// has the release layout.
+fn check_fits(cfg: &PretrainConfig, store: &FrameStore, dir: &Path) -> Result<()> {
+    let zero = store.zero_norm_action_rows();
+    if let (Objective::Bpr, Some(&row)) = (cfg.objective, zero.first()) {
+        let (file, r) = store.locate(row);
+        bail!(
+            "{}: {} of {} actions have zero norm (first at row {r}); BPR predicts the action's \
+             direction, which is undefined for them (was this recorded with a zero policy?)",
+            file.display(),
+            zero.len(),
+            store.len()
+        );
+    }
+    if let Some(ahead) = cfg.objective.ahead() {
+        if !store.episodes().iter().any(|e| e.len > ahead + 1) {
+            bail!(
+                "{}: objective {} pairs observations {ahead} steps apart, and no episode is that long",
+                dir.display(),
+                cfg.objective.name()
+            );
+        }
+    }
+    if cfg.objective != Objective::Bpr && cfg.layout != Layout::Paper {
+        bail!(
+            "--layout release is BPR's release code; objective {} uses the paper's layout",
+            cfg.objective.name()
+        );
+    }
+    Ok(())
+}
+
 /// Pretrain an encoder: set up, loop, finish.
 pub fn pretrain(args: PretrainArgs) -> Result<PretrainSummary> {
     let mut ws = Workspace::new(args)?;
@@ -244,18 +282,15 @@ pub struct Workspace {
     device_name: String,
     objective: Box<PixelObjective>,
     optim: ModuleOptimizer,
-    state: TrainState,
+    /// The lock, the counters, checkpoints, the bar.
+    folder: RunFolder<TrainState>,
     start_step: u64,
     held: Tensor<4>,
     metrics: JsonlWriter,
-    bar: Option<ProgressBar>,
     window: RateWindow,
     window_loss: f64,
-    started: Instant,
     last_loss: Option<f64>,
     last_rank: Option<(Rank, f64)>,
-    /// The run directory's lock, held for the run's life.
-    _run_dir: checkpoint::RunDir,
 }
 
 impl Workspace {
@@ -272,22 +307,17 @@ impl Workspace {
             .out
             .clone()
             .unwrap_or_else(|| default_out(&args.dataset, &cfg));
-        // Locked before the (long) load: a second writer is refused at once.
-        let run_dir = checkpoint::prepare_run_dir(&out, args.resume, "metrics.jsonl")?;
-        let resume_from = run_dir.resume_from.clone();
+        let mut folder = RunFolder::open(&out, args.resume, "metrics.jsonl", "update", || {
+            TrainState {
+                step: 0,
+                first_loss: None,
+                window_loss: 0.0,
+                window_updates: 0,
+            }
+        })?;
         let (store, report) = FrameStore::load(&spec.files, spec.format, options)?;
         eprintln!("{}: {report}", spec.dir.display());
-        let zero = store.zero_norm_action_rows();
-        if let (Objective::Bpr, Some(&row)) = (cfg.objective, zero.first()) {
-            let (file, r) = store.locate(row);
-            bail!(
-                "{}: {} of {} actions have zero norm (first at row {r}); BPR predicts the action's \
-                 direction, which is undefined for them (was this recorded with a zero policy?)",
-                file.display(),
-                zero.len(),
-                store.len()
-            );
-        }
+        check_fits(&cfg, &store, &spec.dir)?;
 
         let compute = select_device(args.device)?;
         let device = compute.device.clone().autodiff();
@@ -299,21 +329,6 @@ impl Workspace {
             feature_dim: cfg.feature_dim,
         };
         let action_dim = store.action_dim();
-        if let Some(ahead) = cfg.objective.ahead() {
-            if !store.episodes().iter().any(|e| e.len > ahead + 1) {
-                bail!(
-                    "{}: objective {} pairs observations {ahead} steps apart, and no episode is that long",
-                    spec.dir.display(),
-                    cfg.objective.name()
-                );
-            }
-        }
-        if cfg.objective != Objective::Bpr && cfg.layout != Layout::Paper {
-            bail!(
-                "--layout release is BPR's release code; objective {} uses the paper's layout",
-                cfg.objective.name()
-            );
-        }
         let mut objective = cfg.objective.build(
             &cfg.objective_settings(),
             &encoder_cfg,
@@ -322,23 +337,11 @@ impl Workspace {
             &device,
         );
         let mut optim: ModuleOptimizer = crate::optim::adam(cfg.adam_eps);
-        let mut state = TrainState {
-            step: 0,
-            first_loss: None,
-            window_loss: 0.0,
-            window_updates: 0,
-        };
-        if let Some(dir) = &resume_from {
-            state = crate::config::load_json(&dir.join(checkpoint::STATE_FILE))
-                .with_context(|| format!("{}: corrupt checkpoint state", dir.display()))?;
+        if let Some(dir) = &folder.resume_from {
             objective.load(dir)?;
             optim = checkpoint::load_optim(optim, dir, "model")?;
-            eprintln!("{}: resuming at update {}", out.display(), state.step);
         }
-        checkpoint::write_run_config(
-            &out,
-            resume_from.as_deref(),
-            state.step,
+        folder.config(
             &ResolvedConfig {
                 vbpr_version: crate::version(),
                 dataset: &spec,
@@ -358,7 +361,10 @@ impl Workspace {
                 objective: cfg.objective,
             },
         )?;
-        let metrics = JsonlWriter::open(&out.join("metrics.jsonl"), Some(("step", state.step)))?;
+        let metrics = JsonlWriter::open(
+            &out.join("metrics.jsonl"),
+            Some(("step", folder.state.step)),
+        )?;
         let held = {
             let mut rng = rng_for(cfg.seed, stream::HELD_BATCH, 0);
             let ids = store.sample_ids(&mut rng, cfg.cadence.rank.zeta_batch.max(1));
@@ -370,13 +376,10 @@ impl Workspace {
             &device,
             cfg.gpu_batches && cfg.objective == Objective::Bpr,
         )?;
-        let bar = (!args.quiet).then(|| crate::progress::bar(cfg.steps, "updates"));
-        if let Some(bar) = &bar {
-            bar.set_position(state.step);
-        }
-        let (window_loss, window_updates) = (state.window_loss, state.window_updates);
+        folder.show_progress(args.quiet, cfg.steps, "updates");
+        let (window_loss, window_updates) = (folder.state.window_loss, folder.state.window_updates);
         Ok(Workspace {
-            start_step: state.step,
+            start_step: folder.state.step,
             cfg,
             store,
             gpu,
@@ -385,16 +388,13 @@ impl Workspace {
             device_name: compute.description,
             objective,
             optim,
-            state,
+            folder,
             held,
             metrics,
-            bar,
             window: RateWindow::resumed(window_updates),
             window_loss,
-            started: Instant::now(),
             last_loss: None,
             last_rank: None,
-            _run_dir: run_dir,
         })
     }
 
@@ -402,8 +402,8 @@ impl Workspace {
     /// checkpoint).
     pub fn train(&mut self) -> Result<()> {
         let cfg = self.cfg.clone();
-        while self.state.step < cfg.steps {
-            let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, self.state.step);
+        while self.folder.state.step < cfg.steps {
+            let mut rng = rng_for(cfg.seed, stream::TRAIN_STEP, self.folder.state.step);
             let source = BatchSource {
                 store: &self.store,
                 gpu: self.gpu.as_ref(),
@@ -419,15 +419,15 @@ impl Workspace {
                     "{}: {} loss became {value} at update {}",
                     self.out.display(),
                     cfg.objective.name(),
-                    self.state.step + 1
+                    self.folder.state.step + 1
                 );
             }
-            self.state.step += 1;
-            self.state.first_loss.get_or_insert(value);
+            self.folder.state.step += 1;
+            self.folder.state.first_loss.get_or_insert(value);
             self.last_loss = Some(value);
             self.window_loss += value;
             self.window.tick();
-            let (s, last) = (self.state.step, cfg.steps);
+            let (s, last) = (self.folder.state.step, cfg.steps);
             let with_zeta = due(s, cfg.cadence.zeta_every, last);
             if with_zeta {
                 self.last_rank = Some(features_rank(self.objective.encoder(), &self.held, &cfg));
@@ -438,11 +438,15 @@ impl Workspace {
             if due(s, cfg.cadence.checkpoint_every, last) {
                 self.snapshot()?;
             }
-            if let Some(bar) = &self.bar {
+            if let Some(bar) = &self.folder.bar {
                 bar.set_position(s);
                 bar.set_message(format!("{} loss {value:.4}", cfg.objective.name()));
             }
-            crate::interrupt::stop_here(&self.out, || format!("update {s}"), || self.snapshot())?;
+            if self.folder.boundary_due() {
+                self.keep_window();
+                let (objective, optim) = (self.objective.as_ref(), &self.optim);
+                self.folder.boundary(|tmp| save(objective, optim, tmp))?;
+            }
         }
         Ok(())
     }
@@ -450,11 +454,11 @@ impl Workspace {
     fn log(&mut self, value: f64, with_zeta: bool) -> Result<()> {
         let n = self.window.count().max(1) as f64;
         self.metrics.write(&MetricsLine {
-            step: self.state.step,
+            step: self.folder.state.step,
             loss: self.window_loss / n,
             loss_last: value,
             updates_per_s: self.window.take_rate(),
-            elapsed_s: self.started.elapsed().as_secs_f64(),
+            elapsed_s: self.folder.started.elapsed().as_secs_f64(),
             rank: if with_zeta {
                 self.last_rank.map(|r| r.0)
             } else {
@@ -470,42 +474,43 @@ impl Workspace {
         Ok(())
     }
 
-    fn snapshot(&self) -> Result<()> {
-        let state = TrainState {
-            window_loss: self.window_loss,
-            window_updates: self.window.count(),
-            ..self.state.clone()
-        };
-        checkpoint::save(&self.out, |tmp| {
-            self.objective.save(tmp)?;
-            checkpoint::save_optim(&self.optim, tmp, "model")?;
-            write_json(&tmp.join(checkpoint::STATE_FILE), &state)
-        })
-        .with_context(|| format!("{}: writing checkpoint", self.out.display()))
+    /// The metrics line in progress into the counters a checkpoint carries.
+    fn keep_window(&mut self) {
+        self.folder.state.window_loss = self.window_loss;
+        self.folder.state.window_updates = self.window.count();
+    }
+
+    fn snapshot(&mut self) -> Result<()> {
+        self.keep_window();
+        let (objective, optim) = (self.objective.as_ref(), &self.optim);
+        self.folder.checkpoint(|tmp| save(objective, optim, tmp))
     }
 
     /// The trained encoder (`encoder.bpk` + `encoder.json`) and the summary.
     pub fn finish(self) -> Result<PretrainSummary> {
-        if let Some(bar) = &self.bar {
-            bar.finish();
-        }
         checkpoint::save_module(self.objective.encoder(), &self.out, ENCODER_NAME)?;
-        let seconds = self.started.elapsed().as_secs_f64();
+        let seconds = self.folder.started.elapsed().as_secs_f64();
         let summary = PretrainSummary {
             out_dir: self.out.clone(),
-            steps: self.state.step,
-            first_loss: self.state.first_loss,
+            steps: self.folder.state.step,
+            first_loss: self.folder.state.first_loss,
             final_loss: self.last_loss,
             final_zeta: self.last_rank.map(|r| r.0.zeta),
             final_srank: self.last_rank.map(|r| r.0.srank),
             final_saturated: self.last_rank.map(|r| r.1),
             layout: self.cfg.layout,
             objective: self.cfg.objective,
-            updates_per_s: (self.state.step - self.start_step) as f64 / seconds.max(1e-9),
+            updates_per_s: (self.folder.state.step - self.start_step) as f64 / seconds.max(1e-9),
             device: self.device_name,
             seconds,
         };
-        write_json(&self.out.join("summary.json"), &summary)?;
+        self.folder.finish(&summary)?;
         Ok(summary)
     }
+}
+
+/// A pixel pretraining's checkpoint files: the objective's networks and their optimizer.
+fn save(objective: &PixelObjective, optim: &ModuleOptimizer, tmp: &Path) -> Result<()> {
+    objective.save(tmp)?;
+    checkpoint::save_optim(optim, tmp, "model")
 }

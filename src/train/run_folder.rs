@@ -1,15 +1,14 @@
-//! A state run's folder, shared by state pretraining and state training: the lock and the
-//! config check ([`checkpoint::prepare_run_dir`]), the counters a checkpoint carries with the
-//! sums of the metrics line in progress (bit for bit, so a resumed run writes the lines an
-//! uninterrupted one does), atomic checkpoints, the progress bar, and the stop at a signal.
+//! A state run's folder, shared by state pretraining and state training: its arguments, default
+//! place and dataset, and the counters a checkpoint carries with the sums of the metrics line in
+//! progress (bit for bit, so a resumed run writes the lines an uninterrupted one does), over
+//! the run folder every loop shares ([`crate::run_folder`]).
 
 use crate::checkpoint;
 use crate::data::state::{load_state_dataset, StateDataset};
 use crate::device::DeviceChoice;
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::PathBuf;
 
 #[derive(Clone, Debug)]
 pub struct StateRunArgs {
@@ -80,116 +79,15 @@ pub struct IntervalSums {
     pub bc: f64,
 }
 
-/// One run folder: lock, config, logs, checkpoint, progress.
-pub struct RunFolder {
-    pub out: PathBuf,
-    pub resume_from: Option<PathBuf>,
-    pub state: RunState,
-    pub bar: Option<indicatif::ProgressBar>,
-    pub started: Instant,
-    /// When the last checkpoint was written, and how long a run may go without one
-    /// (`$VBPR_CHECKPOINT_SECONDS`, default 600): a hard kill (SIGKILL after a cluster's
-    /// KillWait, the OOM killer, a node lost) loses at most that much work.
-    last_checkpoint: std::cell::Cell<Instant>,
-    checkpoint_every: std::time::Duration,
-    pub _dir: checkpoint::RunDir,
-}
+crate::counters_with_wall_time!(RunState, update);
 
-/// The wall-clock checkpoint interval: `$VBPR_CHECKPOINT_SECONDS`, else 10 minutes.
-pub fn checkpoint_interval() -> Result<std::time::Duration> {
-    let secs = match std::env::var("VBPR_CHECKPOINT_SECONDS") {
-        Ok(v) => v.trim().parse::<u64>().map_err(|_| {
-            anyhow::anyhow!("$VBPR_CHECKPOINT_SECONDS={v}: not a whole number of seconds")
-        })?,
-        Err(_) => 600,
-    };
-    Ok(std::time::Duration::from_secs(secs))
-}
+/// A state run's folder: the shared [`crate::run_folder::RunFolder`] over [`RunState`].
+pub type RunFolder = crate::run_folder::RunFolder<RunState>;
 
-impl RunFolder {
-    pub fn open(args: &StateRunArgs, log: &str, total: u64) -> Result<Self> {
-        let dir = checkpoint::prepare_run_dir(&args.out, args.resume, log)?;
-        let resume_from = dir.resume_from.clone();
-        let state: RunState = match &resume_from {
-            Some(c) => crate::config::load_json(&c.join(checkpoint::STATE_FILE))?,
-            None => RunState::default(),
-        };
-        if resume_from.is_some() {
-            eprintln!(
-                "{}: resuming at update {}",
-                args.out.display(),
-                state.update
-            );
-        }
-        let bar = (!args.quiet).then(|| crate::progress::bar(total, "updates"));
-        if let Some(b) = &bar {
-            b.set_position(state.update);
-        }
-        Ok(RunFolder {
-            out: args.out.clone(),
-            resume_from,
-            state,
-            bar,
-            started: Instant::now(),
-            last_checkpoint: std::cell::Cell::new(Instant::now()),
-            checkpoint_every: checkpoint_interval()?,
-            _dir: dir,
-        })
-    }
-
-    pub fn config(&self, config: &serde_json::Value, force: bool) -> Result<()> {
-        checkpoint::write_run_config(
-            &self.out,
-            self.resume_from.as_deref(),
-            self.state.update,
-            config,
-            force,
-        )
-    }
-
-    pub fn wall_s(&self, wall0: f64) -> f64 {
-        wall0 + self.started.elapsed().as_secs_f64()
-    }
-
-    pub fn checkpoint(&self, fill: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-        checkpoint::save(&self.out, |tmp| {
-            fill(tmp)?;
-            crate::config::write_json(&tmp.join(checkpoint::STATE_FILE), &self.state)
-        })?;
-        self.last_checkpoint.set(Instant::now());
-        Ok(())
-    }
-
-    /// At an update boundary: the checkpoint (with the interval's sums so far, as at a stop)
-    /// when the wall-clock interval has passed since the last one.
-    pub fn checkpoint_if_due(
-        &mut self,
-        wall0: f64,
-        fill: impl FnOnce(&Path) -> Result<()>,
-    ) -> Result<()> {
-        if self.last_checkpoint.get().elapsed() < self.checkpoint_every {
-            return Ok(());
-        }
-        self.state.wall_s = self.wall_s(wall0);
-        self.checkpoint(fill)
-    }
-
-    /// At an update boundary: if a signal asked to stop, the checkpoint (with the interval's
-    /// sums so far and the wall time), then [`crate::interrupt::Interrupted`].
-    pub fn stop_if_asked(
-        &mut self,
-        wall0: f64,
-        fill: impl FnOnce(&Path) -> Result<()>,
-    ) -> Result<()> {
-        if crate::interrupt::requested().is_none() {
-            return Ok(());
-        }
-        self.state.wall_s = self.wall_s(wall0);
-        let at = self.state.update;
-        crate::interrupt::stop_here(
-            &self.out,
-            || format!("update {at}"),
-            || self.checkpoint(fill),
-        )
-    }
+/// Lock and open a state run's folder (`log`: the file that tells a used folder), its bar over
+/// `total` updates.
+pub fn open_folder(args: &StateRunArgs, log: &str, total: u64) -> Result<RunFolder> {
+    let mut folder = RunFolder::open(&args.out, args.resume, log, "update", RunState::default)?;
+    folder.show_progress(args.quiet, total, "updates");
+    Ok(folder)
 }

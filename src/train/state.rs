@@ -21,7 +21,7 @@ pub use super::state_settings::{
 
 pub use super::run_folder::{default_out, StateRunArgs};
 
-use super::run_folder::{load_dataset, IntervalSums, RunFolder};
+use super::run_folder::{load_dataset, open_folder, IntervalSums, RunFolder};
 pub use super::state_inputs::StateEncoderChoice;
 use super::state_inputs::{evaluation_env, Inputs};
 use super::state_lines::chain_layers;
@@ -84,7 +84,6 @@ struct StateWorkspace<'a> {
     folder: RunFolder,
     eval_log: JsonlWriter,
     metrics: JsonlWriter,
-    wall0: f64,
     start: u64,
     t0: Instant,
     last_eval: Option<StateEvalLine>,
@@ -112,7 +111,7 @@ impl<'a> StateWorkspace<'a> {
         if cfg.batch_size == 0 || cfg.log_every == 0 || cfg.eval_every == 0 {
             bail!("state training needs batch_size, log_every and eval_every >= 1");
         }
-        let folder = RunFolder::open(args, "eval.jsonl", cfg.steps)?;
+        let folder = open_folder(args, "eval.jsonl", cfg.steps)?;
         let ds = load_dataset(args)?;
         let (env, reference) = evaluation_env(&ds, args)?;
         let compute = select_device(args.device)?;
@@ -165,7 +164,6 @@ impl<'a> StateWorkspace<'a> {
         Ok(StateWorkspace {
             eval_log: JsonlWriter::open(&args.out.join("eval.jsonl"), keep)?,
             metrics: JsonlWriter::open(&args.out.join("metrics.jsonl"), keep)?,
-            wall0: folder.state.wall_s,
             start: folder.state.update,
             t0: Instant::now(),
             not_done: ds.dones.iter().map(|x| 1.0 - x).collect(),
@@ -217,13 +215,8 @@ impl<'a> StateWorkspace<'a> {
                 bar.set_position(step);
             }
             let (agent, cotrain) = (&mut self.agent, &self.cotrain);
-            self.folder.stop_if_asked(self.wall0, |tmp| {
-                save(agent.as_mut(), cotrain.as_ref(), tmp)
-            })?;
-            let (agent, cotrain) = (&mut self.agent, &self.cotrain);
-            self.folder.checkpoint_if_due(self.wall0, |tmp| {
-                save(agent.as_mut(), cotrain.as_ref(), tmp)
-            })?;
+            self.folder
+                .boundary(|tmp| save(agent.as_mut(), cotrain.as_ref(), tmp))?;
         }
         Ok(())
     }
@@ -253,7 +246,7 @@ impl<'a> StateWorkspace<'a> {
 
     /// The metrics line of the interval that ends at `step`.
     fn log(&mut self, step: u64) -> Result<()> {
-        let wall_s = self.folder.wall_s(self.wall0);
+        let wall_s = self.folder.wall_s();
         let i = &self.folder.state.interval;
         let (n, actor_n) = (i.updates as f64, i.actor_updates as f64);
         let algo = self.algo;
@@ -331,7 +324,7 @@ impl<'a> StateWorkspace<'a> {
             .iter()
             .map(|&r| normalized_score(r, self.reference))
             .collect();
-        self.folder.state.wall_s = self.folder.wall_s(self.wall0);
+        self.folder.state.wall_s = self.folder.wall_s();
         let line = StateEvalLine {
             step,
             env: self.env.to_string(),
@@ -371,9 +364,6 @@ impl<'a> StateWorkspace<'a> {
 
     /// The summary (written last: a run with one is finished, what `vbpr sweep` skips).
     fn finish(mut self) -> Result<StateTrainSummary> {
-        if let Some(bar) = &self.folder.bar {
-            bar.finish();
-        }
         // A resumed run that had already reached its steps evaluated nothing now: its last
         // evaluation is the log's.
         if self.last_eval.is_none() {
@@ -395,7 +385,7 @@ impl<'a> StateWorkspace<'a> {
             device: self.device_name,
             out_dir: self.args.out.clone(),
         };
-        crate::config::write_json(&self.args.out.join("summary.json"), &summary)?;
+        self.folder.finish(&summary)?;
         Ok(summary)
     }
 }
