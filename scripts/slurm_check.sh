@@ -203,9 +203,9 @@ held=$(sed -n 's/^train \([0-9]*\) .* after afterok:.*/\1/p' "$WORK/submit-1.txt
 free_dep=$(squeue -h -j "$free" -o %E | sort -u)
 case "$free_dep" in "" | "(null)") ;; *) fail "job $free (runs needing no pretraining) waits on: $free_dep" ;; esac
 squeue -h -r -j "$free" -o %r | grep -q Dependency && fail "job $free's tasks wait for a dependency"
-held_reasons=$(squeue -h -r -j "$held" -o %r | sort -u)
-[ "$held_reasons" = Dependency ] || fail "job $held's tasks are not held on their pretraining: $held_reasons"
-say "runs needing no pretraining: job $free, no dependency; their dependants: job $held, held ($held_reasons)"
+held_dep=$(squeue -h -j "$held" -o %E | sort -u)
+case "$held_dep" in afterok:*) ;; *) fail "job $held is not held on its pretraining by SLURM: '$held_dep'" ;; esac
+say "runs needing no pretraining: job $free, no dependency; a dependant: job $held, held by SLURM on $held_dep"
 
 # A second submit while every run is queued or running adds nothing.
 queued_before=$(squeue -h -r -o %i | sort)

@@ -1,9 +1,9 @@
 #!/bin/bash
 #SBATCH --job-name=vbpr-slurm-check-train
 #SBATCH --array=0-3
-#SBATCH --output=/tmp/slurmcheck/sweep/slurm/logs/train-%A_%a.out
+#SBATCH --output=/tmp/vbpr-slurm-check.dkdZur/sweep/slurm/logs/train-%A_%a.out
 #SBATCH --open-mode=append
-#SBATCH --chdir=/tmp/slurmcheck
+#SBATCH --chdir=/tmp/vbpr-slurm-check.dkdZur
 #SBATCH --requeue
 #SBATCH --signal=B:USR1@60
 #SBATCH --partition=check
@@ -57,7 +57,7 @@ echo "$task: exit status $rc"
 if [ "$rc" -eq 75 ] && [ -n "$stopped" ]; then
   echo "vbpr task $task: stopped by SIG$stopped (scancel or a preemption): not requeued" | tee -a "$log"
 elif [ "$rc" -eq 75 ] && [ "$warned" -eq 1 ]; then
-  if [ "${SLURM_RESTART_COUNT:-0}" -lt 20 ]; then
+  if [ "${SLURM_RESTART_COUNT:-0}" -le 20 ]; then
     echo "$task: warned at the time limit, checkpointed; requeueing job $SLURM_JOB_ID"
     if scontrol requeue "$SLURM_JOB_ID"; then
       exit 0
