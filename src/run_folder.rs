@@ -70,7 +70,7 @@ pub struct RunFolder<S> {
     /// The loop's counters: what the next checkpoint's `state.json` holds.
     pub state: S,
     pub bar: Option<indicatif::ProgressBar>,
-    /// When this invocation started.
+    /// When this invocation started (its loop, where it called [`RunFolder::start_clock`]).
     pub started: Instant,
     /// The wall time of the earlier invocations (the resumed checkpoint's).
     wall0: f64,
@@ -114,6 +114,13 @@ impl<S: Counters> RunFolder<S> {
             checkpoint_every: checkpoint_interval()?,
             _dir: dir,
         })
+    }
+
+    /// Start this invocation's clock now (after a loop's set-up: a dataset's load, a feature
+    /// cache, an env server's start), so that its rates and times count the loop alone.
+    pub fn start_clock(&mut self) {
+        self.started = Instant::now();
+        self.last_checkpoint.set(self.started);
     }
 
     /// The progress bar over `total` (none with `quiet`), at the resumed position.

@@ -189,6 +189,7 @@ impl<'a> Workspace<'a> {
             Some(("iteration", folder.state.iteration)),
         )?;
         folder.show_progress(args.quiet, cfg.iterations, "iterations");
+        folder.start_clock();
         Ok(Workspace {
             args,
             cfg,

@@ -629,6 +629,7 @@ impl<'a> Workspace<'a> {
             .map_or_else(UpdateTotals::default, |t| {
                 UpdateTotals::restore(&t, &device)
             });
+        folder.start_clock();
         Ok(Workspace {
             args,
             cfg,

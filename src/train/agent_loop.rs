@@ -334,6 +334,7 @@ impl Workspace {
             cfg.cadence.rank.zeta_batch.max(1),
         );
         folder.show_progress(args.quiet, cfg.steps, "updates");
+        folder.start_clock();
         Ok(Workspace {
             start_update: update,
             args,

@@ -377,6 +377,7 @@ impl Workspace {
             cfg.gpu_batches && cfg.objective == Objective::Bpr,
         )?;
         folder.show_progress(args.quiet, cfg.steps, "updates");
+        folder.start_clock();
         let (window_loss, window_updates) = (folder.state.window_loss, folder.state.window_updates);
         Ok(Workspace {
             start_step: folder.state.step,
