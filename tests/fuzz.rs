@@ -1,7 +1,8 @@
 //! Every reader of outside bytes, fed mutated copies of real files: V-D4RL's 84px HDF5 shards
 //! and 64px npz episodes, D4RL HDF5 files, Minari datasets (their HDF5 file and metadata.json)
-//! — all written by h5py and numpy (tests/golden/make_fixtures.py) — and the JSON configs and
-//! checkpoint files vbpr reads back. Each input (truncated, bytes flipped, a length or offset
+//! — all written by h5py and numpy (tests/golden/make_fixtures.py) — the JSON configs and
+//! checkpoint files vbpr reads back, and the env server's replies (recorded from the real
+//! server: a rendered dm_control task and a Gymnasium one, INIT, RESET and two STEPs each). Each input (truncated, bytes flipped, a length or offset
 //! field overwritten with a huge value, ranges zeroed, chunks repeated, bytes spliced; some in a
 //! folder whose name is not UTF-8) must give Ok or a one-line error naming the file: never a
 //! panic, an abort, an allocation of a size the file only declares, or a hang.
@@ -140,7 +141,18 @@ fn readers(fx: &Fixtures, work: &Path) -> Vec<Reader> {
     std::fs::create_dir_all(&ckpt).unwrap();
     vbpr::checkpoint::save_module(&checkpoint_module(), &ckpt, "net").unwrap();
     let configs = repo().join("configs");
+    // Recorded by the parent (the server's MuJoCo and EGL want more address space than the
+    // corpus's limit leaves).
+    let replies = PathBuf::from(std::env::var_os("VBPR_FUZZ_REPLIES").unwrap());
+    let reply_seeds = files_in(&replies, "bin");
     vec![
+        Reader {
+            name: "env-server-replies",
+            seeds: reply_seeds,
+            place: as_file,
+            damage: mutate,
+            read: read_replies,
+        },
         Reader {
             name: "vd4rl-hdf5",
             // The smaller shard: each input decodes its frames.
@@ -209,6 +221,79 @@ fn readers(fx: &Fixtures, work: &Path) -> Vec<Reader> {
             read: |dir| vbpr::checkpoint::load_module(checkpoint_module(), dir, "net").map(|_| ()),
         },
     ]
+}
+
+/// What the real env server answers to INIT (`init`, the env's JSON), RESET and two STEPs of
+/// `action_dim` zeros, as it writes it to its stdout, saved to `out`.
+fn record_replies(out: &Path, init: &str, action_dim: usize) {
+    let mut requests = vec![0x01u8];
+    requests.extend((init.len() as u32).to_le_bytes());
+    requests.extend(init.as_bytes());
+    requests.push(0x02);
+    for _ in 0..2 {
+        requests.push(0x03);
+        requests.extend((action_dim as u32).to_le_bytes());
+        requests.extend(std::iter::repeat_n(0u8, 4 * action_dim));
+    }
+    requests.push(0x04);
+    let mut child = std::process::Command::new(python())
+        .arg(repo().join("python/vbpr_env_server.py"))
+        .env(
+            "MUJOCO_GL",
+            std::env::var("MUJOCO_GL").unwrap_or("egl".into()),
+        )
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::io::Write::write_all(child.stdin.as_mut().unwrap(), &requests).unwrap();
+    let got = child.wait_with_output().unwrap();
+    std::fs::write(out, &got.stdout).unwrap();
+    // The recording is a whole conversation: it reads back.
+    read_replies(out).unwrap_or_else(|e| {
+        panic!(
+            "the server's own replies ({} bytes): {e:#}; its stderr: {}",
+            got.stdout.len(),
+            String::from_utf8_lossy(&got.stderr)
+        )
+    });
+}
+
+/// A recorded conversation read as `EnvServer` reads one: INIT's status and sizes, RESET's
+/// status and observation, both STEPs', CLOSE's status.
+fn read_replies(path: &Path) -> anyhow::Result<()> {
+    use vbpr::env::reply::{info, observation, status, step, ReplyError};
+    let bytes = std::fs::read(path)?;
+    let mut r = &bytes[..];
+    let say = |e: ReplyError| match e {
+        ReplyError::Io(e) => anyhow::anyhow!("{}: the replies end early ({e})", path.display()),
+        ReplyError::Bad(why) => anyhow::anyhow!("{}: {why}", path.display()),
+    };
+    let ok = |r: &mut &[u8]| -> anyhow::Result<()> {
+        match status(r).map_err(say)? {
+            None => Ok(()),
+            Some(text) => anyhow::bail!("{}: the server said: {text}", path.display()),
+        }
+    };
+    ok(&mut r)?;
+    let env = info(&mut r).map_err(say)?;
+    ok(&mut r)?;
+    observation(&mut r, &env).map_err(say)?;
+    for _ in 0..2 {
+        ok(&mut r)?;
+        step(&mut r, &env).map_err(say)?;
+    }
+    // CLOSE's status, and nothing after it.
+    ok(&mut r)?;
+    if !r.is_empty() {
+        anyhow::bail!(
+            "{}: {} bytes after the conversation",
+            path.display(),
+            r.len()
+        );
+    }
+    Ok(())
 }
 
 /// One mutation of `seed`: 1 to 3 edits of the kinds a damaged or hostile file has.
@@ -396,6 +481,18 @@ fn every_reader_meets_mutated_real_files_with_one_line_errors_and_no_panic() {
         println!("FUZZ-REPORT {report}");
         return;
     }
+    // The env server's replies, recorded here for the child's corpus.
+    let replies = temp_dir("fuzz-replies").keep();
+    record_replies(
+        &replies.join("cheetah_run.bin"),
+        r#"{"domain": "cheetah", "task": "run", "seed": 3, "height": 16, "width": 16, "camera": 0, "action_repeat": 2, "render": true, "distraction": null}"#,
+        6,
+    );
+    record_replies(
+        &replies.join("halfcheetah.bin"),
+        r#"{"gymnasium": "HalfCheetah-v5", "seed": 3}"#,
+        6,
+    );
     // The child: this test again, under an address-space limit.
     let exe = std::env::current_exe().unwrap();
     let mut cmd = std::process::Command::new(&exe);
@@ -405,6 +502,7 @@ fn every_reader_meets_mutated_real_files_with_one_line_errors_and_no_panic() {
         "--nocapture",
     ])
     .env("VBPR_FUZZ_CHILD", "1")
+    .env("VBPR_FUZZ_REPLIES", &replies)
     // The frame store's memory check reads this before it allocates: the budget a user
     // would set, below the address-space limit.
     .env("VBPR_MAX_MEMORY", "2G");

@@ -5,6 +5,7 @@
 
 pub mod distraction;
 pub mod policy;
+pub mod reply;
 pub mod rollout;
 pub mod server;
 

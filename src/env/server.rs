@@ -21,7 +21,7 @@
 use super::distraction::Distraction;
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::VecDeque;
-use std::io::{BufReader, BufWriter, Read, Write};
+use std::io::{BufReader, BufWriter, Write};
 use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -420,17 +420,17 @@ impl EnvServer {
         let mut msg = vec![OP_INIT];
         msg.extend((json.len() as u32).to_le_bytes());
         msg.extend(json.as_bytes());
-        let text = self.timed_beating(limit, silence, |s| {
+        self.timed_beating(limit, silence, |s| {
             s.request(&msg)?;
-            s.read_blob()
-        })?;
-        serde_json::from_slice(&text).map_err(|e| anyhow!("{}: bad INIT reply ({e})", self.label))
+            s.reply(super::reply::info)
+        })
     }
 
     pub fn reset(&mut self) -> Result<Observation> {
         self.timed(request_timeout(), |s| {
             s.request(&[OP_RESET])?;
-            s.read_observation()
+            let info = s.info.clone();
+            s.reply(|r| super::reply::observation(r, &info))
         })
     }
 
@@ -451,18 +451,8 @@ impl EnvServer {
         }
         self.timed(request_timeout(), |s| {
             s.request(&msg)?;
-            let mut head = [0u8; 17];
-            s.read_exact(&mut head)?;
-            let reward = f64::from_le_bytes(head[0..8].try_into().unwrap());
-            let discount = f64::from_le_bytes(head[8..16].try_into().unwrap());
-            let last = head[16] != 0;
-            let obs = s.read_observation()?;
-            Ok(StepResult {
-                reward,
-                discount,
-                last,
-                obs,
-            })
+            let info = s.info.clone();
+            s.reply(|r| super::reply::step(r, &info))
         })
     }
 
@@ -500,54 +490,28 @@ impl EnvServer {
         if let Err(e) = self.stdin.write_all(msg).and_then(|_| self.stdin.flush()) {
             return Err(self.died(&e.to_string()));
         }
-        let mut status = [0u8; 1];
-        self.read_exact(&mut status)?;
-        match status[0] {
-            0 => Ok(()),
-            _ => {
-                let text = self.read_blob()?;
-                bail!("{}: {}", self.label, String::from_utf8_lossy(&text))
-            }
+        match self.reply(super::reply::status)? {
+            None => Ok(()),
+            Some(text) => bail!("{}: {text}", self.label),
         }
     }
 
-    fn read_exact(&mut self, buf: &mut [u8]) -> Result<()> {
-        self.stdout
-            .read_exact(buf)
-            .map_err(|e| self.died(&e.to_string()))
-    }
-
-    fn read_blob(&mut self) -> Result<Vec<u8>> {
-        let mut len = [0u8; 4];
-        self.read_exact(&mut len)?;
-        let mut buf = vec![0u8; u32::from_le_bytes(len) as usize];
-        self.read_exact(&mut buf)?;
-        Ok(buf)
-    }
-
-    fn read_observation(&mut self) -> Result<Observation> {
-        let mut has = [0u8; 1];
-        self.read_exact(&mut has)?;
-        let frame = if has[0] != 0 {
-            let [c, h, w] = self
-                .info
-                .frame_shape
-                .ok_or_else(|| anyhow!("{}: frame without a shape", self.label))?;
-            let mut f = vec![0u8; c * h * w];
-            self.read_exact(&mut f)?;
-            Some(f)
-        } else {
-            None
-        };
-        let mut n = [0u8; 4];
-        self.read_exact(&mut n)?;
-        let mut raw = vec![0u8; 4 * u32::from_le_bytes(n) as usize];
-        self.read_exact(&mut raw)?;
-        let state = raw
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-            .collect();
-        Ok(Observation { frame, state })
+    /// Read a reply with `read` ([`super::reply`]): a pipe that fails is the server's death (or
+    /// hang), bytes that make no reply are a one-line error naming the server.
+    fn reply<T>(
+        &mut self,
+        read: impl FnOnce(&mut BufReader<ChildStdout>) -> Result<T, super::reply::ReplyError>,
+    ) -> Result<T> {
+        let got = read(&mut self.stdout);
+        got.map_err(|e| match e {
+            super::reply::ReplyError::Io(e) => self.died(&e.to_string()),
+            super::reply::ReplyError::Bad(why) => {
+                anyhow!(
+                    "{}: the env server's reply makes no sense: {why}",
+                    self.label
+                )
+            }
+        })
     }
 
     /// The error for a server that stopped answering: its exit status and last stderr line, or
