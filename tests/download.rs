@@ -1370,3 +1370,50 @@ fn the_token_reaches_the_hub_and_its_own_redirects_but_never_another_host() {
         );
     }
 }
+
+/// A file under a dataset's name that vbpr did not fetch, of another size than the host lists
+/// (a user's own copy, another tool's partial one): never overwritten — one line naming it and
+/// both sizes, the bytes kept, nothing fetched for it.
+#[test]
+fn a_file_vbpr_did_not_fetch_is_never_overwritten() {
+    let dir = temp_dir("download-foreign");
+    let body = b"the hub's shard, 31 bytes long.".to_vec();
+    let folder = "vd4rl/main/cheetah_run/medium_expert/84px";
+    let (hub, seen) = mock_host(|_| {
+        vec![
+            route(
+                &format!("/api/datasets/conglu/vd4rl/tree/main/{folder}"),
+                json(serde_json::json!([tree_entry(
+                    &format!("{folder}/0_synthetic.hdf5"),
+                    &body,
+                    true
+                )])),
+            ),
+            route(
+                &format!("/datasets/conglu/vd4rl/resolve/main/{folder}/0_synthetic.hdf5"),
+                body.clone(),
+            ),
+        ]
+    });
+    let data = dir.join("data-root");
+    let mine = data.join("main/cheetah_run/medium_expert/84px/0_synthetic.hdf5");
+    std::fs::create_dir_all(mine.parent().unwrap()).unwrap();
+    std::fs::write(&mine, b"my own copy").unwrap();
+    let err = failed(&download(
+        ("HF_ENDPOINT", &hub),
+        &["--dataset", "cheetah_run_medium_expert"],
+        &data,
+    ));
+    assert!(
+        err.contains(&mine.display().to_string())
+            && err.contains("already there with 11 bytes where the host has 31"),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert_eq!(std::fs::read(&mine).unwrap(), b"my own copy");
+    assert!(
+        file_requests(&seen).is_empty(),
+        "{:?}",
+        file_requests(&seen)
+    );
+}

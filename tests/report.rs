@@ -1448,7 +1448,11 @@ fn the_task_script_requeues_a_warned_run_up_to_max_requeues_and_never_a_cancelle
             .unwrap();
         if let Some(sig) = signal {
             let start = Instant::now();
-            while !read_text_or_empty(&run.join("log.txt")).contains("started") {
+            // Its own line (the log's header line quotes the command, "started" included).
+            while !read_text_or_empty(&run.join("log.txt"))
+                .lines()
+                .any(|l| l == "started")
+            {
                 assert!(
                     start.elapsed() < Duration::from_secs(20),
                     "case {i}: never started"
@@ -1469,7 +1473,7 @@ fn the_task_script_requeues_a_warned_run_up_to_max_requeues_and_never_a_cancelle
         );
         if signal.is_some() {
             assert!(
-                log.contains("checkpointed"),
+                log.lines().any(|l| l == "checkpointed"),
                 "case {i}: the run never saw SIGTERM: {log}"
             );
         }
