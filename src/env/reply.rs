@@ -2,10 +2,36 @@
 //! stdout, apart from the pipe so that any bytes (the fuzz tests') meet the same checks. Every
 //! length a reply declares is checked before anything is allocated — a state against the
 //! `state_dim` the env's INIT gave, a frame against its shape, a message's text and the INIT
-//! reply against [`MAX_TEXT`] — so a corrupt reply is an error, never a huge allocation.
+//! reply against [`MAX_TEXT`] — so a corrupt reply is an error, never a huge allocation. What
+//! the replies carry (observations, step results, the env's sizes) is defined here.
 
-use super::server::{EnvInfo, Observation, StepResult};
 use std::io::Read;
+
+/// An observation: the frame (3 × H × W, channel-first) when rendering, and the
+/// proprioceptive state.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Observation {
+    pub frame: Option<Vec<u8>>,
+    pub state: Vec<f32>,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    /// Reward summed over the repeated physics steps.
+    pub reward: f64,
+    pub discount: f64,
+    /// The episode ended (time limit in DMC).
+    pub last: bool,
+    pub obs: Observation,
+}
+
+/// The env's sizes, as its INIT reply gives them.
+#[derive(Clone, Debug, serde::Deserialize)]
+pub struct EnvInfo {
+    pub action_dim: usize,
+    pub state_dim: usize,
+    pub frame_shape: Option<[usize; 3]>,
+}
 
 /// The longest message text or INIT reply a server sends (its JSON is a few hundred bytes).
 pub const MAX_TEXT: usize = 1 << 20;

@@ -19,6 +19,7 @@
 //! start that beats but never ends) took minutes.
 
 use super::distraction::Distraction;
+pub use super::reply::{EnvInfo, Observation, StepResult};
 use anyhow::{anyhow, bail, Context, Result};
 use std::collections::VecDeque;
 use std::io::{BufReader, BufWriter, Write};
@@ -100,31 +101,6 @@ impl EnvSpec {
         });
         Ok(json.to_string())
     }
-}
-
-/// An observation: the frame (3 × H × W, channel-first) when rendering, and the
-/// proprioceptive state.
-#[derive(Clone, Debug, Default, PartialEq)]
-pub struct Observation {
-    pub frame: Option<Vec<u8>>,
-    pub state: Vec<f32>,
-}
-
-#[derive(Clone, Debug, PartialEq)]
-pub struct StepResult {
-    /// Reward summed over the repeated physics steps.
-    pub reward: f64,
-    pub discount: f64,
-    /// The episode ended (time limit in DMC).
-    pub last: bool,
-    pub obs: Observation,
-}
-
-#[derive(Clone, Debug, serde::Deserialize)]
-pub struct EnvInfo {
-    pub action_dim: usize,
-    pub state_dim: usize,
-    pub frame_shape: Option<[usize; 3]>,
 }
 
 pub struct EnvServer {
