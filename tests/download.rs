@@ -692,6 +692,19 @@ fn tree_entry(path: &str, body: &[u8], lfs: bool) -> serde_json::Value {
     }
 }
 
+/// The hub's tree listing of V-D4RL folder `folder` in `conglu/vd4rl`: `files` (name, bytes),
+/// each in LFS.
+fn vd4rl_listing(folder: &str, files: &[(&str, &[u8])]) -> Route {
+    let entries: Vec<serde_json::Value> = files
+        .iter()
+        .map(|(name, body)| tree_entry(&format!("{folder}/{name}"), body, true))
+        .collect();
+    route(
+        &format!("/api/datasets/conglu/vd4rl/tree/main/{folder}"),
+        json(serde_json::Value::Array(entries)),
+    )
+}
+
 /// The file downloads (`/resolve/` requests) a mock hub saw.
 fn file_requests(seen: &Mutex<Vec<String>>) -> Vec<String> {
     let seen = seen.lock().unwrap();
@@ -1293,12 +1306,12 @@ fn the_token_reaches_the_hub_and_its_own_redirects_but_never_another_host() {
         vec![cut]
     });
     let (hub, hub_seen, hub_auth) = mock_host_at("127.0.0.1", |base| {
-        let tree = route(
-            &format!("/api/datasets/conglu/vd4rl/tree/main/{folder}"),
-            json(serde_json::json!([
-                tree_entry(&format!("{folder}/0_synthetic.hdf5"), &shard(0), true),
-                tree_entry(&format!("{folder}/1_synthetic.hdf5"), &shard(1), true),
-            ])),
+        let tree = vd4rl_listing(
+            folder,
+            &[
+                ("0_synthetic.hdf5", &shard(0)),
+                ("1_synthetic.hdf5", &shard(1)),
+            ],
         );
         let mut within = route(&resolve(0), Vec::new());
         within.redirect = Some(format!("{base}/same-host/0_synthetic.hdf5"));
@@ -1381,14 +1394,7 @@ fn a_file_vbpr_did_not_fetch_is_never_overwritten() {
     let folder = "vd4rl/main/cheetah_run/medium_expert/84px";
     let (hub, seen) = mock_host(|_| {
         vec![
-            route(
-                &format!("/api/datasets/conglu/vd4rl/tree/main/{folder}"),
-                json(serde_json::json!([tree_entry(
-                    &format!("{folder}/0_synthetic.hdf5"),
-                    &body,
-                    true
-                )])),
-            ),
+            vd4rl_listing(folder, &[("0_synthetic.hdf5", &body)]),
             route(
                 &format!("/datasets/conglu/vd4rl/resolve/main/{folder}/0_synthetic.hdf5"),
                 body.clone(),

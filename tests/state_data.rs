@@ -8,8 +8,9 @@ mod common;
 
 use common::*;
 use serde_json::Value;
+use vbpr::data::catalogue::d4rl_file_name;
 use vbpr::data::state::{
-    d4rl_file_name, d4rl_reference, load_state_dataset, normalized_score, StateDataset, StateFormat,
+    d4rl_reference, load_state_dataset, normalized_score, StateDataset, StateFormat,
 };
 
 fn state() -> &'static Value {

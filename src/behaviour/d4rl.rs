@@ -440,7 +440,7 @@ pub fn generate(args: &D4rlArgs) -> Result<Vec<StateDatasetCard>> {
         let name = dataset_name(&task, level);
         let (file, path) = match args.format {
             DatasetFormat::D4rl => {
-                let file = crate::data::state::d4rl_file_name(&name);
+                let file = crate::data::catalogue::d4rl_file_name(&name);
                 let path = args.out.join(&file);
                 write_d4rl_hdf5(&path, rows)?;
                 (file, path.with_extension("card.json"))

@@ -238,7 +238,7 @@ impl ConvertCmd {
         let root = self
             .out
             .clone()
-            .unwrap_or_else(crate::data::minari_writer::minari_root);
+            .unwrap_or_else(crate::data::catalogue::minari_root);
         let dir = crate::data::minari_writer::write_minari(
             &root,
             &rows,

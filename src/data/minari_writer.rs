@@ -11,7 +11,6 @@
 //! Booleans are written as 0/1 bytes (Minari's own are h5py bools; both read as 0/1).
 
 use super::catalogue::check_minari_id as check_id;
-pub use super::catalogue::minari_root;
 use super::state_writer::D4rlRows;
 use anyhow::{bail, Context, Result};
 use hdf5_pure::{AttrValue, FileBuilder};

@@ -15,7 +15,6 @@
 //!   termination. `metadata.json`'s `ref_min_score` / `ref_max_score`, when present, are the
 //!   normalised score's reference returns.
 
-pub use super::catalogue::d4rl_file_name;
 use super::catalogue::{check_minari_id, state_dataset_candidates, Source};
 use anyhow::{anyhow, bail, Context, Result};
 use hdf5_pure::{Dataset, File};

@@ -26,7 +26,7 @@ pub struct StepResult {
 }
 
 /// The env's sizes, as its INIT reply gives them.
-#[derive(Clone, Debug, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, serde::Deserialize)]
 pub struct EnvInfo {
     pub action_dim: usize,
     pub state_dim: usize,

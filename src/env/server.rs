@@ -405,7 +405,7 @@ impl EnvServer {
     pub fn reset(&mut self) -> Result<Observation> {
         self.timed(request_timeout(), |s| {
             s.request(&[OP_RESET])?;
-            let info = s.info.clone();
+            let info = s.info;
             s.reply(|r| super::reply::observation(r, &info))
         })
     }
@@ -427,7 +427,7 @@ impl EnvServer {
         }
         self.timed(request_timeout(), |s| {
             s.request(&msg)?;
-            let info = s.info.clone();
+            let info = s.info;
             s.reply(|r| super::reply::step(r, &info))
         })
     }

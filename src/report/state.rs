@@ -8,7 +8,7 @@
 //! evaluation swings far on hopper: 38–91 between consecutive ones for raw TD3+BC).
 
 use super::plot::{line_chart, line_charts, Curve, LineChart};
-pub use super::state_runs::{collect_runs, read_run, StateRun, LAST_EVALS};
+use super::state_runs::{collect_runs, StateRun, LAST_EVALS};
 use crate::stats::{bootstrap, mean_std, Estimate, Statistic};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
@@ -468,6 +468,7 @@ pub fn report(root: &Path) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::report::state_runs::read_run;
     use crate::train::state::StateEvalLine;
 
     fn run(dataset: &str, algo: &str, encoder: &str, seed: u64) -> StateRun {

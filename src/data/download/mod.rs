@@ -36,7 +36,8 @@ pub mod space;
 mod transfer;
 pub mod vd4rl;
 
-pub use crate::data::catalogue::{closest, d4rl_base_url, d4rl_names, Source};
+pub use crate::data::catalogue::Source;
+use crate::data::catalogue::{d4rl_base_url, d4rl_names};
 pub use checksum::Checksum;
 pub use engine::{fetch_all, FetchOptions, Outcome};
 pub(crate) use http::{failure, request, Failure};
